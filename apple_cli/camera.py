@@ -1,0 +1,201 @@
+"""Camera models: intrinsics, the depth-to-colour extrinsic, projection and registration.
+
+Conventions: the optical frame (x right, y down, z forward), metres, pixel centres at
+integer coordinates. ``Extrinsic`` maps points of one camera into another:
+``p_to = R @ p_from + t``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+
+
+class CameraError(AppleSuctionError):
+    """Inconsistent camera parameters or images."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """A pinhole camera with optional Brown-Conrady distortion (k1 k2 p1 p2 k3)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    model: str = "none"
+    coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def as_dict(self) -> dict:
+        """Plain values, for JSON."""
+        return {"width": self.width, "height": self.height, "fx": self.fx, "fy": self.fy,
+                "cx": self.cx, "cy": self.cy, "distortion_model": self.model,
+                "distortion": list(self.coeffs)}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Intrinsics":
+        """Inverse of :meth:`as_dict`."""
+        return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
+                   float(d["cx"]), float(d["cy"]), str(d.get("distortion_model", "none")),
+                   tuple(float(c) for c in d.get("distortion", (0.0,) * 5)))
+
+    def _distorts(self) -> bool:
+        return any(abs(c) > 0 for c in self.coeffs[:5])
+
+    def project(self, points: np.ndarray) -> np.ndarray:
+        """Pixel coordinates (N, 2) of camera-frame points (N, 3); z must be > 0."""
+        x = points[:, 0] / points[:, 2]
+        y = points[:, 1] / points[:, 2]
+        if self._distorts():
+            k1, k2, p1, p2, k3 = (list(self.coeffs) + [0.0] * 5)[:5]
+            r2 = x * x + y * y
+            radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+            x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                    y * radial + 2 * p2 * x * y + p1 * (r2 + 2 * y * y))
+        return np.stack([self.fx * x + self.cx, self.fy * y + self.cy], axis=1)
+
+    def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Camera-frame directions with z = 1 through pixels (u, v) (distortion ignored:
+        RealSense depth streams are rectified)."""
+        return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u, dtype=float)], axis=-1)
+
+
+@dataclass(frozen=True)
+class Extrinsic:
+    """A rigid transform ``p_to = rotation @ p_from + translation`` (metres)."""
+
+    rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
+    translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform (N, 3) points."""
+        return points @ np.asarray(self.rotation).T + np.asarray(self.translation)
+
+    def inverse(self) -> "Extrinsic":
+        """The transform the other way."""
+        r = np.asarray(self.rotation)
+        return Extrinsic(r.T, -r.T @ np.asarray(self.translation))
+
+    def is_identity(self, tol: float = 1e-9) -> bool:
+        """True for (numerically) no motion."""
+        return bool(np.allclose(self.rotation, np.eye(3), atol=tol) and np.allclose(self.translation, 0, atol=tol))
+
+    def quaternion_xyzw(self) -> list[float]:
+        """The rotation as a unit quaternion (x, y, z, w), w >= 0."""
+        return rotation_to_quaternion(np.asarray(self.rotation))
+
+    def as_dict(self) -> dict:
+        """``{"translation": [x, y, z], "rotation_xyzw": [x, y, z, w]}``."""
+        return {"translation": [float(v) for v in self.translation], "rotation_xyzw": self.quaternion_xyzw()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Extrinsic":
+        """Inverse of :meth:`as_dict`."""
+        return cls(quaternion_to_rotation(d["rotation_xyzw"]), np.asarray(d["translation"], dtype=float))
+
+
+def quaternion_to_rotation(q) -> np.ndarray:
+    """3x3 rotation of a quaternion (x, y, z, w); normalised first."""
+    x, y, z, w = np.asarray(q, dtype=float) / (np.linalg.norm(q) or 1.0)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rotation_to_quaternion(r: np.ndarray) -> list[float]:
+    """Unit quaternion (x, y, z, w) with w >= 0 of a 3x3 rotation."""
+    m = np.asarray(r, dtype=float)
+    tr = np.trace(m)
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    q = np.asarray(q) / np.linalg.norm(q)
+    if q[3] < 0:
+        q = -q
+    return [float(v) for v in q]
+
+
+def backproject(depth: np.ndarray, intr: Intrinsics, mask: np.ndarray | None = None):
+    """Camera-frame points of the valid pixels of a depth image.
+
+    Args:
+        depth: (H, W) metres, 0 = invalid.
+        intr: the intrinsics of that image.
+        mask: optional (H, W) bool; only these pixels.
+
+    Returns:
+        ``(points (N, 3) float64, (v, u) pixel index arrays)``.
+    """
+    valid = np.isfinite(depth) & (depth > 0)
+    if mask is not None:
+        valid &= mask
+    v, u = np.nonzero(valid)
+    z = depth[v, u].astype(np.float64)
+    return intr.rays(u.astype(float), v.astype(float)) * z[:, None], (v, u)
+
+
+def register_depth_to_color(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intrinsics,
+                            depth_to_color: Extrinsic) -> np.ndarray:
+    """Re-render a depth image from the colour camera.
+
+    Each depth pixel is splatted over the colour pixels its footprint covers (its corners
+    projected, as librealsense's align does); where several land on one pixel the nearest
+    surface wins; pixels no depth reaches stay 0.
+
+    Args:
+        depth: (H, W) metres in the depth camera, 0 = invalid.
+        depth_intr: intrinsics of ``depth``.
+        color_intr: intrinsics of the colour camera (the output size).
+        depth_to_color: extrinsic from depth to colour.
+
+    Returns:
+        (color H, color W) float32 depth in metres along the colour camera's z axis.
+    """
+    if depth.shape != (depth_intr.height, depth_intr.width):
+        raise CameraError(f"depth image is {depth.shape[1]}x{depth.shape[0]} but its camera_info says "
+                          f"{depth_intr.width}x{depth_intr.height}")
+    out = np.full(color_intr.height * color_intr.width, np.inf)
+    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
+    if len(u):
+        z = depth[v, u].astype(np.float64)
+        corners = []
+        for du in (-0.5, 0.5):
+            p = depth_intr.rays(u + du, v + du) * z[:, None]
+            corners.append(color_intr.project(depth_to_color.apply(p)))
+        centre = depth_to_color.apply(depth_intr.rays(u.astype(float), v.astype(float)) * z[:, None])
+        zc = centre[:, 2]
+        x0 = np.floor(np.minimum(corners[0][:, 0], corners[1][:, 0]) + 0.5).astype(np.int64)
+        x1 = np.floor(np.maximum(corners[0][:, 0], corners[1][:, 0]) + 0.5).astype(np.int64)
+        y0 = np.floor(np.minimum(corners[0][:, 1], corners[1][:, 1]) + 0.5).astype(np.int64)
+        y1 = np.floor(np.maximum(corners[0][:, 1], corners[1][:, 1]) + 0.5).astype(np.int64)
+        # Footprints bigger than 4 pixels are grazing surfaces; clipping them keeps the cost bounded.
+        span = int(min(4, max(1, (x1 - x0).max(initial=0) + 1, (y1 - y0).max(initial=0) + 1)))
+        for dy in range(span):
+            for dx in range(span):
+                xx, yy = x0 + dx, y0 + dy
+                ok = (xx <= x1) & (yy <= y1) & (xx >= 0) & (yy >= 0) & (xx < color_intr.width) \
+                    & (yy < color_intr.height) & (zc > 0)
+                np.minimum.at(out, yy[ok] * color_intr.width + xx[ok], zc[ok])
+    out[~np.isfinite(out)] = 0.0
+    return out.reshape(color_intr.height, color_intr.width).astype(np.float32)

@@ -1,0 +1,29 @@
+"""``apple-suction evaluate-regions REC...``: score suction labels and picks on synth truth."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from apple_cli.cli.options import cup_options
+from apple_cli.evaluate import evaluate_regions, write_oracle_clouds
+from apple_cli.fileio import to_jsonable
+
+
+@click.command("evaluate-regions")
+@click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True))
+@cup_options
+@click.option("--method", "methods", multiple=True, default=("paper", "robust"), show_default=True,
+              type=click.Choice(["robust", "paper"]), help="Methods to score (repeatable).")
+@click.option("--write-clouds", type=click.Path(file_okay=False), default=None,
+              help="Also write the truth-cut apple clouds (PLY) of each recording's first frame here.")
+def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds):
+    """Score region selection on synth recordings (clouds cut with the truth masks): TPR, TNR,
+    balanced accuracy, radius error and valid-pick rate, as JSON lines."""
+    if write_clouds:
+        for rec in recordings:
+            write_oracle_clouds(rec, write_clouds)
+    for m in methods:
+        res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm)
+        click.echo(json.dumps(to_jsonable(res)))

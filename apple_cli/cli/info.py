@@ -1,0 +1,36 @@
+"""``apple-suction info REC``: what a recording holds."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from apple_cli.cli.options import topic_options, topic_overrides
+from apple_cli.fileio import to_jsonable
+from apple_cli.recordings import open_recording
+
+
+@click.command("info")
+@click.argument("recording", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
+@topic_options
+def command(recording, as_json, **kwargs):
+    """Summarise a recording: streams, intrinsics, depth units, depth-to-colour extrinsic."""
+    with open_recording(recording, topic_overrides(kwargs)) as rec:
+        summary = rec.summary().as_dict()
+    if as_json:
+        click.echo(json.dumps(to_jsonable(summary), indent=2))
+        return
+    click.echo(f"{summary['path']}  ({summary['format']}, {summary['duration_s']:.3f} s)")
+    click.echo(f"  depth units: {summary['depth_units_m']} m"
+               + ("   (depth aligned to colour)" if summary["depth_aligned"] else ""))
+    for s in summary["streams"]:
+        click.echo(f"  {s['name']:<5} {s['topic']}  {s['encoding']} {s['width']}x{s['height']}  "
+                   f"{s['frames']} frames  fx={s['fx']:.2f} fy={s['fy']:.2f} cx={s['cx']:.2f} cy={s['cy']:.2f}  "
+                   f"{s['distortion_model']}")
+    ext = summary["depth_to_color"]
+    if ext:
+        t = ", ".join(f"{v:.5f}" for v in ext["translation"])
+        q = ", ".join(f"{v:.5f}" for v in ext["rotation_xyzw"])
+        click.echo(f"  depth->colour: t = [{t}] m, q(xyzw) = [{q}]")

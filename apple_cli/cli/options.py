@@ -1,0 +1,44 @@
+"""Click options shared by several subcommands."""
+
+from __future__ import annotations
+
+import click
+
+from apple_cli.recordings import TopicOverrides
+
+
+def topic_options(f):
+    """``--color-topic --depth-topic --color-info-topic --depth-info-topic``."""
+    for name, what in reversed([("color-topic", "colour image"), ("depth-topic", "depth image"),
+                                ("color-info-topic", "colour camera_info"), ("depth-info-topic", "depth camera_info")]):
+        f = click.option(f"--{name}", default=None, metavar="TOPIC", help=f"Topic of the {what} (found when omitted).")(f)
+    return f
+
+
+def topic_overrides(kwargs: dict) -> TopicOverrides:
+    """Pop the topic options out of a command's kwargs."""
+    return TopicOverrides(color=kwargs.pop("color_topic", None), depth=kwargs.pop("depth_topic", None),
+                          color_info=kwargs.pop("color_info_topic", None),
+                          depth_info=kwargs.pop("depth_info_topic", None))
+
+
+def output_dir_option(f):
+    """``-o/--output DIR``."""
+    return click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
+                        help="Output folder (created when missing).")(f)
+
+
+def cup_options(f):
+    """``--cup-curvature-mm --cup-diameter-mm``."""
+    f = click.option("--cup-diameter-mm", default=30.0, show_default=True, type=click.FloatRange(min=1.0),
+                     help="Outer rim diameter D_s of the cup; neighbourhoods are D_s/2 in radius.")(f)
+    f = click.option("--cup-curvature-mm", default=25.0, show_default=True, type=click.FloatRange(min=1.0),
+                     help="Curvature radius R_vs of the cup's lip.")(f)
+    return f
+
+
+def progress(iterable, label: str, length: int | None = None):
+    """A progress bar on stderr."""
+    import sys
+
+    return click.progressbar(iterable, label=label, length=length, file=sys.stderr)

@@ -1,0 +1,40 @@
+"""``apple-suction synth OUT``: synthetic packing-table recordings with ground truth."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from apple_cli.cli.options import progress
+from apple_cli.synth import write_scene
+
+
+def _apple_range(ctx, param, value):
+    try:
+        lo, hi = (int(v) for v in value.split(":"))
+    except ValueError:
+        raise click.BadParameter("expected MIN:MAX, e.g. 3:6") from None
+    if not 0 <= lo <= hi <= 12:
+        raise click.BadParameter("need 0 <= MIN <= MAX <= 12")
+    return lo, hi
+
+
+@click.command("synth")
+@click.argument("out", type=click.Path(file_okay=False))
+@click.option("--scenes", default=4, show_default=True, type=click.IntRange(min=1), help="Number of scenes.")
+@click.option("--seed", default=0, show_default=True, type=int, help="Random seed (same seed, same bytes).")
+@click.option("--format", "fmt", default="both", show_default=True, type=click.Choice(["bag", "mcap", "both"]),
+              help="librealsense .bag, ROS2 realsense2_camera MCAP (rosbag2 folder), or both.")
+@click.option("--apples", default="3:6", show_default=True, callback=_apple_range, help="Apples per scene, MIN:MAX.")
+@click.option("--frames", default=2, show_default=True, type=click.IntRange(min=1), help="Frames per recording.")
+@click.option("--new-realsense-format", is_flag=True, help="Write the librealsense >= 2.49 Image layout.")
+@click.option("--noise-scale", default=1.0, show_default=True, type=click.FloatRange(min=0.0),
+              help="Multiplier of the D435 depth-noise model (0: noise-free, no holes).")
+def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, noise_scale):
+    """Render packing-table scenes as RealSense recordings plus per-scene ground truth."""
+    out = Path(out)
+    with progress(range(scenes), "synth") as bar:
+        for i in bar:
+            write_scene(out, i, seed, apples[0], apples[1], frames, fmt, new_realsense_format, noise_scale)
+    click.echo(f"wrote {scenes} scene(s) to {out}")

@@ -1,0 +1,118 @@
+"""File-level stages used by the CLI (and by batch runners): one input file in, its
+outputs written atomically."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+from apple_cli.fileio import write_json, write_text
+from apple_cli.ply import PointCloud, read_ply, write_ply
+from apple_cli.regions import label_cloud
+
+REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
+                   "radius_mm", "margin_mm", "method"]
+
+
+class PipelineError(AppleSuctionError):
+    """Inputs that do not fit a stage."""
+
+
+def cloud_inputs(inputs) -> list[Path]:
+    """PLY files named directly or found in folders (a detect output's ``clouds/``), sorted.
+
+    Raises:
+        PipelineError: a path is missing or holds no PLY.
+    """
+    files: list[Path] = []
+    for item in inputs:
+        p = Path(item)
+        if p.is_dir():
+            folder = p / "clouds" if (p / "clouds").is_dir() else p
+            found = sorted(x for x in folder.glob("*.ply") if not x.name.endswith(".regions.ply"))
+            if not found:
+                raise PipelineError(f"{p}: no .ply clouds in this folder")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise PipelineError(f"{p}: no such file or folder")
+    return files
+
+
+def load_camera_to_base(path) -> np.ndarray:
+    """A 4x4 rigid transform from JSON (nested list, or {"matrix": ...}) or .npy.
+
+    Raises:
+        PipelineError: unreadable, not 4x4, or not rigid.
+    """
+    p = Path(path)
+    try:
+        if p.suffix == ".npy":
+            m = np.load(p, allow_pickle=False)
+        else:
+            data = json.loads(p.read_text())
+            m = np.asarray(data["matrix"] if isinstance(data, dict) else data, dtype=float)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise PipelineError(f"{p}: cannot read a 4x4 matrix ({exc})") from exc
+    m = np.asarray(m, dtype=float)
+    if m.shape != (4, 4) or not np.isfinite(m).all():
+        raise PipelineError(f"{p}: expected a finite 4x4 matrix, got shape {m.shape}")
+    r = m[:3, :3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or not np.allclose(m[3], [0, 0, 0, 1]):
+        raise PipelineError(f"{p}: not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
+    return m
+
+
+def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
+                     camera_to_base: np.ndarray | None = None) -> dict:
+    """Label one PLY; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
+
+    Returns:
+        The row for ``regions.csv``.
+    """
+    from apple_cli.camera import rotation_to_quaternion
+    from apple_cli.regions import approach_quaternion  # noqa: F401  (documented pose convention)
+
+    cloud = read_ply(path)
+    reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method)
+    stem = path.name[:-4] if path.suffix == ".ply" else path.name
+    colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
+    write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
+        "radius": np.nan_to_num(reg.radius, nan=np.nan).astype(np.float32), "label": reg.label.astype(np.uint8)}))
+    pick = reg.pick
+    doc = {"cloud": path.name, "status": pick.status,
+           "position": pick.position, "approach": pick.approach, "orientation_xyzw": pick.orientation_xyzw,
+           "radius_mm": pick.radius_mm, "margin_mm": pick.margin_mm, "facing_deg": pick.facing_deg,
+           "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method,
+           "frame": "camera optical frame (x right, y down, z forward), metres",
+           "cup": {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}}
+    if camera_to_base is not None and pick.status == "ok":
+        r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
+        q_cam = np.asarray(pick.orientation_xyzw)
+        from apple_cli.camera import quaternion_to_rotation
+        doc["base"] = {"position": r @ pick.position + t, "approach": r @ pick.approach,
+                       "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(q_cam))}
+    write_json(out / f"{stem}.pick.json", doc)
+    pos = pick.position if pick.position is not None else [None] * 3
+    app = pick.approach if pick.approach is not None else [None] * 3
+    return {"cloud": path.name, "status": pick.status, "n_points": reg.n_points,
+            "suitable_fraction": round(reg.suitable_fraction, 6), "x": pos[0], "y": pos[1], "z": pos[2],
+            "ux": app[0], "uy": app[1], "uz": app[2], "radius_mm": pick.radius_mm, "margin_mm": pick.margin_mm,
+            "method": method}
+
+
+def write_regions_table(path: Path, rows: list[dict]) -> None:
+    """``regions.csv``: one row per cloud, floats to 6 decimals."""
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=REGIONS_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for row in rows:
+        w.writerow({k: (f"{v:.6f}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
+                    for k, v in row.items()})
+    write_text(path, buf.getvalue())

@@ -1,0 +1,217 @@
+"""PLY point clouds: a small, strict reader and a binary writer with custom properties.
+
+Open3D's reader drops unknown vertex properties (``radius``, ``label``) and says little about
+broken files, so clouds are read and written here. Only the ``vertex`` element is kept; other
+elements (faces) are skipped when their size can be known.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+from apple_cli.fileio import atomic_output
+
+_PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+_NUMPY_TO_PLY = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort",
+                 "i4": "int", "u4": "uint", "f4": "float", "f8": "double"}
+_MAX_HEADER = 64 * 1024
+
+
+class PlyError(AppleSuctionError):
+    """A PLY file that cannot be read or written."""
+
+
+@dataclass
+class PointCloud:
+    """Points in metres (camera optical frame) with optional colours and extra properties.
+
+    Attributes:
+        points: (N, 3) float64.
+        colors: (N, 3) uint8 or None.
+        extra: other per-vertex properties by name, each (N,).
+    """
+
+    points: np.ndarray
+    colors: np.ndarray | None = None
+    extra: dict[str, np.ndarray] | None = None
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def _parse_header(raw: bytes, path: Path):
+    end = raw.find(b"end_header")
+    if not raw.startswith(b"ply") or end < 0:
+        raise PlyError(f"{path}: not a PLY file (no 'ply' magic or no end_header)")
+    nl = raw.find(b"\n", end)
+    if nl < 0:
+        raise PlyError(f"{path}: header ends without a newline")
+    try:
+        lines = raw[:end].decode("ascii").splitlines()
+    except UnicodeDecodeError as exc:
+        raise PlyError(f"{path}: header is not ASCII") from exc
+    fmt = None
+    elements: list[list] = []  # [name, count, [(prop, dtype) or (prop, list types)]]
+    for line in lines[1:]:
+        words = line.split()
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        if words[0] == "format" and len(words) >= 2:
+            fmt = words[1]
+        elif words[0] == "element" and len(words) == 3:
+            try:
+                count = int(words[2])
+            except ValueError as exc:
+                raise PlyError(f"{path}: bad element count {words[2]!r}") from exc
+            if count < 0:
+                raise PlyError(f"{path}: negative element count {count}")
+            elements.append([words[1], count, []])
+        elif words[0] == "property" and elements:
+            if len(words) == 5 and words[1] == "list":
+                if words[2] not in _PLY_TYPES or words[3] not in _PLY_TYPES:
+                    raise PlyError(f"{path}: unknown list property type in {line!r}")
+                elements[-1][2].append((words[4], ("list", _PLY_TYPES[words[2]], _PLY_TYPES[words[3]])))
+            elif len(words) == 3 and words[1] in _PLY_TYPES:
+                elements[-1][2].append((words[2], _PLY_TYPES[words[1]]))
+            else:
+                raise PlyError(f"{path}: unsupported property line {line!r}")
+        else:
+            raise PlyError(f"{path}: unexpected header line {line!r}")
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise PlyError(f"{path}: unknown PLY format {fmt!r}")
+    return fmt, elements, nl + 1
+
+
+def read_ply(path: str | os.PathLike) -> PointCloud:
+    """Read the vertices of a PLY file (ascii or binary, float or double).
+
+    Args:
+        path: the file.
+
+    Returns:
+        A :class:`PointCloud`; colours from ``red green blue`` when present, every other
+        scalar vertex property in ``extra``.
+
+    Raises:
+        PlyError: missing file, bad header, truncated body, counts larger than the file,
+            no x/y/z, or non-finite coordinates.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise PlyError(f"{path}: is a directory, expected a PLY file")
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise PlyError(f"{path}: cannot read ({exc.strerror})") from exc
+    fmt, elements, body = _parse_header(raw[:_MAX_HEADER], path)
+    vertex = next((e for e in elements if e[0] == "vertex"), None)
+    if vertex is None:
+        raise PlyError(f"{path}: no vertex element")
+    names = [p[0] for p in vertex[2]]
+    if not {"x", "y", "z"} <= set(names):
+        raise PlyError(f"{path}: vertex element lacks x, y, z")
+    count = vertex[1]
+    if fmt == "ascii":
+        data = _read_ascii(raw[body:], elements, path)
+    else:
+        data = _read_binary(raw, body, elements, fmt, path)
+    pts = np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float64)
+    if count and not np.isfinite(pts).all():
+        bad = int((~np.isfinite(pts)).any(axis=1).sum())
+        raise PlyError(f"{path}: {bad} of {count} points have NaN or infinite coordinates")
+    colors = None
+    if {"red", "green", "blue"} <= set(names):
+        colors = np.stack([data["red"], data["green"], data["blue"]], axis=1)
+        colors = np.clip(colors, 0, 255).astype(np.uint8)
+    extra = {n: np.asarray(data[n]) for n in names
+             if n not in ("x", "y", "z", "red", "green", "blue") and not isinstance(dict(vertex[2])[n], tuple)}
+    return PointCloud(points=pts, colors=colors, extra=extra)
+
+
+def _read_binary(raw: bytes, offset: int, elements, fmt: str, path: Path) -> dict:
+    order = "<" if fmt == "binary_little_endian" else ">"
+    for name, count, props in elements:
+        if any(isinstance(t, tuple) for _, t in props):
+            if name == "vertex":
+                raise PlyError(f"{path}: list properties in vertices are not supported")
+            break  # a list element after the vertices: its size is unknown, and not needed
+        dtype = np.dtype([(p, order + t) for p, t in props])
+        need = dtype.itemsize * count
+        if offset + need > len(raw):
+            raise PlyError(f"{path}: truncated: header says {count} {name} elements "
+                           f"({need} bytes) but only {len(raw) - offset} bytes follow")
+        if name == "vertex":
+            arr = np.frombuffer(raw, dtype=dtype, count=count, offset=offset)
+            return {p: arr[p].astype(arr[p].dtype.newbyteorder("=")) for p, _ in props}
+        offset += need
+    raise PlyError(f"{path}: vertex element could not be located")
+
+
+def _read_ascii(text: bytes, elements, path: Path) -> dict:
+    lines = text.split(b"\n")
+    pos = 0
+    for name, count, props in elements:
+        if name != "vertex":
+            if any(isinstance(t, tuple) for _, t in props):
+                raise PlyError(f"{path}: list element {name!r} before the vertices")
+            pos += count
+            continue
+        rows = [ln for ln in lines[pos:pos + count]]
+        if len(rows) < count or (count and not rows[-1].strip()):
+            raise PlyError(f"{path}: truncated: header says {count} vertices, fewer lines follow")
+        try:
+            table = np.array([r.split() for r in rows], dtype=np.float64).reshape(count, -1) if count \
+                else np.zeros((0, len(props)))
+        except ValueError as exc:
+            raise PlyError(f"{path}: vertex lines are not {len(props)} numbers each") from exc
+        if table.shape[1] != len(props):
+            raise PlyError(f"{path}: vertex lines have {table.shape[1]} values, header names {len(props)}")
+        return {p: table[:, i].astype(t) if t[0] != "f" else table[:, i] for i, (p, t) in enumerate(props)}
+    raise PlyError(f"{path}: vertex element could not be located")
+
+
+def write_ply(path: str | os.PathLike, cloud: PointCloud, point_dtype: str = "f4") -> None:
+    """Write a binary little-endian PLY atomically.
+
+    Properties come in this order: x y z, red green blue (when colours are set), then
+    ``extra`` in insertion order with their own dtypes.
+
+    Args:
+        path: output file.
+        cloud: the cloud.
+        point_dtype: ``"f4"`` (float) or ``"f8"`` (double) for x, y, z.
+    """
+    n = len(cloud.points)
+    fields = [(c, "<" + point_dtype) for c in "xyz"]
+    if cloud.colors is not None:
+        fields += [(c, "u1") for c in ("red", "green", "blue")]
+    extra = cloud.extra or {}
+    for name, values in extra.items():
+        fields.append((name, np.asarray(values).dtype.newbyteorder("<").str))
+    arr = np.empty(n, dtype=np.dtype(fields))
+    pts = np.asarray(cloud.points)
+    for i, c in enumerate("xyz"):
+        arr[c] = pts[:, i]
+    if cloud.colors is not None:
+        for i, c in enumerate(("red", "green", "blue")):
+            arr[c] = cloud.colors[:, i]
+    for name, values in extra.items():
+        arr[name] = values
+    header = ["ply", "format binary_little_endian 1.0", "comment apple-suction",
+              f"element vertex {n}"]
+    for name, dt in fields:
+        header.append(f"property {_NUMPY_TO_PLY[np.dtype(dt).str[1:]]} {name}")
+    header.append("end_header")
+    with atomic_output(path, "wb") as fh:
+        fh.write(("\n".join(header) + "\n").encode("ascii"))
+        fh.write(arr.tobytes())

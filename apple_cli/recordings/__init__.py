@@ -1,0 +1,59 @@
+"""Recordings in, :class:`Frame` s out.
+
+One entry point, :func:`open_recording`, for librealsense ``.bag`` files, ROS1 bags of the
+realsense-ros driver, rosbag2 folders (mcap or sqlite3 storage) and bare ``.mcap`` files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from apple_cli.recordings.base import RecordingError, RosRecording, TopicOverrides, TopicPlan, open_any_reader
+from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
+from apple_cli.recordings.realsense_bag import is_realsense_layout, plan_realsense_topics, write_realsense_bag
+from apple_cli.recordings.ros_driver import plan_driver_topics, write_ros2_recording
+
+__all__ = ["Frame", "RecordingError", "RecordingSummary", "StreamSummary", "TopicOverrides", "TopicPlan",
+           "open_recording", "write_realsense_bag", "write_ros2_recording", "RECORDING_SUFFIXES"]
+
+RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
+def recording_format(path: Path, topics) -> str:
+    """``realsense-bag``, ``ros1-bag``, ``rosbag2`` or ``mcap``."""
+    if path.is_dir() or path.suffix == ".db3":
+        return "rosbag2"
+    if path.suffix == ".mcap":
+        return "mcap"
+    return "realsense-bag" if is_realsense_layout(topics) else "ros1-bag"
+
+
+def open_recording(path: str | Path, overrides: TopicOverrides | None = None) -> RosRecording:
+    """Open a recording and decide which topics carry colour, depth and calibration.
+
+    Args:
+        path: a ``.bag``, a ``.mcap`` or a rosbag2 folder.
+        overrides: topics named by the user.
+
+    Returns:
+        A :class:`RosRecording` (a context manager) with ``summary()`` and ``frames()``.
+
+    Raises:
+        RecordingError: missing, truncated, unindexed or foreign files; no image topics.
+    """
+    path = Path(path)
+    if path.is_file() and path.suffix not in RECORDING_SUFFIXES:
+        raise RecordingError(f"{path}: not a recording (expected .bag, .mcap or a rosbag2 folder)")
+    reader = open_any_reader(path)
+    try:
+        topics = {c.topic for c in reader.connections}
+        fmt = recording_format(path, topics)
+        plan_topics = plan_realsense_topics if fmt == "realsense-bag" else plan_driver_topics
+        try:
+            plan = plan_topics(topics, overrides or TopicOverrides())
+        except RecordingError as exc:
+            raise RecordingError(f"{path}: {exc}") from exc
+        return RosRecording(path, fmt, reader, plan)
+    except BaseException:
+        reader.close()
+        raise

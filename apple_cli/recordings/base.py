@@ -1,0 +1,343 @@
+"""The reading loop shared by every container: topics in, paired :class:`Frame` s out.
+
+rosbags' ``AnyReader`` opens ROS1 bags, rosbag2 folders and bare ``.mcap`` files and registers
+the message types stored in them (``realsense_msgs/*``, ``realsense2_camera_msgs/*``). A layout
+module (``realsense_bag``, ``ros_driver``) decides which topics hold what: a :class:`TopicPlan`.
+"""
+
+from __future__ import annotations
+
+import re
+import struct
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation
+from apple_cli.errors import AppleSuctionError
+from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
+from apple_cli.recordings.images import ImageDecodeError, decode_color, decode_depth
+
+
+class RecordingError(AppleSuctionError):
+    """A recording that cannot be opened or read."""
+
+
+@dataclass(frozen=True)
+class TopicOverrides:
+    """Topics named by the user; None means: find it."""
+
+    color: str | None = None
+    depth: str | None = None
+    color_info: str | None = None
+    depth_info: str | None = None
+
+
+@dataclass
+class TopicPlan:
+    """Which topic carries what, for one recording."""
+
+    color: str
+    depth: str
+    color_info: str | None = None
+    depth_info: str | None = None
+    depth_aligned: bool = False
+    extrinsic: str | None = None        # Transform (librealsense tf/0) or Extrinsics message
+    depth_units: str | None = None      # std_msgs Float32, metres per unit
+    stream_info: dict[str, str] = field(default_factory=dict)  # "color"/"depth" -> StreamInfo topic
+    file_version: str | None = None     # librealsense /file_version (UInt32)
+    stamp_from_header: bool = True
+    default_depth_units: float = 0.001
+
+
+def open_any_reader(path: Path):
+    """Open ``path`` with rosbags, turning its errors into one-line :class:`RecordingError` s."""
+    from rosbags.highlevel import AnyReader
+
+    if not path.exists():
+        raise RecordingError(f"{path}: no such file or folder")
+    if path.is_dir() and not (path / "metadata.yaml").exists():
+        mcaps = sorted(path.glob("*.mcap"))
+        if len(mcaps) != 1:
+            raise RecordingError(f"{path}: a folder without metadata.yaml is not a rosbag2 recording")
+        path = mcaps[0]
+    reader = AnyReader([path])
+    try:
+        reader.open()
+    except Exception as exc:  # rosbags raises many types for broken files
+        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise RecordingError(f"{path}: cannot open recording: {msg}") from exc
+    return reader
+
+
+def intrinsics_from_camera_info(msg) -> Intrinsics:
+    """:class:`Intrinsics` of a sensor_msgs CameraInfo (ROS1 or ROS2 field names)."""
+    k = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=float).ravel()
+    d = np.asarray(getattr(msg, "d", None) if hasattr(msg, "d") else msg.D, dtype=float).ravel()
+    if k.size != 9 or not np.isfinite(k).all() or k[0] <= 0 or k[4] <= 0:
+        raise RecordingError(f"camera_info has an invalid K matrix {k.tolist()}")
+    return Intrinsics(int(msg.width), int(msg.height), float(k[0]), float(k[4]), float(k[2]), float(k[5]),
+                      str(msg.distortion_model), tuple(float(v) for v in d))
+
+
+def extrinsic_from_msg(msg) -> Extrinsic:
+    """Depth-to-colour :class:`Extrinsic` of a geometry_msgs Transform or a realsense Extrinsics."""
+    if hasattr(msg, "rotation") and hasattr(msg.rotation, "w"):
+        q = msg.rotation
+        t = msg.translation
+        return Extrinsic(quaternion_to_rotation([q.x, q.y, q.z, q.w]), np.array([t.x, t.y, t.z], dtype=float))
+    rot = np.asarray(msg.rotation, dtype=float)
+    if rot.size != 9:
+        raise RecordingError("extrinsics message has no 3x3 rotation")
+    # realsense2_camera publishes the rotation column-major
+    return Extrinsic(rot.reshape(3, 3, order="F"), np.asarray(msg.translation, dtype=float).ravel()[:3])
+
+
+class RosRecording:
+    """A recording read through rosbags with a :class:`TopicPlan`.
+
+    Use as a context manager or call :meth:`close`. Frames are streamed: only the latest depth
+    image and the colour images still waiting for their next depth are held.
+    """
+
+    def __init__(self, path: Path, fmt: str, reader, plan: TopicPlan):
+        self.path = path
+        self.format = fmt
+        self._reader = reader
+        self.plan = plan
+        self._by_topic = {}
+        for c in reader.connections:
+            self._by_topic.setdefault(c.topic, c)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        """Close the underlying file."""
+        self._reader.close()
+
+    # -- decoding --------------------------------------------------------------------------
+    def _decode(self, conn, raw: bytes):
+        """Deserialise, accepting librealsense >= 2.49's 4-byte depth-unit tail on Images.
+
+        Returns:
+            ``(message, depth units from the tail or None)``.
+        """
+        try:
+            return self._reader.deserialize(raw, conn.msgtype), None
+        except Exception as exc:
+            if conn.msgtype.endswith("/Image") and len(raw) > 4:
+                try:
+                    msg = self._reader.deserialize(raw[:-4], conn.msgtype)
+                except Exception:
+                    pass
+                else:
+                    (units,) = struct.unpack("<f", raw[-4:])
+                    if np.isfinite(units) and 0 < units < 1:
+                        return msg, float(units)
+            raise RecordingError(f"{self.path}: {conn.topic}: message cannot be decoded ({exc})") from exc
+
+    def _static_topics(self) -> list[str]:
+        p = self.plan
+        return [t for t in (p.color_info, p.depth_info, p.extrinsic, p.depth_units, p.file_version,
+                            *p.stream_info.values())
+                if t and t in self._by_topic]
+
+    def _read_static(self) -> dict:
+        """Camera infos, extrinsic, depth units and fps (small topics, read in full)."""
+        state: dict = {}
+        conns = [self._by_topic[t] for t in self._static_topics()]
+        if not conns:
+            return state
+        try:
+            for conn, _, raw in self._reader.messages(connections=conns):
+                self._apply_static(state, conn.topic, self._decode(conn, raw)[0])
+        except RecordingError:
+            raise
+        except Exception as exc:
+            raise RecordingError(f"{self.path}: cannot read: {exc}") from exc
+        return state
+
+    def _apply_static(self, state: dict, topic: str, msg) -> None:
+        p = self.plan
+        if topic == p.color_info:
+            state["color_intrinsics"] = intrinsics_from_camera_info(msg)
+        if topic == p.depth_info:
+            state["depth_intrinsics"] = intrinsics_from_camera_info(msg)
+        if topic == p.extrinsic:
+            state["depth_to_color"] = extrinsic_from_msg(msg)
+        if topic == p.depth_units:
+            state["depth_units"] = float(msg.data)
+        if topic == p.file_version:
+            state["file_version"] = int(msg.data)
+        for name, t in p.stream_info.items():
+            if topic == t:
+                state[f"{name}_fps"] = float(msg.fps) or None
+                state[f"{name}_encoding"] = str(msg.encoding)
+
+    def _first_image(self, topic: str):
+        conn = self._by_topic[topic]
+        try:
+            for c, _, raw in self._reader.messages(connections=[conn]):
+                return self._decode(c, raw)
+        except RecordingError:
+            raise
+        except Exception as exc:
+            raise RecordingError(f"{self.path}: cannot read {topic}: {exc}") from exc
+        return None, None
+
+    # -- public ----------------------------------------------------------------------------
+    def summary(self) -> RecordingSummary:
+        """Streams, intrinsics, extrinsic and depth units, reading only static topics and one
+        image per stream."""
+        state = self._read_static()
+        streams = []
+        units = state.get("depth_units")
+        for name, topic, info_key in (("color", self.plan.color, "color_intrinsics"),
+                                      ("depth", self.plan.depth, "depth_intrinsics")):
+            msg, tail_units = self._first_image(topic)
+            if tail_units is not None and name == "depth":
+                units = tail_units
+            encoding = state.get(f"{name}_encoding") or (getattr(msg, "encoding", None) or getattr(msg, "format", "?"))
+            intr = state.get(info_key)
+            if name == "depth" and self.plan.depth_aligned and intr is None:
+                intr = state.get("color_intrinsics")
+            streams.append(StreamSummary(name, topic, str(encoding), self._by_topic[topic].msgcount, intr,
+                                         state.get(f"{name}_fps")))
+        if units is None:
+            enc = streams[1].encoding.lower()
+            units = 1.0 if enc == "32fc1" else self.plan.default_depth_units
+        extr = Extrinsic() if self.plan.depth_aligned else state.get("depth_to_color")
+        return RecordingSummary(
+            path=str(self.path), format=self.format, duration_s=self._reader.duration / 1e9,
+            depth_units_m=float(str(np.float32(units))) if units else None, streams=streams,
+            depth_to_color=extr, depth_aligned=self.plan.depth_aligned,
+            file_version=state.get("file_version"), topics=sorted(self._by_topic))
+
+    def frames(self, start: int = 0, stop: int | None = None, every: int = 1) -> Iterator[Frame]:
+        """Colour images paired with the nearest depth image (within half a frame period).
+
+        Args:
+            start, stop, every: frame index range and stride (indices count every pair).
+
+        Yields:
+            :class:`Frame` in time order.
+
+        Raises:
+            RecordingError: missing camera_info, undecodable images, a broken file.
+        """
+        state = self._read_static()
+        p = self.plan
+        color_conn, depth_conn = self._by_topic[p.color], self._by_topic[p.depth]
+        if "color_intrinsics" not in state:
+            raise RecordingError(f"{self.path}: no camera_info for {p.color}"
+                                 + (f" (looked at {p.color_info})" if p.color_info else ""))
+        if p.depth_aligned:
+            state.setdefault("depth_intrinsics", state["color_intrinsics"])
+        if "depth_intrinsics" not in state:
+            raise RecordingError(f"{self.path}: no camera_info for {p.depth}")
+        extr = Extrinsic() if p.depth_aligned else state.get("depth_to_color", Extrinsic())
+        tolerance = self._pair_tolerance_ns(state)
+        pending: deque = deque()
+        last_depth = None  # (stamp, msg, units)
+        index = 0
+
+        def emit(color_item, depth_item):
+            nonlocal index
+            i = index
+            index += 1
+            if i < start or (stop is not None and i >= stop) or (i - start) % every:
+                return None
+            stamp, cmsg = color_item
+            dstamp, dmsg, dunits = depth_item
+            units = dunits or state.get("depth_units") or p.default_depth_units
+            try:
+                color = decode_color(cmsg)
+                depth = decode_depth(dmsg, units)
+            except ImageDecodeError as exc:
+                raise RecordingError(f"{self.path}: frame {i}: {exc}") from exc
+            ci, di = state["color_intrinsics"], state["depth_intrinsics"]
+            if color.shape[:2] != (ci.height, ci.width):
+                raise RecordingError(f"{self.path}: frame {i}: colour image is {color.shape[1]}x{color.shape[0]}, "
+                                     f"camera_info says {ci.width}x{ci.height}")
+            if depth.shape != (di.height, di.width):
+                raise RecordingError(f"{self.path}: frame {i}: depth image is {depth.shape[1]}x{depth.shape[0]}, "
+                                     f"camera_info says {di.width}x{di.height}")
+            return Frame(i, stamp, dstamp, color, depth, ci, di, extr, aligned=p.depth_aligned)
+
+        def resolve(color_item, next_depth):
+            best = None
+            for cand in (last_depth, next_depth):
+                if cand is not None and (best is None or abs(cand[0] - color_item[0]) < abs(best[0] - color_item[0])):
+                    best = cand
+            if best is not None and abs(best[0] - color_item[0]) <= tolerance:
+                return emit(color_item, best)
+            return None
+
+        conns = [color_conn, depth_conn] + [self._by_topic[t] for t in self._static_topics()]
+        try:
+            for conn, bag_ns, raw in self._reader.messages(connections=conns):
+                if stop is not None and index >= stop:
+                    return
+                if conn.topic not in (p.color, p.depth):
+                    self._apply_static(state, conn.topic, self._decode(conn, raw)[0])
+                    continue
+                msg, tail_units = self._decode(conn, raw)
+                stamp = self._stamp(msg, bag_ns)
+                if conn.topic == p.depth:
+                    item = (stamp, msg, tail_units)
+                    while pending:
+                        frame = resolve(pending.popleft(), item)
+                        if frame is not None:
+                            yield frame
+                    last_depth = item
+                else:
+                    pending.append((stamp, msg))
+            while pending:
+                frame = resolve(pending.popleft(), None)
+                if frame is not None:
+                    yield frame
+        except RecordingError:
+            raise
+        except Exception as exc:
+            raise RecordingError(f"{self.path}: cannot read: {exc}") from exc
+
+    def _stamp(self, msg, bag_ns: int) -> int:
+        if self.plan.stamp_from_header and hasattr(msg, "header"):
+            st = msg.header.stamp
+            ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
+            if ns > 0:
+                return ns
+        return int(bag_ns)
+
+    def _pair_tolerance_ns(self, state: dict) -> float:
+        """Half the colour frame period (from StreamInfo fps, else the topic's rate)."""
+        periods = []
+        for name, topic in (("color", self.plan.color), ("depth", self.plan.depth)):
+            fps = state.get(f"{name}_fps")
+            if fps:
+                periods.append(1e9 / fps)
+            else:
+                conn = self._by_topic[topic]
+                dur = self._reader.duration
+                if conn.msgcount > 1 and dur > 0:
+                    periods.append(dur / (conn.msgcount - 1))
+        if not periods:
+            return float("inf")
+        return 0.5 * periods[0] + 1.0  # +1 ns: a pair exactly half a period apart still counts
+
+
+def find_topic(topics, patterns: list[str]) -> str | None:
+    """The first topic (in sorted order) matching the first pattern that matches any."""
+    for pat in patterns:
+        rx = re.compile(pat)
+        hits = sorted(t for t in topics if rx.search(t))
+        if hits:
+            return hits[0]
+    return None

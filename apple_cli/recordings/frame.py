@@ -1,0 +1,98 @@
+"""What a recording yields: typed frames and a summary."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from apple_cli.camera import Extrinsic, Intrinsics, register_depth_to_color
+
+
+@dataclass
+class Frame:
+    """One colour image with the depth image nearest to it in time.
+
+    Attributes:
+        index: position among the recording's frames, from 0.
+        stamp_ns: the colour image's stamp.
+        depth_stamp_ns: the paired depth image's stamp.
+        color: (H, W, 3) uint8 RGB.
+        depth: depth as recorded, metres float32, 0 = invalid (in the depth camera unless
+            ``aligned``).
+        color_intrinsics, depth_intrinsics: the two cameras.
+        depth_to_color: ``p_color = R p_depth + t``.
+        aligned: True when ``depth`` is already in the colour camera (aligned topic).
+    """
+
+    index: int
+    stamp_ns: int
+    depth_stamp_ns: int
+    color: np.ndarray
+    depth: np.ndarray
+    color_intrinsics: Intrinsics
+    depth_intrinsics: Intrinsics
+    depth_to_color: Extrinsic
+    aligned: bool = False
+    _registered: np.ndarray | None = field(default=None, repr=False)
+
+    @property
+    def depth_in_color(self) -> np.ndarray:
+        """Depth registered to the colour camera (metres, 0 = hole), computed once."""
+        if self._registered is None:
+            if self.aligned or (self.depth_to_color.is_identity()
+                                and self.depth_intrinsics == self.color_intrinsics):
+                self._registered = self.depth
+            else:
+                self._registered = register_depth_to_color(
+                    self.depth, self.depth_intrinsics, self.color_intrinsics, self.depth_to_color)
+        return self._registered
+
+
+@dataclass
+class StreamSummary:
+    """One image stream of a recording, as ``info`` reports it."""
+
+    name: str  # "color" or "depth"
+    topic: str
+    encoding: str
+    frames: int
+    intrinsics: Intrinsics | None
+    fps: float | None = None
+
+    def as_dict(self) -> dict:
+        """The ``info --json`` shape."""
+        d = {"name": self.name, "topic": self.topic, "encoding": self.encoding,
+             "width": None, "height": None, "frames": self.frames}
+        intr = self.intrinsics.as_dict() if self.intrinsics else {}
+        for key in ("width", "height", "fx", "fy", "cx", "cy", "distortion_model", "distortion"):
+            d[key] = intr.get(key)
+        d["fps"] = self.fps
+        return d
+
+
+@dataclass
+class RecordingSummary:
+    """What ``info`` prints about a recording."""
+
+    path: str
+    format: str
+    duration_s: float
+    depth_units_m: float | None
+    streams: list[StreamSummary]
+    depth_to_color: Extrinsic | None
+    depth_aligned: bool = False
+    file_version: int | None = None
+    topics: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        """The ``info --json`` shape (more keys than the contract asks for)."""
+        return {
+            "path": self.path, "format": self.format, "duration_s": self.duration_s,
+            "depth_units_m": self.depth_units_m,
+            "streams": [s.as_dict() for s in self.streams],
+            "depth_to_color": self.depth_to_color.as_dict() if self.depth_to_color else None,
+            "depth_aligned": self.depth_aligned,
+            "file_version": self.file_version,
+            "topics": self.topics,
+        }

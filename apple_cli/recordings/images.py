@@ -1,0 +1,81 @@
+"""Decoding sensor_msgs Image and CompressedImage messages into numpy arrays."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+
+
+class ImageDecodeError(AppleSuctionError):
+    """An image message whose encoding or size is not what it claims."""
+
+
+_COLOR_CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8uc1": 1, "8uc3": 3}
+_YUV = {"yuyv": "yuyv", "yuv422_yuy2": "yuyv", "yuy2": "yuyv", "yuv422": "uyvy", "uyvy": "uyvy"}
+
+
+def _checked_buffer(msg, bytes_per_pixel: int) -> np.ndarray:
+    h, w, step = int(msg.height), int(msg.width), int(msg.step)
+    data = np.asarray(msg.data, dtype=np.uint8)
+    if h <= 0 or w <= 0:
+        raise ImageDecodeError(f"image is {w}x{h}")
+    if step < w * bytes_per_pixel or len(data) < step * h:
+        raise ImageDecodeError(f"{msg.encoding} image {w}x{h} needs {w * bytes_per_pixel * h} bytes "
+                               f"(step {step}), message has {len(data)}")
+    rows = data[: step * h].reshape(h, step)
+    return rows[:, : w * bytes_per_pixel]
+
+
+def decode_color(msg) -> np.ndarray:
+    """RGB uint8 (H, W, 3) from a sensor_msgs Image or CompressedImage.
+
+    Raises:
+        ImageDecodeError: unsupported encoding or inconsistent size.
+    """
+    import cv2
+
+    if hasattr(msg, "format"):  # CompressedImage
+        buf = np.frombuffer(bytes(msg.data), dtype=np.uint8)
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if len(buf) else None
+        if img is None:
+            raise ImageDecodeError(f"compressed image ({msg.format!r}) could not be decoded")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    enc = msg.encoding.lower()
+    h, w = int(msg.height), int(msg.width)
+    if enc in _YUV:
+        rows = _checked_buffer(msg, 2).reshape(h, w, 2)
+        code = cv2.COLOR_YUV2RGB_YUYV if _YUV[enc] == "yuyv" else cv2.COLOR_YUV2RGB_UYVY
+        return cv2.cvtColor(np.ascontiguousarray(rows), code)
+    if enc not in _COLOR_CHANNELS:
+        raise ImageDecodeError(f"unsupported colour encoding {msg.encoding!r}")
+    ch = _COLOR_CHANNELS[enc]
+    img = _checked_buffer(msg, ch).reshape(h, w, ch)
+    if ch == 1:
+        return np.repeat(img, 3, axis=2)
+    if enc.startswith("bgr"):
+        img = img[:, :, 2::-1]
+    return np.ascontiguousarray(img[:, :, :3])
+
+
+def decode_depth(msg, units_m: float) -> np.ndarray:
+    """Depth in metres (float32, 0 = invalid) from a 16-bit or float image.
+
+    Args:
+        msg: sensor_msgs Image with encoding 16UC1/mono16/z16 (units) or 32FC1 (metres).
+        units_m: metres per unit of a 16-bit image.
+
+    Raises:
+        ImageDecodeError: unsupported encoding or inconsistent size.
+    """
+    enc = msg.encoding.lower()
+    h, w = int(msg.height), int(msg.width)
+    big = bool(getattr(msg, "is_bigendian", 0))
+    if enc in ("16uc1", "mono16", "z16"):
+        raw = _checked_buffer(msg, 2).copy().view(">u2" if big else "<u2").reshape(h, w)
+        return (raw.astype(np.float32) * np.float32(units_m))
+    if enc == "32fc1":
+        raw = _checked_buffer(msg, 4).copy().view(">f4" if big else "<f4").reshape(h, w).astype(np.float32)
+        raw[~np.isfinite(raw) | (raw < 0)] = 0.0
+        return raw
+    raise ImageDecodeError(f"unsupported depth encoding {msg.encoding!r}")

@@ -1,0 +1,163 @@
+"""librealsense ``.bag`` files (ROS1 bag 2.0, the layout of librealsense's ros_file_format.h).
+
+Reader side: :func:`plan_realsense_topics` picks the topics of the first device's colour and
+depth streams. Writer side: :func:`write_realsense_bag` records frames in the same layout
+(file version 3), optionally the >= 2.49 layout (Image frame_id "1" and the depth unit appended
+after the data).
+"""
+
+from __future__ import annotations
+
+import struct
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from apple_cli.camera import Extrinsic, Intrinsics
+from apple_cli.recordings.base import RecordingError, TopicOverrides, TopicPlan, find_topic
+
+STREAM_INFO_MSG = """uint32 fps
+string encoding
+bool is_recommended
+"""
+
+
+def is_realsense_layout(topics) -> bool:
+    """True when the topics follow librealsense's ``/device_<d>/sensor_<s>/...`` layout."""
+    return any(t.startswith("/device_") for t in topics)
+
+
+def plan_realsense_topics(topics, overrides: TopicOverrides) -> TopicPlan:
+    """The topics of the first Color and Depth streams (or those the user named).
+
+    Raises:
+        RecordingError: a stream is missing; the message lists the image topics present.
+    """
+    color = overrides.color or find_topic(topics, [r"^/device_\d+/sensor_\d+/Color_\d+/image/data$"])
+    depth = overrides.depth or find_topic(topics, [r"^/device_\d+/sensor_\d+/Depth_\d+/image/data$"])
+    _require(topics, color, depth)
+    cbase = color.rsplit("/image/data", 1)[0]
+    dbase = depth.rsplit("/image/data", 1)[0]
+    sensor = dbase.rsplit("/", 1)[0]
+    return TopicPlan(
+        color=color, depth=depth,
+        color_info=overrides.color_info or f"{cbase}/info/camera_info",
+        depth_info=overrides.depth_info or f"{dbase}/info/camera_info",
+        extrinsic=f"{cbase}/tf/0",
+        depth_units=f"{sensor}/option/Depth Units/value",
+        stream_info={"color": f"{cbase}/info", "depth": f"{dbase}/info"},
+        file_version="/file_version",
+        stamp_from_header=False,  # bag time: header stamps mix device clocks
+    )
+
+
+def _require(topics, color, depth) -> None:
+    images = sorted(t for t in topics if "image" in t.lower())
+    for name, topic in (("colour", color), ("depth", depth)):
+        if topic is None or topic not in topics:
+            present = ", ".join(images) if images else "none"
+            what = f"topic {topic!r} not found" if topic else f"no {name} image topic"
+            raise RecordingError(f"{what}; image topics present: {present}")
+
+
+def _camera_info(ts, intr: Intrinsics, frame_id: str = "", ros2: bool = False):
+    CameraInfo = ts.types["sensor_msgs/msg/CameraInfo"]
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    ROI = ts.types["sensor_msgs/msg/RegionOfInterest"]
+    k = np.array([intr.fx, 0, intr.cx, 0, intr.fy, intr.cy, 0, 0, 1], dtype=np.float64)
+    p = np.array([intr.fx, 0, intr.cx, 0, 0, intr.fy, intr.cy, 0, 0, 0, 1, 0], dtype=np.float64)
+    args = dict(height=intr.height, width=intr.width, distortion_model=intr.model,
+                binning_x=0, binning_y=0, roi=ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False))
+    mats = dict(d=np.asarray(intr.coeffs, dtype=np.float64), k=k, r=np.eye(3).ravel(), p=p)
+    if not ros2:
+        mats = {key.upper(): v for key, v in mats.items()}
+    header = Header(**({} if ros2 else {"seq": 0}), stamp=Time(sec=0, nanosec=0), frame_id=frame_id)
+    return CameraInfo(header=header, **args, **mats)
+
+
+def image_msg(ts, stamp_ns: int, array: np.ndarray, encoding: str, frame_id: str, ros2: bool, seq: int = 0):
+    """A sensor_msgs Image of ``array`` (uint8 HxWxC or uint16 HxW, little-endian)."""
+    Image = ts.types["sensor_msgs/msg/Image"]
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    h, w = array.shape[:2]
+    data = np.ascontiguousarray(array).view(np.uint8).ravel()
+    header = Header(**({} if ros2 else {"seq": seq}),
+                    stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=frame_id)
+    return Image(header=header, height=h, width=w, encoding=encoding, is_bigendian=0,
+                 step=data.size // h, data=data)
+
+
+def write_realsense_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],
+                        color_intrinsics: Intrinsics, depth_intrinsics: Intrinsics,
+                        depth_to_color: Extrinsic, depth_units: float = 0.001, fps: int = 30,
+                        new_format: bool = False) -> None:
+    """Record frames as a librealsense bag (LZ4 chunks).
+
+    Args:
+        path: the ``.bag`` to write (atomically: a temporary name, then renamed).
+        frames: ``(stamp_ns, color RGB uint8, depth uint16 in depth units)`` in time order;
+            stamps are bag times (librealsense starts at 0).
+        color_intrinsics, depth_intrinsics, depth_to_color: the cameras.
+        depth_units: metres per depth unit.
+        fps: nominal rate stored in StreamInfo.
+        new_format: the librealsense >= 2.49 Image layout.
+    """
+    import os
+    import tempfile
+
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    ts.register(get_types_from_msg(STREAM_INFO_MSG, "realsense_msgs/msg/StreamInfo"))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    os.unlink(tmp)  # rosbags refuses to overwrite
+    writer = Writer(tmp)
+    writer.set_compression(Writer.CompressionFormat.LZ4)
+    try:
+        with writer:
+            def conn(topic, msgtype):
+                return writer.add_connection(topic, msgtype, typestore=ts)
+
+            def put(c, t, msg):
+                writer.write(c, t, ts.serialize_ros1(msg, c.msgtype))
+
+            T = ts.types
+            put(conn("/file_version", "std_msgs/msg/UInt32"), 1, T["std_msgs/msg/UInt32"](data=3))
+            streams = (("sensor_0/Depth_0", depth_intrinsics, "mono16", Extrinsic()),
+                       ("sensor_1/Color_0", color_intrinsics, "rgb8", depth_to_color))
+            image_conns = {}
+            for base, intr, enc, ext in streams:
+                b = f"/device_0/{base}"
+                put(conn(f"{b}/info", "realsense_msgs/msg/StreamInfo"), 1,
+                    T["realsense_msgs/msg/StreamInfo"](fps=fps, encoding=enc, is_recommended=True))
+                put(conn(f"{b}/info/camera_info", "sensor_msgs/msg/CameraInfo"), 1, _camera_info(ts, intr))
+                q = ext.quaternion_xyzw()
+                tr = np.asarray(ext.translation, dtype=float)
+                put(conn(f"{b}/tf/0", "geometry_msgs/msg/Transform"), 1, T["geometry_msgs/msg/Transform"](
+                    translation=T["geometry_msgs/msg/Vector3"](x=tr[0], y=tr[1], z=tr[2]),
+                    rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
+                image_conns[enc] = conn(f"{b}/image/data", "sensor_msgs/msg/Image")
+            put(conn("/device_0/sensor_0/option/Depth Units/value", "std_msgs/msg/Float32"), 1,
+                T["std_msgs/msg/Float32"](data=depth_units))
+            tail = struct.pack("<f", depth_units)
+            frame_id = "1" if new_format else "0"
+            for seq, (stamp, color, depth) in enumerate(frames):
+                t = int(stamp)
+                for enc, arr in (("mono16", depth.astype("<u2")), ("rgb8", color)):
+                    raw = ts.serialize_ros1(image_msg(ts, t, arr, enc,
+                                                      frame_id, ros2=False, seq=seq), "sensor_msgs/msg/Image")
+                    if new_format:
+                        raw = bytes(raw) + tail
+                    writer.write(image_conns[enc], t, raw)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

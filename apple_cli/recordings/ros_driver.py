@@ -1,0 +1,116 @@
+"""Recordings of the realsense-ros driver: ROS1 bags and ROS2 rosbag2/MCAP.
+
+Reader side: :func:`plan_driver_topics` finds ``<ns>/color/image_raw`` (or its ``/compressed``
+twin), aligned depth when recorded, else raw depth plus ``<ns>/extrinsics/depth_to_color``, for
+the ``/camera/camera/...`` and ``/camera/...`` namespaces. Writer side:
+:func:`write_ros2_recording` records frames as realsense2_camera does, to a rosbag2 folder
+with MCAP storage (its ``.mcap`` file also opens on its own).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from apple_cli.camera import Extrinsic, Intrinsics
+from apple_cli.recordings.base import RecordingError, TopicOverrides, TopicPlan, find_topic
+from apple_cli.recordings.realsense_bag import _camera_info, _require, image_msg
+
+EXTRINSICS_MSG = """float64[9] rotation
+float64[3] translation
+"""
+
+
+def _sibling_info(image_topic: str) -> str:
+    """``/a/b/image_raw`` and ``/a/b/image_raw/compressed`` -> ``/a/b/camera_info``."""
+    parts = image_topic.split("/")
+    if parts[-1] in ("compressed", "compressedDepth"):
+        parts = parts[:-1]
+    return "/".join(parts[:-1] + ["camera_info"])
+
+
+def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
+    """Pick colour, depth, their camera_info and the extrinsic among realsense-ros topics.
+
+    Raises:
+        RecordingError: colour or depth missing; the message lists the image topics present.
+    """
+    topics = set(topics)
+    color = overrides.color or find_topic(topics, [r"/color/image_raw$", r"/color/image_rect_raw$",
+                                                   r"/color/image_raw/compressed$", r"/color/image\w*$"])
+    aligned_topic = find_topic(topics, [r"/aligned_depth_to_color/image_raw$"])
+    depth = overrides.depth or aligned_topic or find_topic(
+        topics, [r"/depth/image_rect_raw$", r"/depth/image_raw$", r"/depth/image\w*$"])
+    _require(topics, color, depth)
+    aligned = "aligned_depth_to_color" in depth
+    extr = None
+    if not aligned:
+        prefix = depth.split("/depth/")[0] if "/depth/" in depth else ""
+        extr = find_topic(topics, [rf"^{prefix}/extrinsics/depth_to_color$", r"/extrinsics/depth_to_color$"])
+    return TopicPlan(
+        color=color, depth=depth,
+        color_info=overrides.color_info or _sibling_info(color),
+        depth_info=overrides.depth_info or _sibling_info(depth),
+        depth_aligned=aligned, extrinsic=extr, stamp_from_header=True,
+    )
+
+
+def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],
+                         color_intrinsics: Intrinsics, depth_intrinsics: Intrinsics,
+                         depth_to_color: Extrinsic, namespace: str = "/camera/camera",
+                         aligned_depth: Iterable[np.ndarray] | None = None) -> Path:
+    """Record frames as realsense2_camera topics into a rosbag2 folder with MCAP storage.
+
+    Args:
+        path: the folder to create (atomically: built under a temporary name, then renamed).
+        frames: ``(stamp_ns, color RGB uint8, depth uint16 mm)`` in time order.
+        color_intrinsics, depth_intrinsics, depth_to_color: the cameras.
+        namespace: topic prefix (``/camera/camera`` for realsense-ros 4.x).
+        aligned_depth: not used by synth; reserved for aligned recordings.
+
+    Returns:
+        The path of the ``.mcap`` file inside the folder.
+    """
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    ts.register(get_types_from_msg(EXTRINSICS_MSG, "realsense2_camera_msgs/msg/Extrinsics"))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
+    staging = tmpdir / path.name
+    try:
+        with Writer(staging, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+            def conn(topic, msgtype):
+                return writer.add_connection(f"{namespace}/{topic}", msgtype, typestore=ts)
+
+            def put(c, t, msg):
+                writer.write(c, t, ts.serialize_cdr(msg, c.msgtype))
+
+            c_img, c_info = conn("color/image_raw", "sensor_msgs/msg/Image"), conn("color/camera_info", "sensor_msgs/msg/CameraInfo")
+            d_img, d_info = conn("depth/image_rect_raw", "sensor_msgs/msg/Image"), conn("depth/camera_info", "sensor_msgs/msg/CameraInfo")
+            c_ext = conn("extrinsics/depth_to_color", "realsense2_camera_msgs/msg/Extrinsics")
+            first = True
+            for stamp, color, depth in frames:
+                t = int(stamp)
+                if first:
+                    put(c_ext, t, ts.types["realsense2_camera_msgs/msg/Extrinsics"](
+                        rotation=np.asarray(depth_to_color.rotation, dtype=np.float64).ravel(order="F"),
+                        translation=np.asarray(depth_to_color.translation, dtype=np.float64)))
+                    first = False
+                put(c_info, t, _camera_info(ts, color_intrinsics, "camera_color_optical_frame", ros2=True))
+                put(c_img, t, image_msg(ts, t, color, "rgb8", "camera_color_optical_frame", ros2=True))
+                put(d_info, t, _camera_info(ts, depth_intrinsics, "camera_depth_optical_frame", ros2=True))
+                put(d_img, t, image_msg(ts, t, depth.astype("<u2"), "16UC1", "camera_depth_optical_frame", ros2=True))
+        if path.exists():
+            shutil.rmtree(path)
+        os.replace(staging, path)
+    finally:
+        shutil.rmtree(tmpdir, ignore_errors=True)
+    return path / f"{path.name}.mcap"

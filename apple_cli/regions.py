@@ -1,0 +1,613 @@
+"""Suction regions: per-point local sphere fits, labels and the pick pose.
+
+For every point the neighbours within the cup's radius (D_s / 2) are fitted with a sphere and
+the point is suitable when the surface there is flatter than the cup's lip (R >= R_vs).
+
+Two fits, both vectorised (neighbour sums of monomials through one sparse product, then
+batched 3x3 / 5x5 solves; no Python loop over points):
+
+* ``paper``: the paper's algebraic fit (Eq. 7-8, the 3x3 covariance system) and Eq. 9
+  (R_sf >= R_vs). Exact on noise-free spheres; under depth noise biased towards small radii;
+  blind to the sign of curvature, so cavity floors look like large, "suitable" spheres.
+* ``robust`` (default): the hyper-accurate algebraic fit (Al-Sharadqah & Chernov), whose
+  generalised form ``A|p|^2 + B.p + C = 0`` has no essential bias to second order, stays finite
+  on planes (A -> 0) and gives a *signed* curvature (convex > 0 when the normal faces the
+  camera). The curvature field is then averaged over a small disc (noise falls with the
+  number of points) and a point is suitable when ``-1/100 mm <= kappa <= 1/R_vs``: convex and
+  flatter than the lip, or nearly flat of either sign.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import sparse
+from scipy.spatial import cKDTree
+
+from apple_cli.camera import rotation_to_quaternion
+from apple_cli.errors import AppleSuctionError
+
+METHODS = ("robust", "paper")
+FLAT_RADIUS_M = 0.100     # |R| >= 100 mm counts as flat, whatever its sign
+MIN_NEIGHBOURS = 12       # fewer: the point gets NaN and label 0
+SMOOTH_FRACTION = 0.3       # robust: curvature averaged over this fraction of the cup radius
+
+
+class RegionsError(AppleSuctionError):
+    """Clouds that cannot be labelled (wrong shape, NaN-only...)."""
+
+
+@dataclass
+class SphereFits:
+    """Local sphere fits at query points.
+
+    Attributes:
+        curvature: (N,) signed curvature 1/m (convex > 0 w.r.t. ``normal``); NaN when unfitted.
+        radius: (N,) |1/curvature| for ``hyper``, the fitted radius for ``kasa`` (m).
+        normal: (N, 3) unit surface normals (oriented by the caller's reference).
+        surface: (N, 3) the query points moved onto the fitted sphere.
+        neighbours: (N,) neighbour counts.
+        offset: (N,) distance from the point to its neighbours' centroid over the fit radius
+            (about 0 inside a surface, towards 0.5 at a silhouette).
+    """
+
+    curvature: np.ndarray
+    radius: np.ndarray
+    normal: np.ndarray
+    surface: np.ndarray
+    neighbours: np.ndarray
+    offset: np.ndarray
+
+
+def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = None):
+    """All (query, point) pairs closer than ``radius``, from Open3D's multi-threaded
+    fixed-radius search.
+
+    Returns:
+        ``(indices, splits, squared_distances)``: the neighbours of query ``i`` are
+        ``indices[splits[i]:splits[i + 1]]``.
+    """
+    import open3d as o3d
+
+    pts = np.ascontiguousarray(points, dtype=np.float64)
+    q = pts if query is None else np.ascontiguousarray(query, dtype=np.float64)
+    if len(pts) == 0 or len(q) == 0:
+        return np.zeros(0, np.int64), np.zeros(len(q) + 1, np.int64), np.zeros(0)
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
+    nns.fixed_radius_index(radius)
+    idx, dist, splits = nns.fixed_radius_search(o3d.core.Tensor(q), radius, sort=False)
+    return idx.numpy().astype(np.int64, copy=False), splits.numpy().astype(np.int64, copy=False), dist.numpy()
+
+
+def neighbour_matrix(points: np.ndarray, radius: float, query: np.ndarray | None = None) -> sparse.csr_matrix:
+    """Sparse 0/1 matrix (queries x points) of pairs closer than ``radius``."""
+    idx, splits, _ = radius_pairs(points, radius, query)
+    nq = len(splits) - 1
+    return sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(nq, len(points)))
+
+
+def _moments(adj: sparse.csr_matrix, u: np.ndarray) -> dict:
+    """Neighbourhood means of the monomials of u up to degree 4 (u already scaled to O(1))."""
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    s = x * x + y * y + z * z
+    cols = np.stack([np.ones_like(x), x, y, z, x * x, x * y, x * z, y * y, y * z, z * z,
+                     s * x, s * y, s * z, s * s], axis=1)
+    sums = adj @ cols
+    n = sums[:, 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = sums / n[:, None]
+    m = mean[:, 1:4]
+    uu = np.empty((len(n), 3, 3))
+    idx = {(0, 0): 4, (0, 1): 5, (0, 2): 6, (1, 1): 7, (1, 2): 8, (2, 2): 9}
+    for (i, j), k in idx.items():
+        uu[:, i, j] = uu[:, j, i] = mean[:, k]
+    return {"n": n, "m": m, "uu": uu, "su": mean[:, 10:13], "ss": mean[:, 13], "s": mean[:, 4] + mean[:, 7] + mean[:, 9]}
+
+
+def fit_local_spheres(points: np.ndarray, radius: float, method: str = "hyper", query: np.ndarray | None = None,
+                      outward: np.ndarray | None = None, adjacency: sparse.csr_matrix | None = None
+                      ) -> SphereFits:
+    """Fit a sphere to the neighbours within ``radius`` of every query point.
+
+    Args:
+        points: (M, 3) reference points (metres).
+        radius: neighbourhood radius (metres).
+        method: ``"kasa"`` (the paper's Eq. 7-8) or ``"hyper"`` (hyper-accurate algebraic fit).
+        query: (N, 3) points to fit at (default: ``points``).
+        outward: (N, 3) directions the normals must agree with (default: towards the origin,
+            i.e. the camera).
+        adjacency: a precomputed :func:`neighbour_matrix` (queries x points).
+
+    Returns:
+        :class:`SphereFits`.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    q = points if query is None else np.asarray(query, dtype=np.float64)
+    adj = neighbour_matrix(points, radius, query) if adjacency is None else adjacency
+    centre = points.mean(axis=0) if len(points) else np.zeros(3)
+    u = (points - centre) / radius          # O(1) coordinates keep the sums well conditioned
+    qu = (q - centre) / radius
+    mo = _moments(adj, u)
+    n = mo["n"]
+    ok = n >= max(MIN_NEIGHBOURS if method == "hyper" else 4, 4)
+    out_dir = -q if outward is None else np.asarray(outward, dtype=np.float64)
+    N = len(q)
+    curvature = np.full(N, np.nan)
+    rad = np.full(N, np.nan)
+    normal = np.full((N, 3), np.nan)
+    surface = np.full((N, 3), np.nan)
+    cov = mo["uu"] - mo["m"][:, :, None] * mo["m"][:, None, :]
+    offset = np.linalg.norm(np.nan_to_num(mo["m"]) - qu, axis=1)
+    if method == "kasa":
+        b = 0.5 * (mo["su"] - mo["m"] * mo["s"][:, None])
+        det = np.linalg.det(cov)
+        ok &= np.abs(det) > 1e-15
+        c = np.full((N, 3), np.nan)
+        c[ok] = np.linalg.solve(cov[ok], b[ok][:, :, None])[:, :, 0]
+        r2 = mo["s"] - 2 * np.einsum("ij,ij->i", c, mo["m"]) + np.einsum("ij,ij->i", c, c)
+        ok &= r2 > 0
+        R = np.sqrt(np.where(ok, r2, np.nan))
+        d = qu - c
+        dn = np.linalg.norm(d, axis=1)
+        nrm = d / dn[:, None]
+        sign = np.sign(np.einsum("ij,ij->i", nrm, out_dir))
+        sign[sign == 0] = 1
+        rad = R * radius
+        curvature = sign / rad  # the sign is only which side the centre lies: Eq. 9 ignores it
+        normal = nrm * sign[:, None]
+        surface = centre + radius * (c + R[:, None] * nrm)
+    elif method == "quadric":
+        kappa_u, nrm_u, zfit = _quadric_solve(adj, u, qu)
+        ok &= np.isfinite(kappa_u)
+        curvature = kappa_u / radius
+        with np.errstate(divide="ignore"):
+            rad = np.abs(1.0 / curvature)
+        normal = nrm_u
+        surface = centre + radius * np.stack([qu[:, 0], qu[:, 1], zfit], axis=1)
+    elif method == "hyper":
+        M = np.empty((N, 5, 5))
+        M[:, 0, 0] = mo["ss"]
+        M[:, 0, 1:4] = M[:, 1:4, 0] = mo["su"]
+        M[:, 0, 4] = M[:, 4, 0] = mo["s"]
+        M[:, 1:4, 1:4] = mo["uu"]
+        M[:, 1:4, 4] = M[:, 4, 1:4] = mo["m"]
+        M[:, 4, 4] = 1.0
+        Nh = np.zeros((N, 5, 5))
+        Nh[:, 0, 0] = 8 * mo["s"]
+        Nh[:, 0, 1:4] = Nh[:, 1:4, 0] = 4 * mo["m"]
+        Nh[:, 0, 4] = Nh[:, 4, 0] = 2.0
+        Nh[:, 1:4, 1:4] = np.eye(3)
+        ok &= np.isfinite(M).all(axis=(1, 2))
+        theta = np.full((N, 5), np.nan)
+        if ok.any():
+            theta[ok] = _hyper_solve(M[ok], Nh[ok])
+        a, B, C = theta[:, 0], theta[:, 1:4], theta[:, 4]
+        disc = np.einsum("ij,ij->i", B, B) - 4 * a * C
+        ok &= disc > 0
+        g = 2 * a[:, None] * qu + B
+        sign = np.sign(np.einsum("ij,ij->i", g, out_dir))
+        sign[sign == 0] = 1
+        root = np.sqrt(np.where(ok, disc, np.nan))
+        kappa_u = sign * 2 * a / root
+        curvature = kappa_u / radius
+        with np.errstate(divide="ignore"):
+            rad = np.abs(1.0 / curvature)
+        gn = np.linalg.norm(g, axis=1)
+        normal = sign[:, None] * g / gn[:, None]
+        f = a * np.einsum("ij,ij->i", qu, qu) + np.einsum("ij,ij->i", B, qu) + C
+        surface = centre + radius * (qu - (f / gn ** 2)[:, None] * g)
+    else:
+        raise RegionsError(f"unknown fit {method!r}")
+    bad = ~ok
+    curvature[bad] = np.nan
+    rad = np.where(bad, np.nan, rad)
+    normal[bad] = np.nan
+    surface[bad] = np.nan
+    return SphereFits(curvature, rad, normal, surface, n.astype(np.int64), offset)
+
+
+def _quadric_solve(adj: sparse.csr_matrix, u: np.ndarray, qu: np.ndarray):
+    """Least-squares height field z = f(x, y) (full quadratic) over each neighbourhood, in
+    the camera's coordinates.
+
+    Depth noise lies along z, the response of this linear model, so its coefficients are
+    unbiased whatever the noise level (algebraic sphere fits are not, once the noise nears the
+    patch's sagitta). Returns the signed mean curvature at the query (convex towards the
+    camera > 0), corrected to first order for the quartic term a paraboloid misses on a
+    sphere, the outward normal and the fitted z.
+    """
+    x, y, z = u[:, 0], u[:, 1], u[:, 2]
+    xx, xy, yy = x * x, x * y, y * y
+    cols = np.stack([np.ones_like(x), x, y, xx, xy, yy, xx * x, xx * y, x * yy, yy * y,
+                     xx * xx, xx * xy, xx * yy, xy * yy, yy * yy,
+                     z, z * x, z * y, z * xx, z * xy, z * yy], axis=1)
+    S = adj @ cols
+    n = S[:, 0]
+    # monomial x^a y^b -> column; Gram matrix of [1, x, y, x^2, xy, y^2]
+    col = {(0, 0): 0, (1, 0): 1, (0, 1): 2, (2, 0): 3, (1, 1): 4, (0, 2): 5, (3, 0): 6, (2, 1): 7, (1, 2): 8,
+           (0, 3): 9, (4, 0): 10, (3, 1): 11, (2, 2): 12, (1, 3): 13, (0, 4): 14}
+    basis = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
+    G = np.empty((len(n), 6, 6))
+    for i, (a1, b1) in enumerate(basis):
+        for j, (a2, b2) in enumerate(basis):
+            G[:, i, j] = S[:, col[(a1 + a2, b1 + b2)]]
+    rhs = S[:, 15:21]
+    kappa = np.full(len(n), np.nan)
+    normal = np.full((len(n), 3), np.nan)
+    zfit = np.full(len(n), np.nan)
+    good = n >= MIN_NEIGHBOURS
+    if not good.any():
+        return kappa, normal, zfit
+    scale = np.trace(G[good], axis1=1, axis2=2)[:, None, None]
+    Gg = G[good] + 1e-12 * scale * np.eye(6)
+    c = np.linalg.solve(Gg, rhs[good][:, :, None])[:, :, 0]
+    xa, ya = qu[good, 0], qu[good, 1]
+    fx = c[:, 1] + 2 * c[:, 3] * xa + c[:, 4] * ya
+    fy = c[:, 2] + c[:, 4] * xa + 2 * c[:, 5] * ya
+    fxx, fxy, fyy = 2 * c[:, 3], c[:, 4], 2 * c[:, 5]
+    w = 1 + fx * fx + fy * fy
+    H = ((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
+    # a paraboloid fitted to a sphere cap of radius rho over-reads its curvature by
+    # (1 + rho^2 k^2 / 4); rho = 1 in these units (the fit radius)
+    H = H / (1 + 0.25 * H * H)
+    kappa[good] = H
+    nrm = np.stack([fx, fy, -np.ones_like(fx)], axis=1)
+    normal[good] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    zfit[good] = (c[:, 0] + c[:, 1] * xa + c[:, 2] * ya + c[:, 3] * xa * xa + c[:, 4] * xa * ya + c[:, 5] * ya * ya)
+    return kappa, normal, zfit
+
+
+def _hyper_solve(M: np.ndarray, Nh: np.ndarray) -> np.ndarray:
+    """Batched solution of M t = eta N t for the smallest non-negative eta.
+
+    With M = L L^T (Cholesky; a 1e-12 ridge keeps exact, singular fits factorable) the pencil
+    becomes the symmetric S = L^-1 N L^-T with eigenvalues 1/eta. N has exactly one negative
+    eigenvalue, so the largest eigenvalue of S belongs to the smallest positive eta.
+    """
+    ridge = 1e-12 * np.trace(M, axis1=1, axis2=2)[:, None, None] * np.eye(5)
+    L = np.linalg.cholesky(M + ridge)
+    Linv = np.linalg.inv(L)
+    S = Linv @ Nh @ np.swapaxes(Linv, 1, 2)
+    _, vec = np.linalg.eigh(S)
+    y = vec[:, :, -1]
+    return np.einsum("nji,nj->ni", Linv, y)  # t = L^-T y
+
+
+@dataclass
+class Pick:
+    """Where and how the cup should go.
+
+    Attributes:
+        status: ``ok``, ``no-suitable-region`` or ``too-few-points``.
+        index: the chosen point (or -1).
+        position: (3,) metres on the fitted surface, or None.
+        approach: (3,) unit vector INTO the apple (the cup's motion), or None.
+        orientation_xyzw: quaternion whose z axis is ``approach``, or None.
+        radius_mm: fitted local radius at the pick (signed: negative is concave).
+        margin_mm: distance from the pick to the nearest unsuitable or unknown point.
+        facing_deg: angle between the approach and the camera's line of sight.
+    """
+
+    status: str
+    index: int = -1
+    position: np.ndarray | None = None
+    approach: np.ndarray | None = None
+    orientation_xyzw: list | None = None
+    radius_mm: float | None = None
+    margin_mm: float | None = None
+    facing_deg: float | None = None
+
+    def as_dict(self) -> dict:
+        """Plain values, for JSON."""
+        return {"status": self.status, "position": self.position, "approach": self.approach,
+                "orientation_xyzw": self.orientation_xyzw, "radius_mm": self.radius_mm,
+                "margin_mm": self.margin_mm, "facing_deg": self.facing_deg}
+
+
+@dataclass
+class Regions:
+    """The labelled cloud.
+
+    Attributes:
+        radius: (N,) fitted local radius (m), signed for ``robust`` (negative = concave), NaN
+            where there were too few neighbours.
+        curvature: (N,) signed curvature (1/m), NaN where unfitted.
+        label: (N,) True where the cup can seal and hold.
+        normal: (N, 3) outward normals (towards the camera side).
+        pick: the chosen pose.
+        method, cup_curvature_mm, cup_diameter_mm: what produced it.
+    """
+
+    radius: np.ndarray
+    curvature: np.ndarray
+    label: np.ndarray
+    normal: np.ndarray
+    pick: Pick
+    method: str
+    cup_curvature_mm: float
+    cup_diameter_mm: float
+    n_points: int = 0
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def suitable_fraction(self) -> float:
+        """Share of points labelled suitable."""
+        return float(self.label.mean()) if len(self.label) else 0.0
+
+
+def anchor_subset(points: np.ndarray, spacing: float) -> np.ndarray:
+    """Indices of one point per ``spacing``-sized voxel (the first in input order)."""
+    keys = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+    _, first = np.unique(flat, return_index=True)
+    return np.sort(first)
+
+
+def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
+    """Height-field fits in each anchor's tangent frame.
+
+    For each anchor: the neighbours within ``1.25 * radius`` (3D), the normal from their
+    covariance (towards the camera), then only those within ``radius`` across the normal are
+    kept and ``h = c0 + c1 x + c2 y + c3 x^2 + c4 xy + c5 y^2`` is fitted by least squares.
+    Depth noise lies mostly along the normal, the response of this linear model, so the
+    curvature is unbiased where algebraic sphere fits are not (they over-read it by a third
+    at D435 noise); cutting the patch across the normal keeps noisy points from being
+    selected by their depth.
+
+    Returns:
+        ``(pair indices, pair splits, curvature (A,) 1/m convex > 0, normal (A, 3),
+        surface point (A, 3))``.
+    """
+    idx, splits, _ = radius_pairs(points, 1.25 * radius, anchors)
+    counts = np.diff(splits)
+    owner = np.repeat(np.arange(len(anchors)), counts)
+    d = (points[idx] - anchors[owner]) / radius
+    nA = len(anchors)
+    kappa = np.full(nA, np.nan)
+    normal = np.full((nA, 3), np.nan)
+    surface = np.full((nA, 3), np.nan)
+    has = counts >= MIN_NEIGHBOURS
+    if not has.any() or not len(idx):
+        return idx, splits, kappa, normal, surface
+    starts = splits[:-1].copy()
+    starts[counts == 0] = 0
+
+    def group_sum(values):
+        out = np.add.reduceat(values, starts, axis=0)
+        out[counts == 0] = 0
+        return out
+
+    # normal: smallest principal axis of the neighbourhood
+    m1 = group_sum(d) / np.maximum(counts, 1)[:, None]
+    m2 = group_sum(d[:, :, None] * d[:, None, :]).reshape(nA, 3, 3) / np.maximum(counts, 1)[:, None, None]
+    cov = m2 - m1[:, :, None] * m1[:, None, :]
+    cov[~has] = np.eye(3)
+    _, vec = np.linalg.eigh(cov)
+    n = vec[:, :, 0]
+    n *= np.where(np.einsum("ij,ij->i", n, anchors) > 0, -1.0, 1.0)[:, None]  # towards the camera
+    t1 = np.cross(n, np.array([0.0, 1.0, 0.0]))
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    t2 = np.cross(n, t1)
+    x = np.einsum("ij,ij->i", d, t1[owner])
+    y = np.einsum("ij,ij->i", d, t2[owner])
+    h = np.einsum("ij,ij->i", d, n[owner])
+    keep = (x * x + y * y) <= 1.0
+    w = keep.astype(np.float64)
+    xx, xy, yy = x * x, x * y, y * y
+    mono = np.stack([w, w * x, w * y, w * xx, w * xy, w * yy, w * xx * x, w * xx * y, w * x * yy, w * yy * y,
+                     w * xx * xx, w * xx * xy, w * xx * yy, w * xy * yy, w * yy * yy,
+                     w * h, w * h * x, w * h * y, w * h * xx, w * h * xy, w * h * yy], axis=1)
+    S = group_sum(mono)
+    col = {(0, 0): 0, (1, 0): 1, (0, 1): 2, (2, 0): 3, (1, 1): 4, (0, 2): 5, (3, 0): 6, (2, 1): 7, (1, 2): 8,
+           (0, 3): 9, (4, 0): 10, (3, 1): 11, (2, 2): 12, (1, 3): 13, (0, 4): 14}
+    basis = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
+    G = np.empty((nA, 6, 6))
+    for i, (a1, b1) in enumerate(basis):
+        for j, (a2, b2) in enumerate(basis):
+            G[:, i, j] = S[:, col[(a1 + a2, b1 + b2)]]
+    good = has & (S[:, 0] >= MIN_NEIGHBOURS)
+    G[~good] = np.eye(6)
+    G += 1e-12 * np.trace(G, axis1=1, axis2=2)[:, None, None] * np.eye(6)
+    c = np.linalg.solve(G, S[:, 15:21][:, :, None])[:, :, 0]
+    fx, fy = c[:, 1], c[:, 2]
+    fxx, fxy, fyy = 2 * c[:, 3], c[:, 4], 2 * c[:, 5]
+    wgt = 1 + fx * fx + fy * fy
+    # h grows towards the camera, so a convex cap has h'' < 0
+    H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * wgt ** 1.5)
+    # a paraboloid fitted to a sphere cap over a disc of radius rho (= 1 here) over-reads
+    # its curvature by (1 + rho^2 k^2 / 4)
+    H = H / (1 + 0.25 * H * H)
+    kappa[good] = H[good] / radius
+    nn = n - fx[:, None] * t1 - fy[:, None] * t2
+    normal[good] = (nn / np.linalg.norm(nn, axis=1, keepdims=True))[good]
+    surface[good] = (anchors + radius * c[:, 0:1] * n)[good]
+    return idx, splits, kappa, normal, surface
+
+
+def smoothed_curvature(points: np.ndarray, radius: float):
+    """Signed curvature and normals at every point: :func:`local_quadric_fits` at anchor
+    points (one per radius/5 voxel), averaged over the anchors within
+    ``SMOOTH_FRACTION * radius``.
+
+    Averaging overlapping patches cuts the noise of single fits; fitting only at anchors costs
+    a fraction of the work and loses nothing at that averaging scale.
+
+    Returns:
+        ``(curvature (N,) 1/m, normal (N, 3))``, NaN where no anchor fit lies close enough.
+    """
+    anchor_idx = anchor_subset(points, radius / 5.0)
+    anchors = points[anchor_idx]
+    _, _, kappa, normal, _ = local_quadric_fits(points, anchors, radius)
+    good = np.isfinite(kappa)
+    idx, splits, _ = radius_pairs(anchors[good], radius * SMOOTH_FRACTION, points)
+    smooth = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(len(points), int(good.sum())))
+    count = np.diff(splits)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k = (smooth @ kappa[good]) / count
+        n = smooth @ normal[good]
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+    k[count < 2] = np.nan
+    n[count < 2] = np.nan
+    return k, n
+
+
+def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float) -> np.ndarray:
+    """The suitability rule on signed curvature (1/m): convex with R >= R_vs, or flatter than
+    100 mm of either sign. NaN is unsuitable."""
+    k = np.asarray(curvature, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(k) & (k <= 1000.0 / cup_curvature_mm) & (k >= -1.0 / FLAT_RADIUS_M)
+
+
+def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
+                method: str = "robust", pick_margin_mm: float | None = None) -> Regions:
+    """Label every point suitable or not for the cup and choose a pick pose.
+
+    Args:
+        points: (N, 3) metres in the camera optical frame (camera at the origin).
+        cup_curvature_mm: the lip's curvature radius R_vs.
+        cup_diameter_mm: the rim diameter D_s (neighbourhood radius D_s / 2).
+        method: ``"robust"`` (default) or ``"paper"``.
+        pick_margin_mm: clearance from unsuitable points required at the pick (default:
+            a third of the rim diameter, 10 mm for the 30 mm cup).
+
+    Returns:
+        :class:`Regions`.
+
+    Raises:
+        RegionsError: ``points`` is not (N, 3) or the method is unknown.
+    """
+    if method not in METHODS:
+        raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
+    finite = np.isfinite(pts).all(axis=1)
+    N = len(pts)
+    radius = np.full(N, np.nan)
+    curvature = np.full(N, np.nan)
+    normal = np.full((N, 3), np.nan)
+    label = np.zeros(N, dtype=bool)
+    empty = Regions(radius, curvature, label, normal, Pick("too-few-points"), method, cup_curvature_mm,
+                    cup_diameter_mm, n_points=N)
+    good = pts[finite]
+    uniq = good
+    if len(good) < MIN_NEIGHBOURS or len(np.unique(good[:, 2])) < 3:
+        return empty
+    r = cup_diameter_mm / 2000.0
+    if method == "paper":
+        fits = fit_local_spheres(uniq, r, "kasa", query=good)
+        k, rad, nrm = fits.curvature, fits.radius, fits.normal
+        lab = np.isfinite(rad) & (rad >= cup_curvature_mm / 1000.0)
+    else:
+        k, nrm = smoothed_curvature(good, r)
+        lab = label_from_curvature(k, cup_curvature_mm)
+        with np.errstate(divide="ignore"):
+            rad = np.where(np.isfinite(k), 1.0 / np.where(k == 0, 1e-12, k), np.nan)
+    radius[finite] = rad
+    curvature[finite] = k
+    normal[finite] = nrm
+    label[finite] = lab
+    margin = cup_diameter_mm / 3.0 if pick_margin_mm is None else pick_margin_mm
+    pick = choose_pick(pts, label, normal, radius, margin / 1000.0,
+                       refit=(lambda q: _refit(good, r, method, q)))
+    return Regions(radius, curvature, label, normal, pick, method, cup_curvature_mm, cup_diameter_mm, n_points=N)
+
+
+def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
+    """Position and normal of one point from an unsmoothed fit (for the pick)."""
+    if method == "paper":
+        f = fit_local_spheres(points, radius, "kasa", query=q[None, :])
+        return f.surface[0], f.normal[0]
+    _, _, _, normal, surface = local_quadric_fits(points, q[None, :], radius)
+    return surface[0], normal[0]
+
+
+def choose_pick(points, label, normal, radius, margin_m: float, refit=None) -> Pick:
+    """The suitable point that faces the camera best, with ``margin_m`` of clearance from every
+    unsuitable or unfitted point (relaxed by halves down to 2 mm when none has it).
+
+    Args:
+        refit: optional ``f(point) -> (position, normal)`` of one point, for a precise position and
+            normal at the chosen point (the labels may come from smoothed fits).
+
+    Returns:
+        :class:`Pick`; status ``no-suitable-region`` when no suitable point qualifies.
+    """
+    finite = np.isfinite(points).all(axis=1)
+    if finite.sum() < MIN_NEIGHBOURS:
+        return Pick("too-few-points")
+    cand = label & finite & np.isfinite(normal).all(axis=1)
+    if not cand.any():
+        return Pick("no-suitable-region")
+    bad = finite & ~label
+    if bad.any():
+        clearance, _ = cKDTree(points[bad]).query(points[cand], k=1)
+    else:
+        clearance = np.full(cand.sum(), np.inf)
+    # the silhouette is unsafe too: a cup there hangs over the edge
+    hull_gap = _edge_distance(points[finite], points[cand])
+    clearance = np.minimum(clearance, hull_gap)
+    idx = np.nonzero(cand)[0]
+    view = points[idx] / np.linalg.norm(points[idx], axis=1, keepdims=True)
+    facing = np.einsum("ij,ij->i", -normal[idx], view)  # 1: normal straight at the camera
+    need = margin_m
+    while True:
+        ok = clearance >= need
+        if ok.any() or need <= 0.002:
+            break
+        need /= 2
+    if not ok.any():
+        return Pick("no-suitable-region")
+    # facing first; clearance breaks near-ties so the cup sits deep inside the region
+    score = facing + 0.1 * np.minimum(clearance, 2 * margin_m) / max(margin_m, 1e-9)
+    score[~ok] = -np.inf
+    best = int(np.argmax(score))
+    i = int(idx[best])
+    position, n = points[i].copy(), normal[i]
+    if refit is not None:
+        fpos, fn = refit(points[i])
+        if np.isfinite(fn).all():
+            position, n = fpos, fn
+    approach = -n / np.linalg.norm(n)
+    return Pick("ok", i, position, approach, approach_quaternion(approach),
+                float(radius[i] * 1000.0), float(clearance[best] * 1000.0),
+                float(np.degrees(np.arccos(np.clip(facing[best], -1, 1)))))
+
+
+def _edge_distance(all_pts: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Distance from each query point to the cloud's silhouette, seen from the camera."""
+    import cv2
+
+    ang = all_pts[:, :2] / all_pts[:, 2:3]
+    z = float(np.median(all_pts[:, 2]))
+    # rasterise the view at about the point spacing, close the gaps, then a distance transform
+    sample = ang[:: max(1, len(ang) // 500)]
+    spacing = float(np.median(cKDTree(ang).query(sample, k=2)[0][:, 1]))
+    cell = max(spacing * 2.5, 1e-6)
+    lo = ang.min(axis=0) - 3 * cell
+    ij = np.floor((ang - lo) / cell).astype(np.int64)
+    shape = ij.max(axis=0) + 4
+    if shape[0] * shape[1] > 4_000_000:
+        return np.full(len(query), np.inf)
+    img = np.zeros((int(shape[1]), int(shape[0])), np.uint8)
+    img[ij[:, 1], ij[:, 0]] = 1
+    img = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+    dist = cv2.distanceTransform(img, cv2.DIST_L2, 5)
+    qij = np.floor((query[:, :2] / query[:, 2:3] - lo) / cell).astype(np.int64)
+    qij = np.clip(qij, 0, shape - 1)
+    return dist[qij[:, 1], qij[:, 0]] * cell * z
+
+
+def approach_quaternion(approach: np.ndarray) -> list[float]:
+    """Quaternion (x, y, z, w) of a frame whose z axis is ``approach`` and whose x axis is the
+    camera's x projected onto the plane (deterministic)."""
+    z = np.asarray(approach, dtype=float)
+    z = z / np.linalg.norm(z)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - z * (ref @ z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return rotation_to_quaternion(np.stack([x, y, z], axis=1))

@@ -1,0 +1,348 @@
+"""Packing-table scenes seen by a D435-like camera, rendered with Open3D's RaycastingScene.
+
+The world frame is the depth camera's optical frame. The table lies about 800 mm below the
+camera (slightly tilted), apples sit on it (some touching), and two cameras look down: the
+depth camera (fx 390.4 at 640x480) and the colour camera (fx 613.2) about 15 mm beside it, with
+the real fixture's intrinsics and extrinsic. Depth noise follows the stereo model
+``sigma = z^2 * 0.08 / (f_px * 0.050 m)``, 80 % white and 20 % spatially correlated, then 1 mm
+quantisation and holes at depth edges and grazing angles.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation
+from apple_cli.errors import AppleSuctionError
+from apple_cli.synth.apples import PALETTES, AppleShape, albedo
+
+COLOR_INTRINSICS = Intrinsics(640, 480, 613.2037, 613.4193, 319.9388, 239.1830, "Inverse Brown Conrady")
+DEPTH_INTRINSICS = Intrinsics(640, 480, 390.4315, 390.4315, 331.3879, 242.1873, "Brown Conrady")
+DEPTH_TO_COLOR = Extrinsic(quaternion_to_rotation([-5.32e-05, 0.0064634, 0.0051549, 0.9999658]),
+                           np.array([0.0143113, 0.0006023, 0.0006108]))
+TABLE_DISTANCE_M = 0.800
+TRUTH_PATCH_M = 0.015
+STEREO_SUBPIXEL = 0.08
+STEREO_BASELINE_M = 0.050
+DIAMETER_RANGE_MM = (57.0, 95.0)
+ORIENTATIONS = ("up", "sideways", "down", "random")
+
+
+class SynthError(AppleSuctionError):
+    """Impossible scene parameters."""
+
+
+@dataclass
+class ApplePlacement:
+    """One apple in the scene (world = depth optical frame)."""
+
+    shape: AppleShape
+    rotation: np.ndarray
+    centre: np.ndarray
+    orientation: str
+    palette: str
+    streak: float
+    blush: float
+    seed: int
+    touching: list[int] = field(default_factory=list)
+
+    def to_world(self, local: np.ndarray) -> np.ndarray:
+        return local @ self.rotation.T + self.centre
+
+
+@dataclass
+class SceneSpec:
+    """Everything that defines a scene."""
+
+    seed: int
+    apples: list[ApplePlacement]
+    table_normal: np.ndarray  # unit, pointing up towards the camera
+    table_point: np.ndarray
+
+
+def _axis_rotation(axis: np.ndarray, spin: float) -> np.ndarray:
+    """A rotation taking local z to ``axis``, then spun by ``spin`` about it."""
+    z = axis / np.linalg.norm(axis)
+    ref = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(ref, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    c, s = np.cos(spin), np.sin(spin)
+    return np.stack([x * c + y * s, -x * s + y * c, z], axis=1)
+
+
+def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0) -> SceneSpec:
+    """Draw a scene: apple shapes, colours, poses on the table (deterministic for a seed).
+
+    Raises:
+        SynthError: an apple count range that is empty or too large to place.
+    """
+    if not (0 <= n_min <= n_max <= 12):
+        raise SynthError(f"apples MIN:MAX must satisfy 0 <= MIN <= MAX <= 12, got {n_min}:{n_max}")
+    rng = np.random.default_rng([seed, index])
+    tilt = rng.normal(0, 0.02, 2)
+    up = np.array([tilt[0], tilt[1], -1.0])
+    up /= np.linalg.norm(up)
+    table_point = np.array([0.0, 0.0, TABLE_DISTANCE_M])
+    count = int(rng.integers(n_min, n_max + 1))
+    apples: list[ApplePlacement] = []
+    tries = 0
+    while len(apples) < count and tries < 500:
+        tries += 1
+        d = rng.uniform(*DIAMETER_RANGE_MM) / 1000.0
+        shape = AppleShape(a=d / 2, c=d / 2 * rng.uniform(0.8, 0.95),
+                           stem_depth=d * rng.uniform(0.08, 0.14), stem_width=rng.uniform(0.28, 0.4),
+                           calyx_depth=d * rng.uniform(0.05, 0.1), calyx_width=rng.uniform(0.25, 0.38),
+                           lobes=rng.uniform(0.1, 0.4))
+        orient = ORIENTATIONS[int(rng.integers(0, 4))]
+        if orient == "up":
+            axis = up + rng.normal(0, 0.15, 3)
+        elif orient == "down":
+            axis = -up + rng.normal(0, 0.15, 3)
+        elif orient == "sideways":
+            side = np.cross(up, rng.normal(size=3))
+            axis = side / np.linalg.norm(side) + rng.normal(0, 0.1, 3)
+        else:
+            axis = rng.normal(size=3)
+        rot = _axis_rotation(axis, rng.uniform(0, 2 * np.pi))
+        verts = shape.samples(2000) @ rot.T
+        drop = float(np.max(verts @ -up))  # lowest point (away from the camera) touches the table
+        footprint = float(np.max(np.linalg.norm(verts - np.outer(verts @ up, up), axis=1)))
+        if apples and rng.uniform() < 0.35:
+            other = apples[int(rng.integers(0, len(apples)))]
+            ang = rng.uniform(0, 2 * np.pi)
+            o_fp = other.shape.a
+            xy = other.centre[:2] + (footprint + o_fp + 0.0005) * np.array([np.cos(ang), np.sin(ang)])
+        else:
+            xy = np.array([rng.uniform(-0.24, 0.24), rng.uniform(-0.17, 0.17)])
+        if abs(xy[0]) > 0.27 or abs(xy[1]) > 0.2:
+            continue
+        base = table_point + np.array([xy[0], xy[1], 0.0])
+        base[2] = TABLE_DISTANCE_M - (up[0] * xy[0] + up[1] * xy[1]) / up[2]
+        centre = base + up * drop
+        clash = [j for j, o in enumerate(apples)
+                 if np.linalg.norm((o.centre - centre)[:2]) < footprint + o.shape.a - 0.001]
+        if clash:
+            continue
+        touching = [j for j, o in enumerate(apples)
+                    if np.linalg.norm((o.centre - centre)[:2]) < footprint + o.shape.a + 0.002]
+        palette = ("red", "red", "yellow", "green")[int(rng.integers(0, 4))]
+        placement = ApplePlacement(shape, rot, centre, orient, palette, float(rng.uniform(0.05, 0.25)),
+                                   float(rng.uniform(0.2, 0.9)), int(rng.integers(0, 2 ** 31)), touching)
+        for j in touching:
+            apples[j].touching.append(len(apples))
+        apples.append(placement)
+    return SceneSpec(seed, apples, up, table_point)
+
+
+@dataclass
+class RenderedScene:
+    """Noise-free renders and truth, plus a per-frame noisy depth generator."""
+
+    spec: SceneSpec
+    color: np.ndarray               # (H, W, 3) uint8
+    labels: np.ndarray              # colour-frame labels, 0 background, k + 1 apple k
+    color_depth: np.ndarray         # noise-free z in the colour camera (m), 0 = no hit
+    depth_clean: np.ndarray         # noise-free z in the depth camera (m)
+    depth_normal_cos: np.ndarray    # |cos| between depth rays and the surface normal
+    truth_points: dict              # per visible colour pixel of an apple
+
+
+def _camera_rays(intr: Intrinsics, cam_to_world: Extrinsic) -> np.ndarray:
+    v, u = np.mgrid[0:intr.height, 0:intr.width]
+    d = intr.rays(u.ravel().astype(float), v.ravel().astype(float))
+    origin = np.broadcast_to(cam_to_world.translation, d.shape)
+    return np.concatenate([origin, d @ np.asarray(cam_to_world.rotation).T], axis=1).astype(np.float32)
+
+
+def render_scene(spec: SceneSpec, truth: bool = True) -> RenderedScene:
+    """Ray-cast both cameras and compute the ground truth.
+
+    Args:
+        spec: the scene.
+        truth: also compute the per-pixel local sphere truth (the slow part).
+    """
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    ids = {}
+    for k, ap in enumerate(spec.apples):
+        v, t = ap.shape.mesh()
+        gid = scene.add_triangles(o3d.core.Tensor(ap.to_world(v).astype(np.float32)),
+                                  o3d.core.Tensor(t.astype(np.uint32)))
+        ids[gid] = k
+    # the table: a 3 m square in its plane
+    n = spec.table_normal
+    e1 = np.cross(n, [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    corners = np.array([spec.table_point + 1.5 * (a * e1 + b * e2) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+    table_id = scene.add_triangles(o3d.core.Tensor(corners.astype(np.float32)),
+                                   o3d.core.Tensor(np.array([[0, 1, 2], [0, 2, 3]], dtype=np.uint32)))
+    color_to_world = DEPTH_TO_COLOR.inverse()
+
+    def cast(intr, cam_to_world):
+        rays = _camera_rays(intr, cam_to_world)
+        ans = scene.cast_rays(o3d.core.Tensor(rays))
+        t = ans["t_hit"].numpy().astype(np.float64)
+        gid = ans["geometry_ids"].numpy().astype(np.int64)
+        nrm = ans["primitive_normals"].numpy().astype(np.float64)
+        hit = np.isfinite(t)
+        pts = rays[:, :3].astype(np.float64) + rays[:, 3:].astype(np.float64) * np.where(hit, t, 0)[:, None]
+        return rays, t, gid, nrm, hit, pts
+
+    # colour camera
+    rays, t, gid, nrm, hit, pts = cast(COLOR_INTRINSICS, color_to_world)
+    H, W = COLOR_INTRINSICS.height, COLOR_INTRINSICS.width
+    labels = np.zeros(H * W, np.uint8)
+    for g, k in ids.items():
+        labels[gid == g] = k + 1
+    zc = np.where(hit, DEPTH_TO_COLOR.apply(pts)[:, 2], 0.0)
+    light = np.array([0.3, -0.5, -1.0])
+    light /= np.linalg.norm(light)
+    view = -rays[:, 3:] / np.linalg.norm(rays[:, 3:], axis=1, keepdims=True)
+    nn = nrm * np.sign(np.einsum("ij,ij->i", nrm, view))[:, None]
+    lamb = np.clip(nn @ light, 0, 1)
+    col = np.zeros((H * W, 3))
+    table = gid == table_id
+    tex_rng = np.random.default_rng([spec.seed, 7])
+    col[table] = np.array([0.42, 0.45, 0.5]) * (0.95 + 0.05 * tex_rng.standard_normal(int(table.sum())))[:, None]
+    for g, k in ids.items():
+        sel = gid == g
+        ap = spec.apples[k]
+        local = (pts[sel] - ap.centre) @ ap.rotation
+        col[sel] = albedo(local, ap.shape, PALETTES[ap.palette], ap.streak, ap.blush, ap.seed)
+    spec_hl = np.clip(np.einsum("ij,ij->i", 2 * (nn @ light)[:, None] * nn - light, view), 0, 1) ** 30
+    shaded = col * (0.35 + 0.65 * lamb)[:, None] + 0.25 * spec_hl[:, None] * (labels > 0)[:, None]
+    img_rng = np.random.default_rng([spec.seed, 11])
+    shaded = shaded + img_rng.normal(0, 0.008, shaded.shape)
+    color = (np.clip(shaded, 0, 1) ** (1 / 1.1) * 255 + 0.5).astype(np.uint8).reshape(H, W, 3)
+    truth_points = _truth(spec, labels, pts, nn) if truth else {}
+    # depth camera
+    drays, dt, dgid, dnrm, dhit, _ = cast(DEPTH_INTRINSICS, Extrinsic())
+    depth_clean = np.where(dhit, dt, 0.0).reshape(DEPTH_INTRINSICS.height, DEPTH_INTRINSICS.width)
+    dview = drays[:, 3:] / np.linalg.norm(drays[:, 3:], axis=1, keepdims=True)
+    cos = np.abs(np.einsum("ij,ij->i", dnrm, dview)).reshape(depth_clean.shape)
+    return RenderedScene(spec, color, labels.reshape(H, W), zc.reshape(H, W).astype(np.float32),
+                         depth_clean.astype(np.float32), cos, truth_points)
+
+
+def _truth(spec: SceneSpec, labels: np.ndarray, pts: np.ndarray, normals: np.ndarray) -> dict:
+    """Per visible apple pixel of the colour image: the noise-free point (colour frame), the
+    signed local sphere radius over a 15 mm patch (convex > 0) and the outward normal."""
+    from apple_cli.regions import fit_local_spheres
+
+    W = COLOR_INTRINSICS.width
+    out = {k: [] for k in ("pixel", "point", "apple", "radius", "normal")}
+    for k, ap in enumerate(spec.apples):
+        sel = np.nonzero(labels == k + 1)[0]
+        if not len(sel):
+            continue
+        ref = ap.to_world(ap.shape.samples(12000))
+        q = pts[sel]
+        fits = fit_local_spheres(ref, TRUTH_PATCH_M, "hyper", query=q, outward=q - ap.centre)
+        out["pixel"].append(np.stack([sel // W, sel % W], axis=1))
+        out["point"].append(DEPTH_TO_COLOR.apply(q))
+        out["apple"].append(np.full(len(sel), k))
+        with np.errstate(divide="ignore"):
+            out["radius"].append(1.0 / fits.curvature)
+        out["normal"].append(fits.normal @ np.asarray(DEPTH_TO_COLOR.rotation).T)
+    if not out["pixel"]:
+        return {"pixel": np.zeros((0, 2), np.int32), "point": np.zeros((0, 3), np.float32),
+                "apple": np.zeros(0, np.int16), "radius": np.zeros(0, np.float32), "normal": np.zeros((0, 3), np.float32)}
+    return {"pixel": np.concatenate(out["pixel"]).astype(np.int32),
+            "point": np.concatenate(out["point"]).astype(np.float32),
+            "apple": np.concatenate(out["apple"]).astype(np.int16),
+            "radius": np.concatenate(out["radius"]).astype(np.float32),
+            "normal": np.concatenate(out["normal"]).astype(np.float32)}
+
+
+def noisy_depth(rendered: RenderedScene, frame: int, noise_scale: float = 1.0) -> np.ndarray:
+    """One frame of D435-like depth in millimetres (uint16, 0 = hole)."""
+    import cv2
+
+    z = rendered.depth_clean.astype(np.float64)
+    valid = z > 0
+    rng = np.random.default_rng([rendered.spec.seed, 1000 + frame])
+    sigma = z ** 2 * STEREO_SUBPIXEL / (DEPTH_INTRINSICS.fx * STEREO_BASELINE_M) * noise_scale
+    white = rng.standard_normal(z.shape)
+    corr = cv2.GaussianBlur(rng.standard_normal(z.shape), (0, 0), 2.5)
+    corr /= corr.std() or 1.0
+    noisy = z + sigma * (np.sqrt(0.8) * white + np.sqrt(0.2) * corr)
+    if noise_scale > 0:
+        zz = np.where(valid, z, 10.0).astype(np.float32)
+        k = np.ones((3, 3), np.uint8)
+        jump = (cv2.dilate(zz, k) - cv2.erode(zz, k)) > 0.02
+        holes = (jump & (rng.uniform(size=z.shape) < 0.6)) | (rendered.depth_normal_cos < 0.15)
+        valid &= ~holes
+    mm = np.round(noisy * 1000.0)
+    mm[~valid] = 0
+    return np.clip(mm, 0, 65535).astype(np.uint16)
+
+
+def scene_name(index: int) -> str:
+    """``scene_0000`` ..."""
+    return f"scene_{index:04d}"
+
+
+def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames: int, fmt: str,
+                new_realsense_format: bool = False, noise_scale: float = 1.0) -> dict:
+    """Render one scene and write its recordings and truth.
+
+    Writes ``OUT/scene_NNNN.bag`` (librealsense layout) and/or ``OUT/scene_NNNN/`` (rosbag2 with
+    a realsense2_camera MCAP), and ``OUT/scene_NNNN.truth/`` with ``truth.json``,
+    ``masks.png`` (colour-frame labels, k + 1 = apple k) and ``truth.npz`` (per visible apple
+    pixel: pixel (v, u), point (colour frame, m), apple, radius (signed, m), normal; and the
+    noise-free colour-camera depth ``color_depth``).
+
+    Returns:
+        The truth summary (what ``truth.json`` holds).
+    """
+    import cv2
+
+    from apple_cli.fileio import atomic_output, write_bytes, write_json
+    from apple_cli.recordings import write_realsense_bag, write_ros2_recording
+
+    if frames < 1:
+        raise SynthError("--frames must be at least 1")
+    spec = make_scene(seed, n_min, n_max, index)
+    rendered = render_scene(spec)
+    name = scene_name(index)
+    period = 33_333_333
+
+    def frame_iter(base_ns):
+        for f in range(frames):
+            yield base_ns + f * period, rendered.color, noisy_depth(rendered, f, noise_scale)
+
+    if fmt in ("bag", "both"):
+        write_realsense_bag(out / f"{name}.bag", frame_iter(1000), COLOR_INTRINSICS, DEPTH_INTRINSICS,
+                            DEPTH_TO_COLOR, 0.001, 30, new_format=new_realsense_format)
+    if fmt in ("mcap", "both"):
+        write_ros2_recording(out / name, frame_iter(1_700_000_000_000_000_000), COLOR_INTRINSICS,
+                             DEPTH_INTRINSICS, DEPTH_TO_COLOR)
+    truth_dir = out / f"{name}.truth"
+    apples = []
+    for k, ap in enumerate(spec.apples):
+        mask = rendered.labels == k + 1
+        ys, xs = np.nonzero(mask)
+        box = [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1] if len(xs) else None
+        apples.append({
+            "apple": k, "box": box, "visible_pixels": int(mask.sum()),
+            "centre": DEPTH_TO_COLOR.apply(ap.centre[None])[0],
+            "diameter_mm": ap.shape.a * 2000.0, "height_mm": ap.shape.c * 2000.0,
+            "stem_axis": np.asarray(DEPTH_TO_COLOR.rotation) @ ap.rotation[:, 2],
+            "orientation": ap.orientation, "colour": ap.palette, "touching": sorted(ap.touching)})
+    summary = {"scene": name, "seed": seed, "index": index, "frames": frames, "noise_scale": noise_scale,
+               "frame": "colour optical frame, metres", "truth_patch_m": TRUTH_PATCH_M,
+               "color_intrinsics": COLOR_INTRINSICS.as_dict(), "depth_intrinsics": DEPTH_INTRINSICS.as_dict(),
+               "depth_to_color": DEPTH_TO_COLOR.as_dict(),
+               "table_normal": np.asarray(DEPTH_TO_COLOR.rotation) @ spec.table_normal, "apples": apples}
+    ok, png = cv2.imencode(".png", rendered.labels)
+    write_bytes(truth_dir / "masks.png", png.tobytes())
+    with atomic_output(truth_dir / "truth.npz", "wb") as fh:
+        np.savez_compressed(fh, color_depth=rendered.color_depth, **rendered.truth_points)
+    write_json(truth_dir / "truth.json", summary)
+    return summary

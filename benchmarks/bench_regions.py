@@ -1,0 +1,64 @@
+"""Speed of suction labelling on a 4,000-point apple-like cloud, as ratios against baselines
+run in the same process: Open3D's estimate_normals (radius 15 mm) and a per-point numpy lstsq
+loop (the paper's fit done naively).
+
+    .venv/bin/python benchmarks/bench_regions.py
+"""
+
+import time
+
+import numpy as np
+import open3d as o3d
+from scipy.spatial import cKDTree
+
+from apple_cli.regions import label_cloud
+
+
+def apple_cloud(n=4000, R=0.04, sigma=0.0023, seed=0):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n * 4, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] < -0.3][:n]
+    p = np.array([0.01, -0.02, 0.75]) + R * d
+    z = p[:, 2] + rng.normal(0, sigma, n)
+    return p / p[:, 2:3] * z[:, None]
+
+
+def best_of(fn, repeat=7):
+    fn()
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def lstsq_loop(pts, r=0.015):
+    tree = cKDTree(pts)
+    out = np.empty(len(pts))
+    for i, p in enumerate(pts):
+        nb = pts[tree.query_ball_point(p, r)]
+        A = np.column_stack([2 * nb, np.ones(len(nb))])
+        sol = np.linalg.lstsq(A, (nb ** 2).sum(axis=1), rcond=None)[0]
+        out[i] = np.sqrt(sol[3] + sol[:3] @ sol[:3])
+    return out
+
+
+def main():
+    pts = apple_cloud()
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    t_o3d = best_of(lambda: pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(0.015)))
+    t_robust = best_of(lambda: label_cloud(pts))
+    t_paper = best_of(lambda: label_cloud(pts, method="paper"))
+    t_loop = best_of(lambda: lstsq_loop(pts), repeat=1)
+    print(f"points: {len(pts)}")
+    print(f"open3d estimate_normals(r=15mm): {t_o3d * 1e3:8.1f} ms")
+    print(f"label_cloud robust:              {t_robust * 1e3:8.1f} ms   ratio vs open3d {t_robust / t_o3d:5.2f} (target <= 1.0)")
+    print(f"label_cloud paper:               {t_paper * 1e3:8.1f} ms   ratio vs open3d {t_paper / t_o3d:5.2f}")
+    print(f"per-point lstsq loop:            {t_loop * 1e3:8.1f} ms   speed-up robust {t_loop / t_robust:5.1f}x, "
+          f"paper {t_loop / t_paper:5.1f}x (target >= 50x)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,34 @@
+import shutil
+from pathlib import Path
+
+import pytest
+
+DATA = Path(__file__).parent / "data"
+REAL = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+FIXTURE = DATA / "librealsense_single_depth_color_640x480.bag"
+
+
+def real(name: str) -> Path:
+    path = REAL / name
+    if not path.exists():
+        pytest.skip(f"{path} not present")
+    return path
+
+
+@pytest.fixture(scope="session")
+def synth_noise_free(tmp_path_factory):
+    """One noise-free scene, bag and MCAP."""
+    from apple_cli.synth import write_scene
+
+    out = tmp_path_factory.mktemp("synth0")
+    summary = write_scene(out, 0, 11, 3, 4, 1, "both", noise_scale=0.0)
+    return out, summary
+
+
+@pytest.fixture(scope="session")
+def synth_noisy(tmp_path_factory):
+    from apple_cli.synth import write_scene
+
+    out = tmp_path_factory.mktemp("synth1")
+    summary = write_scene(out, 0, 5, 3, 4, 2, "both")
+    return out, summary

@@ -1,0 +1,123 @@
+"""Recording readers against the real librealsense fixture and rewritten variants."""
+
+import shutil
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.recordings import RecordingError, open_recording, write_realsense_bag
+from conftest import FIXTURE, real
+
+
+def test_real_fixture_summary():
+    with open_recording(FIXTURE) as rec:
+        s = rec.summary()
+    assert s.format == "realsense-bag"
+    assert s.depth_units_m == pytest.approx(0.001)
+    color, depth = s.streams
+    assert (color.name, color.frames, color.encoding) == ("color", 1, "rgb8")
+    assert (depth.name, depth.frames) == ("depth", 2)
+    ci = color.intrinsics
+    assert (ci.width, ci.height) == (640, 480)
+    assert ci.fx == pytest.approx(613.20, abs=0.005) and ci.fy == pytest.approx(613.42, abs=0.005)
+    assert ci.cx == pytest.approx(319.94, abs=0.005) and ci.cy == pytest.approx(239.18, abs=0.005)
+    assert depth.intrinsics.fx == pytest.approx(390.43, abs=0.005)
+    assert s.depth_to_color.translation[0] == pytest.approx(0.0143113, abs=1e-6)
+
+
+def test_real_fixture_frames_pair_by_nearest_stamp():
+    with open_recording(FIXTURE) as rec:
+        frames = list(rec.frames())
+    assert len(frames) == 1  # one colour image, paired with the first depth image (54 ms apart)
+    f = frames[0]
+    assert f.color.shape == (480, 640, 3) and f.color.dtype == np.uint8
+    assert f.depth.dtype == np.float32 and f.depth.shape == (480, 640)
+    assert f.depth_stamp_ns == 1500 and f.stamp_ns == 54424400
+    reg = f.depth_in_color
+    assert reg.shape == (480, 640) and 0.9 < (reg > 0).mean() <= 1.0
+    # each depth pixel, moved into the colour camera, lands where the registered image holds its z
+    from apple_cli.camera import backproject
+
+    pts, _ = backproject(f.depth, f.depth_intrinsics)
+    pc = f.depth_to_color.apply(pts[:: 997])
+    uv = np.round(f.color_intrinsics.project(pc)).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < 640) & (uv[:, 1] >= 0) & (uv[:, 1] < 480)
+    got = reg[uv[inside, 1], uv[inside, 0]]
+    assert np.median(np.abs(got - pc[inside, 2])) < 0.002
+
+
+def test_info_json_cli_on_real_fixture():
+    import json
+
+    res = CliRunner().invoke(cli, ["info", "--json", str(FIXTURE)])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.output)
+    assert d["format"] == "realsense-bag" and d["depth_units_m"] == 0.001
+    assert [s["frames"] for s in d["streams"]] == [1, 2]
+    assert set(d["depth_to_color"]) >= {"translation", "rotation_xyzw"}
+
+
+def _rewrite(tmp_path, new_format):
+    with open_recording(FIXTURE) as rec:
+        s = rec.summary()
+        frames = [(f.stamp_ns, f.color, np.round(f.depth / 0.001).astype(np.uint16)) for f in rec.frames()]
+    out = tmp_path / ("new.bag" if new_format else "old.bag")
+    write_realsense_bag(out, frames, s.streams[0].intrinsics, s.streams[1].intrinsics, s.depth_to_color,
+                        0.001, 6, new_format=new_format)
+    return out
+
+
+def test_post_249_layout_reads_identically(tmp_path):
+    old, new = _rewrite(tmp_path, False), _rewrite(tmp_path, True)
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([new]) as r:  # a plain deserialiser really fails on this layout
+        conn = next(c for c in r.connections if c.topic.endswith("Depth_0/image/data"))
+        _, _, raw = next(r.messages(connections=[conn]))
+        with pytest.raises(Exception):
+            r.deserialize(raw, conn.msgtype)
+    with open_recording(old) as a, open_recording(new) as b:
+        fa, fb = next(a.frames()), next(b.frames())
+        assert a.summary().as_dict()["streams"] == b.summary().as_dict()["streams"]
+    assert np.array_equal(fa.depth, fb.depth) and np.array_equal(fa.color, fb.color)
+    with open_recording(FIXTURE) as rec:
+        orig = next(rec.frames())
+    assert np.array_equal(orig.depth, fb.depth)
+
+
+def test_truncated_bag_is_one_clear_error(tmp_path):
+    bad = tmp_path / "cut.bag"
+    bad.write_bytes(FIXTURE.read_bytes()[:300_000])
+    with pytest.raises(RecordingError, match="cut.bag"):
+        with open_recording(bad) as rec:
+            list(rec.frames())
+    res = CliRunner().invoke(cli, ["info", str(bad)])
+    assert res.exit_code == 1
+    assert res.output.strip().startswith("Error: ") and len(res.output.strip().splitlines()) == 1
+
+
+def test_unindexed_bag_is_one_clear_error(tmp_path):
+    raw = bytearray(FIXTURE.read_bytes())
+    # zero the bag header's index_pos: what an interrupted recording leaves
+    pos = raw.find(b"index_pos=")
+    raw[pos + 10: pos + 18] = bytes(8)
+    bad = tmp_path / "unindexed.bag"
+    bad.write_bytes(bytes(raw))
+    with pytest.raises(RecordingError, match="unindexed.bag"):
+        open_recording(bad)
+
+
+def test_bag_without_images_names_what_is_there():
+    bag = real("velasale_suction_trial_8.bag")
+    with pytest.raises(RecordingError, match="no colour image topic"):
+        open_recording(bag)
+    res = CliRunner().invoke(cli, ["info", str(bag)])
+    assert res.exit_code == 1 and "Error:" in res.output
+
+
+def test_topic_override_missing_topic(tmp_path):
+    with pytest.raises(RecordingError, match="/nope"):
+        from apple_cli.recordings import TopicOverrides
+        open_recording(FIXTURE, TopicOverrides(color="/nope"))

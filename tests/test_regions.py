@@ -1,0 +1,167 @@
+"""Suction labels on analytic shapes, edge cases, PLY round trips and the CLI."""
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.ply import PlyError, PointCloud, read_ply, write_ply
+from apple_cli.regions import fit_local_spheres, label_cloud
+
+
+def sphere_view(R, centre=(0.01, -0.02, 0.75), n=6000, sigma=0.0, seed=0, cap=0.3):
+    """Points of a sphere facing the camera (at the origin)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n * 4, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    d = d[d[:, 2] < -cap][:n]
+    p = np.asarray(centre) + R * d
+    if sigma:
+        z = p[:, 2] + rng.normal(0, sigma, len(p))
+        p = p / p[:, 2:3] * z[:, None]
+    return p
+
+
+@pytest.mark.parametrize("R", [0.020, 0.025, 0.040])
+def test_paper_fit_exact_on_noise_free_spheres(R):
+    reg = label_cloud(sphere_view(R), method="paper")
+    assert np.nanmax(np.abs(reg.radius / R - 1)) < 1e-6
+
+
+@pytest.mark.parametrize("method", ["paper", "robust"])
+def test_labels_flip_at_cup_curvature(method):
+    for R, expect in ((0.020, False), (0.040, True)):
+        reg = label_cloud(sphere_view(R), cup_curvature_mm=25.0, method=method)
+        assert reg.label.mean() == (1.0 if expect else 0.0)
+    pts = sphere_view(0.025)
+    assert label_cloud(pts, cup_curvature_mm=24.0, method="paper").label.all()
+    assert not label_cloud(pts, cup_curvature_mm=26.0, method="paper").label.any()
+
+
+def test_robust_is_unbiased_under_d435_noise_where_paper_is_not():
+    pts = sphere_view(0.035, sigma=0.0023, n=3000)
+    robust = label_cloud(pts)
+    paper = label_cloud(pts, method="paper")
+    centre = np.linalg.norm(pts[:, :2] - pts[:, :2].mean(axis=0), axis=1) < 0.02
+    assert np.nanmedian(robust.radius[centre]) == pytest.approx(0.035, rel=0.12)
+    assert np.nanmedian(paper.radius[centre]) < 0.025  # the paper's fit collapses under noise
+    assert robust.label[centre].mean() > 0.9 and paper.label[centre].mean() < 0.2
+
+
+def test_concave_dimple_is_unsuitable_for_robust_not_for_paper():
+    # a flat-ish convex cap (R = 60 mm) with a concave dimple (a sphere of 30 mm seen from inside)
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-0.05, 0.05, size=(12000, 2))
+    r2 = (xy ** 2).sum(axis=1)
+    z = 0.7 + r2 / (2 * 0.06)
+    rd = 0.022
+    dimple = r2 < rd ** 2
+    z[dimple] = 0.7 + rd ** 2 / (2 * 0.06) + rd ** 2 / (2 * 0.03) - r2[dimple] / (2 * 0.03)
+    pts = np.column_stack([xy, z])
+    robust = label_cloud(pts)
+    paper = label_cloud(pts, method="paper")
+    core = r2 < 0.005 ** 2
+    assert not robust.label[core].any()
+    assert robust.curvature[core].max() < 0
+    assert paper.label[core].all()  # the paper's fit sees a large sphere and calls it suitable
+    assert robust.pick.status == "ok"
+    assert np.linalg.norm(robust.pick.position[:2]) > rd and robust.pick.margin_mm >= 10
+
+
+def test_pick_keeps_margin_from_unsuitable_points():
+    pts = sphere_view(0.04, n=8000)
+    reg = label_cloud(pts, pick_margin_mm=10)
+    assert reg.pick.status == "ok"
+    bad = ~reg.label
+    if bad.any():
+        assert np.min(np.linalg.norm(pts[bad] - reg.pick.position, axis=1)) >= 0.0099
+    # approach points into the sphere, along the normal, and roughly away from the camera
+    to_centre = np.array([0.01, -0.02, 0.75]) - reg.pick.position
+    assert np.degrees(np.arccos(reg.pick.approach @ to_centre / np.linalg.norm(to_centre))) < 5
+    assert reg.pick.facing_deg < 15
+
+
+def test_orientation_z_axis_is_approach():
+    from apple_cli.camera import quaternion_to_rotation
+
+    reg = label_cloud(sphere_view(0.04))
+    R = quaternion_to_rotation(reg.pick.orientation_xyzw)
+    assert np.allclose(R[:, 2], reg.pick.approach, atol=1e-9)
+
+
+@pytest.mark.parametrize("n", [0, 1, 5, 10])
+def test_tiny_clouds_have_a_status(n):
+    reg = label_cloud(sphere_view(0.04)[:n])
+    assert reg.pick.status == "too-few-points" and len(reg.label) == n and not reg.label.any()
+
+
+def test_nan_and_duplicate_points():
+    pts = sphere_view(0.04, n=3000)
+    pts = np.vstack([pts, pts[:200], np.full((5, 3), np.nan)])
+    reg = label_cloud(pts)
+    assert len(reg.label) == len(pts)
+    assert np.isnan(reg.radius[-5:]).all() and not reg.label[-5:].any()
+    assert reg.label[:3000].mean() > 0.95
+
+
+def test_fit_spheres_hyper_exact():
+    pts = sphere_view(0.03)
+    f = fit_local_spheres(pts, 0.015, "hyper")
+    assert np.nanmax(np.abs(f.radius / 0.03 - 1)) < 1e-6
+
+
+def test_ply_round_trip_custom_properties(tmp_path):
+    pts = np.random.default_rng(0).normal(size=(50, 3))
+    cols = np.arange(150, dtype=np.uint8).reshape(50, 3)
+    extra = {"radius": np.linspace(0, 1, 50).astype(np.float32), "label": (np.arange(50) % 2).astype(np.uint8)}
+    write_ply(tmp_path / "a.ply", PointCloud(pts, cols, extra), point_dtype="f8")
+    back = read_ply(tmp_path / "a.ply")
+    assert np.array_equal(back.points, pts) and np.array_equal(back.colors, cols)
+    assert np.array_equal(back.extra["radius"], extra["radius"]) and np.array_equal(back.extra["label"], extra["label"])
+
+
+def test_ply_ascii_and_bad_files(tmp_path):
+    (tmp_path / "a.ply").write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
+                                    "property float z\nend_header\n0 0 1\n1 2 3\n")
+    assert read_ply(tmp_path / "a.ply").points.tolist() == [[0, 0, 1], [1, 2, 3]]
+    (tmp_path / "big.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\n"
+                                       b"property float x\nproperty float y\nproperty float z\nend_header\n" + bytes(24))
+    with pytest.raises(PlyError, match="truncated"):
+        read_ply(tmp_path / "big.ply")
+    (tmp_path / "nan.ply").write_text("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+                                      "property float z\nend_header\nnan 0 1\n")
+    with pytest.raises(PlyError, match="NaN"):
+        read_ply(tmp_path / "nan.ply")
+    (tmp_path / "junk.ply").write_bytes(b"hello")
+    with pytest.raises(PlyError, match="not a PLY"):
+        read_ply(tmp_path / "junk.ply")
+
+
+def test_regions_cli_outputs(tmp_path):
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=4000)))
+    base = tmp_path / "base.json"
+    base.write_text(json.dumps([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]]))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out"),
+                                   "--camera-to-base", str(base)])
+    assert res.exit_code == 0, res.output
+    pick = json.loads((tmp_path / "out" / "apple.pick.json").read_text())
+    assert pick["status"] == "ok" and pick["n_points"] == 4000 and pick["suitable_fraction"] == 1.0
+    assert pick["base"]["position"][0] == pytest.approx(0.5 + pick["position"][0])
+    lab = read_ply(tmp_path / "out" / "apple.regions.ply")
+    assert len(lab) == 4000 and lab.extra["label"].all() and (lab.colors[:, 1] == 200).all()
+    assert np.nanmedian(lab.extra["radius"]) == pytest.approx(0.04, rel=1e-3)
+    rows = (tmp_path / "out" / "regions.csv").read_text().splitlines()
+    assert rows[0].startswith("cloud,status") and len(rows) == 2
+    # same input, same bytes
+    first = (tmp_path / "out" / "apple.regions.ply").read_bytes()
+    CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")])
+    assert (tmp_path / "out" / "apple.regions.ply").read_bytes() == first
+
+
+def test_regions_cli_bad_input_is_one_line(tmp_path):
+    (tmp_path / "x.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nend_header\n")
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "x.ply"), "-o", str(tmp_path / "o")])
+    assert res.exit_code == 1 and res.output.strip().splitlines()[-1].startswith("Error: ")
+    assert not (tmp_path / "o" / "x.regions.ply").exists()

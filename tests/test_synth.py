@@ -1,0 +1,71 @@
+"""Synth scenes: registration against the colour camera's true depth, info round trips,
+determinism."""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.evaluate import load_truth
+from apple_cli.recordings import open_recording
+
+
+def test_registration_matches_true_colour_depth(synth_noise_free):
+    out, _ = synth_noise_free
+    truth = load_truth(out / "scene_0000.truth")
+    with open_recording(out / "scene_0000.bag") as rec:
+        frame = next(rec.frames())
+    reg = frame.depth_in_color
+    valid = (reg > 0) & (truth.color_depth > 0)
+    assert valid.mean() > 0.9
+    err = np.abs(reg[valid] - truth.color_depth[valid])
+    assert (err <= 0.001).mean() >= 0.95
+
+
+@pytest.mark.parametrize("which", ["bag", "folder", "bare"])
+def test_synth_info_round_trip(synth_noisy, which):
+    out, summary = synth_noisy
+    path = {"bag": out / "scene_0000.bag", "folder": out / "scene_0000",
+            "bare": out / "scene_0000" / "scene_0000.mcap"}[which]
+    res = CliRunner().invoke(cli, ["info", "--json", str(path)])
+    assert res.exit_code == 0, res.output
+    d = json.loads(res.output)
+    assert d["format"] == {"bag": "realsense-bag", "folder": "rosbag2", "bare": "mcap"}[which]
+    assert [s["frames"] for s in d["streams"]] == [2, 2]
+    c, dep = d["streams"]
+    assert c["fx"] == pytest.approx(613.2037, abs=1e-3) and dep["fx"] == pytest.approx(390.4315, abs=1e-3)
+    assert d["depth_units_m"] == pytest.approx(0.001)
+    assert d["depth_to_color"]["translation"] == pytest.approx([0.0143113, 0.0006023, 0.0006108], abs=1e-6)
+    with open_recording(path) as rec:
+        frames = list(rec.frames())
+    assert len(frames) == 2 and frames[0].depth_in_color.shape == (480, 640)
+
+
+def test_truth_boxes_and_masks_agree(synth_noisy):
+    out, summary = synth_noisy
+    truth = load_truth(out / "scene_0000.truth")
+    for a in summary["apples"]:
+        ys, xs = np.nonzero(truth.labels == a["apple"] + 1)
+        if len(xs):
+            assert a["box"] == [xs.min(), ys.min(), xs.max() + 1, ys.max() + 1]
+        assert 57 <= a["diameter_mm"] <= 95
+
+
+def test_synth_is_deterministic(tmp_path):
+    from apple_cli.synth import write_scene
+
+    digests = []
+    for run in ("a", "b"):
+        write_scene(tmp_path / run, 0, 3, 1, 2, 1, "both")
+        files = sorted(p for p in (tmp_path / run).rglob("*") if p.is_file())
+        digests.append({p.relative_to(tmp_path / run).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                        for p in files})
+    assert digests[0] == digests[1]
+
+
+def test_synth_cli_rejects_bad_range(tmp_path):
+    res = CliRunner().invoke(cli, ["synth", str(tmp_path), "--apples", "5:2"])
+    assert res.exit_code == 2
