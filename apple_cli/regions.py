@@ -31,7 +31,7 @@ from apple_cli.errors import AppleSuctionError
 METHODS = ("robust", "paper")
 FLAT_RADIUS_M = 0.100     # |R| >= 100 mm counts as flat, whatever its sign
 MIN_NEIGHBOURS = 12       # fewer: the point gets NaN and label 0
-SMOOTH_FRACTION = 0.3       # robust: curvature averaged over this fraction of the cup radius
+SMOOTH_FRACTION = 0.4       # robust: curvature averaged over this fraction of the cup radius
 
 
 class RegionsError(AppleSuctionError):
@@ -371,18 +371,14 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     has = counts >= MIN_NEIGHBOURS
     if not has.any() or not len(idx):
         return idx, splits, kappa, normal, surface
-    starts = splits[:-1].copy()
-    starts[counts == 0] = 0
-
-    def group_sum(values):
-        out = np.add.reduceat(values, starts, axis=0)
-        out[counts == 0] = 0
-        return out
-
-    # normal: smallest principal axis of the neighbourhood
-    m1 = group_sum(d) / np.maximum(counts, 1)[:, None]
-    m2 = group_sum(d[:, :, None] * d[:, None, :]).reshape(nA, 3, 3) / np.maximum(counts, 1)[:, None, None]
-    cov = m2 - m1[:, :, None] * m1[:, None, :]
+    # normal: smallest principal axis of the neighbourhood (covariance from one sparse
+    # product over the points; it does not depend on where the origin is)
+    W = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(nA, len(points)))
+    pu = (points - anchors.mean(axis=0)) / radius
+    sums = W @ np.column_stack([pu, (pu[:, :, None] * pu[:, None, :]).reshape(-1, 9)])
+    cnt = np.maximum(counts, 1)[:, None]
+    m1 = sums[:, :3] / cnt
+    cov = (sums[:, 3:] / cnt).reshape(nA, 3, 3) - m1[:, :, None] * m1[:, None, :]
     cov[~has] = np.eye(3)
     _, vec = np.linalg.eigh(cov)
     n = vec[:, :, 0]
@@ -392,14 +388,13 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     t2 = np.cross(n, t1)
     x = np.einsum("ij,ij->i", d, t1[owner])
     y = np.einsum("ij,ij->i", d, t2[owner])
-    h = np.einsum("ij,ij->i", d, n[owner])
     keep = (x * x + y * y) <= 1.0
-    w = keep.astype(np.float64)
+    x, y, own = x[keep], y[keep], owner[keep]
+    h = np.einsum("ij,ij->i", d[keep], n[own])
     xx, xy, yy = x * x, x * y, y * y
-    mono = np.stack([w, w * x, w * y, w * xx, w * xy, w * yy, w * xx * x, w * xx * y, w * x * yy, w * yy * y,
-                     w * xx * xx, w * xx * xy, w * xx * yy, w * xy * yy, w * yy * yy,
-                     w * h, w * h * x, w * h * y, w * h * xx, w * h * xy, w * h * yy], axis=1)
-    S = group_sum(mono)
+    mono = (np.ones_like(x), x, y, xx, xy, yy, xx * x, xx * y, x * yy, yy * y,
+            xx * xx, xx * xy, xx * yy, xy * yy, yy * yy, h, h * x, h * y, h * xx, h * xy, h * yy)
+    S = np.stack([np.bincount(own, weights=m, minlength=nA) for m in mono], axis=1)
     col = {(0, 0): 0, (1, 0): 1, (0, 1): 2, (2, 0): 3, (1, 1): 4, (0, 2): 5, (3, 0): 6, (2, 1): 7, (1, 2): 8,
            (0, 3): 9, (4, 0): 10, (3, 1): 11, (2, 2): 12, (1, 3): 13, (0, 4): 14}
     basis = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
@@ -428,7 +423,7 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
 
 def smoothed_curvature(points: np.ndarray, radius: float):
     """Signed curvature and normals at every point: :func:`local_quadric_fits` at anchor
-    points (one per radius/5 voxel), averaged over the anchors within
+    points (one per radius/4 voxel), averaged over the anchors within
     ``SMOOTH_FRACTION * radius``.
 
     Averaging overlapping patches cuts the noise of single fits; fitting only at anchors costs
@@ -437,7 +432,7 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     Returns:
         ``(curvature (N,) 1/m, normal (N, 3))``, NaN where no anchor fit lies close enough.
     """
-    anchor_idx = anchor_subset(points, radius / 5.0)
+    anchor_idx = anchor_subset(points, radius / 4.0)
     anchors = points[anchor_idx]
     _, _, kappa, normal, _ = local_quadric_fits(points, anchors, radius)
     good = np.isfinite(kappa)
