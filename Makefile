@@ -6,7 +6,7 @@ CLI    := $(BIN)/apple-suction
 DEMO   := out/demo
 SAMPLES := sample_data/scene_0000.bag sample_data/scene_0001
 
-.PHONY: setup demo test clean sample-data
+.PHONY: setup demo test clean sample-data eval-regions
 .DELETE_ON_ERROR:
 
 setup: $(VENV)/.installed
@@ -43,6 +43,12 @@ test: $(VENV)/.installed
 # regenerate the shipped sample recordings (deterministic)
 sample-data: $(VENV)/.installed
 	$(CLI) synth sample_data --scenes 2 --seed 7 --frames 2 --format both --apples 3:5
+
+# the README's paper-vs-default table
+eval-regions: $(VENV)/.installed
+	for x in 0.5 1 1.5; do \
+	  $(CLI) synth out/eval/noise$$x --scenes 6 --seed 100 --apples 3:6 --frames 1 --format bag --noise-scale $$x && \
+	  echo "noise x$$x" && $(CLI) evaluate-regions out/eval/noise$$x/*.bag || exit 1; done
 
 clean:
 	rm -rf out
