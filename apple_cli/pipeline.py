@@ -77,7 +77,6 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
         The row for ``regions.csv``.
     """
     from apple_cli.camera import rotation_to_quaternion
-    from apple_cli.regions import approach_quaternion  # noqa: F401  (documented pose convention)
 
     cloud = read_ply(path)
     reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method)

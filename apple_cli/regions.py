@@ -9,12 +9,14 @@ batched 3x3 / 5x5 solves; no Python loop over points):
 * ``paper``: the paper's algebraic fit (Eq. 7-8, the 3x3 covariance system) and Eq. 9
   (R_sf >= R_vs). Exact on noise-free spheres; under depth noise biased towards small radii;
   blind to the sign of curvature, so cavity floors look like large, "suitable" spheres.
-* ``robust`` (default): the hyper-accurate algebraic fit (Al-Sharadqah & Chernov), whose
-  generalised form ``A|p|^2 + B.p + C = 0`` has no essential bias to second order, stays finite
-  on planes (A -> 0) and gives a *signed* curvature (convex > 0 when the normal faces the
-  camera). The curvature field is then averaged over a small disc (noise falls with the
-  number of points) and a point is suitable when ``-1/100 mm <= kappa <= 1/R_vs``: convex and
-  flatter than the lip, or nearly flat of either sign.
+* ``robust`` (default): least-squares height fields in each anchor's tangent frame over the
+  disc of radius D_s / 2 across the normal (depth noise lies along the normal, the response
+  of the linear model, so the curvature is unbiased where the algebraic fits are not), a
+  first-order correction for the quartic term a paraboloid misses on a sphere, then the
+  signed curvature (convex > 0) averaged over the anchors within ``SMOOTH_FRACTION`` of that
+  radius. A point is suitable when ``-1/100 mm <= kappa <= 1/R_vs``: convex and flatter than
+  the lip, or nearly flat of either sign. The hyper-accurate algebraic sphere fit
+  (``fit_local_spheres(..., "hyper")``) gives the noise-free synth truth.
 """
 
 from __future__ import annotations
@@ -157,14 +159,6 @@ def fit_local_spheres(points: np.ndarray, radius: float, method: str = "hyper", 
         curvature = sign / rad  # the sign is only which side the centre lies: Eq. 9 ignores it
         normal = nrm * sign[:, None]
         surface = centre + radius * (c + R[:, None] * nrm)
-    elif method == "quadric":
-        kappa_u, nrm_u, zfit = _quadric_solve(adj, u, qu)
-        ok &= np.isfinite(kappa_u)
-        curvature = kappa_u / radius
-        with np.errstate(divide="ignore"):
-            rad = np.abs(1.0 / curvature)
-        normal = nrm_u
-        surface = centre + radius * np.stack([qu[:, 0], qu[:, 1], zfit], axis=1)
     elif method == "hyper":
         M = np.empty((N, 5, 5))
         M[:, 0, 0] = mo["ss"]
@@ -205,57 +199,6 @@ def fit_local_spheres(points: np.ndarray, radius: float, method: str = "hyper", 
     normal[bad] = np.nan
     surface[bad] = np.nan
     return SphereFits(curvature, rad, normal, surface, n.astype(np.int64), offset)
-
-
-def _quadric_solve(adj: sparse.csr_matrix, u: np.ndarray, qu: np.ndarray):
-    """Least-squares height field z = f(x, y) (full quadratic) over each neighbourhood, in
-    the camera's coordinates.
-
-    Depth noise lies along z, the response of this linear model, so its coefficients are
-    unbiased whatever the noise level (algebraic sphere fits are not, once the noise nears the
-    patch's sagitta). Returns the signed mean curvature at the query (convex towards the
-    camera > 0), corrected to first order for the quartic term a paraboloid misses on a
-    sphere, the outward normal and the fitted z.
-    """
-    x, y, z = u[:, 0], u[:, 1], u[:, 2]
-    xx, xy, yy = x * x, x * y, y * y
-    cols = np.stack([np.ones_like(x), x, y, xx, xy, yy, xx * x, xx * y, x * yy, yy * y,
-                     xx * xx, xx * xy, xx * yy, xy * yy, yy * yy,
-                     z, z * x, z * y, z * xx, z * xy, z * yy], axis=1)
-    S = adj @ cols
-    n = S[:, 0]
-    # monomial x^a y^b -> column; Gram matrix of [1, x, y, x^2, xy, y^2]
-    col = {(0, 0): 0, (1, 0): 1, (0, 1): 2, (2, 0): 3, (1, 1): 4, (0, 2): 5, (3, 0): 6, (2, 1): 7, (1, 2): 8,
-           (0, 3): 9, (4, 0): 10, (3, 1): 11, (2, 2): 12, (1, 3): 13, (0, 4): 14}
-    basis = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
-    G = np.empty((len(n), 6, 6))
-    for i, (a1, b1) in enumerate(basis):
-        for j, (a2, b2) in enumerate(basis):
-            G[:, i, j] = S[:, col[(a1 + a2, b1 + b2)]]
-    rhs = S[:, 15:21]
-    kappa = np.full(len(n), np.nan)
-    normal = np.full((len(n), 3), np.nan)
-    zfit = np.full(len(n), np.nan)
-    good = n >= MIN_NEIGHBOURS
-    if not good.any():
-        return kappa, normal, zfit
-    scale = np.trace(G[good], axis1=1, axis2=2)[:, None, None]
-    Gg = G[good] + 1e-12 * scale * np.eye(6)
-    c = np.linalg.solve(Gg, rhs[good][:, :, None])[:, :, 0]
-    xa, ya = qu[good, 0], qu[good, 1]
-    fx = c[:, 1] + 2 * c[:, 3] * xa + c[:, 4] * ya
-    fy = c[:, 2] + c[:, 4] * xa + 2 * c[:, 5] * ya
-    fxx, fxy, fyy = 2 * c[:, 3], c[:, 4], 2 * c[:, 5]
-    w = 1 + fx * fx + fy * fy
-    H = ((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
-    # a paraboloid fitted to a sphere cap of radius rho over-reads its curvature by
-    # (1 + rho^2 k^2 / 4); rho = 1 in these units (the fit radius)
-    H = H / (1 + 0.25 * H * H)
-    kappa[good] = H
-    nrm = np.stack([fx, fy, -np.ones_like(fx)], axis=1)
-    normal[good] = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-    zfit[good] = (c[:, 0] + c[:, 1] * xa + c[:, 2] * ya + c[:, 3] * xa * xa + c[:, 4] * xa * ya + c[:, 5] * ya * ya)
-    return kappa, normal, zfit
 
 
 def _hyper_solve(M: np.ndarray, Nh: np.ndarray) -> np.ndarray:

@@ -62,8 +62,7 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
 
 def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],
                          color_intrinsics: Intrinsics, depth_intrinsics: Intrinsics,
-                         depth_to_color: Extrinsic, namespace: str = "/camera/camera",
-                         aligned_depth: Iterable[np.ndarray] | None = None) -> Path:
+                         depth_to_color: Extrinsic, namespace: str = "/camera/camera") -> Path:
     """Record frames as realsense2_camera topics into a rosbag2 folder with MCAP storage.
 
     Args:
@@ -71,7 +70,6 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
         frames: ``(stamp_ns, color RGB uint8, depth uint16 mm)`` in time order.
         color_intrinsics, depth_intrinsics, depth_to_color: the cameras.
         namespace: topic prefix (``/camera/camera`` for realsense-ros 4.x).
-        aligned_depth: not used by synth; reserved for aligned recordings.
 
     Returns:
         The path of the ``.mcap`` file inside the folder.
