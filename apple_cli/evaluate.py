@@ -57,14 +57,12 @@ def load_truth(truth_dir: str | Path) -> SceneTruth:
     return SceneTruth(summary, labels, **arrays)
 
 
-def oracle_clouds(frame, truth: SceneTruth) -> dict[int, np.ndarray]:
-    """Per apple, the points of the frame's registered depth inside its truth mask."""
+def oracle_clouds(frame, truth: SceneTruth) -> dict[int, tuple[np.ndarray, tuple]]:
+    """Per apple, the points of the frame's registered depth inside its truth mask, with their
+    ``(v, u)`` colour pixels."""
     depth = frame.depth_in_color
-    out = {}
-    for k in range(len(truth.summary["apples"])):
-        pts, _ = backproject(depth, frame.color_intrinsics, truth.labels == k + 1)
-        out[k] = pts
-    return out
+    return {k: backproject(depth, frame.color_intrinsics, truth.labels == k + 1)
+            for k in range(len(truth.summary["apples"]))}
 
 
 def score_apple(points: np.ndarray, regions: Regions, truth: SceneTruth, apple: int, cup_curvature_mm: float) -> dict:
@@ -124,10 +122,9 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
     if frame is None:
         raise EvaluationError(f"{rec_path}: has no frame {frame_index}")
     written = []
-    for k, pts in oracle_clouds(frame, truth).items():
+    for k, (pts, (v, u)) in oracle_clouds(frame, truth).items():
         if len(pts) < min_points:
             continue
-        _, (v, u) = backproject(frame.depth_in_color, frame.color_intrinsics, truth.labels == k + 1)
         path = Path(out) / f"{truth.summary['scene']}_f{frame_index:06d}_a{k:02d}.ply"
         write_ply(path, PointCloud(pts, frame.color[v, u]))
         written.append(path)
@@ -159,7 +156,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             frame = next((f for f in rec.frames(start=frame_index, stop=frame_index + 1)), None)
         if frame is None:
             raise EvaluationError(f"{rec_path}: has no frame {frame_index}")
-        for k, pts in oracle_clouds(frame, truth).items():
+        for k, (pts, _) in oracle_clouds(frame, truth).items():
             if len(pts) < min_points:
                 continue
             reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method)

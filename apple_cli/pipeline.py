@@ -76,25 +76,22 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     Returns:
         The row for ``regions.csv``.
     """
-    from apple_cli.camera import rotation_to_quaternion
+    from apple_cli.camera import quaternion_to_rotation, rotation_to_quaternion
 
     cloud = read_ply(path)
     reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method)
     stem = path.name[:-4] if path.suffix == ".ply" else path.name
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
-        "radius": np.nan_to_num(reg.radius, nan=np.nan).astype(np.float32), "label": reg.label.astype(np.uint8)}))
+        "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}))
     pick = reg.pick
-    doc = {"cloud": path.name, "status": pick.status,
-           "position": pick.position, "approach": pick.approach, "orientation_xyzw": pick.orientation_xyzw,
-           "radius_mm": pick.radius_mm, "margin_mm": pick.margin_mm, "facing_deg": pick.facing_deg,
+    doc = {"cloud": path.name, **pick.as_dict(),
            "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method,
            "frame": "camera optical frame (x right, y down, z forward), metres",
            "cup": {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}}
     if camera_to_base is not None and pick.status == "ok":
         r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
         q_cam = np.asarray(pick.orientation_xyzw)
-        from apple_cli.camera import quaternion_to_rotation
         doc["base"] = {"position": r @ pick.position + t, "approach": r @ pick.approach,
                        "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(q_cam))}
     write_json(out / f"{stem}.pick.json", doc)

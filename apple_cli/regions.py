@@ -21,7 +21,7 @@ batched 3x3 / 5x5 solves; no Python loop over points):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy import sparse
@@ -50,8 +50,6 @@ class SphereFits:
         normal: (N, 3) unit surface normals (oriented by the caller's reference).
         surface: (N, 3) the query points moved onto the fitted sphere.
         neighbours: (N,) neighbour counts.
-        offset: (N,) distance from the point to its neighbours' centroid over the fit radius
-            (about 0 inside a surface, towards 0.5 at a silhouette).
     """
 
     curvature: np.ndarray
@@ -59,7 +57,6 @@ class SphereFits:
     normal: np.ndarray
     surface: np.ndarray
     neighbours: np.ndarray
-    offset: np.ndarray
 
 
 def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = None):
@@ -140,7 +137,6 @@ def fit_local_spheres(points: np.ndarray, radius: float, method: str = "hyper", 
     normal = np.full((N, 3), np.nan)
     surface = np.full((N, 3), np.nan)
     cov = mo["uu"] - mo["m"][:, :, None] * mo["m"][:, None, :]
-    offset = np.linalg.norm(np.nan_to_num(mo["m"]) - qu, axis=1)
     if method == "kasa":
         b = 0.5 * (mo["su"] - mo["m"] * mo["s"][:, None])
         det = np.linalg.det(cov)
@@ -198,7 +194,7 @@ def fit_local_spheres(points: np.ndarray, radius: float, method: str = "hyper", 
     rad = np.where(bad, np.nan, rad)
     normal[bad] = np.nan
     surface[bad] = np.nan
-    return SphereFits(curvature, rad, normal, surface, n.astype(np.int64), offset)
+    return SphereFits(curvature, rad, normal, surface, n.astype(np.int64))
 
 
 def _hyper_solve(M: np.ndarray, Nh: np.ndarray) -> np.ndarray:
@@ -271,7 +267,6 @@ class Regions:
     cup_curvature_mm: float
     cup_diameter_mm: float
     n_points: int = 0
-    extra: dict = field(default_factory=dict)
 
     @property
     def suitable_fraction(self) -> float:
@@ -300,8 +295,7 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     selected by their depth.
 
     Returns:
-        ``(pair indices, pair splits, curvature (A,) 1/m convex > 0, normal (A, 3),
-        surface point (A, 3))``.
+        ``(curvature (A,) 1/m convex > 0, normal (A, 3), surface point (A, 3))``.
     """
     idx, splits, _ = radius_pairs(points, 1.25 * radius, anchors)
     counts = np.diff(splits)
@@ -313,7 +307,7 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     surface = np.full((nA, 3), np.nan)
     has = counts >= MIN_NEIGHBOURS
     if not has.any() or not len(idx):
-        return idx, splits, kappa, normal, surface
+        return kappa, normal, surface
     # normal: smallest principal axis of the neighbourhood (covariance from one sparse
     # product over the points; it does not depend on where the origin is)
     W = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(nA, len(points)))
@@ -361,7 +355,7 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     nn = n - fx[:, None] * t1 - fy[:, None] * t2
     normal[good] = (nn / np.linalg.norm(nn, axis=1, keepdims=True))[good]
     surface[good] = (anchors + radius * c[:, 0:1] * n)[good]
-    return idx, splits, kappa, normal, surface
+    return kappa, normal, surface
 
 
 def smoothed_curvature(points: np.ndarray, radius: float):
@@ -377,7 +371,7 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     """
     anchor_idx = anchor_subset(points, radius / 4.0)
     anchors = points[anchor_idx]
-    _, _, kappa, normal, _ = local_quadric_fits(points, anchors, radius)
+    kappa, normal, _ = local_quadric_fits(points, anchors, radius)
     good = np.isfinite(kappa)
     idx, splits, _ = radius_pairs(anchors[good], radius * SMOOTH_FRACTION, points)
     smooth = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(len(points), int(good.sum())))
@@ -431,12 +425,11 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     empty = Regions(radius, curvature, label, normal, Pick("too-few-points"), method, cup_curvature_mm,
                     cup_diameter_mm, n_points=N)
     good = pts[finite]
-    uniq = good
-    if len(good) < MIN_NEIGHBOURS or len(np.unique(good[:, 2])) < 3:
+    if len(good) < MIN_NEIGHBOURS:
         return empty
     r = cup_diameter_mm / 2000.0
     if method == "paper":
-        fits = fit_local_spheres(uniq, r, "kasa", query=good)
+        fits = fit_local_spheres(good, r, "kasa")
         k, rad, nrm = fits.curvature, fits.radius, fits.normal
         lab = np.isfinite(rad) & (rad >= cup_curvature_mm / 1000.0)
     else:
@@ -459,7 +452,7 @@ def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
     if method == "paper":
         f = fit_local_spheres(points, radius, "kasa", query=q[None, :])
         return f.surface[0], f.normal[0]
-    _, _, _, normal, surface = local_quadric_fits(points, q[None, :], radius)
+    _, normal, surface = local_quadric_fits(points, q[None, :], radius)
     return surface[0], normal[0]
 
 

@@ -165,3 +165,11 @@ def test_regions_cli_bad_input_is_one_line(tmp_path):
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "x.ply"), "-o", str(tmp_path / "o")])
     assert res.exit_code == 1 and res.output.strip().splitlines()[-1].startswith("Error: ")
     assert not (tmp_path / "o" / "x.regions.ply").exists()
+
+
+def test_flat_patch_is_suitable_for_robust():
+    # a 60 mm square of a plane facing the camera: flat counts as suitable, pick straight in
+    g = np.mgrid[-20:21, -20:21].reshape(2, -1).T * 0.0015
+    reg = label_cloud(np.column_stack([g, np.full(len(g), 0.7)]))
+    assert reg.label.all() and reg.pick.status == "ok"
+    assert reg.pick.approach == pytest.approx([0, 0, 1], abs=1e-6)
