@@ -33,7 +33,14 @@ $(DEMO)/clouds/.done: $(SAMPLES) $(VENV)/.installed
 $(DEMO)/regions/regions.csv: $(DEMO)/clouds/.done
 	$(CLI) regions $(DEMO)/clouds -o $(@D)
 
-demo: $(VENV)/.installed $(DEMO)/info/scene_0000.bag.json $(DEMO)/info/scene_0001.json $(DEMO)/regions/regions.csv
+$(DEMO)/cup/cup_design.json: $(VENV)/.installed
+	$(CLI) design-cup -o $(@D)
+
+$(DEMO)/force/force_fit.json: sample_data/pull_test.csv $(VENV)/.installed
+	$(CLI) fit-force $< -o $(@D) --group-by object --mass-g 319.9
+
+demo: $(VENV)/.installed $(DEMO)/info/scene_0000.bag.json $(DEMO)/info/scene_0001.json $(DEMO)/regions/regions.csv \
+      $(DEMO)/cup/cup_design.json $(DEMO)/force/force_fit.json
 	@cat $(DEMO)/evaluate-regions.jsonl
 	@echo "demo outputs in $(DEMO)/"
 

@@ -9,10 +9,11 @@ FIXTURE = DATA / "librealsense_single_depth_color_640x480.bag"
 
 
 def real(name: str) -> Path:
-    path = REAL / name
-    if not path.exists():
-        pytest.skip(f"{path} not present")
-    return path
+    """A real file from ../shared/data/real, else its copy in tests/data."""
+    for path in (REAL / name, DATA / name):
+        if path.exists():
+            return path
+    pytest.skip(f"{REAL / name} not present")
 
 
 @pytest.fixture(scope="session")

@@ -42,3 +42,12 @@ def progress(iterable, label: str, length: int | None = None):
     import sys
 
     return click.progressbar(iterable, label=label, length=length, file=sys.stderr)
+
+
+def motion_options(f):
+    """``--safety --accel``: the holding force is m (g + accel) x safety."""
+    f = click.option("--accel", default=0.0, show_default=True, type=click.FloatRange(min=0),
+                     help="Acceleration (m/s^2) on top of gravity during motion.")(f)
+    f = click.option("--safety", default=1.0, show_default=True, type=click.FloatRange(min=0, min_open=True),
+                     help="Safety factor on the holding force.")(f)
+    return f

@@ -1,0 +1,48 @@
+"""``apple-suction design-cup [MEASUREMENTS.csv] -o OUT``: size a suction cup for a set of apples."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from apple_cli.cli.options import motion_options, output_dir_option
+from apple_cli.cup import DEFAULT_DENSITY_G_CM3, design_cup, design_report, plot_contact_areas, read_measurements
+from apple_cli.fileio import write_json, write_text
+
+
+@click.command("design-cup")
+@click.argument("measurements", required=False, type=click.Path())
+@output_dir_option
+@click.option("--vacuum-mpa", multiple=True, type=click.FloatRange(min=0, min_open=True), default=(0.04, 0.06),
+              show_default=True, help="Vacuum level(s) to size the port for (repeat the flag).")
+@motion_options
+@click.option("--rim-diameter-mm", default=30.0, show_default=True, type=click.FloatRange(min=0, min_open=True),
+              help="Outer rim diameter D_s.")
+@click.option("--curvature-mm", multiple=True, type=click.FloatRange(min=0, min_open=True),
+              default=(25.0, 30.0, 35.0), show_default=True, help="Candidate lip curvature radii R_vs (repeat).")
+@click.option("--max-weight-g", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Size for this weight instead of the heaviest measured apple.")
+@click.option("--min-radius-mm", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Choose the curvature for this radius instead of the smallest measured one.")
+@click.option("--density-g-cm3", default=DEFAULT_DENSITY_G_CM3, show_default=True,
+              type=click.FloatRange(min=0, min_open=True), help="Density for weights estimated from diameters.")
+@click.option("--paper-equations", is_flag=True, help="Contact areas by the paper's literal Eq. 3.")
+def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
+            min_radius_mm, density_g_cm3, paper_equations):
+    """Port diameter from F = P A, lip curvature and contact areas for the apples in
+    MEASUREMENTS.csv (weight_g / diameter_mm / height_mm / radius_mm columns, or a caliper
+    table); without it, the paper's Table 1 extremes.
+
+    Writes OUT/cup_design.json, OUT/cup_design.md and OUT/contact_area.png."""
+    apples = read_measurements(measurements, density_g_cm3) if measurements else None
+    design = design_cup(apples, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
+                        min_radius_mm, paper_equations)
+    out = Path(output)
+    write_json(out / "cup_design.json", design.as_dict())
+    write_text(out / "cup_design.md", design_report(design))
+    plot_contact_areas(design, out / "contact_area.png")
+    rec = design.recommended
+    ports = ", ".join(f"{p['diameter_mm']:.2f} mm at {p['vacuum_mpa']:g} MPa" for p in design.ports)
+    click.echo(f"port {ports}; recommended d_s {rec['port_diameter_mm']:g} mm, D_s {rec['rim_diameter_mm']:g} mm, "
+               f"R_vs {rec['curvature_radius_mm']:g} mm -> {output}")

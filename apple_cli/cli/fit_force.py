@@ -1,0 +1,46 @@
+"""``apple-suction fit-force DATA -o OUT``: fit suction force against vacuum."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from apple_cli.cli.options import motion_options, output_dir_option
+from apple_cli.fileio import write_json, write_text
+from apple_cli.force import UNIT_NAMES, fit_force, force_report, plot_force, read_force_data
+
+
+@click.command("fit-force")
+@click.argument("data", type=click.Path())
+@output_dir_option
+@click.option("--group-by", multiple=True, metavar="COL", help="CSV column(s) forming the groups (repeat).")
+@click.option("--pressure-col", default=None, help="CSV pressure column (default: first named pressure*).")
+@click.option("--force-col", default=None, help="CSV force column in N (default: first named force*).")
+@click.option("--pressure-topic", default=None, help="Recording: the pressure topic (found when omitted).")
+@click.option("--force-topic", default=None, help="Recording: the force topic (found when omitted).")
+@click.option("--pressure-unit", type=click.Choice(list(UNIT_NAMES.values()), case_sensitive=False), default=None,
+              help="Unit of the pressure readings (CSV default: from the column name, else MPa).")
+@click.option("--absolute", is_flag=True, help="Readings are absolute pressure: vacuum = ambient - p.")
+@click.option("--ambient-kpa", default=101.325, show_default=True, type=float, help="Ambient pressure for --absolute.")
+@click.option("--force-axis", type=click.Choice(["x", "y", "z", "norm"]), default="z", show_default=True,
+              help="Wrench component used as the pull force.")
+@click.option("--mass-g", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Also give the vacuum needed to hold an apple of this mass.")
+@motion_options
+def command(data, output, group_by, pressure_col, force_col, pressure_topic, force_topic, pressure_unit,
+            absolute, ambient_kpa, force_axis, mass_g, safety, accel):
+    """Fit F = max(0, a p + b) per group to a pull-test CSV or a bag/MCAP with pressure and
+    force topics; compare groups.
+
+    Writes OUT/force_fit.json, OUT/force_fit.md, OUT/force_fit.png and OUT/force_box.png."""
+    samples = read_force_data(data, pressure_col=pressure_col, force_col=force_col, group_by=group_by,
+                              pressure_topic=pressure_topic, force_topic=force_topic, pressure_unit=pressure_unit,
+                              absolute=absolute, ambient_kpa=ambient_kpa, force_axis=force_axis)
+    doc, fits = fit_force(samples, mass_g, accel, safety)
+    out = Path(output)
+    write_json(out / "force_fit.json", doc)
+    write_text(out / "force_fit.md", force_report(doc))
+    plot_force(samples, fits, out / "force_fit.png", out / "force_box.png")
+    for f in fits:
+        click.echo(f"{f.group}: F = {f.slope:.2f} p {f.intercept:+.3f} N (R^2 {f.r2:.4f}, n {f.n})")

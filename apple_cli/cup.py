@@ -1,0 +1,414 @@
+"""Suction-cup sizing (paper section 2.2.1 and 3.1): port diameter from F = P A, lip curvature
+below the smallest apple, and the seal/contact model of a sphere against the cup.
+
+Units inside this module: millimetres, grams, MPa (1 MPa x 1 mm^2 = 1 N) unless a name says
+otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+
+G = 9.80665  # m/s^2, standard gravity
+DEFAULT_DENSITY_G_CM3 = 0.80  # a typical fresh apple (0.75-0.85 g/cm^3)
+# The paper's Table 1 extremes: used when no measurements are given.
+PAPER_MAX_WEIGHT_G = 319.90
+PAPER_MIN_RADIUS_MM = 26.5
+
+
+class CupError(AppleSuctionError):
+    """Measurements that cannot size a cup."""
+
+
+@dataclass
+class AppleMeasurements:
+    """Per-apple sizes: weight (g) and local radius (mm); NaN where unknown.
+
+    ``weight_estimated`` marks weights computed from the diameter.
+    """
+
+    weight_g: np.ndarray
+    radius_mm: np.ndarray
+    diameter_mm: np.ndarray
+    weight_estimated: np.ndarray
+    source: str = ""
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def count(self) -> int:
+        return len(self.weight_g)
+
+
+_COLUMN_PATTERNS = {
+    "weight_g": r"^(weight|mass)(_g|\s*\(g\))?$",
+    "diameter_mm": r"^(diameter|diam|d)(_mm|\s*\(mm\))?$",
+    "height_mm": r"^(height|h)(_mm|\s*\(mm\))?$",
+    "radius_mm": r"^(radius|fitted_radius|r)(_mm|\s*\(mm\))?$",
+}
+
+
+def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G_CM3) -> AppleMeasurements:
+    """Read apple sizes from a CSV.
+
+    Two layouts: the paper's Table 1 columns (any of ``weight_g, diameter_mm, height_mm,
+    radius_mm``, one row per apple), or a wide caliper table (``ID, plant`` then one diameter
+    column per date; each apple's latest value is used). Missing weights are estimated from the
+    diameter as a sphere of ``density_g_cm3``; a missing radius is half the diameter.
+
+    Args:
+        path: the CSV file.
+        density_g_cm3: density used to estimate weights.
+
+    Returns:
+        The measurements (rows with nothing usable are dropped, and said in ``notes``).
+
+    Raises:
+        CupError: unreadable file, no usable column, text in number columns, zero or negative
+            sizes, or no apple left.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    if path.is_dir():
+        raise CupError(f"{path}: is a folder, expected a CSV file")
+    try:
+        df = pd.read_csv(path, skipinitialspace=True)
+    except FileNotFoundError:
+        raise CupError(f"{path}: no such file") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise CupError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
+    if df.empty:
+        raise CupError(f"{path}: no rows")
+    cols = {}
+    for key, pat in _COLUMN_PATTERNS.items():
+        for c in df.columns:
+            if re.match(pat, str(c).strip().lower()):
+                cols[key] = c
+                break
+    notes: list[str] = []
+    if not cols:
+        dates = [c for c in df.columns if _looks_like_date(str(c))]
+        if not dates:
+            raise CupError(f"{path}: no weight_g, diameter_mm, height_mm or radius_mm column and no date "
+                           f"columns of a caliper table (columns: {', '.join(map(str, df.columns))})")
+        ids = df[df.columns[0]].astype(str).str.strip()
+        # ECOPOM tables carry tennis-ball references (ID "TB", constant diameter): not apples.
+        reference = ids.str.upper().str.startswith("TB").to_numpy()
+        if reference.any():
+            notes.append(f"{int(reference.sum())} tennis-ball reference row(s) (ID TB) skipped")
+            df = df[~reference].reset_index(drop=True)
+        values = _numeric(df[dates], path)
+        # The latest measured diameter of each apple: the last non-empty date column.
+        diam = values.ffill(axis=1).iloc[:, -1].to_numpy(float)
+        notes.append(f"caliper table: latest of {len(dates)} dated diameters per apple")
+        data = {"diameter_mm": diam}
+    else:
+        data = {k: _numeric(df[[c]], path).iloc[:, 0].to_numpy(float) for k, c in cols.items()}
+    n = len(df)
+    weight = data.get("weight_g", np.full(n, np.nan))
+    diameter = data.get("diameter_mm", np.full(n, np.nan))
+    radius = data.get("radius_mm", np.full(n, np.nan))
+    for name, arr in (("weight_g", weight), ("diameter_mm", diameter), ("radius_mm", radius),
+                      ("height_mm", data.get("height_mm", np.full(n, np.nan)))):
+        bad = np.flatnonzero(np.isfinite(arr) & (arr <= 0))
+        if bad.size:
+            raise CupError(f"{path}: {name} must be positive (row {bad[0] + 2}: {arr[bad[0]]:g})")
+        if np.isinf(arr).any():
+            raise CupError(f"{path}: {name} has an infinite value")
+    estimated = ~np.isfinite(weight) & np.isfinite(diameter)
+    weight = np.where(estimated, weight_from_diameter(diameter, density_g_cm3), weight)
+    radius = np.where(np.isfinite(radius), radius, diameter / 2.0)
+    keep = np.isfinite(weight) | np.isfinite(radius)
+    if not keep.any():
+        raise CupError(f"{path}: no apple with a usable weight, diameter or radius")
+    if (~keep).any():
+        notes.append(f"{int((~keep).sum())} row(s) without any size skipped")
+    if estimated[keep].any():
+        notes.append(f"{int(estimated[keep].sum())} weight(s) estimated from the diameter "
+                     f"(sphere, {density_g_cm3:g} g/cm^3)")
+    return AppleMeasurements(weight[keep], radius[keep], diameter[keep], estimated[keep], str(path), notes)
+
+
+def _looks_like_date(name: str) -> bool:
+    return bool(re.match(r"^\d{1,4}[/.-]\d{1,2}[/.-]\d{1,4}$", name.strip()))
+
+
+def _numeric(frame, path):
+    import pandas as pd
+
+    out = frame.apply(pd.to_numeric, errors="coerce")
+    bad = out.isna() & frame.notna()
+    if bad.to_numpy().any():
+        r, c = np.argwhere(bad.to_numpy())[0]
+        raise CupError(f"{path}: column {frame.columns[c]!s} row {r + 2}: not a number "
+                       f"({frame.iloc[r, c]!r})")
+    return out
+
+
+def weight_from_diameter(diameter_mm, density_g_cm3: float = DEFAULT_DENSITY_G_CM3):
+    """Weight (g) of a sphere of the given diameter (mm) and density (g/cm^3)."""
+    r_cm = np.asarray(diameter_mm, float) / 20.0
+    return density_g_cm3 * 4.0 / 3.0 * math.pi * r_cm ** 3
+
+
+def hold_force_needed(weight_g: float, accel: float = 0.0, safety: float = 1.0) -> float:
+    """Force (N) that holds ``weight_g`` against gravity plus ``accel`` (m/s^2), times ``safety``."""
+    return weight_g / 1000.0 * (G + accel) * safety
+
+
+def port_diameter_mm(weight_g: float, vacuum_mpa: float, accel: float = 0.0, safety: float = 1.0) -> float:
+    """Port diameter d_s whose area holds the apple at this vacuum: F = P A (Eq. 1).
+
+    Raises:
+        CupError: a vacuum that is not positive.
+    """
+    if not vacuum_mpa > 0:
+        raise CupError(f"vacuum must be positive, got {vacuum_mpa:g} MPa")
+    area = hold_force_needed(weight_g, accel, safety) / vacuum_mpa  # mm^2
+    return 2.0 * math.sqrt(area / math.pi)
+
+
+@dataclass(frozen=True)
+class Contact:
+    """A sphere of radius R held by a cup: which ring seals and the areas inside it."""
+
+    object_radius_mm: float
+    cup_curvature_mm: float
+    seal: str  # "port" | "rim" | "none" (the ring is wider than the sphere)
+    ring_radius_mm: float
+    sectional_area_mm2: float
+    cap_area_mm2: float
+
+    def hold_force_n(self, vacuum_mpa: float) -> float:
+        """P x sectional area: the paper measured force following the sectional area."""
+        return vacuum_mpa * self.sectional_area_mm2 if self.seal != "none" else 0.0
+
+
+def contact(object_radius_mm: float, cup_curvature_mm: float, port_diameter_mm: float,
+            rim_diameter_mm: float, paper_equations: bool = False) -> Contact:
+    """Seal ring and contact areas of a sphere on the cup.
+
+    Geometric model (default): R < R_vs seals on the port (ring radius d_s/2), otherwise on the
+    rim (D_s/2); cos(theta) = ring radius / R, sectional area S = pi (R cos theta)^2 (Eq. 2),
+    spherical cap S_cap = 2 pi R^2 (1 - sin theta) (Eq. 5). ``paper_equations`` gives the
+    paper's literal Eq. 3 instead: theta = acos(d_s / R) below R_vs / 2, acos(D_s / R) above
+    (diameters used as radii).
+
+    Args:
+        object_radius_mm: the sphere's radius R.
+        cup_curvature_mm: the lip's curvature radius R_vs.
+        port_diameter_mm: d_s.
+        rim_diameter_mm: D_s.
+        paper_equations: use the literal Eq. 3.
+
+    Returns:
+        The contact; seal "none" with NaN areas when the ring is wider than the sphere.
+    """
+    R = float(object_radius_mm)
+    if paper_equations:
+        port = R < cup_curvature_mm / 2.0
+        ring = port_diameter_mm if port else rim_diameter_mm
+    else:
+        port = R < cup_curvature_mm
+        ring = (port_diameter_mm if port else rim_diameter_mm) / 2.0
+    seal = "port" if port else "rim"
+    if not R > 0 or ring > R:
+        return Contact(R, cup_curvature_mm, "none", ring, math.nan, math.nan)
+    cos_t = ring / R
+    sin_t = math.sqrt(max(0.0, 1.0 - cos_t * cos_t))
+    return Contact(R, cup_curvature_mm, seal, ring, math.pi * (R * cos_t) ** 2,
+                   2.0 * math.pi * R * R * (1.0 - sin_t))
+
+
+def recommend_curvature(min_radius_mm: float, candidates) -> float:
+    """The largest candidate R_vs below the smallest apple radius, so every apple is flatter
+    than the lip and seals on the rim; the whole millimetre below it when no candidate fits."""
+    below = [c for c in candidates if c < min_radius_mm]
+    return float(max(below)) if below else float(math.floor(min_radius_mm - 1e-9))
+
+
+@dataclass
+class CupDesign:
+    """Everything ``design-cup`` writes: :meth:`as_dict` is ``cup_design.json``."""
+
+    ports: list[dict]
+    recommended: dict
+    apples: dict
+    contact: list[dict]
+    holds: list[dict]
+    settings: dict
+
+    def as_dict(self) -> dict:
+        return {"ports": self.ports, "recommended": self.recommended, "apples": self.apples,
+                "contact": self.contact, "holds": self.holds, "settings": self.settings}
+
+
+def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 0.06), safety: float = 1.0,
+               accel: float = 0.0, rim_diameter_mm: float = 30.0, curvatures_mm=(25.0, 30.0, 35.0),
+               max_weight_g: float | None = None, min_radius_mm: float | None = None,
+               paper_equations: bool = False, object_radii_mm=None) -> CupDesign:
+    """Size a cup for a set of apples.
+
+    Args:
+        measurements: apple sizes; None uses the paper's Table 1 extremes.
+        vacuum_mpa: vacuum levels to size the port for.
+        safety: safety factor on the holding force.
+        accel: extra acceleration (m/s^2) on top of gravity during motion.
+        rim_diameter_mm: D_s.
+        curvatures_mm: candidate lip radii R_vs (the paper printed 25, 30, 35 mm).
+        max_weight_g, min_radius_mm: override the measured extremes.
+        paper_equations: contact areas by the paper's literal Eq. 3.
+        object_radii_mm: radii for the contact table (default: the paper's 30-100 mm balls in
+            10 mm steps plus the smallest and largest apple).
+
+    Returns:
+        The design.
+
+    Raises:
+        CupError: no weight to size from, non-positive settings.
+    """
+    if safety <= 0 or rim_diameter_mm <= 0 or not vacuum_mpa or not curvatures_mm:
+        raise CupError("safety, rim diameter, vacuum levels and curvatures must be given and positive")
+    if any(c <= 0 for c in curvatures_mm):
+        raise CupError("cup curvatures must be positive")
+    weights = measurements.weight_g if measurements is not None else np.array([PAPER_MAX_WEIGHT_G])
+    radii = measurements.radius_mm if measurements is not None else np.array([PAPER_MIN_RADIUS_MM])
+    w_ok, r_ok = weights[np.isfinite(weights)], radii[np.isfinite(radii)]
+    heaviest = max_weight_g if max_weight_g is not None else (float(w_ok.max()) if w_ok.size else None)
+    smallest = min_radius_mm if min_radius_mm is not None else (float(r_ok.min()) if r_ok.size else None)
+    if heaviest is None:
+        raise CupError("no apple weight or diameter to size the port from (give --max-weight-g)")
+    if smallest is None:
+        raise CupError("no apple radius or diameter to choose the curvature from (give --min-radius-mm)")
+    if heaviest <= 0 or smallest <= 0:
+        raise CupError("--max-weight-g and --min-radius-mm must be positive")
+    ports = []
+    for p in vacuum_mpa:
+        d = port_diameter_mm(heaviest, p, accel, safety)
+        ports.append({"vacuum_mpa": p, "diameter_mm": d, "area_mm2": math.pi * d * d / 4.0,
+                      "hold_force_n": hold_force_needed(heaviest, accel, safety)})
+    # Chosen port: the one the weakest vacuum needs, rounded up to a whole millimetre (the paper
+    # rounded 9.98 mm to 10 mm).
+    chosen_port = float(math.ceil(max(x["diameter_mm"] for x in ports) - 1e-9))
+    if chosen_port >= rim_diameter_mm:
+        raise CupError(f"the port needs {chosen_port:g} mm, not less than the {rim_diameter_mm:g} mm rim: "
+                       "raise the vacuum or the rim diameter")
+    chosen_curv = recommend_curvature(smallest, curvatures_mm)
+    recommended = {"port_diameter_mm": chosen_port, "rim_diameter_mm": rim_diameter_mm,
+                   "curvature_radius_mm": chosen_curv,
+                   "reason": (f"port holds {heaviest:g} g at {min(vacuum_mpa):g} MPa; lip radius below the "
+                              f"smallest apple radius {smallest:g} mm, so every apple seals on the rim")}
+    if object_radii_mm is None:
+        object_radii_mm = sorted({*np.arange(15.0, 50.1, 5.0).tolist(), *(r_ok.min(), r_ok.max())} if r_ok.size
+                                 else np.arange(15.0, 50.1, 5.0).tolist())
+    table = []
+    for rv in curvatures_mm:
+        for R in object_radii_mm:
+            c = contact(R, rv, chosen_port, rim_diameter_mm, paper_equations)
+            for p in vacuum_mpa:
+                table.append({"object_radius_mm": R, "cup_curvature_mm": rv, "vacuum_mpa": p, "seal": c.seal,
+                              "sectional_area_mm2": c.sectional_area_mm2, "cap_area_mm2": c.cap_area_mm2,
+                              "hold_force_n": c.hold_force_n(p)})
+    holds = []
+    if measurements is not None:
+        need = np.array([hold_force_needed(w, accel, safety) if np.isfinite(w) else np.nan
+                         for w in measurements.weight_g])
+        for rv in curvatures_mm:
+            for p in vacuum_mpa:
+                force = np.array([contact(r, rv, chosen_port, rim_diameter_mm, paper_equations).hold_force_n(p)
+                                  if np.isfinite(r) else np.nan for r in measurements.radius_mm])
+                known = np.isfinite(need) & np.isfinite(force)
+                held = known & (force >= need)
+                holds.append({"cup_curvature_mm": rv, "vacuum_mpa": p, "held": int(held.sum()),
+                              "of": int(known.sum()), "held_apples": np.flatnonzero(held).tolist()})
+    apples = {"count": int(measurements.count) if measurements is not None else 0,
+              "source": measurements.source if measurements is not None else "paper Table 1 extremes",
+              "weight_g": _range(w_ok) if measurements is not None else {"max": PAPER_MAX_WEIGHT_G},
+              "radius_mm": _range(r_ok) if measurements is not None else {"min": PAPER_MIN_RADIUS_MM},
+              "weights_estimated": int(measurements.weight_estimated.sum()) if measurements is not None else 0,
+              "sizing_weight_g": heaviest, "sizing_radius_mm": smallest,
+              "notes": list(measurements.notes) if measurements is not None else []}
+    settings = {"safety": safety, "accel_m_s2": accel, "g_m_s2": G, "paper_equations": paper_equations,
+                "curvatures_mm": list(curvatures_mm), "vacuum_mpa": list(vacuum_mpa)}
+    return CupDesign(ports, recommended, apples, table, holds, settings)
+
+
+def _range(a: np.ndarray) -> dict:
+    if not a.size:
+        return {"min": None, "max": None, "mean": None}
+    return {"min": float(a.min()), "max": float(a.max()), "mean": float(a.mean())}
+
+
+def design_report(design: CupDesign) -> str:
+    """``cup_design.md``: a readable report with a Table 2-like cup table."""
+    d = design
+    rec = d.recommended
+    lines = ["# Suction cup design", "",
+             f"Apples: {d.apples['count'] or 'none measured'} ({d.apples['source']}); sized for "
+             f"{d.apples['sizing_weight_g']:.2f} g and a smallest radius of {d.apples['sizing_radius_mm']:.2f} mm.",
+             f"Holding force: m (g + {d.settings['accel_m_s2']:g} m/s^2) x safety {d.settings['safety']:g}.", ""]
+    for note in d.apples["notes"]:
+        lines.append(f"- {note}")
+    lines += ["", "## Port diameter (F = P A)", "", "| vacuum (MPa) | force (N) | port diameter (mm) | area (mm^2) |",
+              "|---|---|---|---|"]
+    for p in d.ports:
+        lines.append(f"| {p['vacuum_mpa']:g} | {p['hold_force_n']:.3f} | {p['diameter_mm']:.2f} | {p['area_mm2']:.2f} |")
+    lines += ["", "## Recommended cup", "", "| port d_s (mm) | rim D_s (mm) | lip curvature R_vs (mm) |", "|---|---|---|",
+              f"| {rec['port_diameter_mm']:g} | {rec['rim_diameter_mm']:g} | {rec['curvature_radius_mm']:g} |", "",
+              rec["reason"] + ".", ""]
+    if d.holds:
+        lines += ["## Apples each cup holds", "", "| cup R_vs (mm) | vacuum (MPa) | held | of |", "|---|---|---|---|"]
+        for h in d.holds:
+            lines.append(f"| {h['cup_curvature_mm']:g} | {h['vacuum_mpa']:g} | {h['held']} | {h['of']} |")
+        lines.append("")
+    eq = "the paper's literal Eq. 3" if d.settings["paper_equations"] else "the geometric model"
+    lines += [f"## Contact ({eq})", "", "| R (mm) | R_vs (mm) | seal | sectional (mm^2) | cap (mm^2) | "
+              + " | ".join(f"hold at {p:g} MPa (N)" for p in d.settings["vacuum_mpa"]) + " |",
+              "|---|---|---|---|---|" + "---|" * len(d.settings["vacuum_mpa"])]
+    nv = len(d.settings["vacuum_mpa"])
+    for i in range(0, len(d.contact), nv):
+        c = d.contact[i]
+        forces = " | ".join(f"{x['hold_force_n']:.2f}" for x in d.contact[i:i + nv])
+        lines.append(f"| {c['object_radius_mm']:.2f} | {c['cup_curvature_mm']:g} | {c['seal']} | "
+                     f"{_fmt(c['sectional_area_mm2'])} | {_fmt(c['cap_area_mm2'])} | {forces} |")
+    return "\n".join(lines) + "\n"
+
+
+def _fmt(x: float) -> str:
+    return "-" if not math.isfinite(x) else f"{x:.1f}"
+
+
+def plot_contact_areas(design: CupDesign, path: str | Path) -> None:
+    """The paper's Fig. 4: sectional and cap areas against ball diameter (30-100 mm) per R_vs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from apple_cli.fileio import atomic_output
+
+    rec = design.recommended
+    dia = np.linspace(30.0, 100.0, 281)
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for i, rv in enumerate(design.settings["curvatures_mm"]):
+        cs = [contact(x / 2, rv, rec["port_diameter_mm"], rec["rim_diameter_mm"],
+                      design.settings["paper_equations"]) for x in dia]
+        colour = f"C{i}"
+        ax.plot(dia, [c.sectional_area_mm2 for c in cs], color=colour, label=f"sectional, R_vs={rv:g} mm")
+        ax.plot(dia, [c.cap_area_mm2 for c in cs], color=colour, ls="--", label=f"cap, R_vs={rv:g} mm")
+    ax.set_xlabel("ball diameter (mm)")
+    ax.set_ylabel("contact area (mm$^2$)")
+    ax.set_title(f"Contact area, d_s={rec['port_diameter_mm']:g} mm, D_s={rec['rim_diameter_mm']:g} mm")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    with atomic_output(path, "wb") as fh:
+        fig.savefig(fh, format="png", metadata={"Software": None})
+    plt.close(fig)

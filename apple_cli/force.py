@@ -1,0 +1,496 @@
+"""Suction force against vacuum (paper section 3.3): read pull-test tables or recordings, fit
+F = max(0, a p + b) per group, compare groups.
+
+Pressure inside this module is vacuum in MPa (ambient minus absolute), force in newtons.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+
+TO_MPA = {"pa": 1e-6, "hpa": 1e-4, "kpa": 1e-3, "mpa": 1.0, "bar": 0.1, "psi": 0.00689475729}
+UNIT_NAMES = {"pa": "Pa", "hpa": "hPa", "kpa": "kPa", "mpa": "MPa", "bar": "bar", "psi": "psi"}
+PRESSURE_TYPES = {"std_msgs/msg/Float32", "std_msgs/msg/Float64", "sensor_msgs/msg/FluidPressure"}
+FORCE_TYPES = {"geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Wrench", "std_msgs/msg/Float32",
+               "std_msgs/msg/Float64"}
+
+
+class ForceError(AppleSuctionError):
+    """Force data that cannot be read or fitted."""
+
+
+@dataclass
+class ForceData:
+    """Aligned samples: vacuum (MPa), force (N) and one label per sample."""
+
+    pressure_mpa: np.ndarray
+    force_n: np.ndarray
+    group: np.ndarray  # str labels, "all" without grouping
+    source: str
+    pressure_unit: str
+    notes: list[str]
+
+
+def _unit_of(name: str) -> str | None:
+    m = re.search(r"[_\s(\[](pa|hpa|kpa|mpa|bar|psi)[)\]]?$", name.strip().lower())
+    return m.group(1) if m else None
+
+
+def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325) -> np.ndarray:
+    """Convert pressure readings to vacuum in MPa.
+
+    Args:
+        values: readings in ``unit``.
+        unit: Pa, hPa, kPa, MPa, bar or psi (any case).
+        absolute: the readings are absolute pressures; vacuum = ambient - p.
+        ambient_kpa: ambient pressure for ``absolute``.
+
+    Raises:
+        ForceError: an unknown unit.
+    """
+    key = unit.lower()
+    if key not in TO_MPA:
+        raise ForceError(f"unknown pressure unit {unit!r} (use Pa, hPa, kPa, MPa, bar or psi)")
+    p = np.asarray(values, float) * TO_MPA[key]
+    return ambient_kpa * 1e-3 - p if absolute else p
+
+
+def read_force_table(path: str | Path, pressure_col: str | None = None, force_col: str | None = None,
+                     group_by=(), pressure_unit: str | None = None, absolute: bool = False,
+                     ambient_kpa: float = 101.325) -> ForceData:
+    """Read a pull-test CSV.
+
+    By default the pressure is the first column whose name starts with ``pressure`` (else
+    ``vacuum``) and the force the first starting with ``force``; the pressure unit comes from a
+    name suffix (``_mpa``, ``_kpa``, ``_hpa``, ``_pa``, ``_bar``, ``_psi``), else MPa.
+
+    Args:
+        path: the CSV file.
+        pressure_col, force_col: column names to use instead.
+        group_by: columns whose value combinations form the groups.
+        pressure_unit: overrides the unit from the name.
+        absolute, ambient_kpa: see :func:`to_vacuum_mpa`.
+
+    Returns:
+        The samples; rows with an empty pressure or force are dropped (counted in ``notes``).
+
+    Raises:
+        ForceError: unreadable CSV, missing columns, text in number columns, a force unit
+            other than newtons, no rows.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    if path.is_dir():
+        raise ForceError(f"{path}: is a folder, expected a CSV file or a recording")
+    try:
+        df = pd.read_csv(path, skipinitialspace=True)
+    except FileNotFoundError:
+        raise ForceError(f"{path}: no such file") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ForceError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
+    names = [str(c) for c in df.columns]
+
+    def pick(given, prefixes, what):
+        if given is not None:
+            if given not in names:
+                raise ForceError(f"{path}: no column {given!r} (columns: {', '.join(names)})")
+            return given
+        for prefix in prefixes:
+            for c in names:
+                if c.strip().lower().startswith(prefix):
+                    return c
+        raise ForceError(f"{path}: no {what} column (a name starting with {' or '.join(prefixes)}; "
+                         f"columns: {', '.join(names)})")
+
+    pcol = pick(pressure_col, ("pressure", "vacuum"), "pressure")
+    fcol = pick(force_col, ("force",), "force")
+    for g in group_by:
+        if g not in names:
+            raise ForceError(f"{path}: no grouping column {g!r} (columns: {', '.join(names)})")
+    funit = re.search(r"_([a-z]+)$", fcol.strip().lower())
+    if funit and funit.group(1) not in ("n", "newton", "newtons") and force_col is None:
+        raise ForceError(f"{path}: force column {fcol!r} is not in newtons (name it *_n)")
+    notes = []
+    unit = pressure_unit or _unit_of(pcol)
+    if unit is None:
+        unit = "mpa"
+        notes.append(f"pressure unit of {pcol!r} assumed MPa (no unit suffix; use --pressure-unit)")
+    values = {}
+    for c in (pcol, fcol):
+        col = pd.to_numeric(df[c], errors="coerce")
+        bad = col.isna() & df[c].notna()
+        if bad.any():
+            i = int(np.flatnonzero(bad.to_numpy())[0])
+            raise ForceError(f"{path}: column {c!r} row {i + 2}: not a number ({df[c].iloc[i]!r})")
+        values[c] = col.to_numpy(float)
+    keep = np.isfinite(values[pcol]) & np.isfinite(values[fcol])
+    if not keep.any():
+        raise ForceError(f"{path}: no row with both {pcol!r} and {fcol!r}")
+    if (~keep).any():
+        notes.append(f"{int((~keep).sum())} row(s) with an empty pressure or force skipped")
+    if group_by:
+        labels = df[list(group_by)].astype(str).agg(lambda r: ", ".join(f"{k}={v}" for k, v in r.items()), axis=1)
+        group = labels.to_numpy(str)[keep]
+    else:
+        group = np.full(int(keep.sum()), "all")
+    return ForceData(to_vacuum_mpa(values[pcol][keep], unit, absolute, ambient_kpa), values[fcol][keep], group,
+                     str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
+
+
+def read_force_recording(path: str | Path, pressure_topic: str | None = None, force_topic: str | None = None,
+                         pressure_unit: str | None = None, absolute: bool = False, ambient_kpa: float = 101.325,
+                         force_axis: str = "z") -> ForceData:
+    """Read a pull test from a ROS1 bag, rosbag2 folder or MCAP.
+
+    Pressure: std_msgs Float32/Float64 (unit required via ``pressure_unit``) or
+    sensor_msgs/FluidPressure (Pa). Force: geometry_msgs WrenchStamped/Wrench (``force_axis``
+    x, y, z or norm) or Float32/Float64 (N). Topics are found by type and name when not given.
+    The force is interpolated linearly at each pressure sample's time (receive time in the
+    recording), inside the time span both cover.
+
+    Raises:
+        ForceError: unreadable recording, a missing topic (the message lists those present),
+            no overlap in time, a Float pressure without a unit.
+    """
+    from rosbags.highlevel import AnyReader
+
+    path = Path(path)
+    if not path.exists():
+        raise ForceError(f"{path}: no such file or folder")
+    try:
+        reader = AnyReader([path])
+        reader.open()
+    except Exception as exc:  # rosbags raises many types for damaged containers
+        raise ForceError(f"{path}: cannot open as a bag or MCAP ({exc})") from None
+    try:
+        conns = {c.topic: c.msgtype for c in reader.connections}
+        present = ", ".join(f"{t} ({m})" for t, m in sorted(conns.items())) or "none"
+        ptopic = _find_topic(conns, pressure_topic, PRESSURE_TYPES, "pressure", ("pressure", "vacuum"))
+        ftopic = _find_topic(conns, force_topic, FORCE_TYPES - {"std_msgs/msg/Float32", "std_msgs/msg/Float64"}
+                             if force_topic is None else FORCE_TYPES, "force", ("wrench", "force", "ft"))
+        for kind, given, topic in (("pressure", pressure_topic, ptopic), ("force", force_topic, ftopic)):
+            if topic is None:
+                types = ", ".join(sorted(PRESSURE_TYPES if kind == "pressure" else FORCE_TYPES))
+                what = f"topic {given} not found" if given else f"no {kind} topic ({types})"
+                raise ForceError(f"{path}: {what}; topics present: {present}")
+        ptype, ftype = conns[ptopic], conns[ftopic]
+        if ptype.endswith("FluidPressure"):
+            unit = pressure_unit or "Pa"
+        elif pressure_unit is None:
+            raise ForceError(f"{path}: {ptopic} ({ptype}) carries no unit: give --pressure-unit")
+        else:
+            unit = pressure_unit
+        pt, pv, ft, fv = [], [], [], []
+        wanted = [c for c in reader.connections if c.topic in (ptopic, ftopic)]
+        try:
+            for conn, stamp, raw in reader.messages(connections=wanted):
+                msg = reader.deserialize(raw, conn.msgtype)
+                if conn.topic == ptopic:
+                    pt.append(stamp)
+                    pv.append(float(msg.fluid_pressure if ptype.endswith("FluidPressure") else msg.data))
+                else:
+                    ft.append(stamp)
+                    fv.append(_force_value(msg, ftype, force_axis))
+        except ForceError:
+            raise
+        except Exception as exc:
+            raise ForceError(f"{path}: damaged recording ({exc})") from None
+    finally:
+        reader.close()
+    if len(pt) < 2 or len(ft) < 2:
+        raise ForceError(f"{path}: too few messages ({len(pt)} on {ptopic}, {len(ft)} on {ftopic})")
+    pt, pv, ft, fv = (np.asarray(x) for x in (pt, pv, ft, fv))
+    order = np.argsort(ft, kind="stable")
+    ft, fv = ft[order], fv[order]
+    inside = (pt >= ft[0]) & (pt <= ft[-1]) & np.isfinite(pv)
+    if inside.sum() < 2:
+        raise ForceError(f"{path}: {ptopic} and {ftopic} do not overlap in time")
+    force = np.interp((pt[inside] - ft[0]).astype(float), (ft - ft[0]).astype(float), fv)
+    notes = [f"{ptopic} ({ptype}, {UNIT_NAMES.get(unit.lower(), unit)}{', absolute' if absolute else ''}) and "
+             f"{ftopic} ({ftype}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure samples"]
+    return ForceData(to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa), force,
+                     np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
+
+
+def _find_topic(conns, given, types, kind, words):
+    if given is not None:
+        return given if given in conns else None
+    for t, m in sorted(conns.items()):
+        if m in types and any(w in t.lower() for w in words):
+            return t
+    typed = [t for t, m in sorted(conns.items()) if m in types and not m.startswith("std_msgs")]
+    return typed[0] if typed else None
+
+
+def _force_value(msg, msgtype: str, axis: str) -> float:
+    if msgtype.startswith("std_msgs"):
+        return float(msg.data)
+    f = msg.wrench.force if msgtype.endswith("WrenchStamped") else msg.force
+    if axis == "norm":
+        return math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z)
+    return float(getattr(f, axis))
+
+
+def read_force_data(path: str | Path, **kwargs) -> ForceData:
+    """A CSV (by suffix ``.csv``/``.txt``) or a recording; keyword arguments as the readers."""
+    p = Path(path)
+    table_keys = ("pressure_col", "force_col", "group_by", "pressure_unit", "absolute", "ambient_kpa")
+    rec_keys = ("pressure_topic", "force_topic", "pressure_unit", "absolute", "ambient_kpa", "force_axis")
+    if p.suffix.lower() in (".csv", ".txt", ".tsv"):
+        return read_force_table(p, **{k: v for k, v in kwargs.items() if k in table_keys})
+    return read_force_recording(p, **{k: v for k, v in kwargs.items() if k in rec_keys})
+
+
+@dataclass
+class LineFit:
+    """F = max(0, a p + b) fitted on the samples where a p + b > 0."""
+
+    group: str
+    slope: float  # N/MPa
+    intercept: float  # N
+    r2: float
+    residual_sd: float
+    n: int  # samples in the linear part
+    n_total: int
+    slope_se: float
+    intercept_se: float
+    cov_ab: float
+    sse: float
+
+    @property
+    def threshold(self) -> float:
+        """p0 = -b/a, the vacuum where the force starts."""
+        return -self.intercept / self.slope if self.slope else math.nan
+
+    def ci95(self) -> dict:
+        """95 % intervals (t distribution) of slope and intercept; the threshold's by the delta method."""
+        from scipy import stats
+
+        dof = self.n - 2
+        t = float(stats.t.ppf(0.975, dof)) if dof > 0 else math.nan
+        a, b = self.slope, self.intercept
+        var_p0 = (self.intercept_se ** 2 / a ** 2 + b ** 2 * self.slope_se ** 2 / a ** 4
+                  - 2 * b * self.cov_ab / a ** 3) if a else math.nan
+        se_p0 = math.sqrt(var_p0) if var_p0 >= 0 else math.nan
+        p0 = self.threshold
+        return {"slope_n_per_mpa": [a - t * self.slope_se, a + t * self.slope_se],
+                "intercept_n": [b - t * self.intercept_se, b + t * self.intercept_se],
+                "threshold_mpa": [p0 - t * se_p0, p0 + t * se_p0]}
+
+    def predict(self, p) -> np.ndarray:
+        return np.maximum(0.0, self.slope * np.asarray(p, float) + self.intercept)
+
+    def pressure_for(self, force_n: float) -> float:
+        """Vacuum (MPa) at which the fitted force reaches ``force_n``."""
+        return (force_n - self.intercept) / self.slope if self.slope > 0 else math.nan
+
+    def as_dict(self) -> dict:
+        return {"group": self.group, "slope_n_per_mpa": self.slope, "intercept_n": self.intercept, "r2": self.r2,
+                "threshold_mpa": self.threshold, "n": self.n, "n_total": self.n_total,
+                "residual_sd_n": self.residual_sd, "ci95": self.ci95()}
+
+
+def _ols(p, f):
+    X = np.column_stack([p, np.ones_like(p)])
+    coef, *_ = np.linalg.lstsq(X, f, rcond=None)
+    resid = f - X @ coef
+    return coef, resid, X
+
+
+def fit_hinge(pressure_mpa, force_n, group: str = "all") -> LineFit:
+    """Least squares of F = max(0, a p + b).
+
+    The hinge's least-squares condition is ordinary least squares over the samples the line
+    predicts positive, so the active set is iterated to a fixed point from a fit on the samples
+    with a positive force.
+
+    Raises:
+        ForceError: fewer than 3 samples in the linear part, or no pressure spread.
+    """
+    p = np.asarray(pressure_mpa, float)
+    f = np.asarray(force_n, float)
+    if len(p) < 3:
+        raise ForceError(f"group {group}: {len(p)} sample(s), at least 3 needed")
+    active = f > 0 if (f > 0).sum() >= 3 else np.ones(len(p), bool)
+    for _ in range(100):
+        if active.sum() < 3 or np.ptp(p[active]) == 0:
+            raise ForceError(f"group {group}: no pressure spread in the linear part ({int(active.sum())} samples)")
+        coef, _, _ = _ols(p[active], f[active])
+        new = coef[0] * p + coef[1] > 0
+        if new.sum() < 3 or np.array_equal(new, active):
+            break
+        active = new
+    pa, fa = p[active], f[active]
+    coef, resid, X = _ols(pa, fa)
+    n = len(pa)
+    sse = float(resid @ resid)
+    sst = float(((fa - fa.mean()) ** 2).sum())
+    s2 = sse / (n - 2) if n > 2 else math.nan
+    cov = s2 * np.linalg.inv(X.T @ X)
+    return LineFit(group, float(coef[0]), float(coef[1]), 1.0 - sse / sst if sst > 0 else math.nan,
+                   math.sqrt(s2), n, len(p), math.sqrt(cov[0, 0]), math.sqrt(cov[1, 1]), float(cov[0, 1]), sse)
+
+
+def compare_fits(data: ForceData, fits: list[LineFit]) -> list[dict]:
+    """Pairwise group comparisons.
+
+    For each pair: Welch's t test of equal slopes (Welch-Satterthwaite degrees of freedom), and
+    the extra-sum-of-squares F test of one common line against one line per group. With more
+    than two groups the F test across all of them is added (``a = b = "all"``).
+    """
+    from scipy import stats
+
+    out = []
+    by = {g.group: g for g in fits}
+
+    def f_test(names):
+        mask = np.isin(data.group, names)
+        sep = [by[g] for g in names]
+        sse_sep = sum(g.sse for g in sep)
+        n_sep = sum(g.n for g in sep)
+        # The common line on the union of the groups' linear parts.
+        active = np.zeros(len(data.group), bool)
+        for g in sep:
+            active |= (data.group == g.group) & (g.slope * data.pressure_mpa + g.intercept > 0)
+        _, resid, _ = _ols(data.pressure_mpa[active & mask], data.force_n[active & mask])
+        sse_pool = float(resid @ resid)
+        df1, df2 = 2 * (len(names) - 1), n_sep - 2 * len(names)
+        if df2 <= 0 or sse_sep <= 0:
+            return math.nan, math.nan
+        F = ((sse_pool - sse_sep) / df1) / (sse_sep / df2)
+        return float(F), float(stats.f.sf(F, df1, df2))
+
+    for a, b in itertools.combinations(fits, 2):
+        se = math.hypot(a.slope_se, b.slope_se)
+        t = (a.slope - b.slope) / se if se > 0 else math.nan
+        dof = se ** 4 / (a.slope_se ** 4 / (a.n - 2) + b.slope_se ** 4 / (b.n - 2)) if se > 0 else math.nan
+        out.append({"a": a.group, "b": b.group, "test": "welch-t slope", "statistic": t, "dof": dof,
+                    "p_value": float(2 * stats.t.sf(abs(t), dof)) if math.isfinite(t) else math.nan})
+        F, pv = f_test([a.group, b.group])
+        out.append({"a": a.group, "b": b.group, "test": "F common line", "statistic": F, "p_value": pv})
+    if len(fits) > 2:
+        F, pv = f_test([g.group for g in fits])
+        out.append({"a": "all", "b": "all", "test": "F common line", "statistic": F, "p_value": pv})
+    return out
+
+
+def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
+              safety: float = 1.0) -> tuple[dict, list[LineFit]]:
+    """Fit every group, compare them, and (with ``mass_g``) the vacuum that holds that apple.
+
+    Returns:
+        ``(doc, fits)``: the ``force_fit.json`` document and the :class:`LineFit` per group.
+
+    Raises:
+        ForceError: a group that cannot be fitted.
+    """
+    from apple_cli.cup import hold_force_needed
+
+    fits = [fit_hinge(data.pressure_mpa[data.group == g], data.force_n[data.group == g], str(g))
+            for g in sorted(set(data.group.tolist()))]
+    doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "model": "F = max(0, a p + b)",
+           "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits), "notes": data.notes}
+    if mass_g is not None:
+        need = hold_force_needed(mass_g, accel, safety)
+        doc["hold"] = {"mass_g": mass_g, "accel_m_s2": accel, "safety": safety, "force_n": need,
+                       "pressure_mpa": {f.group: f.pressure_for(need) for f in fits}}
+    return doc, fits
+
+
+def force_report(doc: dict) -> str:
+    """``force_fit.md``."""
+    lines = ["# Suction force fit", "", f"Data: {doc['source']} ({doc['model']}, vacuum in MPa, force in N).", ""]
+    lines += [f"- {n}" for n in doc["notes"]]
+    lines += ["", "| group | slope (N/MPa) | 95% CI | intercept (N) | 95% CI | R^2 | threshold (MPa) | residual SD (N) | n |",
+              "|---|---|---|---|---|---|---|---|---|"]
+    for g in doc["groups"]:
+        ci = g["ci95"]
+        lines.append(f"| {g['group']} | {g['slope_n_per_mpa']:.2f} | {ci['slope_n_per_mpa'][0]:.2f} to "
+                     f"{ci['slope_n_per_mpa'][1]:.2f} | {g['intercept_n']:.3f} | {ci['intercept_n'][0]:.3f} to "
+                     f"{ci['intercept_n'][1]:.3f} | {g['r2']:.4f} | {g['threshold_mpa']:.4f} | "
+                     f"{g['residual_sd_n']:.3f} | {g['n']} of {g['n_total']} |")
+    if doc["comparisons"]:
+        lines += ["", "## Group comparisons", "", "| a | b | test | p |", "|---|---|---|---|"]
+        lines += [f"| {c['a']} | {c['b']} | {c['test']} | {c['p_value']:.3g} |" for c in doc["comparisons"]]
+    if "hold" in doc:
+        h = doc["hold"]
+        lines += ["", f"## Holding {h['mass_g']:g} g", "",
+                  f"Force needed {h['force_n']:.3f} N (accel {h['accel_m_s2']:g} m/s^2, safety {h['safety']:g}).", ""]
+        lines += [f"- {g}: {p:.4f} MPa" for g, p in h["pressure_mpa"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def plot_force(data: ForceData, fits: list[LineFit], fit_path: str | Path, box_path: str | Path) -> None:
+    """``force_fit.png`` (points, fitted lines with 95 % bands) and ``force_box.png`` (force at
+    each pressure level per group, like the paper's Fig. 7)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from scipy import stats
+
+    from apple_cli.fileio import atomic_output
+
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    for i, fit in enumerate(fits):
+        m = data.group == fit.group
+        p, f = data.pressure_mpa[m], data.force_n[m]
+        colour = f"C{i % 10}"
+        ax.scatter(p, f, s=6, alpha=0.5, color=colour)
+        grid = np.linspace(min(p.min(), fit.threshold if np.isfinite(fit.threshold) else p.min()), p.max(), 200)
+        t = stats.t.ppf(0.975, max(fit.n - 2, 1))
+        se = np.sqrt(fit.slope_se ** 2 * grid ** 2 + fit.intercept_se ** 2 + 2 * grid * fit.cov_ab)
+        line = fit.slope * grid + fit.intercept
+        ax.plot(grid, np.maximum(line, 0), color=colour,
+                label=f"{fit.group}: F = {fit.slope:.2f} p {fit.intercept:+.2f} (R$^2$ {fit.r2:.3f})")
+        ax.fill_between(grid, np.maximum(line - t * se, 0), np.maximum(line + t * se, 0), color=colour, alpha=0.2)
+    ax.set_xlabel("vacuum (MPa)")
+    ax.set_ylabel("force (N)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_output(fit_path, "wb") as fh:
+        fig.savefig(fh, format="png", metadata={"Software": None})
+    plt.close(fig)
+
+    levels = np.unique(np.round(data.pressure_mpa, 4))
+    if len(levels) > 10:  # continuous pressure: five equal-count bins
+        edges = np.quantile(data.pressure_mpa, np.linspace(0, 1, 6))
+        level_of = np.clip(np.searchsorted(edges, data.pressure_mpa, side="right") - 1, 0, 4)
+        names = [f"{(edges[k] + edges[k + 1]) / 2:.3f}" for k in range(5)]
+    else:
+        level_of = np.searchsorted(levels, np.round(data.pressure_mpa, 4))
+        names = [f"{x:g}" for x in levels]
+    groups = [f.group for f in fits]
+    fig, ax = plt.subplots(figsize=(7, 4.5), dpi=120)
+    width = 0.8 / len(groups)
+    for gi, g in enumerate(groups):
+        boxes, pos = [], []
+        for k in range(len(names)):
+            sel = data.force_n[(data.group == g) & (level_of == k)]
+            if sel.size:
+                boxes.append(sel)
+                pos.append(k + (gi - (len(groups) - 1) / 2) * width)
+        bp = ax.boxplot(boxes, positions=pos, widths=width * 0.9, patch_artist=True, manage_ticks=False)
+        for b in bp["boxes"]:
+            b.set_facecolor(f"C{gi % 10}")
+            b.set_alpha(0.6)
+        ax.plot([], [], color=f"C{gi % 10}", lw=6, alpha=0.6, label=g)
+    ax.set_xticks(range(len(names)), names)
+    ax.set_xlabel("vacuum (MPa)")
+    ax.set_ylabel("force (N)")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, axis="y")
+    fig.tight_layout()
+    with atomic_output(box_path, "wb") as fh:
+        fig.savefig(fh, format="png", metadata={"Software": None})
+    plt.close(fig)

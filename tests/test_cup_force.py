@@ -1,0 +1,194 @@
+"""design-cup and fit-force against the paper's numbers, hand-computed areas and real pull tests."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.cup import CupError, contact, design_cup, port_diameter_mm, read_measurements
+from apple_cli.force import ForceData, ForceError, fit_force, fit_hinge, read_force_recording, read_force_table
+from conftest import real
+
+
+def test_paper_table1_extremes_give_paper_port_diameters(tmp_path):
+    csv = tmp_path / "table1.csv"
+    csv.write_text("weight_g,diameter_mm,height_mm,radius_mm\n87.86,57.32,39.65,26.5\n319.90,94.48,93.62,47.5\n")
+    d = design_cup(read_measurements(csv))
+    by = {p["vacuum_mpa"]: p["diameter_mm"] for p in d.ports}
+    assert by[0.04] == pytest.approx(9.98, abs=0.05)
+    assert by[0.06] == pytest.approx(8.16, abs=0.05)
+    assert d.recommended == {**d.recommended, "port_diameter_mm": 10.0, "rim_diameter_mm": 30.0,
+                             "curvature_radius_mm": 25.0}
+    # the heaviest apple: 3.14 N at 0.04 MPa on the port alone, 28 N on the rim
+    assert port_diameter_mm(319.90, 0.04, accel=9.80665) == pytest.approx(9.98 * math.sqrt(2), abs=0.08)
+
+
+def test_contact_areas_by_hand():
+    # R = 40 mm on R_vs = 25 mm: rim seal, ring radius 15 mm
+    c = contact(40.0, 25.0, 10.0, 30.0)
+    assert c.seal == "rim"
+    assert c.sectional_area_mm2 == pytest.approx(math.pi * 15 ** 2)
+    assert c.cap_area_mm2 == pytest.approx(2 * math.pi * 40 ** 2 * (1 - math.sqrt(1 - (15 / 40) ** 2)))
+    assert c.cap_area_mm2 == pytest.approx(733.63, abs=0.01)
+    # R = 20 mm: more curved than the lip, seals on the 10 mm port
+    c = contact(20.0, 25.0, 10.0, 30.0)
+    assert c.seal == "port"
+    assert c.sectional_area_mm2 == pytest.approx(78.54, abs=0.01)
+    assert c.cap_area_mm2 == pytest.approx(79.81, abs=0.01)
+    assert c.hold_force_n(0.04) == pytest.approx(3.1416, abs=1e-3)
+    # the paper's literal Eq. 3: diameters as radii, switch at R_vs / 2
+    lit = contact(20.0, 25.0, 10.0, 30.0, paper_equations=True)
+    assert lit.seal == "none" and math.isnan(lit.sectional_area_mm2)  # D_s = 30 > R: no ring
+    lit = contact(10.0, 25.0, 5.0, 30.0, paper_equations=True)
+    assert lit.seal == "port" and lit.sectional_area_mm2 == pytest.approx(math.pi * 25)
+    # a ring wider than the ball cannot seal
+    assert contact(12.0, 25.0, 10.0, 30.0).seal == "port"
+    assert contact(4.0, 25.0, 10.0, 30.0).seal == "none"
+
+
+def test_real_caliper_table_uses_latest_diameter():
+    m = read_measurements(real("ecopom_caliper_diameters.csv"))
+    assert m.count == 24  # the two tennis-ball reference rows are left out
+    assert m.weight_estimated.all()
+    assert m.diameter_mm[0] == pytest.approx(79.6)  # apple 7's value on 12/10/2022
+    assert m.diameter_mm.min() > 60 and m.diameter_mm.max() < 100
+
+
+@pytest.mark.parametrize("body,msg", [
+    ("weight_g,diameter_mm\n100,-3\n", "must be positive"),
+    ("weight_g,diameter_mm\n100,abc\n", "not a number"),
+    ("colour,shape\nred,round\n", "no weight_g"),
+    ("", "not a readable CSV"),
+])
+def test_bad_measurement_tables(tmp_path, body, msg):
+    csv = tmp_path / "m.csv"
+    csv.write_text(body)
+    with pytest.raises(CupError, match=msg):
+        read_measurements(csv)
+
+
+def test_design_cup_cli_outputs(tmp_path):
+    csv = tmp_path / "m.csv"
+    csv.write_text("diameter_mm\n60\n70\n80\n")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(cli, ["design-cup", str(csv), "-o", str(out), "--vacuum-mpa", "0.05"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((out / "cup_design.json").read_text())
+    w = 0.8 * 4 / 3 * math.pi * 4.0 ** 3  # the 80 mm apple at 0.8 g/cm^3
+    assert doc["ports"][0]["diameter_mm"] == pytest.approx(2 * math.sqrt(w / 1000 * 9.80665 / 0.05 / math.pi))
+    assert doc["recommended"]["curvature_radius_mm"] == 25.0
+    assert doc["apples"]["count"] == 3
+    assert doc["recommended"]["port_diameter_mm"] == 8.0  # 7.3 mm rounded up
+    # on the 35 mm cup the 60 mm apple seals on the 8 mm port: 0.05 x 50.3 = 2.51 N > its 0.89 N
+    row = [c for c in doc["contact"] if c["cup_curvature_mm"] == 35.0 and c["object_radius_mm"] == 30.0][0]
+    assert row["seal"] == "port" and row["hold_force_n"] == pytest.approx(0.05 * math.pi * 16)
+    assert all(h["held"] == 3 and h["of"] == 3 for h in doc["holds"])
+    assert (out / "contact_area.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| 8 | 30 | 25 |" in (out / "cup_design.md").read_text()
+    again = tmp_path / "again"
+    CliRunner().invoke(cli, ["design-cup", str(csv), "-o", str(again), "--vacuum-mpa", "0.05"])
+    for name in ("cup_design.json", "cup_design.md", "contact_area.png"):
+        assert (out / name).read_bytes() == (again / name).read_bytes()
+
+
+def paper_lines(seed=0, ball=(52.93, -1.7), apple=(49.52, -0.9)):
+    """3 cups x 5 sizes x 5 pressures of balls and of apples from the paper's lines."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for obj, (a, b) in (("ball", ball), ("apple", apple)):
+        for cup in (25, 30, 35):
+            for size in (30, 50, 70, 90, 100):
+                for p in (0.1, 0.2, 0.3, 0.4, 0.5):
+                    rows.append((obj, cup, size, p, max(0.0, a * p + b + rng.normal(0, 0.25))))
+    return rows
+
+
+def test_fit_recovers_paper_lines_and_compares_groups(tmp_path):
+    csv = tmp_path / "pull.csv"
+    csv.write_text("object,cup,diameter_mm,pressure_mpa,force_n\n"
+                   + "".join(f"{o},{c},{s},{p},{f:.4f}\n" for o, c, s, p, f in paper_lines()))
+    data = read_force_table(csv, group_by=("object",))
+    doc, fits = fit_force(data)
+    got = {g["group"]: g for g in doc["groups"]}
+    for name, (a, b) in (("object=ball", (52.93, -1.7)), ("object=apple", (49.52, -0.9))):
+        assert got[name]["slope_n_per_mpa"] == pytest.approx(a, rel=0.03)
+        assert got[name]["intercept_n"] == pytest.approx(b, abs=0.3)
+        lo, hi = got[name]["ci95"]["slope_n_per_mpa"]
+        assert lo < a < hi
+        assert got[name]["r2"] > 0.98
+    assert got["object=ball"]["threshold_mpa"] == pytest.approx(1.7 / 52.93, abs=0.01)
+    different = [c for c in doc["comparisons"] if c["test"] == "F common line"]
+    assert different[0]["p_value"] < 1e-3
+    # groups drawn from one line: large p-values
+    same = read_force_table(csv, group_by=("cup",))
+    csv2 = tmp_path / "same.csv"
+    csv2.write_text("object,cup,diameter_mm,pressure_mpa,force_n\n" + "".join(
+        f"{o},{c},{s},{p},{f:.4f}\n" for o, c, s, p, f in paper_lines(1, apple=(52.93, -1.7))))
+    doc2, _ = fit_force(read_force_table(csv2, group_by=("object",)))
+    assert min(c["p_value"] for c in doc2["comparisons"]) > 0.05
+    assert len({*same.group}) == 3
+
+
+def test_hinge_fit_ignores_the_zero_part():
+    p = np.linspace(0, 0.5, 51)
+    f = np.maximum(0, 50 * p - 5)  # zero below 0.1 MPa
+    fit = fit_hinge(p, f)
+    assert fit.slope == pytest.approx(50) and fit.intercept == pytest.approx(-5)
+    assert fit.threshold == pytest.approx(0.1)
+    assert fit.pressure_for(10.0) == pytest.approx(0.3)
+
+
+def test_real_pull_test_bag(tmp_path):
+    data = read_force_recording(real("velasale_suction_vert_trial_0.bag"), pressure_unit="hPa", absolute=True)
+    assert len(data.force_n) == 304
+    assert data.pressure_mpa.max() == pytest.approx((1013.25 - 434) / 1e4, abs=0.003)
+    doc, _ = fit_force(data, mass_g=200)
+    g = doc["groups"][0]
+    assert 0.88 < g["r2"] < 0.96
+    assert 80 < g["slope_n_per_mpa"] < 95
+    assert 0 < doc["hold"]["pressure_mpa"]["all"] < 0.06
+
+
+def test_real_bag_without_pressure_names_what_is_there(tmp_path):
+    r = CliRunner().invoke(cli, ["fit-force", str(real("velasale_suction_trial_8.bag")), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 1
+    assert "no pressure topic" in r.output and "wrench (geometry_msgs/msg/WrenchStamped)" in r.output
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+    with pytest.raises(ForceError, match="needs|carries no unit"):
+        read_force_recording(real("velasale_suction_vert_trial_0.bag"))
+
+
+def test_fit_force_cli_on_bag(tmp_path):
+    out = tmp_path / "o"
+    r = CliRunner().invoke(cli, ["fit-force", str(real("velasale_suction_vert_trial_0.bag")), "-o", str(out),
+                                 "--pressure-unit", "hPa", "--absolute", "--mass-g", "250"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((out / "force_fit.json").read_text())
+    assert set(doc["groups"][0]) >= {"group", "slope_n_per_mpa", "intercept_n", "r2", "threshold_mpa", "n", "ci95"}
+    for name in ("force_fit.md", "force_fit.png", "force_box.png"):
+        assert (out / name).stat().st_size > 100
+
+
+@pytest.mark.parametrize("body,msg", [
+    ("pressure_mpa,weight\n0.1,3\n", "no force column"),
+    ("pressure_mpa,force_n\n0.1,abc\n", "not a number"),
+    ("pressure_mpa,force_lbf\n0.1,3\n", "not in newtons"),
+])
+def test_bad_force_tables(tmp_path, body, msg):
+    csv = tmp_path / "f.csv"
+    csv.write_text(body)
+    with pytest.raises(ForceError, match=msg):
+        read_force_table(csv)
+
+
+def test_units_from_column_names(tmp_path):
+    csv = tmp_path / "f.csv"
+    csv.write_text("pressure_kpa,force_n\n10,0.5\n20,1.5\n30,2.5\n")
+    d = read_force_table(csv)
+    assert d.pressure_mpa.tolist() == pytest.approx([0.01, 0.02, 0.03])
+    d = read_force_table(csv, pressure_unit="bar")
+    assert d.pressure_mpa.tolist() == pytest.approx([1.0, 2.0, 3.0])
+    assert isinstance(d, ForceData)
