@@ -192,3 +192,14 @@ def test_units_from_column_names(tmp_path):
     d = read_force_table(csv, pressure_unit="bar")
     assert d.pressure_mpa.tolist() == pytest.approx([1.0, 2.0, 3.0])
     assert isinstance(d, ForceData)
+
+
+def test_list_flags_take_several_values(tmp_path):
+    r = CliRunner().invoke(cli, ["design-cup", "--vacuum-mpa", "0.04", "0.06", "--curvature-mm", "20", "22", "24",
+                                 "-o", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((tmp_path / "cup_design.json").read_text())
+    assert [round(p["diameter_mm"], 2) for p in doc["ports"]] == [9.99, 8.16]
+    assert doc["settings"]["curvatures_mm"] == [20.0, 22.0, 24.0]
+    assert doc["recommended"]["curvature_radius_mm"] == 24.0
+    assert CliRunner().invoke(cli, ["design-cup", "--curvature-mm", "x", "-o", str(tmp_path)]).exit_code == 2

@@ -6,21 +6,21 @@ from pathlib import Path
 
 import click
 
-from apple_cli.cli.options import motion_options, output_dir_option
+from apple_cli.cli.options import list_option_command, motion_options, output_dir_option
 from apple_cli.cup import DEFAULT_DENSITY_G_CM3, design_cup, design_report, plot_contact_areas, read_measurements
 from apple_cli.fileio import write_json, write_text
 
 
-@click.command("design-cup")
+@list_option_command("design-cup", "--vacuum-mpa", "--curvature-mm")
 @click.argument("measurements", required=False, type=click.Path())
 @output_dir_option
 @click.option("--vacuum-mpa", multiple=True, type=click.FloatRange(min=0, min_open=True), default=(0.04, 0.06),
-              show_default=True, help="Vacuum level(s) to size the port for (repeat the flag).")
+              show_default=True, help="Vacuum level(s) to size the port for.")
 @motion_options
 @click.option("--rim-diameter-mm", default=30.0, show_default=True, type=click.FloatRange(min=0, min_open=True),
               help="Outer rim diameter D_s.")
 @click.option("--curvature-mm", multiple=True, type=click.FloatRange(min=0, min_open=True),
-              default=(25.0, 30.0, 35.0), show_default=True, help="Candidate lip curvature radii R_vs (repeat).")
+              default=(25.0, 30.0, 35.0), show_default=True, help="Candidate lip curvature radii R_vs.")
 @click.option("--max-weight-g", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Size for this weight instead of the heaviest measured apple.")
 @click.option("--min-radius-mm", type=click.FloatRange(min=0, min_open=True), default=None,

@@ -51,3 +51,37 @@ def motion_options(f):
     f = click.option("--safety", default=1.0, show_default=True, type=click.FloatRange(min=0, min_open=True),
                      help="Safety factor on the holding force.")(f)
     return f
+
+
+class ListOptionCommand(click.Command):
+    """A command whose ``multiple`` numeric options also take several values after one flag
+    (``--curvature-mm 25 30 35`` as well as ``--curvature-mm 25 --curvature-mm 30``)."""
+
+    list_options: tuple[str, ...] = ()
+
+    def parse_args(self, ctx, args):
+        out, flag, seen_value = [], None, False
+        for arg in args:
+            if flag and seen_value and _is_number(arg):
+                out += [flag, arg]  # a further value: repeat the flag for click
+                continue
+            if flag and not seen_value:
+                seen_value = True
+            else:
+                flag, seen_value = (arg, False) if arg in self.list_options else (None, False)
+            out.append(arg)
+        return super().parse_args(ctx, out)
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def list_option_command(name: str, *flags: str):
+    """``click.command`` with :class:`ListOptionCommand` for ``flags``."""
+    cls = type("ListOptionCommand_", (ListOptionCommand,), {"list_options": flags})
+    return click.command(name, cls=cls)
