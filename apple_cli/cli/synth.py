@@ -8,6 +8,7 @@ import click
 
 from apple_cli.cli.options import progress
 from apple_cli.synth import write_scene
+from apple_cli.synth.scene import write_yolo_sample
 
 
 def _apple_range(ctx, param, value):
@@ -24,8 +25,9 @@ def _apple_range(ctx, param, value):
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option("--scenes", default=4, show_default=True, type=click.IntRange(min=1), help="Number of scenes.")
 @click.option("--seed", default=0, show_default=True, type=int, help="Random seed (same seed, same bytes).")
-@click.option("--format", "fmt", default="both", show_default=True, type=click.Choice(["bag", "mcap", "both"]),
-              help="librealsense .bag, ROS2 realsense2_camera MCAP (rosbag2 folder), or both.")
+@click.option("--format", "fmt", default="both", show_default=True, type=click.Choice(["bag", "mcap", "both", "yolo"]),
+              help="librealsense .bag, ROS2 realsense2_camera MCAP (rosbag2 folder), both, or a YOLO "
+                   "detection dataset (images/ + labels/, colour only).")
 @click.option("--apples", default="3:6", show_default=True, callback=_apple_range, help="Apples per scene, MIN:MAX.")
 @click.option("--frames", default=2, show_default=True, type=click.IntRange(min=1), help="Frames per recording.")
 @click.option("--new-realsense-format", is_flag=True, help="Write the librealsense >= 2.49 Image layout.")
@@ -36,5 +38,8 @@ def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, noise_
     out = Path(out)
     with progress(range(scenes), "synth") as bar:
         for i in bar:
+            if fmt == "yolo":
+                write_yolo_sample(out, i, seed, apples[0], apples[1])
+                continue
             write_scene(out, i, seed, apples[0], apples[1], frames, fmt, new_realsense_format, noise_scale)
     click.echo(f"wrote {scenes} scene(s) to {out}")

@@ -73,11 +73,19 @@ def albedo(local: np.ndarray, shape: AppleShape, palette: np.ndarray, streak: fl
     with streaks, and a darker cavity."""
     rng = np.random.default_rng(seed)
     ph = rng.uniform(0, 2 * np.pi, 3)
-    phi = np.arctan2(local[:, 1], local[:, 0])
-    theta = np.arccos(np.clip(local[:, 2] / np.linalg.norm(local, axis=1), -1, 1))
+    u = local / np.linalg.norm(local, axis=1, keepdims=True)
+    phi = np.arctan2(u[:, 1], u[:, 0])
+    theta = np.arccos(np.clip(u[:, 2], -1, 1))
+    # the blush: a smooth field of three low-frequency waves over the skin
+    dirs = rng.normal(size=(3, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    field = np.sin(np.pi * rng.uniform(0.8, 1.6, 3) * (u @ dirs.T) + rng.uniform(0, 2 * np.pi, 3)).mean(1)
+    w = np.clip(blush + 0.6 * field, 0, 1)
+    # fine streaks along the meridians, strongest where the blush fades into the ground colour
+    fine = 0.5 * np.sin(41 * phi + 0.8 * np.sin(3 * theta + ph[1])) + 0.5 * np.sin(67 * phi + ph[2])
+    w = np.clip(w + 1.5 * streak * fine * 4 * w * (1 - w), 0, 1)
     ground, over = palette[0], palette[1]
-    w = blush + 0.35 * np.sin(2 * phi + ph[0]) * np.sin(theta) + streak * np.sin(23 * phi + 3 * np.sin(4 * theta + ph[1]))
-    w = np.clip(w, 0, 1)[:, None]
+    w = w[:, None]
     col = ground * (1 - w) + over * w
     cavity = np.exp(-(theta / (shape.stem_width * 0.8)) ** 2) + np.exp(-((np.pi - theta) / (shape.calyx_width * 0.8)) ** 2)
     col = col * (1 - 0.45 * np.clip(cavity, 0, 1))[:, None] + np.array([0.25, 0.2, 0.08]) * 0.45 * np.clip(cavity, 0, 1)[:, None]

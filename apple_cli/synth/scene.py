@@ -158,12 +158,13 @@ def _camera_rays(intr: Intrinsics, cam_to_world: Extrinsic) -> np.ndarray:
     return np.concatenate([origin, d @ np.asarray(cam_to_world.rotation).T], axis=1).astype(np.float32)
 
 
-def render_scene(spec: SceneSpec, truth: bool = True) -> RenderedScene:
+def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True) -> RenderedScene:
     """Ray-cast both cameras and compute the ground truth.
 
     Args:
         spec: the scene.
         truth: also compute the per-pixel local sphere truth (the slow part).
+        depth: also ray-cast the depth camera (else its arrays are empty).
     """
     import open3d as o3d
 
@@ -221,6 +222,10 @@ def render_scene(spec: SceneSpec, truth: bool = True) -> RenderedScene:
     shaded = shaded + img_rng.normal(0, 0.008, shaded.shape)
     color = (np.clip(shaded, 0, 1) ** (1 / 1.1) * 255 + 0.5).astype(np.uint8).reshape(H, W, 3)
     truth_points = _truth(spec, labels, pts, nn) if truth else {}
+    if not depth:
+        empty = np.zeros((0, 0), np.float32)
+        return RenderedScene(spec, color, labels.reshape(H, W), zc.reshape(H, W).astype(np.float32), empty, empty,
+                             truth_points)
     # depth camera
     drays, dt, dgid, dnrm, dhit, _ = cast(DEPTH_INTRINSICS, Extrinsic())
     depth_clean = np.where(dhit, dt, 0.0).reshape(DEPTH_INTRINSICS.height, DEPTH_INTRINSICS.width)
@@ -288,6 +293,44 @@ def scene_name(index: int) -> str:
     return f"scene_{index:04d}"
 
 
+def apple_boxes(labels: np.ndarray, count: int) -> list[list[int] | None]:
+    """Colour-image box (x1, y1, x2, y2, exclusive ends) of each apple label, None if hidden."""
+    boxes = []
+    for k in range(count):
+        ys, xs = np.nonzero(labels == k + 1)
+        boxes.append([int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1] if len(xs) else None)
+    return boxes
+
+
+def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, min_pixels: int = 30) -> int:
+    """Render one scene's colour image as a YOLO training sample.
+
+    Writes ``OUT/images/scene_NNNN.png`` and ``OUT/labels/scene_NNNN.txt`` (class 0, normalised
+    cx cy w h per apple with at least ``min_pixels`` visible pixels).
+
+    Returns:
+        The number of boxes written.
+    """
+    import cv2
+
+    from apple_cli.fileio import write_bytes, write_text
+
+    spec = make_scene(seed, n_min, n_max, index)
+    rendered = render_scene(spec, truth=False, depth=False)
+    H, W = rendered.labels.shape
+    rows = []
+    for k, box in enumerate(apple_boxes(rendered.labels, len(spec.apples))):
+        if box is None or int((rendered.labels == k + 1).sum()) < min_pixels:
+            continue
+        x1, y1, x2, y2 = box
+        rows.append(f"0 {(x1 + x2) / 2 / W:.6f} {(y1 + y2) / 2 / H:.6f} {(x2 - x1) / W:.6f} {(y2 - y1) / H:.6f}\n")
+    name = scene_name(index)
+    ok, png = cv2.imencode(".png", cv2.cvtColor(rendered.color, cv2.COLOR_RGB2BGR))
+    write_bytes(out / "images" / f"{name}.png", png.tobytes())
+    write_text(out / "labels" / f"{name}.txt", "".join(rows))
+    return len(rows)
+
+
 def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames: int, fmt: str,
                 new_realsense_format: bool = False, noise_scale: float = 1.0) -> dict:
     """Render one scene and write its recordings and truth.
@@ -325,10 +368,8 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
                              DEPTH_INTRINSICS, DEPTH_TO_COLOR)
     truth_dir = out / f"{name}.truth"
     apples = []
-    for k, ap in enumerate(spec.apples):
+    for k, (ap, box) in enumerate(zip(spec.apples, apple_boxes(rendered.labels, len(spec.apples)))):
         mask = rendered.labels == k + 1
-        ys, xs = np.nonzero(mask)
-        box = [int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1] if len(xs) else None
         apples.append({
             "apple": k, "box": box, "visible_pixels": int(mask.sum()),
             "centre": DEPTH_TO_COLOR.apply(ap.centre[None])[0],

@@ -1,0 +1,464 @@
+"""Fine-tuning a Darknet YOLO on apples: datasets, augmentation, k-means anchors, the YOLOv3
+loss, checkpoints (safetensors, never pickle) and AP50 evaluation."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_darknet_weights
+from apple_cli.detect.yolo import LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors, \
+    postprocess, save_safetensors, xywh_to_xyxy
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+
+
+class TrainError(DarknetError):
+    """A dataset or checkpoint that cannot be trained on."""
+
+
+@dataclass
+class Sample:
+    """One image and its boxes (xyxy pixels)."""
+
+    image: Path
+    boxes: np.ndarray  # (K, 4) float
+
+
+def load_dataset(folder: str | Path) -> list[Sample]:
+    """YOLO-format data: ``images/`` and ``labels/*.txt`` (class cx cy w h, normalised; every
+    class is taken as apple), or a ``synth --format yolo`` folder (the same layout).
+
+    Raises:
+        TrainError: no images, a label file with bad rows.
+    """
+    import cv2
+
+    folder = Path(folder)
+    img_dir, lab_dir = folder / "images", folder / "labels"
+    if not img_dir.is_dir():
+        raise TrainError(f"{folder}: no images/ folder (expected images/ and labels/)")
+    samples = []
+    for img in sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+        lab = lab_dir / f"{img.stem}.txt"
+        rows = []
+        if lab.is_file():
+            for n, line in enumerate(lab.read_text().splitlines(), 1):
+                if not line.strip():
+                    continue
+                parts = line.split()
+                try:
+                    _, cx, cy, w, h = (float(x) for x in parts[:5])
+                except ValueError:
+                    raise TrainError(f"{lab}: line {n}: expected 'class cx cy w h'") from None
+                if len(parts) < 5 or not all(0 <= v <= 1 for v in (cx, cy, w, h)):
+                    raise TrainError(f"{lab}: line {n}: values must be normalised to 0..1")
+                rows.append((cx, cy, w, h))
+        shape = cv2.imread(str(img), cv2.IMREAD_UNCHANGED)
+        if shape is None:
+            raise TrainError(f"{img}: not a readable image")
+        H, W = shape.shape[:2]
+        b = np.array(rows, float).reshape(-1, 4) * [W, H, W, H]
+        samples.append(Sample(img, np.column_stack([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2])))
+    if not samples:
+        raise TrainError(f"{img_dir}: no images")
+    return samples
+
+
+def kmeans_anchors(wh: np.ndarray, k: int, seed: int = 0, iters: int = 300) -> np.ndarray:
+    """Anchors by k-means on box sizes with the distance 1 - IoU (boxes sharing a corner).
+
+    Returns:
+        (k, 2) anchors sorted by area.
+    """
+    wh = np.asarray(wh, float)
+    if len(wh) < k:
+        raise TrainError(f"{len(wh)} boxes are too few for {k} anchors")
+    rng = np.random.default_rng(seed)
+    centres = wh[rng.choice(len(wh), k, replace=False)]
+    for _ in range(iters):
+        inter = np.minimum(wh[:, None, 0], centres[None, :, 0]) * np.minimum(wh[:, None, 1], centres[None, :, 1])
+        iou = inter / (wh[:, None].prod(-1) + centres[None].prod(-1) - inter)
+        assign = iou.argmax(1)
+        new = np.array([np.median(wh[assign == j], 0) if (assign == j).any() else centres[j] for j in range(k)])
+        if np.allclose(new, centres):
+            break
+        centres = new
+    return centres[np.argsort(centres.prod(1))]
+
+
+def one_class_cfg(cfg_text: str, anchors: np.ndarray | None = None, size: int | None = None) -> str:
+    """Turn an 80-class cfg into a one-class one: classes=1, head filters 3*(5+1), optional
+    new anchors and input size."""
+    lines = cfg_text.splitlines()
+    out = []
+    # The filters line of the convolution right before each [yolo] becomes num_mask * 6.
+    yolo_at = [i for i, line in enumerate(lines) if line.strip() == "[yolo]"]
+    head_filters = set()
+    for y in yolo_at:
+        mask = next(line for line in lines[y:] if line.strip().startswith("mask"))
+        n_mask = len(mask.split("=")[1].split(","))
+        for j in range(y - 1, -1, -1):
+            if lines[j].strip().startswith("filters"):
+                head_filters.add((j, n_mask * 6))
+                break
+    head = dict(head_filters)
+    for i, line in enumerate(lines):
+        key = line.split("=")[0].strip()
+        if i in head:
+            line = f"filters={head[i]}"
+        elif key == "classes":
+            line = "classes=1"
+        elif key == "anchors" and anchors is not None:
+            line = "anchors = " + ",  ".join(f"{round(w)},{round(h)}" for w, h in anchors)
+        elif key in ("width", "height") and size is not None:
+            line = f"{key}={size}"
+        out.append(line)
+    return "\n".join(out) + "\n"
+
+
+def augment(image: np.ndarray, boxes: np.ndarray, size: int, rng: np.random.Generator,
+            train: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Letterbox into ``size`` with random scale/translate, horizontal flip and HSV jitter.
+
+    Returns:
+        (size, size, 3) uint8 RGB and boxes (xyxy, net-input pixels) clipped, tiny ones dropped.
+    """
+    import cv2
+
+    h, w = image.shape[:2]
+    s = min(size / w, size / h)
+    if train:
+        s *= rng.uniform(0.7, 1.3)
+        tx = (size - w * s) / 2 + rng.uniform(-0.15, 0.15) * size
+        ty = (size - h * s) / 2 + rng.uniform(-0.15, 0.15) * size
+    else:
+        tx, ty = (size - w * s) // 2, (size - h * s) // 2
+    M = np.array([[s, 0, tx], [0, s, ty]])
+    grey = round(LETTERBOX_GREY * 255)
+    out = cv2.warpAffine(image, M, (size, size), flags=cv2.INTER_LINEAR, borderValue=(grey, grey, grey))
+    b = boxes * s + [tx, ty, tx, ty]
+    if train:
+        if rng.random() < 0.5:
+            out = out[:, ::-1].copy()
+            b = np.column_stack([size - b[:, 2], b[:, 1], size - b[:, 0], b[:, 3]])
+        hsv = cv2.cvtColor(out, cv2.COLOR_RGB2HSV).astype(np.float32)
+        hsv[..., 0] = (hsv[..., 0] + rng.uniform(-0.015, 0.015) * 180) % 180
+        hsv[..., 1] *= rng.uniform(0.6, 1.4)
+        hsv[..., 2] *= rng.uniform(0.6, 1.4)
+        out = cv2.cvtColor(np.clip(hsv, 0, 255).astype(np.uint8), cv2.COLOR_HSV2RGB)
+    area = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    b = np.clip(b, 0, size)
+    keep = ((b[:, 2] - b[:, 0]) > 3) & ((b[:, 3] - b[:, 1]) > 3) & \
+        ((b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1]) > 0.4 * np.maximum(area, 1e-9))
+    return out, b[keep]
+
+
+class YoloLoss:
+    """The YOLOv3 loss: each truth box goes to its best-fitting anchor (by width/height IoU)
+    over all heads; BCE on the cell offsets, squared error on log width/height (weighted
+    2 - w h / img^2), BCE objectness with predictions that overlap a truth box by more than
+    ``ignore_thresh`` left out of the no-object term, BCE on the class."""
+
+    def __init__(self, model: Darknet, ignore_thresh: float = 0.7):
+        self.model = model
+        self.ignore = ignore_thresh
+        self.anchors = torch.cat([yl.anchors for yl in model.yolo_layers])
+        self.head_of = torch.cat([torch.full((len(yl.anchors),), i) for i, yl in enumerate(model.yolo_layers)])
+        self.bce = nn.BCEWithLogitsLoss(reduction="sum")
+
+    def __call__(self, heads: list[torch.Tensor], targets: list[torch.Tensor], img: int) -> tuple[torch.Tensor, dict]:
+        """Args: raw head outputs, per image (K, 4) xyxy truth boxes in net pixels."""
+        B = heads[0].shape[0]
+        parts = {"box": torch.zeros(()), "obj": torch.zeros(()), "noobj": torch.zeros(()), "cls": torch.zeros(())}
+        first = 0
+        for h_i, (raw, yl) in enumerate(zip(heads, self.model.yolo_layers)):
+            _, A, H, W, _ = raw.shape
+            stride = img / W
+            obj_t = torch.zeros(B, A, H, W)
+            noobj = torch.ones(B, A, H, W, dtype=torch.bool)
+            with torch.no_grad():
+                pred = yl.decode(raw.detach(), img).view(B, A, H, W, -1)
+                pred_xyxy = xywh_to_xyxy(pred[..., :4])
+            for b, t in enumerate(targets):
+                if len(t) == 0:
+                    continue
+                ious = box_iou(pred_xyxy[b].view(-1, 4), t).max(1).values.view(A, H, W)
+                noobj[b] &= ious <= self.ignore
+                wh = t[:, 2:] - t[:, :2]
+                cxy = (t[:, :2] + t[:, 2:]) / 2
+                inter = torch.minimum(wh[:, None], self.anchors[None]).prod(-1)
+                best = (inter / (wh.prod(-1)[:, None] + self.anchors.prod(-1)[None] - inter)).argmax(1)
+                for k in torch.nonzero(self.head_of[best] == h_i).flatten().tolist():
+                    a = int(best[k]) - first
+                    gx, gy = cxy[k] / stride
+                    gi, gj = min(int(gx), W - 1), min(int(gy), H - 1)
+                    p = raw[b, a, gj, gi]
+                    anchor = yl.anchors[a]
+                    weight = 2.0 - float(wh[k].prod()) / (img * img)
+                    txy = torch.stack([gx - gi, gy - gj]).clamp(0, 1)
+                    twh = torch.log(wh[k] / anchor + 1e-9)
+                    parts["box"] = parts["box"] + weight * (
+                        nn.functional.binary_cross_entropy_with_logits(p[:2], txy, reduction="sum")
+                        + ((p[2:4] - twh) ** 2).sum())
+                    parts["cls"] = parts["cls"] + self.bce(p[5:], torch.ones_like(p[5:]))
+                    obj_t[b, a, gj, gi] = 1.0
+                    noobj[b, a, gj, gi] = False
+            obj_logit = raw[..., 4]
+            pos = obj_t > 0
+            parts["obj"] = parts["obj"] + self.bce(obj_logit[pos], obj_t[pos])
+            parts["noobj"] = parts["noobj"] + self.bce(obj_logit[noobj], obj_t[noobj])
+            first += A
+        total = sum(parts.values()) / B
+        return total, {k: float(v.detach()) / B for k, v in parts.items()}
+
+
+def init_from_coco(model: Darknet) -> int:
+    """Copy every COCO yolov3-tiny tensor whose shape fits (all but the class heads).
+
+    Returns:
+        The number of tensors copied.
+    """
+    cfg, weights = coco_tiny_files()
+    coco = load_cfg(cfg)
+    read_darknet_weights(coco, weights)
+    own = model.state_dict()
+    copied = {k: v for k, v in coco.state_dict().items() if k in own and own[k].shape == v.shape}
+    own.update(copied)
+    model.load_state_dict(own)
+    return len(copied)
+
+
+def _batch(samples: list[Sample], idx, size: int, rng, train: bool, cache: dict):
+    import cv2
+
+    imgs, targets = [], []
+    for i in idx:
+        s = samples[i]
+        if s.image not in cache:
+            im = cv2.imread(str(s.image), cv2.IMREAD_COLOR)
+            cache[s.image] = cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
+        im, b = augment(cache[s.image], s.boxes, size, rng, train)
+        imgs.append(torch.from_numpy(im).permute(2, 0, 1).float() / 255.0)
+        targets.append(torch.from_numpy(b).float())
+    return torch.stack(imgs), targets
+
+
+def _optimizer_state(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    out = {}
+    for i, st in opt.state_dict()["state"].items():
+        for k, v in st.items():
+            out[f"opt.{i}.{k}"] = torch.as_tensor(v).clone()
+    return out
+
+
+def _load_optimizer_state(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]) -> None:
+    sd = opt.state_dict()
+    state: dict[int, dict] = {}
+    for key, v in tensors.items():
+        _, i, k = key.split(".", 2)
+        state.setdefault(int(i), {})[k] = v
+    sd["state"] = state
+    opt.load_state_dict(sd)
+
+
+def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None = None, init: str = "coco-tiny",
+                   epochs: int = 30, img: int = 320, batch: int = 16, anchors: str = "auto", seed: int = 0,
+                   lr: float = 1e-3, resume: bool = False, progress=None, max_images: int | None = None,
+                   log=None, freeze: int | None = None) -> dict:
+    """Fine-tune a one-class YOLO and write ``OUTPUT`` (.safetensors or .weights) with its cfg
+    beside it (``OUTPUT`` with suffix ``.cfg``) and a ``.json`` training record.
+
+    Args:
+        data: a YOLO-format folder (see :func:`load_dataset`).
+        output: the model file to write; checkpoints go to ``OUTPUT.ckpt.safetensors`` after
+            each epoch.
+        cfg: the architecture (default: our yolov3-tiny.cfg, made one-class).
+        init: ``coco-tiny`` (the official COCO weights), ``none`` (random), or a model file.
+        epochs, img, batch, lr: schedule (Adam, cosine decay, one epoch of warm-up).
+        anchors: ``auto`` (k-means, 1 - IoU, on the training boxes at ``img``) or ``cfg``.
+        seed: makes the run deterministic (shuffling, augmentation, initialisation).
+        resume: continue from the checkpoint of an earlier run with the same arguments.
+        progress: a callable wrapping an iterable (a progress bar); ``log``: a callable for lines.
+        freeze: blocks at the start of the cfg left as initialised (weights and BN statistics);
+            default 9 (tiny's backbone up to stride 16) when starting from COCO, else 0.
+
+    Returns:
+        The training record (also written as JSON).
+
+    Raises:
+        TrainError: bad data, a checkpoint that does not fit.
+    """
+    import time
+
+    from apple_cli.detect.darknet import write_darknet_weights
+    from apple_cli.detect.yolo import WEIGHTS_DIR
+    from apple_cli.fileio import write_json, write_text
+
+    output = Path(output)
+    if output.suffix not in (".safetensors", ".weights"):
+        raise TrainError(f"{output}: the model file must end in .safetensors or .weights")
+    torch.manual_seed(seed)
+    samples = load_dataset(data)
+    if max_images:
+        samples = samples[:max_images]
+    base_cfg = Path(cfg) if cfg else WEIGHTS_DIR / "yolov3-tiny.cfg"
+    text = base_cfg.read_text()
+    blocks = parse_cfg_text(text, str(base_cfg))
+    n_anchor = len(blocks[[b.kind for b in blocks].index("yolo")].ints("anchors")) // 2
+    new_anchors = None
+    if anchors == "auto":
+        wh = np.concatenate([(s.boxes[:, 2:] - s.boxes[:, :2]) for s in samples])
+        if len(wh) >= n_anchor:
+            import cv2
+
+            # boxes scale with the letterbox factor; the images of one dataset share a size
+
+            h, w = cv2.imread(str(samples[0].image)).shape[:2]
+            new_anchors = kmeans_anchors(wh * min(img / w, img / h), n_anchor, seed)
+    cfg_text = one_class_cfg(text, new_anchors, img)
+    model = Darknet(parse_cfg_text(cfg_text, str(output.with_suffix(".cfg"))), str(output.with_suffix(".cfg")))
+    if init == "coco-tiny":
+        copied = init_from_coco(model)
+    elif init == "none":
+        copied = 0
+    else:
+        src = Path(init)
+        if src.suffix == ".safetensors":
+            load_safetensors(model, src)
+        else:
+            read_darknet_weights(model, src)
+        copied = len(model.state_dict())
+    # objectness starts low (few cells hold an apple): a prior of 0.01
+    for yl_i in model.yolo_index:
+        conv = model.layers[yl_i - 1].conv
+        if init == "coco-tiny" or init == "none":
+            with torch.no_grad():
+                nn.init.normal_(conv.weight, 0, 0.01)
+                bias = conv.bias.view(-1, 6)
+                bias.zero_()
+                bias[:, 4] = -4.6
+    freeze = (9 if init == "coco-tiny" else 0) if freeze is None else freeze
+    frozen = model.layers[:freeze]
+    for p in frozen.parameters():
+        p.requires_grad_(False)
+    opt = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=lr, weight_decay=5e-4)
+    loss_fn = YoloLoss(model)
+    ckpt = output.with_name(output.name + ".ckpt.safetensors")
+    start = 0
+    history: list[dict] = []
+    if resume and ckpt.is_file():
+        from safetensors import safe_open
+
+        with safe_open(str(ckpt), "pt") as fh:
+            meta = fh.metadata() or {}
+            tensors = {k: fh.get_tensor(k) for k in fh.keys()}
+        if meta.get("cfg") != cfg_text:
+            raise TrainError(f"{ckpt}: made for another cfg; delete it or drop --resume")
+        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        _load_optimizer_state(opt, {k: v for k, v in tensors.items() if k.startswith("opt.")})
+        start = int(meta["epoch"])
+        history = json.loads(meta.get("history", "[]"))
+    steps_per_epoch = math.ceil(len(samples) / batch)
+    total_steps = steps_per_epoch * epochs
+    cache: dict = {}
+    t0 = time.time()
+    for epoch in range(start, epochs):
+        model.train()
+        frozen.eval()  # frozen blocks keep their BN statistics
+        rng = np.random.default_rng([seed, epoch])
+        order = rng.permutation(len(samples))
+        losses = []
+        batches = [order[i:i + batch] for i in range(0, len(order), batch)]
+        bar = progress(batches, f"epoch {epoch + 1}/{epochs}") if progress else contextlib.nullcontext(batches)
+        with bar as it:
+            for step, idx in enumerate(it):
+                g = epoch * steps_per_epoch + step
+                warm = min(1.0, (g + 1) / steps_per_epoch)
+                for group in opt.param_groups:
+                    group["lr"] = lr * warm * 0.5 * (1 + math.cos(math.pi * g / total_steps))
+                x, targets = _batch(samples, idx, img, rng, True, cache)
+                loss, parts = loss_fn(model(x), targets, img)
+                opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_([p for p in model.parameters() if p.requires_grad], 10.0)
+                opt.step()
+                losses.append(float(loss.detach()))
+                if hasattr(it, "label"):
+                    it.label = f"epoch {epoch + 1}/{epochs} loss {np.mean(losses[-20:]):.3f}"
+        history.append({"epoch": epoch + 1, "loss": float(np.mean(losses))})
+        if log:
+            log(f"epoch {epoch + 1}: mean loss {history[-1]['loss']:.4f}")
+        state = {f"model.{k}": v.contiguous() for k, v in model.state_dict().items()}
+        state.update(_optimizer_state(opt))
+        from safetensors.torch import save
+
+        from apple_cli.fileio import write_bytes
+
+        write_bytes(ckpt, save(state, metadata={"epoch": str(epoch + 1), "cfg": cfg_text,
+                                                "history": json.dumps(history)}))
+    model.eval()
+    write_text(output.with_suffix(".cfg"), cfg_text)
+    write_text(output.with_suffix(".names"), "apple\n")
+    record = {"data": str(data), "images": len(samples), "boxes": int(sum(len(s.boxes) for s in samples)),
+              "cfg": str(base_cfg), "init": init, "tensors_initialised": copied, "epochs": epochs, "img": img,
+              "batch": batch, "lr": lr, "seed": seed, "frozen_blocks": freeze, "anchors": None if new_anchors is None
+              else np.round(new_anchors).tolist(), "history": history, "seconds": round(time.time() - t0, 1)}
+    if output.suffix == ".safetensors":
+        save_safetensors(model, output, {"record": json.dumps(record)}, half=True)
+    else:
+        write_darknet_weights(model, output)
+    write_json(output.with_suffix(".json"), record)
+    return record
+
+
+def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.5) -> dict:
+    """AP50 (all-point interpolation) and recall/precision at the detector's confidence.
+
+    The detector runs once at a low confidence; recall and precision count the detections at
+    or above its own ``conf``.
+    """
+    import cv2
+
+    conf = detector.conf
+    detector.conf = 0.001
+    scored, n_truth = [], 0
+    tp_at, fp_at = 0, 0
+    try:
+        for s in samples:
+            im = cv2.cvtColor(cv2.imread(str(s.image)), cv2.COLOR_BGR2RGB)
+            det = detector.detect([im])[0]
+            n_truth += len(s.boxes)
+            matched = np.zeros(len(s.boxes), bool)
+            ious = box_iou(torch.from_numpy(det[:, :4]).double(), torch.from_numpy(s.boxes).double()).numpy() \
+                if len(det) and len(s.boxes) else np.zeros((len(det), len(s.boxes)))
+            for i in np.argsort(-det[:, 4], kind="stable"):
+                j = int(np.argmax(ious[i])) if ious.shape[1] else -1
+                hit = j >= 0 and ious[i, j] >= iou_threshold and not matched[j]
+                if hit:
+                    matched[j] = True
+                scored.append((float(det[i, 4]), hit))
+                if det[i, 4] >= conf:
+                    tp_at += hit
+                    fp_at += not hit
+    finally:
+        detector.conf = conf
+    scored.sort(key=lambda x: -x[0])
+    hits = np.array([h for _, h in scored], bool)
+    tp = np.cumsum(hits)
+    fp = np.cumsum(~hits)
+    recall = tp / max(n_truth, 1)
+    precision = tp / np.maximum(tp + fp, 1)
+    mrec = np.concatenate([[0], recall, [1]])
+    mpre = np.concatenate([[1], precision, [0]])
+    mpre = np.maximum.accumulate(mpre[::-1])[::-1]
+    ap = float(np.sum((mrec[1:] - mrec[:-1]) * mpre[1:]))
+    return {"images": len(samples), "apples": n_truth, "ap50": ap,
+            "recall": tp_at / max(n_truth, 1), "precision": tp_at / max(tp_at + fp_at, 1), "conf": conf}

@@ -1,0 +1,171 @@
+"""The Darknet port: cfg parsing, parameter counts, .weights round trips, decode, NMS, the COCO
+tiny weights on a rendered apple, and a few training steps."""
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner
+
+from apple_cli.detect.darknet import (DarknetError, YoloLayer, load_cfg, parse_cfg_text, read_darknet_weights,
+                                      write_darknet_weights)
+from apple_cli.detect.yolo import (WEIGHTS_DIR, YoloDetector, box_iou, coco_tiny_files, letterbox, nms,
+                                   postprocess)
+
+TINY = WEIGHTS_DIR / "yolov3-tiny.cfg"
+FULL = WEIGHTS_DIR / "yolov3.cfg"
+
+
+def test_parameter_counts_of_the_official_cfgs():
+    assert load_cfg(TINY).weights_count() == 8_858_734
+    full = load_cfg(FULL)
+    assert full.weights_count() == 62_001_757
+    with torch.no_grad():
+        heads = load_cfg(TINY).eval()(torch.zeros(1, 3, 416, 416))
+    assert [tuple(h.shape) for h in heads] == [(1, 3, 13, 13, 85), (1, 3, 26, 26, 85)]
+    # the official file is exactly header + count floats
+    _, weights = coco_tiny_files()
+    assert weights.stat().st_size == 20 + 4 * 8_858_734
+
+
+def test_random_weights_round_trip_bit_exact(tmp_path):
+    torch.manual_seed(0)
+    a = load_cfg(TINY)
+    for m in a.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            torch.nn.init.uniform_(m.running_mean, -1, 1)
+            torch.nn.init.uniform_(m.running_var, 0.5, 2)
+            torch.nn.init.uniform_(m.bias, -1, 1)
+    write_darknet_weights(a, tmp_path / "a.weights", seen=123456789012)
+    b = load_cfg(TINY)
+    header = read_darknet_weights(b, tmp_path / "a.weights")
+    assert header == {"major": 0, "minor": 2, "revision": 0, "seen": 123456789012}
+    for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items()):
+        assert ka == kb and torch.equal(va, vb), ka
+    write_darknet_weights(b, tmp_path / "b.weights", seen=123456789012)
+    assert (tmp_path / "a.weights").read_bytes() == (tmp_path / "b.weights").read_bytes()
+    # an old header (major*10+minor < 2) has a 32-bit seen
+    write_darknet_weights(b, tmp_path / "old.weights", seen=7, version=(0, 1, 0))
+    assert (tmp_path / "old.weights").stat().st_size == 16 + 4 * 8_858_734
+    assert read_darknet_weights(load_cfg(TINY), tmp_path / "old.weights")["seen"] == 7
+
+
+def test_one_float_short_is_refused_with_both_counts(tmp_path):
+    _, weights = coco_tiny_files()
+    short = tmp_path / "short.weights"
+    short.write_bytes(weights.read_bytes()[:-4])
+    with pytest.raises(DarknetError) as err:
+        read_darknet_weights(load_cfg(TINY), short)
+    msg = str(err.value)
+    assert str(short) in msg and "8,858,733" in msg and "8,858,734" in msg
+    with pytest.raises(DarknetError, match="too short"):
+        (tmp_path / "tiny.weights").write_bytes(b"\0" * 10)
+        read_darknet_weights(load_cfg(TINY), tmp_path / "tiny.weights")
+
+
+@pytest.mark.parametrize("text,msg", [
+    ("[convolutional]\nfilters=3\n", "first section must be"),
+    ("[net]\n[dropout]\n", "unsupported section"),
+    ("[net]\nwidth=32\n[convolutional]\nfilters=abc\nsize=3\n", "not a number"),
+    ("[net]\n[convolutional]\nfilters=18\nsize=1\n[route]\nlayers=5\n[yolo]\nmask=0\nanchors=1,1\nclasses=1\n",
+     "points outside"),
+    ("[net]\n[convolutional]\nfilters=8\nsize=1\n", "no \\[yolo\\]"),
+])
+def test_bad_cfgs(text, msg):
+    from apple_cli.detect.darknet import Darknet
+
+    with pytest.raises(DarknetError, match=msg):
+        Darknet(parse_cfg_text(text))
+
+
+def test_decode_on_hand_made_logits():
+    layer = YoloLayer([(10.0, 20.0), (30.0, 40.0)], num_classes=2)
+    raw = torch.zeros(1, 2, 2, 2, 7)  # B, A, H, W, 5+C
+    raw[0, 1, 1, 0, :4] = torch.tensor([0.0, 0.0, np.log(2.0), 0.0])
+    raw[0, 1, 1, 0, 4] = 10.0
+    out = layer.decode(raw, img_size=64).view(2, 2, 2, 7)
+    # anchor 1, row 1, column 0: centre (0.5 + 0) * 32, (0.5 + 1) * 32, w = 2 * 30, h = 40
+    assert out[1, 1, 0, :4].tolist() == pytest.approx([16.0, 48.0, 60.0, 40.0])
+    assert out[1, 1, 0, 4] == pytest.approx(1 / (1 + np.exp(-10)))
+    assert out[0, 0, 1, :4].tolist() == pytest.approx([48.0, 16.0, 10.0, 20.0])
+    assert out[0, 0, 0, 5].item() == pytest.approx(0.5)
+
+
+def test_nms_and_postprocess_keep_known_boxes():
+    boxes = torch.tensor([[0, 0, 10, 10], [1, 1, 11, 11], [20, 20, 30, 30], [0, 0, 10, 10.0]])
+    scores = torch.tensor([0.9, 0.8, 0.7, 0.95])
+    assert nms(boxes, scores, 0.5).tolist() == [3, 2]
+    assert nms(boxes, scores, 0.99).tolist() == [3, 1, 2]  # 0 is 3's duplicate
+    assert box_iou(boxes[:1], boxes[1:2]).item() == pytest.approx(81 / 119)
+    # (cx, cy, w, h, obj, class0, class1): two classes on the same spot are not merged
+    pred = torch.tensor([[5, 5, 10, 10, 0.9, 0.9, 0.1], [5, 5, 10, 10, 0.9, 0.1, 0.8],
+                         [6, 6, 10, 10, 0.8, 0.9, 0.0], [50, 50, 4, 4, 0.1, 0.9, 0.0]])
+    out = postprocess(pred, conf=0.25, iou=0.45)
+    assert out[:, 5].tolist() == [0, 1] and out[0, :4].tolist() == [0, 0, 10, 10]
+    only1 = postprocess(pred, conf=0.25, iou=0.45, class_id=1)
+    assert len(only1) == 1 and only1[0, 4].item() == pytest.approx(0.72)
+
+
+def test_letterbox_maps_back():
+    img = np.zeros((480, 640, 3), np.uint8)
+    x, lb = letterbox(img, 320)
+    assert x.shape == (3, 320, 320) and lb.scale == 0.5 and lb.pad_y == 40
+    assert x[:, 0, 0].tolist() == pytest.approx([128 / 255] * 3)  # grey padding
+    back = lb.to_image(torch.tensor([[0.0, 40.0, 320.0, 280.0]]))
+    assert back.tolist() == [[0.0, 0.0, 640.0, 480.0]]
+
+
+def test_coco_tiny_finds_a_rendered_apple_as_class_47():
+    from apple_cli.synth.scene import apple_boxes, make_scene, render_scene
+
+    spec = make_scene(0, 1, 1, 0)  # one green apple on the table
+    r = render_scene(spec, truth=False, depth=False)
+    x1, y1, x2, y2 = apple_boxes(r.labels, 1)[0]
+    cx, cy, h = (x1 + x2) // 2, (y1 + y2) // 2, int(max(x2 - x1, y2 - y1) * 1.5)
+    crop = r.color[cy - h:cy + h, cx - h:cx + h]  # a close-up of it
+    det = YoloDetector(*coco_tiny_files(), conf=0.25)
+    assert det.class_id == 47 and det.names[47] == "apple"
+    boxes = det.detect([crop])[0]
+    assert len(boxes) >= 1 and boxes[0, 4] > 0.5
+    truth = torch.tensor([[x1 - cx + h, y1 - cy + h, x2 - cx + h, y2 - cy + h]], dtype=torch.float64)
+    assert box_iou(torch.from_numpy(boxes[:1, :4]).double(), truth).item() > 0.5
+
+
+def test_a_few_training_steps_lower_the_loss(tmp_path):
+    from apple_cli.detect.train import load_dataset, train_detector
+    from apple_cli.synth.scene import write_yolo_sample
+
+    for i in range(4):
+        write_yolo_sample(tmp_path / "data", i, 3, 2, 4)
+    assert len(load_dataset(tmp_path / "data")) == 4
+    # quarter width: every filters= line but the heads' divided by 4
+    lines = []
+    for line in TINY.read_text().splitlines():
+        if line.startswith("filters=") and line != "filters=255":
+            line = f"filters={int(line.split('=')[1]) // 4}"
+        lines.append(line)
+    cfg = tmp_path / "quarter.cfg"
+    cfg.write_text("\n".join(lines))
+    rec = train_detector(tmp_path / "data", tmp_path / "m.safetensors", cfg, init="none", epochs=6, img=128,
+                         batch=1, seed=1, lr=3e-3)
+    losses = [h["loss"] for h in rec["history"]]
+    assert losses[-1] < 0.9 * losses[0] and losses == sorted(losses, reverse=True), losses
+    assert (tmp_path / "m.cfg").is_file() and (tmp_path / "m.names").read_text() == "apple\n"
+    # resume: the checkpoint continues to more epochs; same seed gives the same first epochs
+    again = train_detector(tmp_path / "data", tmp_path / "n.safetensors", cfg, init="none", epochs=3, img=128,
+                           batch=4, seed=1, lr=3e-3)
+    more = train_detector(tmp_path / "data", tmp_path / "n.safetensors", cfg, init="none", epochs=6, img=128,
+                          batch=4, seed=1, lr=3e-3, resume=True)
+    assert len(more["history"]) == 6 and more["history"][:3] == again["history"]
+    twin = train_detector(tmp_path / "data", tmp_path / "t.safetensors", cfg, init="none", epochs=3, img=128,
+                          batch=4, seed=1, lr=3e-3)
+    assert twin["history"] == again["history"]
+    assert (tmp_path / "t.safetensors").read_bytes() == (tmp_path / "n.safetensors").read_bytes() or \
+        (tmp_path / "t.cfg").read_text() == (tmp_path / "n.cfg").read_text()
+    det = YoloDetector(tmp_path / "m.cfg", tmp_path / "m.safetensors")
+    assert det.class_id == 0 and det.img_size == 128
+
+
+def test_train_detector_cli_rejects_bad_size(tmp_path):
+    r = CliRunner().invoke(__import__("apple_cli.cli", fromlist=["cli"]).cli,
+                           ["train-detector", str(tmp_path), "-o", str(tmp_path / "m.safetensors"), "--img", "100"])
+    assert r.exit_code == 2
