@@ -155,47 +155,98 @@ def backproject(depth: np.ndarray, intr: Intrinsics, mask: np.ndarray | None = N
     return intr.rays(u.astype(float), v.astype(float)) * z[:, None], (v, u)
 
 
-def register_depth_to_color(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intrinsics,
-                            depth_to_color: Extrinsic) -> np.ndarray:
-    """Re-render a depth image from the colour camera.
+class DepthRegistration:
+    """Re-renders depth images from the colour camera (what librealsense's align does).
 
-    Each depth pixel is splatted over the colour pixels its footprint covers (its corners
-    projected, as librealsense's align does); where several land on one pixel the nearest
-    surface wins; pixels no depth reaches stay 0.
+    Each depth pixel is splatted over the colour pixels its footprint covers; where several
+    land on one pixel the nearest surface wins; pixels no depth reaches stay 0. The rotated
+    ray of every depth pixel is computed once per camera pair, so a frame costs a few array
+    passes.
 
     Args:
-        depth: (H, W) metres in the depth camera, 0 = invalid.
-        depth_intr: intrinsics of ``depth``.
+        depth_intr: intrinsics of the depth images.
         color_intr: intrinsics of the colour camera (the output size).
         depth_to_color: extrinsic from depth to colour.
-
-    Returns:
-        (color H, color W) float32 depth in metres along the colour camera's z axis.
     """
-    if depth.shape != (depth_intr.height, depth_intr.width):
-        raise CameraError(f"depth image is {depth.shape[1]}x{depth.shape[0]} but its camera_info says "
-                          f"{depth_intr.width}x{depth_intr.height}")
-    out = np.full(color_intr.height * color_intr.width, np.inf)
-    v, u = np.nonzero(np.isfinite(depth) & (depth > 0))
-    if len(u):
-        z = depth[v, u].astype(np.float64)
-        corners = []
-        for du in (-0.5, 0.5):
-            p = depth_intr.rays(u + du, v + du) * z[:, None]
-            corners.append(color_intr.project(depth_to_color.apply(p)))
-        centre = depth_to_color.apply(depth_intr.rays(u.astype(float), v.astype(float)) * z[:, None])
-        zc = centre[:, 2]
-        x0 = np.floor(np.minimum(corners[0][:, 0], corners[1][:, 0]) + 0.5).astype(np.int64)
-        x1 = np.floor(np.maximum(corners[0][:, 0], corners[1][:, 0]) + 0.5).astype(np.int64)
-        y0 = np.floor(np.minimum(corners[0][:, 1], corners[1][:, 1]) + 0.5).astype(np.int64)
-        y1 = np.floor(np.maximum(corners[0][:, 1], corners[1][:, 1]) + 0.5).astype(np.int64)
-        # Footprints bigger than 4 pixels are grazing surfaces; clipping them keeps the cost bounded.
-        span = int(min(4, max(1, (x1 - x0).max(initial=0) + 1, (y1 - y0).max(initial=0) + 1)))
-        for dy in range(span):
-            for dx in range(span):
-                xx, yy = x0 + dx, y0 + dy
-                ok = (xx <= x1) & (yy <= y1) & (xx >= 0) & (yy >= 0) & (xx < color_intr.width) \
-                    & (yy < color_intr.height) & (zc > 0)
-                np.minimum.at(out, yy[ok] * color_intr.width + xx[ok], zc[ok])
-    out[~np.isfinite(out)] = 0.0
-    return out.reshape(color_intr.height, color_intr.width).astype(np.float32)
+
+    def __init__(self, depth_intr: Intrinsics, color_intr: Intrinsics, depth_to_color: Extrinsic):
+        self.depth_intr, self.color_intr = depth_intr, color_intr
+        v, u = np.mgrid[0:depth_intr.height, 0:depth_intr.width]
+        rays = depth_intr.rays(u.ravel().astype(float), v.ravel().astype(float))
+        self.rotated = (rays @ np.asarray(depth_to_color.rotation).T).astype(np.float32)
+        self.t = np.asarray(depth_to_color.translation, np.float32)
+        # half a depth pixel's footprint in colour pixels per unit of z_depth / z_colour
+        self.half = (0.5 * color_intr.fx / depth_intr.fx, 0.5 * color_intr.fy / depth_intr.fy)
+
+    def __call__(self, depth: np.ndarray, roi: np.ndarray | None = None) -> np.ndarray:
+        """Register one depth image.
+
+        Args:
+            depth: (H, W) metres in the depth camera, 0 = invalid.
+            roi: optional (colour H, colour W) bool: only depth pixels whose centre lands in it
+                are splatted (the rest stays 0), cheaper when only a few boxes matter.
+
+        Returns:
+            (colour H, colour W) float32 depth in metres along the colour camera's z axis.
+
+        Raises:
+            CameraError: the depth image does not have the depth camera's size.
+        """
+        di, ci = self.depth_intr, self.color_intr
+        if depth.shape != (di.height, di.width):
+            raise CameraError(f"depth image is {depth.shape[1]}x{depth.shape[0]} but its camera_info says "
+                              f"{di.width}x{di.height}")
+        flat = depth.ravel()
+        idx = np.flatnonzero(np.isfinite(flat) & (flat > 0))
+        z = flat[idx].astype(np.float32)
+        p = self.rotated[idx] * z[:, None] + self.t
+        zc = p[:, 2]
+        front = zc > 0
+        idx, z, p, zc = idx[front], z[front], p[front], zc[front]
+        if ci._distorts():
+            uv = ci.project(p.astype(np.float64))
+            uc, vc = uv[:, 0], uv[:, 1]
+        else:
+            uc, vc = ci.fx * p[:, 0] / zc + ci.cx, ci.fy * p[:, 1] / zc + ci.cy
+        hx, hy = self.half[0] * z / zc, self.half[1] * z / zc
+        x0 = np.floor(uc - hx + 0.5).astype(np.int64)
+        x1 = np.floor(uc + hx + 0.5).astype(np.int64)
+        y0 = np.floor(vc - hy + 0.5).astype(np.int64)
+        y1 = np.floor(vc + hy + 0.5).astype(np.int64)
+        if roi is not None:
+            cu, cv = np.floor(uc + 0.5).astype(np.int64), np.floor(vc + 0.5).astype(np.int64)
+            inside = (cu >= 0) & (cu < ci.width) & (cv >= 0) & (cv < ci.height)
+            inside[inside] = roi[cv[inside], cu[inside]]
+            x0, x1, y0, y1, zc = x0[inside], x1[inside], y0[inside], y1[inside], zc[inside]
+        out = np.full(ci.height * ci.width, np.inf, np.float32)
+        if len(zc):
+            # Footprints bigger than 4 pixels are grazing surfaces; clipping them bounds the cost.
+            span = int(min(4, max(1, (x1 - x0).max() + 1, (y1 - y0).max() + 1)))
+            for dy in range(span):
+                for dx in range(span):
+                    xx, yy = x0 + dx, y0 + dy
+                    ok = (xx <= x1) & (yy <= y1) & (xx >= 0) & (yy >= 0) & (xx < ci.width) & (yy < ci.height)
+                    np.minimum.at(out, yy[ok] * ci.width + xx[ok], zc[ok])
+        out[~np.isfinite(out)] = 0.0
+        return out.reshape(ci.height, ci.width)
+
+
+_REGISTRATIONS: dict = {}
+
+
+def registration_for(depth_intr: Intrinsics, color_intr: Intrinsics, depth_to_color: Extrinsic) -> DepthRegistration:
+    """The :class:`DepthRegistration` of a camera pair, built once and reused (a few pairs)."""
+    key = (depth_intr, color_intr, np.asarray(depth_to_color.rotation, float).tobytes(),
+           np.asarray(depth_to_color.translation, float).tobytes())
+    reg = _REGISTRATIONS.get(key)
+    if reg is None:
+        if len(_REGISTRATIONS) >= 8:
+            _REGISTRATIONS.clear()
+        reg = _REGISTRATIONS[key] = DepthRegistration(depth_intr, color_intr, depth_to_color)
+    return reg
+
+
+def register_depth_to_color(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intrinsics,
+                            depth_to_color: Extrinsic, roi: np.ndarray | None = None) -> np.ndarray:
+    """Register a depth image to the colour camera: see :class:`DepthRegistration`."""
+    return registration_for(depth_intr, color_intr, depth_to_color)(depth, roi)

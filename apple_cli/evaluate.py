@@ -171,3 +171,93 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "radius_error_median": float(np.median(rerr)) if rerr else None,
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
             "apples": len(picks), "points": sum(tot.values())}
+
+
+MIN_VISIBLE_PX = 100  # truth apples hidden more than this are neither required nor false
+
+
+def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
+    """Score a ``detect`` output folder against the synth truth of its recordings.
+
+    Detections match truth boxes greedily by score at ``iou_threshold``. Truth apples with fewer
+    than ``MIN_VISIBLE_PX`` visible pixels are not required, and a detection on one is not
+    counted false.
+
+    Returns:
+        ``recall, precision, mask_iou`` (median over matches), ``centroid_xy_error_mm``
+        (median distance in x, y of a cloud's centroid from the apple's centre),
+        ``table_share_max`` and ``clouds_over_5pct_table`` (cloud points whose colour pixel
+        is background in truth), counts.
+
+    Raises:
+        EvaluationError: no detections.csv / camera.json, or a recording without truth.
+    """
+    import csv
+
+    import cv2
+
+    from apple_cli.camera import Intrinsics
+    from apple_cli.detect.yolo import box_iou
+    from apple_cli.ply import read_ply
+
+    import torch
+
+    out = Path(out)
+    try:
+        camera = json.loads((out / "camera.json").read_text())
+        rows = list(csv.DictReader((out / "detections.csv").open()))
+    except (OSError, ValueError) as exc:
+        raise EvaluationError(f"{out}: not a detect output folder ({exc})") from None
+    n_truth = tp = fp = 0
+    mask_ious, xy_err, table_share = [], [], []
+    for name, cam in camera["recordings"].items():
+        truth_dir = scene_truth_dir(Path(cam["path"]))
+        summary = json.loads((truth_dir / "truth.json").read_text())
+        labels = cv2.imread(str(truth_dir / "masks.png"), cv2.IMREAD_UNCHANGED)
+        apples = summary["apples"]
+        required = np.array([a["box"] is not None and a["visible_pixels"] >= MIN_VISIBLE_PX for a in apples])
+        tboxes = torch.tensor([a["box"] if a["box"] else [0, 0, 0, 0] for a in apples], dtype=torch.float64)
+        intr = Intrinsics.from_dict(cam["color_intrinsics"]) if "color_intrinsics" in cam else None
+        mine = [r for r in rows if r.get("recording", name) == name]
+        frames = sorted({int(r["frame"]) for r in mine}) or []
+        mask_files = sorted((out / "masks").glob(f"{name}_f*.png"))
+        frames = sorted(set(frames) | {int(p.stem.rsplit("_f", 1)[1]) for p in mask_files})
+        for f in frames:
+            dets = sorted((r for r in mine if int(r["frame"]) == f), key=lambda r: -float(r["score"]))
+            pred_labels = cv2.imread(str(out / "masks" / f"{name}_f{f:06d}.png"), cv2.IMREAD_UNCHANGED)
+            n_truth += int(required.sum())
+            taken = np.zeros(len(apples), bool)
+            for r in dets:
+                box = torch.tensor([[float(r[k]) for k in ("x1", "y1", "x2", "y2")]], dtype=torch.float64)
+                ious = box_iou(box, tboxes)[0].numpy() if len(apples) else np.zeros(0)
+                ious[taken] = 0
+                j = int(np.argmax(ious)) if len(ious) else -1
+                if j < 0 or ious[j] < iou_threshold:
+                    if j >= 0 and not required[j] and ious[j] >= iou_threshold / 2:
+                        continue  # on a nearly hidden apple: neither right nor wrong
+                    fp += 1
+                    continue
+                taken[j] = True
+                if not required[j]:
+                    continue
+                tp += 1
+                k = int(r["apple"])
+                if pred_labels is not None:
+                    pm, tm = pred_labels == k + 1, labels == j + 1
+                    mask_ious.append((pm & tm).sum() / max((pm | tm).sum(), 1))
+                if r["cloud"] and intr is not None:
+                    pts = read_ply(out / r["cloud"]).points
+                    c = np.asarray(apples[j]["centre"])
+                    xy_err.append(float(np.linalg.norm(pts.mean(0)[:2] - c[:2])) * 1000.0)
+                    uv = np.round(intr.project(pts)).astype(int)
+                    inside = (uv[:, 0] >= 0) & (uv[:, 0] < labels.shape[1]) & (uv[:, 1] >= 0) & \
+                        (uv[:, 1] < labels.shape[0])
+                    bg = np.ones(len(pts), bool)
+                    bg[inside] = labels[uv[inside, 1], uv[inside, 0]] == 0
+                    table_share.append(float(bg.mean()))
+    return {"recall": tp / max(n_truth, 1), "precision": tp / max(tp + fp, 1), "truth_apples": n_truth,
+            "true_positives": tp, "false_positives": fp,
+            "mask_iou_median": float(np.median(mask_ious)) if mask_ious else None,
+            "centroid_xy_error_mm_median": float(np.median(xy_err)) if xy_err else None,
+            "table_share_max": max(table_share) if table_share else None,
+            "clouds_over_5pct_table": int(sum(s > 0.05 for s in table_share)), "clouds": len(table_share)}

@@ -85,3 +85,17 @@ def list_option_command(name: str, *flags: str):
     """``click.command`` with :class:`ListOptionCommand` for ``flags``."""
     cls = type("ListOptionCommand_", (ListOptionCommand,), {"list_options": flags})
     return click.command(name, cls=cls)
+
+
+def frame_range(ctx, param, value):
+    """``A:B`` -> (A, B); ``A:`` -> (A, None); None -> (0, None)."""
+    if value is None:
+        return 0, None
+    try:
+        a, b = value.split(":")
+        start, stop = int(a or 0), (int(b) if b else None)
+    except ValueError:
+        raise click.BadParameter("expected A:B, e.g. 0:30") from None
+    if start < 0 or (stop is not None and stop <= start):
+        raise click.BadParameter("need 0 <= A < B")
+    return start, stop

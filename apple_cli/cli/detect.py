@@ -1,0 +1,52 @@
+"""``apple-suction detect REC... -o OUT``: boxes, masks and one point cloud per apple."""
+
+from __future__ import annotations
+
+import click
+
+from apple_cli.cli.options import frame_range, output_dir_option, progress, topic_options, topic_overrides
+from apple_cli.detect.stage import DetectOptions, DetectRun
+
+
+@click.command("detect")
+@click.argument("inputs", nargs=-1, required=True, type=click.Path())
+@output_dir_option
+@click.option("--detector", default="yolo", show_default=True, type=click.Choice(["yolo", "color"]),
+              help="yolo: Darknet YOLO (shipped apple weights by default); color: colour/shape, no weights.")
+@click.option("--cfg", type=click.Path(dir_okay=False), default=None, help="Darknet cfg (with --weights).")
+@click.option("--weights", type=click.Path(dir_okay=False), default=None,
+              help="Darknet .weights or .safetensors matching --cfg.")
+@click.option("--conf", default=0.25, show_default=True, type=click.FloatRange(0, 1), help="Score threshold.")
+@click.option("--class-id", type=click.IntRange(min=0), default=None,
+              help="Class to keep (default: 'apple' from a names file, 47 for 80-class COCO, else 0).")
+@click.option("--img", "img_size", type=click.IntRange(min=32), default=None,
+              help="YOLO input size, a multiple of 32 (default: the cfg's).")
+@click.option("--frames", "frames", default=None, callback=frame_range, metavar="A:B",
+              help="Frames A (inclusive) to B (exclusive), from 0.")
+@click.option("--every", default=1, show_default=True, type=click.IntRange(min=1), help="Every N-th frame.")
+@click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Static scenes: fuse N consecutive frames (per-pixel median depth).")
+@click.option("--min-depth-mm", default=100.0, show_default=True, type=click.FloatRange(min=0))
+@click.option("--max-depth-mm", default=3000.0, show_default=True, type=click.FloatRange(min=0))
+@topic_options
+def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, frames, every, fuse, min_depth_mm,
+            max_depth_mm, **topics):
+    """Find apples in recordings (.bag, rosbag2 folder, .mcap) or colour images (PNG/JPG: boxes
+    and masks only) and cut each apple's point cloud.
+
+    Writes OUT/detections.csv, OUT/clouds/*.ply, OUT/masks/*.png and OUT/camera.json."""
+    if min_depth_mm >= max_depth_mm:
+        raise click.BadParameter("must be below --max-depth-mm", param_hint="--min-depth-mm")
+    if img_size is not None and img_size % 32:
+        raise click.BadParameter("must be a multiple of 32", param_hint="--img")
+    opts = DetectOptions(detector, cfg, weights, conf, class_id, img_size, frames[0], frames[1], every, fuse,
+                         min_depth_mm / 1000.0, max_depth_mm / 1000.0)
+    run = DetectRun(output, opts, topic_overrides(topics), progress=lambda it, label: _bar(it, label))
+    total = sum(run.add(path) for path in inputs)
+    run.finish()
+    click.echo(f"{len(inputs)} input(s), {total} apple(s) -> {output}")
+
+
+def _bar(items, label):
+    with progress(items, label) as bar:
+        yield from bar

@@ -1,0 +1,133 @@
+"""Apple point clouds from a registered depth image and a mask: table plane (seeded RANSAC),
+height above it, flying-pixel and (Open3D) statistical outlier removal."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from apple_cli.camera import Intrinsics, backproject
+from apple_cli.errors import AppleSuctionError
+
+PLANE_DISTANCE_M = 0.005
+RANSAC_HYPOTHESES = 300
+FLYING_RANGE_M = 0.02  # a 3x3 neighbourhood spanning more depth than this is a depth edge
+
+
+class CloudError(AppleSuctionError):
+    """A frame without enough depth to cut clouds from."""
+
+
+@dataclass(frozen=True)
+class Plane:
+    """``n . p + d = 0`` with ``n`` pointing towards the camera (``d > 0``)."""
+
+    normal: np.ndarray
+    d: float
+    inlier_fraction: float
+
+    def height(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance of points above the plane (towards the camera), metres."""
+        return points @ self.normal + self.d
+
+    def transformed(self, extrinsic) -> "Plane":
+        """The same plane in another camera's frame (``p' = R p + t``)."""
+        n = np.asarray(extrinsic.rotation) @ self.normal
+        return Plane(n, float(self.d - n @ np.asarray(extrinsic.translation)), self.inlier_fraction)
+
+
+def fit_table_plane(depth: np.ndarray, intr: Intrinsics, step: int = 4, seed: int = 0) -> Plane:
+    """The dominant plane of a depth image by RANSAC (every ``step``-th pixel).
+
+    Raises:
+        CloudError: too few valid pixels.
+    """
+    sub = np.zeros_like(depth, bool)
+    sub[::step, ::step] = True
+    pts, _ = backproject(depth, intr, sub)
+    if len(pts) < 100:
+        raise CloudError(f"only {len(pts)} valid depth pixels: no table plane")
+    # RANSAC with a seeded generator (Open3D's segment_plane runs on threads and does not give
+    # the same plane twice, which would make outputs differ between runs): hypotheses scored
+    # on a subsample, then least squares on the inliers.
+    rng = np.random.default_rng(seed)
+    sample = pts[rng.choice(len(pts), min(len(pts), 3000), replace=False)]
+    tri = sample[rng.integers(0, len(sample), (RANSAC_HYPOTHESES, 3))]
+    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(normals, axis=1)
+    ok = length > 1e-12
+    normals = normals[ok] / length[ok, None]
+    offsets = -np.einsum("ij,ij->i", normals, tri[ok, 0])
+    votes = (np.abs(sample @ normals.T + offsets) < PLANE_DISTANCE_M).sum(0)
+    best = int(np.argmax(votes))
+    n, d = normals[best], float(offsets[best])
+    for _ in range(3):
+        inl = np.abs(pts @ n + d) < PLANE_DISTANCE_M
+        centre = pts[inl].mean(0)
+        n_new = np.linalg.svd(pts[inl] - centre, full_matrices=False)[2][-1]
+        n_new = n_new if n_new @ n >= 0 else -n_new
+        n, d = n_new, float(-n_new @ centre)
+    if d < 0:
+        n, d = -n, -d
+    return Plane(n, float(d), float(inl.mean()))
+
+
+def plane_still_fits(plane: Plane, depth: np.ndarray, intr: Intrinsics, step: int = 8) -> bool:
+    """Whether a plane fitted earlier still holds as many pixels (the camera did not move)."""
+    sub = np.zeros_like(depth, bool)
+    sub[::step, ::step] = True
+    pts, _ = backproject(depth, intr, sub)
+    if len(pts) < 50:
+        return False
+    return float((np.abs(plane.height(pts)) < PLANE_DISTANCE_M).mean()) >= 0.6 * plane.inlier_fraction
+
+
+def height_map(depth: np.ndarray, intr: Intrinsics, plane: Plane) -> np.ndarray:
+    """Height above the plane per pixel (NaN where depth is missing)."""
+    pts, (v, u) = backproject(depth, intr)
+    out = np.full(depth.shape, np.nan, np.float32)
+    out[v, u] = plane.height(pts)
+    return out
+
+
+def depth_edges(depth: np.ndarray) -> np.ndarray:
+    """Pixels whose 3x3 neighbourhood spans more than ``FLYING_RANGE_M`` of depth, or touches a
+    hole: where flying pixels live."""
+    import cv2
+
+    d = depth.astype(np.float32)
+    big = np.where(d > 0, d, np.float32(1e3))
+    lo = cv2.erode(big, np.ones((3, 3), np.uint8))
+    hi = cv2.dilate(np.where(d > 0, d, np.float32(0)), np.ones((3, 3), np.uint8))
+    return (hi - lo > FLYING_RANGE_M) | (lo > 1e2)
+
+
+def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np.ndarray,
+                plane: Plane | None = None, min_depth: float = 0.0, max_depth: float = np.inf,
+                edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Points and colours of one apple.
+
+    Back-projects the masked pixels of the registered depth with the colour intrinsics, drops
+    depth edges (flying pixels), points outside ``min_depth..max_depth``, points within the
+    table band (``PLANE_DISTANCE_M`` of the plane or below it) and Open3D statistical outliers.
+
+    Returns:
+        ``(points (N, 3) float64 metres, colours (N, 3) uint8)``, in raster order.
+    """
+    import open3d as o3d
+
+    m = mask.copy()
+    if edges is not None:
+        m &= ~edges
+    pts, (v, u) = backproject(depth, intr, m)
+    keep = (pts[:, 2] >= min_depth) & (pts[:, 2] <= max_depth)
+    if plane is not None:
+        keep &= plane.height(pts) > PLANE_DISTANCE_M
+    pts, v, u = pts[keep], v[keep], u[keep]
+    if len(pts) >= 20:
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        _, idx = pcd.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.5)
+        idx = np.sort(np.asarray(idx, np.int64))
+        pts, v, u = pts[idx], v[idx], u[idx]
+    return pts, color[v, u]

@@ -1,0 +1,117 @@
+"""A colour/shape apple detector for uniform belts and tables (no weights).
+
+Apples are saturated, belts and tables are not: foreground is saturation above a threshold
+(Otsu's, never below ``MIN_SATURATION``), cleaned by morphology; touching apples are split by a
+watershed on the distance transform (one marker per round core). Limits: a coloured or
+textured background, green leaves, or apples the colour of the belt defeat it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MIN_SATURATION = 70  # of 255; the synth table is about 40, apple skins 100-230
+MIN_AREA_PX = 250
+ROUND = 0.72  # area over the enclosing circle's: one apple seen from above is rounder
+MIN_ROUNDNESS = 0.65  # below this a blob is not an apple (a split piece of two apples is ~0.8)
+MAX_SIDE = 0.5  # of the image's smaller side: bigger blobs are background objects
+
+
+def foreground_mask(color: np.ndarray) -> np.ndarray:
+    """Saturated, not too dark pixels, opened and closed (uint8 0/1)."""
+    import cv2
+
+    hsv = cv2.cvtColor(color, cv2.COLOR_RGB2HSV)
+    s, v = hsv[..., 1], hsv[..., 2]
+    otsu, _ = cv2.threshold(s, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    fg = ((s >= max(MIN_SATURATION, otsu)) & (v >= 40)).astype(np.uint8)
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
+    fg = cv2.morphologyEx(fg, cv2.MORPH_OPEN, kernel)
+    return cv2.morphologyEx(fg, cv2.MORPH_CLOSE, kernel)
+
+
+def split_touching(fg: np.ndarray, color: np.ndarray, min_area: int = MIN_AREA_PX) -> np.ndarray:
+    """Label image (int32, 0 background) with touching round blobs split.
+
+    A component that is not round (area under ``ROUND`` of its enclosing circle's) is cut at
+    the lowest distance-transform level that gives it several cores; a watershed on the colour
+    image (the edge between two apples, the shaded crevice) from the cores shares it out.
+    """
+    import cv2
+
+    n, comp = cv2.connectedComponents(fg, connectivity=8)
+    dist = cv2.distanceTransform(fg, cv2.DIST_L2, 5)
+    markers = np.zeros(fg.shape, np.int32)
+    next_label = 1
+    for c in range(1, n):
+        sel = comp == c
+        area = int(sel.sum())
+        if area < min_area:
+            continue
+        ys, xs = np.nonzero(sel)
+        _, r = cv2.minEnclosingCircle(np.column_stack([xs, ys]).astype(np.float32))
+        cores_lab, k = None, 1
+        if area < ROUND * np.pi * r * r:
+            peak = dist[sel].max()
+            for level in (0.5, 0.6, 0.7, 0.8, 0.9):
+                cores = (sel & (dist >= level * peak)).astype(np.uint8)
+                k, cores_lab = cv2.connectedComponents(cores, connectivity=8)
+                sizes = np.bincount(cores_lab.ravel(), minlength=k)[1:]
+                if k > 2 and (sizes >= 0.01 * area).sum() >= 2:
+                    break
+            else:
+                cores_lab, k = None, 1
+        if cores_lab is None:
+            markers[sel & (dist >= 0.5 * dist[sel].max())] = next_label
+            next_label += 1
+            continue
+        for j in range(1, k):
+            markers[cores_lab == j] = next_label
+            next_label += 1
+    if next_label == 1:
+        return np.zeros(fg.shape, np.int32)
+    markers[fg == 0] = -1  # cv2.watershed: background marker must be a label; use a spare one
+    ws_markers = markers.copy()
+    ws_markers[markers == -1] = next_label
+    cv2.watershed(np.ascontiguousarray(color[..., ::-1]), ws_markers)
+    labels = np.where((ws_markers > 0) & (ws_markers < next_label) & (fg > 0), ws_markers, 0)
+    # drop pieces too small to be an apple, renumber in raster order of their first pixel
+    out = np.zeros_like(labels)
+    k = 0
+    ids, first = np.unique(labels.ravel(), return_index=True)
+    for lab in ids[np.argsort(first)]:
+        if lab == 0:
+            continue
+        sel = labels == lab
+        if sel.sum() >= min_area:
+            k += 1
+            out[sel] = k
+    return out
+
+
+def detect_color(color: np.ndarray, min_area: int = MIN_AREA_PX) -> tuple[np.ndarray, np.ndarray]:
+    """Apples in an RGB image by colour and shape.
+
+    Blobs less round than ``MIN_ROUNDNESS`` or wider than ``MAX_SIDE`` of the image are not
+    apples.
+
+    Returns:
+        ``(boxes (K, 5) float32 x1 y1 x2 y2 score, labels (H, W) int32 with k + 1 = box k)``;
+        the score is how round the blob is (area over its enclosing circle's).
+    """
+    import cv2
+
+    labels = split_touching(foreground_mask(color), color, min_area)
+    boxes = []
+    out = np.zeros_like(labels)
+    max_side = MAX_SIDE * min(color.shape[:2])
+    for k in range(1, labels.max() + 1):
+        ys, xs = np.nonzero(labels == k)
+        pts = np.column_stack([xs, ys]).astype(np.float32)
+        (_, _), r = cv2.minEnclosingCircle(pts)
+        score = min(1.0, len(xs) / (np.pi * r * r)) if r > 0 else 0.0
+        if score < MIN_ROUNDNESS or max(np.ptp(xs), np.ptp(ys)) + 1 > max_side:
+            continue
+        boxes.append([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1, score])
+        out[ys, xs] = len(boxes)
+    return np.array(boxes, np.float32).reshape(-1, 5), out

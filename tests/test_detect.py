@@ -1,0 +1,152 @@
+"""detect: boxes, masks and clouds against synth truth, both containers, fusion, bad models,
+plain images and the real fixture."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.clouds import fit_table_plane
+from apple_cli.detect.mask import masks_in_boxes
+from apple_cli.detect.stage import DetectOptions, DetectRun, fuse_depths
+from apple_cli.evaluate import evaluate_detections
+from apple_cli.ply import read_ply
+from conftest import FIXTURE, real
+
+
+def run_detect(args):
+    r = CliRunner().invoke(cli, ["detect", *map(str, args)])
+    assert r.exit_code == 0, r.output
+    return r
+
+
+def rows(out):
+    with open(out / "detections.csv") as fh:
+        return list(csv.DictReader(fh))
+
+
+@pytest.mark.parametrize("container", ["bag", "mcap"])
+def test_color_detector_finds_every_synth_apple(synth_noisy, tmp_path, container):
+    src, summary = synth_noisy
+    rec = src / "scene_0000.bag" if container == "bag" else src / "scene_0000"
+    run_detect([rec, "-o", tmp_path, "--detector", "color"])
+    score = evaluate_detections(tmp_path)
+    assert score["recall"] == 1.0 and score["precision"] == 1.0
+    assert score["mask_iou_median"] > 0.9
+    assert score["centroid_xy_error_mm_median"] < 10.0
+    assert score["clouds_over_5pct_table"] == 0
+    got = rows(tmp_path)
+    assert [r["frame"] for r in got] == ["0"] * (len(got) // 2) + ["1"] * (len(got) // 2)
+    cloud = read_ply(tmp_path / got[0]["cloud"])
+    assert len(cloud) == int(got[0]["n_points"]) and cloud.colors is not None
+    assert cloud.points.dtype == np.float64 and 0.5 < cloud.points[:, 2].mean() < 0.9
+    mask = __import__("cv2").imread(str(tmp_path / "masks" / "scene_0000_f000000.png"), -1)
+    assert mask.dtype == np.uint8 and set(np.unique(mask)) == set(range(len(got) // 2 + 1))
+    cam = json.loads((tmp_path / "camera.json").read_text())
+    assert cam["color_intrinsics"]["fx"] == pytest.approx(613.2037) and cam["depth_units"] == pytest.approx(0.001)
+
+
+def test_new_librealsense_layout_and_touching_apples(tmp_path):
+    from apple_cli.synth import write_scene
+
+    # seed 7 scene 1 (as sample_data) has two touching apples
+    summary = write_scene(tmp_path, 1, 7, 3, 5, 1, "bag", new_realsense_format=True)
+    pair = [a["apple"] for a in summary["apples"] if a["touching"]]
+    assert len(pair) == 2
+    out = tmp_path / "out"
+    run_detect([tmp_path / "scene_0001.bag", "-o", out, "--detector", "color"])
+    score = evaluate_detections(out)
+    assert score["recall"] == 1.0 and score["precision"] == 1.0
+    assert score["clouds"] == len(summary["apples"])  # the touching pair gives two clouds
+
+
+def test_frame_without_apples_gives_no_rows(tmp_path):
+    from apple_cli.synth import write_scene
+
+    write_scene(tmp_path, 0, 3, 0, 0, 1, "bag")
+    out = tmp_path / "out"
+    run_detect([tmp_path / "scene_0000.bag", "-o", out, "--detector", "color"])
+    assert rows(out) == []
+    assert not __import__("cv2").imread(str(out / "masks" / "scene_0000_f000000.png"), -1).any()
+
+
+def test_real_fixture_has_no_apples(tmp_path):
+    for det in ("color", "coco"):
+        out = tmp_path / det
+        args = ["--detector", "color"] if det == "color" else ["--cfg", "weights/yolov3-tiny.cfg", "--weights",
+                                                              __import__("apple_cli.detect.yolo", fromlist=["x"])
+                                                              .coco_tiny_files()[1]]
+        run_detect([FIXTURE, "-o", out, *args])
+        assert rows(out) == []
+
+
+def test_depth_holes_inside_an_apple_keep_its_mask(synth_noisy):
+    from apple_cli.evaluate import load_truth, scene_truth_dir
+    from apple_cli.clouds import height_map
+    from apple_cli.recordings import open_recording
+
+    src, _ = synth_noisy
+    frame = next(iter(open_recording(src / "scene_0000.bag").frames()))
+    truth = load_truth(scene_truth_dir(src / "scene_0000.bag"))
+    depth = frame.depth_in_color.copy()
+    box = truth.summary["apples"][0]["box"]
+    cx, cy = (box[0] + box[2]) // 2, (box[1] + box[3]) // 2
+    depth[cy - 8:cy + 8, cx - 8:cx + 8] = 0  # a hole in the middle of apple 0
+    plane = fit_table_plane(depth, frame.color_intrinsics)
+    labels = masks_in_boxes(frame.color, np.array([box]), height_map(depth, frame.color_intrinsics, plane))
+    want = truth.labels == 1
+    assert (labels == 1)[cy - 8:cy + 8, cx - 8:cx + 8].all()  # colour fills the hole
+    assert ((labels == 1) & want).sum() / ((labels == 1) | want).sum() > 0.9
+
+
+def test_fusing_frames_lowers_depth_noise(tmp_path):
+    from apple_cli.recordings import open_recording
+    from apple_cli.synth import write_scene
+
+    write_scene(tmp_path, 0, 9, 3, 3, 4, "bag")
+    frames = list(open_recording(tmp_path / "scene_0000.bag").frames())
+    plane = fit_table_plane(frames[0].depth, frames[0].depth_intrinsics)
+    from apple_cli.camera import backproject
+
+    def table_noise(depth):
+        pts, _ = backproject(depth, frames[0].depth_intrinsics)
+        h = plane.height(pts)
+        return np.std(h[np.abs(h) < 0.01])
+
+    single = table_noise(frames[0].depth)
+    fused = table_noise(fuse_depths([f.depth for f in frames]))
+    assert fused < single / 1.4  # the white part falls as sqrt(N); the correlated part does not
+
+
+def test_plain_image_gives_boxes_and_masks(tmp_path):
+    photo = real("ecopom_fuji_orchard_1_0m_P1.png")
+    out = tmp_path / "out"
+    run_detect([photo, "-o", out, "--detector", "color"])
+    got = rows(out)
+    assert all(r["cloud"] == "" and r["n_points"] == "0" for r in got)
+    assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
+
+
+def test_wrong_sized_weights_are_refused(tmp_path):
+    w = tmp_path / "short.weights"
+    w.write_bytes(np.array([0, 2, 0], "<i4").tobytes() + np.zeros(1, "<u8").tobytes() + b"\0" * 400)
+    r = CliRunner().invoke(cli, ["detect", str(FIXTURE), "-o", str(tmp_path / "o"), "--cfg",
+                                 "weights/yolov3-tiny.cfg", "--weights", str(w)])
+    assert r.exit_code == 1
+    assert "holds 100 floats" in r.output and "8,858,734" in r.output and str(w) in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_detect_outputs_are_deterministic(synth_noisy, tmp_path):
+    src, _ = synth_noisy
+    outs = []
+    for name in ("a", "b"):
+        run = DetectRun(tmp_path / name, DetectOptions(detector="color", stop=1))
+        run.add(src / "scene_0000.bag")
+        run.finish()
+        outs.append(tmp_path / name)
+    files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
+    assert files and all((outs[0] / f).read_bytes() == (outs[1] / f).read_bytes() for f in files)
