@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError
-from apple_cli.fileio import write_json, write_text
+from apple_cli.fileio import to_jsonable, write_json, write_text
 from apple_cli.ply import PointCloud, read_ply, write_ply
 from apple_cli.regions import label_cloud
 
@@ -70,37 +70,59 @@ def load_camera_to_base(path) -> np.ndarray:
 
 
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
-                     camera_to_base: np.ndarray | None = None) -> dict:
+                     camera_to_base: np.ndarray | None = None, force: bool = True) -> dict:
     """Label one PLY; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
+
+    Args:
+        force: redo even when ``X.pick.json`` is newer than the PLY and made with the same
+            settings (else its row is reused).
 
     Returns:
         The row for ``regions.csv``.
+
+    Raises:
+        PlyError: an unreadable cloud.
     """
     from apple_cli.camera import quaternion_to_rotation, rotation_to_quaternion
 
+    path, out = Path(path), Path(out)
+    stem = path.name[:-4] if path.suffix == ".ply" else path.name
+    cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
+    pick_file = out / f"{stem}.pick.json"
+    if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
+        try:
+            doc = json.loads(pick_file.read_text())
+            if doc.get("method") == method and doc.get("cup") == cup and ("base" in doc) == (camera_to_base is not None):
+                return regions_row(doc)
+        except (OSError, ValueError):
+            pass  # unreadable: redo it
     cloud = read_ply(path)
     reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method)
-    stem = path.name[:-4] if path.suffix == ".ply" else path.name
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
         "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}))
     pick = reg.pick
     doc = {"cloud": path.name, **pick.as_dict(),
            "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method,
-           "frame": "camera optical frame (x right, y down, z forward), metres",
-           "cup": {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}}
+           "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
     if camera_to_base is not None and pick.status == "ok":
         r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
         q_cam = np.asarray(pick.orientation_xyzw)
         doc["base"] = {"position": r @ pick.position + t, "approach": r @ pick.approach,
                        "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(q_cam))}
-    write_json(out / f"{stem}.pick.json", doc)
-    pos = pick.position if pick.position is not None else [None] * 3
-    app = pick.approach if pick.approach is not None else [None] * 3
-    return {"cloud": path.name, "status": pick.status, "n_points": reg.n_points,
-            "suitable_fraction": round(reg.suitable_fraction, 6), "x": pos[0], "y": pos[1], "z": pos[2],
-            "ux": app[0], "uy": app[1], "uz": app[2], "radius_mm": pick.radius_mm, "margin_mm": pick.margin_mm,
-            "method": method}
+    write_json(pick_file, doc)
+    return regions_row(json.loads(json.dumps(to_jsonable(doc))))
+
+
+def regions_row(doc: dict) -> dict:
+    """The ``regions.csv`` row of a ``pick.json`` document."""
+    pos = doc["position"] or [None] * 3
+    app = doc["approach"] or [None] * 3
+    frac = doc["suitable_fraction"]
+    return {"cloud": doc["cloud"], "status": doc["status"], "n_points": doc["n_points"],
+            "suitable_fraction": None if frac is None else round(frac, 6), "x": pos[0], "y": pos[1], "z": pos[2],
+            "ux": app[0], "uy": app[1], "uz": app[2], "radius_mm": doc["radius_mm"], "margin_mm": doc["margin_mm"],
+            "method": doc["method"]}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:

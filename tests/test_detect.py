@@ -11,7 +11,7 @@ from click.testing import CliRunner
 from apple_cli.cli import cli
 from apple_cli.clouds import fit_table_plane
 from apple_cli.detect.mask import masks_in_boxes
-from apple_cli.detect.stage import DetectOptions, DetectRun, fuse_depths
+from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_depths
 from apple_cli.evaluate import evaluate_detections
 from apple_cli.ply import read_ply
 from conftest import FIXTURE, real
@@ -144,9 +144,7 @@ def test_detect_outputs_are_deterministic(synth_noisy, tmp_path):
     src, _ = synth_noisy
     outs = []
     for name in ("a", "b"):
-        run = DetectRun(tmp_path / name, DetectOptions(detector="color", stop=1))
-        run.add(src / "scene_0000.bag")
-        run.finish()
+        detect_batch([src / "scene_0000.bag"], tmp_path / name, DetectOptions(detector="color", stop=1))
         outs.append(tmp_path / name)
     files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
     assert files and all((outs[0] / f).read_bytes() == (outs[1] / f).read_bytes() for f in files)

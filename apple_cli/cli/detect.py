@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import frame_range, output_dir_option, progress, topic_options, topic_overrides
-from apple_cli.detect.stage import DetectOptions, DetectRun
+from apple_cli.cli.options import (batch_options, finish_batch, frame_range, output_dir_option, progress, topic_options,
+                                   topic_overrides)
+from apple_cli.detect.stage import DetectOptions, detect_batch
 
 
 @click.command("detect")
@@ -29,8 +30,9 @@ from apple_cli.detect.stage import DetectOptions, DetectRun
 @click.option("--min-depth-mm", default=100.0, show_default=True, type=click.FloatRange(min=0))
 @click.option("--max-depth-mm", default=3000.0, show_default=True, type=click.FloatRange(min=0))
 @topic_options
+@batch_options
 def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, frames, every, fuse, min_depth_mm,
-            max_depth_mm, **topics):
+            max_depth_mm, jobs, dask, force, **topics):
     """Find apples in recordings (.bag, rosbag2 folder, .mcap) or colour images (PNG/JPG: boxes
     and masks only) and cut each apple's point cloud.
 
@@ -41,12 +43,8 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
         raise click.BadParameter("must be a multiple of 32", param_hint="--img")
     opts = DetectOptions(detector, cfg, weights, conf, class_id, img_size, frames[0], frames[1], every, fuse,
                          min_depth_mm / 1000.0, max_depth_mm / 1000.0)
-    run = DetectRun(output, opts, topic_overrides(topics), progress=lambda it, label: _bar(it, label))
-    total = sum(run.add(path) for path in inputs)
-    run.finish()
-    click.echo(f"{len(inputs)} input(s), {total} apple(s) -> {output}")
-
-
-def _bar(items, label):
-    with progress(items, label) as bar:
-        yield from bar
+    results, failures = detect_batch(inputs, output, opts, topic_overrides(topics), jobs, dask, force, progress)
+    done = [r for r in results if r is not None]
+    skipped = sum(r["skipped"] for r in done)
+    click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) -> {output}")
+    finish_batch(failures, len(inputs))

@@ -44,6 +44,25 @@ def progress(iterable, label: str, length: int | None = None):
     return click.progressbar(iterable, label=label, length=length, file=sys.stderr)
 
 
+def batch_options(f):
+    """``--jobs --dask --force``: how a stage runs over many inputs."""
+    f = click.option("--force", is_flag=True, help="Redo inputs whose outputs are newer than them.")(f)
+    f = click.option("--dask", default=None, metavar="ADDRESS|local",
+                     help="Run on Dask: 'local' starts a LocalCluster of --jobs workers, an address joins a scheduler.")(f)
+    f = click.option("--jobs", default=1, show_default=True, type=click.IntRange(min=1),
+                     help="Worker processes.")(f)
+    return f
+
+
+def finish_batch(failures, total: int) -> None:
+    """Exit 1 naming every failed input (after the good ones were written)."""
+    from apple_cli.batch import raise_for_failures
+
+    for f in failures:
+        click.echo(f"warning: {f.message if f.message.startswith(f.item) else f.item + ': ' + f.message}", err=True)
+    raise_for_failures(failures, total)
+
+
 def motion_options(f):
     """``--safety --accel``: the holding force is m (g + accel) x safety."""
     f = click.option("--accel", default=0.0, show_default=True, type=click.FloatRange(min=0),

@@ -110,141 +110,197 @@ def boxes_roi(boxes: np.ndarray, shape: tuple[int, int], margin: int = 8) -> np.
     return roi
 
 
-class DetectRun:
-    """Writes one OUT folder; call :meth:`add_recording` / :meth:`add_image` per input, then
-    :meth:`finish`."""
+_DETECTORS: dict = {}
 
-    def __init__(self, out: str | Path, opts: DetectOptions, overrides=None, progress=None):
-        self.out = Path(out)
-        self.opts = opts
-        self.overrides = overrides
-        self.detector = make_detector(opts)
-        self.rows: list[dict] = []
-        self.cameras: dict[str, dict] = {}
-        self.progress = progress
-        self._names: set[str] = set()
 
-    def _unique(self, path: Path) -> str:
-        name = recording_name(path)
-        if name in self._names:
-            name = f"{name}_{path.suffix.lstrip('.') or 'dir'}"
-        k = 2
-        base = name
-        while name in self._names:
-            name, k = f"{base}_{k}", k + 1
-        self._names.add(name)
-        return name
+def _detector(opts: DetectOptions):
+    """The detector of these options, built once per process."""
+    key = (opts.detector, opts.cfg, opts.weights, opts.conf, opts.class_id, opts.img_size)
+    if key not in _DETECTORS:
+        _DETECTORS[key] = make_detector(opts)
+    return _DETECTORS[key]
 
-    def add_recording(self, path: str | Path) -> int:
-        """Detect in every selected frame of a recording; returns the apples found.
 
-        Raises:
-            RecordingError, DetectError: unreadable input.
-        """
-        from apple_cli.fileio import write_bytes
-        from apple_cli.ply import PointCloud, write_ply
-        from apple_cli.recordings import open_recording
+@dataclass(frozen=True)
+class DetectJob:
+    """One input of a detect batch (picklable: it may run in another process)."""
 
-        path = Path(path)
-        name = self._unique(path)
-        o = self.opts
-        found = 0
-        plane = plane_c = None
-        with open_recording(path, self.overrides) as rec:
-            frames = rec.frames(o.start, o.stop, o.every)
-            groups = fused_frames(frames, o.fuse)
-            if self.progress:
-                groups = self.progress(groups, name)
-            camera = None
-            for frame, raw in groups:
-                if camera is None:
-                    camera = {"path": str(path), "color_intrinsics": frame.color_intrinsics.as_dict(),
-                              "depth_units": rec.summary().depth_units_m,
-                              "depth_to_color": frame.depth_to_color.as_dict(), "aligned": frame.aligned,
-                              "fuse": o.fuse}
-                intr = frame.color_intrinsics
-                raw_intr = intr if frame.aligned else frame.depth_intrinsics
-                # the table plane is fitted in the depth camera, once while the camera holds still
-                if plane is None or not plane_still_fits(plane, raw, raw_intr):
-                    try:
-                        plane = fit_table_plane(raw, raw_intr)
-                    except AppleSuctionError:
-                        plane = None
-                plane_c = None if plane is None else (plane if frame.aligned else plane.transformed(frame.depth_to_color))
-                boxes = self.detector(frame.color)
-                if frame.aligned:
-                    depth = raw
-                else:  # only the boxes' pixels are registered to the colour camera
-                    depth = register_depth_to_color(raw, frame.depth_intrinsics, intr, frame.depth_to_color,
-                                                    boxes_roi(boxes, (intr.height, intr.width)))
-                height = height_map(depth, intr, plane_c) if plane_c is not None else None
-                labels = masks_in_boxes(frame.color, boxes, height)
-                edges = depth_edges(depth)
-                ok, png = _png(labels)
-                write_bytes(self.out / "masks" / f"{name}_f{frame.index:06d}.png", png)
-                for k, b in enumerate(boxes):
-                    pts, cols = apple_cloud(depth, frame.color, intr, labels == k + 1, plane_c, o.min_depth,
-                                            o.max_depth, edges)
-                    cloud = ""
-                    if len(pts) >= MIN_CLOUD_POINTS:
-                        cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
-                        write_ply(self.out / cloud, PointCloud(pts, cols))
-                    self.rows.append({"frame": frame.index, "stamp_ns": frame.stamp_ns, "apple": k,
-                                      "x1": b[0], "y1": b[1], "x2": b[2], "y2": b[3], "score": b[4],
-                                      "n_points": len(pts) if cloud else 0, "cloud": cloud, "_rec": name})
-                    found += 1
+    path: str
+    name: str
+    out: str
+    opts: DetectOptions
+    overrides: object = None
+    force: bool = False
+
+
+def input_mtime(path: Path) -> float:
+    """Newest modification time of a file or of the files in a folder."""
+    if path.is_dir():
+        return max((p.stat().st_mtime for p in path.rglob("*") if p.is_file()), default=path.stat().st_mtime)
+    return path.stat().st_mtime
+
+
+def detect_input(job: DetectJob) -> dict:
+    """Detect in one recording or image; writes its masks and clouds and ``OUT/parts/<name>.json``
+    (its rows and camera), which a later run reuses while it is newer than the input.
+
+    Returns:
+        ``{"name", "rows", "camera", "skipped"}``.
+
+    Raises:
+        RecordingError, DetectError, DarknetError: unreadable input or model.
+    """
+    import json
+
+    from apple_cli.fileio import write_json
+
+    path, out = Path(job.path), Path(job.out)
+    if not path.exists():
+        raise DetectError(f"{path}: no such file or folder")
+    part = out / "parts" / f"{job.name}.json"
+    if not job.force and part.is_file() and part.stat().st_mtime > input_mtime(path):
+        doc = json.loads(part.read_text())
+        if doc.get("options") == _options_doc(job.opts):
+            return {**doc, "skipped": True}
+    if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
+        rows, camera = _detect_image(path, job.name, out, job.opts)
+    else:
+        rows, camera = _detect_recording(path, job.name, out, job.opts, job.overrides)
+    doc = {"name": job.name, "rows": rows, "camera": camera, "options": _options_doc(job.opts)}
+    write_json(part, doc)
+    return {**doc, "skipped": False}
+
+
+def _options_doc(opts: DetectOptions) -> dict:
+    from dataclasses import asdict
+
+    return asdict(opts)
+
+
+def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overrides) -> tuple[list, dict]:
+    from apple_cli.fileio import write_bytes
+    from apple_cli.ply import PointCloud, write_ply
+    from apple_cli.recordings import open_recording
+
+    detector = _detector(o)
+    rows: list[dict] = []
+    plane = plane_c = None
+    camera = None
+    with open_recording(path, overrides) as rec:
+        for frame, raw in fused_frames(rec.frames(o.start, o.stop, o.every), o.fuse):
             if camera is None:
-                raise DetectError(f"{path}: no colour frame paired with depth in the selected range")
-        if plane_c is not None:
-            camera["table_plane"] = {"normal": plane_c.normal, "d": plane_c.d, "frame": "colour optical"}
-        self.cameras[name] = camera
-        return found
+                camera = {"path": str(path), "color_intrinsics": frame.color_intrinsics.as_dict(),
+                          "depth_units": rec.summary().depth_units_m,
+                          "depth_to_color": frame.depth_to_color.as_dict(), "aligned": frame.aligned,
+                          "fuse": o.fuse}
+            intr = frame.color_intrinsics
+            raw_intr = intr if frame.aligned else frame.depth_intrinsics
+            # the table plane is fitted in the depth camera, once while the camera holds still
+            if plane is None or not plane_still_fits(plane, raw, raw_intr):
+                try:
+                    plane = fit_table_plane(raw, raw_intr)
+                except AppleSuctionError:
+                    plane = None
+            plane_c = None if plane is None else (plane if frame.aligned else plane.transformed(frame.depth_to_color))
+            boxes = detector(frame.color)
+            if frame.aligned:
+                depth = raw
+            else:  # only the boxes' pixels are registered to the colour camera
+                depth = register_depth_to_color(raw, frame.depth_intrinsics, intr, frame.depth_to_color,
+                                                boxes_roi(boxes, (intr.height, intr.width)))
+            height = height_map(depth, intr, plane_c) if plane_c is not None else None
+            labels = masks_in_boxes(frame.color, boxes, height)
+            edges = depth_edges(depth)
+            write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(labels)[1])
+            for k, b in enumerate(boxes):
+                pts, cols = apple_cloud(depth, frame.color, intr, labels == k + 1, plane_c, o.min_depth,
+                                        o.max_depth, edges)
+                cloud = ""
+                if len(pts) >= MIN_CLOUD_POINTS:
+                    cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
+                    write_ply(out / cloud, PointCloud(pts, cols))
+                rows.append(_row(frame.index, frame.stamp_ns, k, b, len(pts) if cloud else 0, cloud, name))
+    if camera is None:
+        raise DetectError(f"{path}: no colour frame paired with depth in the selected range")
+    if plane_c is not None:
+        camera["table_plane"] = {"normal": plane_c.normal, "d": plane_c.d, "frame": "colour optical"}
+    return rows, camera
 
-    def add_image(self, path: str | Path) -> int:
-        """Boxes and masks of a plain colour image (no depth: no clouds)."""
-        import cv2
 
-        from apple_cli.fileio import write_bytes
+def _row(frame, stamp, k, b, n_points, cloud, name) -> dict:
+    return {"frame": int(frame), "stamp_ns": int(stamp), "apple": k, "x1": round(float(b[0]), 1),
+            "y1": round(float(b[1]), 1), "x2": round(float(b[2]), 1), "y2": round(float(b[3]), 1),
+            "score": round(float(b[4]), 4), "n_points": int(n_points), "cloud": cloud, "recording": name}
 
-        path = Path(path)
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise DetectError(f"{path}: not a readable image")
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-        name = self._unique(path)
-        boxes = self.detector(img)
-        labels = masks_in_boxes(img, boxes)
-        write_bytes(self.out / "masks" / f"{name}_f000000.png", _png(labels)[1])
-        for k, b in enumerate(boxes):
-            self.rows.append({"frame": 0, "stamp_ns": 0, "apple": k, "x1": b[0], "y1": b[1], "x2": b[2],
-                              "y2": b[3], "score": b[4], "n_points": 0, "cloud": "", "_rec": name})
-        self.cameras[name] = {"path": str(path), "image": True, "width": img.shape[1], "height": img.shape[0]}
-        return len(boxes)
 
-    def add(self, path: str | Path) -> int:
-        """A recording or an image, by suffix."""
-        p = Path(path)
-        if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES:
-            return self.add_image(p)
-        return self.add_recording(p)
+def _detect_image(path: Path, name: str, out: Path, o: DetectOptions) -> tuple[list, dict]:
+    """Boxes and masks of a plain colour image (no depth: no clouds)."""
+    import cv2
 
-    def finish(self) -> None:
-        """Write ``detections.csv`` and ``camera.json``."""
-        from apple_cli.fileio import write_json, write_text
+    from apple_cli.fileio import write_bytes
 
-        buf = io.StringIO()
-        w = csv.writer(buf, lineterminator="\n")
-        w.writerow(DETECTION_COLUMNS)
-        for r in self.rows:
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise DetectError(f"{path}: not a readable image")
+    img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    boxes = _detector(o)(img)
+    write_bytes(out / "masks" / f"{name}_f000000.png", _png(masks_in_boxes(img, boxes))[1])
+    rows = [_row(0, 0, k, b, 0, "", name) for k, b in enumerate(boxes)]
+    return rows, {"path": str(path), "image": True, "width": img.shape[1], "height": img.shape[0]}
+
+
+def unique_names(paths) -> list[str]:
+    """Output names of the inputs: the recording's name, made unique with its suffix or a number."""
+    names: list[str] = []
+    for p in map(Path, paths):
+        name = recording_name(p)
+        if name in names:
+            name = f"{name}_{p.suffix.lstrip('.') or 'dir'}"
+        base, k = name, 2
+        while name in names:
+            name, k = f"{base}_{k}", k + 1
+        names.append(name)
+    return names
+
+
+def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, jobs: int = 1,
+                 dask: str | None = None, force: bool = False, progress=None):
+    """Detect in many inputs and write ``detections.csv`` and ``camera.json`` for those that
+    worked (in input order, whichever way the batch ran).
+
+    Returns:
+        ``(results, failures)`` as :func:`apple_cli.batch.run_batch`.
+    """
+    from apple_cli.batch import run_batch
+
+    if opts.detector == "yolo":
+        make_detector(opts)  # a bad model fails once, here, not once per input
+    names = unique_names(inputs)
+    jobs_list = [DetectJob(str(p), n, str(out), opts, overrides, force) for p, n in zip(inputs, names)]
+    results, failures = run_batch(detect_input, jobs_list, jobs, dask, progress, "detect")
+    write_detect_tables(out, [r for r in results if r is not None], opts)
+    return results, failures
+
+
+def write_detect_tables(out: str | Path, results: list[dict], opts: DetectOptions) -> None:
+    """``detections.csv`` (the contract's columns, then ``recording``) and ``camera.json``."""
+    from apple_cli.fileio import write_json, write_text
+
+    out = Path(out)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(DETECTION_COLUMNS)
+    for res in results:
+        for r in res["rows"]:
             w.writerow([r["frame"], r["stamp_ns"], r["apple"], *(f"{float(r[k]):.1f}" for k in ("x1", "y1", "x2", "y2")),
-                        f"{float(r['score']):.4f}", r["n_points"], r["cloud"], r["_rec"]])
-        write_text(self.out / "detections.csv", buf.getvalue())
-        first = next(iter(self.cameras.values()), {})
-        doc = {k: first.get(k) for k in ("color_intrinsics", "depth_units", "depth_to_color")}
-        doc["detector"] = {"name": self.opts.detector, "cfg": self.opts.cfg, "weights": self.opts.weights,
-                           "conf": self.opts.conf}
-        doc["recordings"] = self.cameras
-        write_json(self.out / "camera.json", doc)
+                        f"{float(r['score']):.4f}", r["n_points"], r["cloud"], r["recording"]])
+    write_text(out / "detections.csv", buf.getvalue())
+    cameras = {res["name"]: res["camera"] for res in results}
+    first = next(iter(cameras.values()), {})
+    doc = {k: first.get(k) for k in ("color_intrinsics", "depth_units", "depth_to_color")}
+    doc["detector"] = {"name": opts.detector, "cfg": opts.cfg, "weights": opts.weights, "conf": opts.conf}
+    doc["recordings"] = cameras
+    write_json(out / "camera.json", doc)
 
 
 def _png(labels: np.ndarray):

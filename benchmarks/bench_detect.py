@@ -1,0 +1,58 @@
+"""detect throughput on 640x480 synth recordings (bag decode, registration, masks, clouds and
+PLY writes included) for the colour and the YOLO path, and peak memory of a long recording
+against a short one (each run in its own process).
+
+    .venv/bin/python benchmarks/bench_detect.py [--frames 300]
+"""
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+CODE = """
+import sys, time, resource
+from apple_cli.detect.stage import DetectOptions, DetectRun
+run = DetectRun(sys.argv[2], DetectOptions(detector=sys.argv[3]))
+t = time.perf_counter()
+run.add(sys.argv[1])
+run.finish()
+dt = time.perf_counter() - t
+print(dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+"""
+
+
+def detect_in_process(rec, out, detector):
+    res = subprocess.run([sys.executable, "-c", CODE, str(rec), str(out), detector], check=True,
+                         capture_output=True, text=True)
+    dt, rss = res.stdout.split()
+    return float(dt), int(rss)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=300)
+    args = ap.parse_args()
+    from apple_cli.synth import write_scene
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        t = time.perf_counter()
+        write_scene(tmp / "long", 0, 42, 4, 4, args.frames, "bag")
+        write_scene(tmp / "short", 0, 42, 4, 4, 10, "bag")
+        print(f"synth: {args.frames}- and 10-frame recordings in {time.perf_counter() - t:.0f} s")
+        for det in ("color", "yolo"):
+            rec = tmp / ("long" if det == "color" else "short") / "scene_0000.bag"
+            n = args.frames if det == "color" else 10
+            dt, rss = detect_in_process(rec, tmp / f"out_{det}", det)
+            print(f"{det:5s}: {n / dt:6.1f} frames/s ({n} frames, 4 apples each, {dt:.1f} s)")
+        _, rss_long = detect_in_process(tmp / "long" / "scene_0000.bag", tmp / "m1", "color")
+        _, rss_short = detect_in_process(tmp / "short" / "scene_0000.bag", tmp / "m2", "color")
+        print(f"peak memory: {args.frames} frames {rss_long / 1024:.0f} MiB, 10 frames {rss_short / 1024:.0f} MiB, "
+              f"ratio {rss_long / rss_short:.2f} (target <= 1.2)")
+
+
+if __name__ == "__main__":
+    main()
