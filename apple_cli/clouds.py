@@ -131,3 +131,31 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
         idx = np.sort(np.asarray(idx, np.int64))
         pts, v, u = pts[idx], v[idx], u[idx]
     return pts, color[v, u]
+
+
+def apple_size(points: np.ndarray) -> tuple[float, float]:
+    """Size of an apple from its (camera-facing) cloud.
+
+    Returns:
+        ``(diameter_mm, radius_mm)``: the diameter of the smallest circle holding the points
+        seen along the camera's line of sight through their centroid, and the radius of a
+        least-squares sphere through them (the paper's "fitted radius"); NaN with fewer than
+        20 points.
+    """
+    import cv2
+
+    pts = np.asarray(points, float)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < 20:
+        return float("nan"), float("nan")
+    c = pts.mean(0)
+    view = c / np.linalg.norm(c)
+    e1 = np.cross(view, [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(view, e1)
+    flat = np.column_stack([(pts - c) @ e1, (pts - c) @ e2]) * 1000.0
+    _, r_circle = cv2.minEnclosingCircle(flat.astype(np.float32))
+    A = np.column_stack([2 * pts, np.ones(len(pts))])
+    sol = np.linalg.lstsq(A, (pts ** 2).sum(1), rcond=None)[0]
+    radius = float(np.sqrt(max(sol[3] + sol[:3] @ sol[:3], 0.0))) * 1000.0
+    return 2.0 * float(r_circle), radius

@@ -77,7 +77,9 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
 
     path = Path(path)
     if path.is_dir():
-        raise CupError(f"{path}: is a folder, expected a CSV file")
+        if (path / "detections.csv").is_file():
+            return measurements_from_detect(path, density_g_cm3)
+        raise CupError(f"{path}: is a folder without detections.csv, expected a CSV file or a detect output")
     try:
         df = pd.read_csv(path, skipinitialspace=True)
     except FileNotFoundError:
@@ -134,6 +136,46 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
         notes.append(f"{int(estimated[keep].sum())} weight(s) estimated from the diameter "
                      f"(sphere, {density_g_cm3:g} g/cm^3)")
     return AppleMeasurements(weight[keep], radius[keep], diameter[keep], estimated[keep], str(path), notes)
+
+
+def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G_CM3) -> AppleMeasurements:
+    """Apple sizes from a ``detect`` output: each apple's cloud in the first frame of its
+    recording (later frames see the same apples) measured by :func:`apple_cli.clouds.apple_size`;
+    weights estimated from the diameters.
+
+    Raises:
+        CupError: no detections.csv, or no apple with a cloud.
+    """
+    import csv
+
+    from apple_cli.clouds import apple_size
+    from apple_cli.ply import read_ply
+
+    folder = Path(folder)
+    try:
+        with open(folder / "detections.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise CupError(f"{folder}: no readable detections.csv ({exc.strerror})") from None
+    first: dict[str, int] = {}
+    for r in rows:
+        if r.get("cloud"):
+            rec = r.get("recording", "")
+            first[rec] = min(first.get(rec, int(r["frame"])), int(r["frame"]))
+    diam, rad = [], []
+    for r in rows:
+        if r.get("cloud") and int(r["frame"]) == first[r.get("recording", "")]:
+            d, radius = apple_size(read_ply(folder / r["cloud"]).points)
+            if np.isfinite(d):
+                diam.append(d)
+                rad.append(radius)
+    if not diam:
+        raise CupError(f"{folder}: no apple cloud to measure")
+    diam, rad = np.array(diam), np.array(rad)
+    est = np.ones(len(diam), bool)
+    notes = [f"{len(diam)} apple(s) measured from their clouds (first frame of {len(first)} recording(s)); "
+             f"weights estimated from the diameter (sphere, {density_g_cm3:g} g/cm^3)"]
+    return AppleMeasurements(weight_from_diameter(diam, density_g_cm3), rad, diam, est, str(folder), notes)
 
 
 def _looks_like_date(name: str) -> bool:

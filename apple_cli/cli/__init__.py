@@ -41,9 +41,11 @@ def cli(ctx, debug):
 
 
 def _register() -> None:
-    from apple_cli.cli import design_cup, detect, evaluate_detect, evaluate_regions, fit_force, info, regions, synth, train_detector
+    from apple_cli.cli import (design_cup, detect, evaluate_detect, evaluate_regions, fit_force, info, regions, report,
+                               synth, train_detector)
 
-    for mod in (info, synth, detect, evaluate_detect, regions, evaluate_regions, design_cup, fit_force, train_detector):
+    for mod in (info, synth, detect, evaluate_detect, regions, evaluate_regions, design_cup, fit_force,
+                train_detector, report):
         cli.add_command(mod.command)
 
 

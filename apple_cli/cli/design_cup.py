@@ -31,8 +31,9 @@ from apple_cli.fileio import write_json, write_text
 def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
             min_radius_mm, density_g_cm3, paper_equations):
     """Port diameter from F = P A, lip curvature and contact areas for the apples in
-    MEASUREMENTS.csv (weight_g / diameter_mm / height_mm / radius_mm columns, or a caliper
-    table); without it, the paper's Table 1 extremes.
+    MEASUREMENTS: a CSV (weight_g / diameter_mm / height_mm / radius_mm columns, or a caliper
+    table) or a detect output folder (sizes measured from the clouds); without it, the paper's
+    Table 1 extremes.
 
     Writes OUT/cup_design.json, OUT/cup_design.md and OUT/contact_area.png."""
     apples = read_measurements(measurements, density_g_cm3) if measurements else None

@@ -1,0 +1,19 @@
+"""``apple-suction report OUT... -o DIR``: summary and figures across a batch."""
+
+from __future__ import annotations
+
+import click
+
+from apple_cli.report import write_report
+
+
+@click.command("report")
+@click.argument("outputs", nargs=-1, required=True, type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False), help="Report folder.")
+@click.option("--no-figures", is_flag=True, help="Only summary.md and summary.csv.")
+def command(outputs, output, no_figures):
+    """Summarise detect, regions, design-cup and fit-force output folders: DIR/summary.md,
+    DIR/summary.csv (one row per recording: apples per frame, sizes, suitable fraction, pick
+    status) and DIR/figures/<recording>.png."""
+    res = write_report(outputs, output, figures=not no_figures)
+    click.echo(f"{len(res['rows'])} recording(s), {len(res['figures'])} figure(s) -> {output}")

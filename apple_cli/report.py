@@ -1,0 +1,232 @@
+"""Batch summaries and figures across stage outputs (``apple-suction report``).
+
+A report reads the folders the stages wrote: a detect output (``detections.csv``,
+``camera.json``), a regions output (``regions.csv``, ``*.pick.json``, ``*.regions.ply``), a
+design-cup output (``cup_design.json``) and a fit-force output (``force_fit.json``), recognised
+by what they hold.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+
+SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
+                   "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_no_suitable_region",
+                   "picks_too_few_points"]
+
+
+class ReportError(AppleSuctionError):
+    """Nothing to report on."""
+
+
+@dataclass
+class StageOutputs:
+    """The stage folders found among a report's inputs."""
+
+    detect: list[Path] = field(default_factory=list)
+    regions: list[Path] = field(default_factory=list)
+    cup: list[Path] = field(default_factory=list)
+    force: list[Path] = field(default_factory=list)
+
+
+def find_outputs(folders) -> StageOutputs:
+    """Sort folders by the files they hold (a folder may hold several stages).
+
+    Raises:
+        ReportError: a path that is not a folder, or no stage output at all.
+    """
+    found = StageOutputs()
+    for f in map(Path, folders):
+        if not f.is_dir():
+            raise ReportError(f"{f}: not a folder of stage outputs")
+        hit = False
+        for attr, marker in (("detect", "detections.csv"), ("regions", "regions.csv"), ("cup", "cup_design.json"),
+                             ("force", "force_fit.json")):
+            if (f / marker).is_file():
+                getattr(found, attr).append(f)
+                hit = True
+        if not hit:
+            raise ReportError(f"{f}: holds no detections.csv, regions.csv, cup_design.json or force_fit.json")
+    return found
+
+
+def _read_csv(path: Path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def summarise(outputs: StageOutputs) -> list[dict]:
+    """One row per recording (``SUMMARY_COLUMNS``)."""
+    from apple_cli.clouds import apple_size
+    from apple_cli.ply import read_ply
+
+    picks: dict[str, dict] = {}
+    for reg in outputs.regions:
+        for row in _read_csv(reg / "regions.csv"):
+            picks[row["cloud"]] = row
+    rows = []
+    for det in outputs.detect:
+        camera = json.loads((det / "camera.json").read_text())
+        detections = _read_csv(det / "detections.csv")
+        for name in camera["recordings"]:
+            mine = [r for r in detections if r.get("recording", name) == name]
+            masks = sorted((det / "masks").glob(f"{name}_f*.png"))
+            frames = len(masks)
+            sizes = [apple_size(read_ply(det / r["cloud"]).points)[0] for r in mine if r["cloud"]]
+            sizes = [s for s in sizes if np.isfinite(s)]
+            clouds = [Path(r["cloud"]).name for r in mine if r["cloud"]]
+            mine_picks = [picks[c] for c in clouds if c in picks]
+            fracs = [float(p["suitable_fraction"]) for p in mine_picks if p["suitable_fraction"]]
+            status = [p["status"] for p in mine_picks]
+            rows.append({"recording": name, "frames": frames, "apples": len(mine),
+                         "apples_per_frame": round(len(mine) / frames, 3) if frames else None,
+                         "diameter_mm_mean": round(float(np.mean(sizes)), 2) if sizes else None,
+                         "diameter_mm_min": round(float(np.min(sizes)), 2) if sizes else None,
+                         "diameter_mm_max": round(float(np.max(sizes)), 2) if sizes else None,
+                         "clouds": len(clouds),
+                         "suitable_fraction_mean": round(float(np.mean(fracs)), 4) if fracs else None,
+                         "picks_ok": status.count("ok"), "picks_no_suitable_region": status.count("no-suitable-region"),
+                         "picks_too_few_points": status.count("too-few-points")})
+    return rows
+
+
+def write_report(folders, out: str | Path, figures: bool = True) -> dict:
+    """Write ``OUT/summary.csv``, ``OUT/summary.md`` and (with ``figures``) one PNG per recording
+    under ``OUT/figures/``.
+
+    Returns:
+        ``{"rows", "figures"}``.
+
+    Raises:
+        ReportError: see :func:`find_outputs`.
+    """
+    from apple_cli.fileio import write_text
+
+    out = Path(out)
+    outputs = find_outputs(folders)
+    rows = summarise(outputs)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: "" if v is None else v for k, v in r.items()})
+    write_text(out / "summary.csv", buf.getvalue())
+    made = []
+    if figures:
+        for det in outputs.detect:
+            camera = json.loads((det / "camera.json").read_text())
+            for name, cam in camera["recordings"].items():
+                if cam.get("image"):
+                    continue
+                png = out / "figures" / f"{name}.png"
+                if recording_figure(det, name, outputs.regions, png):
+                    made.append(png)
+    write_text(out / "summary.md", _markdown(rows, outputs, made, out))
+    return {"rows": rows, "figures": made}
+
+
+def _markdown(rows, outputs: StageOutputs, figures, out: Path) -> str:
+    lines = ["# apple-suction batch summary", ""]
+    if rows:
+        total = sum(r["apples"] for r in rows)
+        ok = sum(r["picks_ok"] for r in rows)
+        clouds = sum(r["clouds"] for r in rows)
+        lines += [f"{len(rows)} recording(s), {total} detection(s), {clouds} cloud(s), {ok} pick(s) ok.", "",
+                  "| " + " | ".join(SUMMARY_COLUMNS) + " |", "|" + "---|" * len(SUMMARY_COLUMNS)]
+        lines += ["| " + " | ".join("" if r[k] is None else str(r[k]) for k in SUMMARY_COLUMNS) + " |" for r in rows]
+    for cup in outputs.cup:
+        rec = json.loads((cup / "cup_design.json").read_text())["recommended"]
+        lines += ["", f"Cup recommendation ({cup}): port d_s {rec['port_diameter_mm']:g} mm, rim D_s "
+                      f"{rec['rim_diameter_mm']:g} mm, lip R_vs {rec['curvature_radius_mm']:g} mm."]
+    for force in outputs.force:
+        doc = json.loads((force / "force_fit.json").read_text())
+        lines += ["", f"Force fit ({force}):"]
+        lines += [f"- {g['group']}: F = {g['slope_n_per_mpa']:.2f} p {g['intercept_n']:+.3f} N, R^2 {g['r2']:.4f}"
+                  for g in doc["groups"]]
+    if figures:
+        lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.relative_to(out)})" for p in figures]
+    return "\n".join(lines) + "\n"
+
+
+def recording_figure(detect_dir: Path, name: str, region_dirs, path: Path) -> bool:
+    """The first frame of a recording: colour image with masks and boxes, and its labelled
+    clouds seen from the camera (green suitable, red not) with the pick arrows.
+
+    Returns:
+        False when the recording or its first frame cannot be read (nothing written).
+    """
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from apple_cli.camera import Intrinsics
+    from apple_cli.fileio import atomic_output
+    from apple_cli.ply import read_ply
+    from apple_cli.recordings import RecordingError, open_recording
+
+    camera = json.loads((detect_dir / "camera.json").read_text())["recordings"][name]
+    masks = sorted((detect_dir / "masks").glob(f"{name}_f*.png"))
+    if not masks:
+        return False
+    index = int(masks[0].stem.rsplit("_f", 1)[1])
+    try:
+        with open_recording(camera["path"]) as rec:
+            frame = next(iter(rec.frames(index, index + 1)), None)
+    except (RecordingError, OSError):
+        return False
+    if frame is None:
+        return False
+    labels = cv2.imread(str(masks[0]), cv2.IMREAD_UNCHANGED)
+    rows = [r for r in _read_csv(detect_dir / "detections.csv")
+            if r.get("recording", name) == name and int(r["frame"]) == index]
+    intr = Intrinsics.from_dict(camera["color_intrinsics"])
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=100)
+    overlay = frame.color.astype(float) / 255.0
+    tint = plt.cm.tab10(np.arange(10))[:, :3]
+    for k in range(1, int(labels.max()) + 1):
+        sel = labels == k
+        overlay[sel] = 0.55 * overlay[sel] + 0.45 * tint[(k - 1) % 10]
+    a.imshow(overlay)
+    for r in rows:
+        x1, y1, x2, y2 = (float(r[k]) for k in ("x1", "y1", "x2", "y2"))
+        a.add_patch(plt.Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, color="yellow", lw=1))
+        a.text(x1, y1 - 3, f"{r['apple']} {float(r['score']):.2f}", color="yellow", fontsize=7)
+    a.set_title(f"{name} frame {index}: detections and masks")
+    a.axis("off")
+    b.imshow(np.full_like(frame.color, 235))
+    for r in rows:
+        if not r["cloud"]:
+            continue
+        stem = Path(r["cloud"]).name[:-4]
+        for reg in region_dirs:
+            ply, pick = Path(reg) / f"{stem}.regions.ply", Path(reg) / f"{stem}.pick.json"
+            if ply.is_file():
+                cloud = read_ply(ply)
+                uv = intr.project(cloud.points)
+                b.scatter(uv[:, 0], uv[:, 1], s=3, c=cloud.colors / 255.0, marker="s", linewidths=0)
+                doc = json.loads(pick.read_text()) if pick.is_file() else {}
+                if doc.get("status") == "ok":
+                    p = np.asarray(doc["position"])
+                    tip = intr.project(np.array([p - 0.04 * np.asarray(doc["approach"]), p]))
+                    b.plot(*tip[1], marker="o", ms=5, mfc="none", mec="blue")
+                    b.annotate("", xy=tip[1], xytext=tip[0], arrowprops={"arrowstyle": "->", "color": "blue", "lw": 1.5})
+                break
+    b.set_xlim(0, intr.width)
+    b.set_ylim(intr.height, 0)
+    b.set_title("suction regions (green suitable, red not), pick and approach (blue)")
+    b.axis("off")
+    fig.tight_layout()
+    with atomic_output(path, "wb") as fh:
+        fig.savefig(fh, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return True
