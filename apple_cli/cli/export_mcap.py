@@ -1,0 +1,23 @@
+"""``apple-suction export-mcap OUT... -o results.mcap``: results as ROS 2 messages for Foxglove."""
+
+from __future__ import annotations
+
+import click
+
+from apple_cli.export import export_mcap
+from apple_cli.pipeline import load_camera_to_base
+
+
+@click.command("export-mcap")
+@click.argument("outputs", nargs=-1, required=True, type=click.Path())
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap file to write.")
+@click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None,
+              help="4x4 camera-to-robot-base transform (JSON or .npy): picks and markers in the base frame too.")
+@click.option("--no-images", is_flag=True, help="Leave the colour images out (smaller file).")
+def command(outputs, output, camera_to_base, no_images):
+    """Write detect and regions output folders as one MCAP of ROS 2 CDR messages: colour image,
+    labelled clouds (PointCloud2: x y z rgb radius label), pick poses (PoseStamped) and markers
+    (MarkerArray: approach arrows, cup discs) per frame, frame camera_color_optical_frame."""
+    base = load_camera_to_base(camera_to_base) if camera_to_base else None
+    counts = export_mcap(outputs, output, base, images=not no_images)
+    click.echo(", ".join(f"{t}: {n}" for t, n in counts.items()) + f" -> {output}")

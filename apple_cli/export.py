@@ -1,0 +1,243 @@
+"""Results as ROS 2 messages in one MCAP file (``apple-suction export-mcap``), for Foxglove
+Studio and ROS tools: per frame the colour image, the labelled apple clouds
+(sensor_msgs/PointCloud2 with x y z rgb radius label), the pick poses
+(geometry_msgs/PoseStamped) and markers (visualization_msgs/MarkerArray: approach arrows and cup
+discs), in the colour camera's optical frame and, with a camera-to-base transform, the base
+frame too. Messages are CDR with their ``ros2msg`` schemas.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+
+CAMERA_FRAME = "camera_color_optical_frame"
+BASE_FRAME = "base"
+TOPICS = {"image": "/apple_suction/color/image", "cloud": "/apple_suction/apples/cloud",
+          "pick": "/apple_suction/picks", "markers": "/apple_suction/markers",
+          "base_pick": "/apple_suction/base/picks", "base_markers": "/apple_suction/base/markers"}
+POINT_FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7), ("radius", 16, 7), ("label", 20, 2)]
+POINT_STEP = 24
+
+
+class ExportError(AppleSuctionError):
+    """Stage outputs that cannot be exported."""
+
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_HUMBLE)
+
+
+def pack_cloud(points: np.ndarray, colors: np.ndarray, radius: np.ndarray, label: np.ndarray) -> bytes:
+    """PointCloud2 data: x y z float32, rgb packed into a float32 (RViz/Foxglove convention),
+    radius float32, label uint8, 24 bytes a point."""
+    n = len(points)
+    buf = np.zeros(n, dtype=np.dtype({"names": ["x", "y", "z", "rgb", "radius", "label"],
+                                      "formats": ["<f4", "<f4", "<f4", "<u4", "<f4", "u1"],
+                                      "offsets": [0, 4, 8, 12, 16, 20], "itemsize": POINT_STEP}))
+    buf["x"], buf["y"], buf["z"] = points[:, 0], points[:, 1], points[:, 2]
+    c = colors.astype(np.uint32)
+    buf["rgb"] = (c[:, 0] << 16) | (c[:, 1] << 8) | c[:, 2]
+    buf["radius"] = np.nan_to_num(radius, nan=0.0)
+    buf["label"] = label
+    return buf.tobytes()
+
+
+def _header(ts, stamp_ns: int, frame_id: str):
+    T = ts.types
+    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 10**9),
+                                                                          nanosec=int(stamp_ns % 10**9)),
+                                    frame_id=frame_id)
+
+
+def _pose(ts, position, q_xyzw):
+    T = ts.types
+    return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=float(position[0]), y=float(position[1]),
+                                                                             z=float(position[2])),
+                                       orientation=T["geometry_msgs/msg/Quaternion"](
+                                           x=float(q_xyzw[0]), y=float(q_xyzw[1]), z=float(q_xyzw[2]),
+                                           w=float(q_xyzw[3])))
+
+
+def _markers(ts, header, picks: list[dict], cup_diameter_m: float, in_base: bool):
+    T = ts.types
+    out = []
+    for i, doc in enumerate(picks):
+        side = doc["base"] if in_base else doc
+        p, a = np.asarray(side["position"]), np.asarray(side["approach"])
+        colour = T["std_msgs/msg/ColorRGBA"]
+        common = dict(header=header, ns="", action=0, frame_locked=False, text="", mesh_resource="",
+                      mesh_use_embedded_materials=False, colors=[], points=[],
+                      lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0))
+        if "texture" in dict(ts.fielddefs["visualization_msgs/msg/Marker"][1]):  # the newer Marker layout
+            common.update(texture_resource="", uv_coordinates=[],
+                          texture=T["sensor_msgs/msg/CompressedImage"](header=header, format="",
+                                                                       data=np.zeros(0, np.uint8)),
+                          mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)))
+        start = p - 0.06 * a
+        ends = [T["geometry_msgs/msg/Point"](x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in (start, p)]
+        arrow = T["visualization_msgs/msg/Marker"](
+            **{**common, "ns": "approach", "points": ends}, id=i, type=0, pose=_pose(ts, [0, 0, 0], [0, 0, 0, 1]),
+            scale=T["geometry_msgs/msg/Vector3"](x=0.004, y=0.008, z=0.01),
+            color=colour(r=0.1, g=0.3, b=1.0, a=1.0))
+        disc = T["visualization_msgs/msg/Marker"](
+            **{**common, "ns": "cup"}, id=i, type=3, pose=_pose(ts, p, side["orientation_xyzw"]),
+            scale=T["geometry_msgs/msg/Vector3"](x=cup_diameter_m, y=cup_diameter_m, z=0.002),
+            color=colour(r=1.0, g=0.8, b=0.1, a=0.6))
+        out += [arrow, disc]
+    return T["visualization_msgs/msg/MarkerArray"](markers=out)
+
+
+def collect_frames(folders) -> tuple[dict, dict]:
+    """Frames to export from detect and regions folders.
+
+    Returns:
+        ``(frames, cameras)``: ``frames[(recording, frame)] = {"stamp_ns", "clouds": [(regions.ply,
+        pick.json)]}`` and the detect ``camera.json`` recordings by name.
+
+    Raises:
+        ExportError: no detect folder among the inputs.
+    """
+    from apple_cli.report import find_outputs
+
+    outputs = find_outputs(folders)
+    if not outputs.detect:
+        raise ExportError("no detect output (detections.csv) among the inputs")
+    frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": []})
+    cameras = {}
+    for det in outputs.detect:
+        cameras.update(json.loads((det / "camera.json").read_text())["recordings"])
+        with open(det / "detections.csv", newline="") as fh:
+            for r in csv.DictReader(fh):
+                key = (r.get("recording", ""), int(r["frame"]))
+                frames[key]["stamp_ns"] = int(r["stamp_ns"])
+                if not r["cloud"]:
+                    continue
+                stem = Path(r["cloud"]).name[:-4]
+                for reg in outputs.regions:
+                    if (reg / f"{stem}.regions.ply").is_file():
+                        frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
+                        break
+    return dict(sorted(frames.items())), cameras
+
+
+def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = None,
+                images: bool = True) -> dict:
+    """Write the results of detect (+ regions) folders as one MCAP file (atomically).
+
+    Args:
+        folders: detect and regions output folders.
+        path: the ``.mcap`` file.
+        camera_to_base: optional 4x4; adds the picks and markers in the base frame (picks need
+            regions run with ``--camera-to-base`` for the base pose; otherwise it is computed here).
+        images: include each frame's colour image (read again from its recording).
+
+    Returns:
+        Message counts per topic.
+
+    Raises:
+        ExportError: see :func:`collect_frames`.
+    """
+    from mcap.writer import CompressionType, Writer
+
+    from apple_cli.camera import quaternion_to_rotation, rotation_to_quaternion
+    from apple_cli.fileio import atomic_output
+    from apple_cli.ply import read_ply
+
+    ts = _typestore()
+    T = ts.types
+    frames, cameras = collect_frames(folders)
+    counts: dict[str, int] = defaultdict(int)
+    colour_frames = _colour_frames(frames, cameras) if images else {}
+    with atomic_output(path, "wb") as fh:
+        w = Writer(fh, compression=CompressionType.ZSTD)
+        w.start(profile="ros2", library="apple-suction")
+        channels = {}
+
+        def channel(key, msgtype):
+            if key not in channels:
+                text, _ = ts.generate_msgdef(msgtype, ros_version=2)
+                sid = w.register_schema(name=msgtype, encoding="ros2msg", data=text.encode())
+                channels[key] = (w.register_channel(topic=TOPICS[key], message_encoding="cdr", schema_id=sid), msgtype)
+            return channels[key]
+
+        def put(key, msgtype, msg, stamp):
+            cid, mt = channel(key, msgtype)
+            w.add_message(channel_id=cid, log_time=stamp, publish_time=stamp, data=ts.serialize_cdr(msg, mt),
+                          sequence=counts[key])
+            counts[key] += 1
+
+        for (rec, index), info in frames.items():
+            stamp = info["stamp_ns"]
+            header = _header(ts, stamp, CAMERA_FRAME)
+            img = colour_frames.get((rec, index))
+            if img is not None:
+                h, wd = img.shape[:2]
+                put("image", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
+                    header=header, height=h, width=wd, encoding="rgb8", is_bigendian=0, step=wd * 3,
+                    data=np.ascontiguousarray(img).ravel()), stamp)
+            chunks, picks = [], []
+            for ply, pick in info["clouds"]:
+                c = read_ply(ply)
+                chunks.append(pack_cloud(c.points, c.colors, c.extra["radius"], c.extra["label"]))
+                doc = json.loads(pick.read_text()) if pick.is_file() else {}
+                if doc.get("status") == "ok":
+                    if camera_to_base is not None and "base" not in doc:
+                        r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
+                        doc["base"] = {"position": r @ np.asarray(doc["position"]) + t,
+                                       "approach": r @ np.asarray(doc["approach"]),
+                                       "orientation_xyzw": rotation_to_quaternion(
+                                           r @ quaternion_to_rotation(doc["orientation_xyzw"]))}
+                    picks.append(doc)
+            data = b"".join(chunks)
+            n = len(data) // POINT_STEP
+            fields = [T["sensor_msgs/msg/PointField"](name=nm, offset=off, datatype=dt, count=1)
+                      for nm, off, dt in POINT_FIELDS]
+            put("cloud", "sensor_msgs/msg/PointCloud2", T["sensor_msgs/msg/PointCloud2"](
+                header=header, height=1, width=n, fields=fields, is_bigendian=False, point_step=POINT_STEP,
+                row_step=POINT_STEP * n, data=np.frombuffer(data, np.uint8), is_dense=True), stamp)
+            cup_d = next((p["cup"]["diameter_mm"] / 1000.0 for p in picks), 0.03)
+            for doc in picks:
+                put("pick", "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
+                    header=header, pose=_pose(ts, doc["position"], doc["orientation_xyzw"])), stamp)
+            put("markers", "visualization_msgs/msg/MarkerArray", _markers(ts, header, picks, cup_d, False), stamp)
+            base_picks = [d for d in picks if "base" in d]
+            if camera_to_base is not None or base_picks:
+                bh = _header(ts, stamp, BASE_FRAME)
+                for doc in base_picks:
+                    put("base_pick", "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
+                        header=bh, pose=_pose(ts, doc["base"]["position"], doc["base"]["orientation_xyzw"])), stamp)
+                put("base_markers", "visualization_msgs/msg/MarkerArray", _markers(ts, bh, base_picks, cup_d, True),
+                    stamp)
+        w.finish()
+    return {TOPICS[k]: v for k, v in counts.items()}
+
+
+def _colour_frames(frames: dict, cameras: dict) -> dict:
+    """The colour image of every exported frame, reading each recording once."""
+    from apple_cli.recordings import RecordingError, open_recording
+
+    wanted: dict[str, set] = defaultdict(set)
+    for rec, index in frames:
+        wanted[rec].add(index)
+    out = {}
+    for rec, indices in wanted.items():
+        cam = cameras.get(rec, {})
+        if not cam or cam.get("image"):
+            continue
+        try:
+            with open_recording(cam["path"]) as r:
+                for f in r.frames(min(indices), max(indices) + 1):
+                    if f.index in indices:
+                        out[(rec, f.index)] = f.color
+        except (RecordingError, OSError):
+            continue  # the recording moved: export without its images
+    return out
