@@ -1,0 +1,142 @@
+"""The chain: make targets rebuild only what changed, Dask equals serial, MCAP export round
+trip, report numbers against the stage outputs."""
+
+import csv
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.detect.stage import DetectOptions, detect_batch
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def two_scenes(tmp_path_factory):
+    from apple_cli.synth import write_scene
+
+    d = tmp_path_factory.mktemp("chain")
+    for i in range(2):
+        write_scene(d, i, 21, 2, 3, 1, "bag")
+    return d
+
+
+@pytest.fixture(scope="module")
+def chain(two_scenes, tmp_path_factory):
+    out = tmp_path_factory.mktemp("chain_out")
+    runner = CliRunner()
+    recs = [str(two_scenes / f"scene_000{i}.bag") for i in range(2)]
+    for args in (["detect", *recs, "-o", out / "detect", "--detector", "color"],
+                 ["regions", out / "detect", "-o", out / "regions"],
+                 ["design-cup", out / "detect", "-o", out / "cup"]):
+        r = runner.invoke(cli, list(map(str, args)))
+        assert r.exit_code == 0, r.output
+    return out
+
+
+def test_dask_local_equals_serial(two_scenes, tmp_path):
+    recs = [two_scenes / f"scene_000{i}.bag" for i in range(2)]
+    opts = DetectOptions(detector="color")
+    detect_batch(recs, tmp_path / "serial", opts)
+    detect_batch(recs, tmp_path / "dask", opts, jobs=2, dask="local")
+    detect_batch(recs, tmp_path / "procs", opts, jobs=2)
+    files = sorted(p.relative_to(tmp_path / "serial") for p in (tmp_path / "serial").rglob("*") if p.is_file())
+    assert len(files) > 4
+    for other in ("dask", "procs"):
+        for f in files:
+            assert (tmp_path / "serial" / f).read_bytes() == (tmp_path / other / f).read_bytes(), (other, f)
+
+
+def test_make_rebuilds_only_the_touched_chain(two_scenes, tmp_path):
+    if not (ROOT / ".venv" / ".installed").exists():
+        pytest.skip("needs make setup")
+    recs = f"{two_scenes}/scene_0000.bag {two_scenes}/scene_0001.bag"
+    target = f"{tmp_path}/regions/regions.csv"
+    cmd = ["make", "-C", str(ROOT), f"DEMO={tmp_path}", f"RECORDINGS={recs}", "DETECT_FLAGS=--detector color", "MODEL="]
+    subprocess.run(cmd + [target], check=True, capture_output=True)
+    assert subprocess.run(cmd + ["-q", target]).returncode == 0
+    picks = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "regions").glob("*.pick.json")}
+    assert any(n.startswith("scene_0000") for n in picks) and any(n.startswith("scene_0001") for n in picks)
+    time.sleep(0.05)
+    os.utime(two_scenes / "scene_0000.bag")
+    assert subprocess.run(cmd + ["-q", target]).returncode != 0
+    subprocess.run(cmd + [target], check=True, capture_output=True)
+    after = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "regions").glob("*.pick.json")}
+    for name, t in picks.items():
+        if name.startswith("scene_0001"):
+            assert after[name] == t, name  # the untouched recording's chain was not redone
+        else:
+            assert after[name] > t, name
+
+
+def test_mcap_round_trip(chain, tmp_path):
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from apple_cli.ply import read_ply
+
+    base = tmp_path / "base.json"
+    base.write_text(json.dumps([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]]))
+    r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(chain / "regions"), "-o",
+                                 str(tmp_path / "r.mcap"), "--camera-to-base", str(base)])
+    assert r.exit_code == 0, r.output
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        assert topics == {"/apple_suction/color/image": "sensor_msgs/msg/Image",
+                          "/apple_suction/apples/cloud": "sensor_msgs/msg/PointCloud2",
+                          "/apple_suction/picks": "geometry_msgs/msg/PoseStamped",
+                          "/apple_suction/markers": "visualization_msgs/msg/MarkerArray",
+                          "/apple_suction/base/picks": "geometry_msgs/msg/PoseStamped",
+                          "/apple_suction/base/markers": "visualization_msgs/msg/MarkerArray"}
+        assert all(s.encoding == "ros2msg" for s in summary.schemas.values())
+        msgs = [(ch.topic, ts.deserialize_cdr(m.data, sch.name)) for sch, ch, m in reader.iter_messages()]
+    clouds = [m for t, m in msgs if t == "/apple_suction/apples/cloud"]
+    first = clouds[0]
+    assert [f.name for f in first.fields] == ["x", "y", "z", "rgb", "radius", "label"]
+    assert first.header.frame_id == "camera_color_optical_frame"
+    data = np.frombuffer(first.data.tobytes(), np.uint8).reshape(first.width, first.point_step)
+    xyz = data[:, :12].copy().view("<f4")
+    labels = data[:, 20]
+    rows = [r for r in csv.DictReader(open(chain / "detect" / "detections.csv")) if r["recording"] == "scene_0000"]
+    plys = [read_ply(chain / "regions" / (Path(r["cloud"]).name[:-4] + ".regions.ply")) for r in rows if r["cloud"]]
+    want = np.concatenate([p.points for p in plys]).astype(np.float32)
+    assert np.array_equal(xyz, want)
+    assert np.array_equal(labels, np.concatenate([p.extra["label"] for p in plys]))
+    pick0 = json.loads((chain / "regions" / (Path(rows[0]["cloud"]).name[:-4] + ".pick.json")).read_text())
+    poses = [m for t, m in msgs if t == "/apple_suction/picks"]
+    p = poses[0].pose.position
+    assert [p.x, p.y, p.z] == pytest.approx(pick0["position"])
+    bp = [m for t, m in msgs if t == "/apple_suction/base/picks"][0].pose.position
+    assert [bp.x, bp.y, bp.z] == pytest.approx([pick0["position"][0] + 0.5, -pick0["position"][1],
+                                                1.0 - pick0["position"][2]])
+    markers = [m for t, m in msgs if t == "/apple_suction/markers"][0].markers
+    assert {mk.type for mk in markers} == {0, 3}  # arrows and cylinders
+
+
+def test_report_numbers_match_the_stages(chain, tmp_path):
+    r = CliRunner().invoke(cli, ["report", str(chain / "detect"), str(chain / "regions"), str(chain / "cup"),
+                                 "-o", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    summary = {row["recording"]: row for row in csv.DictReader(open(tmp_path / "summary.csv"))}
+    det = list(csv.DictReader(open(chain / "detect" / "detections.csv")))
+    reg = {row["cloud"]: row for row in csv.DictReader(open(chain / "regions" / "regions.csv"))}
+    for name, row in summary.items():
+        mine = [d for d in det if d["recording"] == name]
+        assert int(row["apples"]) == len(mine)
+        assert int(row["picks_ok"]) == sum(reg[Path(d["cloud"]).name]["status"] == "ok" for d in mine if d["cloud"])
+        fr = [float(reg[Path(d["cloud"]).name]["suitable_fraction"]) for d in mine if d["cloud"]]
+        assert float(row["suitable_fraction_mean"]) == pytest.approx(np.mean(fr), abs=1e-4)
+    md = (tmp_path / "summary.md").read_text()
+    rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
+    assert f"port d_s {rec['port_diameter_mm']:g} mm" in md
+    assert (tmp_path / "figures" / "scene_0000.png").read_bytes()[:4] == b"\x89PNG"
