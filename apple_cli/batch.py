@@ -45,7 +45,7 @@ def _call(fn: Callable, item: Any):
     try:
         return fn(item)
     except AppleSuctionError as exc:
-        return Failure(str(item), str(exc))
+        return Failure(str(getattr(item, "path", item)), str(exc))
 
 
 def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, dask: str | None = None,
@@ -129,4 +129,4 @@ def raise_for_failures(failures: list[Failure], total: int) -> None:
     """One :class:`BatchError` naming every failed input, if any failed."""
     if failures:
         detail = "; ".join(f.message if f.message.startswith(f.item) else f"{f.item}: {f.message}" for f in failures)
-        raise BatchError(f"{len(failures)} of {total} input(s) failed: {detail}")
+        raise BatchError(detail if total == 1 else f"{len(failures)} of {total} input(s) failed: {detail}")

@@ -393,6 +393,15 @@ def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float) -> np.n
         return np.isfinite(k) & (k <= 1000.0 / cup_curvature_mm) & (k >= -1.0 / FLAT_RADIUS_M)
 
 
+MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point near a camera
+
+
+def usable_points(points: np.ndarray) -> np.ndarray:
+    """Finite points within ``MAX_COORD_M`` of the camera (others are treated like NaN)."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(points).all(axis=1) & (np.abs(points) < MAX_COORD_M).all(axis=1)
+
+
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
                 method: str = "robust", pick_margin_mm: float | None = None) -> Regions:
     """Label every point suitable or not for the cup and choose a pick pose.
@@ -416,7 +425,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
-    finite = np.isfinite(pts).all(axis=1)
+    finite = usable_points(pts)
     N = len(pts)
     radius = np.full(N, np.nan)
     curvature = np.full(N, np.nan)
@@ -467,7 +476,8 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None) -> P
     Returns:
         :class:`Pick`; status ``no-suitable-region`` when no suitable point qualifies.
     """
-    finite = np.isfinite(points).all(axis=1)
+    # a pick must lie in front of the camera (the facing angle divides by z)
+    finite = usable_points(points) & (points[:, 2] > 1e-6)
     if finite.sum() < MIN_NEIGHBOURS:
         return Pick("too-few-points")
     cand = label & finite & np.isfinite(normal).all(axis=1)

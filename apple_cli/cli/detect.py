@@ -45,6 +45,8 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
                          min_depth_mm / 1000.0, max_depth_mm / 1000.0)
     results, failures = detect_batch(inputs, output, opts, topic_overrides(topics), jobs, dask, force, progress)
     done = [r for r in results if r is not None]
-    skipped = sum(r["skipped"] for r in done)
-    click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) -> {output}")
+    if done:
+        skipped = sum(r["skipped"] for r in done)
+        click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) "
+                   f"-> {output}")
     finish_batch(failures, len(inputs))

@@ -38,10 +38,12 @@ def cup_options(f):
 
 
 def progress(iterable, label: str, length: int | None = None):
-    """A progress bar on stderr."""
+    """A progress bar on stderr (hidden when stderr is not a terminal, so logs and error
+    output stay clean)."""
     import sys
 
-    return click.progressbar(iterable, label=label, length=length, file=sys.stderr)
+    return click.progressbar(iterable, label=label, length=length, file=sys.stderr,
+                             hidden=not sys.stderr.isatty())
 
 
 def batch_options(f):
@@ -58,8 +60,9 @@ def finish_batch(failures, total: int) -> None:
     """Exit 1 naming every failed input (after the good ones were written)."""
     from apple_cli.batch import raise_for_failures
 
-    for f in failures:
-        click.echo(f"warning: {f.message if f.message.startswith(f.item) else f.item + ': ' + f.message}", err=True)
+    if total > 1:  # a single input's failure is the Error line itself
+        for f in failures:
+            click.echo(f"warning: {f.message if f.message.startswith(f.item) else f.item + ': ' + f.message}", err=True)
     raise_for_failures(failures, total)
 
 

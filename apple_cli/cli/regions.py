@@ -31,7 +31,8 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, camera_to
                    cup_diameter_mm=cup_diameter_mm, method=method, camera_to_base=base, force=force)
     results, failures = run_batch(work, files, jobs, dask, progress, "regions")
     rows = [r for r in results if r is not None]
-    write_regions_table(Path(output) / "regions.csv", rows)
-    ok = sum(r["status"] == "ok" for r in rows)
-    click.echo(f"{len(rows)} cloud(s), {ok} with a pick -> {output}")
+    if rows or not failures:  # nothing written when every input failed
+        write_regions_table(Path(output) / "regions.csv", rows)
+        ok = sum(r["status"] == "ok" for r in rows)
+        click.echo(f"{len(rows)} cloud(s), {ok} with a pick -> {output}")
     finish_batch(failures, len(files))

@@ -278,7 +278,8 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
     names = unique_names(inputs)
     jobs_list = [DetectJob(str(p), n, str(out), opts, overrides, force) for p, n in zip(inputs, names)]
     results, failures = run_batch(detect_input, jobs_list, jobs, dask, progress, "detect")
-    write_detect_tables(out, [r for r in results if r is not None], opts)
+    if len(failures) < len(jobs_list) or not jobs_list:  # nothing written when every input failed
+        write_detect_tables(out, [r for r in results if r is not None], opts)
     return results, failures
 
 
