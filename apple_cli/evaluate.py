@@ -57,10 +57,10 @@ def load_truth(truth_dir: str | Path) -> SceneTruth:
     return SceneTruth(summary, labels, **arrays)
 
 
-def oracle_clouds(frame, truth: SceneTruth) -> dict[int, tuple[np.ndarray, tuple]]:
-    """Per apple, the points of the frame's registered depth inside its truth mask, with their
-    ``(v, u)`` colour pixels."""
-    depth = frame.depth_in_color
+def oracle_clouds(frame, truth: SceneTruth, depth: np.ndarray | None = None) -> dict[int, tuple[np.ndarray, tuple]]:
+    """Per apple, the points of the frame's registered depth (or ``depth``, already in the
+    colour camera) inside its truth mask, with their ``(v, u)`` colour pixels."""
+    depth = frame.depth_in_color if depth is None else depth
     return {k: backproject(depth, frame.color_intrinsics, truth.labels == k + 1)
             for k in range(len(truth.summary["apples"]))}
 
@@ -132,7 +132,8 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
 
 
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
-                     cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200) -> dict:
+                     cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
+                     fuse: int = 1) -> dict:
     """Score ``label_cloud`` on synth recordings (first frame of each).
 
     Args:
@@ -141,6 +142,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         method, cup_curvature_mm, cup_diameter_mm: as :func:`label_cloud`.
         frame_index: which frame of each recording.
         min_points: apples with fewer visible points are skipped (occluded).
+        fuse: fuse this many frames from ``frame_index`` (per-pixel median depth, as
+            ``detect --fuse``) before cutting the clouds.
 
     Returns:
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
@@ -153,10 +156,18 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     for rec_path in scenes:
         truth = load_truth(scene_truth_dir(rec_path))
         with open_recording(rec_path) as rec:
-            frame = next((f for f in rec.frames(start=frame_index, stop=frame_index + 1)), None)
-        if frame is None:
-            raise EvaluationError(f"{rec_path}: has no frame {frame_index}")
-        for k, (pts, _) in oracle_clouds(frame, truth).items():
+            frames = list(rec.frames(start=frame_index, stop=frame_index + fuse))
+        if len(frames) < fuse:
+            raise EvaluationError(f"{rec_path}: has no frames {frame_index} to {frame_index + fuse - 1}")
+        frame, depth = frames[0], None
+        if fuse > 1:
+            from apple_cli.camera import register_depth_to_color
+            from apple_cli.detect.stage import fuse_depths
+
+            raw = fuse_depths([f.depth for f in frames])
+            depth = raw if frame.aligned else register_depth_to_color(
+                raw, frame.depth_intrinsics, frame.color_intrinsics, frame.depth_to_color)
+        for k, (pts, _) in oracle_clouds(frame, truth, depth).items():
             if len(pts) < min_points:
                 continue
             reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method)
@@ -170,7 +181,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     return {"method": method, "tpr": tpr, "tnr": tnr, "balanced_accuracy": 0.5 * (tpr + tnr),
             "radius_error_median": float(np.median(rerr)) if rerr else None,
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
-            "apples": len(picks), "points": sum(tot.values())}
+            "apples": len(picks), "points": sum(tot.values()), "fuse": fuse}
 
 
 MIN_VISIBLE_PX = 100  # truth apples hidden more than this are neither required nor false

@@ -18,12 +18,14 @@ from apple_cli.fileio import to_jsonable
               type=click.Choice(["robust", "paper"]), help="Methods to score (repeatable).")
 @click.option("--write-clouds", type=click.Path(file_okay=False), default=None,
               help="Also write the truth-cut apple clouds (PLY) of each recording's first frame here.")
-def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds):
+@click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Fuse this many frames (per-pixel median depth, as detect --fuse) before scoring.")
+def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds, fuse):
     """Score region selection on synth recordings (clouds cut with the truth masks): TPR, TNR,
     balanced accuracy, radius error and valid-pick rate, as JSON lines."""
     if write_clouds:
         for rec in recordings:
             write_oracle_clouds(rec, write_clouds)
     for m in methods:
-        res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm)
+        res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm, fuse=fuse)
         click.echo(json.dumps(to_jsonable(res)))

@@ -99,3 +99,25 @@ def _nearest(boxes: np.ndarray, k: int, x1: int, y1: int, x2: int, y2: int) -> n
     s = np.maximum(boxes[:, 2:4] - boxes[:, :2], 1)
     d = ((xx[..., None] - c[:, 0]) / s[:, 0]) ** 2 + ((yy[..., None] - c[:, 1]) / s[:, 1]) ** 2
     return d.argmin(-1) == k
+
+
+MIN_FILL = 0.35  # an apple's mask fills about pi/4 of its box; a box straddling two apples much less
+
+
+def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None):
+    """:func:`masks_in_boxes`, then boxes whose mask fills less than ``MIN_FILL`` of them
+    (spurious boxes between touching apples, shadows) dropped and the masks redone without them.
+
+    Returns:
+        ``(boxes kept, labels)``.
+    """
+    boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)
+    labels = masks_in_boxes(color, boxes, height)
+    if not len(boxes):
+        return boxes, labels
+    area = np.maximum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 1.0)
+    fill = np.bincount(labels.ravel(), minlength=len(boxes) + 1)[1:len(boxes) + 1] / area
+    keep = fill >= MIN_FILL
+    if keep.all():
+        return boxes, labels
+    return boxes[keep], masks_in_boxes(color, boxes[keep], height)

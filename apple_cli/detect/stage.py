@@ -16,7 +16,7 @@ import numpy as np
 
 from apple_cli.camera import register_depth_to_color
 from apple_cli.clouds import apple_cloud, depth_edges, fit_table_plane, height_map, plane_still_fits
-from apple_cli.detect.mask import masks_in_boxes
+from apple_cli.detect.mask import verified_masks
 from apple_cli.errors import AppleSuctionError
 
 # the contract's columns, then the recording's name (which input a row came from)
@@ -209,7 +209,7 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                 depth = register_depth_to_color(raw, frame.depth_intrinsics, intr, frame.depth_to_color,
                                                 boxes_roi(boxes, (intr.height, intr.width)))
             height = height_map(depth, intr, plane_c) if plane_c is not None else None
-            labels = masks_in_boxes(frame.color, boxes, height)
+            boxes, labels = verified_masks(frame.color, boxes, height)
             edges = depth_edges(depth)
             write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(labels)[1])
             for k, b in enumerate(boxes):
@@ -243,8 +243,8 @@ def _detect_image(path: Path, name: str, out: Path, o: DetectOptions) -> tuple[l
     if img is None:
         raise DetectError(f"{path}: not a readable image")
     img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
-    boxes = _detector(o)(img)
-    write_bytes(out / "masks" / f"{name}_f000000.png", _png(masks_in_boxes(img, boxes))[1])
+    boxes, labels = verified_masks(img, _detector(o)(img))
+    write_bytes(out / "masks" / f"{name}_f000000.png", _png(labels)[1])
     rows = [_row(0, 0, k, b, 0, "", name) for k, b in enumerate(boxes)]
     return rows, {"path": str(path), "image": True, "width": img.shape[1], "height": img.shape[0]}
 

@@ -1,0 +1,285 @@
+"""Bad input: a seeded mutation suite over every reader, one-line errors from every
+subcommand, writes that survive being killed, and byte-identical reruns."""
+
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.errors import AppleSuctionError
+from conftest import FIXTURE
+
+ROOT = Path(__file__).resolve().parents[1]
+SAMPLE_MCAP = ROOT / "sample_data" / "scene_0001" / "scene_0001.mcap"
+SAMPLE_BAG = ROOT / "sample_data" / "scene_0000.bag"
+
+
+def mutate(data: bytes, rng: random.Random, kind: str) -> bytes:
+    b = bytearray(data)
+    if kind == "truncate":
+        return bytes(b[:rng.randrange(0, len(b))])
+    if kind == "flip":  # bit flips anywhere
+        for _ in range(rng.randrange(1, 20)):
+            i = rng.randrange(len(b))
+            b[i] ^= 1 << rng.randrange(8)
+    elif kind == "header":  # bytes of the first 4 KiB replaced (counts, sizes, magic)
+        for _ in range(rng.randrange(1, 6)):
+            b[rng.randrange(min(len(b), 4096))] = rng.randrange(256)
+    elif kind == "zero-run":
+        i = rng.randrange(len(b))
+        j = min(len(b), i + rng.randrange(1, 5000))
+        b[i:j] = bytes(j - i)
+    return bytes(b)
+
+
+def read_recording(p):
+    from apple_cli.recordings import open_recording
+
+    with open_recording(p) as r:
+        r.summary()
+        for f in r.frames(0, 2):
+            f.depth_in_color
+
+
+def read_cloud(p):
+    from apple_cli.ply import read_ply
+    from apple_cli.regions import label_cloud
+
+    label_cloud(read_ply(p).points)
+
+
+def read_cup_csv(p):
+    from apple_cli.cup import design_cup, read_measurements
+
+    design_cup(read_measurements(p))
+
+
+def read_force_csv(p):
+    from apple_cli.force import fit_force, read_force_table
+
+    fit_force(read_force_table(p, group_by=()))
+
+
+def read_cfg(p):
+    from apple_cli.detect.darknet import load_cfg
+
+    load_cfg(p)
+
+
+def read_weights(p, cfg):
+    from apple_cli.detect.darknet import load_cfg, read_darknet_weights
+
+    read_darknet_weights(load_cfg(cfg), p)
+
+
+def read_safetensors(p, cfg):
+    from apple_cli.detect.yolo import load_model
+
+    load_model(cfg, p)
+
+
+def detect_image(p):
+    from apple_cli.detect.stage import DetectOptions, DetectJob, detect_input
+
+    detect_input(DetectJob(str(p), "img", str(p.parent / "out"), DetectOptions(detector="color"), force=True))
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory):
+    """One good file per reader."""
+    from apple_cli.detect.darknet import load_cfg, write_darknet_weights
+    from apple_cli.detect.yolo import save_safetensors
+    from apple_cli.ply import PointCloud, write_ply
+
+    d = tmp_path_factory.mktemp("sources")
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(600, 3)) * 0.03 + [0, 0, 0.75]
+    write_ply(d / "cloud.ply", PointCloud(pts, rng.integers(0, 255, (600, 3)).astype(np.uint8)))
+    (d / "ascii.ply").write_text("ply\nformat ascii 1.0\nelement vertex 30\nproperty double x\nproperty double y\n"
+                                 "property double z\nend_header\n" + "".join(f"{a:.4f} {b:.4f} {c:.4f}\n" for a, b, c in pts[:30]))
+    (d / "apples.csv").write_text("weight_g,diameter_mm,height_mm,radius_mm\n87.86,57.32,39.65,26.5\n"
+                                  "319.90,94.48,93.62,47.5\n200,80,70,40\n")
+    small = d / "small.cfg"
+    small.write_text("[net]\nwidth=64\nheight=64\nchannels=3\n[convolutional]\nbatch_normalize=1\nfilters=8\nsize=3\n"
+                     "stride=2\npad=1\nactivation=leaky\n[maxpool]\nsize=2\nstride=2\n[convolutional]\nsize=1\n"
+                     "stride=1\npad=1\nfilters=18\nactivation=linear\n[yolo]\nmask=0,1,2\nanchors=10,10,20,20,30,30\n"
+                     "classes=1\nnum=3\n")
+    model = load_cfg(small)
+    write_darknet_weights(model, d / "small.weights")
+    save_safetensors(model, d / "small.safetensors")
+    import cv2
+
+    img = np.full((120, 160, 3), 110, np.uint8)
+    cv2.circle(img, (80, 60), 25, (30, 40, 200), -1)
+    cv2.imwrite(str(d / "apple.png"), img)
+    return d
+
+
+def test_seeded_mutation_suite(sources, tmp_path):
+    """Every mutated input either reads or fails with a toolkit error; none hangs."""
+    s = sources
+    readers = [  # (name, source, reader, count)
+        ("librealsense bag", FIXTURE, read_recording, 40),
+        ("synth bag", SAMPLE_BAG, read_recording, 24),
+        ("mcap", SAMPLE_MCAP, read_recording, 40),
+        ("binary ply", s / "cloud.ply", read_cloud, 30),
+        ("ascii ply", s / "ascii.ply", read_cloud, 16),
+        ("apple csv", s / "apples.csv", read_cup_csv, 16),
+        ("force csv", ROOT / "sample_data" / "pull_test.csv", read_force_csv, 16),
+        ("darknet cfg", s / "small.cfg", read_cfg, 16),
+        ("darknet weights", s / "small.weights", lambda p: read_weights(p, s / "small.cfg"), 16),
+        ("safetensors", s / "small.safetensors", lambda p: read_safetensors(p, s / "small.cfg"), 16),
+        ("png", s / "apple.png", detect_image, 12),
+    ]
+    rng = random.Random(20261213)
+    tried = handled = 0
+    escaped = []
+    for name, src, reader, count in readers:
+        data = Path(src).read_bytes()
+        for k in range(count):
+            kind = ("truncate", "flip", "header", "zero-run")[k % 4]
+            p = tmp_path / f"m{tried}{Path(src).suffix}"
+            p.write_bytes(mutate(data, rng, kind))
+            t = time.monotonic()
+            try:
+                reader(p)
+            except AppleSuctionError as exc:
+                handled += 1
+                assert "\n" not in str(exc), (name, kind, str(exc))
+            except Exception as exc:  # noqa: BLE001 - that is the failure being looked for
+                escaped.append((name, kind, f"{type(exc).__name__}: {exc}"))
+            assert time.monotonic() - t < 10, (name, kind, "too slow")
+            tried += 1
+            p.unlink()
+    assert tried >= 240
+    assert not escaped, escaped[:5]
+    assert handled > 100  # most mutations are caught, the rest still read
+
+
+BAD_CASES = [
+    ("info", ["{missing}"]),
+    ("info", ["{empty_bag}"]),
+    ("info", ["{dir}"]),
+    ("info", [str(SAMPLE_BAG), "--color-topic", "/nope"]),
+    ("info", ["{truncated_bag}"]),
+    ("detect", ["{missing}", "-o", "{out}", "--detector", "color"]),
+    ("detect", ["{empty_bag}", "-o", "{out}", "--detector", "color"]),
+    ("detect", ["{truncated_bag}", "-o", "{out}", "--detector", "color"]),
+    ("detect", [str(ROOT / "tests/data/velasale_suction_trial_8.bag"), "-o", "{out}", "--detector", "color"]),
+    ("detect", ["{text_png}", "-o", "{out}", "--detector", "color"]),
+    ("regions", ["{missing}", "-o", "{out}"]),
+    ("regions", ["{empty_ply}", "-o", "{out}"]),
+    ("regions", ["{huge_ply}", "-o", "{out}"]),
+    ("regions", ["{dir}", "-o", "{out}"]),
+    ("design-cup", ["{missing}", "-o", "{out}"]),
+    ("design-cup", ["{dir}", "-o", "{out}"]),
+    ("design-cup", ["{negative_csv}", "-o", "{out}"]),
+    ("design-cup", ["{text_csv}", "-o", "{out}"]),
+    ("fit-force", ["{missing}", "-o", "{out}"]),
+    ("fit-force", ["{text_csv}", "-o", "{out}"]),
+    ("fit-force", ["{dir}", "-o", "{out}"]),
+    ("fit-force", ["{empty_bag}", "-o", "{out}"]),
+    ("train-detector", ["{dir}", "-o", "{out}/m.safetensors"]),
+    ("report", ["{dir}", "-o", "{out}"]),
+    ("export-mcap", ["{dir}", "-o", "{out}/r.mcap"]),
+    ("evaluate-detect", ["{dir}"]),
+    ("evaluate-regions", ["{empty_bag}"]),
+    ("detect", [str(FIXTURE), "-o", "{out}", "--cfg", "{text_csv}", "--weights", "{empty_bag}"]),
+]
+
+
+@pytest.mark.parametrize("command,args", BAD_CASES)
+def test_every_subcommand_fails_with_one_line(tmp_path, command, args):
+    files = {"missing": tmp_path / "missing.bag", "dir": tmp_path / "adir", "out": tmp_path / "out",
+             "empty_bag": tmp_path / "empty.bag", "truncated_bag": tmp_path / "trunc.bag",
+             "empty_ply": tmp_path / "empty.ply", "huge_ply": tmp_path / "huge.ply",
+             "negative_csv": tmp_path / "neg.csv", "text_csv": tmp_path / "text.csv", "text_png": tmp_path / "t.png"}
+    files["dir"].mkdir()
+    files["empty_bag"].write_bytes(b"")
+    files["truncated_bag"].write_bytes(FIXTURE.read_bytes()[:5000])
+    files["empty_ply"].write_bytes(b"")
+    files["huge_ply"].write_text("ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\n"
+                                 "property float x\nproperty float y\nproperty float z\nend_header\n")
+    files["negative_csv"].write_text("diameter_mm,weight_g\n-70,100\n")
+    files["text_csv"].write_text("pressure_mpa,force_n,diameter_mm\nabc,1,x\n")
+    files["text_png"].write_text("not an image")
+    argv = [command] + [a.format(**files) for a in args]
+    r = CliRunner().invoke(cli, argv)
+    assert r.exit_code == 1, (argv, r.output)
+    lines = [line for line in r.output.splitlines() if line.strip()]
+    errors = [line for line in lines if line.startswith("Error: ")]
+    assert len(errors) == 1 and "Traceback" not in r.output, r.output
+    assert not isinstance(r.exception, Exception) or isinstance(r.exception, SystemExit)
+    if command not in ("evaluate-detect", "evaluate-regions"):
+        assert not (tmp_path / "out").exists() or not any(p.is_file() and not p.name.startswith(".")
+                                                         for p in (tmp_path / "out").rglob("*")), argv
+
+
+def test_batch_goes_on_and_names_each_failure(tmp_path):
+    bad1, bad2 = tmp_path / "a.bag", tmp_path / "b.bag"
+    bad1.write_bytes(b"")
+    bad2.write_bytes(FIXTURE.read_bytes()[:3000])
+    r = CliRunner().invoke(cli, ["detect", str(bad1), str(SAMPLE_BAG), str(bad2), "-o", str(tmp_path / "o"),
+                                 "--detector", "color", "--frames", "0:1"])
+    assert r.exit_code == 1
+    err = [line for line in r.output.splitlines() if line.startswith("Error: ")][0]
+    assert "2 of 3 input(s) failed" in err and str(bad1) in err and str(bad2) in err
+    rows = (tmp_path / "o" / "detections.csv").read_text().splitlines()
+    assert len(rows) > 1 and all(row.endswith("scene_0000") for row in rows[1:])
+
+
+WRITER = """
+import sys, numpy as np
+from apple_cli.ply import PointCloud, write_ply
+pts = np.random.default_rng(0).normal(size=(3_000_000, 3))
+print("ready", flush=True)
+while True:
+    write_ply(sys.argv[1], PointCloud(pts))
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_killed_writes_leave_no_partial_file(tmp_path, sig):
+    from apple_cli.ply import read_ply
+
+    target = tmp_path / "big.ply"
+    rng = random.Random(sig)
+    for attempt in range(4):
+        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(target)], stdout=subprocess.PIPE, cwd=ROOT)
+        assert proc.stdout.readline().strip() == b"ready"
+        time.sleep(rng.uniform(0.05, 0.6))
+        proc.send_signal(sig)
+        proc.wait(timeout=30)
+        if target.exists():
+            assert len(read_ply(target)) == 3_000_000  # complete or absent, never partial
+    # the next run completes normally (stale temporaries are not in its way)
+    from apple_cli.ply import PointCloud, write_ply
+
+    write_ply(target, PointCloud(np.zeros((5, 3))))
+    assert len(read_ply(target)) == 5
+
+
+def test_reruns_are_byte_identical(tmp_path):
+    import shutil
+
+    runner = CliRunner()
+    out = tmp_path / "run"
+    for name in ("a", "b"):  # the same command lines twice (outputs name their inputs' paths)
+        for argv in (["detect", str(SAMPLE_BAG), "-o", str(out / "det"), "--detector", "color"],
+                     ["regions", str(out / "det"), "-o", str(out / "reg")],
+                     ["design-cup", str(out / "det"), "-o", str(out / "cup")],
+                     ["export-mcap", str(out / "det"), str(out / "reg"), "-o", str(out / "r.mcap")]):
+            r = runner.invoke(cli, argv)
+            assert r.exit_code == 0, r.output
+        shutil.move(out, tmp_path / name)
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert {".ply", ".json", ".csv", ".mcap", ".png"} <= {p.suffix for p in files}
+    for f in files:
+        assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
