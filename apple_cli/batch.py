@@ -5,6 +5,7 @@ them are the same bytes whichever way they ran; a bad input is recorded and the 
 
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -38,6 +39,25 @@ def _worker_init(threads: int) -> None:
         cv2.setNumThreads(threads)
     except ImportError:
         pass
+
+
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def _worker_threads(threads: int):
+    """Thread-count variables for worker processes started inside the block (they read them
+    when numpy, Open3D and torch load, before any initializer could run)."""
+    old = {k: os.environ.get(k) for k in THREAD_VARS}
+    os.environ.update({k: str(threads) for k in THREAD_VARS})
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _call(fn: Callable, item: Any):
@@ -81,8 +101,9 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
     if dask:
         from dask.distributed import Client, LocalCluster, as_completed
 
-        cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
-                               dashboard_address=None) if dask == "local" else None
+        with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))):
+            cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
+                                   dashboard_address=None) if dask == "local" else None
         try:
             with Client(cluster if cluster is not None else dask) as client:
                 client.run(_worker_init, 1)
@@ -99,8 +120,8 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
         from concurrent.futures import ProcessPoolExecutor, as_completed as futures_done
 
         threads = max(1, (os.cpu_count() or 1) // jobs)
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init, initargs=(threads,)) as pool:
+        with _worker_threads(threads), ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+                                                            initializer=_worker_init, initargs=(threads,)) as pool:
             futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
             with bar(futures_done(futures)) as done:
                 for fut in done:

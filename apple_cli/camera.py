@@ -175,6 +175,7 @@ class DepthRegistration:
         rays = depth_intr.rays(u.ravel().astype(float), v.ravel().astype(float))
         self.rotated = (rays @ np.asarray(depth_to_color.rotation).T).astype(np.float32)
         self.t = np.asarray(depth_to_color.translation, np.float32)
+        self.color_to_depth = depth_to_color.inverse()
         # half a depth pixel's footprint in colour pixels per unit of z_depth / z_colour
         self.half = (0.5 * color_intr.fx / depth_intr.fx, 0.5 * color_intr.fy / depth_intr.fy)
 
@@ -197,7 +198,10 @@ class DepthRegistration:
             raise CameraError(f"depth image is {depth.shape[1]}x{depth.shape[0]} but its camera_info says "
                               f"{di.width}x{di.height}")
         flat = depth.ravel()
-        idx = np.flatnonzero(np.isfinite(flat) & (flat > 0))
+        valid = np.isfinite(flat) & (flat > 0)
+        if roi is not None:
+            valid &= self._depth_window(depth, roi).ravel()
+        idx = np.flatnonzero(valid)
         z = flat[idx].astype(np.float32)
         p = self.rotated[idx] * z[:, None] + self.t
         zc = p[:, 2]
@@ -229,6 +233,29 @@ class DepthRegistration:
                     np.minimum.at(out, yy[ok] * ci.width + xx[ok], zc[ok])
         out[~np.isfinite(out)] = 0.0
         return out.reshape(ci.height, ci.width)
+
+
+    def _depth_window(self, depth: np.ndarray, roi: np.ndarray) -> np.ndarray:
+        """Depth pixels that can land in ``roi``: each ROI component's rectangle seen from the
+        depth camera at the nearest and farthest depth of the image (a superset, cheap)."""
+        import cv2
+
+        di, ci = self.depth_intr, self.color_intr
+        out = np.zeros((di.height, di.width), bool)
+        z = depth[np.isfinite(depth) & (depth > 0)]
+        if not z.size:
+            return out
+        n, _, stats, _ = cv2.connectedComponentsWithStats(roi.astype(np.uint8), connectivity=8)
+        zs = np.array([z.min() * 0.95, z.max() * 1.05], float)
+        for x, y, w, h, _ in stats[1:]:
+            u = np.array([x - 0.5, x + w - 0.5, x - 0.5, x + w - 0.5], float)
+            v = np.array([y - 0.5, y - 0.5, y + h - 0.5, y + h - 0.5], float)
+            corners = np.concatenate([ci.rays(u, v) * zz for zz in zs])
+            uv = di.project(self.color_to_depth.apply(corners))
+            x0, y0 = np.floor(uv.min(0)).astype(int) - 2
+            x1, y1 = np.ceil(uv.max(0)).astype(int) + 3
+            out[max(0, y0):max(0, y1), max(0, x0):max(0, x1)] = True
+        return out
 
 
 _REGISTRATIONS: dict = {}

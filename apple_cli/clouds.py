@@ -105,18 +105,32 @@ def depth_edges(depth: np.ndarray) -> np.ndarray:
 
 def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np.ndarray,
                 plane: Plane | None = None, min_depth: float = 0.0, max_depth: float = np.inf,
-                edges: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                edges: np.ndarray | None = None, window: tuple[int, int, int, int] | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
     """Points and colours of one apple.
 
     Back-projects the masked pixels of the registered depth with the colour intrinsics, drops
     depth edges (flying pixels), points outside ``min_depth..max_depth``, points within the
     table band (``PLANE_DISTANCE_M`` of the plane or below it) and Open3D statistical outliers.
 
+    ``window`` (x1, y1, x2, y2 pixels), when given, holds the whole mask: only it is read
+    (``mask`` may then be the window's crop or the full image).
+
     Returns:
         ``(points (N, 3) float64 metres, colours (N, 3) uint8)``, in raster order.
     """
+    import dataclasses
+
     import open3d as o3d
 
+    if window is not None:
+        x1, y1, x2, y2 = window
+        crop = (slice(y1, y2), slice(x1, x2))
+        if mask.shape == depth.shape:
+            mask = mask[crop]
+        depth, color = depth[crop], color[crop]
+        edges = None if edges is None else edges[crop]
+        intr = dataclasses.replace(intr, width=x2 - x1, height=y2 - y1, cx=intr.cx - x1, cy=intr.cy - y1)
     m = mask.copy()
     if edges is not None:
         m &= ~edges

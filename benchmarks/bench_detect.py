@@ -14,18 +14,17 @@ from pathlib import Path
 
 CODE = """
 import sys, time, resource
-from apple_cli.detect.stage import DetectOptions, DetectRun
-run = DetectRun(sys.argv[2], DetectOptions(detector=sys.argv[3]))
+from apple_cli.detect.stage import DetectOptions, detect_batch
 t = time.perf_counter()
-run.add(sys.argv[1])
-run.finish()
+results, failures = detect_batch([sys.argv[1]], sys.argv[2], DetectOptions(detector=sys.argv[3], stop=int(sys.argv[4])))
+assert not failures, failures
 dt = time.perf_counter() - t
-print(dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+print(dt, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)  # (YOLO: model loading included)
 """
 
 
-def detect_in_process(rec, out, detector):
-    res = subprocess.run([sys.executable, "-c", CODE, str(rec), str(out), detector], check=True,
+def detect_in_process(rec, out, detector, frames=10**9):
+    res = subprocess.run([sys.executable, "-c", CODE, str(rec), str(out), detector, str(frames)], check=True,
                          capture_output=True, text=True)
     dt, rss = res.stdout.split()
     return float(dt), int(rss)
@@ -44,9 +43,8 @@ def main():
         write_scene(tmp / "short", 0, 42, 4, 4, 10, "bag")
         print(f"synth: {args.frames}- and 10-frame recordings in {time.perf_counter() - t:.0f} s")
         for det in ("color", "yolo"):
-            rec = tmp / ("long" if det == "color" else "short") / "scene_0000.bag"
-            n = args.frames if det == "color" else 10
-            dt, rss = detect_in_process(rec, tmp / f"out_{det}", det)
+            n = args.frames if det == "color" else min(args.frames, 60)
+            dt, rss = detect_in_process(tmp / "long" / "scene_0000.bag", tmp / f"out_{det}", det, n)
             print(f"{det:5s}: {n / dt:6.1f} frames/s ({n} frames, 4 apples each, {dt:.1f} s)")
         _, rss_long = detect_in_process(tmp / "long" / "scene_0000.bag", tmp / "m1", "color")
         _, rss_short = detect_in_process(tmp / "short" / "scene_0000.bag", tmp / "m2", "color")

@@ -39,22 +39,23 @@ def split_touching(fg: np.ndarray, color: np.ndarray, min_area: int = MIN_AREA_P
     """
     import cv2
 
-    n, comp = cv2.connectedComponents(fg, connectivity=8)
+    n, comp, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
     dist = cv2.distanceTransform(fg, cv2.DIST_L2, 5)
     markers = np.zeros(fg.shape, np.int32)
     next_label = 1
     for c in range(1, n):
-        sel = comp == c
-        area = int(sel.sum())
+        x, y, w, h, area = (int(v) for v in stats[c])
         if area < min_area:
             continue
+        win = (slice(y, y + h), slice(x, x + w))  # work inside the component's box
+        sel, d, mk = comp[win] == c, dist[win], markers[win]
         ys, xs = np.nonzero(sel)
         _, r = cv2.minEnclosingCircle(np.column_stack([xs, ys]).astype(np.float32))
         cores_lab, k = None, 1
+        peak = d[sel].max()
         if area < ROUND * np.pi * r * r:
-            peak = dist[sel].max()
             for level in (0.5, 0.6, 0.7, 0.8, 0.9):
-                cores = (sel & (dist >= level * peak)).astype(np.uint8)
+                cores = (sel & (d >= level * peak)).astype(np.uint8)
                 k, cores_lab = cv2.connectedComponents(cores, connectivity=8)
                 sizes = np.bincount(cores_lab.ravel(), minlength=k)[1:]
                 if k > 2 and (sizes >= 0.01 * area).sum() >= 2:
@@ -62,31 +63,27 @@ def split_touching(fg: np.ndarray, color: np.ndarray, min_area: int = MIN_AREA_P
             else:
                 cores_lab, k = None, 1
         if cores_lab is None:
-            markers[sel & (dist >= 0.5 * dist[sel].max())] = next_label
+            mk[sel & (d >= 0.5 * peak)] = next_label
             next_label += 1
             continue
         for j in range(1, k):
-            markers[cores_lab == j] = next_label
+            mk[cores_lab == j] = next_label
             next_label += 1
     if next_label == 1:
         return np.zeros(fg.shape, np.int32)
-    markers[fg == 0] = -1  # cv2.watershed: background marker must be a label; use a spare one
-    ws_markers = markers.copy()
-    ws_markers[markers == -1] = next_label
-    cv2.watershed(np.ascontiguousarray(color[..., ::-1]), ws_markers)
-    labels = np.where((ws_markers > 0) & (ws_markers < next_label) & (fg > 0), ws_markers, 0)
+    markers[fg == 0] = next_label  # cv2.watershed needs the background as a marker too
+    cv2.watershed(np.ascontiguousarray(color[..., ::-1]), markers)
+    labels = np.where((markers > 0) & (markers < next_label) & (fg > 0), markers, 0).astype(np.int32)
     # drop pieces too small to be an apple, renumber in raster order of their first pixel
-    out = np.zeros_like(labels)
-    k = 0
+    sizes = np.bincount(labels.ravel(), minlength=next_label)
     ids, first = np.unique(labels.ravel(), return_index=True)
+    remap = np.zeros(next_label + 1, np.int32)
+    k = 0
     for lab in ids[np.argsort(first)]:
-        if lab == 0:
-            continue
-        sel = labels == lab
-        if sel.sum() >= min_area:
+        if lab and sizes[lab] >= min_area:
             k += 1
-            out[sel] = k
-    return out
+            remap[lab] = k
+    return remap[labels]
 
 
 def detect_color(color: np.ndarray, min_area: int = MIN_AREA_PX) -> tuple[np.ndarray, np.ndarray]:
@@ -101,17 +98,21 @@ def detect_color(color: np.ndarray, min_area: int = MIN_AREA_PX) -> tuple[np.nda
     """
     import cv2
 
+    from scipy import ndimage
+
     labels = split_touching(foreground_mask(color), color, min_area)
     boxes = []
-    out = np.zeros_like(labels)
+    remap = np.zeros(int(labels.max()) + 1, np.int32)
     max_side = MAX_SIDE * min(color.shape[:2])
-    for k in range(1, labels.max() + 1):
-        ys, xs = np.nonzero(labels == k)
-        pts = np.column_stack([xs, ys]).astype(np.float32)
-        (_, _), r = cv2.minEnclosingCircle(pts)
+    for k, win in enumerate(ndimage.find_objects(labels), 1):
+        if win is None:
+            continue
+        ys, xs = np.nonzero(labels[win] == k)
+        ys, xs = ys + win[0].start, xs + win[1].start
+        _, r = cv2.minEnclosingCircle(np.column_stack([xs, ys]).astype(np.float32))
         score = min(1.0, len(xs) / (np.pi * r * r)) if r > 0 else 0.0
         if score < MIN_ROUNDNESS or max(np.ptp(xs), np.ptp(ys)) + 1 > max_side:
             continue
         boxes.append([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1, score])
-        out[ys, xs] = len(boxes)
-    return np.array(boxes, np.float32).reshape(-1, 5), out
+        remap[k] = len(boxes)
+    return np.array(boxes, np.float32).reshape(-1, 5), remap[labels]

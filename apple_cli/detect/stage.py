@@ -213,8 +213,10 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
             edges = depth_edges(depth)
             write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(labels)[1])
             for k, b in enumerate(boxes):
-                pts, cols = apple_cloud(depth, frame.color, intr, labels == k + 1, plane_c, o.min_depth,
-                                        o.max_depth, edges)
+                x1, y1 = max(0, int(b[0])), max(0, int(b[1]))
+                x2, y2 = min(intr.width, int(np.ceil(b[2]))), min(intr.height, int(np.ceil(b[3])))
+                pts, cols = apple_cloud(depth, frame.color, intr, labels[y1:y2, x1:x2] == k + 1, plane_c,
+                                        o.min_depth, o.max_depth, edges, window=(x1, y1, x2, y2))
                 cloud = ""
                 if len(pts) >= MIN_CLOUD_POINTS:
                     cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"

@@ -1,0 +1,54 @@
+"""End-to-end batch speed: detect (colour detector) + regions on 8 synth recordings, serial vs
+``--jobs 2`` vs ``--dask local`` (2 workers), outputs checked byte-identical.
+
+    .venv/bin/python benchmarks/bench_batch.py
+"""
+
+import filecmp
+import tempfile
+import time
+from functools import partial
+from pathlib import Path
+
+from apple_cli.batch import run_batch
+from apple_cli.detect.stage import DetectOptions, detect_batch
+from apple_cli.pipeline import cloud_inputs, regions_for_file, write_regions_table
+
+
+def chain(recs, out: Path, jobs=1, dask=None):
+    t = time.perf_counter()
+    detect_batch(recs, out / "det", DetectOptions(detector="color"), jobs=jobs, dask=dask)
+    clouds = cloud_inputs([out / "det"])
+    work = partial(regions_for_file, out=out / "reg", cup_curvature_mm=25.0, cup_diameter_mm=30.0, method="robust")
+    rows, _ = run_batch(work, clouds, jobs, dask)
+    write_regions_table(out / "reg" / "regions.csv", rows)
+    return time.perf_counter() - t, len(clouds)
+
+
+def same_tree(a: Path, b: Path) -> bool:
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and "parts" not in p.parts)
+    return all(filecmp.cmp(a / f, b / f, shallow=False) for f in files)
+
+
+def main():
+    from apple_cli.synth import write_scene
+
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for i in range(8):
+            write_scene(tmp / "recs", i, 77, 3, 6, 4, "bag")
+        recs = sorted((tmp / "recs").glob("*.bag"))
+        serial, n = chain(recs, tmp / "serial")
+        jobs2, _ = chain(recs, tmp / "jobs2", jobs=2)
+        dask2, _ = chain(recs, tmp / "dask", jobs=2, dask="local")
+        frames = 8 * 4
+        print(f"8 recordings, {frames} frames, {n} clouds (detect + regions)")
+        print(f"serial      {serial:6.1f} s  {frames / serial:5.1f} frames/s")
+        print(f"--jobs 2    {jobs2:6.1f} s  {frames / jobs2:5.1f} frames/s  speed-up {serial / jobs2:.2f}x")
+        print(f"--dask local {dask2:5.1f} s  {frames / dask2:5.1f} frames/s  speed-up {serial / dask2:.2f}x "
+              "(cluster start included)")
+        print("outputs identical:", same_tree(tmp / "serial", tmp / "jobs2") and same_tree(tmp / "serial", tmp / "dask"))
+
+
+if __name__ == "__main__":
+    main()
