@@ -41,11 +41,11 @@ def cli(ctx, debug):
 
 
 def _register() -> None:
-    from apple_cli.cli import (design_cup, detect, evaluate_detect, evaluate_regions, export_mcap, fit_force, info,
-                               regions, report, synth, train_detector)
+    from apple_cli.cli import (design_cup, detect, evaluate_detect, evaluate_detector, evaluate_regions, export_mcap,
+                               fit_force, info, regions, report, synth, train_detector)
 
     for mod in (info, synth, detect, evaluate_detect, regions, evaluate_regions, design_cup, fit_force,
-                train_detector, report, export_mcap):
+                train_detector, evaluate_detector, report, export_mcap):
         cli.add_command(mod.command)
 
 

@@ -462,3 +462,42 @@ def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.
     ap = float(np.sum((mrec[1:] - mrec[:-1]) * mpre[1:]))
     return {"images": len(samples), "apples": n_truth, "ap50": ap,
             "recall": tp_at / max(n_truth, 1), "precision": tp_at / max(tp_at + fp_at, 1), "conf": conf}
+
+
+def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_manual_annot",
+                      distractor_prefix: str = "TB_manual") -> dict:
+    """Recall of hand-boxed apples in a photo with a Supervisely annotation (``IMAGE.json``
+    beside it, or ``<stem>.json``), and how many distractor boxes (e.g. tennis balls) a
+    detection covers at IoU >= 0.5.
+
+    Raises:
+        TrainError: unreadable image or annotation.
+    """
+    import cv2
+
+    image = Path(image)
+    ann = image.with_suffix(".json")
+    try:
+        objects = json.loads(ann.read_text())["objects"]
+    except (OSError, ValueError, KeyError) as exc:
+        raise TrainError(f"{ann}: not a Supervisely annotation ({exc})") from None
+    im = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    if im is None:
+        raise TrainError(f"{image}: not a readable image")
+
+    def boxes(pred):
+        return torch.tensor([sum(o["points"]["exterior"], []) for o in objects if pred(o["classTitle"])],
+                            dtype=torch.float64).reshape(-1, 4)
+
+    apples, distractors = boxes(lambda c: c == truth_class), boxes(lambda c: c.startswith(distractor_prefix))
+    det = detector.detect([cv2.cvtColor(im, cv2.COLOR_BGR2RGB)])[0]
+    found = torch.from_numpy(det[:, :4]).double()
+
+    def covered(t):
+        if not len(t) or not len(found):
+            return 0
+        return int((box_iou(t, found).max(1).values >= 0.5).sum())
+
+    return {"image": str(image), "apples": len(apples), "apples_found": covered(apples),
+            "distractors": len(distractors), "distractors_called_apple": covered(distractors),
+            "detections": len(det), "img": detector.img_size, "conf": detector.conf}
