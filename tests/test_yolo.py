@@ -169,3 +169,28 @@ def test_train_detector_cli_rejects_bad_size(tmp_path):
     r = CliRunner().invoke(__import__("apple_cli.cli", fromlist=["cli"]).cli,
                            ["train-detector", str(tmp_path), "-o", str(tmp_path / "m.safetensors"), "--img", "100"])
     assert r.exit_code == 2
+
+
+def test_shipped_apple_model_beats_coco_on_unseen_synth(tmp_path):
+    from apple_cli.detect.train import evaluate_detector, load_dataset
+    from apple_cli.synth.scene import write_yolo_sample
+
+    for i in range(8):
+        write_yolo_sample(tmp_path, i, 2000, 3, 6)  # the model card's held-out seed
+    data = load_dataset(tmp_path)
+    apple = evaluate_detector(YoloDetector(), data)
+    coco = evaluate_detector(YoloDetector(*coco_tiny_files(), img_size=416), data)
+    assert apple["recall"] >= 0.95 and apple["ap50"] >= 0.95
+    assert apple["ap50"] > coco["ap50"] + 0.5
+
+
+def test_real_orchard_photo_as_in_the_model_card():
+    from apple_cli.detect.train import evaluate_on_photo
+    from conftest import real
+
+    photo = real("ecopom_fuji_orchard_1_0m_P1.png")
+    ours = evaluate_on_photo(YoloDetector(img_size=832), photo)
+    assert ours["apples"] == 7 and ours["distractors"] == 4
+    assert (ours["apples_found"], ours["distractors_called_apple"]) == (3, 1)
+    coco = evaluate_on_photo(YoloDetector(*coco_tiny_files(), img_size=1024), photo)
+    assert (coco["apples_found"], coco["distractors_called_apple"]) == (4, 0)
