@@ -150,17 +150,17 @@ def test_a_few_training_steps_lower_the_loss(tmp_path):
     losses = [h["loss"] for h in rec["history"]]
     assert losses[-1] < 0.9 * losses[0] and losses == sorted(losses, reverse=True), losses
     assert (tmp_path / "m.cfg").is_file() and (tmp_path / "m.names").read_text() == "apple\n"
-    # resume: the checkpoint continues to more epochs; same seed gives the same first epochs
+    # resume: the checkpoint continues to more epochs; the same seed gives the same model
     again = train_detector(tmp_path / "data", tmp_path / "n.safetensors", cfg, init="none", epochs=3, img=128,
-                           batch=4, seed=1, lr=3e-3)
-    more = train_detector(tmp_path / "data", tmp_path / "n.safetensors", cfg, init="none", epochs=6, img=128,
-                          batch=4, seed=1, lr=3e-3, resume=True)
-    assert len(more["history"]) == 6 and more["history"][:3] == again["history"]
+                           batch=1, seed=1, lr=3e-3)
+    first_three = (tmp_path / "n.safetensors").read_bytes()
     twin = train_detector(tmp_path / "data", tmp_path / "t.safetensors", cfg, init="none", epochs=3, img=128,
-                          batch=4, seed=1, lr=3e-3)
+                          batch=1, seed=1, lr=3e-3)
     assert twin["history"] == again["history"]
-    assert (tmp_path / "t.safetensors").read_bytes() == (tmp_path / "n.safetensors").read_bytes() or \
-        (tmp_path / "t.cfg").read_text() == (tmp_path / "n.cfg").read_text()
+    assert (tmp_path / "t.safetensors").read_bytes() == first_three
+    more = train_detector(tmp_path / "data", tmp_path / "n.safetensors", cfg, init="none", epochs=6, img=128,
+                          batch=1, seed=1, lr=3e-3, resume=True)
+    assert len(more["history"]) == 6 and more["history"][:3] == again["history"]
     det = YoloDetector(tmp_path / "m.cfg", tmp_path / "m.safetensors")
     assert det.class_id == 0 and det.img_size == 128
 

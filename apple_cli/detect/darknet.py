@@ -107,7 +107,7 @@ class YoloLayer(nn.Module):
         self.register_buffer("anchors", torch.tensor(anchors, dtype=torch.float32), persistent=False)
         self.num_classes = num_classes
 
-    def forward(self, x: torch.Tensor, img_size: int) -> torch.Tensor:
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Raw head output (B, A*(5+C), H, W) -> (B, A, H, W, 5+C) raw logits."""
         b, _, h, w = x.shape
         return x.view(b, len(self.anchors), self.num_classes + 5, h, w).permute(0, 1, 3, 4, 2).contiguous()
@@ -153,6 +153,7 @@ class Darknet(nn.Module):
         self.height = self.net.int("height", 416)
         self.layers = nn.ModuleList()
         self.yolo_index: list[int] = []
+        self.sources: dict[int, list[int]] = {}  # route/shortcut block -> the blocks it reads
         channels: list[int] = []
         in_ch = self.net.int("channels", 3)
         for i, blk in enumerate(self.blocks):
@@ -197,14 +198,14 @@ class Darknet(nn.Module):
             idx = [x if x >= 0 else i + x for x in blk.ints("layers")]
             if any(not 0 <= x < i for x in idx):
                 raise ValueError(f"layers={blk.options['layers']} points outside 0..{i - 1}")
-            blk.options["_resolved"] = ",".join(map(str, idx))
+            self.sources[i] = idx
             return nn.Identity(), sum(channels[x] for x in idx)
         if blk.kind == "shortcut":
             src = blk.int("from")
             src = src if src >= 0 else i + src
             if not 0 <= src < i or channels[src] != in_ch:
                 raise ValueError(f"from={blk.options['from']} does not match the previous layer's channels")
-            blk.options["_resolved"] = str(src)
+            self.sources[i] = [src]
             return nn.Identity(), in_ch
         if blk.kind == "yolo":
             mask = blk.ints("mask")
@@ -227,16 +228,15 @@ class Darknet(nn.Module):
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         """Returns each head's raw logits (B, A, H, W, 5+C)."""
-        img_size = x.shape[-1]
         cache: list[torch.Tensor] = []
         heads = []
-        for blk, layer in zip(self.blocks, self.layers):
+        for i, (blk, layer) in enumerate(zip(self.blocks, self.layers)):
             if blk.kind == "route":
-                x = torch.cat([cache[int(k)] for k in blk.options["_resolved"].split(",")], 1)
+                x = torch.cat([cache[k] for k in self.sources[i]], 1)
             elif blk.kind == "shortcut":
-                x = x + cache[int(blk.options["_resolved"])]
+                x = x + cache[self.sources[i][0]]
             elif blk.kind == "yolo":
-                heads.append(layer(x, img_size))
+                heads.append(layer(x))
             else:
                 x = layer(x)
             cache.append(x)

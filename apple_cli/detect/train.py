@@ -291,7 +291,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
             default 9 (tiny's backbone up to stride 16) when starting from COCO, else 0.
 
     Returns:
-        The training record (also written as JSON).
+        The training record (also written as JSON; no clock times in it, so a rerun writes the
+        same bytes) and, under ``"seconds"``, the time the training took.
 
     Raises:
         TrainError: bad data, a checkpoint that does not fit.
@@ -410,13 +411,13 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     record = {"data": str(data), "images": len(samples), "boxes": int(sum(len(s.boxes) for s in samples)),
               "cfg": str(base_cfg), "init": init, "tensors_initialised": copied, "epochs": epochs, "img": img,
               "batch": batch, "lr": lr, "seed": seed, "frozen_blocks": freeze, "anchors": None if new_anchors is None
-              else np.round(new_anchors).tolist(), "history": history, "seconds": round(time.time() - t0, 1)}
+              else np.round(new_anchors).tolist(), "history": history}
     if output.suffix == ".safetensors":
         save_safetensors(model, output, {"record": json.dumps(record)}, half=True)
     else:
         write_darknet_weights(model, output)
     write_json(output.with_suffix(".json"), record)
-    return record
+    return {**record, "seconds": round(time.time() - t0, 1)}
 
 
 def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.5) -> dict:
