@@ -1,5 +1,5 @@
 """Apple point clouds from a registered depth image and a mask: table plane (seeded RANSAC),
-height above it, flying-pixel and (Open3D) statistical outlier removal."""
+height above it, flying-pixel and statistical outlier removal."""
 
 from __future__ import annotations
 
@@ -12,7 +12,9 @@ from apple_cli.errors import AppleSuctionError
 
 PLANE_DISTANCE_M = 0.005
 RANSAC_HYPOTHESES = 300
-FLYING_RANGE_M = 0.02  # a 3x3 neighbourhood spanning more depth than this is a depth edge
+FLYING_RANGE_M = 0.02
+OUTLIER_SIGMAS = 4.0
+OUTLIER_MIN_M = 0.008  # a 3x3 neighbourhood spanning more depth than this is a depth edge
 
 
 class CloudError(AppleSuctionError):
@@ -110,8 +112,9 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
     """Points and colours of one apple.
 
     Back-projects the masked pixels of the registered depth with the colour intrinsics, drops
-    depth edges (flying pixels), points outside ``min_depth..max_depth``, points within the
-    table band (``PLANE_DISTANCE_M`` of the plane or below it) and Open3D statistical outliers.
+    depth edges (flying pixels), statistical outliers (:func:`depth_outliers`), points outside
+    ``min_depth..max_depth`` and points within the table band (``PLANE_DISTANCE_M`` of the plane
+    or below it).
 
     ``window`` (x1, y1, x2, y2 pixels), when given, holds the whole mask: only it is read
     (``mask`` may then be the window's crop or the full image).
@@ -120,8 +123,6 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
         ``(points (N, 3) float64 metres, colours (N, 3) uint8)``, in raster order.
     """
     import dataclasses
-
-    import open3d as o3d
 
     if window is not None:
         x1, y1, x2, y2 = window
@@ -134,17 +135,34 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
     m = mask.copy()
     if edges is not None:
         m &= ~edges
+    m &= ~depth_outliers(depth, m)
     pts, (v, u) = backproject(depth, intr, m)
     keep = (pts[:, 2] >= min_depth) & (pts[:, 2] <= max_depth)
     if plane is not None:
         keep &= plane.height(pts) > PLANE_DISTANCE_M
-    pts, v, u = pts[keep], v[keep], u[keep]
-    if len(pts) >= 20:
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        _, idx = pcd.remove_statistical_outlier(nb_neighbors=20, std_ratio=2.5)
-        idx = np.sort(np.asarray(idx, np.int64))
-        pts, v, u = pts[idx], v[idx], u[idx]
-    return pts, color[v, u]
+    return pts[keep], color[v[keep], u[keep]]
+
+
+def depth_outliers(depth: np.ndarray, mask: np.ndarray, radius: int = 2) -> np.ndarray:
+    """Statistical outliers of an organised cloud: masked pixels whose depth is further than
+    ``OUTLIER_SIGMAS`` robust standard deviations (and ``OUTLIER_MIN_M``) from the median of
+    the masked pixels in their (2 radius + 1)^2 window. On the image grid this costs a few
+    array passes per apple, where a k-d tree outlier filter costs milliseconds."""
+    if not mask.any():
+        return np.zeros_like(mask)
+    d = np.where(mask, depth, np.nan).astype(np.float32)
+    padded = np.pad(d, radius, constant_values=np.nan)
+    H, W = d.shape
+    stack = np.sort(np.stack([padded[dy:dy + H, dx:dx + W] for dy in range(2 * radius + 1)
+                              for dx in range(2 * radius + 1)]), axis=0)  # NaNs sort last
+    count = np.isfinite(stack).sum(0)
+    med = np.take_along_axis(stack, np.maximum(count - 1, 0)[None] // 2, axis=0)[0]
+    dev = np.abs(d - med)
+    ok = mask & np.isfinite(dev)
+    if ok.sum() < 10:
+        return np.zeros_like(mask)
+    sigma = 1.4826 * float(np.median(dev[ok]))
+    return ok & (dev > max(OUTLIER_MIN_M, OUTLIER_SIGMAS * sigma))
 
 
 def apple_size(points: np.ndarray) -> tuple[float, float]:

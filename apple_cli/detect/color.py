@@ -43,6 +43,8 @@ def split_touching(fg: np.ndarray, color: np.ndarray, min_area: int = MIN_AREA_P
     dist = cv2.distanceTransform(fg, cv2.DIST_L2, 5)
     markers = np.zeros(fg.shape, np.int32)
     next_label = 1
+    whole = np.zeros(n, np.int32)  # component -> label, for components kept whole
+    split = False
     for c in range(1, n):
         x, y, w, h, area = (int(v) for v in stats[c])
         if area < min_area:
@@ -64,13 +66,17 @@ def split_touching(fg: np.ndarray, color: np.ndarray, min_area: int = MIN_AREA_P
                 cores_lab, k = None, 1
         if cores_lab is None:
             mk[sel & (d >= 0.5 * peak)] = next_label
+            whole[c] = next_label
             next_label += 1
             continue
+        split = True
         for j in range(1, k):
             mk[cores_lab == j] = next_label
             next_label += 1
     if next_label == 1:
         return np.zeros(fg.shape, np.int32)
+    if not split:  # nothing touching: the components are the apples, no watershed needed
+        return whole[comp]
     markers[fg == 0] = next_label  # cv2.watershed needs the background as a marker too
     cv2.watershed(np.ascontiguousarray(color[..., ::-1]), markers)
     labels = np.where((markers > 0) & (markers < next_label) & (fg > 0), markers, 0).astype(np.int32)
