@@ -148,3 +148,18 @@ def test_detect_outputs_are_deterministic(synth_noisy, tmp_path):
         outs.append(tmp_path / name)
     files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
     assert files and all((outs[0] / f).read_bytes() == (outs[1] / f).read_bytes() for f in files)
+
+
+def test_coco_tiny_and_shipped_weights_on_unseen_synth(tmp_path):
+    from apple_cli.detect.yolo import coco_tiny_files
+    from apple_cli.synth import write_scene
+
+    for i in range(3):
+        write_scene(tmp_path / "rec", i, 400, 3, 6, 1, "bag")
+    recs = sorted((tmp_path / "rec").glob("*.bag"))
+    run_detect([*recs, "-o", tmp_path / "coco", "--cfg", "weights/yolov3-tiny.cfg", "--weights", coco_tiny_files()[1],
+                "--img", "800", "--conf", "0.03"])
+    run_detect([*recs, "-o", tmp_path / "ours"])
+    coco, ours = evaluate_detections(tmp_path / "coco"), evaluate_detections(tmp_path / "ours")
+    assert coco["recall"] >= 0.8 and coco["precision"] >= 0.9
+    assert ours["recall"] >= 0.95 and ours["recall"] >= coco["recall"] and ours["precision"] >= 0.95
