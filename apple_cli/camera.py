@@ -184,8 +184,9 @@ class DepthRegistration:
 
         Args:
             depth: (H, W) metres in the depth camera, 0 = invalid.
-            roi: optional (colour H, colour W) bool: only depth pixels whose centre lands in it
-                are splatted (the rest stays 0), cheaper when only a few boxes matter.
+            roi: optional region of the colour image: a (colour H, colour W) bool image or a
+                (K, >= 4) array of boxes x1 y1 x2 y2 (pixels). Only depth pixels whose centre
+                lands in it are splatted (the rest stays 0), cheaper when only a few boxes matter.
 
         Returns:
             (colour H, colour W) float32 depth in metres along the colour camera's z axis.
@@ -200,7 +201,12 @@ class DepthRegistration:
         flat = depth.ravel()
         valid = np.isfinite(flat) & (flat > 0)
         if roi is not None:
-            valid &= self._depth_window(depth, roi).ravel()
+            rects = self._rects(roi)
+            if rects.ndim == 2 and roi.dtype != bool:
+                roi = np.zeros((ci.height, ci.width), bool)
+                for x1, y1, x2, y2 in rects:
+                    roi[y1:y2, x1:x2] = True
+            valid &= self._depth_window(depth, rects).ravel()
         idx = np.flatnonzero(valid)
         z = flat[idx].astype(np.float32)
         p = self.rotated[idx] * z[:, None] + self.t
@@ -235,21 +241,31 @@ class DepthRegistration:
         return out.reshape(ci.height, ci.width)
 
 
-    def _depth_window(self, depth: np.ndarray, roi: np.ndarray) -> np.ndarray:
-        """Depth pixels that can land in ``roi``: each ROI component's rectangle seen from the
-        depth camera at the nearest and farthest depth of the image (a superset, cheap)."""
-        import cv2
+    def _rects(self, roi: np.ndarray) -> np.ndarray:
+        """Integer colour-image rectangles (x1, y1, x2, y2) covering ``roi``."""
+        ci = self.color_intr
+        if roi.dtype == bool:
+            import cv2
 
+            _, _, stats, _ = cv2.connectedComponentsWithStats(roi.astype(np.uint8), connectivity=8)
+            return np.array([[x, y, x + w, y + h] for x, y, w, h, _ in stats[1:]], np.int64).reshape(-1, 4)
+        b = np.asarray(roi, float).reshape(-1, np.asarray(roi).shape[-1] if np.size(roi) else 4)[:, :4]
+        lo = np.clip(np.floor(b[:, :2]), 0, [ci.width, ci.height])
+        hi = np.clip(np.ceil(b[:, 2:4]), 0, [ci.width, ci.height])
+        return np.column_stack([lo, hi]).astype(np.int64)
+
+    def _depth_window(self, depth: np.ndarray, rects: np.ndarray) -> np.ndarray:
+        """Depth pixels that can land in the colour rectangles: each seen from the depth camera
+        at the nearest and farthest depth of the image (a superset, cheap)."""
         di, ci = self.depth_intr, self.color_intr
         out = np.zeros((di.height, di.width), bool)
         z = depth[np.isfinite(depth) & (depth > 0)]
         if not z.size:
             return out
-        n, _, stats, _ = cv2.connectedComponentsWithStats(roi.astype(np.uint8), connectivity=8)
         zs = np.array([z.min() * 0.95, z.max() * 1.05], float)
-        for x, y, w, h, _ in stats[1:]:
-            u = np.array([x - 0.5, x + w - 0.5, x - 0.5, x + w - 0.5], float)
-            v = np.array([y - 0.5, y - 0.5, y + h - 0.5, y + h - 0.5], float)
+        for x, y, x2, y2 in rects:
+            u = np.array([x - 0.5, x2 - 0.5, x - 0.5, x2 - 0.5], float)
+            v = np.array([y - 0.5, y - 0.5, y2 - 0.5, y2 - 0.5], float)
             corners = np.concatenate([ci.rays(u, v) * zz for zz in zs])
             uv = di.project(self.color_to_depth.apply(corners))
             x0, y0 = np.floor(uv.min(0)).astype(int) - 2

@@ -107,14 +107,13 @@ def depth_edges(depth: np.ndarray) -> np.ndarray:
 
 def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np.ndarray,
                 plane: Plane | None = None, min_depth: float = 0.0, max_depth: float = np.inf,
-                edges: np.ndarray | None = None, window: tuple[int, int, int, int] | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
+                window: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Points and colours of one apple.
 
     Back-projects the masked pixels of the registered depth with the colour intrinsics, drops
-    depth edges (flying pixels), statistical outliers (:func:`depth_outliers`), points outside
-    ``min_depth..max_depth`` and points within the table band (``PLANE_DISTANCE_M`` of the plane
-    or below it).
+    depth edges (flying pixels, :func:`depth_edges`), statistical outliers
+    (:func:`depth_outliers`), points outside ``min_depth..max_depth`` and points within the
+    table band (``PLANE_DISTANCE_M`` of the plane or below it).
 
     ``window`` (x1, y1, x2, y2 pixels), when given, holds the whole mask: only it is read
     (``mask`` may then be the window's crop or the full image).
@@ -126,15 +125,15 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
 
     if window is not None:
         x1, y1, x2, y2 = window
-        crop = (slice(y1, y2), slice(x1, x2))
-        if mask.shape == depth.shape:
-            mask = mask[crop]
-        depth, color = depth[crop], color[crop]
-        edges = None if edges is None else edges[crop]
+        # a margin of 1 pixel, so depth edges at the window's border are seen
+        x1, y1 = max(0, x1 - 1), max(0, y1 - 1)
+        x2, y2 = min(depth.shape[1], x2 + 1), min(depth.shape[0], y2 + 1)
+        full = mask.shape == depth.shape
+        mask = mask[y1:y2, x1:x2] if full else np.pad(mask, ((window[1] - y1, y2 - window[3]),
+                                                             (window[0] - x1, x2 - window[2])))
+        depth, color = depth[y1:y2, x1:x2], color[y1:y2, x1:x2]
         intr = dataclasses.replace(intr, width=x2 - x1, height=y2 - y1, cx=intr.cx - x1, cy=intr.cy - y1)
-    m = mask.copy()
-    if edges is not None:
-        m &= ~edges
+    m = mask & ~depth_edges(depth)
     m &= ~depth_outliers(depth, m)
     pts, (v, u) = backproject(depth, intr, m)
     keep = (pts[:, 2] >= min_depth) & (pts[:, 2] <= max_depth)

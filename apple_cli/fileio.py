@@ -2,7 +2,8 @@
 
 Every output goes to a temporary file beside its final name and is renamed into place only
 when complete, so a run killed at any moment never leaves a half-written file under the
-final name.
+final name. Files are not fsync'ed: that guards against an operating-system crash, not a
+killed process, and cost a tenth of a detect frame (one PLY per apple).
 """
 
 from __future__ import annotations
@@ -32,8 +33,6 @@ def atomic_output(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
     try:
         with os.fdopen(fd, mode, **({} if "b" in mode else {"encoding": "utf-8", "newline": "\n"})) as fh:
             yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
     except BaseException:

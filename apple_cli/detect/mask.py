@@ -36,7 +36,6 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     if len(boxes) == 0:
         return labels
     boxes = np.asarray(boxes, float)[:254]
-    sat = cv2.cvtColor(color, cv2.COLOR_RGB2HSV)[..., 1]
     markers = np.zeros((H, W), np.int32)
     fg_all = np.zeros((H, W), bool)
     claims = np.zeros((H, W), np.int32)  # how many boxes hold a pixel
@@ -47,7 +46,8 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
         boxes_i.append((x1, y1, x2, y2))
         if x2 - x1 < 2 or y2 - y1 < 2:
             continue
-        fg = _foreground(sat[y1:y2, x1:x2], None if height is None else height[y1:y2, x1:x2])
+        sat = cv2.cvtColor(np.ascontiguousarray(color[y1:y2, x1:x2]), cv2.COLOR_RGB2HSV)[..., 1]
+        fg = _foreground(sat, None if height is None else height[y1:y2, x1:x2])
         fg_all[y1:y2, x1:x2] |= fg
         claims[y1:y2, x1:x2] += 1
         # the marker: the middle of the box (a third of its size), where it is foreground
@@ -67,7 +67,10 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
         if x2 - x1 < 2 or y2 - y1 < 2:
             continue
         o, c = owner[y1:y2, x1:x2], claims[y1:y2, x1:x2]
-        mine = (c == 1) | (o == k + 1) | ((o == 0) & (c > 1) & _nearest(boxes, k, x1, y1, x2, y2))
+        mine = (c == 1) | (o == k + 1)
+        unowned = (o == 0) & (c > 1)
+        if unowned.any():  # shared pixels the watershed left: the nearest box centre takes them
+            mine |= unowned & _nearest(boxes, k, x1, y1, x2, y2)
         m = (mine & fg_all[y1:y2, x1:x2]).astype(np.uint8)
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel)
         contours, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.camera import register_depth_to_color
-from apple_cli.clouds import apple_cloud, depth_edges, fit_table_plane, height_map, plane_still_fits
+from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_still_fits
 from apple_cli.detect.mask import verified_masks
 from apple_cli.errors import AppleSuctionError
 
@@ -101,13 +101,12 @@ def fuse_depths(depths: list[np.ndarray]) -> np.ndarray:
     return med.astype(np.float32)
 
 
-def boxes_roi(boxes: np.ndarray, shape: tuple[int, int], margin: int = 8) -> np.ndarray:
-    """The union of the boxes grown by ``margin`` pixels, as a bool image."""
-    roi = np.zeros(shape, bool)
-    for b in boxes:
-        x1, y1 = max(0, int(b[0]) - margin), max(0, int(b[1]) - margin)
-        roi[y1:int(np.ceil(b[3])) + margin, x1:int(np.ceil(b[2])) + margin] = True
-    return roi
+def grown_boxes(boxes: np.ndarray, margin: float = 8.0) -> np.ndarray:
+    """Boxes (x1 y1 x2 y2 ...) grown by ``margin`` pixels on every side."""
+    b = np.asarray(boxes, float).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)[:, :4].copy()
+    b[:, :2] -= margin
+    b[:, 2:] += margin
+    return b
 
 
 _DETECTORS: dict = {}
@@ -207,16 +206,15 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                 depth = raw
             else:  # only the boxes' pixels are registered to the colour camera
                 depth = register_depth_to_color(raw, frame.depth_intrinsics, intr, frame.depth_to_color,
-                                                boxes_roi(boxes, (intr.height, intr.width)))
+                                                grown_boxes(boxes))
             height = height_map(depth, intr, plane_c) if plane_c is not None else None
             boxes, labels = verified_masks(frame.color, boxes, height)
-            edges = depth_edges(depth)
             write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(labels)[1])
             for k, b in enumerate(boxes):
                 x1, y1 = max(0, int(b[0])), max(0, int(b[1]))
                 x2, y2 = min(intr.width, int(np.ceil(b[2]))), min(intr.height, int(np.ceil(b[3])))
                 pts, cols = apple_cloud(depth, frame.color, intr, labels[y1:y2, x1:x2] == k + 1, plane_c,
-                                        o.min_depth, o.max_depth, edges, window=(x1, y1, x2, y2))
+                                        o.min_depth, o.max_depth, window=(x1, y1, x2, y2))
                 cloud = ""
                 if len(pts) >= MIN_CLOUD_POINTS:
                     cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
