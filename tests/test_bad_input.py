@@ -283,3 +283,20 @@ def test_reruns_are_byte_identical(tmp_path):
     assert {".ply", ".json", ".csv", ".mcap", ".png"} <= {p.suffix for p in files}
     for f in files:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
+
+
+@pytest.mark.parametrize("encoding,width,height,size,msg", [
+    ("bayer_rggb8", 4, 4, 16, "unsupported colour encoding"),
+    ("rgb8", 4, 4, 20, "needs 48 bytes"),
+    ("rgb8", 0, 4, 0, "image is 0x4"),
+    ("rgb8", 100000, 100000, 12, "needs"),
+])
+def test_images_of_unexpected_encoding_or_size(encoding, width, height, size, msg):
+    from types import SimpleNamespace
+
+    from apple_cli.recordings.images import ImageDecodeError, decode_color
+
+    img = SimpleNamespace(encoding=encoding, width=width, height=height, step=width * 3, is_bigendian=0,
+                          data=np.zeros(size, np.uint8))
+    with pytest.raises(ImageDecodeError, match=msg):
+        decode_color(img)
