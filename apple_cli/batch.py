@@ -27,18 +27,13 @@ class Failure:
 
 def _worker_init(threads: int) -> None:
     # Each process gets its share of the cores: two workers with all threads each would fight.
-    try:
-        import torch
+    # Libraries not loaded yet read the thread variables set by _worker_threads.
+    import sys
 
-        torch.set_num_threads(threads)
-    except ImportError:
-        pass
-    try:
-        import cv2
-
-        cv2.setNumThreads(threads)
-    except ImportError:
-        pass
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)
+    if "cv2" in sys.modules:
+        sys.modules["cv2"].setNumThreads(threads)
 
 
 THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
@@ -120,7 +115,11 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
         from concurrent.futures import ProcessPoolExecutor, as_completed as futures_done
 
         threads = max(1, (os.cpu_count() or 1) // jobs)
-        with _worker_threads(threads), ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"),
+        # forkserver: workers fork from a clean server that imported the toolkit once (fork of
+        # this process could copy threads' locks; spawn imports everything again per worker)
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["apple_cli.detect.stage", "apple_cli.pipeline"])
+        with _worker_threads(threads), ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
                                                             initializer=_worker_init, initargs=(threads,)) as pool:
             futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
             with bar(futures_done(futures)) as done:
