@@ -1,6 +1,5 @@
 """Recording readers against the real librealsense fixture and rewritten variants."""
 
-import shutil
 
 import numpy as np
 import pytest

@@ -194,3 +194,13 @@ def test_real_orchard_photo_as_in_the_model_card():
     assert (ours["apples_found"], ours["distractors_called_apple"]) == (3, 1)
     coco = evaluate_on_photo(YoloDetector(*coco_tiny_files(), img_size=1024), photo)
     assert (coco["apples_found"], coco["distractors_called_apple"]) == (4, 0)
+
+
+def test_training_reads_synth_recordings(tmp_path):
+    from apple_cli.detect.train import load_dataset
+    from apple_cli.synth import write_scene
+
+    summary = write_scene(tmp_path, 0, 5, 2, 3, 1, "bag")
+    (sample,) = load_dataset(tmp_path)
+    want = [a["box"] for a in summary["apples"] if a["box"] and a["visible_pixels"] >= 30]
+    assert sample.boxes.tolist() == want and sample.rgb().shape == (480, 640, 3)

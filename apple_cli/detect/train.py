@@ -14,8 +14,8 @@ import torch
 from torch import nn
 
 from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_darknet_weights
-from apple_cli.detect.yolo import LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors, \
-    postprocess, save_safetensors, xywh_to_xyxy
+from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
+                                   save_safetensors, xywh_to_xyxy)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
@@ -26,15 +26,32 @@ class TrainError(DarknetError):
 
 @dataclass
 class Sample:
-    """One image and its boxes (xyxy pixels)."""
+    """One image (a file, or an RGB array already decoded) and its boxes (xyxy pixels)."""
 
-    image: Path
+    image: Path | np.ndarray
     boxes: np.ndarray  # (K, 4) float
+    name: str = ""
+
+    def rgb(self) -> np.ndarray:
+        """The image as (H, W, 3) uint8 RGB.
+
+        Raises:
+            TrainError: an unreadable image file.
+        """
+        import cv2
+
+        if isinstance(self.image, np.ndarray):
+            return self.image
+        im = cv2.imread(str(self.image), cv2.IMREAD_COLOR)
+        if im is None:
+            raise TrainError(f"{self.image}: not a readable image")
+        return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
 
 
 def load_dataset(folder: str | Path) -> list[Sample]:
     """YOLO-format data: ``images/`` and ``labels/*.txt`` (class cx cy w h, normalised; every
-    class is taken as apple), or a ``synth --format yolo`` folder (the same layout).
+    class is taken as apple), as ``synth --format yolo`` writes; or a folder of ``synth``
+    recordings with their truth (the first colour frame of each and its truth boxes).
 
     Raises:
         TrainError: no images, a label file with bad rows.
@@ -43,8 +60,10 @@ def load_dataset(folder: str | Path) -> list[Sample]:
 
     folder = Path(folder)
     img_dir, lab_dir = folder / "images", folder / "labels"
+    if not img_dir.is_dir() and any(folder.glob("scene_*.truth")):
+        return samples_from_synth(folder)
     if not img_dir.is_dir():
-        raise TrainError(f"{folder}: no images/ folder (expected images/ and labels/)")
+        raise TrainError(f"{folder}: no images/ folder (expected images/ and labels/, or synth recordings)")
     samples = []
     for img in sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
         lab = lab_dir / f"{img.stem}.txt"
@@ -66,10 +85,36 @@ def load_dataset(folder: str | Path) -> list[Sample]:
             raise TrainError(f"{img}: not a readable image")
         H, W = shape.shape[:2]
         b = np.array(rows, float).reshape(-1, 4) * [W, H, W, H]
-        samples.append(Sample(img, np.column_stack([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2])))
+        samples.append(Sample(img, np.column_stack([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2]), img.stem))
     if not samples:
         raise TrainError(f"{img_dir}: no images")
     return samples
+
+
+def samples_from_synth(folder: Path, min_pixels: int = 30) -> list[Sample]:
+    """The first colour frame of each ``synth`` recording in ``folder`` (``.bag`` preferred, else
+    its rosbag2 folder) with the truth boxes of apples showing at least ``min_pixels``."""
+    from apple_cli.recordings import RecordingError, open_recording
+
+    out = []
+    for truth_dir in sorted(folder.glob("scene_*.truth")):
+        name = truth_dir.name[:-len(".truth")]
+        rec = next((p for p in (folder / f"{name}.bag", folder / name) if p.exists()), None)
+        if rec is None:
+            continue
+        try:
+            summary = json.loads((truth_dir / "truth.json").read_text())
+            with open_recording(rec) as r:
+                frame = next(iter(r.frames(0, 1)), None)
+        except (OSError, ValueError, RecordingError) as exc:
+            raise TrainError(f"{rec}: cannot be used for training ({exc})") from None
+        if frame is None:
+            continue
+        boxes = [a["box"] for a in summary["apples"] if a["box"] and a["visible_pixels"] >= min_pixels]
+        out.append(Sample(frame.color, np.array(boxes, float).reshape(-1, 4), name))
+    if not out:
+        raise TrainError(f"{folder}: no synth recording with its truth")
+    return out
 
 
 def kmeans_anchors(wh: np.ndarray, k: int, seed: int = 0, iters: int = 300) -> np.ndarray:
@@ -237,15 +282,12 @@ def init_from_coco(model: Darknet) -> int:
 
 
 def _batch(samples: list[Sample], idx, size: int, rng, train: bool, cache: dict):
-    import cv2
-
     imgs, targets = [], []
     for i in idx:
         s = samples[i]
-        if s.image not in cache:
-            im = cv2.imread(str(s.image), cv2.IMREAD_COLOR)
-            cache[s.image] = cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
-        im, b = augment(cache[s.image], s.boxes, size, rng, train)
+        if i not in cache:
+            cache[i] = s.rgb()
+        im, b = augment(cache[i], s.boxes, size, rng, train)
         imgs.append(torch.from_numpy(im).permute(2, 0, 1).float() / 255.0)
         targets.append(torch.from_numpy(b).float())
     return torch.stack(imgs), targets
@@ -318,11 +360,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     if anchors == "auto":
         wh = np.concatenate([(s.boxes[:, 2:] - s.boxes[:, :2]) for s in samples])
         if len(wh) >= n_anchor:
-            import cv2
-
             # boxes scale with the letterbox factor; the images of one dataset share a size
-
-            h, w = cv2.imread(str(samples[0].image)).shape[:2]
+            h, w = samples[0].rgb().shape[:2]
             new_anchors = kmeans_anchors(wh * min(img / w, img / h), n_anchor, seed)
     cfg_text = one_class_cfg(text, new_anchors, img)
     model = Darknet(parse_cfg_text(cfg_text, str(output.with_suffix(".cfg"))), str(output.with_suffix(".cfg")))
@@ -426,16 +465,13 @@ def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.
     The detector runs once at a low confidence; recall and precision count the detections at
     or above its own ``conf``.
     """
-    import cv2
-
     conf = detector.conf
     detector.conf = 0.001
     scored, n_truth = [], 0
     tp_at, fp_at = 0, 0
     try:
         for s in samples:
-            im = cv2.cvtColor(cv2.imread(str(s.image)), cv2.COLOR_BGR2RGB)
-            det = detector.detect([im])[0]
+            det = detector.detect([s.rgb()])[0]
             n_truth += len(s.boxes)
             matched = np.zeros(len(s.boxes), bool)
             ious = box_iou(torch.from_numpy(det[:, :4]).double(), torch.from_numpy(s.boxes).double()).numpy() \

@@ -18,7 +18,7 @@ from typing import Iterable
 import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics
-from apple_cli.recordings.base import RecordingError, TopicOverrides, TopicPlan, find_topic
+from apple_cli.recordings.base import TopicOverrides, TopicPlan, find_topic
 from apple_cli.recordings.realsense_bag import _camera_info, _require, image_msg
 
 EXTRINSICS_MSG = """float64[9] rotation
