@@ -158,6 +158,8 @@ def test_seeded_mutation_suite(sources, tmp_path):
             assert time.monotonic() - t < 10, (name, kind, "too slow")
             tried += 1
             p.unlink()
+    print(f"mutation suite: {tried} inputs, {handled} refused with one-line toolkit errors, "
+          f"{tried - handled - len(escaped)} still readable, {len(escaped)} escaped")
     assert tried >= 240
     assert not escaped, escaped[:5]
     assert handled > 100  # most mutations are caught, the rest still read
