@@ -209,7 +209,7 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                                                 grown_boxes(boxes))
             height = height_map(depth, intr, plane_c) if plane_c is not None else None
             boxes, labels = verified_masks(frame.color, boxes, height)
-            write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(labels)[1])
+            write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(labels))
             for k, b in enumerate(boxes):
                 x1, y1 = max(0, int(b[0])), max(0, int(b[1]))
                 x2, y2 = min(intr.width, int(np.ceil(b[2]))), min(intr.height, int(np.ceil(b[3])))
@@ -244,7 +244,7 @@ def _detect_image(path: Path, name: str, out: Path, o: DetectOptions) -> tuple[l
         raise DetectError(f"{path}: not a readable image")
     img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     boxes, labels = verified_masks(img, _detector(o)(img))
-    write_bytes(out / "masks" / f"{name}_f000000.png", _png(labels)[1])
+    write_bytes(out / "masks" / f"{name}_f000000.png", _png(labels))
     rows = [_row(0, 0, k, b, 0, "", name) for k, b in enumerate(boxes)]
     return rows, {"path": str(path), "image": True, "width": img.shape[1], "height": img.shape[0]}
 
@@ -304,8 +304,11 @@ def write_detect_tables(out: str | Path, results: list[dict], opts: DetectOption
     write_json(out / "camera.json", doc)
 
 
-def _png(labels: np.ndarray):
+def _png(labels: np.ndarray) -> bytes:
+    """A label image as PNG bytes."""
     import cv2
 
     ok, png = cv2.imencode(".png", labels.astype(np.uint8))
-    return ok, png.tobytes()
+    if not ok:
+        raise DetectError("could not encode a mask as PNG")
+    return png.tobytes()
