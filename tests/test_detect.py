@@ -163,3 +163,22 @@ def test_coco_tiny_and_shipped_weights_on_unseen_synth(tmp_path):
     coco, ours = evaluate_detections(tmp_path / "coco"), evaluate_detections(tmp_path / "ours")
     assert coco["recall"] >= 0.8 and coco["precision"] >= 0.9
     assert ours["recall"] >= 0.95 and ours["recall"] >= coco["recall"] and ours["precision"] >= 0.95
+
+
+def test_library_call_per_frame(synth_noisy):
+    """What a ROS node would call: one frame in, boxes, masks and clouds out, no files."""
+    from apple_cli.detect.stage import apples_in_frame, make_detector
+    from apple_cli.recordings import open_recording
+
+    src, summary = synth_noisy
+    detector = make_detector(DetectOptions(detector="color"))
+    plane = None
+    with open_recording(src / "scene_0000") as rec:
+        for frame in rec.frames():
+            found = apples_in_frame(frame, detector, plane=plane)
+            plane = found.plane
+            visible = [a for a in summary["apples"] if a["visible_pixels"] >= 100]
+            assert len(found.boxes) == len(visible) == len(found.clouds)
+            for pts, cols in found.clouds:
+                assert len(pts) > 200 and cols.dtype == np.uint8 and len(cols) == len(pts)
+            assert found.plane_color.d == pytest.approx(0.8, abs=0.05)  # the table 800 mm away

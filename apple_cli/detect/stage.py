@@ -176,6 +176,67 @@ def _options_doc(opts: DetectOptions) -> dict:
     return asdict(opts)
 
 
+@dataclass
+class FrameApples:
+    """What :func:`apples_in_frame` finds in one frame.
+
+    Attributes:
+        boxes: (K, 5) x1 y1 x2 y2 score, colour pixels.
+        labels: (H, W) uint8 masks, k + 1 = apple k.
+        clouds: per apple ``(points (N, 3) metres in the colour optical frame, colours (N, 3))``.
+        plane: the table plane in the depth camera (pass it to the next frame), or None.
+        plane_color: the same in the colour camera.
+    """
+
+    boxes: np.ndarray
+    labels: np.ndarray
+    clouds: list
+    plane: object
+    plane_color: object
+
+
+def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 0.1,
+                    max_depth: float = 3.0) -> FrameApples:
+    """Boxes, masks and one cloud per apple in one frame (the library call under ``detect``; a
+    ROS node can call it on frames it builds itself).
+
+    Args:
+        frame: a :class:`apple_cli.recordings.frame.Frame`.
+        detector: an RGB image -> (K, 5) boxes callable (:func:`make_detector`).
+        depth: the depth to use in the frame's depth camera (e.g. fused); default ``frame.depth``.
+        plane: the table plane of an earlier frame of a still camera (refitted when it no
+            longer holds).
+        min_depth, max_depth: metres.
+
+    Returns:
+        :class:`FrameApples`.
+    """
+    raw = frame.depth if depth is None else depth
+    intr = frame.color_intrinsics
+    raw_intr = intr if frame.aligned else frame.depth_intrinsics
+    if plane is None or not plane_still_fits(plane, raw, raw_intr):
+        try:
+            plane = fit_table_plane(raw, raw_intr)
+        except AppleSuctionError:
+            plane = None
+    plane_c = None if plane is None else (plane if frame.aligned else plane.transformed(frame.depth_to_color))
+    boxes = detector(frame.color)
+    if frame.aligned:
+        registered = raw
+    else:  # only the boxes' pixels are registered to the colour camera
+        registered = register_depth_to_color(raw, frame.depth_intrinsics, intr, frame.depth_to_color,
+                                             grown_boxes(boxes))
+    height = height_map(registered, intr, plane_c) if plane_c is not None else None
+    boxes, labels = verified_masks(frame.color, boxes, height)
+    clouds = []
+    for k, b in enumerate(boxes):
+        x1, y1 = max(0, int(b[0])), max(0, int(b[1]))
+        x2, y2 = min(intr.width, int(np.ceil(b[2]))), min(intr.height, int(np.ceil(b[3])))
+        clouds.append(apple_cloud(registered, frame.color, intr, labels[y1:y2, x1:x2] == k + 1, plane_c,
+                                  min_depth, max_depth, window=(x1, y1, x2, y2)))
+    return FrameApples(boxes, labels, clouds, plane, plane_c)
+
+
 def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overrides) -> tuple[list, dict]:
     from apple_cli.fileio import write_bytes
     from apple_cli.ply import PointCloud, write_ply
@@ -192,29 +253,10 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                           "depth_units": rec.summary().depth_units_m,
                           "depth_to_color": frame.depth_to_color.as_dict(), "aligned": frame.aligned,
                           "fuse": o.fuse}
-            intr = frame.color_intrinsics
-            raw_intr = intr if frame.aligned else frame.depth_intrinsics
-            # the table plane is fitted in the depth camera, once while the camera holds still
-            if plane is None or not plane_still_fits(plane, raw, raw_intr):
-                try:
-                    plane = fit_table_plane(raw, raw_intr)
-                except AppleSuctionError:
-                    plane = None
-            plane_c = None if plane is None else (plane if frame.aligned else plane.transformed(frame.depth_to_color))
-            boxes = detector(frame.color)
-            if frame.aligned:
-                depth = raw
-            else:  # only the boxes' pixels are registered to the colour camera
-                depth = register_depth_to_color(raw, frame.depth_intrinsics, intr, frame.depth_to_color,
-                                                grown_boxes(boxes))
-            height = height_map(depth, intr, plane_c) if plane_c is not None else None
-            boxes, labels = verified_masks(frame.color, boxes, height)
-            write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(labels))
-            for k, b in enumerate(boxes):
-                x1, y1 = max(0, int(b[0])), max(0, int(b[1]))
-                x2, y2 = min(intr.width, int(np.ceil(b[2]))), min(intr.height, int(np.ceil(b[3])))
-                pts, cols = apple_cloud(depth, frame.color, intr, labels[y1:y2, x1:x2] == k + 1, plane_c,
-                                        o.min_depth, o.max_depth, window=(x1, y1, x2, y2))
+            found = apples_in_frame(frame, detector, raw, plane, o.min_depth, o.max_depth)
+            plane, plane_c = found.plane, found.plane_color
+            write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(found.labels))
+            for k, (b, (pts, cols)) in enumerate(zip(found.boxes, found.clouds)):
                 cloud = ""
                 if len(pts) >= MIN_CLOUD_POINTS:
                     cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
