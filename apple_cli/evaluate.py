@@ -230,9 +230,9 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
         tboxes = torch.tensor([a["box"] if a["box"] else [0, 0, 0, 0] for a in apples], dtype=torch.float64)
         intr = Intrinsics.from_dict(cam["color_intrinsics"]) if "color_intrinsics" in cam else None
         mine = [r for r in rows if r.get("recording", name) == name]
-        frames = sorted({int(r["frame"]) for r in mine}) or []
-        mask_files = sorted((out / "masks").glob(f"{name}_f*.png"))
-        frames = sorted(set(frames) | {int(p.stem.rsplit("_f", 1)[1]) for p in mask_files})
+        # every processed frame has a mask file, also those without detections
+        frames = sorted({int(r["frame"]) for r in mine}
+                        | {int(p.stem.rsplit("_f", 1)[1]) for p in (out / "masks").glob(f"{name}_f*.png")})
         for f in frames:
             dets = sorted((r for r in mine if int(r["frame"]) == f), key=lambda r: -float(r["score"]))
             pred_labels = cv2.imread(str(out / "masks" / f"{name}_f{f:06d}.png"), cv2.IMREAD_UNCHANGED)

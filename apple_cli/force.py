@@ -245,7 +245,7 @@ def read_force_data(path: str | Path, **kwargs) -> ForceData:
     p = Path(path)
     table_keys = ("pressure_col", "force_col", "group_by", "pressure_unit", "absolute", "ambient_kpa")
     rec_keys = ("pressure_topic", "force_topic", "pressure_unit", "absolute", "ambient_kpa", "force_axis")
-    if p.suffix.lower() in (".csv", ".txt", ".tsv"):
+    if p.suffix.lower() in (".csv", ".txt"):
         return read_force_table(p, **{k: v for k, v in kwargs.items() if k in table_keys})
     return read_force_recording(p, **{k: v for k, v in kwargs.items() if k in rec_keys})
 

@@ -316,7 +316,7 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
     from apple_cli.batch import run_batch
 
     if opts.detector == "yolo":
-        make_detector(opts)  # a bad model fails once, here, not once per input
+        _detector(opts)  # a bad model fails once, here, not once per input (and is reused serially)
     names = unique_names(inputs)
     jobs_list = [DetectJob(str(p), n, str(out), opts, overrides, force) for p, n in zip(inputs, names)]
     results, failures = run_batch(detect_input, jobs_list, jobs, dask, progress, "detect")
