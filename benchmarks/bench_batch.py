@@ -1,7 +1,7 @@
 """End-to-end batch speed: detect (colour detector) + regions on 8 synth recordings, serial vs
 ``--jobs 2`` vs ``--dask local`` (2 workers), outputs checked byte-identical.
 
-    .venv/bin/python benchmarks/bench_batch.py
+    .venv/bin/python benchmarks/bench_batch.py [--frames 4]
 """
 
 import filecmp
@@ -31,17 +31,22 @@ def same_tree(a: Path, b: Path) -> bool:
 
 
 def main():
+    import argparse
+
     from apple_cli.synth import write_scene
 
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=4, help="frames per recording")
+    frames_each = ap.parse_args().frames
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for i in range(8):
-            write_scene(tmp / "recs", i, 77, 3, 6, 4, "bag")
+            write_scene(tmp / "recs", i, 77, 3, 6, frames_each, "bag")
         recs = sorted((tmp / "recs").glob("*.bag"))
         serial, n = chain(recs, tmp / "serial")
         jobs2, _ = chain(recs, tmp / "jobs2", jobs=2)
         dask2, _ = chain(recs, tmp / "dask", jobs=2, dask="local")
-        frames = 8 * 4
+        frames = 8 * frames_each
         print(f"8 recordings, {frames} frames, {n} clouds (detect + regions)")
         print(f"serial      {serial:6.1f} s  {frames / serial:5.1f} frames/s")
         print(f"--jobs 2    {jobs2:6.1f} s  {frames / jobs2:5.1f} frames/s  speed-up {serial / jobs2:.2f}x")
