@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError
+from apple_cli.tables import numeric_columns, read_csv_table
 
 G = 9.80665  # m/s^2, standard gravity
 DEFAULT_DENSITY_G_CM3 = 0.80  # a typical fresh apple (0.75-0.85 g/cm^3)
@@ -73,19 +74,10 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
         CupError: unreadable file, no usable column, text in number columns, zero or negative
             sizes, or no apple left.
     """
-    import pandas as pd
-
     path = Path(path)
-    if path.is_dir():
-        if (path / "detections.csv").is_file():
-            return measurements_from_detect(path, density_g_cm3)
-        raise CupError(f"{path}: is a folder without detections.csv, expected a CSV file or a detect output")
-    try:
-        df = pd.read_csv(path, skipinitialspace=True)
-    except FileNotFoundError:
-        raise CupError(f"{path}: no such file") from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise CupError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
+    if path.is_dir() and (path / "detections.csv").is_file():
+        return measurements_from_detect(path, density_g_cm3)
+    df = read_csv_table(path, CupError, "a CSV file or a detect output (with detections.csv)")
     if df.empty:
         raise CupError(f"{path}: no rows")
     cols = {}
@@ -106,13 +98,13 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
         if reference.any():
             notes.append(f"{int(reference.sum())} tennis-ball reference row(s) (ID TB) skipped")
             df = df[~reference].reset_index(drop=True)
-        values = _numeric(df[dates], path)
+        values = numeric_columns(df[dates], path, CupError)
         # The latest measured diameter of each apple: the last non-empty date column.
         diam = values.ffill(axis=1).iloc[:, -1].to_numpy(float)
         notes.append(f"caliper table: latest of {len(dates)} dated diameters per apple")
         data = {"diameter_mm": diam}
     else:
-        data = {k: _numeric(df[[c]], path).iloc[:, 0].to_numpy(float) for k, c in cols.items()}
+        data = {k: numeric_columns(df[[c]], path, CupError).iloc[:, 0].to_numpy(float) for k, c in cols.items()}
     n = len(df)
     weight = data.get("weight_g", np.full(n, np.nan))
     diameter = data.get("diameter_mm", np.full(n, np.nan))
@@ -180,18 +172,6 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
 
 def _looks_like_date(name: str) -> bool:
     return bool(re.match(r"^\d{1,4}[/.-]\d{1,2}[/.-]\d{1,4}$", name.strip()))
-
-
-def _numeric(frame, path):
-    import pandas as pd
-
-    out = frame.apply(pd.to_numeric, errors="coerce")
-    bad = out.isna() & frame.notna()
-    if bad.to_numpy().any():
-        r, c = np.argwhere(bad.to_numpy())[0]
-        raise CupError(f"{path}: column {frame.columns[c]!s} row {r + 2}: not a number "
-                       f"({frame.iloc[r, c]!r})")
-    return out
 
 
 def weight_from_diameter(diameter_mm, density_g_cm3: float = DEFAULT_DENSITY_G_CM3):

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError
+from apple_cli.tables import numeric_columns, read_csv_table
 
 TO_MPA = {"pa": 1e-6, "hpa": 1e-4, "kpa": 1e-3, "mpa": 1.0, "bar": 0.1, "psi": 0.00689475729}
 UNIT_NAMES = {"pa": "Pa", "hpa": "hPa", "kpa": "kPa", "mpa": "MPa", "bar": "bar", "psi": "psi"}
@@ -86,17 +87,8 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         ForceError: unreadable CSV, missing columns, text in number columns, a force unit
             other than newtons, no rows.
     """
-    import pandas as pd
-
     path = Path(path)
-    if path.is_dir():
-        raise ForceError(f"{path}: is a folder, expected a CSV file or a recording")
-    try:
-        df = pd.read_csv(path, skipinitialspace=True)
-    except FileNotFoundError:
-        raise ForceError(f"{path}: no such file") from None
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ForceError(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
+    df = read_csv_table(path, ForceError, "a CSV file or a recording")
     names = [str(c) for c in df.columns]
 
     def pick(given, prefixes, what):
@@ -124,14 +116,10 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
     if unit is None:
         unit = "mpa"
         notes.append(f"pressure unit of {pcol!r} assumed MPa (no unit suffix; use --pressure-unit)")
-    values = {}
-    for c in (pcol, fcol):
-        col = pd.to_numeric(df[c], errors="coerce")
-        bad = col.isna() & df[c].notna()
-        if bad.any():
-            i = int(np.flatnonzero(bad.to_numpy())[0])
-            raise ForceError(f"{path}: column {c!r} row {i + 2}: not a number ({df[c].iloc[i]!r})")
-        values[c] = col.to_numpy(float)
+    if pcol == fcol:
+        raise ForceError(f"{path}: {pcol!r} cannot be both the pressure and the force column")
+    nums = numeric_columns(df[[pcol, fcol]], path, ForceError)
+    values = {c: nums[c].to_numpy(float) for c in (pcol, fcol)}
     keep = np.isfinite(values[pcol]) & np.isfinite(values[fcol])
     if not keep.any():
         raise ForceError(f"{path}: no row with both {pcol!r} and {fcol!r}")

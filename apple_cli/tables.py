@@ -1,0 +1,47 @@
+"""Reading user CSV tables with one-line errors (shared by design-cup and fit-force)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+
+def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = "a CSV file"):
+    """A CSV as a pandas DataFrame.
+
+    Args:
+        path: the file.
+        error: the exception class to raise (the caller's module error).
+        folder_hint: what was expected, for the message when ``path`` is a folder.
+
+    Raises:
+        error: a folder, a missing file, or text pandas cannot parse.
+    """
+    import pandas as pd
+
+    path = Path(path)
+    if path.is_dir():
+        raise error(f"{path}: is a folder, expected {folder_hint}")
+    try:
+        return pd.read_csv(path, skipinitialspace=True)
+    except FileNotFoundError:
+        raise error(f"{path}: no such file") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
+
+
+def numeric_columns(frame, path: str | Path, error: type[Exception]):
+    """The columns of ``frame`` as numbers (empty cells become NaN).
+
+    Raises:
+        error: a cell holding text, named by column and CSV row.
+    """
+    import pandas as pd
+
+    out = frame.apply(pd.to_numeric, errors="coerce")
+    bad = (out.isna() & frame.notna()).to_numpy()
+    if bad.any():
+        r, c = np.argwhere(bad)[0]
+        raise error(f"{path}: column {frame.columns[c]!r} row {r + 2}: not a number ({frame.iloc[r, c]!r})")
+    return out
