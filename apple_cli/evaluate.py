@@ -133,7 +133,7 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
 
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
-                     fuse: int = 1) -> dict:
+                     fuse: int = 1, noise_free_points: bool = False) -> dict:
     """Score ``label_cloud`` on synth recordings (first frame of each).
 
     Args:
@@ -144,6 +144,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         min_points: apples with fewer visible points are skipped (occluded).
         fuse: fuse this many frames from ``frame_index`` (per-pixel median depth, as
             ``detect --fuse``) before cutting the clouds.
+        noise_free_points: label the truth's noise-free visible points instead (a perfect
+            depth sensor: what is left is what one view cannot see).
 
     Returns:
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
@@ -167,7 +169,10 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             raw = fuse_depths([f.depth for f in frames])
             depth = raw if frame.aligned else register_depth_to_color(
                 raw, frame.depth_intrinsics, frame.color_intrinsics, frame.depth_to_color)
-        for k, (pts, _) in oracle_clouds(frame, truth, depth).items():
+        clouds = oracle_clouds(frame, truth, depth)
+        if noise_free_points:
+            clouds = {k: (truth.point[truth.apple == k].astype(np.float64), None) for k in clouds}
+        for k, (pts, _) in clouds.items():
             if len(pts) < min_points:
                 continue
             reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method)
@@ -181,7 +186,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     return {"method": method, "tpr": tpr, "tnr": tnr, "balanced_accuracy": 0.5 * (tpr + tnr),
             "radius_error_median": float(np.median(rerr)) if rerr else None,
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
-            "apples": len(picks), "points": sum(tot.values()), "fuse": fuse}
+            "apples": len(picks), "points": sum(tot.values()), "fuse": fuse,
+            "noise_free_points": noise_free_points}
 
 
 MIN_VISIBLE_PX = 100  # truth apples hidden more than this are neither required nor false

@@ -13,10 +13,16 @@ batched 3x3 / 5x5 solves; no Python loop over points):
   disc of radius D_s / 2 across the normal (depth noise lies along the normal, the response
   of the linear model, so the curvature is unbiased where the algebraic fits are not), a
   first-order correction for the quartic term a paraboloid misses on a sphere, then the
-  signed curvature (convex > 0) averaged over the anchors within ``SMOOTH_FRACTION`` of that
-  radius. A point is suitable when ``-1/100 mm <= kappa <= 1/R_vs``: convex and flatter than
-  the lip, or nearly flat of either sign. The hyper-accurate algebraic sphere fit
-  (``fit_local_spheres(..., "hyper")``) gives the noise-free synth truth.
+  signed curvature (convex > 0) and its standard error (from the fit's residuals) averaged
+  over the anchors within ``SMOOTH_FRACTION`` of that radius. A point is suitable when the
+  curvature clears both limits by ``CONFIDENCE`` standard errors,
+  ``-1/100 mm <= kappa -/+ CONFIDENCE * se <= 1/R_vs``: surely convex and flatter than the
+  lip, or surely nearly flat of either sign. Under noise a point whose curvature cannot be
+  told from the limit is unsuitable: a cup that may not seal is not a pick. The tangent-frame
+  sums come from raw moments up to degree 4 (one sparse product over the points), rotated
+  into each anchor's frame as a 4th-order tensor, so the only per-pair work is the cut.
+  The hyper-accurate algebraic sphere fit (``fit_local_spheres(..., "hyper")``) gives the
+  noise-free synth truth.
 """
 
 from __future__ import annotations
@@ -33,7 +39,12 @@ from apple_cli.errors import AppleSuctionError
 METHODS = ("robust", "paper")
 FLAT_RADIUS_M = 0.100     # |R| >= 100 mm counts as flat, whatever its sign
 MIN_NEIGHBOURS = 12       # fewer: the point gets NaN and label 0
-SMOOTH_FRACTION = 0.4       # robust: curvature averaged over this fraction of the cup radius
+PRESELECT = 1.15          # robust: patches are cut from the neighbours this many radii away (3D);
+#                           a 15 mm patch of a 20 mm sphere reaches 1.10 radii, the rest is noise room
+SMOOTH_FRACTION = 0.4     # robust: curvature averaged over this fraction of the cup radius
+ANCHOR_SPACING = 0.33     # robust: one fit per voxel of this fraction of the cup radius
+CONFIDENCE = 2.5          # robust: standard errors the curvature must clear the limits by
+PICK_CLEARANCE_WEIGHT = 1.0  # clearance up to twice the margin weighs as much as facing the camera
 
 
 class RegionsError(AppleSuctionError):
@@ -283,10 +294,58 @@ def anchor_subset(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.sort(first)
 
 
+def _exponents(degree: int) -> list[tuple[int, int, int]]:
+    """Exponents (a, b, c) of the monomials x^a y^b z^c of degree <= ``degree``, by degree."""
+    return [(a, b, k - a - b) for k in range(degree + 1) for a in range(k, -1, -1) for b in range(k - a, -1, -1)]
+
+
+_EXP4 = _exponents(4)
+
+
+def _MONOMIALS_3D(u: np.ndarray, degree: int) -> np.ndarray:
+    """(N, M) monomials of the rows of ``u`` up to ``degree``, ordered as :func:`_exponents`."""
+    powers = [np.ones(len(u)), u, u * u, u * u * u, (u * u) ** 2]
+    return np.stack([powers[a][..., 0] if a else powers[0] for a, _, _ in _exponents(degree)], axis=1) * \
+        np.stack([powers[b][..., 1] if b else powers[0] for _, b, _ in _exponents(degree)], axis=1) * \
+        np.stack([powers[c][..., 2] if c else powers[0] for _, _, c in _exponents(degree)], axis=1)
+
+
+def _symmetric(six: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) from the second-degree columns xx, xy, xz, yy, yz, zz."""
+    i = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])
+    return six[:, i]
+
+
+def _tensor_index() -> np.ndarray:
+    """For each entry (i, j, k, l) of a homogeneous 4th-order moment tensor (index 0 = the
+    constant 1, 1-3 = x, y, z), the column of its monomial in :func:`_MONOMIALS_3D`."""
+    col = {e: i for i, e in enumerate(_EXP4)}
+    out = []
+    for flat in range(256):
+        ids = [(flat >> (2 * (3 - p))) & 3 for p in range(4)]
+        out.append(col[(ids.count(1), ids.count(2), ids.count(3))])
+    return np.array(out)
+
+
+def _local_moment_columns() -> np.ndarray:
+    """Flat tensor entries of the tangent-frame moments the height-field fit needs: x^a y^b
+    (a + b <= 4, in the order of ``col`` below), h x^a y^b (a + b <= 2) and h^2."""
+    def entry(a, b, c):
+        ids = [1] * a + [2] * b + [3] * c + [0] * (4 - a - b - c)
+        return ((ids[0] * 4 + ids[1]) * 4 + ids[2]) * 4 + ids[3]
+    xy = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2), (3, 0), (2, 1), (1, 2), (0, 3),
+          (4, 0), (3, 1), (2, 2), (1, 3), (0, 4)]
+    return np.array([entry(a, b, 0) for a, b in xy] + [entry(a, b, 1) for a, b in xy[:6]] + [entry(0, 0, 2)])
+
+
+_TENSOR4 = _tensor_index()
+_LOCAL_MOMENTS = _local_moment_columns()
+
+
 def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     """Height-field fits in each anchor's tangent frame.
 
-    For each anchor: the neighbours within ``1.25 * radius`` (3D), the normal from their
+    For each anchor: the neighbours within ``PRESELECT * radius`` (3D), the normal from their
     covariance (towards the camera), then only those within ``radius`` across the normal are
     kept and ``h = c0 + c1 x + c2 y + c3 x^2 + c4 xy + c5 y^2`` is fitted by least squares.
     Depth noise lies mostly along the normal, the response of this linear model, so the
@@ -295,27 +354,30 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     selected by their depth.
 
     Returns:
-        ``(curvature (A,) 1/m convex > 0, normal (A, 3), surface point (A, 3))``.
+        ``(curvature (A,) 1/m convex > 0, normal (A, 3), surface point (A, 3), standard error
+        of the curvature (A,) 1/m)``; the error comes from the fit's own residuals and design
+        (``sigma^2 (G^-1)`` of the least-squares problem), so it grows with the depth noise and
+        shrinks with the number of points.
     """
-    idx, splits, _ = radius_pairs(points, 1.25 * radius, anchors)
+    idx, splits, dist2 = radius_pairs(points, PRESELECT * radius, anchors)
     counts = np.diff(splits)
-    owner = np.repeat(np.arange(len(anchors)), counts)
-    d = (points[idx] - anchors[owner]) / radius
     nA = len(anchors)
     kappa = np.full(nA, np.nan)
     normal = np.full((nA, 3), np.nan)
     surface = np.full((nA, 3), np.nan)
+    kappa_se = np.full(nA, np.nan)
     has = counts >= MIN_NEIGHBOURS
     if not has.any() or not len(idx):
-        return kappa, normal, surface
-    # normal: smallest principal axis of the neighbourhood (covariance from one sparse
-    # product over the points; it does not depend on where the origin is)
+        return kappa, normal, surface, kappa_se
+    origin = anchors.mean(axis=0)
+    u = (points - origin) / radius          # O(1) coordinates keep the sums well conditioned
+    ua = (anchors - origin) / radius
+    # normal: smallest principal axis of the neighbourhood (covariance from one sparse product)
     W = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(nA, len(points)))
-    pu = (points - anchors.mean(axis=0)) / radius
-    sums = W @ np.column_stack([pu, (pu[:, :, None] * pu[:, None, :]).reshape(-1, 9)])
+    sums = W @ _MONOMIALS_3D(u, 2)
     cnt = np.maximum(counts, 1)[:, None]
-    m1 = sums[:, :3] / cnt
-    cov = (sums[:, 3:] / cnt).reshape(nA, 3, 3) - m1[:, :, None] * m1[:, None, :]
+    m1 = sums[:, 1:4] / cnt
+    cov = _symmetric(sums[:, 4:10] / cnt) - m1[:, :, None] * m1[:, None, :]
     cov[~has] = np.eye(3)
     _, vec = np.linalg.eigh(cov)
     n = vec[:, :, 0]
@@ -323,15 +385,26 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     t1 = np.cross(n, np.array([0.0, 1.0, 0.0]))
     t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
     t2 = np.cross(n, t1)
-    x = np.einsum("ij,ij->i", d, t1[owner])
-    y = np.einsum("ij,ij->i", d, t2[owner])
-    keep = (x * x + y * y) <= 1.0
-    x, y, own = x[keep], y[keep], owner[keep]
-    h = np.einsum("ij,ij->i", d[keep], n[own])
-    xx, xy, yy = x * x, x * y, y * y
-    mono = (np.ones_like(x), x, y, xx, xy, yy, xx * x, xx * y, x * yy, yy * y,
-            xx * xx, xx * xy, xx * yy, xy * yy, yy * yy, h, h * x, h * y, h * xx, h * xy, h * yy)
-    S = np.stack([np.bincount(own, weights=m, minlength=nA) for m in mono], axis=1)
+    # the patch: pairs within one radius across the normal (the only per-pair work)
+    # (1-D gathers and repeats: much faster than gathering rows)
+    h = -np.repeat(np.einsum("ij,ij->i", ua, n), counts)
+    for c in range(3):
+        h += np.ascontiguousarray(u[:, c]).take(idx) * np.repeat(n[:, c], counts)
+    keep = dist2 / radius ** 2 - h * h <= 1.0
+    kept = np.concatenate([[0], np.cumsum(np.bincount(np.repeat(np.arange(nA), counts)[keep], minlength=nA))])
+    Wk = sparse.csr_matrix((np.ones(int(keep.sum())), idx[keep], kept), shape=(nA, len(points)))
+    # moments up to degree 4 about the origin, then moved into each anchor's tangent frame
+    # (x = t1, y = t2, h = n; homogeneous coordinates fold the shift into the rotation)
+    raw = Wk @ _MONOMIALS_3D(u, 4)
+    rot = np.zeros((nA, 4, 4))
+    rot[:, 0, 0] = 1.0
+    frame = np.stack([t1, t2, n], axis=1)
+    rot[:, 1:, 1:] = frame
+    rot[:, 1:, 0] = -np.einsum("nij,nj->ni", frame, ua)
+    T = raw[:, _TENSOR4].reshape(nA, 4, 64)
+    for _ in range(4):  # rotate the first index, then move it last: four turns rotate them all
+        T = np.matmul(rot, T).reshape(nA, 4, 16, 4).transpose(0, 2, 3, 1).reshape(nA, 4, 64)
+    S = T.reshape(nA, 256)[:, _LOCAL_MOMENTS]
     col = {(0, 0): 0, (1, 0): 1, (0, 1): 2, (2, 0): 3, (1, 1): 4, (0, 2): 5, (3, 0): 6, (2, 1): 7, (1, 2): 8,
            (0, 3): 9, (4, 0): 10, (3, 1): 11, (2, 2): 12, (1, 3): 13, (0, 4): 14}
     basis = [(0, 0), (1, 0), (0, 1), (2, 0), (1, 1), (0, 2)]
@@ -342,55 +415,78 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     good = has & (S[:, 0] >= MIN_NEIGHBOURS)
     G[~good] = np.eye(6)
     G += 1e-12 * np.trace(G, axis1=1, axis2=2)[:, None, None] * np.eye(6)
-    c = np.linalg.solve(G, S[:, 15:21][:, :, None])[:, :, 0]
+    Ginv = np.linalg.inv(G)
+    b = S[:, 15:21]
+    c = np.einsum("nij,nj->ni", Ginv, b)
     fx, fy = c[:, 1], c[:, 2]
     fxx, fxy, fyy = 2 * c[:, 3], c[:, 4], 2 * c[:, 5]
     wgt = 1 + fx * fx + fy * fy
     # h grows towards the camera, so a convex cap has h'' < 0
     H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * wgt ** 1.5)
+    # its standard error: residual variance times the design's inverse, along dH/d(c3, c4, c5)
+    n_fit = S[:, 0]
+    sigma2 = np.maximum(S[:, 21] - np.einsum("ni,ni->n", b, c), 0.0) / np.maximum(n_fit - 6, 1)
+    grad = np.stack([-(1 + fy * fy), fx * fy, -(1 + fx * fx)], axis=1) / wgt[:, None] ** 1.5
+    H_var = sigma2 * np.einsum("ni,nij,nj->n", grad, Ginv[:, 3:6, 3:6], grad)
     # a paraboloid fitted to a sphere cap over a disc of radius rho (= 1 here) over-reads
     # its curvature by (1 + rho^2 k^2 / 4)
     H = H / (1 + 0.25 * H * H)
     kappa[good] = H[good] / radius
+    kappa_se[good] = np.sqrt(H_var[good]) / radius
     nn = n - fx[:, None] * t1 - fy[:, None] * t2
     normal[good] = (nn / np.linalg.norm(nn, axis=1, keepdims=True))[good]
     surface[good] = (anchors + radius * c[:, 0:1] * n)[good]
-    return kappa, normal, surface
+    return kappa, normal, surface, kappa_se
 
 
 def smoothed_curvature(points: np.ndarray, radius: float):
-    """Signed curvature and normals at every point: :func:`local_quadric_fits` at anchor
-    points (one per radius/4 voxel), averaged over the anchors within
-    ``SMOOTH_FRACTION * radius``.
+    """Signed curvature, its standard error and normals at every point:
+    :func:`local_quadric_fits` at anchor points (one per ``ANCHOR_SPACING * radius`` voxel),
+    averaged over the anchors within ``SMOOTH_FRACTION * radius``.
 
     Averaging overlapping patches cuts the noise of single fits; fitting only at anchors costs
-    a fraction of the work and loses nothing at that averaging scale.
+    a fraction of the work and loses nothing at that averaging scale. The standard error is
+    the anchors' mean (not divided by their number: overlapping patches share their points).
 
     Returns:
-        ``(curvature (N,) 1/m, normal (N, 3))``, NaN where no anchor fit lies close enough.
+        ``(curvature (N,) 1/m, standard error (N,) 1/m, normal (N, 3))``, NaN where no anchor
+        fit lies close enough.
     """
-    anchor_idx = anchor_subset(points, radius / 4.0)
+    anchor_idx = anchor_subset(points, radius * ANCHOR_SPACING)
     anchors = points[anchor_idx]
-    kappa, normal, _ = local_quadric_fits(points, anchors, radius)
-    good = np.isfinite(kappa)
+    kappa, normal, _, kappa_se = local_quadric_fits(points, anchors, radius)
+    good = np.isfinite(kappa) & np.isfinite(kappa_se)
     idx, splits, _ = radius_pairs(anchors[good], radius * SMOOTH_FRACTION, points)
     smooth = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(len(points), int(good.sum())))
     count = np.diff(splits)
     with np.errstate(invalid="ignore", divide="ignore"):
         k = (smooth @ kappa[good]) / count
+        se = (smooth @ kappa_se[good]) / count
         n = smooth @ normal[good]
         n /= np.linalg.norm(n, axis=1, keepdims=True)
-    k[count < 2] = np.nan
-    n[count < 2] = np.nan
-    return k, n
+    k[count < 1] = np.nan
+    se[count < 1] = np.nan
+    n[count < 1] = np.nan
+    return k, se, n
 
 
-def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float) -> np.ndarray:
+def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standard_error=None,
+                         confidence: float = 0.0) -> np.ndarray:
     """The suitability rule on signed curvature (1/m): convex with R >= R_vs, or flatter than
-    100 mm of either sign. NaN is unsuitable."""
+    100 mm of either sign. NaN is unsuitable.
+
+    Args:
+        curvature: (N,) signed curvature, convex > 0.
+        cup_curvature_mm: R_vs.
+        standard_error: (N,) standard error of ``curvature`` (optional).
+        confidence: how many standard errors the curvature must clear both limits by (0: the
+            plain rule, as for noise-free truth).
+    """
     k = np.asarray(curvature, dtype=float)
+    margin = 0.0 if standard_error is None else confidence * np.asarray(standard_error, dtype=float)
     with np.errstate(invalid="ignore"):
-        return np.isfinite(k) & (k <= 1000.0 / cup_curvature_mm) & (k >= -1.0 / FLAT_RADIUS_M)
+        return (np.isfinite(k) & np.isfinite(margin) & (k + margin <= 1000.0 / cup_curvature_mm)
+                & (k - margin >= -1.0 / FLAT_RADIUS_M))
 
 
 MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point near a camera
@@ -442,8 +538,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         k, rad, nrm = fits.curvature, fits.radius, fits.normal
         lab = np.isfinite(rad) & (rad >= cup_curvature_mm / 1000.0)
     else:
-        k, nrm = smoothed_curvature(good, r)
-        lab = label_from_curvature(k, cup_curvature_mm)
+        k, se, nrm = smoothed_curvature(good, r)
+        lab = label_from_curvature(k, cup_curvature_mm, se, CONFIDENCE)
         with np.errstate(divide="ignore"):
             rad = np.where(np.isfinite(k), 1.0 / np.where(k == 0, 1e-12, k), np.nan)
     radius[finite] = rad
@@ -451,8 +547,15 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     normal[finite] = nrm
     label[finite] = lab
     margin = cup_diameter_mm / 3.0 if pick_margin_mm is None else pick_margin_mm
+    preferred = None
+    if method == "robust":
+        # flat spots facing the camera are often the shoulders of a stem cavity: a surely
+        # convex cheek is the safer seat
+        preferred = np.zeros(N, dtype=bool)
+        with np.errstate(invalid="ignore"):
+            preferred[finite] = lab & (k - CONFIDENCE * se > 1.0 / FLAT_RADIUS_M)
     pick = choose_pick(pts, label, normal, radius, margin / 1000.0,
-                       refit=(lambda q: _refit(good, r, method, q)))
+                       refit=(lambda q: _refit(good, r, method, q)), preferred=preferred)
     return Regions(radius, curvature, label, normal, pick, method, cup_curvature_mm, cup_diameter_mm, n_points=N)
 
 
@@ -461,17 +564,20 @@ def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
     if method == "paper":
         f = fit_local_spheres(points, radius, "kasa", query=q[None, :])
         return f.surface[0], f.normal[0]
-    _, normal, surface = local_quadric_fits(points, q[None, :], radius)
+    near = np.einsum("ij,ij->i", points - q, points - q) <= (PRESELECT * radius) ** 2  # its patch only
+    _, normal, surface, _ = local_quadric_fits(points[near], q[None, :], radius)
     return surface[0], normal[0]
 
 
-def choose_pick(points, label, normal, radius, margin_m: float, refit=None) -> Pick:
+def choose_pick(points, label, normal, radius, margin_m: float, refit=None, preferred=None) -> Pick:
     """The suitable point that faces the camera best, with ``margin_m`` of clearance from every
     unsuitable or unfitted point (relaxed by halves down to 2 mm when none has it).
 
     Args:
         refit: optional ``f(point) -> (position, normal)`` of one point, for a precise position and
             normal at the chosen point (the labels may come from smoothed fits).
+        preferred: optional (N,) mask of points to choose from first (e.g. surely convex
+            cheeks); the others are used only when no preferred point has the clearance.
 
     Returns:
         :class:`Pick`; status ``no-suitable-region`` when no suitable point qualifies.
@@ -494,16 +600,20 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None) -> P
     idx = np.nonzero(cand)[0]
     view = points[idx] / np.linalg.norm(points[idx], axis=1, keepdims=True)
     facing = np.einsum("ij,ij->i", -normal[idx], view)  # 1: normal straight at the camera
-    need = margin_m
-    while True:
-        ok = clearance >= need
-        if ok.any() or need <= 0.002:
+    pools = [np.ones(len(idx), dtype=bool)]
+    if preferred is not None and preferred[idx].any():
+        pools.insert(0, preferred[idx])
+    needs = [margin_m]
+    while needs[-1] > 0.002:
+        needs.append(needs[-1] / 2)
+    for pool, need in ((p, n) for p in pools for n in needs):
+        ok = pool & (clearance >= need)
+        if ok.any():
             break
-        need /= 2
     if not ok.any():
         return Pick("no-suitable-region")
     # facing first; clearance breaks near-ties so the cup sits deep inside the region
-    score = facing + 0.1 * np.minimum(clearance, 2 * margin_m) / max(margin_m, 1e-9)
+    score = facing + PICK_CLEARANCE_WEIGHT * np.minimum(clearance, 2 * margin_m) / max(margin_m, 1e-9)
     score[~ok] = -np.inf
     best = int(np.argmax(score))
     i = int(idx[best])

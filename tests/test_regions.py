@@ -173,3 +173,64 @@ def test_flat_patch_is_suitable_for_robust():
     reg = label_cloud(np.column_stack([g, np.full(len(g), 0.7)]))
     assert reg.label.all() and reg.pick.status == "ok"
     assert reg.pick.approach == pytest.approx([0, 0, 1], abs=1e-6)
+
+
+def test_tangent_frame_moments_equal_a_direct_fit():
+    # the sparse-product + rotated-moment path against an explicit least-squares fit per anchor
+    from apple_cli.regions import PRESELECT, local_quadric_fits
+
+    pts = sphere_view(0.03, sigma=0.001, n=2500, seed=3)
+    anchors = pts[::97]
+    r = 0.015
+    kappa, normal, _, se = local_quadric_fits(pts, anchors, r)
+    for a, k_fast, s_fast in zip(anchors, kappa, se):
+        near = pts[np.linalg.norm(pts - a, axis=1) <= PRESELECT * r]
+        d = (near - a) / r
+        n = np.linalg.eigh(np.cov(d.T))[1][:, 0]
+        n = -n if n @ a > 0 else n
+        t1 = np.cross(n, [0.0, 1.0, 0.0])
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(n, t1)
+        x, y, h = d @ t1, d @ t2, d @ n
+        keep = x * x + y * y <= 1.0
+        x, y, h = x[keep], y[keep], h[keep]
+        A = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+        c, res, *_ = np.linalg.lstsq(A, h, rcond=None)
+        fx, fy, fxx, fxy, fyy = c[1], c[2], 2 * c[3], c[4], 2 * c[5]
+        w = 1 + fx * fx + fy * fy
+        H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
+        assert k_fast == pytest.approx(H / (1 + 0.25 * H * H) / r, rel=1e-8)
+        sigma2 = res[0] / (len(h) - 6)
+        g = np.array([-(1 + fy * fy), fx * fy, -(1 + fx * fx)]) / w ** 1.5
+        var = sigma2 * g @ np.linalg.inv(A.T @ A)[3:6, 3:6] @ g
+        assert s_fast == pytest.approx(np.sqrt(var) / r, rel=1e-6)
+
+
+def test_curvature_standard_error_matches_the_scatter_of_the_fits():
+    # white depth noise: the fits' own standard errors predict how much they scatter
+    from apple_cli.regions import local_quadric_fits
+
+    R, sigma = 0.04, 0.002
+    spread, predicted = [], []
+    for seed in range(6):
+        pts = sphere_view(R, centre=(0.0, 0.0, 0.75), sigma=sigma, n=5000, seed=seed, cap=0.6)
+        front = pts[np.argsort(np.linalg.norm(pts[:, :2], axis=1))[:40]]
+        kappa, _, _, se = local_quadric_fits(pts, front, 0.015)
+        spread.append(kappa)
+        predicted.append(se)
+    scatter = np.std(np.concatenate(spread) - 1 / R)
+    assert np.median(np.concatenate(predicted)) == pytest.approx(scatter, rel=0.35)
+
+
+def test_confidence_rule_is_conservative_only_near_the_limit():
+    # under D435-like noise: a 40 mm cheek stays suitable, a 22 mm sphere (below R_vs) does not
+    def centre_share(R, n):
+        pts = sphere_view(R, sigma=0.0023, n=n, seed=5)
+        reg = label_cloud(pts)
+        centre = np.linalg.norm(pts[:, :2] - pts[:, :2].mean(axis=0), axis=1) < 0.015
+        return reg.label[centre].mean(), reg.pick
+
+    share, pick = centre_share(0.040, 4000)
+    assert share > 0.9 and pick.status == "ok" and pick.radius_mm > 25
+    share, _ = centre_share(0.022, 2500)
+    assert share < 0.1

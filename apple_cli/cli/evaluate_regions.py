@@ -20,12 +20,16 @@ from apple_cli.fileio import to_jsonable
               help="Also write the truth-cut apple clouds (PLY) of each recording's first frame here.")
 @click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
               help="Fuse this many frames (per-pixel median depth, as detect --fuse) before scoring.")
-def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds, fuse):
+@click.option("--noise-free-points", is_flag=True,
+              help="Score on the truth's own noise-free visible points instead of the depth frame: "
+                   "the ceiling a perfect depth sensor would give (the camera still sees one side).")
+def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds, fuse, noise_free_points):
     """Score region selection on synth recordings (clouds cut with the truth masks): TPR, TNR,
     balanced accuracy, radius error and valid-pick rate, as JSON lines."""
     if write_clouds:
         for rec in recordings:
             write_oracle_clouds(rec, write_clouds)
     for m in methods:
-        res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm, fuse=fuse)
+        res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm, fuse=fuse,
+                               noise_free_points=noise_free_points)
         click.echo(json.dumps(to_jsonable(res)))
