@@ -39,8 +39,8 @@ from apple_cli.errors import AppleSuctionError
 METHODS = ("robust", "paper")
 FLAT_RADIUS_M = 0.100     # |R| >= 100 mm counts as flat, whatever its sign
 MIN_NEIGHBOURS = 12       # fewer: the point gets NaN and label 0
-PRESELECT = 1.15          # robust: patches are cut from the neighbours this many radii away (3D);
-#                           a 15 mm patch of a 20 mm sphere reaches 1.10 radii, the rest is noise room
+PRESELECT = 1.10          # robust: patches are cut from the neighbours this many radii away (3D):
+#                           a 15 mm patch of a 20 mm sphere reaches 1.10 radii, of a 25 mm one 1.05
 SMOOTH_FRACTION = 0.4     # robust: curvature averaged over this fraction of the cup radius
 ANCHOR_SPACING = 0.33     # robust: one fit per voxel of this fraction of the cup radius
 CONFIDENCE = 2.5          # robust: standard errors the curvature must clear the limits by
@@ -267,6 +267,8 @@ class Regions:
         normal: (N, 3) outward normals (towards the camera side).
         pick: the chosen pose.
         method, cup_curvature_mm, cup_diameter_mm: what produced it.
+        n_points: number of input points.
+        curvature_se: (N,) standard error of ``curvature`` (1/m) for ``robust``, else None.
     """
 
     radius: np.ndarray
@@ -278,6 +280,7 @@ class Regions:
     cup_curvature_mm: float
     cup_diameter_mm: float
     n_points: int = 0
+    curvature_se: np.ndarray | None = None
 
     @property
     def suitable_fraction(self) -> float:
@@ -342,7 +345,7 @@ _TENSOR4 = _tensor_index()
 _LOCAL_MOMENTS = _local_moment_columns()
 
 
-def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
+def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, pairs=None):
     """Height-field fits in each anchor's tangent frame.
 
     For each anchor: the neighbours within ``PRESELECT * radius`` (3D), the normal from their
@@ -353,13 +356,17 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     at D435 noise); cutting the patch across the normal keeps noisy points from being
     selected by their depth.
 
+    Args:
+        pairs: the :func:`radius_pairs` of ``anchors`` within ``PRESELECT * radius``, if the
+            caller has them.
+
     Returns:
         ``(curvature (A,) 1/m convex > 0, normal (A, 3), surface point (A, 3), standard error
         of the curvature (A,) 1/m)``; the error comes from the fit's own residuals and design
         (``sigma^2 (G^-1)`` of the least-squares problem), so it grows with the depth noise and
         shrinks with the number of points.
     """
-    idx, splits, dist2 = radius_pairs(points, PRESELECT * radius, anchors)
+    idx, splits, dist2 = radius_pairs(points, PRESELECT * radius, anchors) if pairs is None else pairs
     counts = np.diff(splits)
     nA = len(anchors)
     kappa = np.full(nA, np.nan)
@@ -373,7 +380,9 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     u = (points - origin) / radius          # O(1) coordinates keep the sums well conditioned
     ua = (anchors - origin) / radius
     # normal: smallest principal axis of the neighbourhood (covariance from one sparse product)
-    W = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(nA, len(points)))
+    # int32 indices and one array of ones serve both sparse matrices (scipy would copy them)
+    idx32, ones = idx.astype(np.int32), np.ones(len(idx))
+    W = sparse.csr_matrix((ones, idx32, splits.astype(np.int32)), shape=(nA, len(points)))
     sums = W @ _MONOMIALS_3D(u, 2)
     cnt = np.maximum(counts, 1)[:, None]
     m1 = sums[:, 1:4] / cnt
@@ -390,9 +399,10 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float):
     h = -np.repeat(np.einsum("ij,ij->i", ua, n), counts)
     for c in range(3):
         h += np.ascontiguousarray(u[:, c]).take(idx) * np.repeat(n[:, c], counts)
-    keep = dist2 / radius ** 2 - h * h <= 1.0
-    kept = np.concatenate([[0], np.cumsum(np.bincount(np.repeat(np.arange(nA), counts)[keep], minlength=nA))])
-    Wk = sparse.csr_matrix((np.ones(int(keep.sum())), idx[keep], kept), shape=(nA, len(points)))
+    h *= h
+    keep = dist2 - radius ** 2 * h <= radius ** 2
+    kept = np.concatenate([[0], np.cumsum(keep, dtype=np.int32)])[splits]
+    Wk = sparse.csr_matrix((ones[:int(kept[-1])], idx32[keep], kept), shape=(nA, len(points)))
     # moments up to degree 4 about the origin, then moved into each anchor's tangent frame
     # (x = t1, y = t2, h = n; homogeneous coordinates fold the shift into the rotation)
     raw = Wk @ _MONOMIALS_3D(u, 4)
@@ -452,17 +462,21 @@ def smoothed_curvature(points: np.ndarray, radius: float):
         ``(curvature (N,) 1/m, standard error (N,) 1/m, normal (N, 3))``, NaN where no anchor
         fit lies close enough.
     """
-    anchor_idx = anchor_subset(points, radius * ANCHOR_SPACING)
-    anchors = points[anchor_idx]
-    kappa, normal, _, kappa_se = local_quadric_fits(points, anchors, radius)
+    anchors = points[anchor_subset(points, radius * ANCHOR_SPACING)]
+    pairs = radius_pairs(points, PRESELECT * radius, anchors)
+    kappa, normal, _, kappa_se = local_quadric_fits(points, anchors, radius, pairs)
     good = np.isfinite(kappa) & np.isfinite(kappa_se)
-    idx, splits, _ = radius_pairs(anchors[good], radius * SMOOTH_FRACTION, points)
-    smooth = sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(len(points), int(good.sum())))
-    count = np.diff(splits)
+    # the anchors near each point are among the pairs already found
+    idx, splits, dist2 = pairs
+    owner = np.repeat(np.arange(len(anchors)), np.diff(splits))
+    close = (dist2 <= (SMOOTH_FRACTION * radius) ** 2) & good[owner]
+    smooth = sparse.csr_matrix((np.ones(int(close.sum())), (idx[close], owner[close])),
+                               shape=(len(points), len(anchors)))
+    count = smooth @ np.ones(len(anchors))
     with np.errstate(invalid="ignore", divide="ignore"):
-        k = (smooth @ kappa[good]) / count
-        se = (smooth @ kappa_se[good]) / count
-        n = smooth @ normal[good]
+        k = (smooth @ np.where(good, kappa, 0.0)) / count
+        se = (smooth @ np.where(good, kappa_se, 0.0)) / count
+        n = smooth @ np.where(good[:, None], normal, 0.0)
         n /= np.linalg.norm(n, axis=1, keepdims=True)
     k[count < 1] = np.nan
     se[count < 1] = np.nan
@@ -527,8 +541,9 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     curvature = np.full(N, np.nan)
     normal = np.full((N, 3), np.nan)
     label = np.zeros(N, dtype=bool)
+    curvature_se = np.full(N, np.nan) if method == "robust" else None
     empty = Regions(radius, curvature, label, normal, Pick("too-few-points"), method, cup_curvature_mm,
-                    cup_diameter_mm, n_points=N)
+                    cup_diameter_mm, n_points=N, curvature_se=curvature_se)
     good = pts[finite]
     if len(good) < MIN_NEIGHBOURS:
         return empty
@@ -540,6 +555,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     else:
         k, se, nrm = smoothed_curvature(good, r)
         lab = label_from_curvature(k, cup_curvature_mm, se, CONFIDENCE)
+        curvature_se[finite] = se
         with np.errstate(divide="ignore"):
             rad = np.where(np.isfinite(k), 1.0 / np.where(k == 0, 1e-12, k), np.nan)
     radius[finite] = rad
@@ -556,7 +572,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
             preferred[finite] = lab & (k - CONFIDENCE * se > 1.0 / FLAT_RADIUS_M)
     pick = choose_pick(pts, label, normal, radius, margin / 1000.0,
                        refit=(lambda q: _refit(good, r, method, q)), preferred=preferred)
-    return Regions(radius, curvature, label, normal, pick, method, cup_curvature_mm, cup_diameter_mm, n_points=N)
+    return Regions(radius, curvature, label, normal, pick, method, cup_curvature_mm, cup_diameter_mm, n_points=N,
+                   curvature_se=curvature_se)
 
 
 def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
@@ -564,8 +581,10 @@ def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
     if method == "paper":
         f = fit_local_spheres(points, radius, "kasa", query=q[None, :])
         return f.surface[0], f.normal[0]
-    near = np.einsum("ij,ij->i", points - q, points - q) <= (PRESELECT * radius) ** 2  # its patch only
-    _, normal, surface, _ = local_quadric_fits(points[near], q[None, :], radius)
+    dist2 = np.einsum("ij,ij->i", points - q, points - q)
+    near = np.nonzero(dist2 <= (PRESELECT * radius) ** 2)[0]   # its patch, no search needed
+    pairs = (near, np.array([0, len(near)]), dist2[near])
+    _, normal, surface, _ = local_quadric_fits(points, q[None, :], radius, pairs)
     return surface[0], normal[0]
 
 

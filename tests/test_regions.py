@@ -234,3 +234,21 @@ def test_confidence_rule_is_conservative_only_near_the_limit():
     assert share > 0.9 and pick.status == "ok" and pick.radius_mm > 25
     share, _ = centre_share(0.022, 2500)
     assert share < 0.1
+
+
+def test_evaluate_regions_on_synth_truth(synth_noisy):
+    # the scores behind the README table, on one noisy scene: robust recovers the cheeks, the
+    # paper's fit does not; on the truth's own noise-free points the radii are nearly exact
+    from apple_cli.evaluate import evaluate_regions
+
+    out, _ = synth_noisy
+    bag = [out / "scene_0000.bag"]
+    robust = evaluate_regions(bag, "robust")
+    paper = evaluate_regions(bag, "paper")
+    assert robust["apples"] >= 3 and robust["apples"] == paper["apples"]
+    assert robust["balanced_accuracy"] > paper["balanced_accuracy"] + 0.15
+    assert robust["radius_error_median"] < 0.2 < 0.4 < paper["radius_error_median"]
+    assert robust["valid_pick_rate"] >= 2 / 3
+    ceiling = evaluate_regions(bag, "robust", noise_free_points=True)
+    assert ceiling["noise_free_points"] and ceiling["radius_error_median"] < 0.03
+    assert ceiling["tpr"] > 0.95
