@@ -5,6 +5,7 @@ them are the same bytes whichever way they ran; a bad input is recorded and the 
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 from dataclasses import dataclass
@@ -70,9 +71,10 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
     Args:
         fn: a picklable callable (module-level function or ``functools.partial`` of one).
         items: the inputs.
-        jobs: worker processes (1: in this process).
-        dask: ``"local"`` (a LocalCluster of ``jobs`` single-threaded workers) or a scheduler
-            address to join; None: no Dask.
+        jobs: worker processes (1: in this process). The workers stay up for the next batch
+            of this process (see :func:`close_workers`).
+        dask: ``"local"`` (a LocalCluster of ``jobs`` single-threaded workers, also kept) or a
+            scheduler address to join; None: no Dask.
         progress: wraps an iterable of completions with a progress bar (``progress(it, label,
             length)``).
         label: the bar's label.
@@ -94,42 +96,97 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
         return progress(it, label, n) if progress else _plain(it)
 
     if dask:
-        from dask.distributed import Client, LocalCluster, as_completed
+        from dask.distributed import as_completed
 
-        with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))):
-            cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
-                                   dashboard_address=None) if dask == "local" else None
-        try:
-            with Client(cluster if cluster is not None else dask) as client:
-                client.run(_worker_init, 1)
-                futures = client.map(_call, [fn] * n, list(items), pure=False)
-                index = {f.key: i for i, f in enumerate(futures)}
-                with bar(as_completed(futures)) as done:
-                    for fut in done:
-                        record(index[fut.key], fut.result())
-        finally:
-            if cluster is not None:
-                cluster.close()
+        client = _dask_client(dask, jobs)
+        futures = client.map(_call, [fn] * n, list(items), pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        with bar(as_completed(futures)) as done:
+            for fut in done:
+                record(index[fut.key], fut.result())
+        client.cancel(futures)  # results are in: free them on the workers the client stays with
     elif jobs > 1 and n > 1:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed as futures_done
+        from concurrent.futures import as_completed as futures_done
+        from concurrent.futures.process import BrokenProcessPool
 
-        threads = max(1, (os.cpu_count() or 1) // jobs)
-        # forkserver: workers fork from a clean server that imported the toolkit once (fork of
-        # this process could copy threads' locks; spawn imports everything again per worker)
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["apple_cli.detect.stage", "apple_cli.pipeline"])
-        with _worker_threads(threads), ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
-                                                            initializer=_worker_init, initargs=(threads,)) as pool:
+        pool = _process_pool(jobs)
+        try:
             futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
             with bar(futures_done(futures)) as done:
                 for fut in done:
                     record(futures[fut], fut.result())
+        except BrokenProcessPool:
+            _POOLS.pop(jobs, None)  # a worker died (killed, out of memory): the next batch starts afresh
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
     else:
         with bar(iter(range(n))) as done:
             for i in done:
                 record(i, _call(fn, items[i]))
     return results, [f for _, f in sorted(failures, key=lambda x: x[0])]
+
+
+# Worker pools and Dask clients outlive one batch: the stages of a chain run in the same warm
+# workers (a process pool costs about 1.5 s to start and import Open3D, a LocalCluster more).
+_POOLS: dict = {}
+_CLIENTS: dict = {}
+
+
+def _process_pool(jobs: int):
+    """The process pool of ``jobs`` workers, started on first use."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    if jobs not in _POOLS:
+        threads = max(1, (os.cpu_count() or 1) // jobs)
+        # forkserver: workers fork from a clean server that imported the toolkit once (fork of
+        # this process could copy threads' locks; spawn imports everything again per worker).
+        # Open3D is imported lazily by the toolkit but costs about a second: preload it too.
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(["apple_cli.detect.stage", "apple_cli.pipeline", "open3d"])
+        with _worker_threads(threads):
+            pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
+                                       initargs=(threads,))
+            # start the workers now, while the thread variables are set
+            list(pool.map(abs, range(jobs)))
+        _POOLS[jobs] = pool
+    return _POOLS[jobs]
+
+
+def _dask_client(dask: str, jobs: int):
+    """A Dask client: of a LocalCluster of ``jobs`` single-threaded workers for ``"local"``,
+    else joined to the scheduler at ``dask``; made on first use."""
+    from dask.distributed import Client, LocalCluster
+
+    key = (dask, jobs if dask == "local" else None)
+    if key not in _CLIENTS:
+        if dask == "local":
+            with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))):
+                cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
+                                       dashboard_address=None)
+            client = Client(cluster)
+        else:
+            cluster, client = None, Client(dask)
+        client.run(_worker_init, 1)
+        _CLIENTS[key] = (client, cluster)
+    return _CLIENTS[key][0]
+
+
+def close_workers() -> None:
+    """Stop the worker pools and Dask clients that :func:`run_batch` keeps between batches
+    (also done at exit)."""
+    for pool in _POOLS.values():
+        pool.shutdown(wait=True, cancel_futures=True)
+    _POOLS.clear()
+    for client, cluster in _CLIENTS.values():
+        with contextlib.suppress(Exception):  # at exit Dask may have closed them already
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    _CLIENTS.clear()
+
+
+atexit.register(close_workers)
 
 
 class _plain:

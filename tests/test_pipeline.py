@@ -54,6 +54,26 @@ def test_dask_local_equals_serial(two_scenes, tmp_path):
             assert (tmp_path / "serial" / f).read_bytes() == (tmp_path / other / f).read_bytes(), (other, f)
 
 
+def test_worker_pool_stays_warm_between_batches():
+    # the second stage of a chain runs in the same worker processes; close_workers stops them
+    from apple_cli.batch import _POOLS, close_workers, run_batch
+
+    first, _ = run_batch(_worker_pid, list(range(6)), jobs=2)
+    second, _ = run_batch(_worker_pid, list(range(6)), jobs=2)
+    assert os.getpid() not in first and len(set(first)) <= 2
+    assert set(second) <= set(first)
+    close_workers()
+    assert not _POOLS
+    third, _ = run_batch(_worker_pid, list(range(4)), jobs=2)
+    assert not set(third) & set(first)
+    close_workers()
+
+
+def _worker_pid(_item):
+    time.sleep(0.05)  # long enough that both workers take items
+    return os.getpid()
+
+
 def test_make_rebuilds_only_the_touched_chain(two_scenes, tmp_path):
     if not (ROOT / ".venv" / ".installed").exists():
         pytest.skip("needs make setup")
