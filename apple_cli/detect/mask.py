@@ -11,6 +11,25 @@ MIN_HEIGHT_M = 0.006  # above the table plane: below this is table (noise is ~2 
 MAX_HEIGHT_M = 0.20
 
 
+BOX_PAD_FRACTION = 0.06  # of the box size, on each side
+BOX_PAD_PX = 2
+
+
+def box_padding(box) -> tuple[float, float]:
+    """How far (x, y pixels) a box's mask may reach past it: detector boxes are often a few
+    pixels tight, and a mask cut at the box edge cuts the apple's cloud."""
+    return (max(BOX_PAD_PX, BOX_PAD_FRACTION * (box[2] - box[0])),
+            max(BOX_PAD_PX, BOX_PAD_FRACTION * (box[3] - box[1])))
+
+
+def mask_window(box, width: int, height: int) -> tuple[int, int, int, int]:
+    """The pixels ``x1:x2, y1:y2`` a box's mask may take: the box grown by
+    :func:`box_padding`, clipped to the image."""
+    px, py = box_padding(box)
+    return (max(0, int(np.floor(box[0] - px))), max(0, int(np.floor(box[1] - py))),
+            min(width, int(np.ceil(box[2] + px))), min(height, int(np.ceil(box[3] + py))))
+
+
 def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None) -> np.ndarray:
     """One mask per box as a label image.
 
@@ -41,8 +60,7 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     claims = np.zeros((H, W), np.int32)  # how many boxes hold a pixel
     boxes_i = []
     for k, b in enumerate(boxes):
-        x1, y1 = max(0, int(np.floor(b[0]))), max(0, int(np.floor(b[1])))
-        x2, y2 = min(W, int(np.ceil(b[2]))), min(H, int(np.ceil(b[3])))
+        x1, y1, x2, y2 = mask_window(b, W, H)
         boxes_i.append((x1, y1, x2, y2))
         if x2 - x1 < 2 or y2 - y1 < 2:
             continue
@@ -119,8 +137,11 @@ def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     if not len(boxes):
         return boxes, labels
     area = np.maximum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 1.0)
-    fill = np.bincount(labels.ravel(), minlength=len(boxes) + 1)[1:len(boxes) + 1] / area
-    keep = fill >= MIN_FILL
+    inside = np.zeros(len(boxes))
+    for k, b in enumerate(boxes):  # the mask's share of the box itself (masks may grow past it)
+        x1, y1 = max(0, int(np.floor(b[0]))), max(0, int(np.floor(b[1])))
+        inside[k] = np.count_nonzero(labels[y1:max(y1, int(np.ceil(b[3]))), x1:max(x1, int(np.ceil(b[2])))] == k + 1)
+    keep = inside / area >= MIN_FILL
     if keep.all():
         return boxes, labels
     return boxes[keep], masks_in_boxes(color, boxes[keep], height)

@@ -16,7 +16,7 @@ import numpy as np
 
 from apple_cli.camera import register_depth_to_color
 from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_still_fits
-from apple_cli.detect.mask import verified_masks
+from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError
 
 # the contract's columns, then the recording's name (which input a row came from)
@@ -102,10 +102,12 @@ def fuse_depths(depths: list[np.ndarray]) -> np.ndarray:
 
 
 def grown_boxes(boxes: np.ndarray, margin: float = 8.0) -> np.ndarray:
-    """Boxes (x1 y1 x2 y2 ...) grown by ``margin`` pixels on every side."""
+    """Boxes (x1 y1 x2 y2 ...) grown by their mask padding (:func:`box_padding`) and
+    ``margin`` pixels more on every side."""
     b = np.asarray(boxes, float).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)[:, :4].copy()
-    b[:, :2] -= margin
-    b[:, 2:] += margin
+    pad = np.array([box_padding(x) for x in b]).reshape(-1, 2) + margin
+    b[:, :2] -= pad
+    b[:, 2:] += pad
     return b
 
 
@@ -230,8 +232,7 @@ def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 
     boxes, labels = verified_masks(frame.color, boxes, height)
     clouds = []
     for k, b in enumerate(boxes):
-        x1, y1 = max(0, int(b[0])), max(0, int(b[1]))
-        x2, y2 = min(intr.width, int(np.ceil(b[2]))), min(intr.height, int(np.ceil(b[3])))
+        x1, y1, x2, y2 = mask_window(b, intr.width, intr.height)
         clouds.append(apple_cloud(registered, frame.color, intr, labels[y1:y2, x1:x2] == k + 1, plane_c,
                                   min_depth, max_depth, window=(x1, y1, x2, y2)))
     return FrameApples(boxes, labels, clouds, plane, plane_c)
