@@ -64,6 +64,11 @@ def _call(fn: Callable, item: Any):
         return Failure(str(getattr(item, "path", item)), str(exc))
 
 
+def _call_chunk(fn: Callable, chunk: list) -> list:
+    """:func:`_call` over several items."""
+    return [_call(fn, item) for item in chunk]
+
+
 def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, dask: str | None = None,
               progress: Callable | None = None, label: str = "") -> tuple[list[Any], list[Failure]]:
     """Apply ``fn`` to every item.
@@ -99,11 +104,21 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
         from dask.distributed import as_completed
 
         client = _dask_client(dask, jobs)
-        futures = client.map(_call, [fn] * n, list(items), pure=False)
-        index = {f.key: i for i, f in enumerate(futures)}
-        with bar(as_completed(futures)) as done:
-            for fut in done:
-                record(index[fut.key], fut.result())
+        # a Dask task costs milliseconds of scheduling: short items travel in chunks, about
+        # eight per worker, so the load still evens out
+        workers = max(1, sum(client.nthreads().values()))
+        size = max(1, n // (workers * 8))
+        chunks = [list(range(i, min(n, i + size))) for i in range(0, n, size)]
+        futures = client.map(_call_chunk, [fn] * len(chunks), [[items[j] for j in c] for c in chunks], pure=False)
+        index = {f.key: c for f, c in zip(futures, chunks)}
+
+        def finished():
+            for fut in as_completed(futures):
+                yield from zip(index[fut.key], fut.result())
+
+        with bar(finished()) as done:
+            for i, value in done:
+                record(i, value)
         client.cancel(futures)  # results are in: free them on the workers the client stays with
     elif jobs > 1 and n > 1:
         from concurrent.futures import as_completed as futures_done
@@ -161,7 +176,13 @@ def _dask_client(dask: str, jobs: int):
     key = (dask, jobs if dask == "local" else None)
     if key not in _CLIENTS:
         if dask == "local":
-            with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))):
+            import dask as dask_config
+
+            # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 for its workers, which hands every
+            # freed numpy temporary back to the OS and faults it in again: our workers run a
+            # quarter slower under it. Local workers keep the C library's own policy.
+            with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))), \
+                    dask_config.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
                 cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
                                        dashboard_address=None)
             client = Client(cluster)

@@ -1,5 +1,6 @@
 """End-to-end batch speed: detect (colour detector) + regions on 8 synth recordings, serial vs
-``--jobs 2`` vs ``--dask local`` (2 workers), outputs checked byte-identical.
+``--jobs 2`` vs ``--dask local`` (2 workers), each cold (pool start included) and warm (a second
+chain in the same process, as the pool stays up), outputs checked byte-identical.
 
     .venv/bin/python benchmarks/bench_batch.py [--frames 4]
 """
@@ -45,14 +46,17 @@ def main():
         recs = sorted((tmp / "recs").glob("*.bag"))
         serial, n = chain(recs, tmp / "serial")
         jobs2, _ = chain(recs, tmp / "jobs2", jobs=2)
+        jobs2_warm, _ = chain(recs, tmp / "jobs2_warm", jobs=2)
         dask2, _ = chain(recs, tmp / "dask", jobs=2, dask="local")
+        dask2_warm, _ = chain(recs, tmp / "dask_warm", jobs=2, dask="local")
         frames = 8 * frames_each
         print(f"8 recordings, {frames} frames, {n} clouds (detect + regions)")
-        print(f"serial      {serial:6.1f} s  {frames / serial:5.1f} frames/s")
-        print(f"--jobs 2    {jobs2:6.1f} s  {frames / jobs2:5.1f} frames/s  speed-up {serial / jobs2:.2f}x")
-        print(f"--dask local {dask2:5.1f} s  {frames / dask2:5.1f} frames/s  speed-up {serial / dask2:.2f}x "
-              "(cluster start included)")
-        print("outputs identical:", same_tree(tmp / "serial", tmp / "jobs2") and same_tree(tmp / "serial", tmp / "dask"))
+        print(f"serial             {serial:6.1f} s  {frames / serial:5.1f} frames/s")
+        for name, t in (("--jobs 2", jobs2), ("  pool warm", jobs2_warm), ("--dask local", dask2),
+                        ("  cluster warm", dask2_warm)):
+            print(f"{name:<18} {t:6.1f} s  {frames / t:5.1f} frames/s  speed-up {serial / t:.2f}x")
+        print("(first runs include starting the pool / LocalCluster; warm: a second chain in the same process)")
+        print("outputs identical:", all(same_tree(tmp / "serial", tmp / d) for d in ("jobs2", "jobs2_warm", "dask", "dask_warm")))
 
 
 if __name__ == "__main__":
