@@ -124,12 +124,24 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
         from concurrent.futures import as_completed as futures_done
         from concurrent.futures.process import BrokenProcessPool
 
-        pool = _process_pool(jobs)
+        pool, started = _process_pool(jobs)
         try:
-            futures = {pool.submit(_call, fn, item): i for i, item in enumerate(items)}
-            with bar(futures_done(futures)) as done:
-                for fut in done:
-                    record(futures[fut], fut.result())
+            def finished():
+                # while the workers start (about 1.5 s the first time), this process works
+                # through the queue from its far end itself; results go to the same slots, so
+                # the bytes are the same
+                k = n
+                while k > 0 and not started.done():
+                    k -= 1
+                    yield k, _call(fn, items[k])
+                started.result()  # raises if the pool could not start
+                futures = {pool.submit(_call, fn, items[i]): i for i in range(k)}
+                for fut in futures_done(futures):
+                    yield futures[fut], fut.result()
+
+            with bar(finished()) as done:
+                for i, value in done:
+                    record(i, value)
         except BrokenProcessPool:
             _POOLS.pop(jobs, None)  # a worker died (killed, out of memory): the next batch starts afresh
             pool.shutdown(wait=False, cancel_futures=True)
@@ -148,9 +160,12 @@ _CLIENTS: dict = {}
 
 
 def _process_pool(jobs: int):
-    """The process pool of ``jobs`` workers, started on first use."""
+    """The process pool of ``jobs`` workers, made on first use, and a future that is done once
+    its workers are up (they start in the background)."""
     import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    import threading
+    from concurrent.futures import Future, ProcessPoolExecutor
+    from multiprocessing import forkserver
 
     if jobs not in _POOLS:
         threads = max(1, (os.cpu_count() or 1) // jobs)
@@ -160,11 +175,21 @@ def _process_pool(jobs: int):
         ctx = mp.get_context("forkserver")
         ctx.set_forkserver_preload(["apple_cli.detect.stage", "apple_cli.pipeline", "open3d"])
         with _worker_threads(threads):
-            pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
-                                       initargs=(threads,))
-            # start the workers now, while the thread variables are set
-            list(pool.map(abs, range(jobs)))
-        _POOLS[jobs] = pool
+            forkserver.ensure_running()  # the server, and so every worker, gets these variables
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
+                                   initargs=(threads,))
+        started: Future = Future()
+
+        def start():  # blocks until the server has imported everything
+            try:
+                for f in [pool.submit(abs, j) for j in range(jobs)]:
+                    f.result()
+                started.set_result(True)
+            except BaseException as exc:  # noqa: BLE001 - handed to the batch that waits
+                started.set_exception(exc)
+
+        threading.Thread(target=start, name="apple-suction-pool-start", daemon=True).start()
+        _POOLS[jobs] = pool, started
     return _POOLS[jobs]
 
 
@@ -196,7 +221,7 @@ def _dask_client(dask: str, jobs: int):
 def close_workers() -> None:
     """Stop the worker pools and Dask clients that :func:`run_batch` keeps between batches
     (also done at exit)."""
-    for pool in _POOLS.values():
+    for pool, _ in _POOLS.values():
         pool.shutdown(wait=True, cancel_futures=True)
     _POOLS.clear()
     for client, cluster in _CLIENTS.values():
