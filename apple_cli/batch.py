@@ -77,7 +77,8 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
         fn: a picklable callable (module-level function or ``functools.partial`` of one).
         items: the inputs.
         jobs: worker processes (1: in this process). The workers stay up for the next batch
-            of this process (see :func:`close_workers`).
+            of this process (see :func:`close_workers`); while they first start, this process
+            takes items from the end of the queue itself.
         dask: ``"local"`` (a LocalCluster of ``jobs`` single-threaded workers, also kept) or a
             scheduler address to join; None: no Dask.
         progress: wraps an iterable of completions with a progress bar (``progress(it, label,
@@ -186,6 +187,7 @@ def _process_pool(jobs: int):
                     f.result()
                 started.set_result(True)
             except BaseException as exc:  # noqa: BLE001 - handed to the batch that waits
+                _POOLS.pop(jobs, None)  # the next batch tries afresh
                 started.set_exception(exc)
 
         threading.Thread(target=start, name="apple-suction-pool-start", daemon=True).start()

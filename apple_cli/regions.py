@@ -305,7 +305,7 @@ def _exponents(degree: int) -> list[tuple[int, int, int]]:
 _EXP4 = _exponents(4)
 
 
-def _MONOMIALS_3D(u: np.ndarray, degree: int) -> np.ndarray:
+def _monomials(u: np.ndarray, degree: int) -> np.ndarray:
     """(N, M) monomials of the rows of ``u`` up to ``degree``, ordered as :func:`_exponents`."""
     powers = [np.ones(len(u)), u, u * u, u * u * u, (u * u) ** 2]
     return np.stack([powers[a][..., 0] if a else powers[0] for a, _, _ in _exponents(degree)], axis=1) * \
@@ -321,7 +321,7 @@ def _symmetric(six: np.ndarray) -> np.ndarray:
 
 def _tensor_index() -> np.ndarray:
     """For each entry (i, j, k, l) of a homogeneous 4th-order moment tensor (index 0 = the
-    constant 1, 1-3 = x, y, z), the column of its monomial in :func:`_MONOMIALS_3D`."""
+    constant 1, 1-3 = x, y, z), the column of its monomial in :func:`_monomials`."""
     col = {e: i for i, e in enumerate(_EXP4)}
     out = []
     for flat in range(256):
@@ -383,7 +383,7 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     # int32 indices and one array of ones serve both sparse matrices (scipy would copy them)
     idx32, ones = idx.astype(np.int32), np.ones(len(idx))
     W = sparse.csr_matrix((ones, idx32, splits.astype(np.int32)), shape=(nA, len(points)))
-    sums = W @ _MONOMIALS_3D(u, 2)
+    sums = W @ _monomials(u, 2)
     cnt = np.maximum(counts, 1)[:, None]
     m1 = sums[:, 1:4] / cnt
     cov = _symmetric(sums[:, 4:10] / cnt) - m1[:, :, None] * m1[:, None, :]
@@ -405,7 +405,7 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     Wk = sparse.csr_matrix((ones[:int(kept[-1])], idx32[keep], kept), shape=(nA, len(points)))
     # moments up to degree 4 about the origin, then moved into each anchor's tangent frame
     # (x = t1, y = t2, h = n; homogeneous coordinates fold the shift into the rotation)
-    raw = Wk @ _MONOMIALS_3D(u, 4)
+    raw = Wk @ _monomials(u, 4)
     rot = np.zeros((nA, 4, 4))
     rot[:, 0, 0] = 1.0
     frame = np.stack([t1, t2, n], axis=1)
