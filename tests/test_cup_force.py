@@ -57,17 +57,20 @@ def test_real_caliper_table_uses_latest_diameter():
     assert m.diameter_mm.min() > 60 and m.diameter_mm.max() < 100
 
 
-@pytest.mark.parametrize("body,msg", [
-    ("weight_g,diameter_mm\n100,-3\n", "must be positive"),
-    ("weight_g,diameter_mm\n100,abc\n", "not a number"),
-    ("colour,shape\nred,round\n", "no weight_g"),
-    ("", "not a readable CSV"),
+@pytest.mark.parametrize("reader,error,body,msg", [
+    (read_measurements, CupError, "weight_g,diameter_mm\n100,-3\n", "must be positive"),
+    (read_measurements, CupError, "weight_g,diameter_mm\n100,abc\n", "not a number"),
+    (read_measurements, CupError, "colour,shape\nred,round\n", "no weight_g"),
+    (read_measurements, CupError, "", "not a readable CSV"),
+    (read_force_table, ForceError, "pressure_mpa,weight\n0.1,3\n", "no force column"),
+    (read_force_table, ForceError, "pressure_mpa,force_n\n0.1,abc\n", "not a number"),
+    (read_force_table, ForceError, "pressure_mpa,force_lbf\n0.1,3\n", "not in newtons"),
 ])
-def test_bad_measurement_tables(tmp_path, body, msg):
-    csv = tmp_path / "m.csv"
+def test_bad_tables(tmp_path, reader, error, body, msg):
+    csv = tmp_path / "t.csv"
     csv.write_text(body)
-    with pytest.raises(CupError, match=msg):
-        read_measurements(csv)
+    with pytest.raises(error, match=msg):
+        reader(csv)
 
 
 def test_design_cup_cli_outputs(tmp_path):
@@ -170,18 +173,6 @@ def test_fit_force_cli_on_bag(tmp_path):
     assert set(doc["groups"][0]) >= {"group", "slope_n_per_mpa", "intercept_n", "r2", "threshold_mpa", "n", "ci95"}
     for name in ("force_fit.md", "force_fit.png", "force_box.png"):
         assert (out / name).stat().st_size > 100
-
-
-@pytest.mark.parametrize("body,msg", [
-    ("pressure_mpa,weight\n0.1,3\n", "no force column"),
-    ("pressure_mpa,force_n\n0.1,abc\n", "not a number"),
-    ("pressure_mpa,force_lbf\n0.1,3\n", "not in newtons"),
-])
-def test_bad_force_tables(tmp_path, body, msg):
-    csv = tmp_path / "f.csv"
-    csv.write_text(body)
-    with pytest.raises(ForceError, match=msg):
-        read_force_table(csv)
 
 
 def test_units_from_column_names(tmp_path):
