@@ -169,9 +169,11 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             raw = fuse_depths([f.depth for f in frames])
             depth = raw if frame.aligned else register_depth_to_color(
                 raw, frame.depth_intrinsics, frame.color_intrinsics, frame.depth_to_color)
-        clouds = oracle_clouds(frame, truth, depth)
         if noise_free_points:
-            clouds = {k: (truth.point[truth.apple == k].astype(np.float64), None) for k in clouds}
+            clouds = {k: (truth.point[truth.apple == k].astype(np.float64), None)
+                      for k in range(len(truth.summary["apples"]))}
+        else:
+            clouds = oracle_clouds(frame, truth, depth)
         for k, (pts, _) in clouds.items():
             if len(pts) < min_points:
                 continue
