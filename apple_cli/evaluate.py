@@ -133,63 +133,81 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
 
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
-                     fuse: int = 1, noise_free_points: bool = False) -> dict:
-    """Score ``label_cloud`` on synth recordings (first frame of each).
+                     fuse: int = 1, noise_free_points: bool = False, groups: int = 1) -> dict:
+    """Score ``label_cloud`` on synth recordings.
 
     Args:
         scenes: recordings written by ``synth`` (``.bag`` or rosbag2 folders); the truth folder
             is found beside each (``<name>.truth``).
         method, cup_curvature_mm, cup_diameter_mm: as :func:`label_cloud`.
-        frame_index: which frame of each recording.
+        frame_index: the first frame scored.
         min_points: apples with fewer visible points are skipped (occluded).
-        fuse: fuse this many frames from ``frame_index`` (per-pixel median depth, as
-            ``detect --fuse``) before cutting the clouds.
+        fuse: fuse this many frames (per-pixel median depth, as ``detect --fuse``) before
+            cutting the clouds.
         noise_free_points: label the truth's noise-free visible points instead (a perfect
             depth sensor: what is left is what one view cannot see).
+        groups: score this many consecutive groups of ``fuse`` frames; with more than one, how
+            far each apple's pick moves between them is measured too (the scene is still).
 
     Returns:
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
-        "apples", "points"}``.
+        "pick_jitter_mm_median", "pick_jitter_mm_p90", "apples", "points", ...}``; the jitter
+        is how far an apple's pick moves from one group to the next (None for one group).
+
+    Raises:
+        EvaluationError: a recording without truth or without enough frames.
     """
     from apple_cli.recordings import open_recording
 
     tot = {"tp": 0, "tn": 0, "fp": 0, "fn": 0}
-    rerr, picks = [], []
+    rerr, picks, jitter = [], [], []
     for rec_path in scenes:
         truth = load_truth(scene_truth_dir(rec_path))
+        stop = frame_index + fuse * groups
         with open_recording(rec_path) as rec:
-            frames = list(rec.frames(start=frame_index, stop=frame_index + fuse))
-        if len(frames) < fuse:
-            raise EvaluationError(f"{rec_path}: has no frames {frame_index} to {frame_index + fuse - 1}")
-        frame, depth = frames[0], None
-        if fuse > 1:
-            from apple_cli.camera import register_depth_to_color
-            from apple_cli.detect.stage import fuse_depths
-
-            raw = fuse_depths([f.depth for f in frames])
-            depth = raw if frame.aligned else register_depth_to_color(
-                raw, frame.depth_intrinsics, frame.color_intrinsics, frame.depth_to_color)
-        if noise_free_points:
-            clouds = {k: (truth.point[truth.apple == k].astype(np.float64), None)
-                      for k in range(len(truth.summary["apples"]))}
-        else:
-            clouds = oracle_clouds(frame, truth, depth)
-        for k, (pts, _) in clouds.items():
-            if len(pts) < min_points:
-                continue
-            reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method)
-            s = score_apple(pts, reg, truth, k, cup_curvature_mm)
-            for key in tot:
-                tot[key] += s[key]
-            rerr += s["radius_err"]
-            picks.append(s["pick_valid"])
+            frames = list(rec.frames(start=frame_index, stop=stop))
+        if len(frames) < fuse * groups:
+            raise EvaluationError(f"{rec_path}: has no frames {frame_index} to {stop - 1}")
+        positions: dict[int, list] = {}
+        for g in range(groups):
+            for k, pts in _scored_clouds(frames[g * fuse:(g + 1) * fuse], truth, noise_free_points).items():
+                if len(pts) < min_points:
+                    continue
+                reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method)
+                s = score_apple(pts, reg, truth, k, cup_curvature_mm)
+                for key in tot:
+                    tot[key] += s[key]
+                rerr += s["radius_err"]
+                picks.append(s["pick_valid"])
+                if reg.pick.status == "ok":
+                    positions.setdefault(k, []).append(reg.pick.position)
+        for ps in positions.values():  # each move from one group's pick to the next one's
+            jitter += list(np.linalg.norm(np.diff(np.asarray(ps), axis=0), axis=1) * 1000.0)
     tpr = tot["tp"] / max(tot["tp"] + tot["fn"], 1)
     tnr = tot["tn"] / max(tot["tn"] + tot["fp"], 1)
     return {"method": method, "tpr": tpr, "tnr": tnr, "balanced_accuracy": 0.5 * (tpr + tnr),
             "radius_error_median": float(np.median(rerr)) if rerr else None,
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
-            "apples": len(picks), "points": sum(tot.values()), "fuse": fuse,
+            "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
+            "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
+            "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
             "noise_free_points": noise_free_points}
+
+
+def _scored_clouds(frames: list, truth: SceneTruth, noise_free_points: bool) -> dict[int, np.ndarray]:
+    """Per apple, the truth-cut cloud of these frames (their per-pixel median depth when more
+    than one, as ``detect --fuse``), or the truth's own noise-free points."""
+    if noise_free_points:
+        return {k: truth.point[truth.apple == k].astype(np.float64) for k in range(len(truth.summary["apples"]))}
+    frame, depth = frames[0], None
+    if len(frames) > 1:
+        from apple_cli.camera import register_depth_to_color
+        from apple_cli.detect.stage import fuse_depths
+
+        raw = fuse_depths([f.depth for f in frames])
+        depth = raw if frame.aligned else register_depth_to_color(
+            raw, frame.depth_intrinsics, frame.color_intrinsics, frame.depth_to_color)
+    return {k: pts for k, (pts, _) in oracle_clouds(frame, truth, depth).items()}
 
 
 MIN_VISIBLE_PX = 100  # truth apples hidden more than this are neither required nor false

@@ -252,3 +252,17 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     ceiling = evaluate_regions(bag, "robust", noise_free_points=True)
     assert ceiling["noise_free_points"] and ceiling["radius_error_median"] < 0.03
     assert ceiling["tpr"] > 0.95
+
+
+def test_pick_jitter_between_frames(tmp_path, synth_noisy):
+    # identical frames give identical picks; noisy frames move them by a measured amount
+    from apple_cli.evaluate import evaluate_regions
+    from apple_cli.synth import write_scene
+
+    write_scene(tmp_path, 0, 11, 3, 3, 2, "bag", noise_scale=0.0)
+    still = evaluate_regions([tmp_path / "scene_0000.bag"], groups=2)
+    assert still["groups"] == 2 and still["pick_jitter_mm_median"] == 0.0
+    out, _ = synth_noisy
+    noisy = evaluate_regions([out / "scene_0000.bag"], groups=2)
+    assert noisy["apples"] == 2 * evaluate_regions([out / "scene_0000.bag"])["apples"]
+    assert 0.0 < noisy["pick_jitter_mm_median"] < 60.0

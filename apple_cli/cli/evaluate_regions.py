@@ -23,7 +23,10 @@ from apple_cli.fileio import to_jsonable
 @click.option("--noise-free-points", is_flag=True,
               help="Score on the truth's own noise-free visible points instead of the depth frame: "
                    "the ceiling a perfect depth sensor would give (the camera still sees one side).")
-def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds, fuse, noise_free_points):
+@click.option("--groups", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Score this many consecutive groups of --fuse frames and report how far each "
+                   "apple's pick moves between them (pick_jitter_mm_*).")
+def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds, fuse, noise_free_points, groups):
     """Score region selection on synth recordings (clouds cut with the truth masks): TPR, TNR,
     balanced accuracy, radius error and valid-pick rate, as JSON lines."""
     if write_clouds:
@@ -31,5 +34,5 @@ def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, write_clouds
             write_oracle_clouds(rec, write_clouds)
     for m in methods:
         res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm, fuse=fuse,
-                               noise_free_points=noise_free_points)
+                               noise_free_points=noise_free_points, groups=groups)
         click.echo(json.dumps(to_jsonable(res)))
