@@ -224,12 +224,13 @@ def test_every_subcommand_fails_with_one_line(tmp_path, command, args):
                                                          for p in (tmp_path / "out").rglob("*")), argv
 
 
-def test_batch_goes_on_and_names_each_failure(tmp_path):
+@pytest.mark.parametrize("parallel", [[], ["--jobs", "2"], ["--jobs", "2", "--dask", "local"]])
+def test_batch_goes_on_and_names_each_failure(tmp_path, parallel):
     bad1, bad2 = tmp_path / "a.bag", tmp_path / "b.bag"
     bad1.write_bytes(b"")
     bad2.write_bytes(FIXTURE.read_bytes()[:3000])
     r = CliRunner().invoke(cli, ["detect", str(bad1), str(SAMPLE_BAG), str(bad2), "-o", str(tmp_path / "o"),
-                                 "--detector", "color", "--frames", "0:1"])
+                                 "--detector", "color", "--frames", "0:1", *parallel])
     assert r.exit_code == 1
     err = [line for line in r.output.splitlines() if line.startswith("Error: ")][0]
     assert "2 of 3 input(s) failed" in err and str(bad1) in err and str(bad2) in err
