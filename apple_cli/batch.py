@@ -91,16 +91,24 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
     n = len(items)
     results: list[Any] = [None] * n
     failures: list[tuple[int, Failure]] = []
+    it = _completions(fn, items, jobs, dask)
+    try:
+        with (progress(it, label, n) if progress else _plain(it)) as done:
+            for i, value in done:
+                if isinstance(value, Failure):
+                    failures.append((i, value))
+                else:
+                    results[i] = value
+    except BaseException:
+        if jobs > 1 or dask:
+            close_workers()  # interrupted or broken: no half-used workers are kept for later
+        raise
+    return results, [f for _, f in sorted(failures, key=lambda x: x[0])]
 
-    def record(i, value):
-        if isinstance(value, Failure):
-            failures.append((i, value))
-        else:
-            results[i] = value
 
-    def bar(it):
-        return progress(it, label, n) if progress else _plain(it)
-
+def _completions(fn: Callable, items: Sequence[Any], jobs: int, dask: str | None):
+    """``(index, result or Failure)`` of every item, as they finish."""
+    n = len(items)
     if dask:
         from dask.distributed import as_completed
 
@@ -112,46 +120,26 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
         chunks = [list(range(i, min(n, i + size))) for i in range(0, n, size)]
         futures = client.map(_call_chunk, [fn] * len(chunks), [[items[j] for j in c] for c in chunks], pure=False)
         index = {f.key: c for f, c in zip(futures, chunks)}
-
-        def finished():
-            for fut in as_completed(futures):
-                yield from zip(index[fut.key], fut.result())
-
-        with bar(finished()) as done:
-            for i, value in done:
-                record(i, value)
+        for fut in as_completed(futures):
+            yield from zip(index[fut.key], fut.result())
         client.cancel(futures)  # results are in: free them on the workers the client stays with
     elif jobs > 1 and n > 1:
-        from concurrent.futures import as_completed as futures_done
-        from concurrent.futures.process import BrokenProcessPool
+        from concurrent.futures import as_completed
 
         pool, started = _process_pool(jobs)
-        try:
-            def finished():
-                # while the workers start (about 1.5 s the first time), this process works
-                # through the queue from its far end itself; results go to the same slots, so
-                # the bytes are the same
-                k = n
-                while k > 0 and not started.done():
-                    k -= 1
-                    yield k, _call(fn, items[k])
-                started.result()  # raises if the pool could not start
-                futures = {pool.submit(_call, fn, items[i]): i for i in range(k)}
-                for fut in futures_done(futures):
-                    yield futures[fut], fut.result()
-
-            with bar(finished()) as done:
-                for i, value in done:
-                    record(i, value)
-        except BrokenProcessPool:
-            _POOLS.pop(jobs, None)  # a worker died (killed, out of memory): the next batch starts afresh
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+        # while the workers start (about 1.5 s the first time), this process works through the
+        # queue from its far end itself; results go to the same slots, so the bytes are the same
+        k = n
+        while k > 0 and not started.done():
+            k -= 1
+            yield k, _call(fn, items[k])
+        started.result()  # raises if the pool could not start
+        futures = {pool.submit(_call, fn, items[i]): i for i in range(k)}
+        for fut in as_completed(futures):
+            yield futures[fut], fut.result()
     else:
-        with bar(iter(range(n))) as done:
-            for i in done:
-                record(i, _call(fn, items[i]))
-    return results, [f for _, f in sorted(failures, key=lambda x: x[0])]
+        for i in range(n):
+            yield i, _call(fn, items[i])
 
 
 # Worker pools and Dask clients outlive one batch: the stages of a chain run in the same warm
@@ -223,15 +211,16 @@ def _dask_client(dask: str, jobs: int):
 def close_workers() -> None:
     """Stop the worker pools and Dask clients that :func:`run_batch` keeps between batches
     (also done at exit)."""
-    for pool, _ in _POOLS.values():
-        pool.shutdown(wait=True, cancel_futures=True)
+    pools, clients = list(_POOLS.values()), list(_CLIENTS.values())
     _POOLS.clear()
-    for client, cluster in _CLIENTS.values():
+    _CLIENTS.clear()
+    for pool, _ in pools:
+        pool.shutdown(wait=True, cancel_futures=True)
+    for client, cluster in clients:
         with contextlib.suppress(Exception):  # at exit Dask may have closed them already
             client.close()
             if cluster is not None:
                 cluster.close()
-    _CLIENTS.clear()
 
 
 atexit.register(close_workers)

@@ -12,8 +12,27 @@ from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 
 
+# subcommand -> its module; a module is imported only when its command runs (or for --help),
+# so `regions` does not pay for torch
+COMMANDS = {"info": "info", "synth": "synth", "detect": "detect", "evaluate-detect": "evaluate_detect",
+            "regions": "regions", "evaluate-regions": "evaluate_regions", "design-cup": "design_cup",
+            "fit-force": "fit_force", "train-detector": "train_detector",
+            "evaluate-detector": "evaluate_detector", "report": "report", "export-mcap": "export_mcap"}
+
+
 class _Group(click.Group):
-    """Turns toolkit errors into ``Error: ...`` and exit 1 (usage errors stay exit 2)."""
+    """Loads subcommands lazily; turns toolkit errors into ``Error: ...`` and exit 1 (usage
+    errors stay exit 2)."""
+
+    def list_commands(self, ctx):
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        import importlib
+
+        return importlib.import_module(f"apple_cli.cli.{COMMANDS[name]}").command
 
     def invoke(self, ctx):
         try:
@@ -38,18 +57,6 @@ def cli(ctx, debug):
     camera's optical frame (x right, y down, z forward)."""
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
-
-
-def _register() -> None:
-    from apple_cli.cli import (design_cup, detect, evaluate_detect, evaluate_detector, evaluate_regions, export_mcap,
-                               fit_force, info, regions, report, synth, train_detector)
-
-    for mod in (info, synth, detect, evaluate_detect, regions, evaluate_regions, design_cup, fit_force,
-                train_detector, evaluate_detector, report, export_mcap):
-        cli.add_command(mod.command)
-
-
-_register()
 
 
 def main() -> None:
