@@ -269,6 +269,31 @@ def test_killed_writes_leave_no_partial_file(tmp_path, sig):
     assert len(read_ply(target)) == 5
 
 
+@pytest.mark.parametrize("parallel", [[], ["--jobs", "2"]])
+def test_interrupted_batch_is_one_line(tmp_path, parallel):
+    # Ctrl-C in the middle of a batch: one line, exit 130, no traceback from workers or pools
+    recs = []
+    for i in range(40):  # about 8 s of work: the signal comes well before the end
+        recs.append(tmp_path / f"r{i:02d}.bag")
+        recs[-1].symlink_to(SAMPLE_BAG)
+    cmd = [str(ROOT / ".venv" / "bin" / "apple-suction"), "detect", *map(str, recs), "-o", str(tmp_path / "o"),
+           "--detector", "color", *parallel]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    time.sleep(2.5)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=60)
+    assert proc.returncode == 130, out
+    assert out.strip().splitlines() == ["Error: interrupted"], out
+
+
+def test_commands_load_only_their_modules():
+    # regions must not pay for torch (only the YOLO commands need it)
+    code = ("import sys; from apple_cli.cli import cli; cli.get_command(None, 'regions'); "
+            "cli.get_command(None, 'info'); print('torch' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert out.strip() == "False"
+
+
 def test_reruns_are_byte_identical(tmp_path):
     import shutil
 
