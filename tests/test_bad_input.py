@@ -248,6 +248,12 @@ while True:
 """
 
 
+def _sigint_default():
+    # a shell that runs a job in the background makes it ignore SIGINT, and a child would
+    # inherit that: the children here must feel the signal as a user's Ctrl-C
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
 def test_killed_writes_leave_no_partial_file(tmp_path, sig):
     from apple_cli.ply import read_ply
@@ -255,7 +261,8 @@ def test_killed_writes_leave_no_partial_file(tmp_path, sig):
     target = tmp_path / "big.ply"
     rng = random.Random(sig)
     for attempt in range(4):
-        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(target)], stdout=subprocess.PIPE, cwd=ROOT)
+        proc = subprocess.Popen([sys.executable, "-c", WRITER, str(target)], stdout=subprocess.PIPE, cwd=ROOT,
+                                preexec_fn=_sigint_default)
         assert proc.stdout.readline().strip() == b"ready"
         time.sleep(rng.uniform(0.05, 0.6))
         proc.send_signal(sig)
@@ -278,7 +285,8 @@ def test_interrupted_batch_is_one_line(tmp_path, parallel):
         recs[-1].symlink_to(SAMPLE_BAG)
     cmd = [str(ROOT / ".venv" / "bin" / "apple-suction"), "detect", *map(str, recs), "-o", str(tmp_path / "o"),
            "--detector", "color", *parallel]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT,
+                            preexec_fn=_sigint_default)
     time.sleep(2.5)
     proc.send_signal(signal.SIGINT)
     out, _ = proc.communicate(timeout=60)

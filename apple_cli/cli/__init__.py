@@ -12,12 +12,10 @@ from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 
 
-# subcommand -> its module; a module is imported only when its command runs (or for --help),
-# so `regions` does not pay for torch
-COMMANDS = {"info": "info", "synth": "synth", "detect": "detect", "evaluate-detect": "evaluate_detect",
-            "regions": "regions", "evaluate-regions": "evaluate_regions", "design-cup": "design_cup",
-            "fit-force": "fit_force", "train-detector": "train_detector",
-            "evaluate-detector": "evaluate_detector", "report": "report", "export-mcap": "export_mcap"}
+# the subcommands, in help order; each lives in apple_cli/cli/<name with _>.py and is imported
+# only when it runs (or for --help), so `regions` does not pay for torch
+COMMANDS = ("info", "synth", "detect", "evaluate-detect", "regions", "evaluate-regions", "design-cup",
+            "fit-force", "train-detector", "evaluate-detector", "report", "export-mcap")
 
 
 class _Group(click.Group):
@@ -32,7 +30,7 @@ class _Group(click.Group):
             return None
         import importlib
 
-        return importlib.import_module(f"apple_cli.cli.{COMMANDS[name]}").command
+        return importlib.import_module(f"apple_cli.cli.{name.replace('-', '_')}").command
 
     def invoke(self, ctx):
         try:
