@@ -266,7 +266,10 @@ def test_killed_writes_leave_no_partial_file(tmp_path, sig):
         assert proc.stdout.readline().strip() == b"ready"
         time.sleep(rng.uniform(0.05, 0.6))
         proc.send_signal(sig)
-        proc.wait(timeout=30)
+        try:
+            proc.wait(timeout=30)
+        finally:
+            proc.kill()  # never leave a writer behind, even when the test fails
         if target.exists():
             assert len(read_ply(target)) == 3_000_000  # complete or absent, never partial
     # the next run completes normally (stale temporaries are not in its way)
@@ -289,7 +292,10 @@ def test_interrupted_batch_is_one_line(tmp_path, parallel):
                             preexec_fn=_sigint_default)
     time.sleep(2.5)
     proc.send_signal(signal.SIGINT)
-    out, _ = proc.communicate(timeout=60)
+    try:
+        out, _ = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
     assert proc.returncode == 130, out
     assert out.strip().splitlines() == ["Error: interrupted"], out
 
