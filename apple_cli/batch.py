@@ -93,7 +93,7 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
     failures: list[tuple[int, Failure]] = []
     it = _completions(fn, items, jobs, dask)
     try:
-        with (progress(it, label, n) if progress else _plain(it)) as done:
+        with (progress(it, label, n) if progress else contextlib.nullcontext(it)) as done:
             for i, value in done:
                 if isinstance(value, Failure):
                     failures.append((i, value))
@@ -224,19 +224,6 @@ def close_workers() -> None:
 
 
 atexit.register(close_workers)
-
-
-class _plain:
-    """A context manager over an iterable, standing in for a progress bar."""
-
-    def __init__(self, it):
-        self.it = it
-
-    def __enter__(self):
-        return self.it
-
-    def __exit__(self, *exc):
-        return False
 
 
 def raise_for_failures(failures: list[Failure], total: int) -> None:

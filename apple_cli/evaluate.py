@@ -7,7 +7,7 @@ measures region selection alone, not detection.
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -57,11 +57,10 @@ def load_truth(truth_dir: str | Path) -> SceneTruth:
     return SceneTruth(summary, labels, **arrays)
 
 
-def oracle_clouds(frame, truth: SceneTruth, depth: np.ndarray | None = None) -> dict[int, tuple[np.ndarray, tuple]]:
-    """Per apple, the points of the frame's registered depth (or ``depth``, already in the
-    colour camera) inside its truth mask, with their ``(v, u)`` colour pixels."""
-    depth = frame.depth_in_color if depth is None else depth
-    return {k: backproject(depth, frame.color_intrinsics, truth.labels == k + 1)
+def oracle_clouds(frame, truth: SceneTruth) -> dict[int, tuple[np.ndarray, tuple]]:
+    """Per apple, the points of the frame's registered depth inside its truth mask, with their
+    ``(v, u)`` colour pixels."""
+    return {k: backproject(frame.depth_in_color, frame.color_intrinsics, truth.labels == k + 1)
             for k in range(len(truth.summary["apples"]))}
 
 
@@ -157,6 +156,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     Raises:
         EvaluationError: a recording without truth or without enough frames.
     """
+    from apple_cli.detect.stage import fused_frames
     from apple_cli.recordings import open_recording
 
     tot = {"tp": 0, "tn": 0, "fp": 0, "fn": 0}
@@ -169,8 +169,9 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         if len(frames) < fuse * groups:
             raise EvaluationError(f"{rec_path}: has no frames {frame_index} to {stop - 1}")
         positions: dict[int, list] = {}
-        for g in range(groups):
-            for k, pts in _scored_clouds(frames[g * fuse:(g + 1) * fuse], truth, noise_free_points).items():
+        for group, depth in fused_frames(frames, fuse):
+            for k, pts in _scored_clouds(replace(group, depth=depth, _registered=None), truth,
+                                         noise_free_points).items():
                 if len(pts) < min_points:
                     continue
                 reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method)
@@ -194,20 +195,11 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "noise_free_points": noise_free_points}
 
 
-def _scored_clouds(frames: list, truth: SceneTruth, noise_free_points: bool) -> dict[int, np.ndarray]:
-    """Per apple, the truth-cut cloud of these frames (their per-pixel median depth when more
-    than one, as ``detect --fuse``), or the truth's own noise-free points."""
+def _scored_clouds(frame, truth: SceneTruth, noise_free_points: bool) -> dict[int, np.ndarray]:
+    """Per apple, the truth-cut cloud of the frame, or the truth's own noise-free points."""
     if noise_free_points:
         return {k: truth.point[truth.apple == k].astype(np.float64) for k in range(len(truth.summary["apples"]))}
-    frame, depth = frames[0], None
-    if len(frames) > 1:
-        from apple_cli.camera import register_depth_to_color
-        from apple_cli.detect.stage import fuse_depths
-
-        raw = fuse_depths([f.depth for f in frames])
-        depth = raw if frame.aligned else register_depth_to_color(
-            raw, frame.depth_intrinsics, frame.color_intrinsics, frame.depth_to_color)
-    return {k: pts for k, (pts, _) in oracle_clouds(frame, truth, depth).items()}
+    return {k: pts for k, (pts, _) in oracle_clouds(frame, truth).items()}
 
 
 MIN_VISIBLE_PX = 100  # truth apples hidden more than this are neither required nor false

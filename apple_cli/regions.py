@@ -307,10 +307,11 @@ _EXP4 = _exponents(4)
 
 def _monomials(u: np.ndarray, degree: int) -> np.ndarray:
     """(N, M) monomials of the rows of ``u`` up to ``degree``, ordered as :func:`_exponents`."""
-    powers = [np.ones(len(u)), u, u * u, u * u * u, (u * u) ** 2]
-    return np.stack([powers[a][..., 0] if a else powers[0] for a, _, _ in _exponents(degree)], axis=1) * \
-        np.stack([powers[b][..., 1] if b else powers[0] for _, b, _ in _exponents(degree)], axis=1) * \
-        np.stack([powers[c][..., 2] if c else powers[0] for _, _, c in _exponents(degree)], axis=1)
+    powers = [[np.ones(len(u))] for _ in range(3)]  # powers[axis][e] = u[:, axis] ** e
+    for axis in range(3):
+        for _ in range(degree):
+            powers[axis].append(powers[axis][-1] * u[:, axis])
+    return np.stack([powers[0][a] * powers[1][b] * powers[2][c] for a, b, c in _exponents(degree)], axis=1)
 
 
 def _symmetric(six: np.ndarray) -> np.ndarray:

@@ -62,7 +62,7 @@ def test_worker_pool_stays_warm_between_batches():
     first, _ = run_batch(_worker_pid, list(range(80)), jobs=2)
     second, _ = run_batch(_worker_pid, list(range(6)), jobs=2)
     workers = set(first) - {os.getpid()}
-    assert os.getpid() not in second and set(second) <= workers | set(second) and len(set(second)) <= 2
+    assert os.getpid() not in second and set(second) <= workers  # the same warm workers
     assert first[0] != os.getpid() and workers  # the head of a long queue goes to the workers
     close_workers()
     assert not _POOLS
