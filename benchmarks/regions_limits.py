@@ -1,0 +1,102 @@
+"""How far single-frame labels can go: the default's curvature error split into noise and bias,
+the balanced accuracy an estimator with a given error would reach, and the best plain
+thresholds on the default's own curvature (chosen on training scenes, scored on held-out ones).
+
+    apple-suction synth /tmp/train --scenes 12 --seed 500 --frames 1 --format bag
+    apple-suction synth /tmp/test8 --scenes 24 --seed 800 --frames 1 --format bag
+    apple-suction synth /tmp/test9 --scenes 24 --seed 900 --frames 1 --format bag
+    .venv/bin/python benchmarks/regions_limits.py --train /tmp/train --test /tmp/test8 /tmp/test9
+
+Curvatures are in 1/m (convex > 0); the truth suitable band is -10 <= kappa <= 1000 / R_vs.
+"""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from apple_cli.evaluate import load_truth, oracle_clouds, scene_truth_dir
+from apple_cli.recordings import open_recording
+from apple_cli.regions import CONFIDENCE, label_from_curvature, smoothed_curvature
+
+R_VS_MM = 25.0
+PATCH_M = 0.015
+
+
+def collect(folders):
+    """Per point of the truth-cut first frames: truth curvature, the default's curvature and
+    standard error on the noisy cloud, and its curvature on the noise-free points there."""
+    cols = {"truth": [], "noisy": [], "se": [], "noise_free": []}
+    for rec_path in sorted(p for d in folders for p in Path(d).glob("*.bag")):
+        truth = load_truth(scene_truth_dir(rec_path))
+        with open_recording(rec_path) as rec:
+            frame = next(iter(rec.frames(start=0, stop=1)))
+        for k, (pts, _) in oracle_clouds(frame, truth).items():
+            if len(pts) < 200:
+                continue
+            sel = truth.apple == k
+            tpts = truth.point[sel].astype(np.float64)
+            _, nn = cKDTree(tpts).query(pts)
+            kappa, se, _ = smoothed_curvature(pts, PATCH_M)
+            clean, _, _ = smoothed_curvature(tpts, PATCH_M)
+            cols["truth"].append(1.0 / truth.radius[sel][nn].astype(np.float64))
+            cols["noisy"].append(kappa)
+            cols["se"].append(se)
+            cols["noise_free"].append(clean[nn])
+    return {key: np.concatenate(v) for key, v in cols.items()}
+
+
+def balanced_accuracy(label, truth_label):
+    return 0.5 * (label[truth_label].mean() + (~label[~truth_label]).mean())
+
+
+def best_band(kappa, truth_label):
+    """The (upper, lower) curvature limits that maximise balanced accuracy on these points."""
+    best = (-1.0, None, None)
+    for r_mm in np.arange(20.0, 34.01, 0.5):
+        for lower in (-10.0, -5.0, -2.5, 0.0):
+            with np.errstate(invalid="ignore"):
+                label = np.isfinite(kappa) & (kappa <= 1000.0 / r_mm) & (kappa >= lower)
+            score = balanced_accuracy(label, truth_label)
+            if score > best[0]:
+                best = (score, 1000.0 / r_mm, lower)
+    return best
+
+
+def pct(x):
+    return " ".join(f"{v:+.1f}" for v in np.nanpercentile(x, [5, 25, 50, 75, 95]))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--train", nargs="+", required=True, help="synth folders to choose thresholds on")
+    ap.add_argument("--test", nargs="+", required=True, help="held-out synth folders")
+    args = ap.parse_args()
+    train, test = collect(args.train), collect(args.test)
+    t_suit = label_from_curvature(test["truth"], R_VS_MM)
+    noise = test["noisy"] - test["noise_free"]
+    bias = test["noise_free"] - test["truth"]
+    print(f"held-out points {len(t_suit)}, truth-unsuitable {(~t_suit).sum()}")
+    print(f"noise (noisy - noise-free estimate): std {np.nanstd(noise):.1f} 1/m, "
+          f"median reported standard error {np.nanmedian(test['se']):.1f} 1/m")
+    for name, m in (("suitable", t_suit), ("unsuitable convex", ~t_suit & (test["truth"] > 0)),
+                    ("unsuitable concave", ~t_suit & (test["truth"] < 0))):
+        print(f"  {name:<19} bias (noise-free - truth) percentiles 5/25/50/75/95: {pct(bias[m])}")
+    rng = np.random.default_rng(0)
+    for sigma in (float(np.nanstd(noise)), 5.0, 3.0):
+        score, upper, lower = best_band(test["truth"] + sigma * rng.standard_normal(len(t_suit)), t_suit)
+        print(f"truth + N(0, {sigma:.1f}^2), best band [{lower:g}, {upper:.1f}]: balanced accuracy {score:.3f}")
+    shipped = label_from_curvature(test["noisy"], R_VS_MM, test["se"], CONFIDENCE)
+    print(f"shipped rule (clear both limits by {CONFIDENCE} se): {balanced_accuracy(shipped, t_suit):.3f}")
+    _, upper, lower = best_band(train["noisy"], label_from_curvature(train["truth"], R_VS_MM))
+    with np.errstate(invalid="ignore"):
+        band = np.isfinite(test["noisy"]) & (test["noisy"] <= upper) & (test["noisy"] >= lower)
+    print(f"best plain band on the training scenes [{lower:g}, {upper:.1f}]: held-out {balanced_accuracy(band, t_suit):.3f}")
+    _, upper, lower = best_band(test["noise_free"], t_suit)
+    print(f"noise-free points, best band [{lower:g}, {upper:.1f}] (chosen on them): "
+          f"{best_band(test['noise_free'], t_suit)[0]:.3f}")
+
+
+if __name__ == "__main__":
+    main()
