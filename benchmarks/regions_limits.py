@@ -44,6 +44,8 @@ def collect(folders):
             cols["noisy"].append(kappa)
             cols["se"].append(se)
             cols["noise_free"].append(clean[nn])
+    if not cols["truth"]:
+        raise SystemExit(f"no synth recordings with truth in {', '.join(map(str, folders))}")
     return {key: np.concatenate(v) for key, v in cols.items()}
 
 
@@ -93,9 +95,8 @@ def main():
     with np.errstate(invalid="ignore"):
         band = np.isfinite(test["noisy"]) & (test["noisy"] <= upper) & (test["noisy"] >= lower)
     print(f"best plain band on the training scenes [{lower:g}, {upper:.1f}]: held-out {balanced_accuracy(band, t_suit):.3f}")
-    _, upper, lower = best_band(test["noise_free"], t_suit)
-    print(f"noise-free points, best band [{lower:g}, {upper:.1f}] (chosen on them): "
-          f"{best_band(test['noise_free'], t_suit)[0]:.3f}")
+    score, upper, lower = best_band(test["noise_free"], t_suit)
+    print(f"noise-free points, best band [{lower:g}, {upper:.1f}] (chosen on them): {score:.3f}")
 
 
 if __name__ == "__main__":
