@@ -12,6 +12,46 @@ from apple_cli.cli import cli
 from apple_cli.evaluate import load_truth
 from apple_cli.recordings import open_recording
 
+from conftest import FIXTURE
+
+
+def temporal_noise_sd(a, b, near, far, rng):
+    """Frame-to-frame depth noise (sd of one frame, mm) of pixels at near..far metres in both
+    frames: the interquartile range of the differences, dithered off the 1 mm lattice."""
+    a, b = a.astype(np.float64), b.astype(np.float64)
+    z = (a + b) / 2000.0
+    m = (a > 0) & (b > 0) & (z >= near) & (z < far)
+    d = (a - b)[m] + rng.uniform(-0.5, 0.5, m.sum()) + rng.uniform(-0.5, 0.5, m.sum())
+    q1, q3 = np.percentile(d, [25, 75])
+    return float(np.sqrt(((q3 - q1) / 1.349) ** 2 - 4 / 12) / np.sqrt(2)), float(np.median(z[m]))
+
+
+def test_noise_model_matches_the_real_d435():
+    # the real librealsense recording's two depth frames (an office, 640x480) against the synth
+    # model sigma = z^2 0.08 / (fx_depth 0.05 m): real / model is 0.63, 1.03, 1.32 and 0.99 at
+    # 0.6-0.75, 0.75-0.9, 0.9-1.2 and 1.2-1.6 m (the surfaces differ), 0.96 on average
+    from rosbags.highlevel import AnyReader
+
+    from apple_cli.synth.scene import depth_noise_sigma, make_scene, noisy_depth, render_scene
+
+    with AnyReader([FIXTURE]) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("Depth_0/image/data")]
+        frames = []
+        for c, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, c.msgtype)
+            frames.append(np.frombuffer(msg.data, np.uint16)[: msg.height * msg.width].reshape(msg.height, msg.width))
+    rng = np.random.default_rng(0)
+    ratios = []
+    for near, far in ((0.6, 0.75), (0.75, 0.9), (0.9, 1.2), (1.2, 1.6)):
+        real_sd, z = temporal_noise_sd(*frames[:2], near, far, rng)
+        ratios.append(real_sd / (depth_noise_sigma(z) * 1000))
+    assert all(0.55 < r < 1.5 for r in ratios), ratios
+    assert np.exp(np.mean(np.log(ratios))) == pytest.approx(1.0, abs=0.15), ratios
+    # and the synth frames follow the model (its table lies at 0.8 m)
+    rendered = render_scene(make_scene(7, 3, 6, 0), truth=False)
+    synth_sd, z = temporal_noise_sd(noisy_depth(rendered, 0), noisy_depth(rendered, 1), 0.75, 0.9, rng)
+    assert synth_sd == pytest.approx(depth_noise_sigma(z) * 1000, rel=0.1)
+
 
 def test_registration_matches_true_colour_depth(synth_noise_free):
     out, _ = synth_noise_free

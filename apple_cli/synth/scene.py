@@ -265,6 +265,12 @@ def _truth(spec: SceneSpec, labels: np.ndarray, pts: np.ndarray, normals: np.nda
             "normal": np.concatenate(out["normal"]).astype(np.float32)}
 
 
+def depth_noise_sigma(z_m: np.ndarray) -> np.ndarray:
+    """The model's depth noise (standard deviation, metres) at depth ``z_m`` metres: the stereo
+    error of a disparity matched to 0.08 px by the depth camera (its fx, 50 mm baseline)."""
+    return np.asarray(z_m, dtype=np.float64) ** 2 * STEREO_SUBPIXEL / (DEPTH_INTRINSICS.fx * STEREO_BASELINE_M)
+
+
 def noisy_depth(rendered: RenderedScene, frame: int, noise_scale: float = 1.0) -> np.ndarray:
     """One frame of D435-like depth in millimetres (uint16, 0 = hole)."""
     import cv2
@@ -272,7 +278,7 @@ def noisy_depth(rendered: RenderedScene, frame: int, noise_scale: float = 1.0) -
     z = rendered.depth_clean.astype(np.float64)
     valid = z > 0
     rng = np.random.default_rng([rendered.spec.seed, 1000 + frame])
-    sigma = z ** 2 * STEREO_SUBPIXEL / (DEPTH_INTRINSICS.fx * STEREO_BASELINE_M) * noise_scale
+    sigma = depth_noise_sigma(z) * noise_scale
     white = rng.standard_normal(z.shape)
     corr = cv2.GaussianBlur(rng.standard_normal(z.shape), (0, 0), 2.5)
     corr /= corr.std() or 1.0
