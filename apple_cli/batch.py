@@ -26,6 +26,33 @@ class Failure:
     message: str
 
 
+HEAP_TOP_PAD = 16 << 20  # bytes the C heap grows by and keeps free at its top
+
+
+def keep_heap_warm() -> None:
+    """Have the C library's allocator grow and trim its heap in steps of ``HEAP_TOP_PAD``.
+
+    The stages allocate and free numpy temporaries of a few MB per cloud; under glibc's default
+    policy a fresh process hands them back to the OS and faults them in again, which costs a
+    tenth of ``regions``. The CLI and the process-pool workers call this (a program that imports
+    the library may too); Dask workers do not: there it made ``--dask local`` slower (their
+    tasks run on a thread of their own). It does nothing where the C library has no ``mallopt``.
+    """
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return
+    M_TOP_PAD = -2
+    mallopt(M_TOP_PAD, HEAP_TOP_PAD)
+
+
+def _pool_worker_init(threads: int) -> None:
+    keep_heap_warm()
+    _worker_init(threads)
+
+
 def _worker_init(threads: int) -> None:
     # Each process gets its share of the cores: two workers with all threads each would fight.
     # Libraries not loaded yet read the thread variables set by _worker_threads.
@@ -165,7 +192,7 @@ def _process_pool(jobs: int):
         ctx.set_forkserver_preload(["apple_cli.detect.stage", "apple_cli.pipeline", "open3d"])
         with _worker_threads(threads):
             forkserver.ensure_running()  # the server, and so every worker, gets these variables
-        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_init,
+        pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_pool_worker_init,
                                    initargs=(threads,))
         started: Future = Future()
 

@@ -11,7 +11,7 @@ import time
 from functools import partial
 from pathlib import Path
 
-from apple_cli.batch import run_batch
+from apple_cli.batch import keep_heap_warm, run_batch
 from apple_cli.detect.stage import DetectOptions, detect_batch
 from apple_cli.pipeline import cloud_inputs, regions_for_file, write_regions_table
 
@@ -60,4 +60,5 @@ def main():
 
 
 if __name__ == "__main__":
+    keep_heap_warm()  # the allocator policy of the CLI and its workers
     main()

@@ -14,7 +14,9 @@ from pathlib import Path
 
 CODE = """
 import sys, time, resource
+from apple_cli.batch import keep_heap_warm
 from apple_cli.detect.stage import DetectOptions, detect_batch
+keep_heap_warm()  # as the CLI does
 t = time.perf_counter()
 results, failures = detect_batch([sys.argv[1]], sys.argv[2], DetectOptions(detector=sys.argv[3], stop=int(sys.argv[4])))
 assert not failures, failures

@@ -11,6 +11,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial import cKDTree
 
+from apple_cli.batch import keep_heap_warm
 from apple_cli.regions import label_cloud
 
 
@@ -61,4 +62,5 @@ def main():
 
 
 if __name__ == "__main__":
+    keep_heap_warm()  # the allocator policy of the CLI and its workers
     main()

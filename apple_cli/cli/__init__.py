@@ -53,8 +53,11 @@ def cli(ctx, debug):
     """Pick apples with a vacuum cup: RealSense recordings in, suction regions, pick poses and
     cup designs out. Lengths in flags are millimetres; coordinates in files are metres in the
     camera's optical frame (x right, y down, z forward)."""
+    from apple_cli.batch import keep_heap_warm
+
     ctx.ensure_object(dict)
     ctx.obj["debug"] = debug
+    keep_heap_warm()
 
 
 def main() -> None:
