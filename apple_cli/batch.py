@@ -42,7 +42,7 @@ def keep_heap_warm() -> None:
 
     try:
         mallopt = ctypes.CDLL(None).mallopt
-    except (OSError, AttributeError):
+    except (OSError, AttributeError, TypeError):  # no C library to ask, or not glibc
         return
     M_TOP_PAD = -2
     mallopt(M_TOP_PAD, HEAP_TOP_PAD)

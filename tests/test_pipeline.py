@@ -5,6 +5,7 @@ import csv
 import json
 import os
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -162,3 +163,25 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
     rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
     assert f"port d_s {rec['port_diameter_mm']:g} mm" in md
     assert (tmp_path / "figures" / "scene_0000.png").read_bytes()[:4] == b"\x89PNG"
+
+
+HEAP_CHURN = """
+import resource, sys
+import numpy as np
+if sys.argv[1] == "warm":
+    from apple_cli.batch import keep_heap_warm
+    keep_heap_warm()
+x = np.random.default_rng(0).standard_normal(300_000)
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(200):  # a few 2.4 MB temporaries per round, as a cloud's fit makes
+    y = np.sqrt(np.abs(x) + 1.0) * 2.0
+    del y
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def test_keep_heap_warm_stops_the_page_fault_churn():
+    # glibc's default policy returns each freed temporary to the OS and faults it in again
+    faults = {mode: int(subprocess.run([sys.executable, "-c", HEAP_CHURN, mode], capture_output=True, text=True,
+                                        check=True).stdout) for mode in ("default", "warm")}
+    assert faults["warm"] * 20 < faults["default"], faults
