@@ -53,14 +53,18 @@ def balanced_accuracy(label, truth_label):
     return 0.5 * (label[truth_label].mean() + (~label[~truth_label]).mean())
 
 
+def band(kappa, upper, lower):
+    """Suitable where ``lower <= kappa <= upper`` (NaN: not)."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(kappa) & (kappa <= upper) & (kappa >= lower)
+
+
 def best_band(kappa, truth_label):
-    """The (upper, lower) curvature limits that maximise balanced accuracy on these points."""
+    """(balanced accuracy, upper, lower) of the curvature limits that score best on these points."""
     best = (-1.0, None, None)
     for r_mm in np.arange(20.0, 34.01, 0.5):
         for lower in (-10.0, -5.0, -2.5, 0.0):
-            with np.errstate(invalid="ignore"):
-                label = np.isfinite(kappa) & (kappa <= 1000.0 / r_mm) & (kappa >= lower)
-            score = balanced_accuracy(label, truth_label)
+            score = balanced_accuracy(band(kappa, 1000.0 / r_mm, lower), truth_label)
             if score > best[0]:
                 best = (score, 1000.0 / r_mm, lower)
     return best
@@ -92,9 +96,8 @@ def main():
     shipped = label_from_curvature(test["noisy"], R_VS_MM, test["se"], CONFIDENCE)
     print(f"shipped rule (clear both limits by {CONFIDENCE} se): {balanced_accuracy(shipped, t_suit):.3f}")
     _, upper, lower = best_band(train["noisy"], label_from_curvature(train["truth"], R_VS_MM))
-    with np.errstate(invalid="ignore"):
-        band = np.isfinite(test["noisy"]) & (test["noisy"] <= upper) & (test["noisy"] >= lower)
-    print(f"best plain band on the training scenes [{lower:g}, {upper:.1f}]: held-out {balanced_accuracy(band, t_suit):.3f}")
+    print(f"best plain band on the training scenes [{lower:g}, {upper:.1f}]: "
+          f"held-out {balanced_accuracy(band(test['noisy'], upper, lower), t_suit):.3f}")
     score, upper, lower = best_band(test["noise_free"], t_suit)
     print(f"noise-free points, best band [{lower:g}, {upper:.1f}] (chosen on them): {score:.3f}")
 
