@@ -4,6 +4,7 @@ trip, report numbers against the stage outputs."""
 import csv
 import json
 import os
+import platform
 import subprocess
 import sys
 import time
@@ -180,7 +181,7 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
-@pytest.mark.skipif(__import__("platform").libc_ver()[0] != "glibc", reason="a glibc allocator policy")
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="a glibc allocator policy")
 def test_keep_heap_warm_stops_the_page_fault_churn():
     # glibc's default policy returns each freed temporary to the OS and faults it in again
     faults = {mode: int(subprocess.run([sys.executable, "-c", HEAP_CHURN, mode], capture_output=True, text=True,
