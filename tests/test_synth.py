@@ -32,14 +32,13 @@ def test_noise_model_matches_the_real_d435():
     # 0.6-0.75, 0.75-0.9, 0.9-1.2 and 1.2-1.6 m (the surfaces differ), 0.96 on average
     from rosbags.highlevel import AnyReader
 
+    from apple_cli.recordings.images import decode_depth
     from apple_cli.synth.scene import depth_noise_sigma, make_scene, noisy_depth, render_scene
 
-    with AnyReader([FIXTURE]) as reader:
+    with AnyReader([FIXTURE]) as reader:  # both depth frames (the reader pairs only one with colour)
         conns = [c for c in reader.connections if c.topic.endswith("Depth_0/image/data")]
-        frames = []
-        for c, _, raw in reader.messages(connections=conns):
-            msg = reader.deserialize(raw, c.msgtype)
-            frames.append(np.frombuffer(msg.data, np.uint16)[: msg.height * msg.width].reshape(msg.height, msg.width))
+        frames = [np.rint(decode_depth(reader.deserialize(raw, c.msgtype), 0.001) * 1000)
+                  for c, _, raw in reader.messages(connections=conns)]
     rng = np.random.default_rng(0)
     ratios = []
     for near, far in ((0.6, 0.75), (0.75, 0.9), (0.9, 1.2), (1.2, 1.6)):
