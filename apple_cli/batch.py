@@ -48,6 +48,13 @@ def keep_heap_warm() -> None:
     mallopt(M_TOP_PAD, HEAP_TOP_PAD)
 
 
+# For Dask workers, whose tasks run on a thread of their own: glibc gives such a thread its own
+# arena, where a numpy temporary of a few MB is mapped and unmapped on every call under the
+# default policy. Read by glibc when the worker process starts (see :func:`_dask_client`;
+# the README's recipe sets the same for workers started by hand).
+DASK_WORKER_MALLOC_ENV = {"MALLOC_MMAP_THRESHOLD_": str(64 << 20), "MALLOC_TOP_PAD_": str(HEAP_TOP_PAD)}
+
+
 def _pool_worker_init(threads: int) -> None:
     keep_heap_warm()
     _worker_init(threads)
@@ -222,9 +229,10 @@ def _dask_client(dask: str, jobs: int):
 
             # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 for its workers, which hands every
             # freed numpy temporary back to the OS and faults it in again: our workers run a
-            # quarter slower under it. Local workers keep the C library's own policy.
-            with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))), \
-                    dask_config.config.set({"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            # quarter slower under it. Local workers get DASK_WORKER_MALLOC_ENV instead.
+            environ = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
+            environ.update({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in DASK_WORKER_MALLOC_ENV.items()})
+            with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))), dask_config.config.set(environ):
                 cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
                                        dashboard_address=None)
             client = Client(cluster)

@@ -48,12 +48,33 @@ def test_dask_local_equals_serial(two_scenes, tmp_path):
     opts = DetectOptions(detector="color")
     detect_batch(recs, tmp_path / "serial", opts)
     detect_batch(recs, tmp_path / "dask", opts, jobs=2, dask="local")
+    from apple_cli.batch import _dask_client, DASK_WORKER_MALLOC_ENV
+
+    seen = _dask_client("local", 2).run(os.getenv, "MALLOC_MMAP_THRESHOLD_")  # the cluster kept for the chain
+    assert sorted(seen.values()) == [DASK_WORKER_MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]] * 2
     detect_batch(recs, tmp_path / "procs", opts, jobs=2)
     files = sorted(p.relative_to(tmp_path / "serial") for p in (tmp_path / "serial").rglob("*") if p.is_file())
     assert len(files) > 4
     for other in ("dask", "procs"):
         for f in files:
             assert (tmp_path / "serial" / f).read_bytes() == (tmp_path / other / f).read_bytes(), (other, f)
+
+
+def test_dask_scheduler_address_equals_serial(chain, tmp_path):
+    # `--dask ADDRESS` joins a scheduler someone else started (here a LocalCluster of one process)
+    from dask.distributed import LocalCluster
+
+    from apple_cli.batch import close_workers
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "regions"),
+                                     "--dask", cluster.scheduler_address])
+        close_workers()  # the client this run joined with, before the cluster goes
+    assert r.exit_code == 0, r.output
+    files = sorted(p.name for p in (chain / "regions").iterdir() if p.is_file())
+    assert len(files) > 3 and files == sorted(p.name for p in (tmp_path / "regions").iterdir() if p.is_file())
+    for f in files:
+        assert (chain / "regions" / f).read_bytes() == (tmp_path / "regions" / f).read_bytes(), f
 
 
 def test_worker_pool_stays_warm_between_batches():
