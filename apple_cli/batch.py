@@ -90,6 +90,19 @@ def _worker_threads(threads: int):
                 os.environ[k] = v
 
 
+@contextlib.contextmanager
+def _environment_restored():
+    """This process's environment as it was before the block, whatever the block set (Dask's
+    nanny leaves its pre-spawn variables, PYTHONHASHSEED among them, in the caller's)."""
+    saved = dict(os.environ)
+    try:
+        yield
+    finally:
+        if dict(os.environ) != saved:
+            os.environ.clear()
+            os.environ.update(saved)
+
+
 def _call(fn: Callable, item: Any):
     """Run ``fn(item)``, turning a toolkit error into a :class:`Failure` (picklable)."""
     try:
@@ -232,7 +245,8 @@ def _dask_client(dask: str, jobs: int):
             # quarter slower under it. Local workers get DASK_WORKER_MALLOC_ENV instead.
             environ = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
             environ.update({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in DASK_WORKER_MALLOC_ENV.items()})
-            with _worker_threads(max(1, (os.cpu_count() or 1) // max(1, jobs))), dask_config.config.set(environ):
+            threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
+            with _environment_restored(), _worker_threads(threads), dask_config.config.set(environ):
                 cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
                                        dashboard_address=None)
             client = Client(cluster)

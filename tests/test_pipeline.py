@@ -44,12 +44,15 @@ def chain(two_scenes, tmp_path_factory):
 
 
 def test_dask_local_equals_serial(two_scenes, tmp_path):
+    from apple_cli.batch import DASK_WORKER_MALLOC_ENV, _dask_client, close_workers
+
     recs = [two_scenes / f"scene_000{i}.bag" for i in range(2)]
     opts = DetectOptions(detector="color")
     detect_batch(recs, tmp_path / "serial", opts)
+    close_workers()  # this test starts its own LocalCluster
+    env_before = dict(os.environ)
     detect_batch(recs, tmp_path / "dask", opts, jobs=2, dask="local")
-    from apple_cli.batch import _dask_client, DASK_WORKER_MALLOC_ENV
-
+    assert dict(os.environ) == env_before  # the workers' settings do not leak into this process
     seen = _dask_client("local", 2).run(os.getenv, "MALLOC_MMAP_THRESHOLD_")  # the cluster kept for the chain
     assert sorted(seen.values()) == [DASK_WORKER_MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]] * 2
     detect_batch(recs, tmp_path / "procs", opts, jobs=2)
