@@ -67,9 +67,11 @@ def test_dask_scheduler_address_equals_serial(chain, tmp_path):
     # `--dask ADDRESS` joins a scheduler someone else started (here a LocalCluster of one process)
     from dask.distributed import LocalCluster
 
-    from apple_cli.batch import close_workers
+    from apple_cli.batch import _environment_restored, close_workers
 
-    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+    # (Dask's nanny would leave MALLOC_TRIM_THRESHOLD_ and others in this process's environment)
+    with _environment_restored(), LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                               dashboard_address=":0") as cluster:
         r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "regions"),
                                      "--dask", cluster.scheduler_address])
         close_workers()  # the client this run joined with, before the cluster goes
