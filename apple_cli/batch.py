@@ -75,22 +75,6 @@ THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 @contextlib.contextmanager
-def _worker_threads(threads: int):
-    """Thread-count variables for worker processes started inside the block (they read them
-    when numpy, Open3D and torch load, before any initializer could run)."""
-    old = {k: os.environ.get(k) for k in THREAD_VARS}
-    os.environ.update({k: str(threads) for k in THREAD_VARS})
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-@contextlib.contextmanager
 def _environment_restored():
     """This process's environment as it was before the block, whatever the block set (Dask's
     nanny leaves its pre-spawn variables, PYTHONHASHSEED among them, in the caller's)."""
@@ -101,6 +85,16 @@ def _environment_restored():
         if dict(os.environ) != saved:
             os.environ.clear()
             os.environ.update(saved)
+
+
+@contextlib.contextmanager
+def _worker_threads(threads: int):
+    """Thread-count variables for worker processes started inside the block (they read them
+    when numpy, Open3D and torch load, before any initializer could run); this process's
+    environment is left as it was."""
+    with _environment_restored():
+        os.environ.update({k: str(threads) for k in THREAD_VARS})
+        yield
 
 
 def _call(fn: Callable, item: Any):
@@ -246,7 +240,7 @@ def _dask_client(dask: str, jobs: int):
             environ = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
             environ.update({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in DASK_WORKER_MALLOC_ENV.items()})
             threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
-            with _environment_restored(), _worker_threads(threads), dask_config.config.set(environ):
+            with _worker_threads(threads), dask_config.config.set(environ):
                 cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
                                        dashboard_address=None)
             client = Client(cluster)
