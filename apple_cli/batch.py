@@ -237,8 +237,8 @@ def _dask_client(dask: str, jobs: int):
             # Dask's nanny sets MALLOC_TRIM_THRESHOLD_=65536 for its workers, which hands every
             # freed numpy temporary back to the OS and faults it in again: our workers run a
             # quarter slower under it. Local workers get DASK_WORKER_MALLOC_ENV instead.
-            environ = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
-            environ.update({f"distributed.nanny.pre-spawn-environ.{k}": v for k, v in DASK_WORKER_MALLOC_ENV.items()})
+            environ = {f"distributed.nanny.pre-spawn-environ.{k}": v
+                       for k, v in {"MALLOC_TRIM_THRESHOLD_": None, **DASK_WORKER_MALLOC_ENV}.items()}
             threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
             with _worker_threads(threads), dask_config.config.set(environ):
                 cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,

@@ -75,7 +75,9 @@ def test_dask_scheduler_address_equals_serial(chain, tmp_path):
         r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "regions"),
                                      "--dask", cluster.scheduler_address])
         close_workers()  # the client this run joined with, before the cluster goes
+        ran = cluster.scheduler.task_prefixes  # the clouds went to that scheduler, not serially here
     assert r.exit_code == 0, r.output
+    assert "call_chunk" in ran  # batch._call_chunk tasks (Dask drops the leading underscore)
     files = sorted(p.name for p in (chain / "regions").iterdir() if p.is_file())
     assert len(files) > 3 and files == sorted(p.name for p in (tmp_path / "regions").iterdir() if p.is_file())
     for f in files:
