@@ -344,6 +344,8 @@ def _local_moment_columns() -> np.ndarray:
 
 _TENSOR4 = _tensor_index()
 _LOCAL_MOMENTS = _local_moment_columns()
+# one index at a time, each a batched matmul (numpy's "optimal" path; a fixed path skips the search)
+_ROTATE_PATH = ["einsum_path", (0, 4), (0, 3), (0, 2), (0, 1)]
 
 
 def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, pairs=None):
@@ -412,9 +414,8 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     frame = np.stack([t1, t2, n], axis=1)
     rot[:, 1:, 1:] = frame
     rot[:, 1:, 0] = -np.einsum("nij,nj->ni", frame, ua)
-    T = raw[:, _TENSOR4].reshape(nA, 4, 64)
-    for _ in range(4):  # rotate the first index, then move it last: four turns rotate them all
-        T = np.matmul(rot, T).reshape(nA, 4, 16, 4).transpose(0, 2, 3, 1).reshape(nA, 4, 64)
+    T = raw[:, _TENSOR4].reshape(nA, 4, 4, 4, 4)
+    T = np.einsum("nia,njb,nkc,nld,nabcd->nijkl", rot, rot, rot, rot, T, optimize=_ROTATE_PATH)
     S = T.reshape(nA, 256)[:, _LOCAL_MOMENTS]
     col = {(0, 0): 0, (1, 0): 1, (0, 1): 2, (2, 0): 3, (1, 1): 4, (0, 2): 5, (3, 0): 6, (2, 1): 7, (1, 2): 8,
            (0, 3): 9, (4, 0): 10, (3, 1): 11, (2, 2): 12, (1, 3): 13, (0, 4): 14}
@@ -467,18 +468,20 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     pairs = radius_pairs(points, PRESELECT * radius, anchors)
     kappa, normal, _, kappa_se = local_quadric_fits(points, anchors, radius, pairs)
     good = np.isfinite(kappa) & np.isfinite(kappa_se)
-    # the anchors near each point are among the pairs already found
+    # the anchors near each point are among the pairs already found (grouped by anchor, so
+    # they make an anchors x points matrix as they are; its transpose sums over anchors)
     idx, splits, dist2 = pairs
-    owner = np.repeat(np.arange(len(anchors)), np.diff(splits))
-    close = (dist2 <= (SMOOTH_FRACTION * radius) ** 2) & good[owner]
-    smooth = sparse.csr_matrix((np.ones(int(close.sum())), (idx[close], owner[close])),
-                               shape=(len(points), len(anchors)))
-    count = smooth @ np.ones(len(anchors))
+    close = np.flatnonzero(dist2 <= (SMOOTH_FRACTION * radius) ** 2)
+    near = sparse.csr_matrix((np.ones(len(close)), idx.take(close), np.searchsorted(close, splits)),
+                             shape=(len(anchors), len(points)))
+    values = np.zeros((len(anchors), 6))  # failed fits add nothing, not even to the count
+    values[good] = np.column_stack([np.ones(int(good.sum())), kappa[good], kappa_se[good], normal[good]])
+    sums = near.T @ values
+    count = sums[:, 0]
     with np.errstate(invalid="ignore", divide="ignore"):
-        k = (smooth @ np.where(good, kappa, 0.0)) / count
-        se = (smooth @ np.where(good, kappa_se, 0.0)) / count
-        n = smooth @ np.where(good[:, None], normal, 0.0)
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        k = sums[:, 1] / count
+        se = sums[:, 2] / count
+        n = sums[:, 3:] / np.linalg.norm(sums[:, 3:], axis=1, keepdims=True)
     k[count < 1] = np.nan
     se[count < 1] = np.nan
     n[count < 1] = np.nan
@@ -584,8 +587,8 @@ def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
         return f.surface[0], f.normal[0]
     dist2 = np.einsum("ij,ij->i", points - q, points - q)
     near = np.nonzero(dist2 <= (PRESELECT * radius) ** 2)[0]   # its patch, no search needed
-    pairs = (near, np.array([0, len(near)]), dist2[near])
-    _, normal, surface, _ = local_quadric_fits(points, q[None, :], radius, pairs)
+    pairs = (np.arange(len(near)), np.array([0, len(near)]), dist2[near])
+    _, normal, surface, _ = local_quadric_fits(points[near], q[None, :], radius, pairs)
     return surface[0], normal[0]
 
 
@@ -609,17 +612,17 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
     cand = label & finite & np.isfinite(normal).all(axis=1)
     if not cand.any():
         return Pick("no-suitable-region")
-    bad = finite & ~label
-    if bad.any():
-        clearance, _ = cKDTree(points[bad]).query(points[cand], k=1)
-    else:
-        clearance = np.full(cand.sum(), np.inf)
-    # the silhouette is unsafe too: a cup there hangs over the edge
-    hull_gap = _edge_distance(points[finite], points[cand])
-    clearance = np.minimum(clearance, hull_gap)
     idx = np.nonzero(cand)[0]
     view = points[idx] / np.linalg.norm(points[idx], axis=1, keepdims=True)
     facing = np.einsum("ij,ij->i", -normal[idx], view)  # 1: normal straight at the camera
+    # the silhouette is unsafe too (a cup there hangs over the edge), so the distance to it
+    # caps a candidate's clearance and its score
+    edge = _silhouette_distance(points[finite])(points[idx])
+
+    def clearance_score(c):
+        return PICK_CLEARANCE_WEIGHT * np.minimum(c, 2 * margin_m) / max(margin_m, 1e-9)
+
+    clearance = _LazyClearance(points[idx], points[finite & ~label], edge, facing + clearance_score(edge))
     pools = [np.ones(len(idx), dtype=bool)]
     if preferred is not None and preferred[idx].any():
         pools.insert(0, preferred[idx])
@@ -627,15 +630,19 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
     while needs[-1] > 0.002:
         needs.append(needs[-1] / 2)
     for pool, need in ((p, n) for p in pools for n in needs):
-        ok = pool & (clearance >= need)
-        if ok.any():
+        if clearance.any_clear(pool, need):
             break
-    if not ok.any():
+    else:
         return Pick("no-suitable-region")
     # facing first; clearance breaks near-ties so the cup sits deep inside the region
-    score = facing + PICK_CLEARANCE_WEIGHT * np.minimum(clearance, 2 * margin_m) / max(margin_m, 1e-9)
-    score[~ok] = -np.inf
-    best = int(np.argmax(score))
+    while True:
+        c = clearance.values  # NaN where not yet measured: never ok
+        score = facing + clearance_score(c)
+        score[~(pool & (c >= need))] = -np.inf
+        best = int(np.argmax(score))
+        if score[best] > clearance.best_unmeasured_ceiling:
+            break
+        clearance.measure_more()
     i = int(idx[best])
     position, n = points[i].copy(), normal[i]
     if refit is not None:
@@ -644,32 +651,84 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
             position, n = fpos, fn
     approach = -n / np.linalg.norm(n)
     return Pick("ok", i, position, approach, approach_quaternion(approach),
-                float(radius[i] * 1000.0), float(clearance[best] * 1000.0),
+                float(radius[i] * 1000.0), float(clearance.values[best] * 1000.0),
                 float(np.degrees(np.arccos(np.clip(facing[best], -1, 1)))))
 
 
-def _edge_distance(all_pts: np.ndarray, query: np.ndarray) -> np.ndarray:
-    """Distance from each query point to the cloud's silhouette, seen from the camera."""
+class _LazyClearance:
+    """Clearance of pick candidates (distance to the nearest unsuitable point, capped by the
+    distance to the silhouette), measured best ceiling first and only as far as the choice
+    needs: the pick is decided once no unmeasured candidate could still score higher.
+
+    Attributes:
+        values: (C,) clearance in metres, NaN where not measured yet.
+    """
+
+    FIRST = 256  # candidates measured at first; each further round doubles the measured
+
+    def __init__(self, candidates, unsafe, edge, ceiling):
+        """Args: candidates (C, 3); unsafe (U, 3) points; edge (C,) distances to the
+        silhouette; ceiling (C,) the best score each candidate could reach."""
+        self._candidates = candidates
+        self._tree = cKDTree(unsafe) if len(unsafe) else None
+        self._edge = edge
+        self._ceiling = ceiling
+        self._order = np.argsort(-ceiling, kind="stable")
+        self.values = np.full(len(candidates), np.nan)
+        self._done = 0
+        self.measure_more()
+
+    @property
+    def best_unmeasured_ceiling(self) -> float:
+        """The highest score a candidate not measured yet could reach (-inf: all measured)."""
+        return float(self._ceiling[self._order[self._done]]) if self._done < len(self._order) else -np.inf
+
+    def measure_more(self) -> None:
+        stop = min(len(self._order), max(self.FIRST, 2 * self._done))
+        sel = self._order[self._done:stop]
+        gap = (self._tree.query(self._candidates[sel], k=1)[0] if self._tree is not None
+               else np.full(len(sel), np.inf))
+        self.values[sel] = np.minimum(gap, self._edge[sel])
+        self._done = stop
+
+    def any_clear(self, pool: np.ndarray, need: float) -> bool:
+        """Whether some candidate in ``pool`` has at least ``need`` of clearance."""
+        while not (pool & (self.values >= need)).any():
+            rest = self._order[self._done:]
+            if not (pool[rest] & (self._edge[rest] >= need)).any():
+                return False
+            self.measure_more()
+        return True
+
+
+def _silhouette_distance(all_pts: np.ndarray):
+    """A function giving the distance (m) from query points to the cloud's silhouette, seen
+    from the camera."""
     import cv2
 
     ang = all_pts[:, :2] / all_pts[:, 2:3]
     z = float(np.median(all_pts[:, 2]))
     # rasterise the view at about the point spacing, close the gaps, then a distance transform
     sample = ang[:: max(1, len(ang) // 500)]
-    spacing = float(np.median(cKDTree(ang).query(sample, k=2)[0][:, 1]))
+    # (an unbalanced tree builds in half the time and finds the same neighbours)
+    spacing = float(np.median(cKDTree(ang, balanced_tree=False, compact_nodes=False).query(sample, k=2)[0][:, 1]))
     cell = max(spacing * 2.5, 1e-6)
     lo = ang.min(axis=0) - 3 * cell
     ij = np.floor((ang - lo) / cell).astype(np.int64)
     shape = ij.max(axis=0) + 4
     if shape[0] * shape[1] > 4_000_000:
-        return np.full(len(query), np.inf)
+        return lambda query: np.full(len(query), np.inf)
     img = np.zeros((int(shape[1]), int(shape[0])), np.uint8)
     img[ij[:, 1], ij[:, 0]] = 1
     img = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     dist = cv2.distanceTransform(img, cv2.DIST_L2, 5)
-    qij = np.floor((query[:, :2] / query[:, 2:3] - lo) / cell).astype(np.int64)
-    qij = np.clip(qij, 0, shape - 1)
-    return dist[qij[:, 1], qij[:, 0]] * cell * z
+
+    def distance(query: np.ndarray) -> np.ndarray:
+        qij = np.floor((query[:, :2] / query[:, 2:3] - lo) / cell).astype(np.int64)
+        qij = np.clip(qij, 0, shape - 1)
+        return dist[qij[:, 1], qij[:, 0]] * cell * z
+
+    return distance
 
 
 def approach_quaternion(approach: np.ndarray) -> list[float]:
