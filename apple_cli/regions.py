@@ -76,18 +76,21 @@ def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = N
 
     Returns:
         ``(indices, splits, squared_distances)``: the neighbours of query ``i`` are
-        ``indices[splits[i]:splits[i + 1]]``.
+        ``indices[splits[i]:splits[i + 1]]``; indices and splits are int32 (what scipy's
+        sparse matrices take without a copy).
     """
     import open3d as o3d
 
     pts = np.ascontiguousarray(points, dtype=np.float64)
     q = pts if query is None else np.ascontiguousarray(query, dtype=np.float64)
     if len(pts) == 0 or len(q) == 0:
-        return np.zeros(0, np.int64), np.zeros(len(q) + 1, np.int64), np.zeros(0)
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts))
+        return np.zeros(0, np.int32), np.zeros(len(q) + 1, np.int32), np.zeros(0)
+    if len(pts) * len(q) >= 2 ** 31:
+        raise RegionsError(f"{len(pts)} points and {len(q)} queries are too many for one search")
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts), o3d.core.Dtype.Int32)
     nns.fixed_radius_index(radius)
     idx, dist, splits = nns.fixed_radius_search(o3d.core.Tensor(q), radius, sort=False)
-    return idx.numpy().astype(np.int64, copy=False), splits.numpy().astype(np.int64, copy=False), dist.numpy()
+    return idx.numpy(), splits.numpy(), dist.numpy()
 
 
 def neighbour_matrix(points: np.ndarray, radius: float, query: np.ndarray | None = None) -> sparse.csr_matrix:
@@ -348,6 +351,97 @@ _LOCAL_MOMENTS = _local_moment_columns()
 _ROTATE_PATH = ["einsum_path", (0, 4), (0, 3), (0, 2), (0, 1)]
 
 
+def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
+    """Unit eigenvectors of the smallest eigenvalue of symmetric 3x3 matrices, in closed form.
+
+    The eigenvalue from the trigonometric solution of the characteristic cubic, the vector as
+    the longest cross product of two rows of ``cov - lambda I``; matrices whose two smallest
+    eigenvalues (nearly) coincide go to LAPACK. A batch of LAPACK calls costs a microsecond or
+    two per matrix, this a fraction of that.
+
+    Args:
+        cov: (N, 3, 3) symmetric.
+
+    Returns:
+        (N, 3), sign arbitrary.
+    """
+    if len(cov) < 32:  # too few for the batch to pay
+        return np.linalg.eigh(cov)[1][:, :, 0]
+    a, b, c = cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]
+    d, e, f = cov[:, 0, 1], cov[:, 1, 2], cov[:, 0, 2]
+    q = (a + b + c) / 3
+    off = d * d + e * e + f * f
+    p = np.sqrt(((a - q) ** 2 + (b - q) ** 2 + (c - q) ** 2 + 2 * off) / 6)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        det = (a - q) * ((b - q) * (c - q) - e * e) - d * (d * (c - q) - e * f) + f * (d * e - (b - q) * f)
+        cos3 = np.clip(det / (2 * p ** 3), -1.0, 1.0)
+    lam = q + 2 * p * np.cos(np.arccos(cos3) / 3 + 2 * np.pi / 3)
+    fro2 = a * a + b * b + c * c + 2 * off
+    a, b, c = a - lam, b - lam, c - lam   # rows (a d f), (d b e), (f e c)
+    cands = np.stack([d * e - f * b, f * d - a * e, a * b - d * d,     # row 0 x row 1
+                      d * c - f * e, f * f - a * c, a * e - d * f,     # row 0 x row 2
+                      b * c - e * e, e * f - d * c, d * e - b * f],    # row 1 x row 2
+                     axis=1).reshape(-1, 3, 3)
+    length2 = np.einsum("nki,nki->nk", cands, cands)
+    pick = np.argmax(length2, axis=1)
+    vec = cands[np.arange(len(cov)), pick]
+    longest = length2[np.arange(len(cov)), pick]
+    scale = fro2 * fro2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vec = vec / np.sqrt(longest)[:, None]
+        weak = ~(longest > 1e-16 * scale)   # NaN too
+    if weak.any():
+        vec[weak] = np.linalg.eigh(cov[weak])[1][:, :, 0]
+    return vec
+
+
+def cholesky_rows(G: np.ndarray) -> np.ndarray:
+    """Cholesky factors of a batch of small symmetric positive-definite matrices, computed
+    across the batch (each step one vector operation over all matrices).
+
+    Args:
+        G: (N, m, m).
+
+    Returns:
+        (m, m, N) lower factors L (G = L L^T), batch last; NaN rows where G is not positive
+        definite.
+    """
+    if len(G) < 32:  # too few for the batch to pay
+        try:
+            return np.ascontiguousarray(np.moveaxis(np.linalg.cholesky(G), 0, -1))
+        except np.linalg.LinAlgError:
+            pass
+    g = np.ascontiguousarray(np.moveaxis(G, 0, -1))
+    m = g.shape[0]
+    L = np.zeros_like(g)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(m):
+            L[j, j] = np.sqrt(g[j, j] - (L[j, :j] ** 2).sum(axis=0))
+            for i in range(j + 1, m):
+                L[i, j] = (g[i, j] - (L[i, :j] * L[j, :j]).sum(axis=0)) / L[j, j]
+    return L
+
+
+def cholesky_forward(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """y with L y = b for each factor of :func:`cholesky_rows` (b: (N, m)); then
+    ``(y ** 2).sum(1)`` is b' G^-1 b."""
+    m = L.shape[0]
+    y = np.empty((m, b.shape[0]))
+    for i in range(m):
+        y[i] = (b[:, i] - (L[i, :i] * y[:i]).sum(axis=0)) / L[i, i]
+    return y.T
+
+
+def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with G x = b for each factor of :func:`cholesky_rows` (b: (N, m))."""
+    y = cholesky_forward(L, b).T
+    m = L.shape[0]
+    x = np.empty_like(y)
+    for i in range(m - 1, -1, -1):
+        x[i] = (y[i] - (L[i + 1:, i] * x[i + 1:]).sum(axis=0)) / L[i, i]
+    return x.T
+
+
 def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, pairs=None):
     """Height-field fits in each anchor's tangent frame.
 
@@ -383,29 +477,31 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     u = (points - origin) / radius          # O(1) coordinates keep the sums well conditioned
     ua = (anchors - origin) / radius
     # normal: smallest principal axis of the neighbourhood (covariance from one sparse product)
-    # int32 indices and one array of ones serve both sparse matrices (scipy would copy them)
-    idx32, ones = idx.astype(np.int32), np.ones(len(idx))
-    W = sparse.csr_matrix((ones, idx32, splits.astype(np.int32)), shape=(nA, len(points)))
+    # int32 indices and one array of ones serve both sparse matrices (scipy would copy others)
+    idx32, ones = idx.astype(np.int32, copy=False), np.ones(len(idx))
+    W = sparse.csr_matrix((ones, idx32, splits.astype(np.int32, copy=False)), shape=(nA, len(points)))
     sums = W @ _monomials(u, 2)
     cnt = np.maximum(counts, 1)[:, None]
     m1 = sums[:, 1:4] / cnt
     cov = _symmetric(sums[:, 4:10] / cnt) - m1[:, :, None] * m1[:, None, :]
     cov[~has] = np.eye(3)
-    _, vec = np.linalg.eigh(cov)
-    n = vec[:, :, 0]
+    n = smallest_eigenvectors(cov)
     n *= np.where(np.einsum("ij,ij->i", n, anchors) > 0, -1.0, 1.0)[:, None]  # towards the camera
-    t1 = np.cross(n, np.array([0.0, 1.0, 0.0]))
+    t1 = np.stack([-n[:, 2], np.zeros(nA), n[:, 0]], axis=1)     # n x (0, 1, 0)
     t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
     t2 = np.cross(n, t1)
-    # the patch: pairs within one radius across the normal (the only per-pair work)
-    # (1-D gathers and repeats: much faster than gathering rows)
-    h = -np.repeat(np.einsum("ij,ij->i", ua, n), counts)
+    # the patch: pairs within one radius across the normal (the only per-pair work; 1-D
+    # gathers and repeats are much faster than gathering rows, float32 is plenty for a cut)
+    h = -np.repeat(np.einsum("ij,ij->i", ua, n).astype(np.float32), counts)
+    u32, n32 = np.ascontiguousarray(u.T, dtype=np.float32), n.astype(np.float32)
     for c in range(3):
-        h += np.ascontiguousarray(u[:, c]).take(idx) * np.repeat(n[:, c], counts)
+        term = u32[c].take(idx32)
+        term *= np.repeat(n32[:, c], counts)
+        h += term
     h *= h
-    keep = dist2 - radius ** 2 * h <= radius ** 2
-    kept = np.concatenate([[0], np.cumsum(keep, dtype=np.int32)])[splits]
-    Wk = sparse.csr_matrix((ones[:int(kept[-1])], idx32[keep], kept), shape=(nA, len(points)))
+    keep = np.flatnonzero(dist2 - radius ** 2 * h <= radius ** 2)
+    Wk = sparse.csr_matrix((ones[:len(keep)], idx32.take(keep), np.searchsorted(keep, splits).astype(np.int32)),
+                           shape=(nA, len(points)))
     # moments up to degree 4 about the origin, then moved into each anchor's tangent frame
     # (x = t1, y = t2, h = n; homogeneous coordinates fold the shift into the rotation)
     raw = Wk @ _monomials(u, 4)
@@ -427,9 +523,9 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     good = has & (S[:, 0] >= MIN_NEIGHBOURS)
     G[~good] = np.eye(6)
     G += 1e-12 * np.trace(G, axis1=1, axis2=2)[:, None, None] * np.eye(6)
-    Ginv = np.linalg.inv(G)
+    chol = cholesky_rows(G)
     b = S[:, 15:21]
-    c = np.einsum("nij,nj->ni", Ginv, b)
+    c = cholesky_solve(chol, b)
     fx, fy = c[:, 1], c[:, 2]
     fxx, fxy, fyy = 2 * c[:, 3], c[:, 4], 2 * c[:, 5]
     wgt = 1 + fx * fx + fy * fy
@@ -438,8 +534,9 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     # its standard error: residual variance times the design's inverse, along dH/d(c3, c4, c5)
     n_fit = S[:, 0]
     sigma2 = np.maximum(S[:, 21] - np.einsum("ni,ni->n", b, c), 0.0) / np.maximum(n_fit - 6, 1)
-    grad = np.stack([-(1 + fy * fy), fx * fy, -(1 + fx * fx)], axis=1) / wgt[:, None] ** 1.5
-    H_var = sigma2 * np.einsum("ni,nij,nj->n", grad, Ginv[:, 3:6, 3:6], grad)
+    grad = np.zeros((nA, 6))
+    grad[:, 3:6] = np.stack([-(1 + fy * fy), fx * fy, -(1 + fx * fx)], axis=1) / wgt[:, None] ** 1.5
+    H_var = sigma2 * (cholesky_forward(chol, grad) ** 2).sum(axis=1)  # grad' G^-1 grad
     # a paraboloid fitted to a sphere cap over a disc of radius rho (= 1 here) over-reads
     # its curvature by (1 + rho^2 k^2 / 4)
     H = H / (1 + 0.25 * H * H)
