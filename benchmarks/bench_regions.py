@@ -12,7 +12,7 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from apple_cli.batch import keep_heap_warm
-from apple_cli.regions import label_cloud
+from apple_cli.regions import CONFIDENCE, label_cloud, label_from_curvature, smoothed_curvature
 
 
 def apple_cloud(n=4000, R=0.04, sigma=0.0023, seed=0):
@@ -51,14 +51,22 @@ def main():
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     t_o3d = best_of(lambda: pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(0.015)))
     t_robust = best_of(lambda: label_cloud(pts))
+
+    def labels_only():
+        k, se, _ = smoothed_curvature(pts, 0.015)
+        return label_from_curvature(k, 25.0, se, CONFIDENCE)
+
+    assert (labels_only() == label_cloud(pts).label).all()
+    t_labels = best_of(labels_only)
     t_paper = best_of(lambda: label_cloud(pts, method="paper"))
     t_loop = best_of(lambda: lstsq_loop(pts), repeat=1)
     print(f"points: {len(pts)}")
     print(f"open3d estimate_normals(r=15mm): {t_o3d * 1e3:8.1f} ms")
     print(f"label_cloud robust:              {t_robust * 1e3:8.1f} ms   ratio vs open3d {t_robust / t_o3d:5.2f} (target <= 1.0)")
+    print(f"  of which the labels alone:     {t_labels * 1e3:8.1f} ms   (the rest is the pick)")
     print(f"label_cloud paper:               {t_paper * 1e3:8.1f} ms   ratio vs open3d {t_paper / t_o3d:5.2f}")
     print(f"per-point lstsq loop:            {t_loop * 1e3:8.1f} ms   speed-up robust {t_loop / t_robust:5.1f}x, "
-          f"paper {t_loop / t_paper:5.1f}x (target >= 50x)")
+          f"paper {t_loop / t_paper:5.1f}x (target >= 50x); labels alone {t_loop / t_labels:5.1f}x")
 
 
 if __name__ == "__main__":

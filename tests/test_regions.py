@@ -175,12 +175,13 @@ def test_flat_patch_is_suitable_for_robust():
     assert reg.pick.approach == pytest.approx([0, 0, 1], abs=1e-6)
 
 
-def test_tangent_frame_moments_equal_a_direct_fit():
+@pytest.mark.parametrize("step", [97, 19])   # 26 anchors go to LAPACK, 132 to the batched closed forms
+def test_tangent_frame_moments_equal_a_direct_fit(step):
     # the sparse-product + rotated-moment path against an explicit least-squares fit per anchor
     from apple_cli.regions import PRESELECT, local_quadric_fits
 
     pts = sphere_view(0.03, sigma=0.001, n=2500, seed=3)
-    anchors = pts[::97]
+    anchors = pts[::step]
     r = 0.015
     kappa, normal, _, se = local_quadric_fits(pts, anchors, r)
     for a, k_fast, s_fast in zip(anchors, kappa, se):
@@ -266,3 +267,73 @@ def test_pick_jitter_between_frames(tmp_path, synth_noisy):
     noisy = evaluate_regions([out / "scene_0000.bag"], groups=2)
     assert noisy["apples"] == 2 * evaluate_regions([out / "scene_0000.bag"])["apples"]
     assert 0.0 < noisy["pick_jitter_mm_median"] < 60.0
+
+
+def test_closed_form_eigenvectors_and_batched_cholesky_match_lapack():
+    from apple_cli.regions import cholesky_forward, cholesky_rows, cholesky_solve, smallest_eigenvectors
+
+    rng = np.random.default_rng(5)
+    # surface-like covariances in random orientations, plus degenerate ones (a line, a point)
+    spread = rng.normal(size=(300, 40, 3)) * np.array([1.0, 0.4, 0.02])
+    spread = spread @ np.linalg.qr(rng.normal(size=(300, 3, 3)))[0]
+    cov = np.einsum("nki,nkj->nij", spread, spread) / 40
+    cov[:5] = np.outer([1.0, 2.0, 3.0], [1.0, 2.0, 3.0])
+    cov[5:10] = 0.0
+    vec = smallest_eigenvectors(cov)
+    assert np.allclose(np.linalg.norm(vec, axis=1), 1.0)
+    lapack = np.linalg.eigh(cov[10:])[1][:, :, 0]
+    assert np.abs(np.abs(np.einsum("ij,ij->i", vec[10:], lapack)) - 1).max() < 1e-12
+    assert np.allclose(np.einsum("nij,nj->ni", cov[:5], vec[:5]), 0.0, atol=1e-12)  # in the null space
+
+    a = rng.normal(size=(200, 6, 9))
+    G = a @ np.swapaxes(a, 1, 2)
+    b = rng.normal(size=(200, 6))
+    L = cholesky_rows(G)
+    assert np.allclose(cholesky_solve(L, b), np.linalg.solve(G, b[:, :, None])[:, :, 0], rtol=1e-9, atol=1e-12)
+    quad = np.einsum("ni,ni->n", b, np.linalg.solve(G, b[:, :, None])[:, :, 0])
+    assert np.allclose((cholesky_forward(L, b) ** 2).sum(axis=1), quad, rtol=1e-9)
+    G[0] = -np.eye(6)  # not positive definite: NaN for that one, the others unharmed
+    L = cholesky_rows(G)
+    assert np.isnan(L[:, :, 0]).any() and np.isfinite(L[:, :, 1:]).all()
+
+
+def _exhaustive_pick(points, label, normal, margin_m, preferred):
+    """choose_pick's rule with every candidate's clearance measured (no refit)."""
+    from scipy.spatial import cKDTree
+
+    from apple_cli.regions import PICK_CLEARANCE_WEIGHT, _silhouette_distance
+
+    idx = np.nonzero(label)[0]
+    clearance = cKDTree(points[~label]).query(points[idx])[0]
+    clearance = np.minimum(clearance, _silhouette_distance(points)(points[idx]))
+    view = points[idx] / np.linalg.norm(points[idx], axis=1, keepdims=True)
+    facing = np.einsum("ij,ij->i", -normal[idx], view)
+    needs = [margin_m]
+    while needs[-1] > 0.002:
+        needs.append(needs[-1] / 2)
+    for pool in (preferred[idx], np.ones(len(idx), bool)):
+        for need in needs:
+            ok = pool & (clearance >= need)
+            if ok.any():
+                score = facing + PICK_CLEARANCE_WEIGHT * np.minimum(clearance, 2 * margin_m) / margin_m
+                score[~ok] = -np.inf
+                return int(idx[np.argmax(score)])
+    return -1
+
+
+@pytest.mark.parametrize("seed, blobs, share", [(0, 1, 0.0), (1, 4, 0.02), (2, 7, 0.3), (3, 10, 1.0),
+                                               (4, 13, 0.5), (5, 16, 0.05), (6, 150, 0.5), (7, 400, 0.0)])
+def test_pick_measuring_clearance_lazily_chooses_as_measuring_all(seed, blobs, share):
+    from apple_cli.regions import choose_pick
+
+    rng = np.random.default_rng(seed)
+    pts = sphere_view(0.035, n=5000, sigma=0.001, seed=seed)
+    normal = (pts - np.array([0.01, -0.02, 0.75])) / 0.035
+    # unsuitable blobs (many small ones leave no 10 mm clearance anywhere), and a preferred
+    # subset that may not exist
+    centres = pts[rng.choice(len(pts), blobs)]
+    dist = np.min(np.linalg.norm(pts[:, None] - centres[None], axis=2), axis=1)
+    label = dist > (rng.uniform(0.003, 0.012) if blobs < 100 else 0.001)
+    preferred = label & (rng.random(len(pts)) < share)
+    pick = choose_pick(pts, label, normal, np.full(len(pts), 0.035), 0.01, preferred=preferred)
+    assert pick.index == _exhaustive_pick(pts, label, normal, 0.01, preferred)
