@@ -77,7 +77,7 @@ def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = N
     Returns:
         ``(indices, splits, squared_distances)``: the neighbours of query ``i`` are
         ``indices[splits[i]:splits[i + 1]]``; indices and splits are int32 (what scipy's
-        sparse matrices take without a copy).
+        sparse matrices take without a copy) unless the pairs could overflow it.
     """
     import open3d as o3d
 
@@ -85,9 +85,8 @@ def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = N
     q = pts if query is None else np.ascontiguousarray(query, dtype=np.float64)
     if len(pts) == 0 or len(q) == 0:
         return np.zeros(0, np.int32), np.zeros(len(q) + 1, np.int32), np.zeros(0)
-    if len(pts) * len(q) >= 2 ** 31:
-        raise RegionsError(f"{len(pts)} points and {len(q)} queries are too many for one search")
-    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts), o3d.core.Dtype.Int32)
+    small = len(pts) * len(q) < 2 ** 31   # at most that many pairs
+    nns = o3d.core.nns.NearestNeighborSearch(o3d.core.Tensor(pts), o3d.core.Dtype.Int32 if small else o3d.core.Dtype.Int64)
     nns.fixed_radius_index(radius)
     idx, dist, splits = nns.fixed_radius_search(o3d.core.Tensor(q), radius, sort=False)
     return idx.numpy(), splits.numpy(), dist.numpy()
@@ -478,8 +477,9 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     ua = (anchors - origin) / radius
     # normal: smallest principal axis of the neighbourhood (covariance from one sparse product)
     # int32 indices and one array of ones serve both sparse matrices (scipy would copy others)
-    idx32, ones = idx.astype(np.int32, copy=False), np.ones(len(idx))
-    W = sparse.csr_matrix((ones, idx32, splits.astype(np.int32, copy=False)), shape=(nA, len(points)))
+    index = np.int32 if len(idx) < 2 ** 31 else np.int64
+    cols, ones = idx.astype(index, copy=False), np.ones(len(idx))
+    W = sparse.csr_matrix((ones, cols, splits.astype(index, copy=False)), shape=(nA, len(points)))
     sums = W @ _monomials(u, 2)
     cnt = np.maximum(counts, 1)[:, None]
     m1 = sums[:, 1:4] / cnt
@@ -495,12 +495,12 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     h = -np.repeat(np.einsum("ij,ij->i", ua, n).astype(np.float32), counts)
     u32, n32 = np.ascontiguousarray(u.T, dtype=np.float32), n.astype(np.float32)
     for c in range(3):
-        term = u32[c].take(idx32)
+        term = u32[c].take(cols)
         term *= np.repeat(n32[:, c], counts)
         h += term
     h *= h
     keep = np.flatnonzero(dist2 - radius ** 2 * h <= radius ** 2)
-    Wk = sparse.csr_matrix((ones[:len(keep)], idx32.take(keep), np.searchsorted(keep, splits).astype(np.int32)),
+    Wk = sparse.csr_matrix((ones[:len(keep)], cols.take(keep), np.searchsorted(keep, splits).astype(index)),
                            shape=(nA, len(points)))
     # moments up to degree 4 about the origin, then moved into each anchor's tangent frame
     # (x = t1, y = t2, h = n; homogeneous coordinates fold the shift into the rotation)

@@ -337,3 +337,16 @@ def test_pick_measuring_clearance_lazily_chooses_as_measuring_all(seed, blobs, s
     preferred = label & (rng.random(len(pts)) < share)
     pick = choose_pick(pts, label, normal, np.full(len(pts), 0.035), 0.01, preferred=preferred)
     assert pick.index == _exhaustive_pick(pts, label, normal, 0.01, preferred)
+
+
+def test_radius_pairs_widen_their_indices_when_int32_could_overflow():
+    from scipy.spatial import cKDTree
+
+    from apple_cli.regions import radius_pairs
+
+    pts = np.random.default_rng(2).random((50_000, 3))   # 50,000 x 50,000 possible pairs > 2^31
+    idx, splits, _ = radius_pairs(pts, 0.01)
+    assert idx.dtype == np.int64 and splits.dtype == np.int64
+    assert splits[-1] == cKDTree(pts).query_ball_point(pts, 0.01, return_length=True).sum()
+    small_idx, small_splits, _ = radius_pairs(pts[:1000], 0.05)
+    assert small_idx.dtype == np.int32 and small_splits.dtype == np.int32
