@@ -422,8 +422,15 @@ def cholesky_rows(G: np.ndarray) -> np.ndarray:
 
 
 def cholesky_forward(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """y with L y = b for each factor of :func:`cholesky_rows` (b: (N, m)); then
-    ``(y ** 2).sum(1)`` is b' G^-1 b."""
+    """Forward substitution through a batch of factors.
+
+    Args:
+        L: (m, m, N) factors from :func:`cholesky_rows`.
+        b: (N, m) right-hand sides.
+
+    Returns:
+        (N, m) y with L y = b; ``(y ** 2).sum(axis=1)`` is b' G^-1 b.
+    """
     m = L.shape[0]
     y = np.empty((m, b.shape[0]))
     for i in range(m):
@@ -432,7 +439,15 @@ def cholesky_forward(L: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """x with G x = b for each factor of :func:`cholesky_rows` (b: (N, m))."""
+    """Solve G x = b for a batch of factors G = L L^T.
+
+    Args:
+        L: (m, m, N) factors from :func:`cholesky_rows`.
+        b: (N, m) right-hand sides.
+
+    Returns:
+        (N, m) solutions.
+    """
     y = cholesky_forward(L, b).T
     m = L.shape[0]
     x = np.empty_like(y)
@@ -764,8 +779,13 @@ class _LazyClearance:
     FIRST = 256  # candidates measured at first; each further round doubles the measured
 
     def __init__(self, candidates, unsafe, edge, ceiling):
-        """Args: candidates (C, 3); unsafe (U, 3) points; edge (C,) distances to the
-        silhouette; ceiling (C,) the best score each candidate could reach."""
+        """
+        Args:
+            candidates: (C, 3) points the pick may take.
+            unsafe: (U, 3) unsuitable points.
+            edge: (C,) each candidate's distance to the silhouette (m).
+            ceiling: (C,) the best score each candidate could reach.
+        """
         self._candidates = candidates
         self._tree = cKDTree(unsafe) if len(unsafe) else None
         self._edge = edge
