@@ -752,7 +752,7 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
         score = facing + clearance_score(c)
         score[~(pool & (c >= need))] = -np.inf
         best = int(np.argmax(score))
-        if score[best] > clearance.best_unmeasured_ceiling:
+        if clearance.complete or score[best] > clearance.best_unmeasured_ceiling:
             break
         clearance.measure_more()
     i = int(idx[best])
@@ -796,9 +796,14 @@ class _LazyClearance:
         self.measure_more()
 
     @property
+    def complete(self) -> bool:
+        """Whether every candidate has been measured."""
+        return self._done == len(self._order)
+
+    @property
     def best_unmeasured_ceiling(self) -> float:
         """The highest score a candidate not measured yet could reach (-inf: all measured)."""
-        return float(self._ceiling[self._order[self._done]]) if self._done < len(self._order) else -np.inf
+        return -np.inf if self.complete else float(self._ceiling[self._order[self._done]])
 
     def measure_more(self) -> None:
         stop = min(len(self._order), max(self.FIRST, 2 * self._done))
