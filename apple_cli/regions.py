@@ -348,6 +348,7 @@ _TENSOR4 = _tensor_index()
 _LOCAL_MOMENTS = _local_moment_columns()
 # one index at a time, each a batched matmul (numpy's "optimal" path; a fixed path skips the search)
 _ROTATE_PATH = ["einsum_path", (0, 4), (0, 3), (0, 2), (0, 1)]
+SMALL_BATCH = 32  # fewer matrices than this go to LAPACK: the vector steps' overhead would not pay
 
 
 def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
@@ -364,7 +365,7 @@ def smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
     Returns:
         (N, 3), sign arbitrary.
     """
-    if len(cov) < 32:  # too few for the batch to pay
+    if len(cov) < SMALL_BATCH:
         return np.linalg.eigh(cov)[1][:, :, 0]
     a, b, c = cov[:, 0, 0], cov[:, 1, 1], cov[:, 2, 2]
     d, e, f = cov[:, 0, 1], cov[:, 1, 2], cov[:, 0, 2]
@@ -405,7 +406,7 @@ def cholesky_rows(G: np.ndarray) -> np.ndarray:
         (m, m, N) lower factors L (G = L L^T), batch last; NaN rows where G is not positive
         definite.
     """
-    if len(G) < 32:  # too few for the batch to pay
+    if len(G) < SMALL_BATCH:
         try:
             return np.ascontiguousarray(np.moveaxis(np.linalg.cholesky(G), 0, -1))
         except np.linalg.LinAlgError:
