@@ -492,7 +492,8 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     u = (points - origin) / radius          # O(1) coordinates keep the sums well conditioned
     ua = (anchors - origin) / radius
     # normal: smallest principal axis of the neighbourhood (covariance from one sparse product)
-    # int32 indices and one array of ones serve both sparse matrices (scipy would copy others)
+    # int32 indices (int64 only past 2^31 pairs) and one array of ones serve both sparse
+    # matrices (scipy would copy others)
     index = np.int32 if len(idx) < 2 ** 31 else np.int64
     cols, ones = idx.astype(index, copy=False), np.ones(len(idx))
     W = sparse.csr_matrix((ones, cols, splits.astype(index, copy=False)), shape=(nA, len(points)))
