@@ -586,8 +586,8 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     # they make an anchors x points matrix as they are; its transpose sums over anchors)
     idx, splits, dist2 = pairs
     close = np.flatnonzero(dist2 <= (SMOOTH_FRACTION * radius) ** 2)
-    near = sparse.csr_matrix((np.ones(len(close)), idx.take(close), np.searchsorted(close, splits)),
-                             shape=(len(anchors), len(points)))
+    starts = np.searchsorted(close, splits).astype(idx.dtype)  # one index width: scipy copies mixed ones
+    near = sparse.csr_matrix((np.ones(len(close)), idx.take(close), starts), shape=(len(anchors), len(points)))
     values = np.zeros((len(anchors), 6))  # failed fits add nothing, not even to the count
     values[good] = np.column_stack([np.ones(int(good.sum())), kappa[good], kappa_se[good], normal[good]])
     sums = near.T @ values
