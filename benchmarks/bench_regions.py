@@ -1,6 +1,7 @@
 """Speed of suction labelling on a 4,000-point apple-like cloud, as ratios against baselines
-run in the same process: Open3D's estimate_normals (radius 15 mm) and a per-point numpy lstsq
-loop (the paper's fit done naively).
+run in the same process: Open3D's estimate_normals (radius 15 mm), a per-point numpy lstsq
+loop of the paper's fit (the target's baseline) and, for reference, a per-point loop of the
+default's own tangent-frame fit.
 
     .venv/bin/python benchmarks/bench_regions.py
 """
@@ -12,7 +13,8 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from apple_cli.batch import keep_heap_warm
-from apple_cli.regions import CONFIDENCE, label_cloud, label_from_curvature, smoothed_curvature
+from apple_cli.regions import (ANCHOR_SPACING, CONFIDENCE, MIN_NEIGHBOURS, PRESELECT, label_cloud, label_from_curvature,
+                                anchor_subset, local_quadric_fits, smoothed_curvature)
 
 
 def apple_cloud(n=4000, R=0.04, sigma=0.0023, seed=0):
@@ -46,6 +48,34 @@ def lstsq_loop(pts, r=0.015):
     return out
 
 
+def tangent_fit_loop(pts, query, r=0.015):
+    """The default's height-field fit (:func:`local_quadric_fits`) at each query point, one
+    point at a time: neighbours, normal, the cut across it, a 6-column lstsq."""
+    tree = cKDTree(pts)
+    out = np.full(len(query), np.nan)
+    for i, p in enumerate(query):
+        nb = pts[tree.query_ball_point(p, PRESELECT * r)]
+        if len(nb) < MIN_NEIGHBOURS:
+            continue
+        d = nb - nb.mean(axis=0)
+        n = np.linalg.eigh(d.T @ d)[1][:, 0]
+        n = -n if n @ p > 0 else n
+        t1 = np.array([-n[2], 0.0, n[0]]) / np.hypot(n[0], n[2])
+        t2 = np.cross(n, t1)
+        q = (nb - p) / r
+        x, y, h = q @ t1, q @ t2, q @ n
+        keep = x * x + y * y <= 1.0
+        x, y, h = x[keep], y[keep], h[keep]
+        if len(h) < MIN_NEIGHBOURS:
+            continue
+        c = np.linalg.lstsq(np.column_stack([np.ones(len(x)), x, y, x * x, x * y, y * y]), h, rcond=None)[0]
+        fx, fy, fxx, fxy, fyy = c[1], c[2], 2 * c[3], c[4], 2 * c[5]
+        w = 1 + fx * fx + fy * fy
+        H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
+        out[i] = H / (1 + 0.25 * H * H) / r
+    return out
+
+
 def main():
     pts = apple_cloud()
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
@@ -60,6 +90,11 @@ def main():
     t_labels = best_of(labels_only)
     t_paper = best_of(lambda: label_cloud(pts, method="paper"))
     t_loop = best_of(lambda: lstsq_loop(pts), repeat=1)
+    anchors = pts[anchor_subset(pts, 0.015 * ANCHOR_SPACING)]
+    assert np.allclose(tangent_fit_loop(pts, pts), local_quadric_fits(pts, pts, 0.015)[0], rtol=1e-6, atol=1e-6,
+                       equal_nan=True)
+    t_tangent_loop = best_of(lambda: tangent_fit_loop(pts, pts), repeat=1)
+    t_anchor_loop = best_of(lambda: tangent_fit_loop(pts, anchors), repeat=1)
     print(f"points: {len(pts)}")
     print(f"open3d estimate_normals(r=15mm): {t_o3d * 1e3:8.1f} ms")
     print(f"label_cloud robust:              {t_robust * 1e3:8.1f} ms   ratio vs open3d {t_robust / t_o3d:5.2f} (target <= 1.0)")
@@ -67,6 +102,10 @@ def main():
     print(f"label_cloud paper:               {t_paper * 1e3:8.1f} ms   ratio vs open3d {t_paper / t_o3d:5.2f}")
     print(f"per-point lstsq loop:            {t_loop * 1e3:8.1f} ms   speed-up robust {t_loop / t_robust:5.1f}x, "
           f"paper {t_loop / t_paper:5.1f}x (target >= 50x); labels alone {t_loop / t_labels:5.1f}x")
+    # for reference, not the target: robust fits only at its anchors, so part of this speed-up
+    # is fitting less, not vectorising
+    print(f"per-point loop of robust's fit:  {t_tangent_loop * 1e3:8.1f} ms   speed-up robust {t_tangent_loop / t_robust:5.1f}x; "
+          f"the same loop at its {len(anchors)} anchors only {t_anchor_loop * 1e3:.1f} ms, {t_anchor_loop / t_robust:.1f}x")
 
 
 if __name__ == "__main__":
