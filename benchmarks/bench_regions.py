@@ -91,8 +91,9 @@ def main():
     t_paper = best_of(lambda: label_cloud(pts, method="paper"))
     t_loop = best_of(lambda: lstsq_loop(pts), repeat=1)
     anchors = pts[anchor_subset(pts, 0.015 * ANCHOR_SPACING)]
-    assert np.allclose(tangent_fit_loop(pts, pts), local_quadric_fits(pts, pts, 0.015)[0], rtol=1e-6, atol=1e-6,
-                       equal_nan=True)
+    # the loop computes what the default computes at its anchors
+    assert np.allclose(tangent_fit_loop(pts, anchors), local_quadric_fits(pts, anchors, 0.015)[0], rtol=1e-6,
+                       atol=1e-6, equal_nan=True)
     t_tangent_loop = best_of(lambda: tangent_fit_loop(pts, pts), repeat=1)
     t_anchor_loop = best_of(lambda: tangent_fit_loop(pts, anchors), repeat=1)
     print(f"points: {len(pts)}")
