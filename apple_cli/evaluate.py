@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError
-from apple_cli.regions import Regions, label_cloud, label_from_curvature
+from apple_cli.regions import CONFIDENCE, Regions, label_cloud, label_from_curvature
 
 
 class EvaluationError(AppleSuctionError):
@@ -132,13 +132,14 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
 
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
-                     fuse: int = 1, noise_free_points: bool = False, groups: int = 1) -> dict:
+                     fuse: int = 1, noise_free_points: bool = False, groups: int = 1,
+                     confidence: float = CONFIDENCE) -> dict:
     """Score ``label_cloud`` on synth recordings.
 
     Args:
         scenes: recordings written by ``synth`` (``.bag`` or rosbag2 folders); the truth folder
             is found beside each (``<name>.truth``).
-        method, cup_curvature_mm, cup_diameter_mm: as :func:`label_cloud`.
+        method, cup_curvature_mm, cup_diameter_mm, confidence: as :func:`label_cloud`.
         frame_index: the first frame scored.
         min_points: apples with fewer visible points are skipped (occluded).
         fuse: fuse this many frames (per-pixel median depth, as ``detect --fuse``) before
@@ -174,7 +175,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                                          noise_free_points).items():
                 if len(pts) < min_points:
                     continue
-                reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method)
+                reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence)
                 s = score_apple(pts, reg, truth, k, cup_curvature_mm)
                 for key in tot:
                     tot[key] += s[key]
@@ -192,6 +193,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
+            "confidence": confidence if method == "robust" else None,
             "noise_free_points": noise_free_points}
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import to_jsonable, write_json, write_text
 from apple_cli.ply import PointCloud, read_ply, write_ply
-from apple_cli.regions import label_cloud
+from apple_cli.regions import CONFIDENCE, label_cloud
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
                    "radius_mm", "margin_mm", "method"]
@@ -70,10 +70,12 @@ def load_camera_to_base(path) -> np.ndarray:
 
 
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
-                     camera_to_base: np.ndarray | None = None, force: bool = True) -> dict:
+                     camera_to_base: np.ndarray | None = None, force: bool = True,
+                     confidence: float = CONFIDENCE) -> dict:
     """Label one PLY; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
+        confidence: as :func:`~apple_cli.regions.label_cloud` (recorded for ``robust``).
         force: redo even when ``X.pick.json`` is newer than the PLY and made with the same
             settings (else its row is reused).
 
@@ -88,22 +90,24 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     path, out = Path(path), Path(out)
     stem = path.name[:-4] if path.suffix == ".ply" else path.name
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
+    used = confidence if method == "robust" else None   # the paper's rule has no margin
     pick_file = out / f"{stem}.pick.json"
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
         try:
             doc = json.loads(pick_file.read_text())
-            if doc.get("method") == method and doc.get("cup") == cup and ("base" in doc) == (camera_to_base is not None):
+            if (doc.get("method") == method and doc.get("cup") == cup and doc.get("confidence") == used
+                    and ("base" in doc) == (camera_to_base is not None)):
                 return regions_row(doc)
         except (OSError, ValueError):
             pass  # unreadable: redo it
     cloud = read_ply(path)
-    reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method)
+    reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence)
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
         "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}))
     pick = reg.pick
     doc = {"cloud": path.name, **pick.as_dict(),
-           "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method,
+           "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method, "confidence": used,
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
     if camera_to_base is not None and pick.status == "ok":
         r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]

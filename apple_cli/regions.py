@@ -15,8 +15,8 @@ batched 3x3 / 5x5 solves; no Python loop over points):
   first-order correction for the quartic term a paraboloid misses on a sphere, then the
   signed curvature (convex > 0) and its standard error (from the fit's residuals) averaged
   over the anchors within ``SMOOTH_FRACTION`` of that radius. A point is suitable when the
-  curvature clears both limits by ``CONFIDENCE`` standard errors,
-  ``-1/100 mm <= kappa -/+ CONFIDENCE * se <= 1/R_vs``: surely convex and flatter than the
+  curvature clears both limits by ``c`` standard errors (``CONFIDENCE`` unless asked),
+  ``-1/100 mm <= kappa -/+ c * se <= 1/R_vs``: surely convex and flatter than the
   lip, or surely nearly flat of either sign. Under noise a point whose curvature cannot be
   told from the limit is unsuitable: a cup that may not seal is not a pick. The tangent-frame
   sums come from raw moments up to degree 4 (one sparse product over the points), rotated
@@ -631,7 +631,8 @@ def usable_points(points: np.ndarray) -> np.ndarray:
 
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
-                method: str = "robust", pick_margin_mm: float | None = None) -> Regions:
+                method: str = "robust", pick_margin_mm: float | None = None,
+                confidence: float = CONFIDENCE) -> Regions:
     """Label every point suitable or not for the cup and choose a pick pose.
 
     Args:
@@ -641,15 +642,20 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         method: ``"robust"`` (default) or ``"paper"``.
         pick_margin_mm: clearance from unsuitable points required at the pick (default:
             a third of the rim diameter, 10 mm for the 30 mm cup).
+        confidence: ``robust``: how many standard errors the curvature must clear both limits
+            by (higher: fewer, surer seats; 0: the plain rule on the estimate).
 
     Returns:
         :class:`Regions`.
 
     Raises:
-        RegionsError: ``points`` is not (N, 3) or the method is unknown.
+        RegionsError: ``points`` is not (N, 3), the method is unknown or the confidence is
+            negative.
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    if not confidence >= 0:
+        raise RegionsError(f"confidence must be >= 0 standard errors, got {confidence}")
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
@@ -672,7 +678,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         lab = np.isfinite(rad) & (rad >= cup_curvature_mm / 1000.0)
     else:
         k, se, nrm = smoothed_curvature(good, r)
-        lab = label_from_curvature(k, cup_curvature_mm, se, CONFIDENCE)
+        lab = label_from_curvature(k, cup_curvature_mm, se, confidence)
         curvature_se[finite] = se
         with np.errstate(divide="ignore"):
             rad = np.where(np.isfinite(k), 1.0 / np.where(k == 0, 1e-12, k), np.nan)
@@ -687,7 +693,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         # convex cheek is the safer seat
         preferred = np.zeros(N, dtype=bool)
         with np.errstate(invalid="ignore"):
-            preferred[finite] = lab & (k - CONFIDENCE * se > 1.0 / FLAT_RADIUS_M)
+            preferred[finite] = lab & (k - confidence * se > 1.0 / FLAT_RADIUS_M)
     pick = choose_pick(pts, label, normal, radius, margin / 1000.0,
                        refit=(lambda q: _refit(good, r, method, q)), preferred=preferred)
     return Regions(radius, curvature, label, normal, pick, method, cup_curvature_mm, cup_diameter_mm, n_points=N,

@@ -237,6 +237,37 @@ def test_confidence_rule_is_conservative_only_near_the_limit():
     assert share < 0.1
 
 
+def test_confidence_only_removes_seats_and_zero_is_the_plain_rule():
+    from apple_cli.regions import RegionsError, label_from_curvature
+
+    # a 27 mm sphere under D435-like noise reads close to the lip's 40 1/m
+    pts = sphere_view(0.027, sigma=0.0023, n=3000, seed=3)
+    plain, shipped, strict = (label_cloud(pts, confidence=c) for c in (0.0, 2.5, 3.5))
+    assert (plain.curvature == strict.curvature).all()   # the margin moves the rule, not the fit
+    assert (plain.label == label_from_curvature(plain.curvature, 25.0)).all()
+    assert not (shipped.label & ~plain.label).any() and not (strict.label & ~shipped.label).any()
+    assert strict.label.sum() < shipped.label.sum() < plain.label.sum()
+    k, se = strict.curvature[strict.label], strict.curvature_se[strict.label]
+    assert (k + 3.5 * se <= 40.0).all() and (k - 3.5 * se >= -10.0).all()
+    with pytest.raises(RegionsError, match="confidence"):
+        label_cloud(pts, confidence=-1.0)
+
+
+def test_regions_cli_records_the_confidence(tmp_path):
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.027, sigma=0.0023, n=3000, seed=3)))
+    out = tmp_path / "out"
+    shares = {}
+    for args, recorded in ((["--confidence", "3.5"], 3.5), ([], 2.5), (["--method", "paper"], None)):
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(out), *args])
+        assert res.exit_code == 0, res.output
+        pick = json.loads((out / "apple.pick.json").read_text())
+        assert pick["confidence"] == recorded   # a new setting is redone, not reused
+        shares[recorded] = pick["suitable_fraction"]
+    assert shares[3.5] < shares[2.5]
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(out), "--confidence", "-1"])
+    assert res.exit_code == 2
+
+
 def test_evaluate_regions_on_synth_truth(synth_noisy):
     # the scores behind the README table, on one noisy scene: robust recovers the cheeks, the
     # paper's fit does not; on the truth's own noise-free points the radii are nearly exact

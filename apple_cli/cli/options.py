@@ -37,6 +37,15 @@ def cup_options(f):
     return f
 
 
+def confidence_option(f):
+    """``--confidence``: the margin of the default method's labels, in standard errors."""
+    from apple_cli.regions import CONFIDENCE
+
+    return click.option("--confidence", default=CONFIDENCE, show_default=True, type=click.FloatRange(min=0),
+                        help="robust: standard errors the curvature must clear both limits by "
+                             "(higher: fewer, surer seats; 0: the plain rule).")(f)
+
+
 def progress(iterable, label: str, length: int | None = None):
     """A progress bar on stderr (hidden when stderr is not a terminal, so logs and error
     output stay clean)."""
