@@ -737,7 +737,7 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
     facing = np.einsum("ij,ij->i", -normal[idx], view)  # 1: normal straight at the camera
     # the silhouette is unsafe too (a cup there hangs over the edge), so the distance to it
     # caps a candidate's clearance and its score
-    edge = _silhouette_distance(points[finite])(points[idx])
+    edge = _silhouette_distance(points[finite], points[idx])
 
     def clearance_score(c):
         return PICK_CLEARANCE_WEIGHT * np.minimum(c, 2 * margin_m) / max(margin_m, 1e-9)
@@ -814,6 +814,7 @@ class _LazyClearance:
         return -np.inf if self.complete else float(self._ceiling[self._order[self._done]])
 
     def measure_more(self) -> None:
+        """Measure the next candidates by ceiling (the first FIRST, then as many as measured)."""
         stop = min(len(self._order), max(self.FIRST, 2 * self._done))
         sel = self._order[self._done:stop]
         gap = (self._tree.query(self._candidates[sel], k=1)[0] if self._tree is not None
@@ -831,9 +832,9 @@ class _LazyClearance:
         return True
 
 
-def _silhouette_distance(all_pts: np.ndarray):
-    """A function giving the distance (m) from query points to the cloud's silhouette, seen
-    from the camera."""
+def _silhouette_distance(all_pts: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """Distance (m) from each query point to the silhouette of ``all_pts``, seen from the
+    camera (inf when the view is too large to rasterise)."""
     import cv2
 
     ang = all_pts[:, :2] / all_pts[:, 2:3]
@@ -847,18 +848,14 @@ def _silhouette_distance(all_pts: np.ndarray):
     ij = np.floor((ang - lo) / cell).astype(np.int64)
     shape = ij.max(axis=0) + 4
     if shape[0] * shape[1] > 4_000_000:
-        return lambda query: np.full(len(query), np.inf)
+        return np.full(len(query), np.inf)
     img = np.zeros((int(shape[1]), int(shape[0])), np.uint8)
     img[ij[:, 1], ij[:, 0]] = 1
     img = cv2.morphologyEx(img, cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
     dist = cv2.distanceTransform(img, cv2.DIST_L2, 5)
-
-    def distance(query: np.ndarray) -> np.ndarray:
-        qij = np.floor((query[:, :2] / query[:, 2:3] - lo) / cell).astype(np.int64)
-        qij = np.clip(qij, 0, shape - 1)
-        return dist[qij[:, 1], qij[:, 0]] * cell * z
-
-    return distance
+    qij = np.floor((query[:, :2] / query[:, 2:3] - lo) / cell).astype(np.int64)
+    qij = np.clip(qij, 0, shape - 1)
+    return dist[qij[:, 1], qij[:, 0]] * cell * z
 
 
 def approach_quaternion(approach: np.ndarray) -> list[float]:

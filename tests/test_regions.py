@@ -336,7 +336,7 @@ def _exhaustive_pick(points, label, normal, margin_m, preferred):
 
     idx = np.nonzero(label)[0]
     clearance = cKDTree(points[~label]).query(points[idx])[0]
-    clearance = np.minimum(clearance, _silhouette_distance(points)(points[idx]))
+    clearance = np.minimum(clearance, _silhouette_distance(points, points[idx]))
     view = points[idx] / np.linalg.norm(points[idx], axis=1, keepdims=True)
     facing = np.einsum("ij,ij->i", -normal[idx], view)
     needs = [margin_m]
