@@ -39,8 +39,11 @@ from apple_cli.errors import AppleSuctionError
 METHODS = ("robust", "paper")
 FLAT_RADIUS_M = 0.100     # |R| >= 100 mm counts as flat, whatever its sign
 MIN_NEIGHBOURS = 12       # fewer: the point gets NaN and label 0
-PRESELECT = 1.10          # robust: patches are cut from the neighbours this many radii away (3D):
-#                           a 15 mm patch of a 20 mm sphere reaches 1.10 radii, of a 25 mm one 1.05
+PRESELECT = 1.25          # robust: patches are cut from the neighbours this many radii away (3D).
+#                           Wide enough that depth noise does not decide which rim points stay: the
+#                           rim of a 15 mm patch of a 25 mm sphere lies 5 mm below the tangent plane,
+#                           and 1.25 radii leave 11 mm (5 mm plus ~2.7 sigma of 2.3 mm noise); at 1.10
+#                           only rim points lifted by the noise were kept, which flattened the fits
 SMOOTH_FRACTION = 0.4     # robust: curvature averaged over this fraction of the cup radius
 ANCHOR_SPACING = 0.33     # robust: one fit per voxel of this fraction of the cup radius
 CONFIDENCE = 2.5          # robust: standard errors the curvature must clear the limits by

@@ -50,6 +50,18 @@ def test_robust_is_unbiased_under_d435_noise_where_paper_is_not():
     assert robust.label[centre].mean() > 0.9 and paper.label[centre].mean() < 0.2
 
 
+@pytest.mark.parametrize("R", [0.022, 0.025, 0.030, 0.040])
+def test_robust_curvature_facing_the_camera_is_unbiased_under_noise(R):
+    # 2.3 mm of depth noise (the synth model at 0.75 m): the median curvature where the sphere
+    # faces the camera stays within 3 % of 1/R (a tight 3D pre-selection read 5-9 % flat here)
+    from apple_cli.regions import smoothed_curvature
+
+    pts = sphere_view(R, sigma=0.0023, n=int(3000 * (R / 0.035) ** 2))
+    k = smoothed_curvature(pts, 0.015)[0]
+    centre = np.linalg.norm(pts[:, :2] - pts[:, :2].mean(axis=0), axis=1) < 0.6 * R
+    assert np.nanmedian(k[centre]) * R == pytest.approx(1.0, abs=0.03)
+
+
 def test_concave_dimple_is_unsuitable_for_robust_not_for_paper():
     # a flat-ish convex cap (R = 60 mm) with a concave dimple (a sphere of 30 mm seen from inside)
     rng = np.random.default_rng(1)
