@@ -568,6 +568,49 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     return kappa, normal, surface, kappa_se
 
 
+def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
+    """The fit of :func:`local_quadric_fits` at one point, by a direct least-squares solve over
+    its patch: for the pick's position and normal, and as the per-point reference the batched
+    path is checked against.
+
+    Args:
+        points: (M, 3) candidates; only those within ``PRESELECT * radius`` of ``query`` are
+            used, so a caller may pass the whole cloud or a neighbour search's result.
+        query: (3,) the point to fit at.
+        radius: the patch radius (D_s / 2), metres.
+
+    Returns:
+        ``(curvature 1/m convex > 0, normal (3,), surface point (3,), standard error 1/m)``, as
+        :func:`local_quadric_fits`; NaN with fewer than ``MIN_NEIGHBOURS`` points in the patch.
+    """
+    u = (np.asarray(points, dtype=np.float64) - query) / radius
+    near = u[np.einsum("ij,ij->i", u, u) <= PRESELECT ** 2]
+    failed = (np.nan, np.full(3, np.nan), np.full(3, np.nan), np.nan)
+    if len(near) < MIN_NEIGHBOURS:
+        return failed
+    d = near - near.mean(axis=0)
+    n = np.linalg.eigh(d.T @ d)[1][:, 0]
+    n = -n if n @ query > 0 else n                               # towards the camera
+    t1 = np.array([-n[2], 0.0, n[0]]) / np.hypot(n[0], n[2])     # n x (0, 1, 0)
+    t2 = np.cross(n, t1)
+    x, y, h = near @ t1, near @ t2, near @ n
+    keep = x * x + y * y <= 1.0
+    if keep.sum() < MIN_NEIGHBOURS:
+        return failed
+    x, y, h = x[keep], y[keep], h[keep]
+    A = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+    c = np.linalg.lstsq(A, h, rcond=None)[0]
+    fx, fy, fxx, fxy, fyy = c[1], c[2], 2 * c[3], c[4], 2 * c[5]
+    w = 1 + fx * fx + fy * fy
+    H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
+    residual = h - A @ c
+    grad = np.array([0, 0, 0, -(1 + fy * fy), fx * fy, -(1 + fx * fx)]) / w ** 1.5
+    H_var = residual @ residual / max(len(h) - 6, 1) * grad @ np.linalg.solve(A.T @ A, grad)
+    normal = n - fx * t1 - fy * t2
+    return (H / (1 + 0.25 * H * H) / radius, normal / np.linalg.norm(normal), query + radius * c[0] * n,
+            np.sqrt(H_var) / radius)
+
+
 def smoothed_curvature(points: np.ndarray, radius: float):
     """Signed curvature, its standard error and normals at every point:
     :func:`local_quadric_fits` at anchor points (one per ``ANCHOR_SPACING * radius`` voxel),
@@ -708,11 +751,8 @@ def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
     if method == "paper":
         f = fit_local_spheres(points, radius, "kasa", query=q[None, :])
         return f.surface[0], f.normal[0]
-    dist2 = np.einsum("ij,ij->i", points - q, points - q)
-    near = np.nonzero(dist2 <= (PRESELECT * radius) ** 2)[0]   # its patch, no search needed
-    pairs = (np.arange(len(near)), np.array([0, len(near)]), dist2[near])
-    _, normal, surface, _ = local_quadric_fits(points[near], q[None, :], radius, pairs)
-    return surface[0], normal[0]
+    _, normal, surface, _ = fit_patch(points, q, radius)
+    return surface, normal
 
 
 def choose_pick(points, label, normal, radius, margin_m: float, refit=None, preferred=None) -> Pick:

@@ -13,8 +13,8 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from apple_cli.batch import keep_heap_warm
-from apple_cli.regions import (ANCHOR_SPACING, CONFIDENCE, MIN_NEIGHBOURS, PRESELECT, label_cloud, label_from_curvature,
-                                anchor_subset, local_quadric_fits, smoothed_curvature)
+from apple_cli.regions import (ANCHOR_SPACING, CONFIDENCE, PRESELECT, anchor_subset, fit_patch, label_cloud,
+                                label_from_curvature, local_quadric_fits, smoothed_curvature)
 
 
 def apple_cloud(n=4000, R=0.04, sigma=0.0023, seed=0):
@@ -49,31 +49,10 @@ def lstsq_loop(pts, r=0.015):
 
 
 def tangent_fit_loop(pts, query, r=0.015):
-    """The default's height-field fit (:func:`local_quadric_fits`) at each query point, one
-    point at a time: neighbours, normal, the cut across it, a 6-column lstsq."""
+    """The default's height-field fit at each query point, one point at a time
+    (:func:`fit_patch`: neighbours, normal, the cut across it, a 6-column lstsq)."""
     tree = cKDTree(pts)
-    out = np.full(len(query), np.nan)
-    for i, p in enumerate(query):
-        nb = pts[tree.query_ball_point(p, PRESELECT * r)]
-        if len(nb) < MIN_NEIGHBOURS:
-            continue
-        d = nb - nb.mean(axis=0)
-        n = np.linalg.eigh(d.T @ d)[1][:, 0]
-        n = -n if n @ p > 0 else n
-        t1 = np.array([-n[2], 0.0, n[0]]) / np.hypot(n[0], n[2])
-        t2 = np.cross(n, t1)
-        q = (nb - p) / r
-        x, y, h = q @ t1, q @ t2, q @ n
-        keep = x * x + y * y <= 1.0
-        x, y, h = x[keep], y[keep], h[keep]
-        if len(h) < MIN_NEIGHBOURS:
-            continue
-        c = np.linalg.lstsq(np.column_stack([np.ones(len(x)), x, y, x * x, x * y, y * y]), h, rcond=None)[0]
-        fx, fy, fxx, fxy, fyy = c[1], c[2], 2 * c[3], c[4], 2 * c[5]
-        w = 1 + fx * fx + fy * fy
-        H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
-        out[i] = H / (1 + 0.25 * H * H) / r
-    return out
+    return np.array([fit_patch(pts[tree.query_ball_point(p, PRESELECT * r)], p, r)[0] for p in query])
 
 
 def main():

@@ -190,33 +190,16 @@ def test_flat_patch_is_suitable_for_robust():
 @pytest.mark.parametrize("step", [97, 19])   # 26 anchors go to LAPACK, 132 to the batched closed forms
 def test_tangent_frame_moments_equal_a_direct_fit(step):
     # the sparse-product + rotated-moment path against an explicit least-squares fit per anchor
-    from apple_cli.regions import PRESELECT, local_quadric_fits
+    from apple_cli.regions import fit_patch, local_quadric_fits
 
     pts = sphere_view(0.03, sigma=0.001, n=2500, seed=3)
     anchors = pts[::step]
     r = 0.015
     kappa, normal, _, se = local_quadric_fits(pts, anchors, r)
     for a, k_fast, s_fast in zip(anchors, kappa, se):
-        near = pts[np.linalg.norm(pts - a, axis=1) <= PRESELECT * r]
-        d = (near - a) / r
-        n = np.linalg.eigh(np.cov(d.T))[1][:, 0]
-        n = -n if n @ a > 0 else n
-        t1 = np.cross(n, [0.0, 1.0, 0.0])
-        t1 /= np.linalg.norm(t1)
-        t2 = np.cross(n, t1)
-        x, y, h = d @ t1, d @ t2, d @ n
-        keep = x * x + y * y <= 1.0
-        x, y, h = x[keep], y[keep], h[keep]
-        A = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
-        c, res, *_ = np.linalg.lstsq(A, h, rcond=None)
-        fx, fy, fxx, fxy, fyy = c[1], c[2], 2 * c[3], c[4], 2 * c[5]
-        w = 1 + fx * fx + fy * fy
-        H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
-        assert k_fast == pytest.approx(H / (1 + 0.25 * H * H) / r, rel=1e-8)
-        sigma2 = res[0] / (len(h) - 6)
-        g = np.array([-(1 + fy * fy), fx * fy, -(1 + fx * fx)]) / w ** 1.5
-        var = sigma2 * g @ np.linalg.inv(A.T @ A)[3:6, 3:6] @ g
-        assert s_fast == pytest.approx(np.sqrt(var) / r, rel=1e-6)
+        k_direct, _, _, s_direct = fit_patch(pts, a, r)
+        assert k_fast == pytest.approx(k_direct, rel=1e-8)
+        assert s_fast == pytest.approx(s_direct, rel=1e-6)
 
 
 def test_curvature_standard_error_matches_the_scatter_of_the_fits():
