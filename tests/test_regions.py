@@ -195,11 +195,13 @@ def test_tangent_frame_moments_equal_a_direct_fit(step):
     pts = sphere_view(0.03, sigma=0.001, n=2500, seed=3)
     anchors = pts[::step]
     r = 0.015
-    kappa, normal, _, se = local_quadric_fits(pts, anchors, r)
-    for a, k_fast, s_fast in zip(anchors, kappa, se):
-        k_direct, _, _, s_direct = fit_patch(pts, a, r)
+    kappa, normal, surface, se = local_quadric_fits(pts, anchors, r)
+    for a, k_fast, n_fast, p_fast, s_fast in zip(anchors, kappa, normal, surface, se):
+        k_direct, n_direct, p_direct, s_direct = fit_patch(pts, a, r)
         assert k_fast == pytest.approx(k_direct, rel=1e-8)
         assert s_fast == pytest.approx(s_direct, rel=1e-6)
+        # the pick takes its position and approach from the direct fit
+        assert n_fast == pytest.approx(n_direct, abs=1e-9) and p_fast == pytest.approx(p_direct, abs=1e-9)
 
 
 def test_curvature_standard_error_matches_the_scatter_of_the_fits():
