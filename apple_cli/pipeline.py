@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import to_jsonable, write_json, write_text
 from apple_cli.ply import PointCloud, read_ply, write_ply
@@ -77,7 +78,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     Args:
         confidence: as :func:`~apple_cli.regions.label_cloud` (recorded for ``robust``).
         force: redo even when ``X.pick.json`` is newer than the PLY and made with the same
-            settings (else its row is reused).
+            settings by the same toolkit version (else its row is reused).
 
     Returns:
         The row for ``regions.csv``.
@@ -96,7 +97,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
         try:
             doc = json.loads(pick_file.read_text())
             if (doc.get("method") == method and doc.get("cup") == cup and doc.get("confidence") == used
-                    and ("base" in doc) == (camera_to_base is not None)):
+                    and ("base" in doc) == (camera_to_base is not None) and doc.get("version") == __version__):
                 return regions_row(doc)
         except (OSError, ValueError):
             pass  # unreadable: redo it
@@ -108,7 +109,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     pick = reg.pick
     doc = {"cloud": path.name, **pick.as_dict(),
            "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method, "confidence": used,
-           "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
+           "version": __version__, "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
     if camera_to_base is not None and pick.status == "ok":
         r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
         q_cam = np.asarray(pick.orientation_xyzw)

@@ -140,6 +140,20 @@ def test_wrong_sized_weights_are_refused(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_detect_redoes_the_outputs_of_another_version(synth_noisy, tmp_path):
+    src, _ = synth_noisy
+    opts = DetectOptions(detector="color", stop=1)
+    part = tmp_path / "parts" / "scene_0000.json"
+    skipped = []
+    for older_release in (False, False, True):   # first run, rerun, rerun over an older release's part
+        if older_release:
+            part.write_text(json.dumps({**json.loads(part.read_text()), "version": "0.0.1"}))
+        results, failures = detect_batch([src / "scene_0000.bag"], tmp_path, opts)
+        assert not failures
+        skipped.append(results[0]["skipped"])
+    assert skipped == [False, True, False]
+
+
 def test_detect_outputs_are_deterministic(synth_noisy, tmp_path):
     src, _ = synth_noisy
     outs = []

@@ -378,3 +378,23 @@ def test_radius_pairs_widen_their_indices_when_int32_could_overflow():
     assert splits[-1] == cKDTree(pts).query_ball_point(pts, 0.01, return_length=True).sum()
     small_idx, small_splits, _ = radius_pairs(pts[:1000], 0.05)
     assert small_idx.dtype == np.int32 and small_splits.dtype == np.int32
+
+
+def test_regions_reuses_only_outputs_of_this_version(tmp_path):
+    # a pick.json newer than its cloud is reused when made with the same settings by this
+    # version; one from another version (an upgrade) is redone
+    from apple_cli import __version__
+
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.035, n=1500, seed=2)))
+    out = tmp_path / "out"
+    args = ["regions", str(tmp_path / "in"), "-o", str(out)]
+    assert CliRunner().invoke(cli, args).exit_code == 0
+    pick_file = out / "apple.pick.json"
+    doc = json.loads(pick_file.read_text())
+    assert doc["version"] == __version__ and doc["suitable_fraction"] == 1.0
+    for version, reused in ((__version__, True), ("0.0.1", False)):
+        pick_file.write_text(json.dumps({**doc, "version": version, "suitable_fraction": -1.0}))
+        assert CliRunner().invoke(cli, args).exit_code == 0
+        row = (out / "regions.csv").read_text().splitlines()[1].split(",")
+        assert (float(row[3]) == -1.0) == reused
+    assert json.loads(pick_file.read_text())["version"] == __version__

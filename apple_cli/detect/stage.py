@@ -143,7 +143,8 @@ def input_mtime(path: Path) -> float:
 
 def detect_input(job: DetectJob) -> dict:
     """Detect in one recording or image; writes its masks and clouds and ``OUT/parts/<name>.json``
-    (its rows and camera), which a later run reuses while it is newer than the input.
+    (its rows and camera), which a later run reuses while it is newer than the input and was
+    made with the same options by the same version of the toolkit.
 
     Returns:
         ``{"name", "rows", "camera", "skipped"}``.
@@ -153,6 +154,7 @@ def detect_input(job: DetectJob) -> dict:
     """
     import json
 
+    from apple_cli import __version__
     from apple_cli.fileio import write_json
 
     path, out = Path(job.path), Path(job.out)
@@ -161,13 +163,13 @@ def detect_input(job: DetectJob) -> dict:
     part = out / "parts" / f"{job.name}.json"
     if not job.force and part.is_file() and part.stat().st_mtime > input_mtime(path):
         doc = json.loads(part.read_text())
-        if doc.get("options") == _options_doc(job.opts):
+        if doc.get("options") == _options_doc(job.opts) and doc.get("version") == __version__:
             return {**doc, "skipped": True}
     if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
         rows, camera = _detect_image(path, job.name, out, job.opts)
     else:
         rows, camera = _detect_recording(path, job.name, out, job.opts, job.overrides)
-    doc = {"name": job.name, "rows": rows, "camera": camera, "options": _options_doc(job.opts)}
+    doc = {"name": job.name, "rows": rows, "camera": camera, "options": _options_doc(job.opts), "version": __version__}
     write_json(part, doc)
     return {**doc, "skipped": False}
 
