@@ -508,7 +508,8 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     n = smallest_eigenvectors(cov)
     n *= np.where(np.einsum("ij,ij->i", n, anchors) > 0, -1.0, 1.0)[:, None]  # towards the camera
     t1 = np.stack([-n[:, 2], np.zeros(nA), n[:, 0]], axis=1)     # n x (0, 1, 0)
-    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):   # a normal along y: NaN, the fit fails
+        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
     t2 = np.cross(n, t1)
     # the patch: pairs within one radius across the normal (the only per-pair work; 1-D
     # gathers and repeats are much faster than gathering rows, float32 is plenty for a cut)
@@ -544,6 +545,9 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     G[~good] = np.eye(6)
     G += 1e-12 * np.trace(G, axis1=1, axis2=2)[:, None, None] * np.eye(6)
     chol = cholesky_rows(G)
+    # a patch that spans no surface (duplicates, a line of points) has a singular design: its
+    # smallest pivot is the ridge's (real patches: 6e-5 of the count and up on synth clouds)
+    good &= (np.einsum("jjn->jn", chol) ** 2).min(axis=0) > 1e-6 * S[:, 0]
     b = S[:, 15:21]
     c = cholesky_solve(chol, b)
     fx, fy = c[:, 1], c[:, 2]
@@ -591,15 +595,18 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
     d = near - near.mean(axis=0)
     n = np.linalg.eigh(d.T @ d)[1][:, 0]
     n = -n if n @ query > 0 else n                               # towards the camera
-    t1 = np.array([-n[2], 0.0, n[0]]) / np.hypot(n[0], n[2])     # n x (0, 1, 0)
+    with np.errstate(invalid="ignore", divide="ignore"):        # a normal along y: no frame
+        t1 = np.array([-n[2], 0.0, n[0]]) / np.hypot(n[0], n[2])     # n x (0, 1, 0)
     t2 = np.cross(n, t1)
     x, y, h = near @ t1, near @ t2, near @ n
     keep = x * x + y * y <= 1.0
-    if keep.sum() < MIN_NEIGHBOURS:
+    if keep.sum() < MIN_NEIGHBOURS or not np.isfinite(t1).all():
         return failed
     x, y, h = x[keep], y[keep], h[keep]
     A = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
-    c = np.linalg.lstsq(A, h, rcond=None)[0]
+    c, _, rank, _ = np.linalg.lstsq(A, h, rcond=None)
+    if rank < 6:   # duplicates or a line: no quadric
+        return failed
     fx, fy, fxx, fxy, fyy = c[1], c[2], 2 * c[3], c[4], 2 * c[5]
     w = 1 + fx * fx + fy * fy
     H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)

@@ -118,6 +118,24 @@ def test_nan_and_duplicate_points():
     assert reg.label[:3000].mean() > 0.95
 
 
+@pytest.mark.parametrize("shape", ["line", "one point repeated", "a line seen obliquely"])
+def test_points_that_span_no_surface_are_not_fitted(shape):
+    import warnings
+
+    from apple_cli.regions import fit_patch
+
+    t = np.linspace(-0.02, 0.02, 300)
+    pts = {"line": np.column_stack([t, np.zeros_like(t), np.full_like(t, 0.7)]),
+           "one point repeated": np.repeat([[0.0, 0.0, 0.7]], 50, axis=0),
+           "a line seen obliquely": np.column_stack([t, 0.5 * t, 0.7 + t])}[shape]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")   # no RuntimeWarning from the degenerate frames either
+        reg = label_cloud(pts)
+        direct = fit_patch(pts, pts[len(pts) // 2], 0.015)
+    assert np.isnan(reg.radius).all() and not reg.label.any() and reg.pick.status == "no-suitable-region"
+    assert np.isnan(direct[0]) and np.isnan(direct[1]).all()
+
+
 def test_fit_spheres_hyper_exact():
     pts = sphere_view(0.03)
     f = fit_local_spheres(pts, 0.015, "hyper")
