@@ -460,6 +460,30 @@ def cholesky_solve(L: np.ndarray, b: np.ndarray) -> np.ndarray:
     return x.T
 
 
+def height_field_curvature(c: np.ndarray):
+    """Signed mean curvature of fitted height fields ``h = c0 + c1 x + c2 y + c3 x^2 + c4 xy +
+    c5 y^2`` at x = y = 0, in units of the patch radius.
+
+    Args:
+        c: (..., 6) coefficients (x, y and h in patch radii, h towards the camera).
+
+    Returns:
+        ``(curvature (...) convex > 0, corrected for the quartic term a paraboloid misses on a
+        sphere, gradient (..., 6) of the uncorrected curvature with respect to c)``, the
+        gradient for the curvature's standard error.
+    """
+    fx, fy = c[..., 1], c[..., 2]
+    fxx, fxy, fyy = 2 * c[..., 3], c[..., 4], 2 * c[..., 5]
+    w = 1 + fx * fx + fy * fy
+    # h grows towards the camera, so a convex cap has h'' < 0
+    H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
+    grad = np.zeros(c.shape)
+    grad[..., 3:6] = np.stack([-(1 + fy * fy), fx * fy, -(1 + fx * fx)], axis=-1) / w[..., None] ** 1.5
+    # a paraboloid fitted to a sphere cap over a disc of radius rho (= 1 here) over-reads
+    # its curvature by (1 + rho^2 k^2 / 4)
+    return H / (1 + 0.25 * H * H), grad
+
+
 def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, pairs=None):
     """Height-field fits in each anchor's tangent frame.
 
@@ -551,19 +575,11 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     b = S[:, 15:21]
     c = cholesky_solve(chol, b)
     fx, fy = c[:, 1], c[:, 2]
-    fxx, fxy, fyy = 2 * c[:, 3], c[:, 4], 2 * c[:, 5]
-    wgt = 1 + fx * fx + fy * fy
-    # h grows towards the camera, so a convex cap has h'' < 0
-    H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * wgt ** 1.5)
-    # its standard error: residual variance times the design's inverse, along dH/d(c3, c4, c5)
+    H, grad = height_field_curvature(c)
+    # its standard error: residual variance times the design's inverse, along the gradient
     n_fit = S[:, 0]
     sigma2 = np.maximum(S[:, 21] - np.einsum("ni,ni->n", b, c), 0.0) / np.maximum(n_fit - 6, 1)
-    grad = np.zeros((nA, 6))
-    grad[:, 3:6] = np.stack([-(1 + fy * fy), fx * fy, -(1 + fx * fx)], axis=1) / wgt[:, None] ** 1.5
     H_var = sigma2 * (cholesky_forward(chol, grad) ** 2).sum(axis=1)  # grad' G^-1 grad
-    # a paraboloid fitted to a sphere cap over a disc of radius rho (= 1 here) over-reads
-    # its curvature by (1 + rho^2 k^2 / 4)
-    H = H / (1 + 0.25 * H * H)
     kappa[good] = H[good] / radius
     kappa_se[good] = np.sqrt(H_var[good]) / radius
     nn = n - fx[:, None] * t1 - fy[:, None] * t2
@@ -607,15 +623,11 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
     c, _, rank, _ = np.linalg.lstsq(A, h, rcond=None)
     if rank < 6:   # duplicates or a line: no quadric
         return failed
-    fx, fy, fxx, fxy, fyy = c[1], c[2], 2 * c[3], c[4], 2 * c[5]
-    w = 1 + fx * fx + fy * fy
-    H = -((1 + fy * fy) * fxx - 2 * fx * fy * fxy + (1 + fx * fx) * fyy) / (2 * w ** 1.5)
+    H, grad = height_field_curvature(c)
     residual = h - A @ c
-    grad = np.array([0, 0, 0, -(1 + fy * fy), fx * fy, -(1 + fx * fx)]) / w ** 1.5
     H_var = residual @ residual / max(len(h) - 6, 1) * grad @ np.linalg.solve(A.T @ A, grad)
-    normal = n - fx * t1 - fy * t2
-    return (H / (1 + 0.25 * H * H) / radius, normal / np.linalg.norm(normal), query + radius * c[0] * n,
-            np.sqrt(H_var) / radius)
+    normal = n - c[1] * t1 - c[2] * t2
+    return H / radius, normal / np.linalg.norm(normal), query + radius * c[0] * n, np.sqrt(H_var) / radius
 
 
 def smoothed_curvature(points: np.ndarray, radius: float):
