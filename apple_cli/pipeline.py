@@ -27,8 +27,11 @@ class PipelineError(AppleSuctionError):
 def cloud_inputs(inputs) -> list[Path]:
     """PLY files named directly or found in folders (a detect output's ``clouds/``), sorted.
 
+    A detect output in which no apple was found (its ``detections.csv`` has no rows, so it
+    has no clouds) adds nothing: an empty result, not an error, so a batch chain goes on.
+
     Raises:
-        PipelineError: a path is missing or holds no PLY.
+        PipelineError: a path is missing, or a folder that is not a detect output holds no PLY.
     """
     files: list[Path] = []
     for item in inputs:
@@ -36,14 +39,24 @@ def cloud_inputs(inputs) -> list[Path]:
         if p.is_dir():
             folder = p / "clouds" if (p / "clouds").is_dir() else p
             found = sorted(x for x in folder.glob("*.ply") if not x.name.endswith(".regions.ply"))
-            if not found:
-                raise PipelineError(f"{p}: no .ply clouds in this folder")
+            if not found and not _found_no_apples(p):
+                raise PipelineError(f"{p}: no .ply clouds in this folder (nor a detect output that found no apple)")
             files += found
         elif p.is_file():
             files.append(p)
         else:
             raise PipelineError(f"{p}: no such file or folder")
     return files
+
+
+def _found_no_apples(folder: Path) -> bool:
+    """Whether ``folder`` is a detect output whose ``detections.csv`` lists no apple."""
+    try:
+        with open(folder / "detections.csv", newline="") as fh:
+            rows = csv.reader(fh)
+            return next(rows, None) is not None and next(rows, None) is None
+    except (OSError, csv.Error, UnicodeDecodeError):
+        return False
 
 
 def load_camera_to_base(path) -> np.ndarray:

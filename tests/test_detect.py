@@ -81,6 +81,22 @@ def test_real_fixture_has_no_apples(tmp_path):
                                                               .coco_tiny_files()[1]]
         run_detect([FIXTURE, "-o", out, *args])
         assert rows(out) == []
+    # no apple is a result, not bad data: the next stages carry it on (a header-only table)
+    r = CliRunner().invoke(cli, ["regions", str(tmp_path / "color"), "-o", str(tmp_path / "reg")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "reg" / "regions.csv").read_text().splitlines() == [
+        "cloud,status,n_points,suitable_fraction,x,y,z,ux,uy,uz,radius_mm,margin_mm,method"]
+    r = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "color"), str(tmp_path / "reg"), "-o",
+                                 str(tmp_path / "x.mcap")])
+    assert r.exit_code == 0 and "no messages" in r.output, r.output
+    # but a detect output that lists clouds it no longer has, or a folder of nothing, is an error
+    with open(tmp_path / "color" / "detections.csv", "a") as fh:
+        fh.write("0,1,0,1,1,9,9,0.9,100,gone.ply,rec\n")
+    for folder in (tmp_path / "color", tmp_path / "reg" / "empty"):
+        folder.mkdir(exist_ok=True)
+        r = CliRunner().invoke(cli, ["regions", str(folder), "-o", str(tmp_path / "reg2")])
+        assert r.exit_code == 1 and "no .ply clouds" in r.output, r.output
+        assert not (tmp_path / "reg2" / "regions.csv").exists()
 
 
 def test_depth_holes_inside_an_apple_keep_its_mask(synth_noisy):

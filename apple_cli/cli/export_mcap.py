@@ -20,4 +20,4 @@ def command(outputs, output, camera_to_base, no_images):
     (MarkerArray: approach arrows, cup discs) per frame, frame camera_color_optical_frame."""
     base = load_camera_to_base(camera_to_base) if camera_to_base else None
     counts = export_mcap(outputs, output, base, images=not no_images)
-    click.echo(", ".join(f"{t}: {n}" for t, n in counts.items()) + f" -> {output}")
+    click.echo((", ".join(f"{t}: {n}" for t, n in counts.items()) or "no messages") + f" -> {output}")
