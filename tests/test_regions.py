@@ -50,6 +50,30 @@ def test_robust_is_unbiased_under_d435_noise_where_paper_is_not():
     assert robust.label[centre].mean() > 0.9 and paper.label[centre].mean() < 0.2
 
 
+@pytest.mark.parametrize("centre_px, radius_px", [((470, 60), 40), ((600, 60), 30), ((450, 400), 40)])
+def test_real_d435_walls_are_flat_for_robust_not_for_paper(centre_px, radius_px):
+    """Real D435 depth (the librealsense fixture): discs of a whiteboard and office walls at
+    0.58-0.96 m, seen 59-70 degrees off-axis. They are flat, so suitable; the paper's fit reads
+    them as spheres of about the neighbourhood's radius, the weakness the paper's notes report."""
+    from apple_cli.camera import backproject
+    from apple_cli.recordings import open_recording
+    from conftest import FIXTURE
+
+    with open_recording(FIXTURE) as rec:
+        frame = next(iter(rec.frames()))
+    v, u = np.mgrid[0:480, 0:640]
+    disc = (u - centre_px[0]) ** 2 + (v - centre_px[1]) ** 2 < radius_px ** 2
+    pts, _ = backproject(frame.depth_in_color, frame.color_intrinsics, disc)
+    centroid = pts.mean(axis=0)
+    normal = np.linalg.svd(pts - centroid, full_matrices=False)[2][2]
+    normal *= np.sign(normal @ centroid)  # into the wall
+    assert np.std((pts - centroid) @ normal) < 0.0025  # a plane, to the depth noise
+    robust, paper = label_cloud(pts), label_cloud(pts, method="paper")
+    assert robust.label.mean() > 0.6 and np.nanmedian(np.abs(robust.radius)) > 0.1
+    assert paper.label.mean() < 0.02 and np.nanmedian(paper.radius) < 0.02
+    assert robust.pick.status == "ok" and robust.pick.approach @ normal > np.cos(np.radians(10))
+
+
 @pytest.mark.parametrize("R", [0.022, 0.025, 0.030, 0.040])
 def test_robust_curvature_facing_the_camera_is_unbiased_under_noise(R):
     # 2.3 mm of depth noise (the synth model at 0.75 m): the median curvature where the sphere
