@@ -27,8 +27,9 @@ class PipelineError(AppleSuctionError):
 def cloud_inputs(inputs) -> list[Path]:
     """PLY files named directly or found in folders (a detect output's ``clouds/``), sorted.
 
-    A detect output in which no apple was found (its ``detections.csv`` has no rows, so it
-    has no clouds) adds nothing: an empty result, not an error, so a batch chain goes on.
+    A detect output that made no cloud (its ``detections.csv`` lists none: no apple was found,
+    or none had the depth for one) adds nothing: an empty result, not an error, so a batch
+    chain goes on.
 
     Raises:
         PipelineError: a path is missing, or a folder that is not a detect output holds no PLY.
@@ -39,8 +40,8 @@ def cloud_inputs(inputs) -> list[Path]:
         if p.is_dir():
             folder = p / "clouds" if (p / "clouds").is_dir() else p
             found = sorted(x for x in folder.glob("*.ply") if not x.name.endswith(".regions.ply"))
-            if not found and not _found_no_apples(p):
-                raise PipelineError(f"{p}: no .ply clouds in this folder (nor a detect output that found no apple)")
+            if not found and not _lists_no_cloud(p):
+                raise PipelineError(f"{p}: no .ply clouds in this folder (nor a detect output that made none)")
             files += found
         elif p.is_file():
             files.append(p)
@@ -49,12 +50,13 @@ def cloud_inputs(inputs) -> list[Path]:
     return files
 
 
-def _found_no_apples(folder: Path) -> bool:
-    """Whether ``folder`` is a detect output whose ``detections.csv`` lists no apple."""
+def _lists_no_cloud(folder: Path) -> bool:
+    """Whether ``folder`` is a detect output whose ``detections.csv`` lists no cloud (no apple,
+    or none with enough depth for one)."""
     try:
         with open(folder / "detections.csv", newline="") as fh:
-            rows = csv.reader(fh)
-            return next(rows, None) is not None and next(rows, None) is None
+            rows = csv.DictReader(fh)
+            return rows.fieldnames is not None and "cloud" in rows.fieldnames and not any(r["cloud"] for r in rows)
     except (OSError, csv.Error, UnicodeDecodeError):
         return False
 

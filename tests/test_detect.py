@@ -89,9 +89,14 @@ def test_real_fixture_has_no_apples(tmp_path):
     r = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "color"), str(tmp_path / "reg"), "-o",
                                  str(tmp_path / "x.mcap")])
     assert r.exit_code == 0 and "no messages" in r.output, r.output
+    # nor is an apple seen with too little depth for a cloud (a row without one)
+    with open(tmp_path / "color" / "detections.csv", "a") as fh:
+        fh.write("0,1,0,1,1,9,9,0.9,0,,rec\n")
+    r = CliRunner().invoke(cli, ["regions", str(tmp_path / "color"), "-o", str(tmp_path / "reg1")])
+    assert r.exit_code == 0 and "0 cloud(s)" in r.output, r.output
     # but a detect output that lists clouds it no longer has, or a folder of nothing, is an error
     with open(tmp_path / "color" / "detections.csv", "a") as fh:
-        fh.write("0,1,0,1,1,9,9,0.9,100,gone.ply,rec\n")
+        fh.write("0,1,1,1,1,9,9,0.9,100,clouds/gone.ply,rec\n")
     for folder in (tmp_path / "color", tmp_path / "reg" / "empty"):
         folder.mkdir(exist_ok=True)
         r = CliRunner().invoke(cli, ["regions", str(folder), "-o", str(tmp_path / "reg2")])
