@@ -15,7 +15,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError
-from apple_cli.regions import CONFIDENCE, Regions, label_cloud, label_from_curvature
+from apple_cli.regions import CONFIDENCE, Regions, applied_confidence, label_cloud, label_from_curvature
 
 
 class EvaluationError(AppleSuctionError):
@@ -193,7 +193,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
-            "confidence": confidence if method == "robust" else None,
+            "confidence": applied_confidence(method, confidence),
             "noise_free_points": noise_free_points}
 
 

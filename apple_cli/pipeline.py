@@ -14,7 +14,7 @@ from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import to_jsonable, write_json, write_text
 from apple_cli.ply import PointCloud, read_ply, write_ply
-from apple_cli.regions import CONFIDENCE, label_cloud
+from apple_cli.regions import CONFIDENCE, applied_confidence, label_cloud
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
                    "radius_mm", "margin_mm", "method"]
@@ -106,7 +106,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     path, out = Path(path), Path(out)
     stem = path.name[:-4] if path.suffix == ".ply" else path.name
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
-    used = confidence if method == "robust" else None   # the paper's rule has no margin
+    used = applied_confidence(method, confidence)
     pick_file = out / f"{stem}.pick.json"
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
         try:

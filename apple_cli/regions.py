@@ -484,6 +484,15 @@ def height_field_curvature(c: np.ndarray):
     return H / (1 + 0.25 * H * H), grad
 
 
+def tangent_frame(n: np.ndarray):
+    """Unit tangents ``(t1, t2)`` of unit normals ``n`` (..., 3): ``t1 = n x (0, 1, 0)``
+    normalised, ``t2 = n x t1``; NaN for a normal along y (its fit then fails)."""
+    t1 = np.stack([-n[..., 2], np.zeros(n.shape[:-1]), n[..., 0]], axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t1 = t1 / np.linalg.norm(t1, axis=-1, keepdims=True)
+    return t1, np.cross(n, t1)
+
+
 def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, pairs=None):
     """Height-field fits in each anchor's tangent frame.
 
@@ -531,10 +540,7 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     cov[~has] = np.eye(3)
     n = smallest_eigenvectors(cov)
     n *= np.where(np.einsum("ij,ij->i", n, anchors) > 0, -1.0, 1.0)[:, None]  # towards the camera
-    t1 = np.stack([-n[:, 2], np.zeros(nA), n[:, 0]], axis=1)     # n x (0, 1, 0)
-    with np.errstate(invalid="ignore", divide="ignore"):   # a normal along y: NaN, the fit fails
-        t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    t2 = np.cross(n, t1)
+    t1, t2 = tangent_frame(n)
     # the patch: pairs within one radius across the normal (the only per-pair work; 1-D
     # gathers and repeats are much faster than gathering rows, float32 is plenty for a cut)
     h = -np.repeat(np.einsum("ij,ij->i", ua, n).astype(np.float32), counts)
@@ -611,9 +617,7 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
     d = near - near.mean(axis=0)
     n = np.linalg.eigh(d.T @ d)[1][:, 0]
     n = -n if n @ query > 0 else n                               # towards the camera
-    with np.errstate(invalid="ignore", divide="ignore"):        # a normal along y: no frame
-        t1 = np.array([-n[2], 0.0, n[0]]) / np.hypot(n[0], n[2])     # n x (0, 1, 0)
-    t2 = np.cross(n, t1)
+    t1, t2 = tangent_frame(n)
     x, y, h = near @ t1, near @ t2, near @ n
     keep = x * x + y * y <= 1.0
     if keep.sum() < MIN_NEIGHBOURS or not np.isfinite(t1).all():
@@ -665,6 +669,12 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     se[count < 1] = np.nan
     n[count < 1] = np.nan
     return k, se, n
+
+
+def applied_confidence(method: str, confidence: float) -> float | None:
+    """The margin factor ``method``'s rule applies: ``confidence`` for ``robust``, None for
+    ``paper`` (its rule R_sf >= R_vs has no margin); what outputs record."""
+    return confidence if method == "robust" else None
 
 
 def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standard_error=None,
