@@ -1,6 +1,8 @@
 """How far single-frame labels can go: the default's curvature error split into noise and bias,
-the balanced accuracy an estimator with a given error would reach, and the best plain
-thresholds on the default's own curvature (chosen on training scenes, scored on held-out ones).
+the balanced accuracy an estimator with a given error would reach, the best plain thresholds
+on the default's own curvature (chosen on training scenes, scored on held-out ones), and what
+the truth's own estimator reads from the visible surface alone (the truth is fitted to the
+whole apple, hidden side and occluded cavity walls included).
 
     apple-suction synth /tmp/train --scenes 12 --seed 500 --frames 1 --format bag
     apple-suction synth /tmp/test8 --scenes 24 --seed 800 --frames 1 --format bag
@@ -18,7 +20,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.evaluate import load_truth, oracle_clouds, scene_truth_dir
 from apple_cli.recordings import open_recording
-from apple_cli.regions import CONFIDENCE, label_from_curvature, smoothed_curvature
+from apple_cli.regions import CONFIDENCE, fit_local_spheres, label_from_curvature, smoothed_curvature
 
 R_VS_MM = 25.0
 PATCH_M = 0.015
@@ -26,8 +28,9 @@ PATCH_M = 0.015
 
 def collect(folders):
     """Per point of the truth-cut first frames: truth curvature, the default's curvature and
-    standard error on the noisy cloud, and its curvature on the noise-free points there."""
-    cols = {"truth": [], "noisy": [], "se": [], "noise_free": []}
+    standard error on the noisy cloud, its curvature on the noise-free points there, and the
+    truth's fit (hyper-accurate sphere over the 15 mm ball) to those visible points alone."""
+    cols = {"truth": [], "noisy": [], "se": [], "noise_free": [], "visible_truth": []}
     for rec_path in sorted(p for d in folders for p in Path(d).glob("*.bag")):
         truth = load_truth(scene_truth_dir(rec_path))
         with open_recording(rec_path) as rec:
@@ -40,10 +43,13 @@ def collect(folders):
             _, nn = cKDTree(tpts).query(pts)
             kappa, se, _ = smoothed_curvature(pts, PATCH_M)
             clean, _, _ = smoothed_curvature(tpts, PATCH_M)
+            centre = np.asarray(truth.summary["apples"][k]["centre"], dtype=np.float64)
+            visible = fit_local_spheres(tpts, PATCH_M, "hyper", outward=tpts - centre).curvature
             cols["truth"].append(1.0 / truth.radius[sel][nn].astype(np.float64))
             cols["noisy"].append(kappa)
             cols["se"].append(se)
             cols["noise_free"].append(clean[nn])
+            cols["visible_truth"].append(visible[nn])
     if not cols["truth"]:
         raise SystemExit(f"no synth recordings with truth in {', '.join(map(str, folders))}")
     return {key: np.concatenate(v) for key, v in cols.items()}
@@ -100,6 +106,9 @@ def main():
           f"held-out {balanced_accuracy(band(test['noisy'], upper, lower), t_suit):.3f}")
     score, upper, lower = best_band(test["noise_free"], t_suit)
     print(f"noise-free points, best band [{lower:g}, {upper:.1f}] (chosen on them): {score:.3f}")
+    seen = label_from_curvature(test["visible_truth"], R_VS_MM)
+    print(f"the truth's own fit to the visible noise-free points, the plain rule: "
+          f"{balanced_accuracy(seen, t_suit):.3f} (TPR {seen[t_suit].mean():.3f}, TNR {(~seen[~t_suit]).mean():.3f})")
 
 
 if __name__ == "__main__":
