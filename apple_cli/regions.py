@@ -3,8 +3,8 @@
 For every point the neighbours within the cup's radius (D_s / 2) are fitted with a sphere and
 the point is suitable when the surface there is flatter than the cup's lip (R >= R_vs).
 
-Two fits, both vectorised (neighbour sums of monomials through one sparse product, then
-batched 3x3 / 5x5 solves; no Python loop over points):
+Two fits, both vectorised (neighbour sums of monomials through sparse products, then batched
+small solves: 3x3 for ``paper``, 6x6 for ``robust``; no Python loop over points):
 
 * ``paper``: the paper's algebraic fit (Eq. 7-8, the 3x3 covariance system) and Eq. 9
   (R_sf >= R_vs). Exact on noise-free spheres; under depth noise biased towards small radii;
