@@ -110,10 +110,13 @@ def test_unindexed_bag_is_one_clear_error(tmp_path):
 
 def test_bag_without_images_names_what_is_there():
     bag = real("velasale_suction_trial_8.bag")
-    with pytest.raises(RecordingError, match="no colour image topic"):
+    with pytest.raises(RecordingError, match="no colour image topic; image topics present: none "
+                                             r"\(the recording has topics wrench\)"):
         open_recording(bag)
-    res = CliRunner().invoke(cli, ["info", str(bag)])
-    assert res.exit_code == 1 and "Error:" in res.output
+    res = CliRunner().invoke(cli, ["info", str(real("velasale_suction_vert_trial_0.bag"))])
+    assert res.exit_code == 1
+    assert res.output.strip().endswith("(the recording has topics /gripper/pressure, wrench)")
+    assert res.output.count("\n") == 1 and res.output.startswith("Error: ")
 
 
 def test_topic_override_missing_topic(tmp_path):

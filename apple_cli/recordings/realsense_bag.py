@@ -56,9 +56,19 @@ def _require(topics, color, depth) -> None:
     images = sorted(t for t in topics if "image" in t.lower())
     for name, topic in (("colour", color), ("depth", depth)):
         if topic is None or topic not in topics:
-            present = ", ".join(images) if images else "none"
+            present = ", ".join(images) if images else f"none (the recording has {_topic_list(topics)})"
             what = f"topic {topic!r} not found" if topic else f"no {name} image topic"
             raise RecordingError(f"{what}; image topics present: {present}")
+
+
+def _topic_list(topics, most: int = 8) -> str:
+    """A few of ``topics`` for a message: which recording a user passed by mistake shows in them
+    (a force test's wrench and pressure topics, say)."""
+    names = sorted(topics)
+    if not names:
+        return "no topics"
+    more = f" and {len(names) - most} more" if len(names) > most else ""
+    return "topics " + ", ".join(names[:most]) + more
 
 
 def _camera_info(ts, intr: Intrinsics, frame_id: str = "", ros2: bool = False):
