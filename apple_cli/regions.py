@@ -619,8 +619,8 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
     n = -n if n @ query > 0 else n                               # towards the camera
     t1, t2 = tangent_frame(n)
     x, y, h = near @ t1, near @ t2, near @ n
-    keep = x * x + y * y <= 1.0
-    if keep.sum() < MIN_NEIGHBOURS or not np.isfinite(t1).all():
+    keep = x * x + y * y <= 1.0   # all False for a normal along y (NaN tangents)
+    if keep.sum() < MIN_NEIGHBOURS:
         return failed
     x, y, h = x[keep], y[keep], h[keep]
     A = np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
