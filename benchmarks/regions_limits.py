@@ -1,8 +1,9 @@
 """How far single-frame labels can go: the default's curvature error split into noise and bias,
 the balanced accuracy an estimator with a given error would reach, the best plain thresholds
-on the default's own curvature (chosen on training scenes, scored on held-out ones), and what
-the truth's own estimator reads from the visible surface alone (the truth is fitted to the
-whole apple, hidden side and occluded cavity walls included).
+on the default's own curvature (chosen on training scenes, scored on held-out ones), the
+hyper-accurate sphere fit (one of the issue's candidates, and the truth's own estimator) on the
+same noisy points, and what the truth's estimator reads from the visible noise-free surface
+alone (the truth is fitted to the whole apple, hidden side and occluded cavity walls included).
 
     apple-suction synth /tmp/train --scenes 12 --seed 500 --frames 1 --format bag
     apple-suction synth /tmp/test8 --scenes 24 --seed 800 --frames 1 --format bag
@@ -28,9 +29,11 @@ PATCH_M = 0.015
 
 def collect(folders):
     """Per point of the truth-cut first frames: truth curvature, the default's curvature and
-    standard error on the noisy cloud, its curvature on the noise-free points there, and the
-    truth's fit (hyper-accurate sphere over the 15 mm ball) to those visible points alone."""
-    cols = {"truth": [], "noisy": [], "se": [], "noise_free": [], "visible_truth": []}
+    standard error on the noisy cloud, the hyper-accurate sphere fit there (signed towards the
+    camera, the only outward direction a single view knows), the default's curvature on the
+    noise-free points there, and the truth's fit (hyper-accurate sphere over the 15 mm ball) to
+    those visible points alone."""
+    cols = {"truth": [], "noisy": [], "se": [], "noisy_hyper": [], "noise_free": [], "visible_truth": []}
     for rec_path in sorted(p for d in folders for p in Path(d).glob("*.bag")):
         truth = load_truth(scene_truth_dir(rec_path))
         with open_recording(rec_path) as rec:
@@ -48,6 +51,7 @@ def collect(folders):
             cols["truth"].append(1.0 / truth.radius[sel][nn].astype(np.float64))
             cols["noisy"].append(kappa)
             cols["se"].append(se)
+            cols["noisy_hyper"].append(fit_local_spheres(pts, PATCH_M, "hyper", outward=-pts).curvature)
             cols["noise_free"].append(clean[nn])
             cols["visible_truth"].append(visible[nn])
     if not cols["truth"]:
@@ -95,6 +99,11 @@ def main():
     for name, m in (("suitable", t_suit), ("unsuitable convex", ~t_suit & (test["truth"] > 0)),
                     ("unsuitable concave", ~t_suit & (test["truth"] < 0))):
         print(f"  {name:<19} bias (noise-free - truth) percentiles 5/25/50/75/95: {pct(bias[m])}")
+    cheek = t_suit & (test["truth"] > 20.0)   # the convex suitable surface, R 25-50 mm
+    for name in ("noisy", "noisy_hyper"):
+        err = test[name][cheek] - test["truth"][cheek]
+        print(f"{'default' if name == 'noisy' else 'hyper-accurate sphere fit'} on the noisy points, cheeks (truth "
+              f"20-40 1/m): median error {np.nanmedian(err):+.1f} 1/m, std {np.nanstd(err):.1f} 1/m")
     rng = np.random.default_rng(0)
     for sigma in (float(np.nanstd(noise)), 5.0, 3.0):
         score, upper, lower = best_band(test["truth"] + sigma * rng.standard_normal(len(t_suit)), t_suit)
@@ -104,6 +113,9 @@ def main():
     _, upper, lower = best_band(train["noisy"], label_from_curvature(train["truth"], R_VS_MM))
     print(f"best plain band on the training scenes [{lower:g}, {upper:.1f}]: "
           f"held-out {balanced_accuracy(band(test['noisy'], upper, lower), t_suit):.3f}")
+    _, upper, lower = best_band(train["noisy_hyper"], label_from_curvature(train["truth"], R_VS_MM))
+    print(f"hyper-accurate fit, best plain band on the training scenes [{lower:g}, {upper:.1f}]: "
+          f"held-out {balanced_accuracy(band(test['noisy_hyper'], upper, lower), t_suit):.3f}")
     score, upper, lower = best_band(test["noise_free"], t_suit)
     print(f"noise-free points, best band [{lower:g}, {upper:.1f}] (chosen on them): {score:.3f}")
     seen = label_from_curvature(test["visible_truth"], R_VS_MM)
