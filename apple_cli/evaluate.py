@@ -151,8 +151,10 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
 
     Returns:
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
-        "pick_jitter_mm_median", "pick_jitter_mm_p90", "apples", "points", ...}``; the jitter
-        is how far an apple's pick moves from one group to the next (None for one group).
+        "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median", "apples", "points",
+        ...}``; the jitter is how far an apple's pick moves from one group to the next (None for
+        one group); ``noise_mm_median`` is the median over apples of :attr:`Regions.noise_m`
+        (``robust``; None for ``paper``), for comparing recordings' noise with these scenes'.
 
     Raises:
         EvaluationError: a recording without truth or without enough frames.
@@ -161,7 +163,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     from apple_cli.recordings import open_recording
 
     tot = {"tp": 0, "tn": 0, "fp": 0, "fn": 0}
-    rerr, picks, jitter = [], [], []
+    rerr, picks, jitter, noise = [], [], [], []
     for rec_path in scenes:
         truth = load_truth(scene_truth_dir(rec_path))
         stop = frame_index + fuse * groups
@@ -181,6 +183,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                     tot[key] += s[key]
                 rerr += s["radius_err"]
                 picks.append(s["pick_valid"])
+                if reg.noise_m is not None:
+                    noise.append(reg.noise_m * 1000.0)
                 if reg.pick.status == "ok":
                     positions.setdefault(k, []).append(reg.pick.position)
         for ps in positions.values():  # each move from one group's pick to the next one's
@@ -192,7 +196,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
             "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
-            "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
+            "noise_mm_median": float(np.median(noise)) if noise else None, "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
             "confidence": applied_confidence(method, confidence),
             "noise_free_points": noise_free_points}
 

@@ -274,6 +274,9 @@ class Regions:
         method, cup_curvature_mm, cup_diameter_mm: what produced it.
         n_points: number of input points.
         curvature_se: (N,) standard error of ``curvature`` (1/m) for ``robust``, else None.
+        noise_m: ``robust``: the median residual standard deviation of the cloud's surface fits
+            (m), what the depth noise leaves about a smooth surface: a gauge of the
+            recording's noise (None for ``paper`` or when nothing was fitted).
     """
 
     radius: np.ndarray
@@ -286,6 +289,7 @@ class Regions:
     cup_diameter_mm: float
     n_points: int = 0
     curvature_se: np.ndarray | None = None
+    noise_m: float | None = None
 
     @property
     def suitable_fraction(self) -> float:
@@ -510,9 +514,9 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
 
     Returns:
         ``(curvature (A,) 1/m convex > 0, normal (A, 3), surface point (A, 3), standard error
-        of the curvature (A,) 1/m)``; the error comes from the fit's own residuals and design
-        (``sigma^2 (G^-1)`` of the least-squares problem), so it grows with the depth noise and
-        shrinks with the number of points.
+        of the curvature (A,) 1/m, residual standard deviation (A,) m)``; the error comes from
+        the fit's own residuals and design (``sigma^2 (G^-1)`` of the least-squares problem),
+        so it grows with the depth noise and shrinks with the number of points.
     """
     idx, splits, dist2 = radius_pairs(points, PRESELECT * radius, anchors) if pairs is None else pairs
     counts = np.diff(splits)
@@ -521,9 +525,10 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     normal = np.full((nA, 3), np.nan)
     surface = np.full((nA, 3), np.nan)
     kappa_se = np.full(nA, np.nan)
+    residual_sd = np.full(nA, np.nan)
     has = counts >= MIN_NEIGHBOURS
     if not has.any() or not len(idx):
-        return kappa, normal, surface, kappa_se
+        return kappa, normal, surface, kappa_se, residual_sd
     origin = anchors.mean(axis=0)
     u = (points - origin) / radius          # O(1) coordinates keep the sums well conditioned
     ua = (anchors - origin) / radius
@@ -588,10 +593,11 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     H_var = sigma2 * (cholesky_forward(chol, grad) ** 2).sum(axis=1)  # grad' G^-1 grad
     kappa[good] = H[good] / radius
     kappa_se[good] = np.sqrt(H_var[good]) / radius
+    residual_sd[good] = np.sqrt(sigma2[good]) * radius
     nn = n - fx[:, None] * t1 - fy[:, None] * t2
     normal[good] = (nn / np.linalg.norm(nn, axis=1, keepdims=True))[good]
     surface[good] = (anchors + radius * c[:, 0:1] * n)[good]
-    return kappa, normal, surface, kappa_se
+    return kappa, normal, surface, kappa_se, residual_sd
 
 
 def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
@@ -606,12 +612,13 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
         radius: the patch radius (D_s / 2), metres.
 
     Returns:
-        ``(curvature 1/m convex > 0, normal (3,), surface point (3,), standard error 1/m)``, as
-        :func:`local_quadric_fits`; NaN with fewer than ``MIN_NEIGHBOURS`` points in the patch.
+        ``(curvature 1/m convex > 0, normal (3,), surface point (3,), standard error 1/m,
+        residual standard deviation m)``, as :func:`local_quadric_fits`; NaN with fewer than
+        ``MIN_NEIGHBOURS`` points in the patch.
     """
     u = (np.asarray(points, dtype=np.float64) - query) / radius
     near = u[np.einsum("ij,ij->i", u, u) <= PRESELECT ** 2]
-    failed = (np.nan, np.full(3, np.nan), np.full(3, np.nan), np.nan)
+    failed = (np.nan, np.full(3, np.nan), np.full(3, np.nan), np.nan, np.nan)
     if len(near) < MIN_NEIGHBOURS:
         return failed
     d = near - near.mean(axis=0)
@@ -629,9 +636,11 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
         return failed
     H, grad = height_field_curvature(c)
     residual = h - A @ c
-    H_var = residual @ residual / max(len(h) - 6, 1) * grad @ np.linalg.solve(A.T @ A, grad)
+    sigma2 = residual @ residual / max(len(h) - 6, 1)
+    H_var = sigma2 * grad @ np.linalg.solve(A.T @ A, grad)
     normal = n - c[1] * t1 - c[2] * t2
-    return H / radius, normal / np.linalg.norm(normal), query + radius * c[0] * n, np.sqrt(H_var) / radius
+    return (H / radius, normal / np.linalg.norm(normal), query + radius * c[0] * n, np.sqrt(H_var) / radius,
+            np.sqrt(sigma2) * radius)
 
 
 def smoothed_curvature(points: np.ndarray, radius: float):
@@ -644,13 +653,15 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     the anchors' mean (not divided by their number: overlapping patches share their points).
 
     Returns:
-        ``(curvature (N,) 1/m, standard error (N,) 1/m, normal (N, 3))``, NaN where no anchor
-        fit lies close enough.
+        ``(curvature (N,) 1/m, standard error (N,) 1/m, normal (N, 3), noise m)``, NaN where no
+        anchor fit lies close enough; ``noise`` is the median residual standard deviation of
+        the anchors' fits (NaN when none fitted).
     """
     anchors = points[anchor_subset(points, radius * ANCHOR_SPACING)]
     pairs = radius_pairs(points, PRESELECT * radius, anchors)
-    kappa, normal, _, kappa_se = local_quadric_fits(points, anchors, radius, pairs)
+    kappa, normal, _, kappa_se, residual_sd = local_quadric_fits(points, anchors, radius, pairs)
     good = np.isfinite(kappa) & np.isfinite(kappa_se)
+    noise = float(np.median(residual_sd[good])) if good.any() else np.nan
     # the anchors near each point are among the pairs already found (grouped by anchor, so
     # they make an anchors x points matrix as they are; its transpose sums over anchors)
     idx, splits, dist2 = pairs
@@ -668,7 +679,7 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     k[count < 1] = np.nan
     se[count < 1] = np.nan
     n[count < 1] = np.nan
-    return k, se, n
+    return k, se, n, noise
 
 
 def applied_confidence(method: str, confidence: float) -> float | None:
@@ -747,12 +758,14 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     if len(good) < MIN_NEIGHBOURS:
         return empty
     r = cup_diameter_mm / 2000.0
+    noise_m = None
     if method == "paper":
         fits = fit_local_spheres(good, r, "kasa")
         k, rad, nrm = fits.curvature, fits.radius, fits.normal
         lab = np.isfinite(rad) & (rad >= cup_curvature_mm / 1000.0)
     else:
-        k, se, nrm = smoothed_curvature(good, r)
+        k, se, nrm, noise = smoothed_curvature(good, r)
+        noise_m = noise if np.isfinite(noise) else None
         lab = label_from_curvature(k, cup_curvature_mm, se, confidence)
         curvature_se[finite] = se
         with np.errstate(divide="ignore"):
@@ -772,7 +785,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     pick = choose_pick(pts, label, normal, radius, margin / 1000.0,
                        refit=(lambda q: _refit(good, r, method, q)), preferred=preferred)
     return Regions(radius, curvature, label, normal, pick, method, cup_curvature_mm, cup_diameter_mm, n_points=N,
-                   curvature_se=curvature_se)
+                   curvature_se=curvature_se, noise_m=noise_m)
 
 
 def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
@@ -780,7 +793,7 @@ def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
     if method == "paper":
         f = fit_local_spheres(points, radius, "kasa", query=q[None, :])
         return f.surface[0], f.normal[0]
-    _, normal, surface, _ = fit_patch(points, q, radius)
+    _, normal, surface, _, _ = fit_patch(points, q, radius)
     return surface, normal
 
 

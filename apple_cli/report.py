@@ -20,7 +20,7 @@ from apple_cli.errors import AppleSuctionError
 
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
                    "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_no_suitable_region",
-                   "picks_too_few_points"]
+                   "picks_too_few_points", "noise_mm_median"]
 
 
 class ReportError(AppleSuctionError):
@@ -85,6 +85,7 @@ def summarise(outputs: StageOutputs) -> list[dict]:
             clouds = [Path(r["cloud"]).name for r in mine if r["cloud"]]
             mine_picks = [picks[c] for c in clouds if c in picks]
             fracs = [float(p["suitable_fraction"]) for p in mine_picks if p["suitable_fraction"]]
+            noise = [float(p["noise_mm"]) for p in mine_picks if p.get("noise_mm")]   # robust only
             status = [p["status"] for p in mine_picks]
             rows.append({"recording": name, "frames": frames, "apples": len(mine),
                          "apples_per_frame": round(len(mine) / frames, 3) if frames else None,
@@ -94,7 +95,8 @@ def summarise(outputs: StageOutputs) -> list[dict]:
                          "clouds": len(clouds),
                          "suitable_fraction_mean": round(float(np.mean(fracs)), 4) if fracs else None,
                          "picks_ok": status.count("ok"), "picks_no_suitable_region": status.count("no-suitable-region"),
-                         "picks_too_few_points": status.count("too-few-points")})
+                         "picks_too_few_points": status.count("too-few-points"),
+                         "noise_mm_median": round(float(np.median(noise)), 4) if noise else None})
     return rows
 
 

@@ -62,7 +62,7 @@ def main():
     t_robust = best_of(lambda: label_cloud(pts))
 
     def labels_only():
-        k, se, _ = smoothed_curvature(pts, 0.015)
+        k, se, _, _ = smoothed_curvature(pts, 0.015)
         return label_from_curvature(k, 25.0, se, CONFIDENCE)
 
     assert (labels_only() == label_cloud(pts).label).all()

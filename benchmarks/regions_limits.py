@@ -44,8 +44,8 @@ def collect(folders):
             sel = truth.apple == k
             tpts = truth.point[sel].astype(np.float64)
             _, nn = cKDTree(tpts).query(pts)
-            kappa, se, _ = smoothed_curvature(pts, PATCH_M)
-            clean, _, _ = smoothed_curvature(tpts, PATCH_M)
+            kappa, se, _, _ = smoothed_curvature(pts, PATCH_M)
+            clean = smoothed_curvature(tpts, PATCH_M)[0]
             centre = np.asarray(truth.summary["apples"][k]["centre"], dtype=np.float64)
             visible = fit_local_spheres(tpts, PATCH_M, "hyper", outward=tpts - centre).curvature
             cols["truth"].append(1.0 / truth.radius[sel][nn].astype(np.float64))

@@ -188,6 +188,8 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
         assert int(row["picks_ok"]) == sum(reg[Path(d["cloud"]).name]["status"] == "ok" for d in mine if d["cloud"])
         fr = [float(reg[Path(d["cloud"]).name]["suitable_fraction"]) for d in mine if d["cloud"]]
         assert float(row["suitable_fraction_mean"]) == pytest.approx(np.mean(fr), abs=1e-4)
+        noise = [float(reg[Path(d["cloud"]).name]["noise_mm"]) for d in mine if d["cloud"]]
+        assert float(row["noise_mm_median"]) == pytest.approx(np.median(noise), abs=1e-4)
     md = (tmp_path / "summary.md").read_text()
     rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
     assert f"port d_s {rec['port_diameter_mm']:g} mm" in md

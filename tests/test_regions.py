@@ -72,6 +72,8 @@ def test_real_d435_walls_are_flat_for_robust_not_for_paper(centre_px, radius_px)
     assert robust.label.mean() > 0.6 and np.nanmedian(np.abs(robust.radius)) > 0.1
     assert paper.label.mean() < 0.02 and np.nanmedian(paper.radius) < 0.02
     assert robust.pick.status == "ok" and robust.pick.approach @ normal > np.cos(np.radians(10))
+    # the noise gauge reads the sub-millimetre noise across these oblique walls (0.59-0.78 mm)
+    assert 0.45e-3 < robust.noise_m < 0.95e-3 and paper.noise_m is None
 
 
 @pytest.mark.parametrize("R", [0.022, 0.025, 0.030, 0.040])
@@ -208,6 +210,8 @@ def test_regions_cli_outputs(tmp_path):
     assert np.nanmedian(lab.extra["radius"]) == pytest.approx(0.04, rel=1e-3)
     rows = (tmp_path / "out" / "regions.csv").read_text().splitlines()
     assert rows[0].startswith("cloud,status") and len(rows) == 2
+    # a noise-free sphere leaves microns about its fits (float32 coordinates included)
+    assert 0 <= pick["noise_mm"] < 0.02 and rows[1].endswith(f",robust,{pick['noise_mm']:.6f}")
     # same input, same bytes
     first = (tmp_path / "out" / "apple.regions.ply").read_bytes()
     CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")])
@@ -237,13 +241,29 @@ def test_tangent_frame_moments_equal_a_direct_fit(step):
     pts = sphere_view(0.03, sigma=0.001, n=2500, seed=3)
     anchors = pts[::step]
     r = 0.015
-    kappa, normal, surface, se = local_quadric_fits(pts, anchors, r)
-    for a, k_fast, n_fast, p_fast, s_fast in zip(anchors, kappa, normal, surface, se):
-        k_direct, n_direct, p_direct, s_direct = fit_patch(pts, a, r)
+    kappa, normal, surface, se, resid = local_quadric_fits(pts, anchors, r)
+    for a, k_fast, n_fast, p_fast, s_fast, r_fast in zip(anchors, kappa, normal, surface, se, resid):
+        k_direct, n_direct, p_direct, s_direct, r_direct = fit_patch(pts, a, r)
         assert k_fast == pytest.approx(k_direct, rel=1e-8)
-        assert s_fast == pytest.approx(s_direct, rel=1e-6)
+        assert s_fast == pytest.approx(s_direct, rel=1e-6) and r_fast == pytest.approx(r_direct, rel=1e-6)
         # the pick takes its position and approach from the direct fit
         assert n_fast == pytest.approx(n_direct, abs=1e-9) and p_fast == pytest.approx(p_direct, abs=1e-9)
+
+
+@pytest.mark.parametrize("sigma_mm", [0.5, 1.0, 2.0])
+def test_noise_gauge_reads_the_depth_noise_of_a_plate(sigma_mm):
+    # a plate facing the camera with depth noise along its normal: the fits' residual is that noise
+    rng = np.random.default_rng(int(sigma_mm * 10))
+    g = np.mgrid[-30:31, -30:31].reshape(2, -1).T * 0.001
+    pts = np.column_stack([g, 0.7 + rng.normal(0, sigma_mm / 1000, len(g))])
+    reg = label_cloud(pts)
+    assert reg.noise_m * 1000 == pytest.approx(sigma_mm, rel=0.05)
+    assert label_cloud(pts, method="paper").noise_m is None
+
+
+def test_noise_gauge_is_near_zero_on_a_noise_free_apple():
+    # the height field plus its quartic residue over a 15 mm patch of a 40 mm sphere: microns
+    assert label_cloud(sphere_view(0.04)).noise_m < 2e-5
 
 
 def test_curvature_standard_error_matches_the_scatter_of_the_fits():
@@ -255,7 +275,7 @@ def test_curvature_standard_error_matches_the_scatter_of_the_fits():
     for seed in range(6):
         pts = sphere_view(R, centre=(0.0, 0.0, 0.75), sigma=sigma, n=5000, seed=seed, cap=0.6)
         front = pts[np.argsort(np.linalg.norm(pts[:, :2], axis=1))[:40]]
-        kappa, _, _, se = local_quadric_fits(pts, front, 0.015)
+        kappa, _, _, se, _ = local_quadric_fits(pts, front, 0.015)
         spread.append(kappa)
         predicted.append(se)
     scatter = np.std(np.concatenate(spread) - 1 / R)
@@ -323,6 +343,10 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     ceiling = evaluate_regions(bag, "robust", noise_free_points=True)
     assert ceiling["noise_free_points"] and ceiling["radius_error_median"] < 0.03
     assert ceiling["tpr"] > 0.95
+    # the noise gauge: the synth model's 2.3 mm along the rays at 0.75 m (registered, cut to the
+    # fits' normals) reads about 1.5 mm; a perfect sensor leaves only the apple's own misfit
+    assert 1.2 < robust["noise_mm_median"] < 1.8 and ceiling["noise_mm_median"] < 0.1
+    assert paper["noise_mm_median"] is None
 
 
 def test_pick_jitter_between_frames(tmp_path, synth_noisy):

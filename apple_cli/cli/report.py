@@ -14,6 +14,6 @@ from apple_cli.report import write_report
 def command(outputs, output, no_figures):
     """Summarise detect, regions, design-cup and fit-force output folders: DIR/summary.md,
     DIR/summary.csv (one row per recording: apples per frame, sizes, suitable fraction, pick
-    status) and DIR/figures/<recording>.png."""
+    status, the median depth noise the regions' fits read) and DIR/figures/<recording>.png."""
     res = write_report(outputs, output, figures=not no_figures)
     click.echo(f"{len(res['rows'])} recording(s), {len(res['figures'])} figure(s) -> {output}")
