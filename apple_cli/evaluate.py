@@ -196,7 +196,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
             "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
-            "noise_mm_median": float(np.median(noise)) if noise else None, "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
+            "noise_mm_median": float(np.median(noise)) if noise else None,
+            "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
             "confidence": applied_confidence(method, confidence),
             "noise_free_points": noise_free_points}
 

@@ -124,7 +124,8 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     pick = reg.pick
     doc = {"cloud": path.name, **pick.as_dict(),
            "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method, "confidence": used,
-           "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__, "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
+           "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
+           "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
     if camera_to_base is not None and pick.status == "ok":
         r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
         q_cam = np.asarray(pick.orientation_xyzw)
@@ -142,7 +143,7 @@ def regions_row(doc: dict) -> dict:
     return {"cloud": doc["cloud"], "status": doc["status"], "n_points": doc["n_points"],
             "suitable_fraction": None if frac is None else round(frac, 6), "x": pos[0], "y": pos[1], "z": pos[2],
             "ux": app[0], "uy": app[1], "uz": app[2], "radius_mm": doc["radius_mm"], "margin_mm": doc["margin_mm"],
-            "method": doc["method"], "noise_mm": doc["noise_mm"]}
+            "method": doc["method"], "noise_mm": doc.get("noise_mm")}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:
