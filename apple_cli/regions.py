@@ -708,12 +708,25 @@ def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standar
 
 
 MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point near a camera
+MAX_MEDIAN_RANGE_M = 20.0  # a D435 sees to about 10 m: a cloud mostly farther is not in metres
 
 
 def usable_points(points: np.ndarray) -> np.ndarray:
     """Finite points within ``MAX_COORD_M`` of the camera (others are treated like NaN)."""
     with np.errstate(invalid="ignore"):
         return np.isfinite(points).all(axis=1) & (np.abs(points) < MAX_COORD_M).all(axis=1)
+
+
+def _require_metres(points: np.ndarray) -> None:
+    """Refuse a cloud whose points lie mostly beyond any depth camera's range: its unit is
+    not metres, and every point would otherwise be dropped as corrupt, the cloud reported as
+    having too few points."""
+    finite = points[np.isfinite(points).all(axis=1)]
+    if len(finite):
+        median = float(np.median(np.linalg.norm(finite, axis=1)))
+        if median > MAX_MEDIAN_RANGE_M:
+            raise RegionsError(f"points lie a median {median:.4g} m from the camera, beyond any depth camera's "
+                               f"range: coordinates must be metres (is it in millimetres or centimetres?)")
 
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
@@ -735,8 +748,9 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         :class:`Regions`.
 
     Raises:
-        RegionsError: ``points`` is not (N, 3), the method is unknown or the confidence is
-            negative.
+        RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence is
+            negative, or the points' median distance from the camera is beyond
+            ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres, not metres).
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
@@ -745,6 +759,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
+    _require_metres(pts)
     finite = usable_points(pts)
     N = len(pts)
     radius = np.full(N, np.nan)

@@ -144,6 +144,31 @@ def test_nan_and_duplicate_points():
     assert reg.label[:3000].mean() > 0.95
 
 
+@pytest.mark.parametrize("scale", [100.0, 1000.0])
+def test_a_cloud_not_in_metres_is_refused_with_a_hint(tmp_path, scale):
+    # centimetres or millimetres put every point beyond any camera's range; without the check
+    # all of them were dropped as corrupt and the cloud reported as having too few points
+    from apple_cli.regions import RegionsError
+
+    pts = sphere_view(0.04, n=3000)
+    with pytest.raises(RegionsError, match=r"median \d+(\.\d+)? m from the camera.*millimetres"):
+        label_cloud(pts * scale)
+    # a few corrupt coordinates among metres are dropped, not taken for a unit
+    odd = pts.copy()
+    odd[:10] = 1e6
+    reg = label_cloud(odd)
+    assert np.isnan(reg.radius[:10]).all() and reg.label[10:].mean() > 0.95
+    # in a batch the other clouds are still written, and the bad one is named
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(pts))
+    write_ply(tmp_path / "in" / "apple_mm.ply", PointCloud(pts * scale))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 1
+    last = res.output.splitlines()[-1]
+    assert last.startswith("Error: 1 of 2 input(s) failed: ") and "apple_mm.ply: points lie a median" in last
+    assert (tmp_path / "out" / "apple.pick.json").is_file()
+    assert not list((tmp_path / "out").glob("apple_mm*"))
+
+
 @pytest.mark.parametrize("shape", ["line", "one point repeated", "a line seen obliquely"])
 def test_points_that_span_no_surface_are_not_fitted(shape):
     import warnings
