@@ -47,6 +47,9 @@ class AppleMeasurements:
         return len(self.weight_g)
 
 
+# sizes no apple has: a column outside these is in another unit (cm, kg) or holds a typo
+_PLAUSIBLE = {"weight_g": (5.0, 2000.0), "diameter_mm": (20.0, 200.0), "height_mm": (20.0, 200.0),
+              "radius_mm": (10.0, 100.0)}
 _COLUMN_PATTERNS = {
     "weight_g": r"^(weight|mass)(_g|\s*\(g\))?$",
     "diameter_mm": r"^(diameter|diam|d)(_mm|\s*\(mm\))?$",
@@ -72,7 +75,7 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
 
     Raises:
         CupError: unreadable file, no usable column, text in number columns, zero or negative
-            sizes, or no apple left.
+            sizes, sizes no apple has (``_PLAUSIBLE``: another unit, or a typo), or no apple left.
     """
     path = Path(path)
     if path.is_dir() and (path / "detections.csv").is_file():
@@ -116,6 +119,12 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
             raise CupError(f"{path}: {name} must be positive (row {bad[0] + 2}: {arr[bad[0]]:g})")
         if np.isinf(arr).any():
             raise CupError(f"{path}: {name} has an infinite value")
+        lo, hi = _PLAUSIBLE[name]
+        odd = np.flatnonzero(np.isfinite(arr) & ((arr < lo) | (arr > hi)))
+        if odd.size:
+            unit = name.rsplit("_", 1)[1]
+            raise CupError(f"{path}: {name} row {odd[0] + 2}: {arr[odd[0]]:g} {unit} is no apple's "
+                           f"({lo:g}-{hi:g} {unit}); is the column in another unit?")
     estimated = ~np.isfinite(weight) & np.isfinite(diameter)
     weight = np.where(estimated, weight_from_diameter(diameter, density_g_cm3), weight)
     radius = np.where(np.isfinite(radius), radius, diameter / 2.0)

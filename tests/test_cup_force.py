@@ -60,6 +60,9 @@ def test_real_caliper_table_uses_latest_diameter():
 @pytest.mark.parametrize("reader,error,body,msg", [
     (read_measurements, CupError, "weight_g,diameter_mm\n100,-3\n", "must be positive"),
     (read_measurements, CupError, "weight_g,diameter_mm\n100,abc\n", "not a number"),
+    # centimetres and kilograms in the millimetre and gram columns: absurd cups, said at once
+    (read_measurements, CupError, "diameter_mm\n7.5\n8.1\n", r"diameter_mm row 2: 7.5 mm is no apple's \(20-200 mm\)"),
+    (read_measurements, CupError, "weight_g,radius_mm\n250,36\n0.3,35\n", "weight_g row 3: 0.3 g is no apple's"),
     (read_measurements, CupError, "colour,shape\nred,round\n", "no weight_g"),
     (read_measurements, CupError, "", "not a readable CSV"),
     (read_force_table, ForceError, "pressure_mpa,weight\n0.1,3\n", "no force column"),
