@@ -45,6 +45,31 @@ def _unit_of(name: str) -> str | None:
     return m.group(1) if m else None
 
 
+# beyond these only a wrong unit (kPa read as MPa, say) gives a reading: an absolute sensor on
+# the vacuum line reads at most about the atmosphere, 0.101 MPa; a gauge reading (vacuum, or a
+# pump's supply pressure such as the paper's 0.1-0.5 MPa) stays well below 20 bar
+MAX_ABSOLUTE_MPA = 0.2
+MAX_GAUGE_MPA = 2.0
+
+
+def _plausible_vacuum(vacuum_mpa: np.ndarray, readings_mpa: np.ndarray, unit: str, absolute: bool,
+                      source) -> np.ndarray:
+    """``vacuum_mpa`` unless its readings (in MPa) reach beyond ``MAX_ABSOLUTE_MPA`` (absolute)
+    or ``MAX_GAUGE_MPA`` (gauge), which only a wrong unit gives.
+
+    Raises:
+        ForceError: naming the largest reading and the unit it was taken in.
+    """
+    limit = MAX_ABSOLUTE_MPA if absolute else MAX_GAUGE_MPA
+    worst = float(np.max(np.abs(readings_mpa))) if len(readings_mpa) else 0.0
+    if worst > limit:
+        kind = "absolute pressure" if absolute else "pressure"
+        raise ForceError(f"{source}: the {kind} reaches {worst:.4g} MPa with the readings taken as "
+                         f"{UNIT_NAMES.get(unit.lower(), unit)}, more than {limit:g} MPa: they are in another "
+                         f"unit (give --pressure-unit, or a suffix such as _kpa on the column)")
+    return vacuum_mpa
+
+
 def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325) -> np.ndarray:
     """Convert pressure readings to vacuum in MPa.
 
@@ -85,7 +110,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
 
     Raises:
         ForceError: unreadable CSV, missing columns, text in number columns, a force unit
-            other than newtons, no rows.
+            other than newtons, no rows, readings only a wrong pressure unit gives.
     """
     path = Path(path)
     df = read_csv_table(path, ForceError, "a CSV file or a recording")
@@ -130,8 +155,9 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         group = labels.to_numpy(str)[keep]
     else:
         group = np.full(int(keep.sum()), "all")
-    return ForceData(to_vacuum_mpa(values[pcol][keep], unit, absolute, ambient_kpa), values[fcol][keep], group,
-                     str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
+    vacuum = _plausible_vacuum(to_vacuum_mpa(values[pcol][keep], unit, absolute, ambient_kpa),
+                               to_vacuum_mpa(values[pcol][keep], unit), unit, absolute, path)
+    return ForceData(vacuum, values[fcol][keep], group, str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
 
 
 def read_force_recording(path: str | Path, pressure_topic: str | None = None, force_topic: str | None = None,
@@ -147,7 +173,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
 
     Raises:
         ForceError: unreadable recording, a missing topic (the message lists those present),
-            no overlap in time, a Float pressure without a unit.
+            no overlap in time, a Float pressure without a unit, readings only a wrong unit gives.
     """
     from rosbags.highlevel import AnyReader
 
@@ -205,8 +231,10 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     force = np.interp((pt[inside] - ft[0]).astype(float), (ft - ft[0]).astype(float), fv)
     notes = [f"{ptopic} ({ptype}, {UNIT_NAMES.get(unit.lower(), unit)}{', absolute' if absolute else ''}) and "
              f"{ftopic} ({ftype}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure samples"]
-    return ForceData(to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa), force,
-                     np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
+    vacuum = _plausible_vacuum(to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa), to_vacuum_mpa(pv[inside], unit),
+                               unit, absolute, path)
+    return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
+                     notes)
 
 
 def _find_topic(conns, given, types, kind, words):

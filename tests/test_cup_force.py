@@ -68,6 +68,9 @@ def test_real_caliper_table_uses_latest_diameter():
     (read_force_table, ForceError, "pressure_mpa,weight\n0.1,3\n", "no force column"),
     (read_force_table, ForceError, "pressure_mpa,force_n\n0.1,abc\n", "not a number"),
     (read_force_table, ForceError, "pressure_mpa,force_lbf\n0.1,3\n", "not in newtons"),
+    # kPa readings in a column without a suffix (taken as MPa): 80 MPa is no suction rig's
+    (read_force_table, ForceError, "pressure,force_n\n40,2.0\n80,5.7\n",
+     r"the pressure reaches 80 MPa with the readings taken as MPa"),
 ])
 def test_bad_tables(tmp_path, reader, error, body, msg):
     csv = tmp_path / "t.csv"
@@ -165,6 +168,9 @@ def test_real_bag_without_pressure_names_what_is_there(tmp_path):
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
     with pytest.raises(ForceError, match="needs|carries no unit"):
         read_force_recording(real("velasale_suction_vert_trial_0.bag"))
+    # the real rig's absolute hPa read as kPa: 1 MPa on a vacuum line, refused rather than fitted
+    with pytest.raises(ForceError, match=r"absolute pressure reaches 1\.\d+ MPa with the readings taken as kPa"):
+        read_force_recording(real("velasale_suction_vert_trial_0.bag"), pressure_unit="kPa", absolute=True)
 
 
 def test_fit_force_cli_on_bag(tmp_path):
@@ -183,8 +189,11 @@ def test_units_from_column_names(tmp_path):
     csv.write_text("pressure_kpa,force_n\n10,0.5\n20,1.5\n30,2.5\n")
     d = read_force_table(csv)
     assert d.pressure_mpa.tolist() == pytest.approx([0.01, 0.02, 0.03])
-    d = read_force_table(csv, pressure_unit="bar")
-    assert d.pressure_mpa.tolist() == pytest.approx([1.0, 2.0, 3.0])
+    d = read_force_table(csv, pressure_unit="psi")   # the flag overrides the name
+    assert d.pressure_mpa.tolist() == pytest.approx([0.0689476, 0.1378951, 0.2068427])
+    # read as bar they would be 1-3 MPa: no suction rig's
+    with pytest.raises(ForceError, match="reaches 3 MPa with the readings taken as bar"):
+        read_force_table(csv, pressure_unit="bar")
     assert isinstance(d, ForceData)
 
 
