@@ -20,6 +20,9 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
                    "radius_mm", "margin_mm", "method", "noise_mm"]
 
 
+MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
+
+
 class PipelineError(AppleSuctionError):
     """Inputs that do not fit a stage."""
 
@@ -65,7 +68,8 @@ def load_camera_to_base(path) -> np.ndarray:
     """A 4x4 rigid transform from JSON (nested list, or {"matrix": ...}) or .npy.
 
     Raises:
-        PipelineError: unreadable, not 4x4, or not rigid.
+        PipelineError: unreadable, not 4x4, not rigid, or a translation beyond
+            ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
     """
     p = Path(path)
     try:
@@ -82,6 +86,10 @@ def load_camera_to_base(path) -> np.ndarray:
     r = m[:3, :3]
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or not np.allclose(m[3], [0, 0, 0, 1]):
         raise PipelineError(f"{p}: not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
+    shift = float(np.linalg.norm(m[:3, 3]))
+    if shift > MAX_CAMERA_TO_BASE_M:
+        raise PipelineError(f"{p}: the camera lies {shift:.4g} m from the robot base; the translation must be "
+                            f"metres (is it in millimetres?)")
     return m
 
 

@@ -1,6 +1,7 @@
 """Suction labels on analytic shapes, edge cases, PLY round trips and the CLI."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -218,6 +219,23 @@ def test_ply_ascii_and_bad_files(tmp_path):
     (tmp_path / "junk.ply").write_bytes(b"hello")
     with pytest.raises(PlyError, match="not a PLY"):
         read_ply(tmp_path / "junk.ply")
+
+
+@pytest.mark.parametrize("matrix, message", [
+    ([[1, 0, 0, 500], [0, 1, 0, 0], [0, 0, 1, 1000], [0, 0, 0, 1]], r"lies 1118 m from the robot base.*millimetres"),
+    ([[2, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]], "not a rigid transform"),
+    ([[1, 0, 0], [0, 1, 0], [0, 0, 1]], "expected a finite 4x4 matrix, got shape"),
+    ("not json", "cannot read a 4x4 matrix"),
+])
+def test_bad_camera_to_base_is_refused_before_any_output(tmp_path, matrix, message):
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1000)))
+    base = tmp_path / "base.json"
+    base.write_text(matrix if isinstance(matrix, str) else json.dumps(matrix))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out"),
+                                   "--camera-to-base", str(base)])
+    assert res.exit_code == 1 and re.search(message, res.output.splitlines()[-1]), res.output
+    assert res.output.splitlines()[-1].startswith(f"Error: {base}: ")
+    assert not (tmp_path / "out").exists()
 
 
 def test_regions_cli_outputs(tmp_path):
