@@ -73,6 +73,14 @@ def test_frame_without_apples_gives_no_rows(tmp_path):
     assert not __import__("cv2").imread(str(out / "masks" / "scene_0000_f000000.png"), -1).any()
 
 
+def test_depth_limits_in_metres_are_a_usage_error(tmp_path):
+    # --max-depth-mm 1.5 meant 1.5 m: every point would be cut away and nothing said
+    r = CliRunner().invoke(cli, ["detect", str(FIXTURE), "-o", str(tmp_path / "o"), "--detector", "color",
+                                 "--min-depth-mm", "0.3", "--max-depth-mm", "1.5"])
+    assert r.exit_code == 2 and "1.5 mm is closer than any RealSense camera sees" in r.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_real_fixture_has_no_apples(tmp_path):
     for det in ("color", "coco"):
         out = tmp_path / det

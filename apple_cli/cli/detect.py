@@ -8,6 +8,8 @@ from apple_cli.cli.options import (batch_options, finish_batch, frame_range, out
                                    topic_overrides)
 from apple_cli.detect.stage import DetectOptions, detect_batch
 
+MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a millimetre flag
+
 
 @click.command("detect")
 @click.argument("inputs", nargs=-1, required=True, type=click.Path())
@@ -37,6 +39,9 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
     and masks only) and cut each apple's point cloud.
 
     Writes OUT/detections.csv, OUT/clouds/*.ply, OUT/masks/*.png and OUT/camera.json."""
+    if max_depth_mm < MIN_CAMERA_RANGE_MM:
+        raise click.BadParameter(f"{max_depth_mm:g} mm is closer than any RealSense camera sees (the nearest, "
+                                 f"the D405, from about 70 mm): the flag is in millimetres", param_hint="--max-depth-mm")
     if min_depth_mm >= max_depth_mm:
         raise click.BadParameter("must be below --max-depth-mm", param_hint="--min-depth-mm")
     if img_size is not None and img_size % 32:
