@@ -52,25 +52,8 @@ MAX_ABSOLUTE_MPA = 0.2
 MAX_GAUGE_MPA = 2.0
 
 
-def _plausible_vacuum(vacuum_mpa: np.ndarray, readings_mpa: np.ndarray, unit: str, absolute: bool,
-                      source) -> np.ndarray:
-    """``vacuum_mpa`` unless its readings (in MPa) reach beyond ``MAX_ABSOLUTE_MPA`` (absolute)
-    or ``MAX_GAUGE_MPA`` (gauge), which only a wrong unit gives.
-
-    Raises:
-        ForceError: naming the largest reading and the unit it was taken in.
-    """
-    limit = MAX_ABSOLUTE_MPA if absolute else MAX_GAUGE_MPA
-    worst = float(np.max(np.abs(readings_mpa))) if len(readings_mpa) else 0.0
-    if worst > limit:
-        kind = "absolute pressure" if absolute else "pressure"
-        raise ForceError(f"{source}: the {kind} reaches {worst:.4g} MPa with the readings taken as "
-                         f"{UNIT_NAMES.get(unit.lower(), unit)}, more than {limit:g} MPa: they are in another "
-                         f"unit (give --pressure-unit, or a suffix such as _kpa on the column)")
-    return vacuum_mpa
-
-
-def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325) -> np.ndarray:
+def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325,
+                  source: str = "pressure") -> np.ndarray:
     """Convert pressure readings to vacuum in MPa.
 
     Args:
@@ -78,14 +61,22 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
         unit: Pa, hPa, kPa, MPa, bar or psi (any case).
         absolute: the readings are absolute pressures; vacuum = ambient - p.
         ambient_kpa: ambient pressure for ``absolute``.
+        source: where the readings come from, for messages.
 
     Raises:
-        ForceError: an unknown unit.
+        ForceError: an unknown unit, or readings beyond ``MAX_ABSOLUTE_MPA`` (absolute) or
+            ``MAX_GAUGE_MPA`` (gauge), which only a wrong unit gives.
     """
     key = unit.lower()
     if key not in TO_MPA:
         raise ForceError(f"unknown pressure unit {unit!r} (use Pa, hPa, kPa, MPa, bar or psi)")
     p = np.asarray(values, float) * TO_MPA[key]
+    limit = MAX_ABSOLUTE_MPA if absolute else MAX_GAUGE_MPA
+    worst = float(np.max(np.abs(p))) if len(p) else 0.0
+    if worst > limit:
+        raise ForceError(f"{source}: the {'absolute pressure' if absolute else 'pressure'} reaches {worst:.4g} MPa "
+                         f"with the readings taken as {UNIT_NAMES.get(key, unit)}, more than {limit:g} MPa: they "
+                         f"are in another unit (give --pressure-unit, or a suffix such as _kpa on the column)")
     return ambient_kpa * 1e-3 - p if absolute else p
 
 
@@ -155,8 +146,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         group = labels.to_numpy(str)[keep]
     else:
         group = np.full(int(keep.sum()), "all")
-    vacuum = _plausible_vacuum(to_vacuum_mpa(values[pcol][keep], unit, absolute, ambient_kpa),
-                               to_vacuum_mpa(values[pcol][keep], unit), unit, absolute, path)
+    vacuum = to_vacuum_mpa(values[pcol][keep], unit, absolute, ambient_kpa, source=str(path))
     return ForceData(vacuum, values[fcol][keep], group, str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
 
 
@@ -231,8 +221,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     force = np.interp((pt[inside] - ft[0]).astype(float), (ft - ft[0]).astype(float), fv)
     notes = [f"{ptopic} ({ptype}, {UNIT_NAMES.get(unit.lower(), unit)}{', absolute' if absolute else ''}) and "
              f"{ftopic} ({ftype}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure samples"]
-    vacuum = _plausible_vacuum(to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa), to_vacuum_mpa(pv[inside], unit),
-                               unit, absolute, path)
+    vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path))
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
                      notes)
 
