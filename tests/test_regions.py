@@ -253,8 +253,11 @@ def test_regions_cli_outputs(tmp_path):
     assert np.nanmedian(lab.extra["radius"]) == pytest.approx(0.04, rel=1e-3)
     rows = (tmp_path / "out" / "regions.csv").read_text().splitlines()
     assert rows[0].startswith("cloud,status") and len(rows) == 2
-    # a noise-free sphere leaves microns about its fits (float32 coordinates included)
-    assert 0 <= pick["noise_mm"] < 0.02 and rows[1].endswith(f",robust,{pick['noise_mm']:.6f}")
+    # the gauge in millimetres, the library's reading of the same (float32) points; a noise-free
+    # sphere leaves microns about its fits
+    expected = label_cloud(read_ply(tmp_path / "in" / "apple.ply").points).noise_m * 1000.0
+    assert pick["noise_mm"] == pytest.approx(expected, rel=1e-9) and 0 < pick["noise_mm"] < 0.02
+    assert rows[1].endswith(f",robust,{pick['noise_mm']:.6f}")
     # same input, same bytes
     first = (tmp_path / "out" / "apple.regions.ply").read_bytes()
     CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")])
