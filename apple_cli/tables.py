@@ -7,8 +7,31 @@ from pathlib import Path
 import numpy as np
 
 
+def csv_dialect(header: str) -> tuple[str, str]:
+    """The separator and decimal mark of a table, from its header line.
+
+    Commas unless the header has none: then semicolons with decimal commas (what spreadsheets
+    export in locales whose decimal mark is a comma) when it holds a semicolon, else tabs
+    with decimal points when it holds a tab. The rule is fixed, not guessed from the data,
+    so the same file always reads the same way.
+
+    Args:
+        header: the table's first line.
+
+    Returns:
+        ``(separator, decimal)`` for :func:`pandas.read_csv`.
+    """
+    if "," not in header:
+        if ";" in header:
+            return ";", ","
+        if "\t" in header:
+            return "\t", "."
+    return ",", "."
+
+
 def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = "a CSV file"):
-    """A CSV as a pandas DataFrame.
+    """A CSV as a pandas DataFrame: comma-separated, or semicolon-separated with decimal
+    commas, or tab-separated (:func:`csv_dialect`).
 
     Args:
         path: the file.
@@ -24,7 +47,10 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
     if path.is_dir():
         raise error(f"{path}: is a folder, expected {folder_hint}")
     try:
-        return pd.read_csv(path, skipinitialspace=True)
+        with open(path, "rb") as f:
+            sep, decimal = csv_dialect(f.readline().decode("utf-8-sig", errors="replace"))
+        # a cell written with the other decimal mark stays text here and numeric_columns reads it
+        return pd.read_csv(path, sep=sep, decimal=decimal, skipinitialspace=True)
     except FileNotFoundError:
         raise error(f"{path}: no such file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:

@@ -79,6 +79,37 @@ def test_bad_tables(tmp_path, reader, error, body, msg):
         reader(csv)
 
 
+def spreadsheet_export(text: str, dialect: str) -> str:
+    """A comma-separated table as a spreadsheet writes it in another locale."""
+    if dialect == "semicolon":   # decimal commas; Excel's UTF-8 export adds a BOM
+        return "\ufeff" + "\n".join(";".join(c.replace(".", ",") for c in line.split(","))
+                                    for line in text.splitlines()) + "\n"
+    return text.replace(",", "\t")
+
+
+@pytest.mark.parametrize("dialect", ["semicolon", "tab"])
+def test_tables_from_other_locales_read_the_same(tmp_path, dialect):
+    pull = (tmp_path / "pull.csv", "object,pressure_mpa,force_n\n" + "".join(
+        f"{o},{p},{f:.4f}\n" for o, _, _, p, f in paper_lines()))
+    sizes = (tmp_path / "sizes.csv", "weight_g,diameter_mm,height_mm,radius_mm\n87.86,57.32,39.65,26.5\n"
+             "319.90,94.48,93.62,47.5\n")
+    got = {}
+    for (path, text), read in ((pull, lambda f: read_force_table(f, group_by=("object",))),
+                               (sizes, read_measurements)):
+        path.write_text(text)
+        other = path.with_name(f"{dialect}-{path.name}")
+        other.write_text(spreadsheet_export(text, dialect), encoding="utf-8")
+        got[path.name] = (read(path), read(other))
+    plain, local = got["pull.csv"]
+    np.testing.assert_array_equal(local.pressure_mpa, plain.pressure_mpa)
+    np.testing.assert_array_equal(local.force_n, plain.force_n)
+    assert list(local.group) == list(plain.group) and len(plain.force_n) == 150
+    plain, local = got["sizes.csv"]
+    assert design_cup(local).ports == design_cup(plain).ports
+    np.testing.assert_array_equal(local.weight_g, [87.86, 319.90])
+    np.testing.assert_array_equal(local.radius_mm, plain.radius_mm)
+
+
 def test_design_cup_cli_outputs(tmp_path):
     csv = tmp_path / "m.csv"
     csv.write_text("diameter_mm\n60\n70\n80\n")
