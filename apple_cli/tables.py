@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +11,7 @@ import numpy as np
 def csv_dialect(header: str) -> tuple[str, str]:
     """The separator and decimal mark of a table, from its header line.
 
-    Commas unless the header has none: then semicolons with decimal commas (what spreadsheets
+    Commas unless the header has none outside quotes: then semicolons with decimal commas (what spreadsheets
     export in locales whose decimal mark is a comma) when it holds a semicolon, else tabs
     with decimal points when it holds a tab. The rule is fixed, not guessed from the data,
     so the same file always reads the same way.
@@ -21,6 +22,7 @@ def csv_dialect(header: str) -> tuple[str, str]:
     Returns:
         ``(separator, decimal)`` for :func:`pandas.read_csv`.
     """
+    header = re.sub(r'"[^"]*"', "", header)   # quoted names may hold any separator
     if "," not in header:
         if ";" in header:
             return ";", ","

@@ -10,6 +10,7 @@ from click.testing import CliRunner
 from apple_cli.cli import cli
 from apple_cli.cup import CupError, contact, design_cup, port_diameter_mm, read_measurements
 from apple_cli.force import ForceData, ForceError, fit_force, fit_hinge, read_force_recording, read_force_table
+from apple_cli.tables import csv_dialect
 from conftest import real
 
 
@@ -85,6 +86,18 @@ def spreadsheet_export(text: str, dialect: str) -> str:
         return "\ufeff" + "\n".join(";".join(c.replace(".", ",") for c in line.split(","))
                                     for line in text.splitlines()) + "\n"
     return text.replace(",", "\t")
+
+
+@pytest.mark.parametrize("header,dialect", [
+    ("pressure_mpa,force_n", (",", ".")),
+    ("pressure_mpa;force_n", (";", ",")),
+    ('"vacuum, kPa";"force (N)"', (";", ",")),   # a comma inside quotes is part of a name
+    ('"a;b",force_n', (",", ".")),
+    ("pressure_mpa\tforce_n", ("\t", ".")),
+    ("force_n", (",", ".")),
+])
+def test_csv_dialect_from_the_header(header, dialect):
+    assert csv_dialect(header) == dialect
 
 
 @pytest.mark.parametrize("dialect", ["semicolon", "tab"])
