@@ -11,10 +11,10 @@ import numpy as np
 def csv_dialect(header: str) -> tuple[str, str]:
     """The separator and decimal mark of a table, from its header line.
 
-    Commas unless the header has none outside quotes: then semicolons with decimal commas (what spreadsheets
-    export in locales whose decimal mark is a comma) when it holds a semicolon, else tabs
-    with decimal points when it holds a tab. The rule is fixed, not guessed from the data,
-    so the same file always reads the same way.
+    Commas unless the header has none outside quotes: then semicolons with decimal commas
+    (what spreadsheets export in locales whose decimal mark is a comma) when it holds a
+    semicolon, else tabs with decimal points when it holds a tab. The rule is fixed, not
+    guessed from the data, so the same file always reads the same way.
 
     Args:
         header: the table's first line.
@@ -51,8 +51,9 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
     try:
         with open(path, "rb") as f:
             sep, decimal = csv_dialect(f.readline().decode("utf-8-sig", errors="replace"))
-        # a cell written with the other decimal mark stays text here and numeric_columns reads it
-        return pd.read_csv(path, sep=sep, decimal=decimal, skipinitialspace=True)
+            f.seek(0)
+            # a decimal point in a semicolon table stays text here; numeric_columns reads it
+            return pd.read_csv(f, sep=sep, decimal=decimal, skipinitialspace=True)
     except FileNotFoundError:
         raise error(f"{path}: no such file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
