@@ -388,6 +388,17 @@ def compare_fits(data: ForceData, fits: list[LineFit]) -> list[dict]:
     return out
 
 
+def falling_force_notes(fits: list[LineFit]) -> list[str]:
+    """One note per group whose force falls as the vacuum rises.
+
+    A suction cup pulls harder the deeper the vacuum, so a negative slope means the pressure
+    was read the wrong way round; the usual cause is an absolute-pressure sensor (the real
+    rig's, in hPa) read as vacuum. Such a fit holds nothing (``pressure_for`` is NaN).
+    """
+    return [f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); readings of "
+            f"absolute pressure need --absolute, vacuum readings must not have it" for f in fits if f.slope <= 0]
+
+
 def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
               safety: float = 1.0) -> tuple[dict, list[LineFit]]:
     """Fit every group, compare them, and (with ``mass_g``) the vacuum that holds that apple.
@@ -403,7 +414,8 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
     fits = [fit_hinge(data.pressure_mpa[data.group == g], data.force_n[data.group == g], str(g))
             for g in sorted(set(data.group.tolist()))]
     doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "model": "F = max(0, a p + b)",
-           "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits), "notes": data.notes}
+           "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits),
+           "notes": data.notes + falling_force_notes(fits)}
     if mass_g is not None:
         need = hold_force_needed(mass_g, accel, safety)
         doc["hold"] = {"mass_g": mass_g, "accel_m_s2": accel, "safety": safety, "force_n": need,
@@ -430,7 +442,8 @@ def force_report(doc: dict) -> str:
         h = doc["hold"]
         lines += ["", f"## Holding {h['mass_g']:g} g", "",
                   f"Force needed {h['force_n']:.3f} N (accel {h['accel_m_s2']:g} m/s^2, safety {h['safety']:g}).", ""]
-        lines += [f"- {g}: {p:.4f} MPa" for g, p in h["pressure_mpa"].items()]
+        lines += [f"- {g}: {p:.4f} MPa" if p is not None and math.isfinite(p) else
+                  f"- {g}: none (its force does not rise with the vacuum)" for g, p in h["pressure_mpa"].items()]
     return "\n".join(lines) + "\n"
 
 

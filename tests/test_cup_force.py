@@ -9,7 +9,8 @@ from click.testing import CliRunner
 
 from apple_cli.cli import cli
 from apple_cli.cup import CupError, contact, design_cup, port_diameter_mm, read_measurements
-from apple_cli.force import ForceData, ForceError, fit_force, fit_hinge, read_force_recording, read_force_table
+from apple_cli.force import (ForceData, ForceError, falling_force_notes, fit_force, fit_hinge, read_force_recording,
+                              read_force_table)
 from apple_cli.tables import csv_dialect
 from conftest import real
 
@@ -226,6 +227,26 @@ def test_fit_force_cli_on_bag(tmp_path):
     assert set(doc["groups"][0]) >= {"group", "slope_n_per_mpa", "intercept_n", "r2", "threshold_mpa", "n", "ci95"}
     for name in ("force_fit.md", "force_fit.png", "force_box.png"):
         assert (out / name).stat().st_size > 100
+
+
+def test_absolute_readings_taken_as_vacuum_are_flagged(tmp_path):
+    # the real rig's absolute hPa without --absolute: the same line mirrored, force falling with "vacuum"
+    out = tmp_path / "o"
+    r = CliRunner().invoke(cli, ["fit-force", str(real("velasale_suction_vert_trial_0.bag")), "-o",
+                                 str(out), "--pressure-unit", "hPa", "--mass-g", "200"])
+    assert r.exit_code == 0, r.output
+    assert "Warning: group all: the force falls as the vacuum rises (slope -9" in r.stderr
+    assert "need --absolute" in r.stderr
+    doc = json.loads((out / "force_fit.json").read_text())
+    assert doc["groups"][0]["slope_n_per_mpa"] == pytest.approx(-92.99, abs=0.01)
+    assert any("force falls as the vacuum rises" in n for n in doc["notes"])
+    assert doc["hold"]["pressure_mpa"]["all"] is None
+    assert "- all: none (its force does not rise with the vacuum)" in (out / "force_fit.md").read_text()
+    # with --absolute the slope is the same magnitude, positive, and nothing is flagged
+    doc, fits = fit_force(read_force_recording(real("velasale_suction_vert_trial_0.bag"), pressure_unit="hPa",
+                                               absolute=True))
+    assert fits[0].slope == pytest.approx(92.99, abs=0.01)
+    assert falling_force_notes(fits) == [] and not any("falls" in n for n in doc["notes"])
 
 
 def test_units_from_column_names(tmp_path):
