@@ -22,7 +22,7 @@ def main():
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, input {args.img}")
     for cfg in ("yolov3-tiny.cfg", "yolov3.cfg"):
         torch.manual_seed(0)
-        det = YoloDetector(WEIGHTS_DIR / cfg, None, img_size=args.img, conf=0.25)
+        det = YoloDetector(WEIGHTS_DIR / cfg, None, img_size=args.img, conf=0.25, random_weights=True)
         det.model.eval()
         det.detect([frame])
         times = []

@@ -130,6 +130,30 @@ def test_coco_tiny_finds_a_rendered_apple_as_class_47():
     assert box_iou(torch.from_numpy(boxes[:1, :4]).double(), truth).item() > 0.5
 
 
+def test_a_cfg_alone_finds_its_weights_or_is_refused(tmp_path):
+    from apple_cli.cli import cli
+    from apple_cli.detect.yolo import weights_for_cfg
+    from apple_cli.synth.scene import make_scene, render_scene
+
+    # the COCO tiny cfg, by content wherever it lies, stands for the installed COCO weights
+    copy = tmp_path / "tiny.cfg"
+    copy.write_bytes(TINY.read_bytes())
+    assert weights_for_cfg(copy) == coco_tiny_files()[1]
+    frame = render_scene(make_scene(0, 1, 3, 0), truth=False, depth=False).color
+    alone = YoloDetector(copy, None, img_size=608, conf=0.05).detect([frame])[0]
+    named = YoloDetector(*coco_tiny_files(), img_size=608, conf=0.05).detect([frame])[0]
+    assert len(named) >= 1 and np.array_equal(alone, named)
+    # any other cfg alone used to run the random start: hundreds of boxes all scored about 0.25
+    random_start = YoloDetector(FULL, None, img_size=320, random_weights=True).detect([frame])[0]
+    assert len(random_start) > 50 and np.all(np.abs(random_start[:, 4] - 0.25) < 0.02)
+    with pytest.raises(DarknetError, match=r"yolov3\.cfg: give its weights too \(--weights\)"):
+        YoloDetector(FULL, None)
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(tmp_path), "--cfg", str(FULL)])
+    assert r.exit_code == 1 and r.output.startswith("Error: ") and "give its weights too" in r.output
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(tmp_path), "--img", "100"])
+    assert r.exit_code == 2 and "multiple of 32" in r.output
+
+
 def test_a_few_training_steps_lower_the_loss(tmp_path):
     from apple_cli.detect.train import load_dataset, train_detector
     from apple_cli.synth.scene import write_yolo_sample

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import (batch_options, finish_batch, frame_range, output_dir_option, progress, topic_options,
-                                   topic_overrides)
+from apple_cli.cli.options import (batch_options, finish_batch, frame_range, model_options, output_dir_option, progress,
+                                   topic_options, topic_overrides)
 from apple_cli.detect.stage import DetectOptions, detect_batch
 
 MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a millimetre flag
@@ -16,14 +16,7 @@ MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a m
 @output_dir_option
 @click.option("--detector", default="yolo", show_default=True, type=click.Choice(["yolo", "color"]),
               help="yolo: Darknet YOLO (shipped apple weights by default); color: colour/shape, no weights.")
-@click.option("--cfg", type=click.Path(dir_okay=False), default=None, help="Darknet cfg (with --weights).")
-@click.option("--weights", type=click.Path(dir_okay=False), default=None,
-              help="Darknet .weights or .safetensors matching --cfg.")
-@click.option("--conf", default=0.25, show_default=True, type=click.FloatRange(0, 1), help="Score threshold.")
-@click.option("--class-id", type=click.IntRange(min=0), default=None,
-              help="Class to keep (default: 'apple' from a names file, 47 for 80-class COCO, else 0).")
-@click.option("--img", "img_size", type=click.IntRange(min=32), default=None,
-              help="YOLO input size, a multiple of 32 (default: the cfg's).")
+@model_options
 @click.option("--frames", "frames", default=None, callback=frame_range, metavar="A:B",
               help="Frames A (inclusive) to B (exclusive), from 0.")
 @click.option("--every", default=1, show_default=True, type=click.IntRange(min=1), help="Every N-th frame.")
@@ -44,8 +37,6 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
                                  f"the D405, from about 70 mm): the flag is in millimetres", param_hint="--max-depth-mm")
     if min_depth_mm >= max_depth_mm:
         raise click.BadParameter("must be below --max-depth-mm", param_hint="--min-depth-mm")
-    if img_size is not None and img_size % 32:
-        raise click.BadParameter("must be a multiple of 32", param_hint="--img")
     opts = DetectOptions(detector, cfg, weights, conf, class_id, img_size, frames[0], frames[1], every, fuse,
                          min_depth_mm / 1000.0, max_depth_mm / 1000.0)
     results, failures = detect_batch(inputs, output, opts, topic_overrides(topics), jobs, dask, force, progress)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from apple_cli.cli.options import model_options
 from apple_cli.detect.train import evaluate_detector, evaluate_on_photo, load_dataset
 from apple_cli.detect.yolo import YoloDetector
 from apple_cli.fileio import to_jsonable
@@ -14,11 +15,7 @@ from apple_cli.fileio import to_jsonable
 
 @click.command("evaluate-detector")
 @click.argument("data", nargs=-1, required=True, type=click.Path(exists=True))
-@click.option("--cfg", type=click.Path(dir_okay=False), default=None, help="Darknet cfg (default: shipped apple model).")
-@click.option("--weights", type=click.Path(dir_okay=False), default=None, help=".weights or .safetensors.")
-@click.option("--img", "img_size", type=click.IntRange(min=32), default=None, help="Input size (x32).")
-@click.option("--conf", default=0.25, show_default=True, type=click.FloatRange(0, 1))
-@click.option("--class-id", type=click.IntRange(min=0), default=None)
+@model_options
 def command(data, cfg, weights, img_size, conf, class_id):
     """Score a detector: on a YOLO-format folder (images/ + labels/) AP50, recall and precision;
     on a photo with a Supervisely IMAGE.json beside it the recall of its hand-boxed apples and

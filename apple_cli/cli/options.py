@@ -46,6 +46,31 @@ def confidence_option(f):
                              "(higher: fewer, surer seats; 0: the plain rule).")(f)
 
 
+def _multiple_of_32(ctx, param, value):
+    if value is not None and value % 32:
+        raise click.BadParameter("must be a multiple of 32")
+    return value
+
+
+def model_options(f):
+    """``--cfg --weights --conf --class-id --img``: the Darknet model that finds the apples."""
+    for args, kwargs in reversed([
+        (("--cfg",), dict(type=click.Path(dir_okay=False), default=None,
+                          help="Darknet cfg (default: the shipped apple model). Needs --weights, except the COCO "
+                               "yolov3-tiny cfg, which finds the installed COCO weights.")),
+        (("--weights",), dict(type=click.Path(dir_okay=False), default=None,
+                              help="Darknet .weights or .safetensors matching --cfg.")),
+        (("--conf",), dict(default=0.25, show_default=True, type=click.FloatRange(0, 1), help="Score threshold.")),
+        (("--class-id",), dict(type=click.IntRange(min=0), default=None,
+                               help="Class to keep (default: 'apple' from a names file, 47 for 80-class COCO, "
+                                    "else 0).")),
+        (("--img", "img_size"), dict(type=click.IntRange(min=32), default=None, callback=_multiple_of_32,
+                                     help="YOLO input size, a multiple of 32 (default: the cfg's).")),
+    ]):
+        f = click.option(*args, **kwargs)(f)
+    return f
+
+
 def progress(iterable, label: str, length: int | None = None):
     """A progress bar on stderr (hidden when stderr is not a terminal, so logs and error
     output stay clean)."""

@@ -38,6 +38,27 @@ def coco_tiny_files() -> tuple[Path, Path]:
     return WEIGHTS_DIR / "yolov3-tiny.cfg" if (WEIGHTS_DIR / "yolov3-tiny.cfg").is_file() else cfg, weights
 
 
+def weights_for_cfg(cfg: str | os.PathLike) -> Path:
+    """The weights a cfg given alone stands for: the installed COCO weights for the official
+    yolov3-tiny cfg (compared by content, wherever it lies).
+
+    Any other cfg needs its weights named: a network left at its random start would still
+    give boxes, all scored about 0.25 (half objectness times half class), and look like a
+    detector.
+
+    Raises:
+        DarknetError: another cfg, an unreadable one, or the COCO weights not installed.
+    """
+    try:
+        text = Path(cfg).read_bytes()
+    except OSError as exc:
+        raise DarknetError(f"{cfg}: cannot read the cfg ({exc.strerror})") from None
+    shipped = WEIGHTS_DIR / "yolov3-tiny.cfg"
+    if shipped.is_file() and text == shipped.read_bytes():
+        return coco_tiny_files()[1]
+    raise DarknetError(f"{cfg}: give its weights too (--weights); only the COCO yolov3-tiny cfg finds its own")
+
+
 def class_names(cfg: str | os.PathLike, num_classes: int) -> list[str] | None:
     """Names beside the cfg: ``<stem>.names``, else the one ``*.names`` there with as many lines
     as classes."""
@@ -199,20 +220,28 @@ class YoloDetector:
     """A Darknet YOLO model ready to find one class in RGB images.
 
     Args:
-        cfg, weights: model files (see :func:`load_model`); both None: the shipped apple model.
+        cfg, weights: model files (see :func:`load_model`); both None: the shipped apple model;
+            a cfg alone: see :func:`weights_for_cfg`.
         class_id: class to keep; default 47 ('apple') for an 80-class model, the class named
             'apple' when a names file says so, else 0.
         img_size: net input size (multiple of 32); default the cfg's width.
+        random_weights: with a cfg and no weights, keep the network's random start (for timing
+            only) instead of looking for the weights (see :func:`weights_for_cfg`).
+
+    Raises:
+        DarknetError: missing or mismatched model files, a class the model lacks, a bad size.
     """
 
     def __init__(self, cfg=None, weights=None, class_id: int | None = None, img_size: int | None = None,
-                 conf: float = 0.25, iou: float = 0.45):
+                 conf: float = 0.25, iou: float = 0.45, random_weights: bool = False):
         if cfg is None and weights is None:
             cfg, weights = APPLE_CFG, APPLE_WEIGHTS
             if not Path(weights).is_file():
                 raise DarknetError(f"{weights}: the shipped apple weights are missing")
         elif cfg is None:
             raise DarknetError("--weights needs --cfg")
+        elif weights is None and not random_weights:
+            weights = weights_for_cfg(cfg)
         self.model = load_model(cfg, weights)
         self.names = class_names(cfg, self.model.num_classes)
         if class_id is None:
