@@ -48,6 +48,17 @@ def read_recording(p):
             f.depth_in_color
 
 
+def reindex_and_read(p):
+    from apple_cli.recordings.ros1_reindex import reindex_bag
+
+    fixed = p.with_name(p.stem + "_fixed.bag")
+    try:
+        reindex_bag(p, fixed)
+        read_recording(fixed)  # what was recovered reads, or fails as any bag does
+    finally:
+        fixed.unlink(missing_ok=True)
+
+
 def read_cloud(p):
     from apple_cli.ply import read_ply
     from apple_cli.regions import label_cloud
@@ -129,6 +140,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("librealsense bag", FIXTURE, read_recording, 40),
         ("synth bag", SAMPLE_BAG, read_recording, 24),
         ("mcap", SAMPLE_MCAP, read_recording, 40),
+        ("reindexed bag", FIXTURE, reindex_and_read, 24),
         ("binary ply", s / "cloud.ply", read_cloud, 30),
         ("ascii ply", s / "ascii.ply", read_cloud, 16),
         ("apple csv", s / "apples.csv", read_cup_csv, 16),
@@ -160,7 +172,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
             p.unlink()
     print(f"mutation suite: {tried} inputs, {handled} refused with one-line toolkit errors, "
           f"{tried - handled - len(escaped)} still readable, {len(escaped)} escaped")
-    assert tried >= 240
+    assert tried >= 264
     assert not escaped, escaped[:5]
     assert handled > 100  # most mutations are caught, the rest still read
 
@@ -191,6 +203,9 @@ BAD_CASES = [
     ("train-detector", ["{dir}", "-o", "{out}/m.safetensors"]),
     ("report", ["{dir}", "-o", "{out}"]),
     ("export-mcap", ["{dir}", "-o", "{out}/r.mcap"]),
+    ("reindex", ["{missing}", "-o", "{out}/f.bag"]),
+    ("reindex", ["{empty_bag}", "-o", "{out}/f.bag"]),
+    ("reindex", ["{text_csv}", "-o", "{out}/f.bag"]),
     ("evaluate-detect", ["{dir}"]),
     ("evaluate-regions", ["{empty_bag}"]),
     ("detect", [str(FIXTURE), "-o", "{out}", "--cfg", "{text_csv}", "--weights", "{empty_bag}"]),

@@ -1,6 +1,8 @@
 """Recording readers against the real librealsense fixture and rewritten variants."""
 
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -106,6 +108,74 @@ def test_unindexed_bag_is_one_clear_error(tmp_path):
     bad.write_bytes(bytes(raw))
     with pytest.raises(RecordingError, match="unindexed.bag"):
         open_recording(bad)
+
+
+def _messages(bag):
+    from rosbags.rosbag1 import Reader
+
+    with Reader(bag) as r:
+        return sorted((c.topic, c.msgtype, c.digest, c.msgdef.data, t, bytes(d)) for c, t, d in r.messages())
+
+
+def test_interrupted_recording_is_recovered_whole(tmp_path):
+    from apple_cli.recordings.ros1_reindex import reindex_bag
+
+    # what a recorder stopped before closing leaves: every chunk, no index, index_pos 0
+    src = Path(__file__).parents[1] / "sample_data" / "scene_0000.bag"
+    raw = bytearray(src.read_bytes())
+    pos = raw.find(b"index_pos=")
+    index_pos = int.from_bytes(raw[pos + 10:pos + 18], "little")
+    raw[pos + 10:pos + 18] = bytes(8)
+    bad = tmp_path / "interrupted.bag"
+    bad.write_bytes(bytes(raw[:index_pos]))
+    res = CliRunner().invoke(cli, ["info", str(bad)])
+    assert res.exit_code == 1 and res.output.count("\n") == 1
+    assert "not indexed" in res.output and f"apple-suction reindex {bad} -o FIXED.bag" in res.output
+    fixed = tmp_path / "fixed.bag"
+    res = CliRunner().invoke(cli, ["reindex", str(bad), "-o", str(fixed)])
+    assert res.exit_code == 0, res.output
+    assert "had no usable index: 12 messages on 10 connections from 2 whole chunk(s) ->" in res.output
+    # the same topics, types, definitions, stamps and bytes; the frames read the same
+    assert _messages(fixed) == _messages(src)
+    with open_recording(fixed) as a, open_recording(src) as b:
+        assert a.summary().streams == b.summary().streams
+        for fa, fb in zip(a.frames(), b.frames(), strict=True):
+            assert fa.stamp_ns == fb.stamp_ns and np.array_equal(fa.depth, fb.depth)
+            assert np.array_equal(fa.color, fb.color)
+    # a cut inside the second LZ4 chunk: its whole blocks still give the first depth frame back
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bytes(raw[:int(index_pos * 0.7)]))
+    r = reindex_bag(cut, tmp_path / "cut_fixed.bag")
+    assert (r.messages, r.chunks, r.partial_chunk, r.was_indexed) == (11, 1, True, False)
+    assert r.lost_bytes == cut.stat().st_size - 1_237_465  # from the second chunk's start
+    assert set(_messages(tmp_path / "cut_fixed.bag")) < set(_messages(src))
+
+
+def test_cut_off_real_bag_gives_back_its_whole_chunks(tmp_path):
+    from apple_cli.recordings.ros1_reindex import reindex_bag
+
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(FIXTURE.read_bytes()[:900_000])  # the real recording has two chunks
+    with pytest.raises(RecordingError, match="index looks damaged.*apple-suction reindex"):
+        open_recording(cut)
+    r = reindex_bag(cut, tmp_path / "fixed.bag")
+    assert (r.connections, r.messages, r.chunks, r.was_indexed) == (68, 93, 1, False)
+    assert set(_messages(tmp_path / "fixed.bag")) <= set(_messages(FIXTURE))
+    with open_recording(tmp_path / "fixed.bag") as rec:
+        frames = list(rec.frames())
+        assert len(frames) == 1 and frames[0].depth.shape == (480, 640)
+    # a readable bag is copied message for message; the output must not be the input
+    assert reindex_bag(FIXTURE, tmp_path / "copy.bag").was_indexed
+    assert _messages(tmp_path / "copy.bag") == _messages(FIXTURE)
+    with pytest.raises(RecordingError, match="must not be the bag being recovered"):
+        reindex_bag(tmp_path / "copy.bag", tmp_path / "copy.bag")
+    # not a bag, or nothing whole in it: one error and no output left behind
+    for name, data, msg in (("x.bag", b"PLY\n" * 100, "not a ROS bag 2.0"),
+                            ("y.bag", FIXTURE.read_bytes()[:5000], "no complete message")):
+        (tmp_path / name).write_bytes(data)
+        res = CliRunner().invoke(cli, ["reindex", str(tmp_path / name), "-o", str(tmp_path / "out.bag")])
+        assert res.exit_code == 1 and msg in res.output and res.output.startswith("Error: ")
+        assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith((".out", "out"))) == []
 
 
 def test_bag_without_images_names_what_is_there():

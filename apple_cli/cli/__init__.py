@@ -15,7 +15,7 @@ from apple_cli.errors import AppleSuctionError
 # the subcommands, in help order; each lives in apple_cli/cli/<name with _>.py and is imported
 # only when it runs (or for --help), so `regions` does not pay for torch
 COMMANDS = ("info", "synth", "detect", "evaluate-detect", "regions", "evaluate-regions", "design-cup",
-            "fit-force", "train-detector", "evaluate-detector", "report", "export-mcap")
+            "fit-force", "train-detector", "evaluate-detector", "report", "export-mcap", "reindex")
 
 
 class _Group(click.Group):

@@ -69,6 +69,8 @@ def open_any_reader(path: Path):
         reader.open()
     except Exception as exc:  # rosbags raises many types for broken files
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if path.suffix == ".bag" and ("not indexed" in msg or "index looks damaged" in msg):
+            msg += f" (an interrupted recording or a cut-off copy: apple-suction reindex {path} -o FIXED.bag)"
         raise RecordingError(f"{path}: cannot open recording: {msg}") from exc
     return reader
 

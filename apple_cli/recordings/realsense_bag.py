@@ -115,22 +115,16 @@ def write_realsense_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray
         fps: nominal rate stored in StreamInfo.
         new_format: the librealsense >= 2.49 Image layout.
     """
-    import os
-    import tempfile
-
     from rosbags.rosbag1 import Writer
     from rosbags.typesys import Stores, get_typestore, get_types_from_msg
 
+    from apple_cli.fileio import atomic_path
+
     ts = get_typestore(Stores.ROS1_NOETIC)
     ts.register(get_types_from_msg(STREAM_INFO_MSG, "realsense_msgs/msg/StreamInfo"))
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    os.unlink(tmp)  # rosbags refuses to overwrite
-    writer = Writer(tmp)
-    writer.set_compression(Writer.CompressionFormat.LZ4)
-    try:
+    with atomic_path(path) as tmp:
+        writer = Writer(tmp)
+        writer.set_compression(Writer.CompressionFormat.LZ4)
         with writer:
             def conn(topic, msgtype):
                 return writer.add_connection(topic, msgtype, typestore=ts)
@@ -166,8 +160,3 @@ def write_realsense_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray
                     if new_format:
                         raw = bytes(raw) + tail
                     writer.write(image_conns[enc], t, raw)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise

@@ -1,0 +1,237 @@
+"""Recover a ROS1 bag (librealsense ``.bag`` included) whose index is missing or cut off.
+
+A recorder writes the index (connections, chunk infos) at the end of the file and its
+position into the header only when it closes. A recording stopped by a crash, a pulled cable
+or a full disk, and a copy cut short, keep every complete chunk but no usable index, and
+rosbags refuses them. :func:`reindex_bag` walks the records from the start, takes the
+connections and messages out of every chunk (what can still be decompressed of a cut-off
+last one as well) and writes them as a new, indexed bag with the same topics, types,
+definitions and stamps; message bytes are copied as they are, librealsense's appended depth
+unit included.
+
+Record layout (ROS bag 2.0): ``header_len`` (uint32), header fields (each ``len`` uint32 then
+``name=value``; ``op`` names the record), ``data_len`` (uint32), data.
+"""
+
+from __future__ import annotations
+
+import bz2
+import re
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+from typing import BinaryIO, Callable, Iterator
+
+from apple_cli.recordings.base import RecordingError
+
+MAGIC = b"#ROSBAG V2.0\n"
+OP_MESSAGE, OP_BAG_HEADER, OP_CHUNK, OP_CONNECTION = 0x02, 0x03, 0x05, 0x07
+MAX_RECORD = 1 << 31  # a length beyond this is garbage, not a record
+MSGTYPE = re.compile(r"[A-Za-z][\w]*/(msg/)?[A-Za-z][\w]*")
+
+
+@dataclass(frozen=True)
+class ReindexReport:
+    """What :func:`reindex_bag` recovered.
+
+    Attributes:
+        connections: topics' connections written.
+        messages: messages written.
+        chunks: chunks read whole.
+        partial_chunk: a cut-off last chunk gave some of its messages.
+        lost_bytes: bytes at the end that formed no whole record or message.
+        was_indexed: the source had an index rosbags could use (it only needed a copy).
+    """
+
+    connections: int
+    messages: int
+    chunks: int
+    partial_chunk: bool
+    lost_bytes: int
+    was_indexed: bool
+
+
+def _fields(header: bytes) -> dict[str, bytes]:
+    out, pos = {}, 0
+    while pos + 4 <= len(header):
+        (n,) = struct.unpack_from("<I", header, pos)
+        field = header[pos + 4:pos + 4 + n]
+        if len(field) < n or b"=" not in field:
+            raise ValueError("bad header field")
+        name, _, value = field.partition(b"=")
+        out[name.decode("ascii", "replace")] = value
+        pos += 4 + n
+    return out
+
+
+def _records(buf: bytes | memoryview) -> Iterator[tuple[dict[str, bytes], memoryview, int]]:
+    """Whole records of ``buf`` with the offset after each; stops at the first incomplete one."""
+    view, pos = memoryview(buf), 0
+    while pos + 4 <= len(view):
+        (hlen,) = struct.unpack_from("<I", view, pos)
+        if hlen > MAX_RECORD or pos + 8 + hlen > len(view):
+            return
+        header = _fields(bytes(view[pos + 4:pos + 4 + hlen]))
+        (dlen,) = struct.unpack_from("<I", view, pos + 4 + hlen)
+        end = pos + 8 + hlen + dlen
+        if dlen > MAX_RECORD or end > len(view):
+            return
+        yield header, view[pos + 8 + hlen:end], end
+        pos = end
+
+
+def _read_record(fh: BinaryIO) -> tuple[dict[str, bytes], bytes, bool] | None:
+    """The next top-level record: ``(header, data, whole)``; None at the end of the file."""
+    head = fh.read(4)
+    if len(head) < 4:
+        return None
+    (hlen,) = struct.unpack("<I", head)
+    if hlen > MAX_RECORD:
+        return None
+    header_bytes = fh.read(hlen)
+    size = fh.read(4)
+    if len(header_bytes) < hlen or len(size) < 4:
+        return None
+    header = _fields(header_bytes)
+    (dlen,) = struct.unpack("<I", size)
+    data = fh.read(min(dlen, MAX_RECORD))
+    return header, data, len(data) == dlen
+
+
+def _decompressor(name: str, whole: bool) -> Callable[[bytes], bytes]:
+    import lz4.frame
+
+    if name == "none":
+        return bytes
+    if name == "bz2":
+        return bz2.decompress if whole else bz2.BZ2Decompressor().decompress
+    if name == "lz4":
+        return lz4.frame.decompress if whole else lz4.frame.LZ4FrameDecompressor().decompress
+    raise RecordingError(f"chunk compression {name!r} is not one of none, bz2, lz4")
+
+
+def _connection(header: dict[str, bytes], data: memoryview) -> tuple[int, dict[str, str]]:
+    conn = struct.unpack("<I", header["conn"])[0]
+    info = {k: v.decode("utf-8", "replace") for k, v in _fields(bytes(data)).items()}
+    info.setdefault("topic", header.get("topic", b"").decode("utf-8", "replace"))
+    return conn, info
+
+
+def _stamp_ns(raw: bytes) -> int:
+    sec, nsec = struct.unpack("<II", raw)
+    return sec * 1_000_000_000 + nsec
+
+
+def _is_readable(path: Path) -> bool:
+    from rosbags.rosbag1 import Reader
+
+    try:
+        with Reader(path):
+            return True
+    except Exception:  # rosbags raises many types for broken files
+        return False
+
+
+def reindex_bag(src: str | Path, dst: str | Path, on_chunk: Callable[[int], None] | None = None) -> ReindexReport:
+    """Write the complete messages of a ROS1 bag, indexed or not, as a new indexed bag.
+
+    Args:
+        src: the bag to recover (read only).
+        dst: the bag to write (atomically; LZ4 chunks); must not be ``src``.
+        on_chunk: called with the file position after each top-level record (progress).
+
+    Returns:
+        A :class:`ReindexReport`.
+
+    Raises:
+        RecordingError: not a ROS bag 2.0, encrypted, or no message to recover.
+    """
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys.msg import normalize_msgtype
+
+    from apple_cli.fileio import atomic_path
+
+    src, dst = Path(src), Path(dst)
+    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
+        raise RecordingError(f"{dst}: the output must not be the bag being recovered")
+    try:
+        fh = src.open("rb")
+    except OSError as exc:
+        raise RecordingError(f"{src}: cannot read ({exc.strerror})") from None
+    with fh, atomic_path(dst) as tmp:
+        if fh.read(len(MAGIC)) != MAGIC:
+            raise RecordingError(f"{src}: not a ROS bag 2.0 (no '#ROSBAG V2.0' magic)")
+        first = _read_record(fh)
+        if first is None or first[0].get("op") != bytes([OP_BAG_HEADER]):
+            raise RecordingError(f"{src}: no bag header record after the magic")
+        if first[0].get("encryptor"):
+            raise RecordingError(f"{src}: encrypted bags are not supported")
+        was_indexed = _is_readable(src)
+        conns: dict[int, dict[str, str]] = {}
+        written: dict[int, object] = {}
+        by_fields: dict[tuple, object] = {}
+        messages = chunks = 0
+        partial = False
+        good_end = fh.tell()  # the end of the last whole record read
+        size = fh.seek(0, 2)
+        fh.seek(good_end)
+        writer = Writer(tmp)
+        writer.set_compression(Writer.CompressionFormat.LZ4)
+
+        def connection_for(cid):
+            if cid not in written:
+                c = conns[cid]
+                if not MSGTYPE.fullmatch(c.get("type", "")):
+                    written[cid] = None  # a damaged connection record: its messages cannot be typed
+                    return None
+                latching = c.get("latching")
+                key = (c["topic"], normalize_msgtype(c["type"]), c.get("md5sum", "*"), c.get("message_definition", ""),
+                       c.get("callerid"), int(latching) if latching and latching.isdigit() else None)
+                if key not in by_fields:  # two ids with the same fields are one connection to rosbags
+                    by_fields[key] = writer.add_connection(key[0], key[1], md5sum=key[2], msgdef=key[3],
+                                                           callerid=key[4], latching=key[5])
+                written[cid] = by_fields[key]
+            return written[cid]
+
+        def put(header, data) -> None:
+            nonlocal messages
+            op = header.get("op")
+            if op == bytes([OP_CONNECTION]):
+                cid, info = _connection(header, data)
+                conns.setdefault(cid, info)
+            elif op == bytes([OP_MESSAGE]):
+                cid = struct.unpack("<I", header["conn"])[0]
+                # a message before its connection record cannot be typed
+                conn = connection_for(cid) if cid in conns else None
+                if conn is not None:
+                    writer.write(conn, _stamp_ns(header["time"]), bytes(data))
+                    messages += 1
+
+        with writer:
+            while True:
+                try:
+                    rec = _read_record(fh)
+                    if rec is None:
+                        break
+                    header, data, whole = rec
+                    if header.get("op") == bytes([OP_CHUNK]):
+                        inner = _decompressor(header.get("compression", b"none").decode(), whole)(data)
+                        end = 0
+                        for h, d, end in _records(inner):
+                            put(h, d)
+                        if whole and end == len(inner):
+                            chunks += 1
+                        else:
+                            partial = partial or end > 0
+                    elif header.get("op") == bytes([OP_CONNECTION]) and whole:
+                        put(header, memoryview(data))
+                except (ValueError, KeyError, struct.error, RuntimeError, OSError, EOFError):
+                    break  # a damaged header or stream (lz4 and bz2 raise these): the rest is not readable
+                if not whole:
+                    break
+                good_end = fh.tell()
+                if on_chunk is not None:
+                    on_chunk(good_end)
+            if not messages:
+                raise RecordingError(f"{src}: no complete message to recover")
+    return ReindexReport(len(by_fields), messages, chunks, partial, size - good_end, was_indexed)
