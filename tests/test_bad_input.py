@@ -130,6 +130,14 @@ def sources(tmp_path_factory):
     img = np.full((120, 160, 3), 110, np.uint8)
     cv2.circle(img, (80, 60), 25, (30, 40, 200), -1)
     cv2.imwrite(str(d / "apple.png"), img)
+    from apple_cli.recordings import open_recording, write_ros2_recording
+    from apple_cli.synth.scene import COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR
+
+    with open_recording(FIXTURE) as rec:
+        f = next(rec.frames())
+    mm = np.round(f.depth / 0.001).astype(np.uint16)
+    write_ros2_recording(d / "compressed", [(10**9 + k, f.color, mm) for k in range(2)], COLOR_INTRINSICS,
+                         DEPTH_INTRINSICS, DEPTH_TO_COLOR, compressed=True)
     return d
 
 
@@ -141,6 +149,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("synth bag", SAMPLE_BAG, read_recording, 24),
         ("mcap", SAMPLE_MCAP, read_recording, 40),
         ("reindexed bag", FIXTURE, reindex_and_read, 24),
+        ("compressed mcap", s / "compressed" / "compressed.mcap", read_recording, 24),
         ("binary ply", s / "cloud.ply", read_cloud, 30),
         ("ascii ply", s / "ascii.ply", read_cloud, 16),
         ("apple csv", s / "apples.csv", read_cup_csv, 16),
@@ -172,7 +181,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
             p.unlink()
     print(f"mutation suite: {tried} inputs, {handled} refused with one-line toolkit errors, "
           f"{tried - handled - len(escaped)} still readable, {len(escaped)} escaped")
-    assert tried >= 264
+    assert tried >= 288
     assert not escaped, escaped[:5]
     assert handled > 100  # most mutations are caught, the rest still read
 

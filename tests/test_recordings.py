@@ -88,6 +88,66 @@ def test_post_249_layout_reads_identically(tmp_path):
     assert np.array_equal(orig.depth, fb.depth)
 
 
+def test_compressed_topics_read_like_raw_images(tmp_path):
+    from apple_cli.recordings import write_ros2_recording
+    from apple_cli.recordings.ros_driver import plan_driver_topics
+    from apple_cli.recordings.base import TopicOverrides
+    from apple_cli.synth.scene import COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR
+
+    with open_recording(FIXTURE) as rec:
+        f = next(rec.frames())
+    mm = np.round(f.depth / 0.001).astype(np.uint16)  # the real depth frame, holes included
+    frames = [(1_000_000_000 + k, f.color, mm) for k in range(2)]
+    paths = [write_ros2_recording(tmp_path / name, frames, COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR,
+                                  compressed=c) for name, c in (("raw", False), ("cmp", True))]
+    with open_recording(paths[0].parent) as a, open_recording(paths[1].parent) as b:
+        streams = b.summary().as_dict()["streams"]
+        assert [s["topic"] for s in streams] == ["/camera/camera/color/image_raw/compressed",
+                                                 "/camera/camera/depth/image_rect_raw/compressedDepth"]
+        for fa, fb in zip(a.frames(), b.frames(), strict=True):
+            assert np.array_equal(fa.color, fb.color) and np.array_equal(fa.depth, fb.depth)
+            assert np.count_nonzero(fb.depth == 0) > 1000  # the real frame's holes stay holes
+    # raw images win when both were recorded
+    both = {"/c/color/image_raw", "/c/color/image_raw/compressed", "/c/depth/image_rect_raw",
+            "/c/depth/image_rect_raw/compressedDepth", "/c/aligned_depth_to_color/image_raw/compressedDepth"}
+    plan = plan_driver_topics(both - {"/c/aligned_depth_to_color/image_raw/compressedDepth"}, TopicOverrides())
+    assert (plan.color, plan.depth) == ("/c/color/image_raw", "/c/depth/image_rect_raw")
+    plan = plan_driver_topics(both, TopicOverrides())
+    assert plan.depth == "/c/aligned_depth_to_color/image_raw/compressedDepth" and plan.depth_aligned
+    assert plan.depth_info == "/c/aligned_depth_to_color/camera_info"
+
+
+def test_compressed_depth_codecs():
+    import struct
+    from types import SimpleNamespace
+
+    import cv2
+
+    from apple_cli.recordings.images import ImageDecodeError, decode_depth
+
+    # 32FC1 through the transport's inverse-depth quantisation (its defaults: 100 levels, 10 m)
+    a = 100 * 101.0
+    b = 1.0 - a / 10.0
+    depth = np.array([[0.3, 0.75, 1.5], [3.0, 0.0, 9.0]], np.float32)
+    q = np.where(depth > 0, np.round(a / np.where(depth > 0, depth, 1) + b), 0).astype(np.uint16)
+    msg = SimpleNamespace(format="32FC1; compressedDepth",
+                          data=struct.pack("<iff", 0, a, b) + cv2.imencode(".png", q)[1].tobytes())
+    got = decode_depth(msg, 0.001)
+    assert got.dtype == np.float32 and got[1, 1] == 0
+    assert np.allclose(got[depth > 0], depth[depth > 0], rtol=0.01)  # inverse-depth steps: 0.1 % at 1 m
+    # a plain 16-bit PNG (image_transport's compressed plugin) is read in the depth units
+    plain = SimpleNamespace(format="16UC1; png compressed", data=cv2.imencode(".png", q)[1].tobytes())
+    assert np.array_equal(decode_depth(plain, 0.001), q.astype(np.float32) * np.float32(0.001))
+    bad = [("16UC1; compressedDepth rvl", b"\0" * 40, "RVL codec is not supported"),
+           ("16UC1; compressedDepth png", b"\0" * 12 + b"nope", "no PNG after the 12-byte config header"),
+           ("16UC1; png compressed", cv2.imencode(".png", np.zeros((4, 4, 3), np.uint8))[1].tobytes(),
+            "not a one-channel 16-bit image"),
+           ("32FC1; png compressed", cv2.imencode(".png", q)[1].tobytes(), "32FC1 needs the compressedDepth codec")]
+    for fmt, data, text in bad:
+        with pytest.raises(ImageDecodeError, match=text):
+            decode_depth(SimpleNamespace(format=fmt, data=data), 0.001)
+
+
 def test_truncated_bag_is_one_clear_error(tmp_path):
     bad = tmp_path / "cut.bag"
     bad.write_bytes(FIXTURE.read_bytes()[:300_000])

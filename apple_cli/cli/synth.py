@@ -31,9 +31,11 @@ def _apple_range(ctx, param, value):
 @click.option("--apples", default="3:6", show_default=True, callback=_apple_range, help="Apples per scene, MIN:MAX.")
 @click.option("--frames", default=2, show_default=True, type=click.IntRange(min=1), help="Frames per recording.")
 @click.option("--new-realsense-format", is_flag=True, help="Write the librealsense >= 2.49 Image layout.")
+@click.option("--compressed-images", is_flag=True,
+              help="MCAP: record the compressed topics (PNG colour, compressedDepth PNG depth) instead of raw images.")
 @click.option("--noise-scale", default=1.0, show_default=True, type=click.FloatRange(min=0.0),
               help="Multiplier of the D435 depth-noise model (0: noise-free, no holes).")
-def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, noise_scale):
+def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compressed_images, noise_scale):
     """Render packing-table scenes as RealSense recordings plus per-scene ground truth."""
     out = Path(out)
     with progress(range(scenes), "synth") as bar:
@@ -41,5 +43,6 @@ def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, noise_
             if fmt == "yolo":
                 write_yolo_sample(out, i, seed, apples[0], apples[1])
                 continue
-            write_scene(out, i, seed, apples[0], apples[1], frames, fmt, new_realsense_format, noise_scale)
+            write_scene(out, i, seed, apples[0], apples[1], frames, fmt, new_realsense_format, noise_scale,
+                        compressed_images)
     click.echo(f"wrote {scenes} scene(s) to {out}")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import struct
+
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError
@@ -58,16 +60,65 @@ def decode_color(msg) -> np.ndarray:
     return np.ascontiguousarray(img[:, :, :3])
 
 
+# compressed_depth_image_transport's ConfigHeader before the PNG: int32 format, then the two
+# float32 quantisation parameters of 32FC1 inverse depth (depth = A / (q - B), q = 0 invalid)
+_DEPTH_CONFIG = struct.Struct("<iff")
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _decode_compressed_depth(msg, units_m: float) -> np.ndarray:
+    import cv2
+
+    fmt = str(msg.format)
+    data = bytes(msg.data)
+    kind = fmt.split(";")[0].strip().lower()
+    if "compresseddepth" in fmt.lower():
+        if "rvl" in fmt.lower():
+            raise ImageDecodeError(f"compressed depth {fmt!r}: the RVL codec is not supported (record with png)")
+        if len(data) < _DEPTH_CONFIG.size or data[_DEPTH_CONFIG.size:][:8] != _PNG_MAGIC:
+            raise ImageDecodeError(f"compressed depth {fmt!r}: no PNG after the 12-byte config header")
+        _, quant_a, quant_b = _DEPTH_CONFIG.unpack_from(data)
+        data = data[_DEPTH_CONFIG.size:]
+    q = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+    if q is None or q.dtype != np.uint16 or q.ndim != 2:
+        raise ImageDecodeError(f"compressed depth {fmt!r}: not a one-channel 16-bit image")
+    if kind == "32fc1":
+        if "compresseddepth" not in fmt.lower():
+            raise ImageDecodeError(f"compressed depth {fmt!r}: 32FC1 needs the compressedDepth codec")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            depth = (np.float32(quant_a) / (q.astype(np.float32) - np.float32(quant_b))).astype(np.float32)
+        depth[(q == 0) | ~np.isfinite(depth) | (depth < 0)] = 0.0
+        return depth
+    if kind not in ("16uc1", "mono16"):
+        raise ImageDecodeError(f"unsupported compressed depth format {fmt!r}")
+    return q.astype(np.float32) * np.float32(units_m)
+
+
+def encode_compressed_depth(depth: np.ndarray) -> bytes:
+    """The ``data`` of a ``16UC1; compressedDepth png`` CompressedImage: the config header
+    (format 0, unused quantisation) and a 16-bit PNG of ``depth`` (uint16 depth units)."""
+    import cv2
+
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(depth, dtype=np.uint16))
+    if not ok:
+        raise ImageDecodeError("depth image could not be PNG-encoded")
+    return _DEPTH_CONFIG.pack(0, 0.0, 0.0) + png.tobytes()
+
+
 def decode_depth(msg, units_m: float) -> np.ndarray:
     """Depth in metres (float32, 0 = invalid) from a 16-bit or float image.
 
     Args:
-        msg: sensor_msgs Image with encoding 16UC1/mono16/z16 (units) or 32FC1 (metres).
+        msg: sensor_msgs Image with encoding 16UC1/mono16/z16 (units) or 32FC1 (metres); or a
+            CompressedImage of compressed_depth_image_transport (``16UC1; compressedDepth png``,
+            ``32FC1; compressedDepth``) or a 16-bit PNG (``16UC1; png compressed``).
         units_m: metres per unit of a 16-bit image.
 
     Raises:
-        ImageDecodeError: unsupported encoding or inconsistent size.
+        ImageDecodeError: unsupported encoding or codec, or inconsistent size.
     """
+    if hasattr(msg, "format"):  # CompressedImage
+        return _decode_compressed_depth(msg, units_m)
     enc = msg.encoding.lower()
     h, w = int(msg.height), int(msg.width)
     big = bool(getattr(msg, "is_bigendian", 0))

@@ -19,6 +19,7 @@ import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics
 from apple_cli.recordings.base import TopicOverrides, TopicPlan, find_topic
+from apple_cli.recordings.images import encode_compressed_depth
 from apple_cli.recordings.realsense_bag import _camera_info, _require, image_msg
 
 EXTRINSICS_MSG = """float64[9] rotation
@@ -43,9 +44,13 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     topics = set(topics)
     color = overrides.color or find_topic(topics, [r"/color/image_raw$", r"/color/image_rect_raw$",
                                                    r"/color/image_raw/compressed$", r"/color/image\w*$"])
-    aligned_topic = find_topic(topics, [r"/aligned_depth_to_color/image_raw$"])
+    # raw images first; image_transport's compressed twins when only they were recorded
+    aligned_topic = find_topic(topics, [r"/aligned_depth_to_color/image_raw$",
+                                        r"/aligned_depth_to_color/image_raw/compressedDepth$"])
     depth = overrides.depth or aligned_topic or find_topic(
-        topics, [r"/depth/image_rect_raw$", r"/depth/image_raw$", r"/depth/image\w*$"])
+        topics, [r"/depth/image_rect_raw$", r"/depth/image_raw$", r"/depth/image\w*$",
+                 r"/depth/image_rect_raw/compressedDepth$", r"/depth/image\w*/compressedDepth$",
+                 r"/depth/image\w*/compressed$"])
     _require(topics, color, depth)
     aligned = "aligned_depth_to_color" in depth
     extr = None
@@ -60,9 +65,25 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     )
 
 
+def _png(image: np.ndarray) -> bytes:
+    import cv2
+
+    return cv2.imencode(".png", np.ascontiguousarray(image))[1].tobytes()
+
+
+def compressed_image_msg(ts, stamp_ns: int, fmt: str, data: bytes, frame_id: str):
+    """A ROS 2 sensor_msgs CompressedImage."""
+    Header = ts.types["std_msgs/msg/Header"]
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    header = Header(stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=frame_id)
+    return ts.types["sensor_msgs/msg/CompressedImage"](header=header, format=fmt,
+                                                       data=np.frombuffer(data, dtype=np.uint8))
+
+
 def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],
                          color_intrinsics: Intrinsics, depth_intrinsics: Intrinsics,
-                         depth_to_color: Extrinsic, namespace: str = "/camera/camera") -> Path:
+                         depth_to_color: Extrinsic, namespace: str = "/camera/camera",
+                         compressed: bool = False) -> Path:
     """Record frames as realsense2_camera topics into a rosbag2 folder with MCAP storage.
 
     Args:
@@ -70,6 +91,10 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
         frames: ``(stamp_ns, color RGB uint8, depth uint16 mm)`` in time order.
         color_intrinsics, depth_intrinsics, depth_to_color: the cameras.
         namespace: topic prefix (``/camera/camera`` for realsense-ros 4.x).
+        compressed: record image_transport's compressed topics instead of the raw images, as
+            a recording made over a network often has: ``color/image_raw/compressed`` (PNG,
+            lossless, where the driver's default is JPEG) and
+            ``depth/image_rect_raw/compressedDepth`` (``16UC1; compressedDepth png``).
 
     Returns:
         The path of the ``.mcap`` file inside the folder.
@@ -91,8 +116,11 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
             def put(c, t, msg):
                 writer.write(c, t, ts.serialize_cdr(msg, c.msgtype))
 
-            c_img, c_info = conn("color/image_raw", "sensor_msgs/msg/Image"), conn("color/camera_info", "sensor_msgs/msg/CameraInfo")
-            d_img, d_info = conn("depth/image_rect_raw", "sensor_msgs/msg/Image"), conn("depth/camera_info", "sensor_msgs/msg/CameraInfo")
+            kind = ("sensor_msgs/msg/CompressedImage", "/compressed", "/compressedDepth") if compressed else \
+                ("sensor_msgs/msg/Image", "", "")
+            c_img, d_img = conn(f"color/image_raw{kind[1]}", kind[0]), conn(f"depth/image_rect_raw{kind[2]}", kind[0])
+            c_info = conn("color/camera_info", "sensor_msgs/msg/CameraInfo")
+            d_info = conn("depth/camera_info", "sensor_msgs/msg/CameraInfo")
             c_ext = conn("extrinsics/depth_to_color", "realsense2_camera_msgs/msg/Extrinsics")
             first = True
             for stamp, color, depth in frames:
@@ -103,9 +131,16 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
                         translation=np.asarray(depth_to_color.translation, dtype=np.float64)))
                     first = False
                 put(c_info, t, _camera_info(ts, color_intrinsics, "camera_color_optical_frame", ros2=True))
-                put(c_img, t, image_msg(ts, t, color, "rgb8", "camera_color_optical_frame", ros2=True))
                 put(d_info, t, _camera_info(ts, depth_intrinsics, "camera_depth_optical_frame", ros2=True))
-                put(d_img, t, image_msg(ts, t, depth.astype("<u2"), "16UC1", "camera_depth_optical_frame", ros2=True))
+                if compressed:
+                    put(c_img, t, compressed_image_msg(ts, t, "rgb8; png compressed bgr8", _png(color[:, :, ::-1]),
+                                                       "camera_color_optical_frame"))
+                    put(d_img, t, compressed_image_msg(ts, t, "16UC1; compressedDepth png",
+                                                       encode_compressed_depth(depth), "camera_depth_optical_frame"))
+                else:
+                    put(c_img, t, image_msg(ts, t, color, "rgb8", "camera_color_optical_frame", ros2=True))
+                    put(d_img, t, image_msg(ts, t, depth.astype("<u2"), "16UC1", "camera_depth_optical_frame",
+                                            ros2=True))
         if path.exists():
             shutil.rmtree(path)
         os.replace(staging, path)

@@ -338,7 +338,7 @@ def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, 
 
 
 def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames: int, fmt: str,
-                new_realsense_format: bool = False, noise_scale: float = 1.0) -> dict:
+                new_realsense_format: bool = False, noise_scale: float = 1.0, compressed_images: bool = False) -> dict:
     """Render one scene and write its recordings and truth.
 
     Writes ``OUT/scene_NNNN.bag`` (librealsense layout) and/or ``OUT/scene_NNNN/`` (rosbag2 with
@@ -346,6 +346,9 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
     ``masks.png`` (colour-frame labels, k + 1 = apple k) and ``truth.npz`` (per visible apple
     pixel: pixel (v, u), point (colour frame, m), apple, radius (signed, m), normal; and the
     noise-free colour-camera depth ``color_depth``).
+
+    ``compressed_images``: the MCAP records image_transport's compressed topics (see
+    :func:`~apple_cli.recordings.write_ros2_recording`).
 
     Returns:
         The truth summary (what ``truth.json`` holds).
@@ -371,7 +374,7 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
                             DEPTH_TO_COLOR, 0.001, 30, new_format=new_realsense_format)
     if fmt in ("mcap", "both"):
         write_ros2_recording(out / name, frame_iter(1_700_000_000_000_000_000), COLOR_INTRINSICS,
-                             DEPTH_INTRINSICS, DEPTH_TO_COLOR)
+                             DEPTH_INTRINSICS, DEPTH_TO_COLOR, compressed=compressed_images)
     truth_dir = out / f"{name}.truth"
     apples = []
     for k, (ap, box) in enumerate(zip(spec.apples, apple_boxes(rendered.labels, len(spec.apples)))):
