@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -27,8 +28,25 @@ class PipelineError(AppleSuctionError):
     """Inputs that do not fit a stage."""
 
 
+CLOUD_SUFFIXES = (".ply", ".pcd")
+
+
+def read_cloud(path: str | os.PathLike) -> PointCloud:
+    """A PLY or PCD cloud by its suffix (anything else is read as PLY, which says so).
+
+    Raises:
+        PlyError: an unreadable cloud (:class:`~apple_cli.pcd.PcdError` for a PCD).
+    """
+    if Path(path).suffix.lower() == ".pcd":
+        from apple_cli.pcd import read_pcd
+
+        return read_pcd(path)
+    return read_ply(path)
+
+
 def cloud_inputs(inputs) -> list[Path]:
-    """PLY files named directly or found in folders (a detect output's ``clouds/``), sorted.
+    """PLY and PCD files named directly or found in folders (a detect output's ``clouds/``),
+    sorted.
 
     A detect output that made no cloud (its ``detections.csv`` lists none: no apple was found,
     or none had the depth for one) adds nothing: an empty result, not an error, so a batch
@@ -42,15 +60,30 @@ def cloud_inputs(inputs) -> list[Path]:
         p = Path(item)
         if p.is_dir():
             folder = p / "clouds" if (p / "clouds").is_dir() else p
-            found = sorted(x for x in folder.glob("*.ply") if not x.name.endswith(".regions.ply"))
+            found = sorted(x for x in folder.iterdir() if x.suffix.lower() in CLOUD_SUFFIXES and x.is_file()
+                           and not x.name.endswith(".regions.ply"))
             if not found and not _lists_no_cloud(p):
-                raise PipelineError(f"{p}: no .ply clouds in this folder (nor a detect output that made none)")
+                raise PipelineError(f"{p}: no .ply or .pcd clouds in this folder (nor a detect output that made none)")
             files += found
         elif p.is_file():
             files.append(p)
         else:
             raise PipelineError(f"{p}: no such file or folder")
-    return files
+    seen: dict[str, Path] = {}
+    unique = []
+    for f in files:
+        other = seen.setdefault(cloud_stem(f), f)
+        if other.resolve() != f.resolve():
+            raise PipelineError(f"{other} and {f} would both write {cloud_stem(f)}.regions.ply and "
+                                f"{cloud_stem(f)}.pick.json: give them to separate runs (-o)")
+        if other is f:
+            unique.append(f)  # a file named twice is labelled once
+    return unique
+
+
+def cloud_stem(path: Path) -> str:
+    """The name a cloud's outputs take: ``X`` for ``X.ply`` or ``X.pcd``."""
+    return path.name[:-4] if path.suffix.lower() in CLOUD_SUFFIXES else path.name
 
 
 def _lists_no_cloud(folder: Path) -> bool:
@@ -96,7 +129,7 @@ def load_camera_to_base(path) -> np.ndarray:
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
                      camera_to_base: np.ndarray | None = None, force: bool = True,
                      confidence: float = CONFIDENCE) -> dict:
-    """Label one PLY; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
+    """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
         confidence: as :func:`~apple_cli.regions.label_cloud` (recorded for ``robust``).
@@ -112,7 +145,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     from apple_cli.camera import quaternion_to_rotation, rotation_to_quaternion
 
     path, out = Path(path), Path(out)
-    stem = path.name[:-4] if path.suffix == ".ply" else path.name
+    stem = cloud_stem(path)
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
     used = applied_confidence(method, confidence)
     pick_file = out / f"{stem}.pick.json"
@@ -124,7 +157,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
                 return regions_row(doc)
         except (OSError, ValueError):
             pass  # unreadable: redo it
-    cloud = read_ply(path)
+    cloud = read_cloud(path)
     reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence)
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {

@@ -92,11 +92,13 @@ def _parse_header(raw: bytes, path: Path):
     return fmt, elements, nl + 1
 
 
-def read_ply(path: str | os.PathLike) -> PointCloud:
+def read_ply(path: str | os.PathLike, allow_nan: bool = False) -> PointCloud:
     """Read the vertices of a PLY file (ascii or binary, float or double).
 
     Args:
         path: the file.
+        allow_nan: keep NaN points (the holes of an organised cloud, as ``regions`` writes
+            them back for an organised PCD) instead of refusing the file.
 
     Returns:
         A :class:`PointCloud`; colours from ``red green blue`` when present, every other
@@ -126,9 +128,10 @@ def read_ply(path: str | os.PathLike) -> PointCloud:
     else:
         data = _read_binary(raw, body, elements, fmt, path)
     pts = np.stack([data["x"], data["y"], data["z"]], axis=1).astype(np.float64)
-    if count and not np.isfinite(pts).all():
-        bad = int((~np.isfinite(pts)).any(axis=1).sum())
-        raise PlyError(f"{path}: {bad} of {count} points have NaN or infinite coordinates")
+    bad = np.isinf(pts) if allow_nan else ~np.isfinite(pts)
+    if count and bad.any():
+        what = "infinite" if allow_nan else "NaN or infinite"
+        raise PlyError(f"{path}: {int(bad.any(axis=1).sum())} of {count} points have {what} coordinates")
     colors = None
     if {"red", "green", "blue"} <= set(names):
         colors = np.stack([data["red"], data["green"], data["blue"]], axis=1)

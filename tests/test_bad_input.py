@@ -60,10 +60,10 @@ def reindex_and_read(p):
 
 
 def read_cloud(p):
-    from apple_cli.ply import read_ply
+    from apple_cli.pipeline import read_cloud as read_ply_or_pcd
     from apple_cli.regions import label_cloud
 
-    label_cloud(read_ply(p).points)
+    label_cloud(read_ply_or_pcd(p).points)
 
 
 def read_cup_csv(p):
@@ -130,6 +130,12 @@ def sources(tmp_path_factory):
     img = np.full((120, 160, 3), 110, np.uint8)
     cv2.circle(img, (80, 60), 25, (30, 40, 200), -1)
     cv2.imwrite(str(d / "apple.png"), img)
+    import open3d as o3d
+
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.colors = o3d.utility.Vector3dVector(rng.random((600, 3)))
+    o3d.io.write_point_cloud(str(d / "lzf.pcd"), pc, compressed=True)
+    o3d.io.write_point_cloud(str(d / "ascii.pcd"), pc, write_ascii=True)
     from apple_cli.recordings import open_recording, write_ros2_recording
     from apple_cli.synth.scene import COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR
 
@@ -152,6 +158,8 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("compressed mcap", s / "compressed" / "compressed.mcap", read_recording, 24),
         ("binary ply", s / "cloud.ply", read_cloud, 30),
         ("ascii ply", s / "ascii.ply", read_cloud, 16),
+        ("compressed pcd", s / "lzf.pcd", read_cloud, 24),
+        ("ascii pcd", s / "ascii.pcd", read_cloud, 12),
         ("apple csv", s / "apples.csv", read_cup_csv, 16),
         ("force csv", ROOT / "sample_data" / "pull_test.csv", read_force_csv, 16),
         ("darknet cfg", s / "small.cfg", read_cfg, 16),
@@ -181,7 +189,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
             p.unlink()
     print(f"mutation suite: {tried} inputs, {handled} refused with one-line toolkit errors, "
           f"{tried - handled - len(escaped)} still readable, {len(escaped)} escaped")
-    assert tried >= 288
+    assert tried >= 324
     assert not escaped, escaped[:5]
     assert handled > 100  # most mutations are caught, the rest still read
 

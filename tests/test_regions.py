@@ -221,6 +221,76 @@ def test_ply_ascii_and_bad_files(tmp_path):
         read_ply(tmp_path / "junk.ply")
 
 
+@pytest.mark.parametrize("kind", ["ascii", "binary", "binary_compressed"])
+def test_pcd_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
+    import open3d as o3d
+
+    from apple_cli.pcd import read_pcd
+
+    pts = sphere_view(0.035, n=3000, sigma=0.0013, seed=2)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.colors = o3d.utility.Vector3dVector(np.random.default_rng(1).integers(0, 256, (len(pts), 3)) / 255.0)
+    pc.estimate_normals()
+    path = tmp_path / f"apple_{kind}.pcd"
+    o3d.io.write_point_cloud(str(path), pc, write_ascii=kind == "ascii", compressed=kind == "binary_compressed")
+    assert f"DATA {kind}".encode() in path.read_bytes()[:400]
+    back, theirs = read_pcd(path), o3d.io.read_point_cloud(str(path))
+    assert np.array_equal(back.points, np.asarray(theirs.points))
+    assert np.array_equal(back.colors, np.round(np.asarray(theirs.colors) * 255).astype(np.uint8))
+    assert list(back.extra) == ["normal_x", "normal_y", "normal_z"]
+    assert np.allclose(np.stack([back.extra[f"normal_{a}"] for a in "xyz"], 1), np.asarray(pc.normals), atol=1e-6)
+    # the regions stage takes it like a PLY and names its outputs after it
+    res = CliRunner().invoke(cli, ["regions", str(path), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    pick = json.loads((tmp_path / "out" / f"apple_{kind}.pick.json").read_text())
+    assert pick["cloud"] == path.name and pick["status"] == "ok" and pick["n_points"] == len(pts)
+    assert len(read_ply(tmp_path / "out" / f"apple_{kind}.regions.ply")) == len(pts)
+
+
+def test_organised_pcd_keeps_its_nan_pixels_in_place(tmp_path):
+    from apple_cli.pcd import PcdError, lzf_decompress, read_pcd
+
+    pts = sphere_view(0.04, n=1200).astype(np.float32)
+    pts[::7] = np.nan  # pixels without depth
+    rgb = np.full(len(pts), (10 << 16) | (200 << 8) | 30, np.uint32).view(np.float32)
+    body = np.empty(len(pts), [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4")])
+    body["x"], body["y"], body["z"], body["rgb"] = pts[:, 0], pts[:, 1], pts[:, 2], rgb
+    head = ("VERSION .7\nFIELDS x y z rgb\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 40\nHEIGHT 30\n"
+            "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1200\nDATA binary\n")
+    (tmp_path / "org.pcd").write_bytes(head.encode() + body.tobytes())
+    cloud = read_pcd(tmp_path / "org.pcd")
+    assert np.array_equal(np.isnan(cloud.points).any(1), np.isnan(pts).any(1))
+    assert (cloud.colors == [10, 200, 30]).all()
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "org.pcd"), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 0, res.output
+    lab = read_ply(tmp_path / "out" / "org.regions.ply", allow_nan=True)
+    hole = np.isnan(pts).any(1)
+    assert len(lab) == 1200 and np.isnan(lab.extra["radius"][hole]).all() and not lab.extra["label"][hole].any()
+    assert np.nanmedian(lab.extra["radius"][~hole]) == pytest.approx(0.04, abs=2e-4)
+    # LZF: a literal run, then a back reference that overlaps what it writes
+    assert lzf_decompress(bytes([1, 97, 98, 0x20, 1]), 5) == b"ababa"
+    with pytest.raises(PcdError, match="before the start"):
+        lzf_decompress(bytes([0, 97, 0x20, 5]), 4)
+    bad = [(head.encode() + body.tobytes()[:-10], "the body holds 19190 bytes, 1200 points need 19200"),
+           (head.replace("FIELDS x y z", "FIELDS a b c").encode() + body.tobytes(), "lack x, y, z"),
+           (head.replace("WIDTH 40", "WIDTH 41").encode() + body.tobytes(), r"WIDTH x HEIGHT \(41 x 30\)"),
+           (head.replace("binary", "binary_compressed").encode() + bytes([9, 0, 0, 0, 0, 75, 0, 0]) + bytes(9),
+            "LZF"),
+           (b"ply\nformat ascii 1.0\n", "not a PCD file")]
+    for k, (data, msg) in enumerate(bad):
+        (tmp_path / f"bad{k}.pcd").write_bytes(data)
+        with pytest.raises(PcdError, match=msg):
+            read_pcd(tmp_path / f"bad{k}.pcd")
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "bad0.pcd"), "-o", str(tmp_path / "o2")])
+    assert res.exit_code == 1 and res.output.startswith("Error: ") and res.output.count("\n") == 1
+    # two inputs whose outputs would collide are refused before anything is written
+    write_ply(tmp_path / "org.ply", PointCloud(sphere_view(0.04, n=500)))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "org.ply"), str(tmp_path / "org.pcd"), "-o",
+                                   str(tmp_path / "o3")])
+    assert res.exit_code == 1 and "would both write org.regions.ply" in res.output
+    assert not (tmp_path / "o3").exists()
+
+
 @pytest.mark.parametrize("matrix, message", [
     ([[1, 0, 0, 500], [0, 1, 0, 0], [0, 0, 1, 1000], [0, 0, 0, 1]], r"lies 1118 m from the robot base.*millimetres"),
     ([[2, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]], "not a rigid transform"),

@@ -24,9 +24,9 @@ from apple_cli.pipeline import cloud_inputs, load_camera_to_base, regions_for_fi
               help="4x4 camera-to-robot-base transform (JSON or .npy); adds the pose in the base frame.")
 @batch_options
 def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidence, camera_to_base, jobs, dask, force):
-    """Label every point of each PLY cloud (or detect folder) and choose a pick pose.
+    """Label every point of each PLY or PCD cloud (or detect folder) and choose a pick pose.
 
-    Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply and OUT/regions.csv."""
+    Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv."""
     files = cloud_inputs(inputs)
     base = load_camera_to_base(camera_to_base) if camera_to_base else None
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,
