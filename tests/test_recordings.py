@@ -1,6 +1,7 @@
 """Recording readers against the real librealsense fixture and rewritten variants."""
 
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -146,6 +147,46 @@ def test_compressed_depth_codecs():
     for fmt, data, text in bad:
         with pytest.raises(ImageDecodeError, match=text):
             decode_depth(SimpleNamespace(format=fmt, data=data), 0.001)
+
+
+def test_frame_from_live_messages_equals_the_recordings_frame():
+    from types import SimpleNamespace
+
+    from rosbags.typesys import Stores, get_typestore
+
+    from apple_cli.recordings import frame_from_messages
+    from apple_cli.recordings.realsense_bag import _camera_info, image_msg
+
+    with open_recording(FIXTURE) as rec:
+        f = next(rec.frames())
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    t = 1_700_000_000_123_456_789
+    color = image_msg(ts, t, f.color, "rgb8", "camera_color_optical_frame", ros2=True)
+    depth = image_msg(ts, t + 5, np.round(f.depth / 0.001).astype("<u2"), "16UC1", "d", ros2=True)
+    ci = _camera_info(ts, f.color_intrinsics, ros2=True)
+    di = _camera_info(ts, f.depth_intrinsics, ros2=True)
+    q = f.depth_to_color.quaternion_xyzw()
+    tr = f.depth_to_color.translation
+    transform = SimpleNamespace(rotation=SimpleNamespace(x=q[0], y=q[1], z=q[2], w=q[3]),
+                                translation=SimpleNamespace(x=tr[0], y=tr[1], z=tr[2]))
+    live = frame_from_messages(color, depth, ci, di, transform, index=3)
+    assert (live.index, live.stamp_ns, live.depth_stamp_ns, live.aligned) == (3, t, t + 5, False)
+    assert np.array_equal(live.color, f.color) and np.array_equal(live.depth, f.depth)
+    assert np.allclose(live.depth_to_color.rotation, f.depth_to_color.rotation, atol=1e-9)
+    assert np.array_equal(live.depth_in_color, f.depth_in_color)
+    # rospy's field names (K, D; secs, nsecs) and aligned depth (no depth camera_info)
+    rospy_info = SimpleNamespace(K=list(ci.k), D=list(ci.d), width=ci.width, height=ci.height,
+                                 distortion_model=ci.distortion_model)
+    color.header = SimpleNamespace(stamp=SimpleNamespace(secs=12, nsecs=5))
+    aligned_depth = image_msg(ts, t, np.round(f.depth_in_color / 0.001).astype("<u2"), "16UC1", "c", ros2=True)
+    al = frame_from_messages(color, aligned_depth, rospy_info)
+    assert al.aligned and al.stamp_ns == 12_000_000_005 and al.depth_intrinsics == f.color_intrinsics
+    assert np.array_equal(al.depth_in_color, np.round(f.depth_in_color / 0.001).astype(np.float32) * np.float32(0.001))
+    with pytest.raises(RecordingError, match="unaligned depth needs depth_to_color"):
+        frame_from_messages(color, depth, ci, di)
+    with pytest.raises(RecordingError, match="frame 0: depth image is 640x480, camera_info says 320x240"):
+        frame_from_messages(color, depth, ci, dataclasses.replace(f.depth_intrinsics, width=320, height=240),
+                            f.depth_to_color)
 
 
 def test_truncated_bag_is_one_clear_error(tmp_path):

@@ -8,13 +8,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from apple_cli.recordings.base import RecordingError, RosRecording, TopicOverrides, TopicPlan, open_any_reader
+from apple_cli.recordings.base import (RecordingError, RosRecording, TopicOverrides, TopicPlan, frame_from_messages,
+                                       open_any_reader)
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
 from apple_cli.recordings.realsense_bag import is_realsense_layout, plan_realsense_topics, write_realsense_bag
 from apple_cli.recordings.ros_driver import plan_driver_topics, write_ros2_recording
 
 __all__ = ["Frame", "RecordingError", "RecordingSummary", "StreamSummary", "TopicOverrides", "TopicPlan",
-           "open_recording", "write_realsense_bag", "write_ros2_recording", "RECORDING_SUFFIXES"]
+           "frame_from_messages", "open_recording", "write_realsense_bag", "write_ros2_recording", "RECORDING_SUFFIXES"]
 
 RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
 

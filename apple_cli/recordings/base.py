@@ -98,6 +98,83 @@ def extrinsic_from_msg(msg) -> Extrinsic:
     return Extrinsic(rot.reshape(3, 3, order="F"), np.asarray(msg.translation, dtype=float).ravel()[:3])
 
 
+def header_stamp_ns(msg) -> int | None:
+    """A message's header stamp in ns (rclpy and rosbags ``sec``/``nanosec``, rospy
+    ``secs``/``nsecs``); None without a header or with a zero stamp."""
+    stamp = getattr(getattr(msg, "header", None), "stamp", None)
+    if stamp is None:
+        return None
+    sec = getattr(stamp, "sec", getattr(stamp, "secs", 0))
+    nsec = getattr(stamp, "nanosec", getattr(stamp, "nsecs", 0))
+    ns = int(sec) * 1_000_000_000 + int(nsec)
+    return ns if ns > 0 else None
+
+
+def decoded_frame(index: int, stamps: tuple[int, int], color_msg, depth_msg, depth_units_m: float,
+                  color_intrinsics: Intrinsics, depth_intrinsics: Intrinsics, depth_to_color: Extrinsic,
+                  aligned: bool) -> Frame:
+    """A :class:`Frame` from a colour and a depth message whose cameras are known.
+
+    Raises:
+        RecordingError: ``frame <index>: ...`` for an undecodable image or one whose size is
+            not its camera_info's.
+    """
+    try:
+        color = decode_color(color_msg)
+        depth = decode_depth(depth_msg, depth_units_m)
+    except ImageDecodeError as exc:
+        raise RecordingError(f"frame {index}: {exc}") from exc
+    ci, di = color_intrinsics, depth_intrinsics
+    if color.shape[:2] != (ci.height, ci.width):
+        raise RecordingError(f"frame {index}: colour image is {color.shape[1]}x{color.shape[0]}, "
+                             f"camera_info says {ci.width}x{ci.height}")
+    if depth.shape != (di.height, di.width):
+        raise RecordingError(f"frame {index}: depth image is {depth.shape[1]}x{depth.shape[0]}, "
+                             f"camera_info says {di.width}x{di.height}")
+    return Frame(index, stamps[0], stamps[1], color, depth, ci, di, depth_to_color, aligned=aligned)
+
+
+def frame_from_messages(color_msg, depth_msg, color_info, depth_info=None, depth_to_color=None,
+                        depth_units_m: float = 0.001, index: int = 0) -> Frame:
+    """A :class:`Frame` from live ROS messages (rclpy or rospy), for a node that subscribes to
+    the realsense-ros topics instead of reading a recording.
+
+    Args:
+        color_msg: sensor_msgs Image or CompressedImage of the colour camera.
+        depth_msg: sensor_msgs Image (16UC1 in ``depth_units_m``, or 32FC1 metres) or a
+            compressedDepth CompressedImage.
+        color_info: the colour camera's CameraInfo (or :class:`Intrinsics`).
+        depth_info: the depth camera's CameraInfo (or :class:`Intrinsics`); None when the depth
+            is aligned to the colour camera (``aligned_depth_to_color``).
+        depth_to_color: for unaligned depth, an :class:`Extrinsic`, or the driver's
+            ``extrinsics/depth_to_color`` message (or a geometry_msgs Transform).
+        depth_units_m: metres per unit of a 16-bit depth image (the driver's: 0.001).
+        index: the frame's number, for messages.
+
+    Returns:
+        The frame, stamped with the messages' header stamps (0 without them).
+
+    Raises:
+        RecordingError: unaligned depth without ``depth_to_color``, a CameraInfo without a
+            valid K, an undecodable image, or image sizes that are not their camera_info's.
+    """
+    def intrinsics(info):
+        return info if isinstance(info, Intrinsics) else intrinsics_from_camera_info(info)
+
+    ci = intrinsics(color_info)
+    aligned = depth_info is None
+    if aligned:
+        di, extr = ci, Extrinsic()
+    elif depth_to_color is None:
+        raise RecordingError("unaligned depth needs depth_to_color (the driver's extrinsics/depth_to_color): "
+                             "without it every point would be off by the cameras' baseline")
+    else:
+        di = intrinsics(depth_info)
+        extr = depth_to_color if isinstance(depth_to_color, Extrinsic) else extrinsic_from_msg(depth_to_color)
+    stamps = (header_stamp_ns(color_msg) or 0, header_stamp_ns(depth_msg) or 0)
+    return decoded_frame(index, stamps, color_msg, depth_msg, depth_units_m, ci, di, extr, aligned)
+
+
 class RosRecording:
     """A recording read through rosbags with a :class:`TopicPlan`.
 
@@ -260,18 +337,10 @@ class RosRecording:
             dstamp, dmsg, dunits = depth_item
             units = dunits or state.get("depth_units") or p.default_depth_units
             try:
-                color = decode_color(cmsg)
-                depth = decode_depth(dmsg, units)
-            except ImageDecodeError as exc:
-                raise RecordingError(f"{self.path}: frame {i}: {exc}") from exc
-            ci, di = state["color_intrinsics"], state["depth_intrinsics"]
-            if color.shape[:2] != (ci.height, ci.width):
-                raise RecordingError(f"{self.path}: frame {i}: colour image is {color.shape[1]}x{color.shape[0]}, "
-                                     f"camera_info says {ci.width}x{ci.height}")
-            if depth.shape != (di.height, di.width):
-                raise RecordingError(f"{self.path}: frame {i}: depth image is {depth.shape[1]}x{depth.shape[0]}, "
-                                     f"camera_info says {di.width}x{di.height}")
-            return Frame(i, stamp, dstamp, color, depth, ci, di, extr, aligned=p.depth_aligned)
+                return decoded_frame(i, (stamp, dstamp), cmsg, dmsg, units, state["color_intrinsics"],
+                                     state["depth_intrinsics"], extr, p.depth_aligned)
+            except RecordingError as exc:
+                raise RecordingError(f"{self.path}: {exc}") from exc
 
         def resolve(color_item, next_depth):
             best = None
@@ -311,12 +380,8 @@ class RosRecording:
             raise RecordingError(f"{self.path}: cannot read: {exc}") from exc
 
     def _stamp(self, msg, bag_ns: int) -> int:
-        if self.plan.stamp_from_header and hasattr(msg, "header"):
-            st = msg.header.stamp
-            ns = int(st.sec) * 1_000_000_000 + int(st.nanosec)
-            if ns > 0:
-                return ns
-        return int(bag_ns)
+        ns = header_stamp_ns(msg) if self.plan.stamp_from_header else None
+        return ns or int(bag_ns)
 
     def _pair_tolerance_ns(self, state: dict) -> float:
         """Half the colour frame period (from StreamInfo fps, else the topic's rate)."""
