@@ -108,7 +108,7 @@ def test_real_fixture_has_no_apples(tmp_path):
     for folder in (tmp_path / "color", tmp_path / "reg" / "empty"):
         folder.mkdir(exist_ok=True)
         r = CliRunner().invoke(cli, ["regions", str(folder), "-o", str(tmp_path / "reg2")])
-        assert r.exit_code == 1 and "no .ply clouds" in r.output, r.output
+        assert r.exit_code == 1 and "no .ply or .pcd clouds" in r.output, r.output
         assert not (tmp_path / "reg2" / "regions.csv").exists()
 
 
