@@ -69,10 +69,13 @@ def summarise(outputs: StageOutputs) -> list[dict]:
     from apple_cli.ply import read_ply
 
     picks: dict[str, dict] = {}
+    source: dict[str, Path] = {}
     for reg in outputs.regions:
         for row in _read_csv(reg / "regions.csv"):
             picks[row["cloud"]] = row
+            source[row["cloud"]] = reg
     rows = []
+    seen: set[str] = set()
     for det in outputs.detect:
         camera = json.loads((det / "camera.json").read_text())
         detections = _read_csv(det / "detections.csv")
@@ -83,21 +86,33 @@ def summarise(outputs: StageOutputs) -> list[dict]:
             sizes = [apple_size(read_ply(det / r["cloud"]).points)[0] for r in mine if r["cloud"]]
             sizes = [s for s in sizes if np.isfinite(s)]
             clouds = [Path(r["cloud"]).name for r in mine if r["cloud"]]
-            mine_picks = [picks[c] for c in clouds if c in picks]
-            fracs = [float(p["suitable_fraction"]) for p in mine_picks if p["suitable_fraction"]]
-            noise = [float(p["noise_mm"]) for p in mine_picks if p.get("noise_mm")]   # robust only
-            status = [p["status"] for p in mine_picks]
+            seen.update(clouds)
             rows.append({"recording": name, "frames": frames, "apples": len(mine),
                          "apples_per_frame": round(len(mine) / frames, 3) if frames else None,
                          "diameter_mm_mean": round(float(np.mean(sizes)), 2) if sizes else None,
                          "diameter_mm_min": round(float(np.min(sizes)), 2) if sizes else None,
                          "diameter_mm_max": round(float(np.max(sizes)), 2) if sizes else None,
-                         "clouds": len(clouds),
-                         "suitable_fraction_mean": round(float(np.mean(fracs)), 4) if fracs else None,
-                         "picks_ok": status.count("ok"), "picks_no_suitable_region": status.count("no-suitable-region"),
-                         "picks_too_few_points": status.count("too-few-points"),
-                         "noise_mm_median": round(float(np.median(noise)), 4) if noise else None})
+                         **_pick_columns(clouds, picks)})
+    # clouds labelled from files of their own (PLY/PCD, no detect output given): one row per
+    # regions folder, with what the regions stage knows
+    for reg in outputs.regions:
+        clouds = [c for c, r in source.items() if r == reg and c not in seen]
+        if clouds:
+            rows.append({"recording": f"{reg} (regions only)", "frames": None, "apples": None,
+                         "apples_per_frame": None, "diameter_mm_mean": None, "diameter_mm_min": None,
+                         "diameter_mm_max": None, **_pick_columns(clouds, picks)})
     return rows
+
+
+def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
+    mine = [picks[c] for c in clouds if c in picks]
+    fracs = [float(p["suitable_fraction"]) for p in mine if p["suitable_fraction"]]
+    noise = [float(p["noise_mm"]) for p in mine if p.get("noise_mm")]   # robust only
+    status = [p["status"] for p in mine]
+    return {"clouds": len(clouds), "suitable_fraction_mean": round(float(np.mean(fracs)), 4) if fracs else None,
+            "picks_ok": status.count("ok"), "picks_no_suitable_region": status.count("no-suitable-region"),
+            "picks_too_few_points": status.count("too-few-points"),
+            "noise_mm_median": round(float(np.median(noise)), 4) if noise else None}
 
 
 def write_report(folders, out: str | Path, figures: bool = True) -> dict:
@@ -138,10 +153,11 @@ def write_report(folders, out: str | Path, figures: bool = True) -> dict:
 def _markdown(rows, outputs: StageOutputs, figures, out: Path) -> str:
     lines = ["# apple-suction batch summary", ""]
     if rows:
-        total = sum(r["apples"] for r in rows)
+        recordings = [r for r in rows if r["apples"] is not None]
+        total = sum(r["apples"] for r in recordings)
         ok = sum(r["picks_ok"] for r in rows)
         clouds = sum(r["clouds"] for r in rows)
-        lines += [f"{len(rows)} recording(s), {total} detection(s), {clouds} cloud(s), {ok} pick(s) ok.", "",
+        lines += [f"{len(recordings)} recording(s), {total} detection(s), {clouds} cloud(s), {ok} pick(s) ok.", "",
                   "| " + " | ".join(SUMMARY_COLUMNS) + " |", "|" + "---|" * len(SUMMARY_COLUMNS)]
         lines += ["| " + " | ".join("" if r[k] is None else str(r[k]) for k in SUMMARY_COLUMNS) + " |" for r in rows]
     for cup in outputs.cup:

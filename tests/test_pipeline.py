@@ -196,6 +196,33 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
     assert (tmp_path / "figures" / "scene_0000.png").read_bytes()[:4] == b"\x89PNG"
 
 
+def test_report_summarises_clouds_labelled_without_their_detect_output(chain, tmp_path):
+    # the chain's clouds copied out and labelled on their own (as PLY files from elsewhere)
+    import shutil
+
+    src = tmp_path / "mine"
+    src.mkdir()
+    for ply in sorted((chain / "detect" / "clouds").glob("*.ply"))[:3]:
+        shutil.copy(ply, src / ply.name.replace("_f", "_own_f"))
+    r = CliRunner().invoke(cli, ["regions", str(src), "-o", str(tmp_path / "reg")])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["report", str(chain / "detect"), str(chain / "regions"), str(tmp_path / "reg"),
+                                 "-o", str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0 and "recording(s), 1 regions-only folder(s)" in r.output, r.output
+    rows = list(csv.DictReader(open(tmp_path / "rep" / "summary.csv")))
+    alone = [row for row in rows if row["recording"].endswith("(regions only)")]
+    mine = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    assert len(alone) == 1 and alone[0]["recording"] == f"{tmp_path / 'reg'} (regions only)"
+    assert alone[0]["apples"] == "" and int(alone[0]["clouds"]) == 3
+    assert int(alone[0]["picks_ok"]) == sum(m["status"] == "ok" for m in mine)
+    assert float(alone[0]["suitable_fraction_mean"]) == pytest.approx(
+        np.mean([float(m["suitable_fraction"]) for m in mine]), abs=1e-4)
+    md = (tmp_path / "rep" / "summary.md").read_text()
+    recordings = [row for row in rows if row not in alone]
+    assert md.splitlines()[2].startswith(f"{len(recordings)} recording(s), "
+                                         f"{sum(int(row['apples']) for row in recordings)} detection(s)")
+
+
 HEAP_CHURN = """
 import resource, sys
 import numpy as np

@@ -16,4 +16,7 @@ def command(outputs, output, no_figures):
     DIR/summary.csv (one row per recording: apples per frame, sizes, suitable fraction, pick
     status, the median depth noise the regions' fits read) and DIR/figures/<recording>.png."""
     res = write_report(outputs, output, figures=not no_figures)
-    click.echo(f"{len(res['rows'])} recording(s), {len(res['figures'])} figure(s) -> {output}")
+    recordings = sum(r["apples"] is not None for r in res["rows"])
+    alone = len(res["rows"]) - recordings
+    click.echo(f"{recordings} recording(s){f', {alone} regions-only folder(s)' if alone else ''}, "
+               f"{len(res['figures'])} figure(s) -> {output}")
