@@ -97,8 +97,33 @@ def _lists_no_cloud(folder: Path) -> bool:
         return False
 
 
+def _transform_matrix(data) -> np.ndarray:
+    """A 4x4 from a JSON value: a nested list, ``{"matrix": ...}``, or a translation with a
+    quaternion, ROS style (``{"translation": {"x", "y", "z"}, "rotation": {"x", "y", "z", "w"}}``,
+    as a TransformStamped's ``transform`` dumps) or as lists (``"translation": [x, y, z],
+    "rotation_xyzw": [x, y, z, w]``)."""
+    from apple_cli.camera import quaternion_to_rotation
+
+    if not isinstance(data, dict):
+        return np.asarray(data, dtype=float)
+    if "matrix" in data:
+        return np.asarray(data["matrix"], dtype=float)
+    data = data.get("transform", data)
+
+    def vector(value, keys):
+        return [value[k] for k in keys] if isinstance(value, dict) else list(value)
+
+    t = np.asarray(vector(data["translation"], "xyz"), dtype=float)
+    q = np.asarray(vector(data["rotation"], "xyzw") if "rotation" in data else data["rotation_xyzw"], dtype=float)
+    if t.shape != (3,) or q.shape != (4,) or not np.isfinite(q).all() or not 0.99 < np.linalg.norm(q) < 1.01:
+        raise ValueError("the translation needs 3 values and the rotation a unit quaternion x, y, z, w")
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = quaternion_to_rotation(q / np.linalg.norm(q)), t
+    return m
+
+
 def load_camera_to_base(path) -> np.ndarray:
-    """A 4x4 rigid transform from JSON (nested list, or {"matrix": ...}) or .npy.
+    """A 4x4 rigid transform from JSON (see :func:`_transform_matrix`) or .npy.
 
     Raises:
         PipelineError: unreadable, not 4x4, not rigid, or a translation beyond
@@ -109,10 +134,9 @@ def load_camera_to_base(path) -> np.ndarray:
         if p.suffix == ".npy":
             m = np.load(p, allow_pickle=False)
         else:
-            data = json.loads(p.read_text())
-            m = np.asarray(data["matrix"] if isinstance(data, dict) else data, dtype=float)
+            m = _transform_matrix(json.loads(p.read_text()))
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise PipelineError(f"{p}: cannot read a 4x4 matrix ({exc})") from exc
+        raise PipelineError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion ({exc})") from exc
     m = np.asarray(m, dtype=float)
     if m.shape != (4, 4) or not np.isfinite(m).all():
         raise PipelineError(f"{p}: expected a finite 4x4 matrix, got shape {m.shape}")

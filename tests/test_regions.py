@@ -308,6 +308,28 @@ def test_bad_camera_to_base_is_refused_before_any_output(tmp_path, matrix, messa
     assert not (tmp_path / "out").exists()
 
 
+def test_camera_to_base_as_translation_and_quaternion(tmp_path):
+    from apple_cli.camera import quaternion_to_rotation
+    from apple_cli.pipeline import load_camera_to_base
+
+    q = np.array([0.1, -0.7, 0.2, 0.67])
+    q /= np.linalg.norm(q)
+    t = [0.42, -0.1, 0.95]
+    matrix = np.eye(4)
+    matrix[:3, :3], matrix[:3, 3] = quaternion_to_rotation(q), t
+    forms = {"matrix.json": matrix.tolist(),
+             "ros.json": {"translation": dict(zip("xyz", t)), "rotation": dict(zip("xyzw", q.tolist()))},
+             "stamped.json": {"header": {"frame_id": "base"},
+                              "transform": {"translation": dict(zip("xyz", t)), "rotation": dict(zip("xyzw", q))}},
+             "lists.json": {"translation": t, "rotation_xyzw": q.tolist()}}
+    for name, doc in forms.items():
+        (tmp_path / name).write_text(json.dumps(doc, default=float))
+        assert np.allclose(load_camera_to_base(tmp_path / name), matrix, atol=1e-12), name
+    (tmp_path / "bad.json").write_text(json.dumps({"translation": t, "rotation_xyzw": [0, 0, 0, 2]}))
+    with pytest.raises(Exception, match="unit quaternion"):
+        load_camera_to_base(tmp_path / "bad.json")
+
+
 def test_regions_cli_outputs(tmp_path):
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=4000)))
     base = tmp_path / "base.json"
