@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
+from apple_cli.cli.options import progress
 from apple_cli.recordings.ros1_reindex import reindex_bag
 
 
@@ -14,7 +17,15 @@ def command(bag, output):
     """Recover a ROS1 bag (a librealsense .bag included) whose recorder stopped before writing
     the index, or a copy cut short: every complete message is written to a new, indexed bag
     that info and detect read. The input is never changed."""
-    r = reindex_bag(bag, output)
+    size = Path(bag).stat().st_size if Path(bag).is_file() else 0
+    with progress(None, "reindex", length=size) as bar:
+        done = [0]
+
+        def advance(pos):
+            bar.update(pos - done[0])
+            done[0] = pos
+
+        r = reindex_bag(bag, output, on_chunk=advance)
     state = "was readable already" if r.was_indexed else "had no usable index"
     lost = f", {r.lost_bytes:,} bytes at the end lost" if r.lost_bytes else ""
     part = " and part of a cut-off one" if r.partial_chunk else ""

@@ -138,7 +138,8 @@ def reindex_bag(src: str | Path, dst: str | Path, on_chunk: Callable[[int], None
     Args:
         src: the bag to recover (read only).
         dst: the bag to write (atomically; LZ4 chunks); must not be ``src``.
-        on_chunk: called with the file position after each top-level record (progress).
+        on_chunk: called with the file position after each top-level record (for a progress
+            bar; the file's size is ``src.stat().st_size``).
 
     Returns:
         A :class:`ReindexReport`.
@@ -225,8 +226,10 @@ def reindex_bag(src: str | Path, dst: str | Path, on_chunk: Callable[[int], None
                             partial = partial or end > 0
                     elif header.get("op") == bytes([OP_CONNECTION]) and whole:
                         put(header, memoryview(data))
-                except (ValueError, KeyError, struct.error, RuntimeError, OSError, EOFError):
-                    break  # a damaged header or stream (lz4 and bz2 raise these): the rest is not readable
+                except (ValueError, KeyError, struct.error, RuntimeError, OSError, EOFError, RecordingError):
+                    # a damaged header, compression name or stream (lz4 and bz2 raise these): what
+                    # follows cannot be found, so the recovery ends with what came before
+                    break
                 if not whole:
                     break
                 good_end = fh.tell()
