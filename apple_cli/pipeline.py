@@ -152,11 +152,14 @@ def load_camera_to_base(path) -> np.ndarray:
 
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
                      camera_to_base: np.ndarray | None = None, force: bool = True,
-                     confidence: float = CONFIDENCE) -> dict:
+                     confidence: float = CONFIDENCE, alternatives: int = 0) -> dict:
     """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
         confidence: as :func:`~apple_cli.regions.label_cloud` (recorded for ``robust``).
+        alternatives: further picks to offer (``label_cloud``'s); with any, ``pick.json`` gets
+            ``alternatives`` (each pick's pose fields, and ``base`` with ``camera_to_base``)
+            and ``alternatives_asked``.
         force: redo even when ``X.pick.json`` is newer than the PLY and made with the same
             settings by the same toolkit version (else its row is reused).
 
@@ -177,12 +180,14 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
         try:
             doc = json.loads(pick_file.read_text())
             if (doc.get("method") == method and doc.get("cup") == cup and doc.get("confidence") == used
-                    and ("base" in doc) == (camera_to_base is not None) and doc.get("version") == __version__):
+                    and ("base" in doc) == (camera_to_base is not None) and doc.get("version") == __version__
+                    and doc.get("alternatives_asked", 0) == alternatives):
                 return regions_row(doc)
         except (OSError, ValueError):
             pass  # unreadable: redo it
     cloud = read_cloud(path)
-    reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence)
+    reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
+                      alternatives=alternatives)
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
         "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}))
@@ -191,11 +196,20 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
            "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method, "confidence": used,
            "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
-    if camera_to_base is not None and pick.status == "ok":
+
+    def in_base(p):
         r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
-        q_cam = np.asarray(pick.orientation_xyzw)
-        doc["base"] = {"position": r @ pick.position + t, "approach": r @ pick.approach,
-                       "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(q_cam))}
+        q_cam = np.asarray(p.orientation_xyzw)
+        return {"position": r @ p.position + t, "approach": r @ p.approach,
+                "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(q_cam))}
+
+    if camera_to_base is not None and pick.status == "ok":
+        doc["base"] = in_base(pick)
+    if alternatives:
+        doc["alternatives_asked"] = alternatives
+        doc["alternatives"] = [{k: v for k, v in {**a.as_dict(), **({"base": in_base(a)} if camera_to_base is not None
+                                                                      else {})}.items() if k != "status"}
+                               for a in reg.alternatives]
     write_json(pick_file, doc)
     return regions_row(json.loads(json.dumps(to_jsonable(doc))))
 

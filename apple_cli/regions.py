@@ -27,7 +27,7 @@ small solves: 3x3 for ``paper``, 6x6 for ``robust``; no Python loop over points)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy import sparse
@@ -277,6 +277,8 @@ class Regions:
         noise_m: ``robust``: the median residual standard deviation of the cloud's surface fits
             (m), what the depth noise leaves about a smooth surface: a gauge of the
             recording's noise (None for ``paper`` or when nothing was fitted).
+        alternatives: further ``ok`` picks after ``pick``, best first (``label_cloud``'s
+            ``alternatives``; fewer when the region has no more room).
     """
 
     radius: np.ndarray
@@ -290,6 +292,7 @@ class Regions:
     n_points: int = 0
     curvature_se: np.ndarray | None = None
     noise_m: float | None = None
+    alternatives: list[Pick] = field(default_factory=list)
 
     @property
     def suitable_fraction(self) -> float:
@@ -731,7 +734,7 @@ def _require_metres(points: np.ndarray) -> None:
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
                 method: str = "robust", pick_margin_mm: float | None = None,
-                confidence: float = CONFIDENCE) -> Regions:
+                confidence: float = CONFIDENCE, alternatives: int = 0) -> Regions:
     """Label every point suitable or not for the cup and choose a pick pose.
 
     Args:
@@ -743,19 +746,24 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
             a third of the rim diameter, 10 mm for the 30 mm cup).
         confidence: ``robust``: how many standard errors the curvature must clear both limits
             by (higher: fewer, surer seats; 0: the plain rule on the estimate).
+        alternatives: how many further picks to offer after the best (``Regions.alternatives``),
+            each at least a cup radius (D_s / 2) from the picks before it, so that each is
+            another seat with another approach (see :func:`choose_picks`).
 
     Returns:
         :class:`Regions`.
 
     Raises:
-        RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence is
-            negative, or the points' median distance from the camera is beyond
+        RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence or the
+            number of alternatives is negative, or the points' median distance from the camera is beyond
             ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres, not metres).
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     if not confidence >= 0:
         raise RegionsError(f"confidence must be >= 0 standard errors, got {confidence}")
+    if alternatives < 0:
+        raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
@@ -797,10 +805,10 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         preferred = np.zeros(N, dtype=bool)
         with np.errstate(invalid="ignore"):
             preferred[finite] = lab & (k - confidence * se > 1.0 / FLAT_RADIUS_M)
-    pick = choose_pick(pts, label, normal, radius, margin / 1000.0,
-                       refit=(lambda q: _refit(good, r, method, q)), preferred=preferred)
-    return Regions(radius, curvature, label, normal, pick, method, cup_curvature_mm, cup_diameter_mm, n_points=N,
-                   curvature_se=curvature_se, noise_m=noise_m)
+    picks = choose_picks(pts, label, normal, radius, margin / 1000.0, refit=(lambda q: _refit(good, r, method, q)),
+                         preferred=preferred, count=1 + alternatives, spacing_m=cup_diameter_mm / 2000.0)
+    return Regions(radius, curvature, label, normal, picks[0], method, cup_curvature_mm, cup_diameter_mm,
+                   n_points=N, curvature_se=curvature_se, noise_m=noise_m, alternatives=picks[1:])
 
 
 def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
@@ -825,13 +833,28 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
     Returns:
         :class:`Pick`; status ``no-suitable-region`` when no suitable point qualifies.
     """
+    return choose_picks(points, label, normal, radius, margin_m, refit, preferred)[0]
+
+
+def choose_picks(points, label, normal, radius, margin_m: float, refit=None, preferred=None, count: int = 1,
+                 spacing_m: float = 0.015) -> list[Pick]:
+    """:func:`choose_pick`'s pose and up to ``count - 1`` alternatives, for a planner that
+    finds the first unreachable.
+
+    The alternatives come from the same pool and clearance as the best pick, each the best of
+    what lies at least ``spacing_m`` from the picks before it (so a second try is not the same
+    seat), in falling order of the same score.
+
+    Returns:
+        The picks, best first: one ``ok`` pick or more, or a single pick with the failing status.
+    """
     # a pick must lie in front of the camera (the facing angle divides by z)
     finite = usable_points(points) & (points[:, 2] > 1e-6)
     if finite.sum() < MIN_NEIGHBOURS:
-        return Pick("too-few-points")
+        return [Pick("too-few-points")]
     cand = label & finite & np.isfinite(normal).all(axis=1)
     if not cand.any():
-        return Pick("no-suitable-region")
+        return [Pick("no-suitable-region")]
     idx = np.nonzero(cand)[0]
     view = points[idx] / np.linalg.norm(points[idx], axis=1, keepdims=True)
     facing = np.einsum("ij,ij->i", -normal[idx], view)  # 1: normal straight at the camera
@@ -853,26 +876,33 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
         if clearance.any_clear(pool, need):
             break
     else:
-        return Pick("no-suitable-region")
-    # facing first; clearance breaks near-ties so the cup sits deep inside the region
-    while True:
-        c = clearance.values  # NaN where not yet measured: never ok
-        score = facing + clearance_score(c)
-        score[~(pool & (c >= need))] = -np.inf
-        best = int(np.argmax(score))
-        if clearance.complete or score[best] > clearance.best_unmeasured_ceiling:
+        return [Pick("no-suitable-region")]
+    picks: list[Pick] = []
+    open_ = pool.copy()  # candidates still far enough from the picks made
+    while len(picks) < count and open_.any():
+        # facing first; clearance breaks near-ties so the cup sits deep inside the region
+        while True:
+            c = clearance.values  # NaN where not yet measured: never ok
+            score = facing + clearance_score(c)
+            score[~(open_ & (c >= need))] = -np.inf
+            best = int(np.argmax(score))
+            if clearance.complete or score[best] > clearance.best_unmeasured_ceiling:
+                break
+            clearance.measure_more()
+        if not np.isfinite(score[best]):
             break
-        clearance.measure_more()
-    i = int(idx[best])
-    position, n = points[i].copy(), normal[i]
-    if refit is not None:
-        fpos, fn = refit(points[i])
-        if np.isfinite(fn).all():
-            position, n = fpos, fn
-    approach = -n / np.linalg.norm(n)
-    return Pick("ok", i, position, approach, approach_quaternion(approach),
-                float(radius[i] * 1000.0), float(clearance.values[best] * 1000.0),
-                float(np.degrees(np.arccos(np.clip(facing[best], -1, 1)))))
+        i = int(idx[best])
+        position, n = points[i].copy(), normal[i]
+        if refit is not None:
+            fpos, fn = refit(points[i])
+            if np.isfinite(fn).all():
+                position, n = fpos, fn
+        approach = -n / np.linalg.norm(n)
+        picks.append(Pick("ok", i, position, approach, approach_quaternion(approach),
+                          float(radius[i] * 1000.0), float(clearance.values[best] * 1000.0),
+                          float(np.degrees(np.arccos(np.clip(facing[best], -1, 1))))))
+        open_ &= np.linalg.norm(points[idx] - points[i], axis=1) >= spacing_m
+    return picks
 
 
 class _LazyClearance:

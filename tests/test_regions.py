@@ -122,6 +122,47 @@ def test_pick_keeps_margin_from_unsuitable_points():
     assert reg.pick.facing_deg < 15
 
 
+def test_alternative_picks_are_other_seats_with_the_same_margin(tmp_path):
+    from apple_cli.camera import quaternion_to_rotation
+
+    # a noisy sphere: every seat keeps the clearance the best pick needs
+    pts = sphere_view(0.04, n=8000, sigma=0.0008, seed=4)
+    reg = label_cloud(pts, alternatives=4)
+    alone = label_cloud(pts)
+    assert reg.pick.status == "ok" and np.array_equal(reg.pick.position, alone.pick.position)
+    picks = [reg.pick] + reg.alternatives
+    assert len(reg.alternatives) == 4 and all(a.status == "ok" for a in reg.alternatives)
+    bad = ~reg.label
+    for k, a in enumerate(picks):
+        assert reg.label[a.index] and a.margin_mm >= 10.0 - 1e-9  # the best pick's need: D_s / 3
+        if bad.any():
+            assert np.min(np.linalg.norm(pts[bad] - pts[a.index], axis=1)) * 1000 >= a.margin_mm - 1e-6
+        for b in picks[:k]:  # another seat: a cup radius from every pick before it
+            assert np.linalg.norm(pts[a.index] - pts[b.index]) >= 0.015
+        to_centre = np.array([0.01, -0.02, 0.75]) - a.position
+        assert np.degrees(np.arccos(a.approach @ to_centre / np.linalg.norm(to_centre))) < 5
+        assert np.allclose(quaternion_to_rotation(a.orientation_xyzw)[:, 2], a.approach, atol=1e-9)
+    # best first: the score (facing, then clearance) does not rise along the list
+    facing = [a.facing_deg for a in picks]
+    assert facing[0] == min(facing)
+    with pytest.raises(Exception, match="alternatives must be >= 0"):
+        label_cloud(pts, alternatives=-1)
+    # the CLI: pick.json lists them (with the base frame when asked); a run without them redoes the file
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(pts))
+    base = tmp_path / "base.json"
+    base.write_text(json.dumps([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]]))
+    args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out"), "--camera-to-base", str(base)]
+    assert CliRunner().invoke(cli, args + ["--alternatives", "2"]).exit_code == 0
+    doc = json.loads((tmp_path / "out" / "apple.pick.json").read_text())
+    assert doc["alternatives_asked"] == 2 and len(doc["alternatives"]) == 2
+    first = doc["alternatives"][0]
+    assert first["position"] == pytest.approx(list(reg.alternatives[0].position), abs=1e-5)
+    assert first["base"]["position"][0] == pytest.approx(0.5 + first["position"][0])
+    assert first["base"]["approach"][2] == pytest.approx(-first["approach"][2])
+    assert CliRunner().invoke(cli, args).exit_code == 0
+    assert "alternatives" not in json.loads((tmp_path / "out" / "apple.pick.json").read_text())
+
+
 def test_orientation_z_axis_is_approach():
     from apple_cli.camera import quaternion_to_rotation
 
