@@ -73,8 +73,6 @@ def _topic_list(topics, most: int = 8) -> str:
 
 def _camera_info(ts, intr: Intrinsics, frame_id: str = "", ros2: bool = False):
     CameraInfo = ts.types["sensor_msgs/msg/CameraInfo"]
-    Header = ts.types["std_msgs/msg/Header"]
-    Time = ts.types["builtin_interfaces/msg/Time"]
     ROI = ts.types["sensor_msgs/msg/RegionOfInterest"]
     k = np.array([intr.fx, 0, intr.cx, 0, intr.fy, intr.cy, 0, 0, 1], dtype=np.float64)
     p = np.array([intr.fx, 0, intr.cx, 0, 0, intr.fy, intr.cy, 0, 0, 0, 1, 0], dtype=np.float64)
@@ -83,21 +81,22 @@ def _camera_info(ts, intr: Intrinsics, frame_id: str = "", ros2: bool = False):
     mats = dict(d=np.asarray(intr.coeffs, dtype=np.float64), k=k, r=np.eye(3).ravel(), p=p)
     if not ros2:
         mats = {key.upper(): v for key, v in mats.items()}
-    header = Header(**({} if ros2 else {"seq": 0}), stamp=Time(sec=0, nanosec=0), frame_id=frame_id)
-    return CameraInfo(header=header, **args, **mats)
+    return CameraInfo(header=header_msg(ts, 0, frame_id, ros2), **args, **mats)
+
+
+def header_msg(ts, stamp_ns: int, frame_id: str, ros2: bool, seq: int = 0):
+    """A std_msgs Header (ROS1 ones carry ``seq``)."""
+    Time = ts.types["builtin_interfaces/msg/Time"]
+    return ts.types["std_msgs/msg/Header"](**({} if ros2 else {"seq": seq}), frame_id=frame_id,
+                                           stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000))
 
 
 def image_msg(ts, stamp_ns: int, array: np.ndarray, encoding: str, frame_id: str, ros2: bool, seq: int = 0):
     """A sensor_msgs Image of ``array`` (uint8 HxWxC or uint16 HxW, little-endian)."""
-    Image = ts.types["sensor_msgs/msg/Image"]
-    Header = ts.types["std_msgs/msg/Header"]
-    Time = ts.types["builtin_interfaces/msg/Time"]
     h, w = array.shape[:2]
     data = np.ascontiguousarray(array).view(np.uint8).ravel()
-    header = Header(**({} if ros2 else {"seq": seq}),
-                    stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=frame_id)
-    return Image(header=header, height=h, width=w, encoding=encoding, is_bigendian=0,
-                 step=data.size // h, data=data)
+    return ts.types["sensor_msgs/msg/Image"](header=header_msg(ts, stamp_ns, frame_id, ros2, seq), height=h, width=w,
+                                             encoding=encoding, is_bigendian=0, step=data.size // h, data=data)
 
 
 def write_realsense_bag(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],

@@ -20,7 +20,7 @@ import numpy as np
 from apple_cli.camera import Extrinsic, Intrinsics
 from apple_cli.recordings.base import TopicOverrides, TopicPlan, find_topic
 from apple_cli.recordings.images import encode_compressed_depth
-from apple_cli.recordings.realsense_bag import _camera_info, _require, image_msg
+from apple_cli.recordings.realsense_bag import _camera_info, _require, header_msg, image_msg
 
 EXTRINSICS_MSG = """float64[9] rotation
 float64[3] translation
@@ -73,11 +73,8 @@ def _png(image: np.ndarray) -> bytes:
 
 def compressed_image_msg(ts, stamp_ns: int, fmt: str, data: bytes, frame_id: str):
     """A ROS 2 sensor_msgs CompressedImage."""
-    Header = ts.types["std_msgs/msg/Header"]
-    Time = ts.types["builtin_interfaces/msg/Time"]
-    header = Header(stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000), frame_id=frame_id)
-    return ts.types["sensor_msgs/msg/CompressedImage"](header=header, format=fmt,
-                                                       data=np.frombuffer(data, dtype=np.uint8))
+    return ts.types["sensor_msgs/msg/CompressedImage"](header=header_msg(ts, stamp_ns, frame_id, ros2=True),
+                                                       format=fmt, data=np.frombuffer(data, dtype=np.uint8))
 
 
 def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],
