@@ -94,15 +94,20 @@ def _decode_compressed_depth(msg, units_m: float) -> np.ndarray:
     return q.astype(np.float32) * np.float32(units_m)
 
 
+def png_bytes(image: np.ndarray) -> bytes:
+    """A lossless PNG of an image as OpenCV stores it (BGR channel order, or one 16-bit channel)."""
+    import cv2
+
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(image))
+    if not ok:
+        raise ImageDecodeError(f"a {image.dtype} image of shape {image.shape} could not be PNG-encoded")
+    return png.tobytes()
+
+
 def encode_compressed_depth(depth: np.ndarray) -> bytes:
     """The ``data`` of a ``16UC1; compressedDepth png`` CompressedImage: the config header
     (format 0, unused quantisation) and a 16-bit PNG of ``depth`` (uint16 depth units)."""
-    import cv2
-
-    ok, png = cv2.imencode(".png", np.ascontiguousarray(depth, dtype=np.uint16))
-    if not ok:
-        raise ImageDecodeError("depth image could not be PNG-encoded")
-    return _DEPTH_CONFIG.pack(0, 0.0, 0.0) + png.tobytes()
+    return _DEPTH_CONFIG.pack(0, 0.0, 0.0) + png_bytes(depth.astype(np.uint16, copy=False))
 
 
 def decode_depth(msg, units_m: float) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics
 from apple_cli.recordings.base import TopicOverrides, TopicPlan, find_topic
-from apple_cli.recordings.images import encode_compressed_depth
+from apple_cli.recordings.images import encode_compressed_depth, png_bytes
 from apple_cli.recordings.realsense_bag import _camera_info, _require, header_msg, image_msg
 
 EXTRINSICS_MSG = """float64[9] rotation
@@ -63,12 +63,6 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
         depth_info=overrides.depth_info or _sibling_info(depth),
         depth_aligned=aligned, extrinsic=extr, stamp_from_header=True,
     )
-
-
-def _png(image: np.ndarray) -> bytes:
-    import cv2
-
-    return cv2.imencode(".png", np.ascontiguousarray(image))[1].tobytes()
 
 
 def compressed_image_msg(ts, stamp_ns: int, fmt: str, data: bytes, frame_id: str):
@@ -130,7 +124,7 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
                 put(c_info, t, _camera_info(ts, color_intrinsics, "camera_color_optical_frame", ros2=True))
                 put(d_info, t, _camera_info(ts, depth_intrinsics, "camera_depth_optical_frame", ros2=True))
                 if compressed:
-                    put(c_img, t, compressed_image_msg(ts, t, "rgb8; png compressed bgr8", _png(color[:, :, ::-1]),
+                    put(c_img, t, compressed_image_msg(ts, t, "rgb8; png compressed bgr8", png_bytes(color[:, :, ::-1]),
                                                        "camera_color_optical_frame"))
                     put(d_img, t, compressed_image_msg(ts, t, "16UC1; compressedDepth png",
                                                        encode_compressed_depth(depth), "camera_depth_optical_frame"))
