@@ -136,6 +136,17 @@ def rotation_to_quaternion(r: np.ndarray) -> list[float]:
     return [float(v) for v in q]
 
 
+def pose_in_frame(transform: np.ndarray, position, approach, orientation_xyzw) -> dict:
+    """A pick pose carried by a 4x4 rigid transform (e.g. camera to robot base).
+
+    Returns:
+        ``{"position", "approach", "orientation_xyzw"}`` in the transform's target frame.
+    """
+    r, t = np.asarray(transform, float)[:3, :3], np.asarray(transform, float)[:3, 3]
+    return {"position": r @ np.asarray(position, float) + t, "approach": r @ np.asarray(approach, float),
+            "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(orientation_xyzw))}
+
+
 def backproject(depth: np.ndarray, intr: Intrinsics, mask: np.ndarray | None = None):
     """Camera-frame points of the valid pixels of a depth image.
 

@@ -21,7 +21,8 @@ CAMERA_FRAME = "camera_color_optical_frame"
 BASE_FRAME = "base"
 TOPICS = {"image": "/apple_suction/color/image", "cloud": "/apple_suction/apples/cloud",
           "pick": "/apple_suction/picks", "markers": "/apple_suction/markers",
-          "base_pick": "/apple_suction/base/picks", "base_markers": "/apple_suction/base/markers"}
+          "base_pick": "/apple_suction/base/picks", "base_markers": "/apple_suction/base/markers",
+          "alternatives": "/apple_suction/pick_alternatives", "base_alternatives": "/apple_suction/base/pick_alternatives"}
 POINT_FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7), ("radius", 16, 7), ("label", 20, 2)]
 POINT_STEP = 24
 
@@ -148,7 +149,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     """
     from mcap.writer import CompressionType, Writer
 
-    from apple_cli.camera import quaternion_to_rotation, rotation_to_quaternion
+    from apple_cli.camera import pose_in_frame
     from apple_cli.fileio import atomic_output
     from apple_cli.ply import read_ply
 
@@ -190,12 +191,10 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                 chunks.append(pack_cloud(c.points, c.colors, c.extra["radius"], c.extra["label"]))
                 doc = json.loads(pick.read_text()) if pick.is_file() else {}
                 if doc.get("status") == "ok":
-                    if camera_to_base is not None and "base" not in doc:
-                        r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
-                        doc["base"] = {"position": r @ np.asarray(doc["position"]) + t,
-                                       "approach": r @ np.asarray(doc["approach"]),
-                                       "orientation_xyzw": rotation_to_quaternion(
-                                           r @ quaternion_to_rotation(doc["orientation_xyzw"]))}
+                    if camera_to_base is not None:
+                        for d in [doc] + doc.get("alternatives", []):
+                            d.setdefault("base", pose_in_frame(camera_to_base, d["position"], d["approach"],
+                                                               d["orientation_xyzw"]))
                     picks.append(doc)
             data = b"".join(chunks)
             n = len(data) // POINT_STEP
@@ -208,6 +207,10 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             for doc in picks:
                 put("pick", "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
                     header=header, pose=_pose(ts, doc["position"], doc["orientation_xyzw"])), stamp)
+            others = [a for d in picks for a in d.get("alternatives", [])]
+            if others:
+                put("alternatives", "geometry_msgs/msg/PoseArray", T["geometry_msgs/msg/PoseArray"](
+                    header=header, poses=[_pose(ts, a["position"], a["orientation_xyzw"]) for a in others]), stamp)
             put("markers", "visualization_msgs/msg/MarkerArray", _markers(ts, header, picks, cup_d, False), stamp)
             base_picks = [d for d in picks if "base" in d]
             if camera_to_base is not None or base_picks:
@@ -215,6 +218,11 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                 for doc in base_picks:
                     put("base_pick", "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
                         header=bh, pose=_pose(ts, doc["base"]["position"], doc["base"]["orientation_xyzw"])), stamp)
+                base_others = [a["base"] for d in base_picks for a in d.get("alternatives", []) if "base" in a]
+                if base_others:
+                    put("base_alternatives", "geometry_msgs/msg/PoseArray", T["geometry_msgs/msg/PoseArray"](
+                        header=bh, poses=[_pose(ts, a["position"], a["orientation_xyzw"]) for a in base_others]),
+                        stamp)
                 put("base_markers", "visualization_msgs/msg/MarkerArray", _markers(ts, bh, base_picks, cup_d, True),
                     stamp)
         w.finish()

@@ -169,7 +169,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     Raises:
         PlyError: an unreadable cloud.
     """
-    from apple_cli.camera import quaternion_to_rotation, rotation_to_quaternion
+    from apple_cli.camera import pose_in_frame
 
     path, out = Path(path), Path(out)
     stem = cloud_stem(path)
@@ -198,10 +198,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
 
     def in_base(p):
-        r, t = camera_to_base[:3, :3], camera_to_base[:3, 3]
-        q_cam = np.asarray(p.orientation_xyzw)
-        return {"position": r @ p.position + t, "approach": r @ p.approach,
-                "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(q_cam))}
+        return pose_in_frame(camera_to_base, p.position, p.approach, p.orientation_xyzw)
 
     if camera_to_base is not None and pick.status == "ok":
         doc["base"] = in_base(pick)

@@ -175,6 +175,38 @@ def test_mcap_round_trip(chain, tmp_path):
     assert {mk.type for mk in markers} == {0, 3}  # arrows and cylinders
 
 
+def test_mcap_carries_the_alternative_picks(chain, tmp_path):
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    base = tmp_path / "base.json"
+    base.write_text(json.dumps([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]]))
+    r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "reg"), "--alternatives", "2"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(tmp_path / "reg"), "-o",
+                                 str(tmp_path / "r.mcap"), "--camera-to-base", str(base), "--no-images"])
+    assert r.exit_code == 0, r.output
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        msgs = [(ch.topic, m.log_time, ts.deserialize_cdr(m.data, sch.name))
+                for sch, ch, m in make_reader(fh).iter_messages()]
+    arrays = [m for t, _, m in msgs if t == "/apple_suction/pick_alternatives"]
+    in_base = [m for t, _, m in msgs if t == "/apple_suction/base/pick_alternatives"]
+    rows = [r for r in csv.DictReader(open(chain / "detect" / "detections.csv")) if r["cloud"]]
+    # the first frame's alternatives, in the order of its clouds
+    first = (rows[0]["recording"], rows[0]["frame"])
+    docs = [json.loads((tmp_path / "reg" / (Path(r["cloud"]).name[:-4] + ".pick.json")).read_text())
+            for r in rows if (r["recording"], r["frame"]) == first]
+    want = [a for d in docs if d["status"] == "ok" for a in d["alternatives"]]
+    assert want and len(arrays) == len(in_base) >= 1
+    got = np.array([[p.position.x, p.position.y, p.position.z] for p in arrays[0].poses])
+    assert np.allclose(got, [a["position"] for a in want], atol=1e-12)
+    assert arrays[0].header.frame_id == "camera_color_optical_frame" and in_base[0].header.frame_id == "base"
+    b = in_base[0].poses[0].position
+    assert [b.x, b.y, b.z] == pytest.approx([want[0]["position"][0] + 0.5, -want[0]["position"][1],
+                                             1.0 - want[0]["position"][2]])
+
+
 def test_report_numbers_match_the_stages(chain, tmp_path):
     r = CliRunner().invoke(cli, ["report", str(chain / "detect"), str(chain / "regions"), str(chain / "cup"),
                                  "-o", str(tmp_path)])
