@@ -2,6 +2,7 @@
 
 import json
 import re
+import struct
 
 import numpy as np
 import pytest
@@ -308,6 +309,17 @@ def test_organised_pcd_keeps_its_nan_pixels_in_place(tmp_path):
     hole = np.isnan(pts).any(1)
     assert len(lab) == 1200 and np.isnan(lab.extra["radius"][hole]).all() and not lab.extra["label"][hole].any()
     assert np.nanmedian(lab.extra["radius"][~hole]) == pytest.approx(0.04, abs=2e-4)
+    # binary_compressed stores field after field; a field of COUNT 2 keeps its pairs together
+    # (written here with literal runs only, which LZF allows)
+    xyz = sphere_view(0.04, n=50).astype("<f4")
+    pair = np.arange(100, dtype="<u2").reshape(50, 2)
+    plain = b"".join(np.ascontiguousarray(a).tobytes() for a in (xyz[:, 0], xyz[:, 1], pair, xyz[:, 2]))
+    lzf = b"".join(bytes([len(plain[i:i + 32]) - 1]) + plain[i:i + 32] for i in range(0, len(plain), 32))
+    head2 = ("FIELDS x y pair z\nSIZE 4 4 2 4\nTYPE F F U F\nCOUNT 1 1 2 1\nWIDTH 50\nHEIGHT 1\nPOINTS 50\n"
+             "DATA binary_compressed\n")
+    (tmp_path / "lzf.pcd").write_bytes(head2.encode() + struct.pack("<II", len(lzf), len(plain)) + lzf)
+    packed = read_pcd(tmp_path / "lzf.pcd")
+    assert np.array_equal(packed.points, xyz.astype(np.float64)) and "pair" not in packed.extra
     # LZF: a literal run, then a back reference that overlaps what it writes
     assert lzf_decompress(bytes([1, 97, 98, 0x20, 1]), 5) == b"ababa"
     with pytest.raises(PcdError, match="before the start"):
