@@ -252,6 +252,30 @@ def test_interrupted_recording_is_recovered_whole(tmp_path):
     assert set(_messages(tmp_path / "cut_fixed.bag")) < set(_messages(src))
 
 
+@pytest.mark.parametrize("compression", ["bz2", "none"])
+def test_cut_bags_of_every_chunk_compression(tmp_path, compression):
+    from rosbags.rosbag1 import Reader, Writer
+
+    from apple_cli.recordings.ros1_reindex import reindex_bag
+
+    src = Path(__file__).parents[1] / "sample_data" / "scene_0000.bag"
+    bag = tmp_path / f"{compression}.bag"
+    w = Writer(bag)
+    if compression == "bz2":
+        w.set_compression(Writer.CompressionFormat.BZ2)
+    with Reader(src) as r, w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data, md5sum=c.digest)
+                 for c in r.connections}
+        for c, t, d in r.messages():
+            w.write(conns[c.id], t, d)
+    cut = tmp_path / "cut.bag"
+    cut.write_bytes(bag.read_bytes()[:int(bag.stat().st_size * 0.8)])
+    rep = reindex_bag(cut, tmp_path / "fixed.bag")
+    # the first chunk whole, and the depth frame at the start of the cut second one
+    assert (rep.messages, rep.chunks, rep.partial_chunk) == (11, 1, True)
+    assert set(_messages(tmp_path / "fixed.bag")) < set(_messages(src))
+
+
 def test_cut_off_real_bag_gives_back_its_whole_chunks(tmp_path):
     from apple_cli.recordings.ros1_reindex import reindex_bag
 
