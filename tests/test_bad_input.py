@@ -347,14 +347,15 @@ def test_reruns_are_byte_identical(tmp_path):
     out = tmp_path / "run"
     for name in ("a", "b"):  # the same command lines twice (outputs name their inputs' paths)
         for argv in (["detect", str(SAMPLE_BAG), "-o", str(out / "det"), "--detector", "color"],
-                     ["regions", str(out / "det"), "-o", str(out / "reg")],
+                     ["regions", str(out / "det"), "-o", str(out / "reg"), "--alternatives", "2"],
                      ["design-cup", str(out / "det"), "-o", str(out / "cup")],
-                     ["export-mcap", str(out / "det"), str(out / "reg"), "-o", str(out / "r.mcap")]):
+                     ["export-mcap", str(out / "det"), str(out / "reg"), "-o", str(out / "r.mcap")],
+                     ["reindex", str(FIXTURE), "-o", str(out / "fixed.bag")]):
             r = runner.invoke(cli, argv)
             assert r.exit_code == 0, r.output
         shutil.move(out, tmp_path / name)
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
-    assert {".ply", ".json", ".csv", ".mcap", ".png"} <= {p.suffix for p in files}
+    assert {".ply", ".json", ".csv", ".mcap", ".png", ".bag"} <= {p.suffix for p in files}
     for f in files:
         assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes(), f
 
