@@ -187,12 +187,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
                 what = f"topic {given} not found" if given else f"no {kind} topic ({types})"
                 raise ForceError(f"{path}: {what}; topics present: {present}")
         ptype, ftype = conns[ptopic], conns[ftopic]
-        if ptype.endswith("FluidPressure"):
-            unit = pressure_unit or "Pa"
-        elif pressure_unit is None:
-            raise ForceError(f"{path}: {ptopic} ({ptype}) carries no unit: give --pressure-unit")
-        else:
-            unit = pressure_unit
+        unit = pressure_unit or ("Pa" if ptype.endswith("FluidPressure") else None)
         pt, pv, ft, fv = [], [], [], []
         wanted = [c for c in reader.connections if c.topic in (ptopic, ftopic)]
         try:
@@ -210,6 +205,8 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
             raise ForceError(f"{path}: damaged recording ({exc})") from None
     finally:
         reader.close()
+    if unit is None:
+        raise ForceError(f"{path}: {ptopic} ({ptype}) carries no unit: give --pressure-unit{_unit_hint(pv)}")
     if len(pt) < 2 or len(ft) < 2:
         raise ForceError(f"{path}: too few messages ({len(pt)} on {ptopic}, {len(ft)} on {ftopic})")
     pt, pv, ft, fv = (np.asarray(x) for x in (pt, pv, ft, fv))
@@ -224,6 +221,20 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path))
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
                      notes)
+
+
+def _unit_hint(readings) -> str:
+    """What a unitless pressure's readings suggest: the atmosphere (about 1013 hPa) among
+    them means an absolute sensor in hPa, as on the real velasale rig."""
+    values = np.asarray(readings, float)
+    values = values[np.isfinite(values)]
+    if not len(values):
+        return ""
+    lo, hi = float(values.min()), float(values.max())
+    hint = f" (its readings span {lo:.4g} to {hi:.4g}"
+    if 0 < lo and 900 <= hi <= 1100:
+        hint += "; an absolute sensor in hPa reads the atmosphere as about 1013: --pressure-unit hPa --absolute"
+    return hint + ")"
 
 
 def _find_topic(conns, given, types, kind, words):

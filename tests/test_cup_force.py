@@ -211,7 +211,9 @@ def test_real_bag_without_pressure_names_what_is_there(tmp_path):
     assert r.exit_code == 1
     assert "no pressure topic" in r.output and "wrench (geometry_msgs/msg/WrenchStamped)" in r.output
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
-    with pytest.raises(ForceError, match="needs|carries no unit"):
+    # the real rig's readings name the unit they look like: the atmosphere in hPa is among them
+    with pytest.raises(ForceError, match=r"carries no unit: give --pressure-unit \(its readings span 433\.9 to 1017; "
+                                         r"an absolute sensor in hPa .* --pressure-unit hPa --absolute\)"):
         read_force_recording(real("velasale_suction_vert_trial_0.bag"))
     # the real rig's absolute hPa read as kPa: 1 MPa on a vacuum line, refused rather than fitted
     with pytest.raises(ForceError, match=r"absolute pressure reaches 1\.\d+ MPa with the readings taken as kPa"):
