@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import io
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -14,7 +13,8 @@ import numpy as np
 from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import to_jsonable, write_json, write_text
-from apple_cli.ply import PointCloud, read_ply, write_ply
+from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
+from apple_cli.ply import PointCloud, write_ply
 from apple_cli.regions import CONFIDENCE, applied_confidence, label_cloud
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
@@ -26,22 +26,6 @@ MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's
 
 class PipelineError(AppleSuctionError):
     """Inputs that do not fit a stage."""
-
-
-CLOUD_SUFFIXES = (".ply", ".pcd")
-
-
-def read_cloud(path: str | os.PathLike) -> PointCloud:
-    """A PLY or PCD cloud by its suffix (anything else is read as PLY, which says so).
-
-    Raises:
-        PlyError: an unreadable cloud (:class:`~apple_cli.pcd.PcdError` for a PCD).
-    """
-    if Path(path).suffix.lower() == ".pcd":
-        from apple_cli.pcd import read_pcd
-
-        return read_pcd(path)
-    return read_ply(path)
 
 
 def cloud_inputs(inputs) -> list[Path]:

@@ -60,7 +60,7 @@ def reindex_and_read(p):
 
 
 def read_cloud(p):
-    from apple_cli.pipeline import read_cloud as read_ply_or_pcd
+    from apple_cli.cloudfile import read_cloud as read_ply_or_pcd
     from apple_cli.regions import label_cloud
 
     label_cloud(read_ply_or_pcd(p).points)

@@ -289,6 +289,28 @@ def test_pcd_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
     assert len(read_ply(tmp_path / "out" / f"apple_{kind}.regions.ply")) == len(pts)
 
 
+def test_info_on_clouds(tmp_path):
+    pts = sphere_view(0.04, n=500)
+    write_ply(tmp_path / "a.ply", PointCloud(pts, np.zeros((500, 3), np.uint8), {"label": np.ones(500, np.uint8)}))
+    res = CliRunner().invoke(cli, ["info", str(tmp_path / "a.ply"), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert (doc["format"], doc["points"], doc["finite_points"], doc["colors"], doc["properties"]) == \
+        ("ply", 500, 500, True, ["label"])
+    assert doc["min_m"] == pytest.approx(pts.astype(np.float32).min(0)) and doc["max_m"][2] < 0.75
+    assert doc["median_range_m"] == pytest.approx(np.median(np.linalg.norm(pts.astype(np.float32), axis=1)))
+    res = CliRunner().invoke(cli, ["info", str(tmp_path / "a.ply")])
+    assert "500 points, 500 with finite coordinates; colours: yes; properties: label" in res.output
+    # reading a cloud's summary does not load the regions stage
+    code = ("import sys; from apple_cli.cli import cli; cli.get_command(None, 'info'); "
+            "from apple_cli.cloudfile import cloud_summary; print('apple_cli.regions' in sys.modules)")
+    import subprocess
+    import sys
+
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() \
+        == "False"
+
+
 def test_organised_pcd_keeps_its_nan_pixels_in_place(tmp_path):
     from apple_cli.pcd import PcdError, lzf_decompress, read_pcd
 

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 
 from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.fileio import to_jsonable
+from apple_cli.cloudfile import CLOUD_SUFFIXES, cloud_summary
 from apple_cli.recordings import open_recording
 
 
@@ -16,7 +18,20 @@ from apple_cli.recordings import open_recording
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @topic_options
 def command(recording, as_json, **kwargs):
-    """Summarise a recording: streams, intrinsics, depth units, depth-to-colour extrinsic."""
+    """Summarise a recording: streams, intrinsics, depth units, depth-to-colour extrinsic; or a
+    PLY/PCD cloud: points, usable points, extent, median range, properties."""
+    if Path(recording).suffix.lower() in CLOUD_SUFFIXES:
+        cloud = cloud_summary(recording)
+        if as_json:
+            click.echo(json.dumps(to_jsonable(cloud), indent=2))
+            return
+        box = (" to ".join("[" + ", ".join(f"{v:.4f}" for v in cloud[k]) + "]" for k in ("min_m", "max_m"))
+               if cloud["min_m"] is not None else "none")
+        rng = f"{cloud['median_range_m']:.4f} m" if cloud["median_range_m"] is not None else "none"
+        click.echo(f"{cloud['path']}  ({cloud['format']} cloud)\n  {cloud['points']} points, "
+                   f"{cloud['finite_points']} with finite coordinates; colours: {'yes' if cloud['colors'] else 'no'}; "
+                   f"properties: {', '.join(cloud['properties']) or 'none'}\n  extent (m): {box}; median range {rng}")
+        return
     with open_recording(recording, topic_overrides(kwargs)) as rec:
         summary = rec.summary().as_dict()
     if as_json:

@@ -1,0 +1,46 @@
+"""Point-cloud files by their suffix: PLY (:mod:`apple_cli.ply`) or PCD (:mod:`apple_cli.pcd`).
+
+Kept apart from the regions stage so that ``info`` on a cloud loads only the readers.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.ply import PointCloud, read_ply
+
+CLOUD_SUFFIXES = (".ply", ".pcd")
+
+
+def read_cloud(path: str | os.PathLike) -> PointCloud:
+    """A PLY or PCD cloud by its suffix (anything else is read as PLY, which says so).
+
+    Raises:
+        PlyError: an unreadable cloud (:class:`~apple_cli.pcd.PcdError` for a PCD).
+    """
+    if Path(path).suffix.lower() == ".pcd":
+        from apple_cli.pcd import read_pcd
+
+        return read_pcd(path)
+    return read_ply(path)
+
+
+def cloud_summary(path: str | os.PathLike) -> dict:
+    """What ``info`` says of a PLY or PCD cloud: its points, how many are usable, their extent
+    and median range (metres in the camera frame), colours and other per-point properties.
+
+    Raises:
+        PlyError: an unreadable cloud.
+    """
+    cloud = read_cloud(path)
+    pts = cloud.points
+    good = np.isfinite(pts).all(axis=1)
+    finite = pts[good]
+    return {"path": str(path), "format": Path(path).suffix.lower().lstrip("."), "points": len(pts),
+            "finite_points": int(good.sum()), "colors": cloud.colors is not None,
+            "properties": sorted(cloud.extra or {}),
+            "min_m": finite.min(axis=0) if len(finite) else None, "max_m": finite.max(axis=0) if len(finite) else None,
+            "median_range_m": float(np.median(np.linalg.norm(finite, axis=1))) if len(finite) else None}
