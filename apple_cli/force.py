@@ -81,7 +81,7 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
 
 
 def read_force_table(path: str | Path, pressure_col: str | None = None, force_col: str | None = None,
-                     group_by=(), pressure_unit: str | None = None, absolute: bool = False,
+                     group_by=(), pressure_unit: str | None = None, absolute: bool | None = False,
                      ambient_kpa: float = 101.325) -> ForceData:
     """Read a pull-test CSV.
 
@@ -94,7 +94,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         pressure_col, force_col: column names to use instead.
         group_by: columns whose value combinations form the groups.
         pressure_unit: overrides the unit from the name.
-        absolute, ambient_kpa: see :func:`to_vacuum_mpa`.
+        absolute, ambient_kpa: see :func:`to_vacuum_mpa` (None: gauge readings).
 
     Returns:
         The samples; rows with an empty pressure or force are dropped (counted in ``notes``).
@@ -146,17 +146,18 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         group = labels.to_numpy(str)[keep]
     else:
         group = np.full(int(keep.sum()), "all")
-    vacuum = to_vacuum_mpa(values[pcol][keep], unit, absolute, ambient_kpa, source=str(path))
+    vacuum = to_vacuum_mpa(values[pcol][keep], unit, bool(absolute), ambient_kpa, source=str(path))
     return ForceData(vacuum, values[fcol][keep], group, str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
 
 
 def read_force_recording(path: str | Path, pressure_topic: str | None = None, force_topic: str | None = None,
-                         pressure_unit: str | None = None, absolute: bool = False, ambient_kpa: float = 101.325,
-                         force_axis: str = "z") -> ForceData:
+                         pressure_unit: str | None = None, absolute: bool | None = None,
+                         ambient_kpa: float = 101.325, force_axis: str = "z") -> ForceData:
     """Read a pull test from a ROS1 bag, rosbag2 folder or MCAP.
 
     Pressure: std_msgs Float32/Float64 (unit required via ``pressure_unit``) or
-    sensor_msgs/FluidPressure (Pa). Force: geometry_msgs WrenchStamped/Wrench (``force_axis``
+    sensor_msgs/FluidPressure (Pa, and absolute unless ``absolute`` is False: the message
+    defines it so; a Float is gauge vacuum unless ``absolute``). Force: geometry_msgs WrenchStamped/Wrench (``force_axis``
     x, y, z or norm) or Float32/Float64 (N). Topics are found by type and name when not given.
     The force is interpolated linearly at each pressure sample's time (receive time in the
     recording), inside the time span both cover.
@@ -188,6 +189,8 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
                 raise ForceError(f"{path}: {what}; topics present: {present}")
         ptype, ftype = conns[ptopic], conns[ftopic]
         unit = pressure_unit or ("Pa" if ptype.endswith("FluidPressure") else None)
+        if absolute is None:
+            absolute = ptype.endswith("FluidPressure")
         pt, pv, ft, fv = [], [], [], []
         wanted = [c for c in reader.connections if c.topic in (ptopic, ftopic)]
         try:
@@ -407,7 +410,7 @@ def falling_force_notes(fits: list[LineFit]) -> list[str]:
     rig's, in hPa) read as vacuum. Such a fit holds nothing (``pressure_for`` is NaN).
     """
     return [f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); readings of "
-            f"absolute pressure need --absolute, vacuum readings must not have it" for f in fits if f.slope <= 0]
+            f"absolute pressure need --absolute, vacuum readings --gauge" for f in fits if f.slope <= 0]
 
 
 def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,

@@ -251,6 +251,37 @@ def test_absolute_readings_taken_as_vacuum_are_flagged(tmp_path):
     assert falling_force_notes(fits) == [] and not any("falls" in n for n in doc["notes"])
 
 
+def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    # a pump drawing the line from the atmosphere down to 40 kPa absolute; F = 50 N/MPa vacuum - 0.5 N
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    with Writer(tmp_path / "rig", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        cp = w.add_connection("/cup/pressure", "sensor_msgs/msg/FluidPressure", typestore=ts)
+        cf = w.add_connection("/ft/wrench", "geometry_msgs/msg/WrenchStamped", typestore=ts)
+        for k in range(60):
+            t = 10**9 + k * 50_000_000
+            pa = 101_325.0 - k * 1000.0
+            vac = (101_325.0 - pa) / 1e6
+            hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=k), frame_id="")
+            w.write(cp, t, ts.serialize_cdr(T["sensor_msgs/msg/FluidPressure"](header=hdr, fluid_pressure=pa,
+                                                                               variance=0.0), cp.msgtype))
+            v3 = T["geometry_msgs/msg/Vector3"]
+            wrench = T["geometry_msgs/msg/Wrench"](force=v3(x=0.0, y=0.0, z=max(0.0, 50 * vac - 0.5)),
+                                                   torque=v3(x=0.0, y=0.0, z=0.0))
+            w.write(cf, t, ts.serialize_cdr(T["geometry_msgs/msg/WrenchStamped"](header=hdr, wrench=wrench),
+                                            cf.msgtype))
+    r = CliRunner().invoke(cli, ["fit-force", str(tmp_path / "rig"), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 0 and not r.stderr, r.output + r.stderr
+    g = json.loads((tmp_path / "o" / "force_fit.json").read_text())["groups"][0]
+    assert g["slope_n_per_mpa"] == pytest.approx(50, rel=1e-6) and g["intercept_n"] == pytest.approx(-0.5, abs=1e-6)
+    # told they are gauge readings, the same samples fall with the "vacuum" and are flagged
+    r = CliRunner().invoke(cli, ["fit-force", str(tmp_path / "rig"), "-o", str(tmp_path / "g"), "--gauge"])
+    assert r.exit_code == 0 and "Warning: group all: the force falls as the vacuum rises" in r.stderr
+
+
 def test_units_from_column_names(tmp_path):
     csv = tmp_path / "f.csv"
     csv.write_text("pressure_kpa,force_n\n10,0.5\n20,1.5\n30,2.5\n")

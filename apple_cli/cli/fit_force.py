@@ -21,7 +21,9 @@ from apple_cli.force import UNIT_NAMES, falling_force_notes, fit_force, force_re
 @click.option("--force-topic", default=None, help="Recording: the force topic (found when omitted).")
 @click.option("--pressure-unit", type=click.Choice(list(UNIT_NAMES.values()), case_sensitive=False), default=None,
               help="Unit of the pressure readings (CSV default: from the column name, else MPa).")
-@click.option("--absolute", is_flag=True, help="Readings are absolute pressure: vacuum = ambient - p.")
+@click.option("--absolute/--gauge", default=None,
+              help="Readings are absolute pressure (vacuum = ambient - p), or gauge vacuum. Default: absolute for "
+                   "sensor_msgs/FluidPressure (so the message defines it), gauge for CSV and Float topics.")
 @click.option("--ambient-kpa", default=101.325, show_default=True, type=float, help="Ambient pressure for --absolute.")
 @click.option("--force-axis", type=click.Choice(["x", "y", "z", "norm"]), default="z", show_default=True,
               help="Wrench component used as the pull force.")
