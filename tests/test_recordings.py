@@ -295,8 +295,11 @@ def test_cut_off_real_bag_gives_back_its_whole_chunks(tmp_path):
     with pytest.raises(RecordingError, match="must not be the bag being recovered"):
         reindex_bag(tmp_path / "copy.bag", tmp_path / "copy.bag")
     # not a bag, or nothing whole in it: one error and no output left behind
+    broken_header = bytearray(FIXTURE.read_bytes()[:5000])
+    broken_header[17:21] = (9999).to_bytes(4, "little")  # the bag header's first field length
     for name, data, msg in (("x.bag", b"PLY\n" * 100, "not a ROS bag 2.0"),
-                            ("y.bag", FIXTURE.read_bytes()[:5000], "no complete message")):
+                            ("y.bag", FIXTURE.read_bytes()[:5000], "no complete message"),
+                            ("z.bag", bytes(broken_header), "no readable bag header record")):
         (tmp_path / name).write_bytes(data)
         res = CliRunner().invoke(cli, ["reindex", str(tmp_path / name), "-o", str(tmp_path / "out.bag")])
         assert res.exit_code == 1 and msg in res.output and res.output.startswith("Error: ")

@@ -162,9 +162,12 @@ def reindex_bag(src: str | Path, dst: str | Path, on_chunk: Callable[[int], None
     with fh, atomic_path(dst) as tmp:
         if fh.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{src}: not a ROS bag 2.0 (no '#ROSBAG V2.0' magic)")
-        first = _read_record(fh)
+        try:
+            first = _read_record(fh)
+        except ValueError:
+            first = None
         if first is None or first[0].get("op") != bytes([OP_BAG_HEADER]):
-            raise RecordingError(f"{src}: no bag header record after the magic")
+            raise RecordingError(f"{src}: no readable bag header record after the magic")
         if first[0].get("encryptor"):
             raise RecordingError(f"{src}: encrypted bags are not supported")
         was_indexed = _is_readable(src)
