@@ -22,7 +22,8 @@ BASE_FRAME = "base"
 TOPICS = {"image": "/apple_suction/color/image", "cloud": "/apple_suction/apples/cloud",
           "pick": "/apple_suction/picks", "markers": "/apple_suction/markers",
           "base_pick": "/apple_suction/base/picks", "base_markers": "/apple_suction/base/markers",
-          "alternatives": "/apple_suction/pick_alternatives", "base_alternatives": "/apple_suction/base/pick_alternatives"}
+          "alternatives": "/apple_suction/pick_alternatives",
+          "base_alternatives": "/apple_suction/base/pick_alternatives"}
 POINT_FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7), ("radius", 16, 7), ("label", 20, 2)]
 POINT_STEP = 24
 

@@ -157,10 +157,10 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
 
     Pressure: std_msgs Float32/Float64 (unit required via ``pressure_unit``) or
     sensor_msgs/FluidPressure (Pa, and absolute unless ``absolute`` is False: the message
-    defines it so; a Float is gauge vacuum unless ``absolute``). Force: geometry_msgs WrenchStamped/Wrench (``force_axis``
-    x, y, z or norm) or Float32/Float64 (N). Topics are found by type and name when not given.
-    The force is interpolated linearly at each pressure sample's time (receive time in the
-    recording), inside the time span both cover.
+    defines it so; a Float is gauge vacuum unless ``absolute``). Force: geometry_msgs
+    WrenchStamped/Wrench (``force_axis`` x, y, z or norm) or Float32/Float64 (N). Topics are
+    found by type and name when not given. The force is interpolated linearly at each pressure
+    sample's time (receive time in the recording), inside the time span both cover.
 
     Raises:
         ForceError: unreadable recording, a missing topic (the message lists those present),

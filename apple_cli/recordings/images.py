@@ -70,10 +70,11 @@ def _decode_compressed_depth(msg, units_m: float) -> np.ndarray:
     import cv2
 
     fmt = str(msg.format)
+    low = fmt.lower()
     data = bytes(msg.data)
-    kind = fmt.split(";")[0].strip().lower()
-    if "compresseddepth" in fmt.lower():
-        if "rvl" in fmt.lower():
+    kind = low.split(";")[0].strip()
+    if "compresseddepth" in low:
+        if "rvl" in low:
             raise ImageDecodeError(f"compressed depth {fmt!r}: the RVL codec is not supported (record with png)")
         if len(data) < _DEPTH_CONFIG.size or data[_DEPTH_CONFIG.size:][:8] != _PNG_MAGIC:
             raise ImageDecodeError(f"compressed depth {fmt!r}: no PNG after the 12-byte config header")
@@ -83,7 +84,7 @@ def _decode_compressed_depth(msg, units_m: float) -> np.ndarray:
     if q is None or q.dtype != np.uint16 or q.ndim != 2:
         raise ImageDecodeError(f"compressed depth {fmt!r}: not a one-channel 16-bit image")
     if kind == "32fc1":
-        if "compresseddepth" not in fmt.lower():
+        if "compresseddepth" not in low:
             raise ImageDecodeError(f"compressed depth {fmt!r}: 32FC1 needs the compressedDepth codec")
         with np.errstate(divide="ignore", invalid="ignore"):
             depth = (np.float32(quant_a) / (q.astype(np.float32) - np.float32(quant_b))).astype(np.float32)
