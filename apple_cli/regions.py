@@ -755,8 +755,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
 
     Raises:
         RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence or the
-            number of alternatives is negative, or the points' median distance from the camera is beyond
-            ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres, not metres).
+            number of alternatives is negative, or the points' median distance from the camera
+            is beyond ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres, not metres).
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
