@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.ply import PlyError, PointCloud
+from apple_cli.ply import PlyError, PointCloud, read_cloud_bytes
 
 _MAX_HEADER = 64 * 1024
 _HEADER_KEYS = ("VERSION", "FIELDS", "SIZE", "TYPE", "COUNT", "WIDTH", "HEIGHT", "VIEWPOINT", "POINTS", "DATA")
@@ -130,12 +130,7 @@ def read_pcd(path: str | os.PathLike) -> PointCloud:
             data, no x/y/z, or infinite coordinates.
     """
     path = Path(path)
-    if path.is_dir():
-        raise PcdError(f"{path}: is a directory, expected a PCD file")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise PcdError(f"{path}: cannot read ({exc.strerror})") from None
+    raw = read_cloud_bytes(path, "PCD", PcdError)
     header, body = _parse_header(raw[:_MAX_HEADER], path)
     fields, dtype, count = _layout(header, path)
     if not {"x", "y", "z"} <= set(fields):

@@ -92,6 +92,16 @@ def _parse_header(raw: bytes, path: Path):
     return fmt, elements, nl + 1
 
 
+def read_cloud_bytes(path: Path, kind: str, error: type[PlyError]) -> bytes:
+    """A cloud file's bytes, or ``error`` naming what is wrong (a folder, an unreadable file)."""
+    if path.is_dir():
+        raise error(f"{path}: is a directory, expected a {kind} file")
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise error(f"{path}: cannot read ({exc.strerror})") from None
+
+
 def read_ply(path: str | os.PathLike, allow_nan: bool = False) -> PointCloud:
     """Read the vertices of a PLY file (ascii or binary, float or double).
 
@@ -109,12 +119,7 @@ def read_ply(path: str | os.PathLike, allow_nan: bool = False) -> PointCloud:
             no x/y/z, or non-finite coordinates.
     """
     path = Path(path)
-    if path.is_dir():
-        raise PlyError(f"{path}: is a directory, expected a PLY file")
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise PlyError(f"{path}: cannot read ({exc.strerror})") from exc
+    raw = read_cloud_bytes(path, "PLY", PlyError)
     fmt, elements, body = _parse_header(raw[:_MAX_HEADER], path)
     vertex = next((e for e in elements if e[0] == "vertex"), None)
     if vertex is None:
