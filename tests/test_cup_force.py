@@ -255,7 +255,7 @@ def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
-    # a pump drawing the line from the atmosphere down to 40 kPa absolute; F = 50 N/MPa vacuum - 0.5 N
+    # a pump drawing the line from the atmosphere down to 42 kPa absolute; F = 50 N/MPa vacuum - 0.5 N
     ts = get_typestore(Stores.ROS2_HUMBLE)
     T = ts.types
     with Writer(tmp_path / "rig", version=9, storage_plugin=StoragePlugin.MCAP) as w:

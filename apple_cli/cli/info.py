@@ -8,8 +8,8 @@ from pathlib import Path
 import click
 
 from apple_cli.cli.options import topic_options, topic_overrides
-from apple_cli.fileio import to_jsonable
 from apple_cli.cloudfile import CLOUD_SUFFIXES, cloud_summary
+from apple_cli.fileio import to_jsonable
 from apple_cli.recordings import open_recording
 
 

@@ -19,13 +19,7 @@ def command(bag, output):
     that info and detect read. The input is never changed."""
     size = Path(bag).stat().st_size if Path(bag).is_file() else 0
     with progress(None, "reindex", length=size) as bar:
-        done = [0]
-
-        def advance(pos):
-            bar.update(pos - done[0])
-            done[0] = pos
-
-        r = reindex_bag(bag, output, on_chunk=advance)
+        r = reindex_bag(bag, output, on_chunk=lambda pos: bar.update(pos - bar.pos))
     state = "was readable already" if r.was_indexed else "had no usable index"
     lost = f", {r.lost_bytes:,} bytes at the end lost" if r.lost_bytes else ""
     part = " and part of a cut-off one" if r.partial_chunk else ""
