@@ -108,3 +108,46 @@ def test_synth_is_deterministic(tmp_path):
 def test_synth_cli_rejects_bad_range(tmp_path):
     res = CliRunner().invoke(cli, ["synth", str(tmp_path), "--apples", "5:2"])
     assert res.exit_code == 2
+
+
+def test_d435_stream_modes_scale_as_the_camera_does():
+    from apple_cli.synth import SynthError, d435_intrinsics
+    from apple_cli.synth.scene import COLOR_INTRINSICS, DEPTH_INTRINSICS
+
+    assert d435_intrinsics("color", "640x480") == COLOR_INTRINSICS
+    assert d435_intrinsics("depth", "640x480") == DEPTH_INTRINSICS
+    # a real D435 reports colour fx 918.6 at 1280x720 and depth fx 424.2 at 848x480
+    c = d435_intrinsics("color", "1280x720")
+    assert (c.width, c.height) == (1280, 720) and c.fx == pytest.approx(918.6, rel=0.005)
+    d = d435_intrinsics("depth", "848x480")
+    assert (d.width, d.height, d.fx, d.cx) == (848, 480, 424.0, 424.0)
+    with pytest.raises(SynthError, match="no 1024x768 mode"):
+        d435_intrinsics("depth", "1024x768")
+    res = CliRunner().invoke(cli, ["synth", "/nonexistent", "--depth-size", "1920x1080"])
+    assert res.exit_code == 2 and "1920x1080" in res.output
+
+
+def test_colour_and_depth_at_different_modes(tmp_path):
+    # the D435's usual pair (colour 1280x720, depth 848x480): registration still gives the colour
+    # camera's true depth, and detect finds every apple with its cloud in the colour frame
+    from apple_cli.evaluate import evaluate_detections
+    from apple_cli.synth import write_scene
+
+    summary = write_scene(tmp_path, 0, 5, 3, 4, 1, "bag", noise_scale=0.0, color_mode="1280x720",
+                          depth_mode="848x480")
+    assert summary["color_intrinsics"]["width"] == 1280 and summary["depth_intrinsics"]["width"] == 848
+    truth = load_truth(tmp_path / "scene_0000.truth")
+    with open_recording(tmp_path / "scene_0000.bag") as rec:
+        frame = next(rec.frames())
+    assert frame.color.shape == (720, 1280, 3) and frame.depth.shape == (480, 848)
+    reg = frame.depth_in_color
+    valid = (reg > 0) & (truth.color_depth > 0)
+    assert valid.mean() > 0.9
+    assert (np.abs(reg[valid] - truth.color_depth[valid]) <= 0.001).mean() >= 0.95
+    out = tmp_path / "out"
+    res = CliRunner().invoke(cli, ["detect", str(tmp_path / "scene_0000.bag"), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    score = evaluate_detections(out)
+    assert score["recall"] == 1.0 and score["precision"] == 1.0
+    assert score["mask_iou_median"] > 0.95 and score["centroid_xy_error_mm_median"] < 10
+    assert score["clouds_over_5pct_table"] == 0

@@ -8,7 +8,7 @@ import click
 
 from apple_cli.cli.options import progress
 from apple_cli.synth import write_scene
-from apple_cli.synth.scene import write_yolo_sample
+from apple_cli.synth.scene import COLOR_MODES, DEPTH_MODES, write_yolo_sample
 
 
 def _apple_range(ctx, param, value):
@@ -35,14 +35,19 @@ def _apple_range(ctx, param, value):
               help="MCAP: record the compressed topics (PNG colour, compressedDepth PNG depth) instead of raw images.")
 @click.option("--noise-scale", default=1.0, show_default=True, type=click.FloatRange(min=0.0),
               help="Multiplier of the D435 depth-noise model (0: noise-free, no holes).")
-def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compressed_images, noise_scale):
+@click.option("--color-size", "color_mode", default=COLOR_MODES[0], show_default=True, type=click.Choice(COLOR_MODES),
+              help="Colour stream mode, WxH (a D435's).")
+@click.option("--depth-size", "depth_mode", default=DEPTH_MODES[0], show_default=True, type=click.Choice(DEPTH_MODES),
+              help="Depth stream mode, WxH (a D435's; the depth noise scales with its focal length).")
+def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compressed_images, noise_scale,
+            color_mode, depth_mode):
     """Render packing-table scenes as RealSense recordings plus per-scene ground truth."""
     out = Path(out)
     with progress(range(scenes), "synth") as bar:
         for i in bar:
             if fmt == "yolo":
-                write_yolo_sample(out, i, seed, apples[0], apples[1])
+                write_yolo_sample(out, i, seed, apples[0], apples[1], color_mode=color_mode)
                 continue
             write_scene(out, i, seed, apples[0], apples[1], frames, fmt, new_realsense_format, noise_scale,
-                        compressed_images)
+                        compressed_images, color_mode, depth_mode)
     click.echo(f"wrote {scenes} scene(s) to {out}")

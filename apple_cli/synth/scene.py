@@ -3,7 +3,8 @@
 The world frame is the depth camera's optical frame. The table lies about 800 mm below the
 camera (slightly tilted), apples sit on it (some touching), and two cameras look down: the
 depth camera (fx 390.4 at 640x480) and the colour camera (fx 613.2) about 15 mm beside it, with
-the real fixture's intrinsics and extrinsic. Depth noise follows the stereo model
+the real fixture's intrinsics and extrinsic. Other D435 stream modes (:func:`d435_intrinsics`)
+scale those as the camera does. Depth noise follows the stereo model
 ``sigma = z^2 * 0.08 / (f_px * 0.050 m)``, 80 % white and 20 % spatially correlated, then 1 mm
 quantisation and holes at depth edges and grazing angles.
 """
@@ -23,6 +24,9 @@ COLOR_INTRINSICS = Intrinsics(640, 480, 613.2037, 613.4193, 319.9388, 239.1830, 
 DEPTH_INTRINSICS = Intrinsics(640, 480, 390.4315, 390.4315, 331.3879, 242.1873, "Brown Conrady")
 DEPTH_TO_COLOR = Extrinsic(quaternion_to_rotation([-5.32e-05, 0.0064634, 0.0051549, 0.9999658]),
                            np.array([0.0143113, 0.0006023, 0.0006108]))
+# the D435 stream modes synth renders; the first of each is the fixture's own
+COLOR_MODES = ("640x480", "848x480", "1280x720", "1920x1080")
+DEPTH_MODES = ("640x480", "848x480", "1280x720", "640x360", "480x270", "424x240")
 TABLE_DISTANCE_M = 0.800
 TRUTH_PATCH_M = 0.015
 STEREO_SUBPIXEL = 0.08
@@ -33,6 +37,30 @@ ORIENTATIONS = ("up", "sideways", "down", "random")
 
 class SynthError(AppleSuctionError):
     """Impossible scene parameters."""
+
+
+def d435_intrinsics(stream: str, mode: str) -> Intrinsics:
+    """The intrinsics of a D435 ``"color"`` or ``"depth"`` stream mode ``"WxH"``.
+
+    640x480 gives the real fixture's own. The colour camera keeps its vertical field of view in
+    every mode (its focal length scales with the height: 918.6 px at 1280x720 on a real unit);
+    the depth camera's 16:9 modes see 90 degrees across (focal length W / 2: 424.2 px at 848x480
+    on a real unit), its 640x480 mode 79.
+
+    Raises:
+        SynthError: a mode the camera does not have.
+    """
+    modes, base = (COLOR_MODES, COLOR_INTRINSICS) if stream == "color" else (DEPTH_MODES, DEPTH_INTRINSICS)
+    if mode not in modes:
+        raise SynthError(f"a D435 {stream} stream has no {mode} mode (it has {', '.join(modes)})")
+    w, h = (int(v) for v in mode.split("x"))
+    if mode == modes[0]:
+        return base
+    if stream == "color":
+        s = h / base.height
+        return Intrinsics(w, h, base.fx * s, base.fy * s, w / 2 + (base.cx - base.width / 2) * s,
+                          h / 2 + (base.cy - base.height / 2) * s, base.model)
+    return Intrinsics(w, h, w / 2, w / 2, w / 2, h / 2, base.model)
 
 
 @dataclass
@@ -149,6 +177,8 @@ class RenderedScene:
     depth_clean: np.ndarray         # noise-free z in the depth camera (m)
     depth_normal_cos: np.ndarray    # |cos| between depth rays and the surface normal
     truth_points: dict              # per visible colour pixel of an apple
+    color_intrinsics: Intrinsics = COLOR_INTRINSICS
+    depth_intrinsics: Intrinsics = DEPTH_INTRINSICS
 
 
 def _camera_rays(intr: Intrinsics, cam_to_world: Extrinsic) -> np.ndarray:
@@ -158,13 +188,15 @@ def _camera_rays(intr: Intrinsics, cam_to_world: Extrinsic) -> np.ndarray:
     return np.concatenate([origin, d @ np.asarray(cam_to_world.rotation).T], axis=1).astype(np.float32)
 
 
-def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True) -> RenderedScene:
+def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True,
+                 color_intr: Intrinsics = COLOR_INTRINSICS, depth_intr: Intrinsics = DEPTH_INTRINSICS) -> RenderedScene:
     """Ray-cast both cameras and compute the ground truth.
 
     Args:
         spec: the scene.
         truth: also compute the per-pixel local sphere truth (the slow part).
         depth: also ray-cast the depth camera (else its arrays are empty).
+        color_intr, depth_intr: the two cameras (see :func:`d435_intrinsics`).
     """
     import open3d as o3d
 
@@ -196,8 +228,8 @@ def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True) -> Ren
         return rays, t, gid, nrm, hit, pts
 
     # colour camera
-    rays, t, gid, nrm, hit, pts = cast(COLOR_INTRINSICS, color_to_world)
-    H, W = COLOR_INTRINSICS.height, COLOR_INTRINSICS.width
+    rays, t, gid, nrm, hit, pts = cast(color_intr, color_to_world)
+    H, W = color_intr.height, color_intr.width
     labels = np.zeros(H * W, np.uint8)
     for g, k in ids.items():
         labels[gid == g] = k + 1
@@ -221,26 +253,26 @@ def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True) -> Ren
     img_rng = np.random.default_rng([spec.seed, 11])
     shaded = shaded + img_rng.normal(0, 0.008, shaded.shape)
     color = (np.clip(shaded, 0, 1) ** (1 / 1.1) * 255 + 0.5).astype(np.uint8).reshape(H, W, 3)
-    truth_points = _truth(spec, labels, pts, nn) if truth else {}
+    truth_points = _truth(spec, labels, pts, nn, W) if truth else {}
     if not depth:
         empty = np.zeros((0, 0), np.float32)
         return RenderedScene(spec, color, labels.reshape(H, W), zc.reshape(H, W).astype(np.float32), empty, empty,
-                             truth_points)
+                             truth_points, color_intr, depth_intr)
     # depth camera
-    drays, dt, dgid, dnrm, dhit, _ = cast(DEPTH_INTRINSICS, Extrinsic())
-    depth_clean = np.where(dhit, dt, 0.0).reshape(DEPTH_INTRINSICS.height, DEPTH_INTRINSICS.width)
+    drays, dt, dgid, dnrm, dhit, _ = cast(depth_intr, Extrinsic())
+    depth_clean = np.where(dhit, dt, 0.0).reshape(depth_intr.height, depth_intr.width)
     dview = drays[:, 3:] / np.linalg.norm(drays[:, 3:], axis=1, keepdims=True)
     cos = np.abs(np.einsum("ij,ij->i", dnrm, dview)).reshape(depth_clean.shape)
     return RenderedScene(spec, color, labels.reshape(H, W), zc.reshape(H, W).astype(np.float32),
-                         depth_clean.astype(np.float32), cos, truth_points)
+                         depth_clean.astype(np.float32), cos, truth_points, color_intr, depth_intr)
 
 
-def _truth(spec: SceneSpec, labels: np.ndarray, pts: np.ndarray, normals: np.ndarray) -> dict:
-    """Per visible apple pixel of the colour image: the noise-free point (colour frame), the
-    signed local sphere radius over a 15 mm patch (convex > 0) and the outward normal."""
+def _truth(spec: SceneSpec, labels: np.ndarray, pts: np.ndarray, normals: np.ndarray, W: int) -> dict:
+    """Per visible apple pixel of the colour image (``W`` pixels wide): the noise-free point
+    (colour frame), the signed local sphere radius over a 15 mm patch (convex > 0) and the
+    outward normal."""
     from apple_cli.regions import fit_local_spheres
 
-    W = COLOR_INTRINSICS.width
     out = {k: [] for k in ("pixel", "point", "apple", "radius", "normal")}
     for k, ap in enumerate(spec.apples):
         sel = np.nonzero(labels == k + 1)[0]
@@ -265,10 +297,11 @@ def _truth(spec: SceneSpec, labels: np.ndarray, pts: np.ndarray, normals: np.nda
             "normal": np.concatenate(out["normal"]).astype(np.float32)}
 
 
-def depth_noise_sigma(z_m: np.ndarray) -> np.ndarray:
+def depth_noise_sigma(z_m: np.ndarray, fx: float = DEPTH_INTRINSICS.fx) -> np.ndarray:
     """The model's depth noise (standard deviation, metres) at depth ``z_m`` metres: the stereo
-    error of a disparity matched to 0.08 px by the depth camera (its fx, 50 mm baseline)."""
-    return np.asarray(z_m, dtype=np.float64) ** 2 * STEREO_SUBPIXEL / (DEPTH_INTRINSICS.fx * STEREO_BASELINE_M)
+    error of a disparity matched to 0.08 px by a depth camera of focal length ``fx`` pixels (the
+    fixture's 640x480 by default) and a 50 mm baseline."""
+    return np.asarray(z_m, dtype=np.float64) ** 2 * STEREO_SUBPIXEL / (fx * STEREO_BASELINE_M)
 
 
 def noisy_depth(rendered: RenderedScene, frame: int, noise_scale: float = 1.0) -> np.ndarray:
@@ -278,7 +311,7 @@ def noisy_depth(rendered: RenderedScene, frame: int, noise_scale: float = 1.0) -
     z = rendered.depth_clean.astype(np.float64)
     valid = z > 0
     rng = np.random.default_rng([rendered.spec.seed, 1000 + frame])
-    sigma = depth_noise_sigma(z) * noise_scale
+    sigma = depth_noise_sigma(z, rendered.depth_intrinsics.fx) * noise_scale
     white = rng.standard_normal(z.shape)
     corr = cv2.GaussianBlur(rng.standard_normal(z.shape), (0, 0), 2.5)
     corr /= corr.std() or 1.0
@@ -308,11 +341,13 @@ def apple_boxes(labels: np.ndarray, count: int) -> list[list[int] | None]:
     return boxes
 
 
-def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, min_pixels: int = 30) -> int:
+def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, min_pixels: int = 30,
+                      color_mode: str = COLOR_MODES[0]) -> int:
     """Render one scene's colour image as a YOLO training sample.
 
     Writes ``OUT/images/scene_NNNN.png`` and ``OUT/labels/scene_NNNN.txt`` (class 0, normalised
-    cx cy w h per apple with at least ``min_pixels`` visible pixels).
+    cx cy w h per apple with at least ``min_pixels`` visible pixels). ``color_mode``: the
+    D435 colour mode ``"WxH"`` (see :func:`d435_intrinsics`).
 
     Returns:
         The number of boxes written.
@@ -321,8 +356,9 @@ def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, 
 
     from apple_cli.fileio import write_bytes, write_text
 
+    color_intr = d435_intrinsics("color", color_mode)
     spec = make_scene(seed, n_min, n_max, index)
-    rendered = render_scene(spec, truth=False, depth=False)
+    rendered = render_scene(spec, truth=False, depth=False, color_intr=color_intr)
     H, W = rendered.labels.shape
     rows = []
     for k, box in enumerate(apple_boxes(rendered.labels, len(spec.apples))):
@@ -338,7 +374,8 @@ def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, 
 
 
 def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames: int, fmt: str,
-                new_realsense_format: bool = False, noise_scale: float = 1.0, compressed_images: bool = False) -> dict:
+                new_realsense_format: bool = False, noise_scale: float = 1.0, compressed_images: bool = False,
+                color_mode: str = COLOR_MODES[0], depth_mode: str = DEPTH_MODES[0]) -> dict:
     """Render one scene and write its recordings and truth.
 
     Writes ``OUT/scene_NNNN.bag`` (librealsense layout) and/or ``OUT/scene_NNNN/`` (rosbag2 with
@@ -348,10 +385,14 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
     noise-free colour-camera depth ``color_depth``).
 
     ``compressed_images``: the MCAP records image_transport's compressed topics (see
-    :func:`~apple_cli.recordings.write_ros2_recording`).
+    :func:`~apple_cli.recordings.write_ros2_recording`). ``color_mode``, ``depth_mode``: the
+    D435 stream modes ``"WxH"`` (see :func:`d435_intrinsics`).
 
     Returns:
         The truth summary (what ``truth.json`` holds).
+
+    Raises:
+        SynthError: no frames, an impossible apple count or a mode the camera does not have.
     """
     import cv2
 
@@ -360,8 +401,9 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
 
     if frames < 1:
         raise SynthError("--frames must be at least 1")
+    color_intr, depth_intr = d435_intrinsics("color", color_mode), d435_intrinsics("depth", depth_mode)
     spec = make_scene(seed, n_min, n_max, index)
-    rendered = render_scene(spec)
+    rendered = render_scene(spec, color_intr=color_intr, depth_intr=depth_intr)
     name = scene_name(index)
     period = 33_333_333
 
@@ -370,11 +412,11 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
             yield base_ns + f * period, rendered.color, noisy_depth(rendered, f, noise_scale)
 
     if fmt in ("bag", "both"):
-        write_realsense_bag(out / f"{name}.bag", frame_iter(1000), COLOR_INTRINSICS, DEPTH_INTRINSICS,
-                            DEPTH_TO_COLOR, 0.001, 30, new_format=new_realsense_format)
+        write_realsense_bag(out / f"{name}.bag", frame_iter(1000), color_intr, depth_intr, DEPTH_TO_COLOR, 0.001, 30,
+                            new_format=new_realsense_format)
     if fmt in ("mcap", "both"):
-        write_ros2_recording(out / name, frame_iter(1_700_000_000_000_000_000), COLOR_INTRINSICS,
-                             DEPTH_INTRINSICS, DEPTH_TO_COLOR, compressed=compressed_images)
+        write_ros2_recording(out / name, frame_iter(1_700_000_000_000_000_000), color_intr, depth_intr,
+                             DEPTH_TO_COLOR, compressed=compressed_images)
     truth_dir = out / f"{name}.truth"
     apples = []
     for k, (ap, box) in enumerate(zip(spec.apples, apple_boxes(rendered.labels, len(spec.apples)))):
@@ -387,7 +429,7 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
             "orientation": ap.orientation, "colour": ap.palette, "touching": sorted(ap.touching)})
     summary = {"scene": name, "seed": seed, "index": index, "frames": frames, "noise_scale": noise_scale,
                "frame": "colour optical frame, metres", "truth_patch_m": TRUTH_PATCH_M,
-               "color_intrinsics": COLOR_INTRINSICS.as_dict(), "depth_intrinsics": DEPTH_INTRINSICS.as_dict(),
+               "color_intrinsics": color_intr.as_dict(), "depth_intrinsics": depth_intr.as_dict(),
                "depth_to_color": DEPTH_TO_COLOR.as_dict(),
                "table_normal": np.asarray(DEPTH_TO_COLOR.rotation) @ spec.table_normal, "apples": apples}
     ok, png = cv2.imencode(".png", rendered.labels)
