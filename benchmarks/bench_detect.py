@@ -1,8 +1,8 @@
-"""detect throughput on 640x480 synth recordings (bag decode, registration, masks, clouds and
-PLY writes included) for the colour and the YOLO path, and peak memory of a long recording
-against a short one (each run in its own process).
+"""detect throughput on synth recordings (bag decode, registration, masks, clouds and PLY writes
+included) for the colour and the YOLO path, and peak memory of a long recording against a short
+one (each run in its own process). The streams are 640x480 unless another D435 mode is named.
 
-    .venv/bin/python benchmarks/bench_detect.py [--frames 300]
+    .venv/bin/python benchmarks/bench_detect.py [--frames 300] [--color-size 1280x720 --depth-size 848x480]
 """
 
 import argparse
@@ -34,16 +34,22 @@ def detect_in_process(rec, out, detector, frames=10**9):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--frames", type=int, default=300)
-    args = ap.parse_args()
     from apple_cli.synth import write_scene
+    from apple_cli.synth.scene import COLOR_MODES, DEPTH_MODES
+
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--color-size", choices=COLOR_MODES, default=COLOR_MODES[0])
+    ap.add_argument("--depth-size", choices=DEPTH_MODES, default=DEPTH_MODES[0])
+    args = ap.parse_args()
+    modes = {"color_mode": args.color_size, "depth_mode": args.depth_size}
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         t = time.perf_counter()
-        write_scene(tmp / "long", 0, 42, 4, 4, args.frames, "bag")
-        write_scene(tmp / "short", 0, 42, 4, 4, 10, "bag")
-        print(f"synth: {args.frames}- and 10-frame recordings in {time.perf_counter() - t:.0f} s")
+        write_scene(tmp / "long", 0, 42, 4, 4, args.frames, "bag", **modes)
+        write_scene(tmp / "short", 0, 42, 4, 4, 10, "bag", **modes)
+        print(f"synth: {args.frames}- and 10-frame recordings in {time.perf_counter() - t:.0f} s "
+              f"(colour {args.color_size}, depth {args.depth_size})")
         for det in ("color", "yolo"):
             n = args.frames if det == "color" else min(args.frames, 60)
             dt, rss = detect_in_process(tmp / "long" / "scene_0000.bag", tmp / f"out_{det}", det, n)
