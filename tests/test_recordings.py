@@ -321,3 +321,79 @@ def test_topic_override_missing_topic(tmp_path):
     with pytest.raises(RecordingError, match="/nope"):
         from apple_cli.recordings import TopicOverrides
         open_recording(FIXTURE, TopicOverrides(color="/nope"))
+
+
+def test_plan_keeps_each_camera_s_topics_together():
+    from apple_cli.recordings.base import TopicOverrides
+    from apple_cli.recordings.ros_driver import plan_driver_topics
+
+    def cam(ns, aligned=False):
+        ts = {f"{ns}/color/image_raw", f"{ns}/color/camera_info", f"{ns}/depth/image_rect_raw",
+              f"{ns}/depth/camera_info", f"{ns}/extrinsics/depth_to_color"}
+        return ts | ({f"{ns}/aligned_depth_to_color/image_raw", f"{ns}/aligned_depth_to_color/camera_info"}
+                     if aligned else set())
+
+    # only the second camera aligns its depth: its aligned depth must not pair with the first's colour
+    topics = cam("/cam_a/camera") | cam("/cam_b/camera", aligned=True)
+    plan = plan_driver_topics(topics, TopicOverrides())
+    assert (plan.color, plan.depth) == ("/cam_a/camera/color/image_raw", "/cam_a/camera/depth/image_rect_raw")
+    assert plan.extrinsic == "/cam_a/camera/extrinsics/depth_to_color" and not plan.depth_aligned
+    assert plan.cameras == ["/cam_a/camera", "/cam_b/camera"] and "2 cameras recorded" in plan.camera_note()
+    plan = plan_driver_topics(topics, TopicOverrides(camera="cam_b/camera/"))
+    assert (plan.color, plan.depth) == ("/cam_b/camera/color/image_raw",
+                                        "/cam_b/camera/aligned_depth_to_color/image_raw")
+    # a camera at the root beside a namespaced one keeps to its own topics
+    plan = plan_driver_topics(cam("") | cam("/cam_b"), TopicOverrides(camera="/"))
+    assert (plan.color, plan.depth, plan.extrinsic) == ("/color/image_raw", "/depth/image_rect_raw",
+                                                        "/extrinsics/depth_to_color")
+    # one camera: no note, the plan as before
+    plan = plan_driver_topics(cam("/camera/camera"), TopicOverrides())
+    assert plan.camera_note() is None and plan.camera is None
+    with pytest.raises(RecordingError, match="no camera '/cam_c'.*'/cam_a/camera', '/cam_b/camera'"):
+        plan_driver_topics(topics, TopicOverrides(camera="/cam_c"))
+    with pytest.raises(RecordingError, match="camera '/cam_b/camera': no depth image topic"):
+        plan_driver_topics(cam("/cam_a/camera") | {"/cam_b/camera/color/image_raw"},
+                           TopicOverrides(camera="/cam_b/camera"))
+
+
+def test_two_cameras_in_one_recording(tmp_path):
+    # two synth scenes, each seen by its own camera, in one rosbag2: detect reads the first camera
+    # (and says so), --camera the other, and each gives its own scene's apples
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from apple_cli.recordings import write_ros2_recording
+    from apple_cli.synth.scene import (COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR, make_scene, noisy_depth,
+                                       render_scene)
+
+    counts = {}
+    for ns, seed in (("/cam_a/camera", 3), ("/cam_b/camera", 21)):
+        spec = make_scene(seed, 2, 5, 0)
+        counts[ns] = len(spec.apples)
+        r = render_scene(spec, truth=False)
+        write_ros2_recording(tmp_path / ns.split("/")[1], [(10**9, r.color, noisy_depth(r, 0))], COLOR_INTRINSICS,
+                             DEPTH_INTRINSICS, DEPTH_TO_COLOR, namespace=ns)
+    assert counts["/cam_a/camera"] != counts["/cam_b/camera"]
+    merged = tmp_path / "both"
+    with Writer(merged, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        for src in ("cam_a", "cam_b"):
+            with AnyReader([tmp_path / src]) as reader:
+                conns = {c.id: w.add_connection(c.topic, c.msgtype, typestore=reader.typestore)
+                         for c in reader.connections}
+                for c, t, raw in reader.messages():
+                    w.write(conns[c.id], t, raw)
+    res = CliRunner().invoke(cli, ["info", "--json", str(merged)])
+    assert res.exit_code == 0, res.output
+    d = __import__("json").loads(res.output)
+    assert d["cameras"] == ["/cam_a/camera", "/cam_b/camera"] and d["camera"] == "/cam_a/camera"
+    for args, ns in (([], "/cam_a/camera"), (["--camera", "/cam_b/camera"], "/cam_b/camera")):
+        out = tmp_path / f"out{len(args)}"
+        res = CliRunner().invoke(cli, ["detect", str(merged), "-o", str(out), "--detector", "color", *args])
+        assert res.exit_code == 0, res.output
+        assert ("Warning:" in res.output and "2 cameras recorded" in res.output) == (not args)
+        cam = __import__("json").loads((out / "camera.json").read_text())["recordings"]["both"]
+        assert cam["topics"]["color"] == f"{ns}/color/image_raw"
+        rows = (out / "detections.csv").read_text().splitlines()[1:]
+        assert len(rows) == counts[ns]
+    res = CliRunner().invoke(cli, ["info", str(FIXTURE), "--camera", "/camera"])
+    assert res.exit_code == 1 and "a librealsense .bag holds one camera" in res.output

@@ -41,6 +41,9 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
                          min_depth_mm / 1000.0, max_depth_mm / 1000.0)
     results, failures = detect_batch(inputs, output, opts, topic_overrides(topics), jobs, dask, force, progress)
     done = [r for r in results if r is not None]
+    for r in done:
+        if r["camera"].get("note"):
+            click.echo(f"Warning: {r['camera']['path']}: {r['camera']['note']}", err=True)
     if done:
         skipped = sum(r["skipped"] for r in done)
         click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) "

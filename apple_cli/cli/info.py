@@ -38,6 +38,9 @@ def command(recording, as_json, **kwargs):
         click.echo(json.dumps(to_jsonable(summary), indent=2))
         return
     click.echo(f"{summary['path']}  ({summary['format']}, {summary['duration_s']:.3f} s)")
+    if len(summary["cameras"]) > 1:
+        click.echo(f"  cameras: {', '.join(summary['cameras'])}; this summary is {summary['camera'] or '/'}'s "
+                   f"(--camera picks another)")
     click.echo(f"  depth units: {summary['depth_units_m']} m"
                + ("   (depth aligned to colour)" if summary["depth_aligned"] else ""))
     for s in summary["streams"]:

@@ -8,18 +8,20 @@ from apple_cli.recordings import TopicOverrides
 
 
 def topic_options(f):
-    """``--color-topic --depth-topic --color-info-topic --depth-info-topic``."""
+    """``--camera --color-topic --depth-topic --color-info-topic --depth-info-topic``."""
     for name, what in reversed([("color-topic", "colour image"), ("depth-topic", "depth image"),
                                 ("color-info-topic", "colour camera_info"), ("depth-info-topic", "depth camera_info")]):
         f = click.option(f"--{name}", default=None, metavar="TOPIC", help=f"Topic of the {what} (found when omitted).")(f)
-    return f
+    return click.option("--camera", default=None, metavar="NAMESPACE",
+                        help="realsense-ros recordings of several cameras: the one to read (e.g. /cam_left/camera; "
+                             "default: the first colour image's).")(f)
 
 
 def topic_overrides(kwargs: dict) -> TopicOverrides:
     """Pop the topic options out of a command's kwargs."""
     return TopicOverrides(color=kwargs.pop("color_topic", None), depth=kwargs.pop("depth_topic", None),
                           color_info=kwargs.pop("color_info_topic", None),
-                          depth_info=kwargs.pop("depth_info_topic", None))
+                          depth_info=kwargs.pop("depth_info_topic", None), camera=kwargs.pop("camera", None))
 
 
 def output_dir_option(f):

@@ -28,12 +28,14 @@ class RecordingError(AppleSuctionError):
 
 @dataclass(frozen=True)
 class TopicOverrides:
-    """Topics named by the user; None means: find it."""
+    """Topics named by the user; None means: find it. ``camera``: the realsense-ros namespace
+    (e.g. ``/cam_left/camera``) to find them under when a recording holds several cameras."""
 
     color: str | None = None
     depth: str | None = None
     color_info: str | None = None
     depth_info: str | None = None
+    camera: str | None = None
 
 
 @dataclass
@@ -51,6 +53,17 @@ class TopicPlan:
     file_version: str | None = None     # librealsense /file_version (UInt32)
     stamp_from_header: bool = True
     default_depth_units: float = 0.001
+    cameras: list[str] = field(default_factory=list)  # realsense-ros namespaces with a colour image
+    camera: str | None = None                          # the one the topics were found under
+    camera_named: bool = False                         # by the user (``TopicOverrides.camera``)
+
+    def camera_note(self) -> str | None:
+        """A line for the user when the recording holds several cameras and the first was read
+        without being asked for (None otherwise)."""
+        if len(self.cameras) < 2 or self.camera is None or self.camera_named:
+            return None
+        return (f"{len(self.cameras)} cameras recorded ({', '.join(self.cameras)}); read {self.camera} "
+                f"(--camera picks another)")
 
 
 def open_any_reader(path: Path):
@@ -297,7 +310,8 @@ class RosRecording:
             path=str(self.path), format=self.format, duration_s=self._reader.duration / 1e9,
             depth_units_m=float(str(np.float32(units))) if units else None, streams=streams,
             depth_to_color=extr, depth_aligned=self.plan.depth_aligned,
-            file_version=state.get("file_version"), topics=sorted(self._by_topic))
+            file_version=state.get("file_version"), topics=sorted(self._by_topic), cameras=self.plan.cameras,
+            camera=self.plan.camera)
 
     def frames(self, start: int = 0, stop: int | None = None, every: int = 1) -> Iterator[Frame]:
         """Colour images paired with the nearest depth image (within half a frame period).

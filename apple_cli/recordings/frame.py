@@ -84,6 +84,8 @@ class RecordingSummary:
     depth_aligned: bool = False
     file_version: int | None = None
     topics: list[str] = field(default_factory=list)
+    cameras: list[str] = field(default_factory=list)  # realsense-ros namespaces with a colour image
+    camera: str | None = None                          # the one read, when there are several
 
     def as_dict(self) -> dict:
         """The ``info --json`` shape (more keys than the contract asks for)."""
@@ -95,4 +97,6 @@ class RecordingSummary:
             "depth_aligned": self.depth_aligned,
             "file_version": self.file_version,
             "topics": self.topics,
+            "cameras": self.cameras,
+            "camera": self.camera,
         }

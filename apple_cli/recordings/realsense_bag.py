@@ -32,8 +32,11 @@ def plan_realsense_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     """The topics of the first Color and Depth streams (or those the user named).
 
     Raises:
-        RecordingError: a stream is missing; the message lists the image topics present.
+        RecordingError: a stream is missing (the message lists the image topics present), or a
+            camera namespace was named.
     """
+    if overrides.camera is not None:
+        raise RecordingError("--camera picks a realsense-ros namespace; a librealsense .bag holds one camera")
     color = overrides.color or find_topic(topics, [r"^/device_\d+/sensor_\d+/Color_\d+/image/data$"])
     depth = overrides.depth or find_topic(topics, [r"^/device_\d+/sensor_\d+/Depth_\d+/image/data$"])
     _require(topics, color, depth)

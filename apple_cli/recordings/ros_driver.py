@@ -10,6 +10,7 @@ with MCAP storage (its ``.mcap`` file also opens on its own).
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 from pathlib import Path
@@ -18,7 +19,7 @@ from typing import Iterable
 import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics
-from apple_cli.recordings.base import TopicOverrides, TopicPlan, find_topic
+from apple_cli.recordings.base import RecordingError, TopicOverrides, TopicPlan, find_topic
 from apple_cli.recordings.images import encode_compressed_depth, png_bytes
 from apple_cli.recordings.realsense_bag import _camera_info, _require, header_msg, image_msg
 
@@ -35,15 +36,47 @@ def _sibling_info(image_topic: str) -> str:
     return "/".join(parts[:-1] + ["camera_info"])
 
 
+_COLOR_IMAGE = re.compile(r"^(.*)/color/image\w*(/compressed)?$")
+
+
+def camera_namespaces(topics) -> list[str]:
+    """The realsense-ros cameras in ``topics``: the namespace of each colour image topic
+    (``/cam_left/camera/color/image_raw`` -> ``/cam_left/camera``; ``""`` at the root), sorted."""
+    return sorted({m.group(1) for m in map(_COLOR_IMAGE.match, topics) if m})
+
+
+def _under(topics: set, camera: str, cameras: list[str]) -> set:
+    """The topics of ``camera``'s namespace, without those of other cameras nested in it."""
+    others = [c for c in cameras if c != camera and c.startswith(camera + "/")]
+    return {t for t in topics if t.startswith(camera + "/") and not any(t.startswith(o + "/") for o in others)}
+
+
 def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     """Pick colour, depth, their camera_info and the extrinsic among realsense-ros topics.
 
+    With several cameras recorded, every topic is found under one namespace: the one
+    ``overrides.camera`` names, else the first colour image's (so the depth of one camera is
+    never paired with the colour of another).
+
     Raises:
-        RecordingError: colour or depth missing; the message lists the image topics present.
+        RecordingError: colour or depth missing (the message lists the image topics present), or
+            ``overrides.camera`` names no camera of the recording.
     """
-    topics = set(topics)
+    topics = all_topics = set(topics)
+    cameras = camera_namespaces(topics)
+    camera = None
+    if overrides.camera is not None:
+        camera = "/" + overrides.camera.strip("/") if overrides.camera.strip("/") else ""
+        if camera not in cameras:
+            raise RecordingError(f"no camera {camera or '/'!r}: the recording's colour images are under "
+                                 f"{', '.join(repr(c or '/') for c in cameras) or 'no namespace'}")
+        topics = _under(topics, camera, cameras)
     color = overrides.color or find_topic(topics, [r"/color/image_raw$", r"/color/image_rect_raw$",
                                                    r"/color/image_raw/compressed$", r"/color/image\w*$"])
+    if camera is None and len(cameras) > 1 and color is not None and _COLOR_IMAGE.match(color):
+        camera = _COLOR_IMAGE.match(color).group(1)
+        topics = _under(topics, camera, cameras)
+    topics = topics | ({overrides.color, overrides.depth} & all_topics)  # named topics count wherever they are
     # raw images first; image_transport's compressed twins when only they were recorded
     aligned_topic = find_topic(topics, [r"/aligned_depth_to_color/image_raw$",
                                         r"/aligned_depth_to_color/image_raw/compressedDepth$"])
@@ -51,7 +84,10 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
         topics, [r"/depth/image_rect_raw$", r"/depth/image_raw$", r"/depth/image\w*$",
                  r"/depth/image_rect_raw/compressedDepth$", r"/depth/image\w*/compressedDepth$",
                  r"/depth/image\w*/compressed$"])
-    _require(topics, color, depth)
+    try:
+        _require(topics, color, depth)
+    except RecordingError as exc:
+        raise RecordingError(f"camera {camera or '/'!r}: {exc}" if camera is not None else str(exc)) from None
     aligned = "aligned_depth_to_color" in depth
     extr = None
     if not aligned:
@@ -62,6 +98,7 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
         color_info=overrides.color_info or _sibling_info(color),
         depth_info=overrides.depth_info or _sibling_info(depth),
         depth_aligned=aligned, extrinsic=extr, stamp_from_header=True,
+        cameras=cameras, camera=camera if len(cameras) > 1 else None, camera_named=overrides.camera is not None,
     )
 
 
