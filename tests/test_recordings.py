@@ -386,8 +386,8 @@ def test_two_cameras_in_one_recording(tmp_path):
     assert res.exit_code == 0, res.output
     d = __import__("json").loads(res.output)
     assert d["cameras"] == ["/cam_a/camera", "/cam_b/camera"] and d["camera"] == "/cam_a/camera"
+    out = tmp_path / "out"  # one folder: the second run must not reuse the first camera's part
     for args, ns in (([], "/cam_a/camera"), (["--camera", "/cam_b/camera"], "/cam_b/camera")):
-        out = tmp_path / f"out{len(args)}"
         res = CliRunner().invoke(cli, ["detect", str(merged), "-o", str(out), "--detector", "color", *args])
         assert res.exit_code == 0, res.output
         assert ("Warning:" in res.output and "2 cameras recorded" in res.output) == (not args)

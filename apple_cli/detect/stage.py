@@ -144,7 +144,7 @@ def input_mtime(path: Path) -> float:
 def detect_input(job: DetectJob) -> dict:
     """Detect in one recording or image; writes its masks and clouds and ``OUT/parts/<name>.json``
     (its rows and camera), which a later run reuses while it is newer than the input and was
-    made with the same options by the same version of the toolkit.
+    made with the same options and topics by the same version of the toolkit.
 
     Returns:
         ``{"name", "rows", "camera", "skipped"}``.
@@ -161,23 +161,28 @@ def detect_input(job: DetectJob) -> dict:
     if not path.exists():
         raise DetectError(f"{path}: no such file or folder")
     part = out / "parts" / f"{job.name}.json"
+    options = _options_doc(job.opts, job.overrides)
     if not job.force and part.is_file() and part.stat().st_mtime > input_mtime(path):
         doc = json.loads(part.read_text())
-        if doc.get("options") == _options_doc(job.opts) and doc.get("version") == __version__:
+        if doc.get("options") == options and doc.get("version") == __version__:
             return {**doc, "skipped": True}
     if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
         rows, camera = _detect_image(path, job.name, out, job.opts)
     else:
         rows, camera = _detect_recording(path, job.name, out, job.opts, job.overrides)
-    doc = {"name": job.name, "rows": rows, "camera": camera, "options": _options_doc(job.opts), "version": __version__}
+    doc = {"name": job.name, "rows": rows, "camera": camera, "options": options, "version": __version__}
     write_json(part, doc)
     return {**doc, "skipped": False}
 
 
-def _options_doc(opts: DetectOptions) -> dict:
+def _options_doc(opts: DetectOptions, overrides=None) -> dict:
+    """What a part was made with: the options and the topics named (another camera or topic
+    makes other rows)."""
     from dataclasses import asdict
 
-    return asdict(opts)
+    from apple_cli.recordings import TopicOverrides
+
+    return {**asdict(opts), "topics": asdict(overrides or TopicOverrides())}
 
 
 @dataclass
