@@ -145,7 +145,8 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
             ``alternatives`` (each pick's pose fields, and ``base`` with ``camera_to_base``)
             and ``alternatives_asked``.
         force: redo even when ``X.pick.json`` is newer than the PLY and made with the same
-            settings by the same toolkit version (else its row is reused).
+            settings (the camera-to-base transform included) by the same toolkit version (else
+            its row is reused).
 
     Returns:
         The row for ``regions.csv``.
@@ -160,11 +161,12 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
     used = applied_confidence(method, confidence)
     pick_file = out / f"{stem}.pick.json"
+    base_matrix = None if camera_to_base is None else np.asarray(camera_to_base, dtype=float).tolist()
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
         try:
             doc = json.loads(pick_file.read_text())
             if (doc.get("method") == method and doc.get("cup") == cup and doc.get("confidence") == used
-                    and ("base" in doc) == (camera_to_base is not None) and doc.get("version") == __version__
+                    and doc.get("camera_to_base") == base_matrix and doc.get("version") == __version__
                     and doc.get("alternatives_asked", 0) == alternatives):
                 return regions_row(doc)
         except (OSError, ValueError):
@@ -184,8 +186,10 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     def in_base(p):
         return pose_in_frame(camera_to_base, p.position, p.approach, p.orientation_xyzw)
 
-    if camera_to_base is not None and pick.status == "ok":
-        doc["base"] = in_base(pick)
+    if camera_to_base is not None:
+        doc["camera_to_base"] = base_matrix  # the transform the base poses used (a new one redoes them)
+        if pick.status == "ok":
+            doc["base"] = in_base(pick)
     if alternatives:
         doc["alternatives_asked"] = alternatives
         doc["alternatives"] = [{k: v for k, v in {**a.as_dict(), **({"base": in_base(a)} if camera_to_base is not None

@@ -161,7 +161,13 @@ def test_alternative_picks_are_other_seats_with_the_same_margin(tmp_path):
     assert first["base"]["position"][0] == pytest.approx(0.5 + first["position"][0])
     assert first["base"]["approach"][2] == pytest.approx(-first["approach"][2])
     assert CliRunner().invoke(cli, args).exit_code == 0
-    assert "alternatives" not in json.loads((tmp_path / "out" / "apple.pick.json").read_text())
+    doc = json.loads((tmp_path / "out" / "apple.pick.json").read_text())
+    assert "alternatives" not in doc and doc["camera_to_base"][0] == [1, 0, 0, 0.5]
+    # a corrected hand-eye calibration redoes the base poses, though the cloud is unchanged
+    base.write_text(json.dumps([[1, 0, 0, 0.25], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]]))
+    assert CliRunner().invoke(cli, args).exit_code == 0
+    doc = json.loads((tmp_path / "out" / "apple.pick.json").read_text())
+    assert doc["base"]["position"][0] == pytest.approx(0.25 + doc["position"][0])
 
 
 def test_orientation_z_axis_is_approach():
