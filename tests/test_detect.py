@@ -3,6 +3,7 @@ plain images and the real fixture."""
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -179,6 +180,28 @@ def test_detect_redoes_the_outputs_of_another_version(synth_noisy, tmp_path):
             part.write_text(json.dumps({**json.loads(part.read_text()), "version": "0.0.1"}))
         results, failures = detect_batch([src / "scene_0000.bag"], tmp_path, opts)
         assert not failures
+        skipped.append(results[0]["skipped"])
+    assert skipped == [False, True, False]
+
+
+def test_detect_redoes_the_outputs_of_a_retrained_model(synth_noisy, tmp_path):
+    # train-detector writing into the same file again must not leave the old model's rows
+    import os
+    import shutil
+
+    src, _ = synth_noisy
+    for name in ("apple-yolov3-tiny.cfg", "apple-yolov3-tiny.safetensors", "apple-yolov3-tiny.names"):
+        shutil.copy(Path("weights") / name, tmp_path / name)
+    opts = DetectOptions(detector="yolo", cfg=str(tmp_path / "apple-yolov3-tiny.cfg"),
+                         weights=str(tmp_path / "apple-yolov3-tiny.safetensors"), stop=1)
+    out = tmp_path / "out"
+    skipped = []
+    for retrained in (False, False, True):
+        if retrained:
+            later = (out / "parts" / "scene_0000.json").stat().st_mtime + 10
+            os.utime(opts.weights, (later, later))
+        results, failures = detect_batch([src / "scene_0000.bag"], out, opts)
+        assert not failures and results[0]["rows"]
         skipped.append(results[0]["skipped"])
     assert skipped == [False, True, False]
 

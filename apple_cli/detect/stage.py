@@ -143,8 +143,8 @@ def input_mtime(path: Path) -> float:
 
 def detect_input(job: DetectJob) -> dict:
     """Detect in one recording or image; writes its masks and clouds and ``OUT/parts/<name>.json``
-    (its rows and camera), which a later run reuses while it is newer than the input and was
-    made with the same options and topics by the same version of the toolkit.
+    (its rows and camera), which a later run reuses while it is newer than the input and the
+    model files and was made with the same options and topics by the same version of the toolkit.
 
     Returns:
         ``{"name", "rows", "camera", "skipped"}``.
@@ -162,7 +162,9 @@ def detect_input(job: DetectJob) -> dict:
         raise DetectError(f"{path}: no such file or folder")
     part = out / "parts" / f"{job.name}.json"
     options = _options_doc(job.opts, job.overrides)
-    if not job.force and part.is_file() and part.stat().st_mtime > input_mtime(path):
+    # a model retrained into the same file makes other rows too
+    models = [Path(f).stat().st_mtime for f in (job.opts.cfg, job.opts.weights) if f and Path(f).is_file()]
+    if not job.force and part.is_file() and part.stat().st_mtime > max([input_mtime(path), *models]):
         doc = json.loads(part.read_text())
         if doc.get("options") == options and doc.get("version") == __version__:
             return {**doc, "skipped": True}
