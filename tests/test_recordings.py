@@ -346,6 +346,14 @@ def test_plan_keeps_each_camera_s_topics_together():
     plan = plan_driver_topics(cam("") | cam("/cam_b"), TopicOverrides(camera="/"))
     assert (plan.color, plan.depth, plan.extrinsic) == ("/color/image_raw", "/depth/image_rect_raw",
                                                         "/extrinsics/depth_to_color")
+    # a second camera recording depth alone lends the first none of its depth
+    plan = plan_driver_topics({"/cam_b/color/image_raw", "/cam_b/color/camera_info", "/cam_b/depth/image_rect_raw",
+                               "/cam_a/depth/image_rect_raw"}, TopicOverrides())
+    assert plan.depth == "/cam_b/depth/image_rect_raw" and plan.camera_note() is None
+    # while depth remapped into a namespace of its own still pairs with the one colour camera
+    plan = plan_driver_topics({"/rgb/color/image_raw", "/rgb/color/camera_info", "/stereo/depth/image_rect_raw"},
+                              TopicOverrides())
+    assert (plan.color, plan.depth) == ("/rgb/color/image_raw", "/stereo/depth/image_rect_raw")
     # one camera: no note, the plan as before
     plan = plan_driver_topics(cam("/camera/camera"), TopicOverrides())
     assert plan.camera_note() is None and plan.camera is None

@@ -37,6 +37,7 @@ def _sibling_info(image_topic: str) -> str:
 
 
 _COLOR_IMAGE = re.compile(r"^(.*)/color/image\w*(/compressed)?$")
+_DEPTH_IMAGE = re.compile(r"^(.*)/(?:depth|aligned_depth_to_color)/image\w*(/compressed|/compressedDepth)?$")
 
 
 def camera_namespaces(topics) -> list[str]:
@@ -64,18 +65,24 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     """
     topics = all_topics = set(topics)
     cameras = camera_namespaces(topics)
+    # every namespace with images (a second camera may record depth alone)
+    spaces = sorted(set(cameras) | {m.group(1) for m in map(_DEPTH_IMAGE.match, topics) if m})
     camera = None
     if overrides.camera is not None:
         camera = "/" + overrides.camera.strip("/") if overrides.camera.strip("/") else ""
         if camera not in cameras:
             raise RecordingError(f"no camera {camera or '/'!r}: the recording's colour images are under "
                                  f"{', '.join(repr(c or '/') for c in cameras) or 'no namespace'}")
-        topics = _under(topics, camera, cameras)
+        topics = _under(topics, camera, spaces)
     color = overrides.color or find_topic(topics, [r"/color/image_raw$", r"/color/image_rect_raw$",
                                                    r"/color/image_raw/compressed$", r"/color/image\w*$"])
-    if camera is None and len(cameras) > 1 and color is not None and _COLOR_IMAGE.match(color):
-        camera = _COLOR_IMAGE.match(color).group(1)
-        topics = _under(topics, camera, cameras)
+    match = _COLOR_IMAGE.match(color) if camera is None and color is not None and len(spaces) > 1 else None
+    if match:
+        own = _under(topics, match.group(1), spaces)
+        if len(cameras) > 1:  # several colour cameras: all from the first one's namespace
+            camera, topics = match.group(1), own
+        elif any(map(_DEPTH_IMAGE.match, own)):  # one: its own depth before another namespace's
+            topics = own
     topics = topics | ({overrides.color, overrides.depth} & all_topics)  # named topics count wherever they are
     # raw images first; image_transport's compressed twins when only they were recorded
     aligned_topic = find_topic(topics, [r"/aligned_depth_to_color/image_raw$",
