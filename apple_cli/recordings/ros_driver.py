@@ -55,9 +55,10 @@ def _under(topics: set, camera: str, cameras: list[str]) -> set:
 def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     """Pick colour, depth, their camera_info and the extrinsic among realsense-ros topics.
 
-    With several cameras recorded, every topic is found under one namespace: the one
+    With several colour cameras recorded, every topic is found under one namespace: the one
     ``overrides.camera`` names, else the first colour image's (so the depth of one camera is
-    never paired with the colour of another).
+    never paired with the colour of another). With one, depth under its namespace comes before
+    depth elsewhere (a second camera recording depth alone).
 
     Raises:
         RecordingError: colour or depth missing (the message lists the image topics present), or
