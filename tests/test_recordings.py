@@ -338,7 +338,7 @@ def test_plan_keeps_each_camera_s_topics_together():
     plan = plan_driver_topics(topics, TopicOverrides())
     assert (plan.color, plan.depth) == ("/cam_a/camera/color/image_raw", "/cam_a/camera/depth/image_rect_raw")
     assert plan.extrinsic == "/cam_a/camera/extrinsics/depth_to_color" and not plan.depth_aligned
-    assert plan.cameras == ["/cam_a/camera", "/cam_b/camera"] and "2 cameras recorded" in plan.camera_note()
+    assert plan.cameras == ["/cam_a/camera", "/cam_b/camera"] and "2 cameras recorded" in plan.note
     plan = plan_driver_topics(topics, TopicOverrides(camera="cam_b/camera/"))
     assert (plan.color, plan.depth) == ("/cam_b/camera/color/image_raw",
                                         "/cam_b/camera/aligned_depth_to_color/image_raw")
@@ -349,14 +349,14 @@ def test_plan_keeps_each_camera_s_topics_together():
     # a second camera recording depth alone lends the first none of its depth
     plan = plan_driver_topics({"/cam_b/color/image_raw", "/cam_b/color/camera_info", "/cam_b/depth/image_rect_raw",
                                "/cam_a/depth/image_rect_raw"}, TopicOverrides())
-    assert plan.depth == "/cam_b/depth/image_rect_raw" and plan.camera_note() is None
+    assert plan.depth == "/cam_b/depth/image_rect_raw" and plan.note is None
     # while depth remapped into a namespace of its own still pairs with the one colour camera
     plan = plan_driver_topics({"/rgb/color/image_raw", "/rgb/color/camera_info", "/stereo/depth/image_rect_raw"},
                               TopicOverrides())
     assert (plan.color, plan.depth) == ("/rgb/color/image_raw", "/stereo/depth/image_rect_raw")
     # one camera: no note, the plan as before
     plan = plan_driver_topics(cam("/camera/camera"), TopicOverrides())
-    assert plan.camera_note() is None and plan.camera is None
+    assert plan.note is None and plan.camera is None
     with pytest.raises(RecordingError, match="no camera '/cam_c'.*'/cam_a/camera', '/cam_b/camera'"):
         plan_driver_topics(topics, TopicOverrides(camera="/cam_c"))
     with pytest.raises(RecordingError, match="camera '/cam_b/camera': no depth image topic"):

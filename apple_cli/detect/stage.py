@@ -263,8 +263,8 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                           "depth_units": rec.summary().depth_units_m,
                           "depth_to_color": frame.depth_to_color.as_dict(), "aligned": frame.aligned,
                           "fuse": o.fuse, "topics": {"color": rec.plan.color, "depth": rec.plan.depth}}
-                if rec.plan.camera_note():
-                    camera["note"] = rec.plan.camera_note()
+                if rec.plan.note:
+                    camera["note"] = rec.plan.note
             found = apples_in_frame(frame, detector, raw, plane, o.min_depth, o.max_depth)
             plane, plane_c = found.plane, found.plane_color
             write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(found.labels))

@@ -54,16 +54,8 @@ class TopicPlan:
     stamp_from_header: bool = True
     default_depth_units: float = 0.001
     cameras: list[str] = field(default_factory=list)  # realsense-ros namespaces with a colour image
-    camera: str | None = None                          # the one the topics were found under
-    camera_named: bool = False                         # by the user (``TopicOverrides.camera``)
-
-    def camera_note(self) -> str | None:
-        """A line for the user when the recording holds several cameras and the first was read
-        without being asked for (None otherwise)."""
-        if len(self.cameras) < 2 or self.camera is None or self.camera_named:
-            return None
-        return (f"{len(self.cameras)} cameras recorded ({', '.join(self.cameras)}); read {self.camera} "
-                f"(--camera picks another)")
+    camera: str | None = None           # the one the topics were found under, when there are several
+    note: str | None = None             # for the user: which of several cameras was read unasked
 
 
 def open_any_reader(path: Path):

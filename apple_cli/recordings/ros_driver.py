@@ -106,7 +106,9 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
         color_info=overrides.color_info or _sibling_info(color),
         depth_info=overrides.depth_info or _sibling_info(depth),
         depth_aligned=aligned, extrinsic=extr, stamp_from_header=True,
-        cameras=cameras, camera=camera if len(cameras) > 1 else None, camera_named=overrides.camera is not None,
+        cameras=cameras, camera=camera if len(cameras) > 1 else None,
+        note=(f"{len(cameras)} cameras recorded ({', '.join(cameras)}); read {camera} (--camera picks another)"
+              if len(cameras) > 1 and overrides.camera is None else None),
     )
 
 
