@@ -33,10 +33,10 @@ def detect_in_process(rec, out, detector, frames=10**9):
 
 
 def main():
-    ap = argparse.ArgumentParser()
     from apple_cli.synth import write_scene
     from apple_cli.synth.scene import COLOR_MODES, DEPTH_MODES
 
+    ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--color-size", choices=COLOR_MODES, default=COLOR_MODES[0])
     ap.add_argument("--depth-size", choices=DEPTH_MODES, default=DEPTH_MODES[0])

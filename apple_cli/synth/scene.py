@@ -45,11 +45,13 @@ def d435_intrinsics(stream: str, mode: str) -> Intrinsics:
     640x480 gives the real fixture's own. The colour camera keeps its vertical field of view in
     every mode (its focal length scales with the height: 918.6 px at 1280x720 on a real unit);
     the depth camera's 16:9 modes see 90 degrees across (focal length W / 2: 424.2 px at 848x480
-    on a real unit), its 640x480 mode 79.
+    on a real unit), its 640x480 mode 79 degrees.
 
     Raises:
-        SynthError: a mode the camera does not have.
+        SynthError: a stream other than those two, or a mode the camera does not have.
     """
+    if stream not in ("color", "depth"):
+        raise SynthError(f"a D435 stream is 'color' or 'depth', not {stream!r}")
     modes, base = (COLOR_MODES, COLOR_INTRINSICS) if stream == "color" else (DEPTH_MODES, DEPTH_INTRINSICS)
     if mode not in modes:
         raise SynthError(f"a D435 {stream} stream has no {mode} mode (it has {', '.join(modes)})")
@@ -188,8 +190,8 @@ def _camera_rays(intr: Intrinsics, cam_to_world: Extrinsic) -> np.ndarray:
     return np.concatenate([origin, d @ np.asarray(cam_to_world.rotation).T], axis=1).astype(np.float32)
 
 
-def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True,
-                 color_intr: Intrinsics = COLOR_INTRINSICS, depth_intr: Intrinsics = DEPTH_INTRINSICS) -> RenderedScene:
+def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True, color_intr: Intrinsics = COLOR_INTRINSICS,
+                 depth_intr: Intrinsics = DEPTH_INTRINSICS) -> RenderedScene:
     """Ray-cast both cameras and compute the ground truth.
 
     Args:
