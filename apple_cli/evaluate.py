@@ -151,10 +151,12 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
 
     Returns:
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
-        "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median", "apples", "points",
-        ...}``; the jitter is how far an apple's pick moves from one group to the next (None for
-        one group); ``noise_mm_median`` is the median over apples of :attr:`Regions.noise_m`
-        (``robust``; None for ``paper``), for comparing recordings' noise with these scenes'.
+        "valid_pick_rate_ci95", "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median",
+        "apples", "points", ...}``; ``valid_pick_rate_ci95`` is the rate's 95 % Wilson interval
+        (:func:`wilson_interval`); the jitter is how far an apple's pick moves from one group to
+        the next (None for one group); ``noise_mm_median`` is the median over apples of
+        :attr:`Regions.noise_m` (``robust``; None for ``paper``), for comparing recordings'
+        noise with these scenes'.
 
     Raises:
         EvaluationError: a recording without truth or without enough frames.
@@ -194,12 +196,22 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     return {"method": method, "tpr": tpr, "tnr": tnr, "balanced_accuracy": 0.5 * (tpr + tnr),
             "radius_error_median": float(np.median(rerr)) if rerr else None,
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
+            "valid_pick_rate_ci95": wilson_interval(int(np.sum(picks)), len(picks)) if picks else None,
             "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "noise_mm_median": float(np.median(noise)) if noise else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
             "confidence": applied_confidence(method, confidence),
             "noise_free_points": noise_free_points}
+
+
+def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> list[float]:
+    """The Wilson score interval (95 % by default) of a rate of ``successes`` in ``trials``:
+    how far a valid-pick rate on some hundred apples may be from the rate it estimates."""
+    p, n = successes / trials, trials
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [float(centre - half), float(centre + half)]
 
 
 def _scored_clouds(frame, truth: SceneTruth, noise_free_points: bool) -> dict[int, np.ndarray]:

@@ -559,6 +559,8 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     assert robust["balanced_accuracy"] > paper["balanced_accuracy"] + 0.15
     assert robust["radius_error_median"] < 0.2 < 0.4 < paper["radius_error_median"]
     assert robust["valid_pick_rate"] >= 2 / 3
+    lo, hi = robust["valid_pick_rate_ci95"]
+    assert lo < robust["valid_pick_rate"] <= hi <= 1
     ceiling = evaluate_regions(bag, "robust", noise_free_points=True)
     assert ceiling["noise_free_points"] and ceiling["radius_error_median"] < 0.03
     assert ceiling["tpr"] > 0.95
@@ -683,3 +685,12 @@ def test_regions_reuses_only_outputs_of_this_version(tmp_path):
         row = (out / "regions.csv").read_text().splitlines()[1].split(",")
         assert (float(row[3]) == -1.0) == reused
     assert json.loads(pick_file.read_text())["version"] == __version__
+
+
+def test_wilson_interval_of_a_pick_rate():
+    from apple_cli.evaluate import wilson_interval
+
+    # 195 of 203 (the held-out first frames): 96.1 %, yet 95 % is inside the interval
+    assert wilson_interval(195, 203) == pytest.approx([0.9240, 0.9799], abs=2e-4)
+    assert wilson_interval(0, 10) == pytest.approx([0.0, 0.2775], abs=2e-4)  # the textbook value
+    assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
