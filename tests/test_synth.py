@@ -151,3 +151,20 @@ def test_colour_and_depth_at_different_modes(tmp_path):
     assert score["recall"] == 1.0 and score["precision"] == 1.0
     assert score["mask_iou_median"] > 0.95 and score["centroid_xy_error_mm_median"] < 10
     assert score["clouds_over_5pct_table"] == 0
+
+
+def test_table_distance_moves_the_table_and_keeps_the_apples_in_view():
+    from apple_cli.synth import SynthError, make_scene, render_scene
+
+    near = make_scene(4, 4, 4, 0, table_distance_m=0.5)
+    assert near.table_point[2] == 0.5
+    # every apple stands on the nearer table and is seen whole or nearly so
+    rendered = render_scene(near, truth=False, depth=False)
+    for k, ap in enumerate(near.apples):
+        assert 0.5 - 0.1 < ap.centre[2] < 0.5
+        assert (rendered.labels == k + 1).sum() > 2000
+    # the default distance draws the very same scene as before the option
+    a, b = make_scene(4, 4, 4, 0), make_scene(4, 4, 4, 0, table_distance_m=0.8)
+    assert all(np.array_equal(x.centre, y.centre) for x, y in zip(a.apples, b.apples))
+    with pytest.raises(SynthError, match="400-1500 mm"):
+        make_scene(4, table_distance_m=0.3)

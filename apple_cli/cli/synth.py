@@ -8,7 +8,7 @@ import click
 
 from apple_cli.cli.options import progress
 from apple_cli.synth import write_scene
-from apple_cli.synth.scene import COLOR_MODES, DEPTH_MODES, write_yolo_sample
+from apple_cli.synth.scene import COLOR_MODES, DEPTH_MODES, TABLE_DISTANCE_M, TABLE_DISTANCE_RANGE_M, write_yolo_sample
 
 
 def _apple_range(ctx, param, value):
@@ -39,15 +39,19 @@ def _apple_range(ctx, param, value):
               help="Colour stream mode, WxH (a D435's).")
 @click.option("--depth-size", "depth_mode", default=DEPTH_MODES[0], show_default=True, type=click.Choice(DEPTH_MODES),
               help="Depth stream mode, WxH (a D435's; the depth noise scales with its focal length).")
+@click.option("--table-distance-mm", default=TABLE_DISTANCE_M * 1000, show_default=True,
+              type=click.FloatRange(*(d * 1000 for d in TABLE_DISTANCE_RANGE_M)),
+              help="From the camera to the table (the apples spread over a patch that scales with it).")
 def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compressed_images, noise_scale,
-            color_mode, depth_mode):
+            color_mode, depth_mode, table_distance_mm):
     """Render packing-table scenes as RealSense recordings plus per-scene ground truth."""
     out = Path(out)
     with progress(range(scenes), "synth") as bar:
         for i in bar:
             if fmt == "yolo":
-                write_yolo_sample(out, i, seed, apples[0], apples[1], color_mode=color_mode)
+                write_yolo_sample(out, i, seed, apples[0], apples[1], color_mode=color_mode,
+                                  table_distance_m=table_distance_mm / 1000.0)
                 continue
             write_scene(out, i, seed, apples[0], apples[1], frames, fmt, new_realsense_format, noise_scale,
-                        compressed_images, color_mode, depth_mode)
+                        compressed_images, color_mode, depth_mode, table_distance_mm / 1000.0)
     click.echo(f"wrote {scenes} scene(s) to {out}")

@@ -28,6 +28,7 @@ DEPTH_TO_COLOR = Extrinsic(quaternion_to_rotation([-5.32e-05, 0.0064634, 0.00515
 COLOR_MODES = ("640x480", "848x480", "1280x720", "1920x1080")
 DEPTH_MODES = ("640x480", "848x480", "1280x720", "640x360", "480x270", "424x240")
 TABLE_DISTANCE_M = 0.800
+TABLE_DISTANCE_RANGE_M = (0.4, 1.5)  # nearer, the tallest apples reach the D435's minimum range
 TRUTH_PATCH_M = 0.015
 STEREO_SUBPIXEL = 0.08
 STEREO_BASELINE_M = 0.050
@@ -104,19 +105,30 @@ def _axis_rotation(axis: np.ndarray, spin: float) -> np.ndarray:
     return np.stack([x * c + y * s, -x * s + y * c, z], axis=1)
 
 
-def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0) -> SceneSpec:
+def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0,
+               table_distance_m: float = TABLE_DISTANCE_M) -> SceneSpec:
     """Draw a scene: apple shapes, colours, poses on the table (deterministic for a seed).
 
+    Args:
+        table_distance_m: from the depth camera to the table along its axis; the apples spread
+            over a patch of the table that scales with it, so that they stay in view.
+
     Raises:
-        SynthError: an apple count range that is empty or too large to place.
+        SynthError: an apple count range that is empty or too large to place, or a table
+            distance outside ``TABLE_DISTANCE_RANGE_M``.
     """
     if not (0 <= n_min <= n_max <= 12):
         raise SynthError(f"apples MIN:MAX must satisfy 0 <= MIN <= MAX <= 12, got {n_min}:{n_max}")
+    lo, hi = TABLE_DISTANCE_RANGE_M
+    if not lo <= table_distance_m <= hi:
+        raise SynthError(f"the table distance must be {lo * 1000:.0f}-{hi * 1000:.0f} mm, got "
+                         f"{table_distance_m * 1000:g} mm")
+    spread = table_distance_m / TABLE_DISTANCE_M  # 1.0 exactly at the default: the same scenes
     rng = np.random.default_rng([seed, index])
     tilt = rng.normal(0, 0.02, 2)
     up = np.array([tilt[0], tilt[1], -1.0])
     up /= np.linalg.norm(up)
-    table_point = np.array([0.0, 0.0, TABLE_DISTANCE_M])
+    table_point = np.array([0.0, 0.0, table_distance_m])
     count = int(rng.integers(n_min, n_max + 1))
     apples: list[ApplePlacement] = []
     tries = 0
@@ -147,11 +159,11 @@ def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0) -> Sce
             o_fp = other.shape.a
             xy = other.centre[:2] + (footprint + o_fp + 0.0005) * np.array([np.cos(ang), np.sin(ang)])
         else:
-            xy = np.array([rng.uniform(-0.24, 0.24), rng.uniform(-0.17, 0.17)])
-        if abs(xy[0]) > 0.27 or abs(xy[1]) > 0.2:
+            xy = np.array([rng.uniform(-0.24, 0.24), rng.uniform(-0.17, 0.17)]) * spread
+        if abs(xy[0]) > 0.27 * spread or abs(xy[1]) > 0.2 * spread:
             continue
         base = table_point + np.array([xy[0], xy[1], 0.0])
-        base[2] = TABLE_DISTANCE_M - (up[0] * xy[0] + up[1] * xy[1]) / up[2]
+        base[2] = table_distance_m - (up[0] * xy[0] + up[1] * xy[1]) / up[2]
         centre = base + up * drop
         clash = [j for j, o in enumerate(apples)
                  if np.linalg.norm((o.centre - centre)[:2]) < footprint + o.shape.a - 0.001]
@@ -344,12 +356,13 @@ def apple_boxes(labels: np.ndarray, count: int) -> list[list[int] | None]:
 
 
 def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, min_pixels: int = 30,
-                      color_mode: str = COLOR_MODES[0]) -> int:
+                      color_mode: str = COLOR_MODES[0], table_distance_m: float = TABLE_DISTANCE_M) -> int:
     """Render one scene's colour image as a YOLO training sample.
 
     Writes ``OUT/images/scene_NNNN.png`` and ``OUT/labels/scene_NNNN.txt`` (class 0, normalised
     cx cy w h per apple with at least ``min_pixels`` visible pixels). ``color_mode``: the
-    D435 colour mode ``"WxH"`` (see :func:`d435_intrinsics`).
+    D435 colour mode ``"WxH"`` (see :func:`d435_intrinsics`); ``table_distance_m``: as
+    :func:`make_scene`.
 
     Returns:
         The number of boxes written.
@@ -359,7 +372,7 @@ def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, 
     from apple_cli.fileio import write_bytes, write_text
 
     color_intr = d435_intrinsics("color", color_mode)
-    spec = make_scene(seed, n_min, n_max, index)
+    spec = make_scene(seed, n_min, n_max, index, table_distance_m)
     rendered = render_scene(spec, truth=False, depth=False, color_intr=color_intr)
     H, W = rendered.labels.shape
     rows = []
@@ -377,7 +390,8 @@ def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, 
 
 def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames: int, fmt: str,
                 new_realsense_format: bool = False, noise_scale: float = 1.0, compressed_images: bool = False,
-                color_mode: str = COLOR_MODES[0], depth_mode: str = DEPTH_MODES[0]) -> dict:
+                color_mode: str = COLOR_MODES[0], depth_mode: str = DEPTH_MODES[0],
+                table_distance_m: float = TABLE_DISTANCE_M) -> dict:
     """Render one scene and write its recordings and truth.
 
     Writes ``OUT/scene_NNNN.bag`` (librealsense layout) and/or ``OUT/scene_NNNN/`` (rosbag2 with
@@ -388,13 +402,15 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
 
     ``compressed_images``: the MCAP records image_transport's compressed topics (see
     :func:`~apple_cli.recordings.write_ros2_recording`). ``color_mode``, ``depth_mode``: the
-    D435 stream modes ``"WxH"`` (see :func:`d435_intrinsics`).
+    D435 stream modes ``"WxH"`` (see :func:`d435_intrinsics`); ``table_distance_m``: as
+    :func:`make_scene`.
 
     Returns:
         The truth summary (what ``truth.json`` holds).
 
     Raises:
-        SynthError: no frames, an impossible apple count or a mode the camera does not have.
+        SynthError: no frames, an impossible apple count, a mode the camera does not have or
+            a table out of range.
     """
     import cv2
 
@@ -404,7 +420,7 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
     if frames < 1:
         raise SynthError("--frames must be at least 1")
     color_intr, depth_intr = d435_intrinsics("color", color_mode), d435_intrinsics("depth", depth_mode)
-    spec = make_scene(seed, n_min, n_max, index)
+    spec = make_scene(seed, n_min, n_max, index, table_distance_m)
     rendered = render_scene(spec, color_intr=color_intr, depth_intr=depth_intr)
     name = scene_name(index)
     period = 33_333_333
