@@ -15,7 +15,8 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError
-from apple_cli.regions import CONFIDENCE, Regions, applied_confidence, label_cloud, label_from_curvature
+from apple_cli.regions import (CONFIDENCE, NOISE_FLOOR, Regions, applied_confidence, label_cloud,
+                               label_from_curvature)
 
 
 class EvaluationError(AppleSuctionError):
@@ -133,13 +134,13 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
                      fuse: int = 1, noise_free_points: bool = False, groups: int = 1,
-                     confidence: float = CONFIDENCE) -> dict:
+                     confidence: float = CONFIDENCE, noise_floor: float = NOISE_FLOOR) -> dict:
     """Score ``label_cloud`` on synth recordings.
 
     Args:
         scenes: recordings written by ``synth`` (``.bag`` or rosbag2 folders); the truth folder
             is found beside each (``<name>.truth``).
-        method, cup_curvature_mm, cup_diameter_mm, confidence: as :func:`label_cloud`.
+        method, cup_curvature_mm, cup_diameter_mm, confidence, noise_floor: as :func:`label_cloud`.
         frame_index: the first frame scored.
         min_points: apples with fewer visible points are skipped (occluded).
         fuse: fuse this many frames (per-pixel median depth, as ``detect --fuse``) before
@@ -179,7 +180,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                                          noise_free_points).items():
                 if len(pts) < min_points:
                     continue
-                reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence)
+                reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
+                                  noise_floor=noise_floor)
                 s = score_apple(pts, reg, truth, k, cup_curvature_mm)
                 for key in tot:
                     tot[key] += s[key]
@@ -202,6 +204,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "noise_mm_median": float(np.median(noise)) if noise else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
             "confidence": applied_confidence(method, confidence),
+            "noise_floor": applied_confidence(method, noise_floor),
             "noise_free_points": noise_free_points}
 
 

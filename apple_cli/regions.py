@@ -15,7 +15,8 @@ small solves: 3x3 for ``paper``, 6x6 for ``robust``; no Python loop over points)
   first-order correction for the quartic term a paraboloid misses on a sphere, then the
   signed curvature (convex > 0) and its standard error (from the fit's residuals) averaged
   over the anchors within ``SMOOTH_FRACTION`` of that radius. A point is suitable when the
-  curvature clears both limits by ``c`` standard errors (``CONFIDENCE`` unless asked),
+  curvature clears both limits by ``c`` standard errors (``CONFIDENCE`` unless asked; an
+  optional floor under each error covers the noise neighbouring points share),
   ``-1/100 mm <= kappa -/+ c * se <= 1/R_vs``: surely convex and flatter than the
   lip, or surely nearly flat of either sign. Under noise a point whose curvature cannot be
   told from the limit is unsuitable: a cup that may not seal is not a pick. The tangent-frame
@@ -47,6 +48,8 @@ PRESELECT = 1.25          # robust: patches are cut from the neighbours this man
 SMOOTH_FRACTION = 0.4     # robust: curvature averaged over this fraction of the cup radius
 ANCHOR_SPACING = 0.33     # robust: one fit per voxel of this fraction of the cup radius
 CONFIDENCE = 2.5          # robust: standard errors the curvature must clear the limits by
+NOISE_FLOOR = 0.0         # robust: each fit's standard error is at least this many residual SDs
+#                           over (D_s/2)^2 (0: the white-noise error alone; see smoothed_curvature)
 PICK_CLEARANCE_WEIGHT = 1.0  # clearance up to twice the margin weighs as much as facing the camera
 
 
@@ -646,7 +649,7 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
             np.sqrt(sigma2) * radius)
 
 
-def smoothed_curvature(points: np.ndarray, radius: float):
+def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float = NOISE_FLOOR):
     """Signed curvature, its standard error and normals at every point:
     :func:`local_quadric_fits` at anchor points (one per ``ANCHOR_SPACING * radius`` voxel),
     averaged over the anchors within ``SMOOTH_FRACTION * radius``.
@@ -654,6 +657,13 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     Averaging overlapping patches cuts the noise of single fits; fitting only at anchors costs
     a fraction of the work and loses nothing at that averaging scale. The standard error is
     the anchors' mean (not divided by their number: overlapping patches share their points).
+
+    ``noise_floor`` puts a floor of ``noise_floor * residual SD / radius^2`` under each fit's
+    error, combined in quadrature. A fit's own error counts its points as independent, but
+    neighbouring points of one frame share their noise (repeated depth pixels, correlated
+    bumps), so it shrinks with the point density while the scatter does not. The floor does
+    not shrink with the density, and it nearly vanishes on noise-free surfaces (a quadric's
+    misfit to a sphere leaves about 0.05 mm over a 15 mm patch).
 
     Returns:
         ``(curvature (N,) 1/m, standard error (N,) 1/m, normal (N, 3), noise m)``, NaN where no
@@ -663,6 +673,8 @@ def smoothed_curvature(points: np.ndarray, radius: float):
     anchors = points[anchor_subset(points, radius * ANCHOR_SPACING)]
     pairs = radius_pairs(points, PRESELECT * radius, anchors)
     kappa, normal, _, kappa_se, residual_sd = local_quadric_fits(points, anchors, radius, pairs)
+    if noise_floor:
+        kappa_se = np.hypot(kappa_se, noise_floor * residual_sd / radius ** 2)
     good = np.isfinite(kappa) & np.isfinite(kappa_se)
     noise = float(np.median(residual_sd[good])) if good.any() else np.nan
     # the anchors near each point are among the pairs already found (grouped by anchor, so
@@ -687,7 +699,8 @@ def smoothed_curvature(points: np.ndarray, radius: float):
 
 def applied_confidence(method: str, confidence: float) -> float | None:
     """The margin factor ``method``'s rule applies: ``confidence`` for ``robust``, None for
-    ``paper`` (its rule R_sf >= R_vs has no margin); what outputs record."""
+    ``paper`` (its rule R_sf >= R_vs has no margin); what outputs record (also for the noise
+    floor)."""
     return confidence if method == "robust" else None
 
 
@@ -734,7 +747,7 @@ def _require_metres(points: np.ndarray) -> None:
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
                 method: str = "robust", pick_margin_mm: float | None = None,
-                confidence: float = CONFIDENCE, alternatives: int = 0) -> Regions:
+                confidence: float = CONFIDENCE, alternatives: int = 0, noise_floor: float = NOISE_FLOOR) -> Regions:
     """Label every point suitable or not for the cup and choose a pick pose.
 
     Args:
@@ -749,19 +762,25 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         alternatives: how many further picks to offer after the best (``Regions.alternatives``),
             each at least a cup radius (D_s / 2) from the picks before it, so that each is
             another seat with another approach (see :func:`choose_picks`).
+        noise_floor: ``robust``: the floor under the standard errors, in residual SDs over
+            (D_s/2)^2 (see :func:`smoothed_curvature`; 0.7 with ``confidence=1.5`` scored best
+            on synth scenes with less noise than the default's, e.g. a camera 0.6 m above the
+            table).
 
     Returns:
         :class:`Regions`.
 
     Raises:
-        RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence or the
-            number of alternatives is negative, or the points' median distance from the camera
+        RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence, the noise
+            floor or the number of alternatives is negative, or the points' median distance from the camera
             is beyond ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres, not metres).
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     if not confidence >= 0:
         raise RegionsError(f"confidence must be >= 0 standard errors, got {confidence}")
+    if not noise_floor >= 0:
+        raise RegionsError(f"noise floor must be >= 0, got {noise_floor}")
     if alternatives < 0:
         raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
     pts = np.asarray(points, dtype=np.float64)
@@ -787,7 +806,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         k, rad, nrm = fits.curvature, fits.radius, fits.normal
         lab = np.isfinite(rad) & (rad >= cup_curvature_mm / 1000.0)
     else:
-        k, se, nrm, noise = smoothed_curvature(good, r)
+        k, se, nrm, noise = smoothed_curvature(good, r, noise_floor)
         noise_m = noise if np.isfinite(noise) else None
         lab = label_from_curvature(k, cup_curvature_mm, se, confidence)
         curvature_se[finite] = se

@@ -694,3 +694,32 @@ def test_wilson_interval_of_a_pick_rate():
     assert wilson_interval(195, 203) == pytest.approx([0.9240, 0.9799], abs=2e-4)
     assert wilson_interval(0, 10) == pytest.approx([0.0, 0.2775], abs=2e-4)  # the textbook value
     assert wilson_interval(10, 10)[1] == pytest.approx(1.0)
+
+
+def test_noise_floor_widens_the_margins_by_the_residual(tmp_path):
+    from apple_cli.regions import smoothed_curvature
+
+    # noise-free: only the quadric's misfit to a sphere (0.05 mm) leaves a residual, so the floor
+    # barely moves the margins: a sphere just flatter than the lip stays wholly suitable, and no
+    # point of a sphere just rounder than it becomes suitable
+    for R in (0.024, 0.026):
+        clean = sphere_view(R)
+        plain, floored = label_cloud(clean).label, label_cloud(clean, noise_floor=0.7).label
+        assert not (floored & ~plain).any() and (R < 0.025 or floored.all())
+    # noisy: every error grows by at least the floor, 0.7 x the residual SD / (D_s/2)^2
+    noisy = sphere_view(0.035, sigma=0.0015, seed=3)
+    _, se0, _, noise = smoothed_curvature(noisy, 0.015)
+    _, se1, _, _ = smoothed_curvature(noisy, 0.015, noise_floor=0.7)
+    ok = np.isfinite(se0)
+    assert np.all(se1[ok] >= se0[ok]) and np.median(se1[ok]) > 0.7 * 0.5 * noise / 0.015 ** 2
+    assert label_cloud(noisy, noise_floor=0.7).label.sum() <= label_cloud(noisy).label.sum()
+    with pytest.raises(Exception, match="noise floor must be >= 0"):
+        label_cloud(noisy, noise_floor=-1)
+    # the CLI records it, and a run with another floor redoes the file
+    from apple_cli.ply import PointCloud, write_ply
+
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(noisy))
+    args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")]
+    for extra, floor in ((["--noise-floor", "0.7", "--confidence", "1.5"], 0.7), ([], 0.0)):
+        assert CliRunner().invoke(cli, args + extra).exit_code == 0
+        assert json.loads((tmp_path / "out" / "apple.pick.json").read_text())["noise_floor"] == floor

@@ -39,10 +39,13 @@ def cup_options(f):
     return f
 
 
-def confidence_option(f):
-    """``--confidence``: the margin of the default method's labels, in standard errors."""
-    from apple_cli.regions import CONFIDENCE
+def margin_options(f):
+    """``--confidence --noise-floor``: the margins of the default method's labels."""
+    from apple_cli.regions import CONFIDENCE, NOISE_FLOOR
 
+    f = click.option("--noise-floor", default=NOISE_FLOOR, show_default=True, type=click.FloatRange(min=0),
+                     help="robust: a floor under each standard error, in residual SDs over (D_s/2)^2, for the "
+                          "noise neighbouring points share (with less noise than 2 mm: 0.7 with --confidence 1.5).")(f)
     return click.option("--confidence", default=CONFIDENCE, show_default=True, type=click.FloatRange(min=0),
                         help="robust: standard errors the curvature must clear both limits by "
                              "(higher: fewer, surer seats; 0: the plain rule).")(f)
