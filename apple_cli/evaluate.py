@@ -15,8 +15,8 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError
-from apple_cli.regions import (CONFIDENCE, NOISE_FLOOR, Regions, applied_confidence, label_cloud,
-                               label_from_curvature)
+from apple_cli.regions import (CONFIDENCE, NOISE_FLOOR, Regions, label_cloud, label_from_curvature,
+                               robust_setting)
 
 
 class EvaluationError(AppleSuctionError):
@@ -203,8 +203,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "noise_mm_median": float(np.median(noise)) if noise else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
-            "confidence": applied_confidence(method, confidence),
-            "noise_floor": applied_confidence(method, noise_floor),
+            "confidence": robust_setting(method, confidence),
+            "noise_floor": robust_setting(method, noise_floor),
             "noise_free_points": noise_free_points}
 
 

@@ -15,7 +15,7 @@ from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import to_jsonable, write_json, write_text
 from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
 from apple_cli.ply import PointCloud, write_ply
-from apple_cli.regions import CONFIDENCE, NOISE_FLOOR, applied_confidence, label_cloud
+from apple_cli.regions import CONFIDENCE, NOISE_FLOOR, label_cloud, robust_setting
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
                    "radius_mm", "margin_mm", "method", "noise_mm"]
@@ -160,7 +160,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     path, out = Path(path), Path(out)
     stem = cloud_stem(path)
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
-    used, floor = applied_confidence(method, confidence), applied_confidence(method, noise_floor)
+    used, floor = robust_setting(method, confidence), robust_setting(method, noise_floor)
     pick_file = out / f"{stem}.pick.json"
     base_matrix = None if camera_to_base is None else np.asarray(camera_to_base, dtype=float).tolist()
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:

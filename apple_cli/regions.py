@@ -697,11 +697,10 @@ def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float = N
     return k, se, n, noise
 
 
-def applied_confidence(method: str, confidence: float) -> float | None:
-    """The margin factor ``method``'s rule applies: ``confidence`` for ``robust``, None for
-    ``paper`` (its rule R_sf >= R_vs has no margin); what outputs record (also for the noise
-    floor)."""
-    return confidence if method == "robust" else None
+def robust_setting(method: str, value: float) -> float | None:
+    """What outputs record of a margin setting (``confidence``, ``noise_floor``): ``value`` for
+    ``robust``, None for ``paper`` (its rule R_sf >= R_vs has no margin)."""
+    return value if method == "robust" else None
 
 
 def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standard_error=None,
@@ -772,8 +771,9 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
 
     Raises:
         RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence, the noise
-            floor or the number of alternatives is negative, or the points' median distance from the camera
-            is beyond ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres, not metres).
+            floor or the number of alternatives is negative, or the points' median distance from
+            the camera is beyond ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres,
+            not metres).
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")

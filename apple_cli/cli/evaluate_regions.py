@@ -6,7 +6,7 @@ import json
 
 import click
 
-from apple_cli.cli.options import margin_options, cup_options
+from apple_cli.cli.options import cup_options, margin_options
 from apple_cli.evaluate import evaluate_regions, write_oracle_clouds
 from apple_cli.fileio import to_jsonable
 

@@ -45,7 +45,8 @@ def margin_options(f):
 
     f = click.option("--noise-floor", default=NOISE_FLOOR, show_default=True, type=click.FloatRange(min=0),
                      help="robust: a floor under each standard error, in residual SDs over (D_s/2)^2, for the "
-                          "noise neighbouring points share (with less noise than 2 mm: 0.7 with --confidence 1.5).")(f)
+                          "noise neighbouring points share (clouds with a noise gauge under about 1.1 mm, e.g. "
+                          "a camera 0.6 m away: 0.7 with --confidence 1.5).")(f)
     return click.option("--confidence", default=CONFIDENCE, show_default=True, type=click.FloatRange(min=0),
                         help="robust: standard errors the curvature must clear both limits by "
                              "(higher: fewer, surer seats; 0: the plain rule).")(f)

@@ -8,7 +8,7 @@ from pathlib import Path
 import click
 
 from apple_cli.batch import run_batch
-from apple_cli.cli.options import (batch_options, margin_options, cup_options, finish_batch, output_dir_option,
+from apple_cli.cli.options import (batch_options, cup_options, finish_batch, margin_options, output_dir_option,
                                    progress)
 from apple_cli.pipeline import cloud_inputs, load_camera_to_base, regions_for_file, write_regions_table
 
