@@ -76,6 +76,9 @@ def test_real_d435_walls_are_flat_for_robust_not_for_paper(centre_px, radius_px)
     assert robust.pick.status == "ok" and robust.pick.approach @ normal > np.cos(np.radians(10))
     # the noise gauge reads the sub-millimetre noise across these oblique walls (0.59-0.78 mm)
     assert 0.45e-3 < robust.noise_m < 0.95e-3 and paper.noise_m is None
+    # sub-millimetre noise is where the noise floor is advised: the walls stay flat and suitable
+    floored = label_cloud(pts, noise_floor=0.7, confidence=1.5)
+    assert floored.label.mean() > 0.7 and floored.pick.status == "ok"
 
 
 @pytest.mark.parametrize("R", [0.022, 0.025, 0.030, 0.040])
