@@ -323,7 +323,7 @@ def test_topic_override_missing_topic(tmp_path):
         open_recording(FIXTURE, TopicOverrides(color="/nope"))
 
 
-def test_plan_keeps_each_camera_s_topics_together():
+def test_plan_keeps_each_cameras_topics_together():
     from apple_cli.recordings.base import TopicOverrides
     from apple_cli.recordings.ros_driver import plan_driver_topics
 

@@ -715,7 +715,9 @@ def test_noise_floor_widens_the_margins_by_the_residual(tmp_path):
     _, se1, _, _ = smoothed_curvature(noisy, 0.015, noise_floor=0.7)
     ok = np.isfinite(se0)
     assert np.all(se1[ok] >= se0[ok]) and np.median(se1[ok]) > 0.7 * 0.5 * noise / 0.015 ** 2
-    assert label_cloud(noisy, noise_floor=0.7).label.sum() <= label_cloud(noisy).label.sum()
+    # at one confidence a wider margin can only take seats away, never add one
+    wider, plain = label_cloud(noisy, noise_floor=0.7).label, label_cloud(noisy).label
+    assert not (wider & ~plain).any() and wider.sum() < plain.sum()
     with pytest.raises(Exception, match="noise floor must be >= 0"):
         label_cloud(noisy, noise_floor=-1)
     # the CLI records it, and a run with another floor redoes the file

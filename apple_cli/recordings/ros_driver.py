@@ -95,7 +95,9 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     try:
         _require(topics, color, depth)
     except RecordingError as exc:
-        raise RecordingError(f"camera {camera or '/'!r}: {exc}" if camera is not None else str(exc)) from None
+        if camera is None:
+            raise
+        raise RecordingError(f"camera {camera or '/'!r}: {exc}") from None
     aligned = "aligned_depth_to_color" in depth
     extr = None
     if not aligned:
