@@ -15,8 +15,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError
-from apple_cli.regions import (CONFIDENCE, NOISE_FLOOR, Regions, label_cloud, label_from_curvature,
-                               robust_setting)
+from apple_cli.regions import Regions, label_cloud, label_from_curvature, margin_request
 
 
 class EvaluationError(AppleSuctionError):
@@ -134,7 +133,7 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
                      fuse: int = 1, noise_free_points: bool = False, groups: int = 1,
-                     confidence: float = CONFIDENCE, noise_floor: float = NOISE_FLOOR) -> dict:
+                     confidence: float | None = None, noise_floor: float | None = None) -> dict:
     """Score ``label_cloud`` on synth recordings.
 
     Args:
@@ -157,7 +156,10 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         (:func:`wilson_interval`); the jitter is how far an apple's pick moves from one group to
         the next (None for one group); ``noise_mm_median`` is the median over apples of
         :attr:`Regions.noise_m` (``robust``; None for ``paper``), for comparing recordings'
-        noise with these scenes'.
+        noise with these scenes'. ``margins``, ``confidence`` and ``noise_floor`` say what was
+        asked (:func:`~apple_cli.regions.margin_request`), ``confidence_median`` and
+        ``noise_floor_median`` what the clouds used (``robust``; under ``auto`` each cloud's
+        own).
 
     Raises:
         EvaluationError: a recording without truth or without enough frames.
@@ -166,7 +168,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     from apple_cli.recordings import open_recording
 
     tot = {"tp": 0, "tn": 0, "fp": 0, "fn": 0}
-    rerr, picks, jitter, noise = [], [], [], []
+    rerr, picks, jitter, noise, used = [], [], [], [], []
     for rec_path in scenes:
         truth = load_truth(scene_truth_dir(rec_path))
         stop = frame_index + fuse * groups
@@ -189,6 +191,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                 picks.append(s["pick_valid"])
                 if reg.noise_m is not None:
                     noise.append(reg.noise_m * 1000.0)
+                if reg.confidence is not None:
+                    used.append((reg.confidence, reg.noise_floor))
                 if reg.pick.status == "ok":
                     positions.setdefault(k, []).append(reg.pick.position)
         for ps in positions.values():  # each move from one group's pick to the next one's
@@ -203,8 +207,9 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "noise_mm_median": float(np.median(noise)) if noise else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
-            "confidence": robust_setting(method, confidence),
-            "noise_floor": robust_setting(method, noise_floor),
+            **margin_request(method, confidence, noise_floor),
+            "confidence_median": float(np.median([c for c, _ in used])) if used else None,
+            "noise_floor_median": float(np.median([f for _, f in used])) if used else None,
             "noise_free_points": noise_free_points}
 
 

@@ -15,7 +15,7 @@ from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import to_jsonable, write_json, write_text
 from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
 from apple_cli.ply import PointCloud, write_ply
-from apple_cli.regions import CONFIDENCE, NOISE_FLOOR, label_cloud, robust_setting
+from apple_cli.regions import label_cloud, margin_request
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
                    "radius_mm", "margin_mm", "method", "noise_mm"]
@@ -136,12 +136,13 @@ def load_camera_to_base(path) -> np.ndarray:
 
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
                      camera_to_base: np.ndarray | None = None, force: bool = True,
-                     confidence: float = CONFIDENCE, alternatives: int = 0, noise_floor: float = NOISE_FLOOR) -> dict:
+                     confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None) -> dict:
     """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
-        confidence, noise_floor: as :func:`~apple_cli.regions.label_cloud` (recorded for
-            ``robust``).
+        confidence, noise_floor: as :func:`~apple_cli.regions.label_cloud`; ``pick.json``
+            records the values used and ``margins`` (``auto`` when both follow the noise gauge,
+            ``fixed``; null for ``paper``).
         alternatives: further picks to offer (``label_cloud``'s); with any, ``pick.json`` gets
             ``alternatives`` (each pick's pose fields, and ``base`` with ``camera_to_base``)
             and ``alternatives_asked``.
@@ -160,14 +161,15 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     path, out = Path(path), Path(out)
     stem = cloud_stem(path)
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
-    used, floor = robust_setting(method, confidence), robust_setting(method, noise_floor)
+    request = margin_request(method, confidence, noise_floor)
     pick_file = out / f"{stem}.pick.json"
     base_matrix = None if camera_to_base is None else np.asarray(camera_to_base, dtype=float).tolist()
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
         try:
             doc = json.loads(pick_file.read_text())
-            if (doc.get("method") == method and doc.get("cup") == cup and doc.get("confidence") == used
-                    and doc.get("noise_floor") == floor
+            if (doc.get("method") == method and doc.get("cup") == cup and doc.get("margins") == request["margins"]
+                    and (request["margins"] != "fixed" or (doc.get("confidence"), doc.get("noise_floor"))
+                         == (request["confidence"], request["noise_floor"]))
                     and doc.get("camera_to_base") == base_matrix and doc.get("version") == __version__
                     and doc.get("alternatives_asked", 0) == alternatives):
                 return regions_row(doc)
@@ -181,8 +183,8 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
         "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}))
     pick = reg.pick
     doc = {"cloud": path.name, **pick.as_dict(),
-           "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method, "confidence": used,
-           "noise_floor": floor,
+           "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method,
+           "margins": request["margins"], "confidence": reg.confidence, "noise_floor": reg.noise_floor,
            "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
 

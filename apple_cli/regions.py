@@ -15,8 +15,8 @@ small solves: 3x3 for ``paper``, 6x6 for ``robust``; no Python loop over points)
   first-order correction for the quartic term a paraboloid misses on a sphere, then the
   signed curvature (convex > 0) and its standard error (from the fit's residuals) averaged
   over the anchors within ``SMOOTH_FRACTION`` of that radius. A point is suitable when the
-  curvature clears both limits by ``c`` standard errors (``CONFIDENCE`` unless asked; an
-  optional floor under each error covers the noise neighbouring points share),
+  curvature clears both limits by ``c`` standard errors, with a floor under each error for
+  the noise neighbouring points share (both from the cloud's noise gauge unless asked),
   ``-1/100 mm <= kappa -/+ c * se <= 1/R_vs``: surely convex and flatter than the
   lip, or surely nearly flat of either sign. Under noise a point whose curvature cannot be
   told from the limit is unsuitable: a cup that may not seal is not a pick. The tangent-frame
@@ -50,6 +50,13 @@ ANCHOR_SPACING = 0.33     # robust: one fit per voxel of this fraction of the cu
 CONFIDENCE = 2.5          # robust: standard errors the curvature must clear the limits by
 NOISE_FLOOR = 0.0         # robust: each fit's standard error is at least this many residual SDs
 #                           over (D_s/2)^2 (0: the white-noise error alone; see smoothed_curvature)
+# robust, unless margins are given: they follow each cloud's noise gauge. At the synth default's
+# noise (gauge 1.44 mm) CONFIDENCE alone scored best; on quieter clouds (0.83-0.95 mm: the table
+# 0.6 m away, noise x0.6) the white-noise errors undercount the scatter more and this pair did
+# (both chosen on the training scenes); linear in between
+QUIET_MARGINS = (1.5, 0.7)  # (confidence, noise floor) at a gauge of QUIET_NOISE_M or less
+QUIET_NOISE_M = 1.1e-3
+NOISY_NOISE_M = 1.4e-3      # (CONFIDENCE, NOISE_FLOOR) at this gauge and more
 PICK_CLEARANCE_WEIGHT = 1.0  # clearance up to twice the margin weighs as much as facing the camera
 
 
@@ -282,6 +289,8 @@ class Regions:
             recording's noise (None for ``paper`` or when nothing was fitted).
         alternatives: further ``ok`` picks after ``pick``, best first (``label_cloud``'s
             ``alternatives``; fewer when the region has no more room).
+        confidence, noise_floor: ``robust``: the margins the labels used (given, or from the
+            noise gauge); None for ``paper`` or a cloud with too few points.
     """
 
     radius: np.ndarray
@@ -296,6 +305,8 @@ class Regions:
     curvature_se: np.ndarray | None = None
     noise_m: float | None = None
     alternatives: list[Pick] = field(default_factory=list)
+    confidence: float | None = None
+    noise_floor: float | None = None
 
     @property
     def suitable_fraction(self) -> float:
@@ -649,7 +660,7 @@ def fit_patch(points: np.ndarray, query: np.ndarray, radius: float):
             np.sqrt(sigma2) * radius)
 
 
-def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float = NOISE_FLOOR):
+def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float | None = NOISE_FLOOR):
     """Signed curvature, its standard error and normals at every point:
     :func:`local_quadric_fits` at anchor points (one per ``ANCHOR_SPACING * radius`` voxel),
     averaged over the anchors within ``SMOOTH_FRACTION * radius``.
@@ -663,7 +674,8 @@ def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float = N
     neighbouring points of one frame share their noise (repeated depth pixels, correlated
     bumps), so it shrinks with the point density while the scatter does not. The floor does
     not shrink with the density, and it nearly vanishes on noise-free surfaces (a quadric's
-    misfit to a sphere leaves about 0.05 mm over a 15 mm patch).
+    misfit to a sphere leaves about 0.05 mm over a 15 mm patch). None takes it from the
+    cloud's noise gauge (:func:`margins_for_noise`).
 
     Returns:
         ``(curvature (N,) 1/m, standard error (N,) 1/m, normal (N, 3), noise m)``, NaN where no
@@ -673,10 +685,12 @@ def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float = N
     anchors = points[anchor_subset(points, radius * ANCHOR_SPACING)]
     pairs = radius_pairs(points, PRESELECT * radius, anchors)
     kappa, normal, _, kappa_se, residual_sd = local_quadric_fits(points, anchors, radius, pairs)
-    if noise_floor:
-        kappa_se = np.hypot(kappa_se, noise_floor * residual_sd / radius ** 2)
     good = np.isfinite(kappa) & np.isfinite(kappa_se)
     noise = float(np.median(residual_sd[good])) if good.any() else np.nan
+    if noise_floor is None:
+        noise_floor = margins_for_noise(noise)[1]
+    if noise_floor:
+        kappa_se = np.hypot(kappa_se, noise_floor * residual_sd / radius ** 2)
     # the anchors near each point are among the pairs already found (grouped by anchor, so
     # they make an anchors x points matrix as they are; its transpose sums over anchors)
     idx, splits, dist2 = pairs
@@ -697,10 +711,27 @@ def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float = N
     return k, se, n, noise
 
 
-def robust_setting(method: str, value: float) -> float | None:
-    """What outputs record of a margin setting (``confidence``, ``noise_floor``): ``value`` for
-    ``robust``, None for ``paper`` (its rule R_sf >= R_vs has no margin)."""
-    return value if method == "robust" else None
+def margins_for_noise(noise_m: float | None) -> tuple[float, float]:
+    """The default ``(confidence, noise_floor)`` for a cloud whose noise gauge reads
+    ``noise_m``: ``(CONFIDENCE, NOISE_FLOOR)`` at ``NOISY_NOISE_M`` and more, ``QUIET_MARGINS``
+    at ``QUIET_NOISE_M`` and less, linear in between; the former when nothing was fitted."""
+    if noise_m is None or not np.isfinite(noise_m):
+        return CONFIDENCE, NOISE_FLOOR
+    w = float(np.clip((NOISY_NOISE_M - noise_m) / (NOISY_NOISE_M - QUIET_NOISE_M), 0.0, 1.0))
+    return CONFIDENCE + w * (QUIET_MARGINS[0] - CONFIDENCE), NOISE_FLOOR + w * (QUIET_MARGINS[1] - NOISE_FLOOR)
+
+
+def margin_request(method: str, confidence: float | None, noise_floor: float | None) -> dict:
+    """What outputs record of the margins asked for: ``{"margins", "confidence",
+    "noise_floor"}``, with ``margins`` ``"auto"`` (neither given: both follow the noise gauge, the
+    other two None), ``"fixed"`` (the one not given at ``CONFIDENCE`` or ``NOISE_FLOOR``), or
+    None with the other two for ``paper`` (its rule R_sf >= R_vs has no margin)."""
+    if method != "robust":
+        return {"margins": None, "confidence": None, "noise_floor": None}
+    if confidence is None and noise_floor is None:
+        return {"margins": "auto", "confidence": None, "noise_floor": None}
+    return {"margins": "fixed", "confidence": CONFIDENCE if confidence is None else confidence,
+            "noise_floor": NOISE_FLOOR if noise_floor is None else noise_floor}
 
 
 def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standard_error=None,
@@ -746,7 +777,7 @@ def _require_metres(points: np.ndarray) -> None:
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
                 method: str = "robust", pick_margin_mm: float | None = None,
-                confidence: float = CONFIDENCE, alternatives: int = 0, noise_floor: float = NOISE_FLOOR) -> Regions:
+                confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None) -> Regions:
     """Label every point suitable or not for the cup and choose a pick pose.
 
     Args:
@@ -758,13 +789,15 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
             a third of the rim diameter, 10 mm for the 30 mm cup).
         confidence: ``robust``: how many standard errors the curvature must clear both limits
             by (higher: fewer, surer seats; 0: the plain rule on the estimate).
+            ``confidence`` and ``noise_floor`` both None (the default): both from the cloud's
+            noise gauge (:func:`margins_for_noise`); one of them None: ``CONFIDENCE`` or
+            ``NOISE_FLOOR`` for it. ``Regions.confidence`` and ``Regions.noise_floor`` give the
+            values used.
         alternatives: how many further picks to offer after the best (``Regions.alternatives``),
             each at least a cup radius (D_s / 2) from the picks before it, so that each is
             another seat with another approach (see :func:`choose_picks`).
         noise_floor: ``robust``: the floor under the standard errors, in residual SDs over
-            (D_s/2)^2 (see :func:`smoothed_curvature`; 0.7 with ``confidence=1.5`` scored best
-            on synth scenes with less noise than the default's, e.g. a camera 0.6 m above the
-            table).
+            (D_s/2)^2 (see :func:`smoothed_curvature`).
 
     Returns:
         :class:`Regions`.
@@ -777,10 +810,13 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
-    if not confidence >= 0:
-        raise RegionsError(f"confidence must be >= 0 standard errors, got {confidence}")
-    if not noise_floor >= 0:
-        raise RegionsError(f"noise floor must be >= 0, got {noise_floor}")
+    request = margin_request("robust", confidence, noise_floor)
+    if request["margins"] == "fixed":
+        confidence, noise_floor = request["confidence"], request["noise_floor"]
+        if not confidence >= 0:
+            raise RegionsError(f"confidence must be >= 0 standard errors, got {confidence}")
+        if not noise_floor >= 0:
+            raise RegionsError(f"noise floor must be >= 0, got {noise_floor}")
     if alternatives < 0:
         raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
     pts = np.asarray(points, dtype=np.float64)
@@ -808,6 +844,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     else:
         k, se, nrm, noise = smoothed_curvature(good, r, noise_floor)
         noise_m = noise if np.isfinite(noise) else None
+        if request["margins"] == "auto":
+            confidence, noise_floor = margins_for_noise(noise_m)
         lab = label_from_curvature(k, cup_curvature_mm, se, confidence)
         curvature_se[finite] = se
         with np.errstate(divide="ignore"):
@@ -826,8 +864,9 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
             preferred[finite] = lab & (k - confidence * se > 1.0 / FLAT_RADIUS_M)
     picks = choose_picks(pts, label, normal, radius, margin / 1000.0, refit=(lambda q: _refit(good, r, method, q)),
                          preferred=preferred, count=1 + alternatives, spacing_m=cup_diameter_mm / 2000.0)
+    used = {"confidence": confidence, "noise_floor": noise_floor} if method == "robust" else {}
     return Regions(radius, curvature, label, normal, picks[0], method, cup_curvature_mm, cup_diameter_mm,
-                   n_points=N, curvature_se=curvature_se, noise_m=noise_m, alternatives=picks[1:])
+                   n_points=N, curvature_se=curvature_se, noise_m=noise_m, alternatives=picks[1:], **used)
 
 
 def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):

@@ -13,8 +13,8 @@ import open3d as o3d
 from scipy.spatial import cKDTree
 
 from apple_cli.batch import keep_heap_warm
-from apple_cli.regions import (ANCHOR_SPACING, CONFIDENCE, PRESELECT, anchor_subset, fit_patch, label_cloud,
-                                label_from_curvature, local_quadric_fits, smoothed_curvature)
+from apple_cli.regions import (ANCHOR_SPACING, PRESELECT, anchor_subset, fit_patch, label_cloud, label_from_curvature,
+                                local_quadric_fits, margins_for_noise, smoothed_curvature)
 
 
 def apple_cloud(n=4000, R=0.04, sigma=0.0023, seed=0):
@@ -62,8 +62,8 @@ def main():
     t_robust = best_of(lambda: label_cloud(pts))
 
     def labels_only():
-        k, se, _, _ = smoothed_curvature(pts, 0.015)
-        return label_from_curvature(k, 25.0, se, CONFIDENCE)
+        k, se, _, gauge = smoothed_curvature(pts, 0.015, noise_floor=None)   # the default margins
+        return label_from_curvature(k, 25.0, se, margins_for_noise(gauge)[0])
 
     assert (labels_only() == label_cloud(pts).label).all()
     t_labels = best_of(labels_only)

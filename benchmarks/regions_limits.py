@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.evaluate import load_truth, oracle_clouds, scene_truth_dir
 from apple_cli.recordings import open_recording
-from apple_cli.regions import CONFIDENCE, fit_local_spheres, label_from_curvature, smoothed_curvature
+from apple_cli.regions import fit_local_spheres, label_from_curvature, margins_for_noise, smoothed_curvature
 
 R_VS_MM = 25.0
 PATCH_M = 0.015
@@ -29,11 +29,13 @@ PATCH_M = 0.015
 
 def collect(folders):
     """Per point of the truth-cut first frames: truth curvature, the default's curvature and
-    standard error on the noisy cloud, the hyper-accurate sphere fit there (signed towards the
+    standard error on the noisy cloud, its labels with the margins of the cloud's noise gauge
+    (the shipped rule), the hyper-accurate sphere fit there (signed towards the
     camera, the only outward direction a single view knows), the default's curvature on the
     noise-free points there, and the truth's fit (hyper-accurate sphere over the 15 mm ball) to
     those visible points alone."""
-    cols = {"truth": [], "noisy": [], "se": [], "noisy_hyper": [], "noise_free": [], "visible_truth": []}
+    cols = {"truth": [], "noisy": [], "se": [], "shipped": [], "noisy_hyper": [], "noise_free": [],
+            "visible_truth": []}
     for rec_path in sorted(p for d in folders for p in Path(d).glob("*.bag")):
         truth = load_truth(scene_truth_dir(rec_path))
         with open_recording(rec_path) as rec:
@@ -45,12 +47,15 @@ def collect(folders):
             tpts = truth.point[sel].astype(np.float64)
             _, nn = cKDTree(tpts).query(pts)
             kappa, se, _, _ = smoothed_curvature(pts, PATCH_M)
+            k_floor, se_floor, _, gauge = smoothed_curvature(pts, PATCH_M, noise_floor=None)
+            shipped = label_from_curvature(k_floor, R_VS_MM, se_floor, margins_for_noise(gauge)[0])
             clean = smoothed_curvature(tpts, PATCH_M)[0]
             centre = np.asarray(truth.summary["apples"][k]["centre"], dtype=np.float64)
             visible = fit_local_spheres(tpts, PATCH_M, "hyper", outward=tpts - centre).curvature
             cols["truth"].append(1.0 / truth.radius[sel][nn].astype(np.float64))
             cols["noisy"].append(kappa)
             cols["se"].append(se)
+            cols["shipped"].append(shipped)
             cols["noisy_hyper"].append(fit_local_spheres(pts, PATCH_M, "hyper", outward=-pts).curvature)
             cols["noise_free"].append(clean[nn])
             cols["visible_truth"].append(visible[nn])
@@ -108,8 +113,7 @@ def main():
     for sigma in (float(np.nanstd(noise)), 5.0, 3.0):
         score, upper, lower = best_band(test["truth"] + sigma * rng.standard_normal(len(t_suit)), t_suit)
         print(f"truth + N(0, {sigma:.1f}^2), best band [{lower:g}, {upper:.1f}]: balanced accuracy {score:.3f}")
-    shipped = label_from_curvature(test["noisy"], R_VS_MM, test["se"], CONFIDENCE)
-    print(f"shipped rule (clear both limits by {CONFIDENCE} se): {balanced_accuracy(shipped, t_suit):.3f}")
+    print(f"shipped rule (margins from each cloud's noise gauge): {balanced_accuracy(test['shipped'], t_suit):.3f}")
     _, upper, lower = best_band(train["noisy"], label_from_curvature(train["truth"], R_VS_MM))
     print(f"best plain band on the training scenes [{lower:g}, {upper:.1f}]: "
           f"held-out {balanced_accuracy(band(test['noisy'], upper, lower), t_suit):.3f}")

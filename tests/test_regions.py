@@ -76,9 +76,10 @@ def test_real_d435_walls_are_flat_for_robust_not_for_paper(centre_px, radius_px)
     assert robust.pick.status == "ok" and robust.pick.approach @ normal > np.cos(np.radians(10))
     # the noise gauge reads the sub-millimetre noise across these oblique walls (0.59-0.78 mm)
     assert 0.45e-3 < robust.noise_m < 0.95e-3 and paper.noise_m is None
-    # sub-millimetre noise is where the noise floor is advised: the walls stay flat and suitable
-    floored = label_cloud(pts, noise_floor=0.7, confidence=1.5)
-    assert floored.label.mean() > 0.7 and floored.pick.status == "ok"
+    # sub-millimetre noise: the default takes the quiet clouds' margins, and the walls stay flat
+    # and suitable (0.2.2's fixed margins: 0.68-0.75 of the points)
+    assert (robust.confidence, robust.noise_floor) == (1.5, 0.7) and robust.label.mean() > 0.7
+    assert label_cloud(pts, confidence=2.5).label.mean() > 0.6
 
 
 @pytest.mark.parametrize("R", [0.022, 0.025, 0.030, 0.040])
@@ -535,18 +536,48 @@ def test_confidence_only_removes_seats_and_zero_is_the_plain_rule():
 
 
 def test_regions_cli_records_the_confidence(tmp_path):
+    from apple_cli.regions import margins_for_noise
+
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.027, sigma=0.0023, n=3000, seed=3)))
     out = tmp_path / "out"
     shares = {}
-    for args, recorded in ((["--confidence", "3.5"], 3.5), ([], 2.5), (["--method", "paper"], None)):
+    for args, margins in ((["--confidence", "3.5"], "fixed"), (["--confidence", "2.5"], "fixed"), ([], "auto"),
+                          (["--method", "paper"], None)):
         res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(out), *args])
         assert res.exit_code == 0, res.output
         pick = json.loads((out / "apple.pick.json").read_text())
-        assert pick["confidence"] == recorded   # a new setting is redone, not reused
-        shares[recorded] = pick["suitable_fraction"]
+        assert pick["margins"] == margins   # a new setting is redone, not reused
+        if margins == "fixed":
+            assert (pick["confidence"], pick["noise_floor"]) == (float(args[1]), 0.0)
+        elif margins == "auto":   # what the noise gauge gave, recorded
+            assert (pick["confidence"], pick["noise_floor"]) == margins_for_noise(pick["noise_mm"] / 1000.0)
+        else:
+            assert pick["confidence"] is None and pick["noise_floor"] is None
+        shares[pick["confidence"] if margins == "fixed" else margins] = pick["suitable_fraction"]
     assert shares[3.5] < shares[2.5]
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(out), "--confidence", "-1"])
     assert res.exit_code == 2
+
+
+def test_default_margins_follow_the_noise_gauge():
+    from apple_cli.regions import margins_for_noise
+
+    assert margins_for_noise(1.4e-3) == (2.5, 0.0) and margins_for_noise(3e-3) == (2.5, 0.0)
+    assert margins_for_noise(1.1e-3) == pytest.approx((1.5, 0.7)) and margins_for_noise(0.2e-3) == (1.5, 0.7)
+    assert margins_for_noise(1.25e-3) == pytest.approx((2.0, 0.35))
+    assert margins_for_noise(None) == (2.5, 0.0) and margins_for_noise(float("nan")) == (2.5, 0.0)
+    # a quiet cloud (0.8 mm of depth noise; gauge 0.54 mm) and a noisy one (2.3 mm; 1.63 mm):
+    # the default takes the gauge's margins and labels and picks as if they had been given
+    for sigma, expected in ((0.0008, (1.5, 0.7)), (0.0023, (2.5, 0.0))):
+        pts = sphere_view(0.03, sigma=sigma, n=4000, seed=2)
+        auto = label_cloud(pts)
+        assert (auto.confidence, auto.noise_floor) == margins_for_noise(auto.noise_m) == expected
+        given = label_cloud(pts, confidence=expected[0], noise_floor=expected[1])
+        assert (given.label == auto.label).all() and given.pick.index == auto.pick.index
+    # one margin given: the other at its fixed default, not the gauge's
+    alone = label_cloud(sphere_view(0.03, sigma=0.0008, n=4000, seed=2), confidence=1.5)
+    assert (alone.confidence, alone.noise_floor) == (1.5, 0.0)
+    assert label_cloud(pts, method="paper").confidence is None
 
 
 def test_evaluate_regions_on_synth_truth(synth_noisy):
@@ -707,7 +738,7 @@ def test_noise_floor_widens_the_margins_by_the_residual(tmp_path):
     # point of a sphere just rounder than it becomes suitable
     for R in (0.024, 0.026):
         clean = sphere_view(R)
-        plain, floored = label_cloud(clean).label, label_cloud(clean, noise_floor=0.7).label
+        plain, floored = label_cloud(clean, noise_floor=0.0).label, label_cloud(clean, noise_floor=0.7).label
         assert not (floored & ~plain).any() and (R < 0.025 or floored.all())
     # noisy: every error grows by at least the floor, 0.7 x the residual SD / (D_s/2)^2
     noisy = sphere_view(0.035, sigma=0.0015, seed=3)
@@ -716,7 +747,7 @@ def test_noise_floor_widens_the_margins_by_the_residual(tmp_path):
     ok = np.isfinite(se0)
     assert np.all(se1[ok] >= se0[ok]) and np.median(se1[ok]) > 0.7 * 0.5 * noise / 0.015 ** 2
     # at one confidence a wider margin can only take seats away, never add one
-    wider, plain = label_cloud(noisy, noise_floor=0.7).label, label_cloud(noisy).label
+    wider, plain = label_cloud(noisy, noise_floor=0.7).label, label_cloud(noisy, noise_floor=0.0).label
     assert not (wider & ~plain).any() and wider.sum() < plain.sum()
     with pytest.raises(Exception, match="noise floor must be >= 0"):
         label_cloud(noisy, noise_floor=-1)
@@ -725,6 +756,7 @@ def test_noise_floor_widens_the_margins_by_the_residual(tmp_path):
 
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(noisy))
     args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")]
-    for extra, floor in ((["--noise-floor", "0.7", "--confidence", "1.5"], 0.7), ([], 0.0)):
+    for extra, floor in ((["--noise-floor", "0.7", "--confidence", "1.5"], 0.7), (["--confidence", "2.5"], 0.0)):
         assert CliRunner().invoke(cli, args + extra).exit_code == 0
-        assert json.loads((tmp_path / "out" / "apple.pick.json").read_text())["noise_floor"] == floor
+        pick = json.loads((tmp_path / "out" / "apple.pick.json").read_text())
+        assert pick["noise_floor"] == floor and pick["margins"] == "fixed"
