@@ -810,7 +810,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
-    request = margin_request("robust", confidence, noise_floor)
+    request = margin_request("robust", confidence, noise_floor)  # given values are checked for either method
     if request["margins"] == "fixed":
         confidence, noise_floor = request["confidence"], request["noise_floor"]
         if not confidence >= 0:

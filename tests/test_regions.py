@@ -574,8 +574,13 @@ def test_default_margins_follow_the_noise_gauge():
         assert (auto.confidence, auto.noise_floor) == margins_for_noise(auto.noise_m) == expected
         given = label_cloud(pts, confidence=expected[0], noise_floor=expected[1])
         assert (given.label == auto.label).all() and given.pick.index == auto.pick.index
+        assert np.array_equal(given.curvature_se, auto.curvature_se, equal_nan=True)
+    # the quiet cloud's floor is applied, not only recorded: it more than doubles the errors
+    quiet = sphere_view(0.03, sigma=0.0008, n=4000, seed=2)
+    no_floor = label_cloud(quiet, confidence=1.5, noise_floor=0.0)
+    assert np.nanmedian(label_cloud(quiet).curvature_se) > 2 * np.nanmedian(no_floor.curvature_se)
     # one margin given: the other at its fixed default, not the gauge's
-    alone = label_cloud(sphere_view(0.03, sigma=0.0008, n=4000, seed=2), confidence=1.5)
+    alone = label_cloud(quiet, confidence=1.5)
     assert (alone.confidence, alone.noise_floor) == (1.5, 0.0)
     assert label_cloud(pts, method="paper").confidence is None
 
