@@ -151,9 +151,10 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
 
     Returns:
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
-        "valid_pick_rate_ci95", "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median",
+        "valid_pick_rate_ci95", "full_clearance_share", "valid_pick_rate_full_clearance",
+        "valid_pick_rate_relaxed", "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median",
         "apples", "points", ...}``; ``valid_pick_rate_ci95`` is the rate's 95 % Wilson interval
-        (:func:`wilson_interval`); the jitter is how far an apple's pick moves from one group to
+        (:func:`wilson_interval`; also for the rates split by :attr:`Pick.full_clearance`); the jitter is how far an apple's pick moves from one group to
         the next (None for one group); ``noise_mm_median`` is the median over apples of
         :attr:`Regions.noise_m` (``robust``; None for ``paper``), for comparing recordings'
         noise with these scenes'. ``margins``, ``confidence`` and ``noise_floor`` say what was
@@ -168,7 +169,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     from apple_cli.recordings import open_recording
 
     tot = {"tp": 0, "tn": 0, "fp": 0, "fn": 0}
-    rerr, picks, jitter, noise, used = [], [], [], [], []
+    rerr, picks, jitter, noise, used, full = [], [], [], [], [], []
     for rec_path in scenes:
         truth = load_truth(scene_truth_dir(rec_path))
         stop = frame_index + fuse * groups
@@ -189,6 +190,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                     tot[key] += s[key]
                 rerr += s["radius_err"]
                 picks.append(s["pick_valid"])
+                full.append(bool(reg.pick.full_clearance))
                 if reg.noise_m is not None:
                     noise.append(reg.noise_m * 1000.0)
                 if reg.confidence is not None:
@@ -203,6 +205,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "radius_error_median": float(np.median(rerr)) if rerr else None,
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
             "valid_pick_rate_ci95": wilson_interval(int(np.sum(picks)), len(picks)) if picks else None,
+            **_by_clearance(picks, full),
             "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "noise_mm_median": float(np.median(noise)) if noise else None,
@@ -211,6 +214,17 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "confidence_median": float(np.median([c for c, _ in used])) if used else None,
             "noise_floor_median": float(np.median([f for _, f in used])) if used else None,
             "noise_free_points": noise_free_points}
+
+
+def _by_clearance(valid: list[bool], full: list[bool]) -> dict:
+    """The share of picks that kept the whole pick margin, and the valid-pick rate of those
+    (``full_clearance``) and of the rest (``relaxed``: the margin relaxed, or no pick)."""
+    valid, full = np.asarray(valid, dtype=bool), np.asarray(full, dtype=bool)
+    out = {"full_clearance_share": float(full.mean()) if len(full) else None}
+    for name, sel in (("full_clearance", full), ("relaxed", ~full)):
+        out[f"valid_pick_rate_{name}"] = float(valid[sel].mean()) if sel.any() else None
+        out[f"valid_pick_rate_{name}_ci95"] = wilson_interval(int(valid[sel].sum()), int(sel.sum())) if sel.any() else None
+    return out
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> list[float]:

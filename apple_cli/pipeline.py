@@ -18,7 +18,7 @@ from apple_cli.ply import PointCloud, write_ply
 from apple_cli.regions import label_cloud, margin_request
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
-                   "radius_mm", "margin_mm", "method", "noise_mm"]
+                   "radius_mm", "margin_mm", "method", "noise_mm", "full_clearance"]
 
 
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
@@ -212,7 +212,8 @@ def regions_row(doc: dict) -> dict:
     return {"cloud": doc["cloud"], "status": doc["status"], "n_points": doc["n_points"],
             "suitable_fraction": None if frac is None else round(frac, 6), "x": pos[0], "y": pos[1], "z": pos[2],
             "ux": app[0], "uy": app[1], "uz": app[2], "radius_mm": doc["radius_mm"], "margin_mm": doc["margin_mm"],
-            "method": doc["method"], "noise_mm": doc.get("noise_mm")}
+            "method": doc["method"], "noise_mm": doc.get("noise_mm"),
+            "full_clearance": None if doc.get("full_clearance") is None else int(doc["full_clearance"])}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:

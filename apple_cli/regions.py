@@ -252,6 +252,9 @@ class Pick:
         radius_mm: fitted local radius at the pick (signed: negative is concave).
         margin_mm: distance from the pick to the nearest unsuitable or unknown point.
         facing_deg: angle between the approach and the camera's line of sight.
+        full_clearance: whether the pick keeps the whole pick margin (D_s/3 unless asked) from
+            every unsuitable point and the silhouette; False where no seat had it and the
+            margin was relaxed (such picks fail several times as often), None without a pick.
     """
 
     status: str
@@ -262,12 +265,13 @@ class Pick:
     radius_mm: float | None = None
     margin_mm: float | None = None
     facing_deg: float | None = None
+    full_clearance: bool | None = None
 
     def as_dict(self) -> dict:
         """Plain values, for JSON."""
         return {"status": self.status, "position": self.position, "approach": self.approach,
                 "orientation_xyzw": self.orientation_xyzw, "radius_mm": self.radius_mm,
-                "margin_mm": self.margin_mm, "facing_deg": self.facing_deg}
+                "margin_mm": self.margin_mm, "facing_deg": self.facing_deg, "full_clearance": self.full_clearance}
 
 
 @dataclass
@@ -958,7 +962,8 @@ def choose_picks(points, label, normal, radius, margin_m: float, refit=None, pre
         approach = -n / np.linalg.norm(n)
         picks.append(Pick("ok", i, position, approach, approach_quaternion(approach),
                           float(radius[i] * 1000.0), float(clearance.values[best] * 1000.0),
-                          float(np.degrees(np.arccos(np.clip(facing[best], -1, 1))))))
+                          float(np.degrees(np.arccos(np.clip(facing[best], -1, 1)))),
+                          full_clearance=bool(clearance.values[best] >= margin_m)))
         open_ &= np.linalg.norm(points[idx] - points[i], axis=1) >= spacing_m
     return picks
 

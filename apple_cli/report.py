@@ -19,8 +19,8 @@ import numpy as np
 from apple_cli.errors import AppleSuctionError
 
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
-                   "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_no_suitable_region",
-                   "picks_too_few_points", "noise_mm_median"]
+                   "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_full_clearance",
+                   "picks_no_suitable_region", "picks_too_few_points", "noise_mm_median"]
 
 
 class ReportError(AppleSuctionError):
@@ -110,7 +110,11 @@ def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
     noise = [float(p["noise_mm"]) for p in mine if p.get("noise_mm")]   # robust only
     status = [p["status"] for p in mine]
     return {"clouds": len(clouds), "suitable_fraction_mean": round(float(np.mean(fracs)), 4) if fracs else None,
-            "picks_ok": status.count("ok"), "picks_no_suitable_region": status.count("no-suitable-region"),
+            "picks_ok": status.count("ok"),
+            # regions.csv from before 0.2.3 lacks the column: not counted, rather than counted as relaxed
+            "picks_full_clearance": (sum(p["full_clearance"] == "1" for p in mine)
+                                     if all("full_clearance" in p for p in mine) else None),
+            "picks_no_suitable_region": status.count("no-suitable-region"),
             "picks_too_few_points": status.count("too-few-points"),
             "noise_mm_median": round(float(np.median(noise)), 4) if noise else None}
 

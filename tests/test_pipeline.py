@@ -173,6 +173,26 @@ def test_mcap_round_trip(chain, tmp_path):
                                                 1.0 - pick0["position"][2]])
     markers = [m for t, m in msgs if t == "/apple_suction/markers"][0].markers
     assert {mk.type for mk in markers} == {0, 3}  # arrows and cylinders
+    # the cup discs are amber where the pick kept its whole clearance, red where it was relaxed
+    docs = [json.loads((chain / "regions" / (Path(r["cloud"]).name[:-4] + ".pick.json")).read_text())
+            for r in rows if r["cloud"]]
+    full = [d["full_clearance"] for d in docs if d["status"] == "ok"]
+    assert [mk.color.g for mk in markers if mk.type == 3] == pytest.approx([0.8 if f else 0.2 for f in full])
+
+
+def test_cup_markers_show_relaxed_picks():
+    # a relaxed pick's cup disc is red, a full-clearance one amber (an older pick.json: amber)
+    from rosbags.typesys import Stores, get_typestore
+
+    from apple_cli.export import _markers
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    header = ts.types["std_msgs/msg/Header"](stamp=ts.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                                             frame_id="camera_color_optical_frame")
+    pose = {"position": [0.0, 0.0, 0.7], "approach": [0.0, 0.0, 1.0], "orientation_xyzw": [0.0, 0.0, 0.0, 1.0]}
+    picks = [{**pose, "full_clearance": True}, {**pose, "full_clearance": False}, pose]
+    discs = [mk for mk in _markers(ts, header, picks, 0.03, False).markers if mk.type == 3]
+    assert [(mk.color.r, round(mk.color.g, 3)) for mk in discs] == [(1.0, 0.8), (1.0, 0.2), (1.0, 0.8)]
 
 
 def test_mcap_carries_the_alternative_picks(chain, tmp_path):
@@ -222,6 +242,9 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
         assert float(row["suitable_fraction_mean"]) == pytest.approx(np.mean(fr), abs=1e-4)
         noise = [float(reg[Path(d["cloud"]).name]["noise_mm"]) for d in mine if d["cloud"]]
         assert float(row["noise_mm_median"]) == pytest.approx(np.median(noise), abs=1e-4)
+        full = [json.loads((chain / "regions" / f"{Path(d['cloud']).stem}.pick.json").read_text())["full_clearance"]
+                for d in mine if d["cloud"]]
+        assert int(row["picks_full_clearance"]) == sum(f is True for f in full)
     md = (tmp_path / "summary.md").read_text()
     rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
     assert f"port d_s {rec['port_diameter_mm']:g} mm" in md

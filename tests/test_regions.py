@@ -114,6 +114,20 @@ def test_concave_dimple_is_unsuitable_for_robust_not_for_paper():
     assert np.linalg.norm(robust.pick.position[:2]) > rd and robust.pick.margin_mm >= 10
 
 
+def test_pick_says_when_its_margin_was_relaxed():
+    # a flat disc: 25 mm across the centre leaves the whole 10 mm margin from the silhouette; on an
+    # 8 mm disc no seat has it, so the margin is relaxed and the pick says so
+    rng = np.random.default_rng(0)
+    for rd, n, full in ((0.025, 4000, True), (0.008, 600, False)):
+        xy = rng.uniform(-rd, rd, size=(2 * n, 2))
+        xy = xy[(xy ** 2).sum(axis=1) < rd ** 2][:n]
+        reg = label_cloud(np.column_stack([xy, np.full(len(xy), 0.7)]), alternatives=2)
+        assert reg.label.all() and reg.pick.status == "ok" and reg.pick.full_clearance is full
+        assert (reg.pick.margin_mm >= 10.0) is full and reg.pick.margin_mm <= rd * 1000
+        assert all(a.full_clearance is (a.margin_mm >= 10.0) for a in reg.alternatives)
+    assert label_cloud(np.zeros((5, 3)) + [0, 0, 0.7]).pick.full_clearance is None
+
+
 def test_pick_keeps_margin_from_unsuitable_points():
     pts = sphere_view(0.04, n=8000)
     reg = label_cloud(pts, pick_margin_mm=10)
@@ -434,7 +448,8 @@ def test_regions_cli_outputs(tmp_path):
     # sphere leaves microns about its fits
     expected = label_cloud(read_ply(tmp_path / "in" / "apple.ply").points).noise_m * 1000.0
     assert pick["noise_mm"] == pytest.approx(expected, rel=1e-9) and 0 < pick["noise_mm"] < 0.02
-    assert rows[1].endswith(f",robust,{pick['noise_mm']:.6f}")
+    # the sphere's cap leaves room for the whole pick margin
+    assert rows[1].endswith(f",robust,{pick['noise_mm']:.6f},1") and pick["full_clearance"] is True
     # same input, same bytes
     first = (tmp_path / "out" / "apple.regions.ply").read_bytes()
     CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")])
