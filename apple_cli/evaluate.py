@@ -154,13 +154,13 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         "valid_pick_rate_ci95", "full_clearance_share", "valid_pick_rate_full_clearance",
         "valid_pick_rate_relaxed", "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median",
         "apples", "points", ...}``; ``valid_pick_rate_ci95`` is the rate's 95 % Wilson interval
-        (:func:`wilson_interval`; also for the rates split by :attr:`Pick.full_clearance`); the jitter is how far an apple's pick moves from one group to
-        the next (None for one group); ``noise_mm_median`` is the median over apples of
-        :attr:`Regions.noise_m` (``robust``; None for ``paper``), for comparing recordings'
-        noise with these scenes'. ``margins``, ``confidence`` and ``noise_floor`` say what was
-        asked (:func:`~apple_cli.regions.margin_request`), ``confidence_median`` and
-        ``noise_floor_median`` what the clouds used (``robust``; under ``auto`` each cloud's
-        own).
+        (:func:`wilson_interval`; also for the rates split by :attr:`Pick.full_clearance`); the
+        jitter is how far an apple's pick moves from one group to the next (None for one group);
+        ``noise_mm_median`` is the median over apples of :attr:`Regions.noise_m` (``robust``;
+        None for ``paper``), for comparing recordings' noise with these scenes'. ``margins``,
+        ``confidence`` and ``noise_floor`` say what was asked
+        (:func:`~apple_cli.regions.margin_request`), ``confidence_median`` and
+        ``noise_floor_median`` what the clouds used (``robust``; under ``auto`` each cloud's own).
 
     Raises:
         EvaluationError: a recording without truth or without enough frames.
@@ -222,8 +222,9 @@ def _by_clearance(valid: list[bool], full: list[bool]) -> dict:
     valid, full = np.asarray(valid, dtype=bool), np.asarray(full, dtype=bool)
     out = {"full_clearance_share": float(full.mean()) if len(full) else None}
     for name, sel in (("full_clearance", full), ("relaxed", ~full)):
-        out[f"valid_pick_rate_{name}"] = float(valid[sel].mean()) if sel.any() else None
-        out[f"valid_pick_rate_{name}_ci95"] = wilson_interval(int(valid[sel].sum()), int(sel.sum())) if sel.any() else None
+        some = bool(sel.any())
+        out[f"valid_pick_rate_{name}"] = float(valid[sel].mean()) if some else None
+        out[f"valid_pick_rate_{name}_ci95"] = wilson_interval(int(valid[sel].sum()), int(sel.sum())) if some else None
     return out
 
 
