@@ -615,6 +615,11 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     assert robust["valid_pick_rate"] >= 2 / 3
     lo, hi = robust["valid_pick_rate_ci95"]
     assert lo < robust["valid_pick_rate"] <= hi <= 1
+    # the rate split by full clearance adds back up to the whole
+    share, n = robust["full_clearance_share"], robust["apples"]
+    parts = [(share, robust["valid_pick_rate_full_clearance"]), (1 - share, robust["valid_pick_rate_relaxed"])]
+    assert sum(w * (r or 0.0) for w, r in parts) == pytest.approx(robust["valid_pick_rate"])
+    assert 0 < share and round(share * n) == pytest.approx(share * n)
     ceiling = evaluate_regions(bag, "robust", noise_free_points=True)
     assert ceiling["noise_free_points"] and ceiling["radius_error_median"] < 0.03
     assert ceiling["tpr"] > 0.95
