@@ -436,6 +436,7 @@ def test_regions_cli_outputs(tmp_path):
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out"),
                                    "--camera-to-base", str(base)])
     assert res.exit_code == 0, res.output
+    assert "1 cloud(s), 1 with a pick (1 with full clearance)" in res.output
     pick = json.loads((tmp_path / "out" / "apple.pick.json").read_text())
     assert pick["status"] == "ok" and pick["n_points"] == 4000 and pick["suitable_fraction"] == 1.0
     assert pick["base"]["position"][0] == pytest.approx(0.5 + pick["position"][0])

@@ -41,5 +41,6 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
     if rows or not failures:  # nothing written when every input failed
         write_regions_table(Path(output) / "regions.csv", rows)
         ok = sum(r["status"] == "ok" for r in rows)
-        click.echo(f"{len(rows)} cloud(s), {ok} with a pick -> {output}")
+        full = sum(r["full_clearance"] == 1 for r in rows)
+        click.echo(f"{len(rows)} cloud(s), {ok} with a pick ({full} with full clearance) -> {output}")
     finish_batch(failures, len(files))
