@@ -50,13 +50,15 @@ ANCHOR_SPACING = 0.33     # robust: one fit per voxel of this fraction of the cu
 CONFIDENCE = 2.5          # robust: standard errors the curvature must clear the limits by
 NOISE_FLOOR = 0.0         # robust: each fit's standard error is at least this many residual SDs
 #                           over (D_s/2)^2 (0: the white-noise error alone; see smoothed_curvature)
-# robust, unless margins are given: they follow each cloud's noise gauge. At the synth default's
-# noise (gauge 1.44 mm) CONFIDENCE alone scored best; on quieter clouds (0.83-0.95 mm: the table
-# 0.6 m away, noise x0.6) the white-noise errors undercount the scatter more and this pair did
-# (both chosen on the training scenes); linear in between
-QUIET_MARGINS = (1.5, 0.7)  # (confidence, noise floor) at a gauge of QUIET_NOISE_M or less
-QUIET_NOISE_M = 1.1e-3
-NOISY_NOISE_M = 1.4e-3      # (CONFIDENCE, NOISE_FLOOR) at this gauge and more
+# robust, unless margins are given: (noise gauge m, confidence, noise floor), linear in the gauge
+# between rows and constant beyond the ends. At the synth default's noise (gauge 1.44 mm)
+# CONFIDENCE alone scored best; on quieter clouds (0.83-0.95 mm: the table 0.6 m away, noise
+# x0.6) the white-noise errors undercount the scatter more and a floor with a lower confidence
+# did; on noisier ones (2.1-2.3 mm: noise x1.5, the table 1.0 m away) 2.5 errors left too little
+# surface, and a lower confidence kept more seats with the whole clearance (all chosen on the
+# training scenes)
+GAUGE_MARGINS = ((1.1e-3, 1.5, 0.7), (1.4e-3, CONFIDENCE, NOISE_FLOOR), (1.8e-3, CONFIDENCE, NOISE_FLOOR),
+                 (2.2e-3, 1.5, 0.0))
 PICK_CLEARANCE_WEIGHT = 1.0  # clearance up to twice the margin weighs as much as facing the camera
 
 
@@ -716,13 +718,12 @@ def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float | N
 
 
 def margins_for_noise(noise_m: float | None) -> tuple[float, float]:
-    """The default ``(confidence, noise_floor)`` for a cloud whose noise gauge reads
-    ``noise_m``: ``(CONFIDENCE, NOISE_FLOOR)`` at ``NOISY_NOISE_M`` and more, ``QUIET_MARGINS``
-    at ``QUIET_NOISE_M`` and less, linear in between; the former when nothing was fitted."""
+    """The default ``(confidence, noise_floor)`` for a cloud whose noise gauge reads ``noise_m``:
+    interpolated in ``GAUGE_MARGINS``; ``(CONFIDENCE, NOISE_FLOOR)`` when nothing was fitted."""
     if noise_m is None or not np.isfinite(noise_m):
         return CONFIDENCE, NOISE_FLOOR
-    w = float(np.clip((NOISY_NOISE_M - noise_m) / (NOISY_NOISE_M - QUIET_NOISE_M), 0.0, 1.0))
-    return CONFIDENCE + w * (QUIET_MARGINS[0] - CONFIDENCE), NOISE_FLOOR + w * (QUIET_MARGINS[1] - NOISE_FLOOR)
+    gauge, confidence, floor = (np.array(column) for column in zip(*GAUGE_MARGINS))
+    return float(np.interp(noise_m, gauge, confidence)), float(np.interp(noise_m, gauge, floor))
 
 
 def margin_request(method: str, confidence: float | None, noise_floor: float | None) -> dict:

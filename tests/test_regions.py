@@ -578,13 +578,15 @@ def test_regions_cli_records_the_confidence(tmp_path):
 def test_default_margins_follow_the_noise_gauge():
     from apple_cli.regions import margins_for_noise
 
-    assert margins_for_noise(1.4e-3) == (2.5, 0.0) and margins_for_noise(3e-3) == (2.5, 0.0)
+    assert margins_for_noise(1.4e-3) == (2.5, 0.0) == margins_for_noise(1.8e-3)
     assert margins_for_noise(1.1e-3) == pytest.approx((1.5, 0.7)) and margins_for_noise(0.2e-3) == (1.5, 0.7)
     assert margins_for_noise(1.25e-3) == pytest.approx((2.0, 0.35))
+    assert margins_for_noise(2.0e-3) == pytest.approx((2.0, 0.0)) and margins_for_noise(3e-3) == (1.5, 0.0)
     assert margins_for_noise(None) == (2.5, 0.0) and margins_for_noise(float("nan")) == (2.5, 0.0)
-    # a quiet cloud (0.8 mm of depth noise; gauge 0.54 mm) and a noisy one (2.3 mm; 1.63 mm):
-    # the default takes the gauge's margins and labels and picks as if they had been given
-    for sigma, expected in ((0.0008, (1.5, 0.7)), (0.0023, (2.5, 0.0))):
+    # a quiet cloud (0.8 mm of depth noise; gauge 0.54 mm), one at the synth default's noise
+    # (2.3 mm; 1.63 mm) and a loud one (3.5 mm; 2.46 mm): the default takes the gauge's margins
+    # and labels and picks as if they had been given
+    for sigma, expected in ((0.0008, (1.5, 0.7)), (0.0023, (2.5, 0.0)), (0.0035, (1.5, 0.0))):
         pts = sphere_view(0.03, sigma=sigma, n=4000, seed=2)
         auto = label_cloud(pts)
         assert (auto.confidence, auto.noise_floor) == margins_for_noise(auto.noise_m) == expected

@@ -42,19 +42,19 @@ def cup_options(f):
 def margin_options(f):
     """``--confidence --noise-floor``: the margins of the default method's labels; without
     either, both follow each cloud's noise gauge."""
-    from apple_cli.regions import CONFIDENCE, NOISE_FLOOR, NOISY_NOISE_M, QUIET_MARGINS, QUIET_NOISE_M
+    from apple_cli.regions import CONFIDENCE, GAUGE_MARGINS, NOISE_FLOOR
 
-    quiet, noisy = f"{QUIET_NOISE_M * 1e3:g} mm", f"{NOISY_NOISE_M * 1e3:g} mm"
+    table = ", ".join(f"{c:g} / {fl:g} at {g * 1e3:g} mm" for g, c, fl in GAUGE_MARGINS)
+    auto = (f"Without margin options both follow each cloud's noise gauge (confidence / floor: {table}, "
+            f"linear between, constant beyond)")
     f = click.option("--noise-floor", type=click.FloatRange(min=0), show_default="from the noise gauge",
                      help=f"robust: a floor under each standard error, in residual SDs over (D_s/2)^2, for the "
-                          f"noise neighbouring points share. Without margin options: {NOISE_FLOOR:g} for clouds "
-                          f"whose noise gauge reads {noisy} or more, {QUIET_MARGINS[1]:g} at {quiet} or less, "
-                          f"linear between; given alone, the confidence is {CONFIDENCE:g}.")(f)
+                          f"noise neighbouring points share. {auto}; given alone, the confidence is "
+                          f"{CONFIDENCE:g}.")(f)
     return click.option("--confidence", type=click.FloatRange(min=0), show_default="from the noise gauge",
                         help=f"robust: standard errors the curvature must clear both limits by (higher: fewer, "
-                             f"surer seats; 0: the plain rule). Without margin options: {CONFIDENCE:g} at a "
-                             f"noise gauge of {noisy} or more, {QUIET_MARGINS[0]:g} at {quiet} or less; given "
-                             f"alone, the noise floor is {NOISE_FLOOR:g}.")(f)
+                             f"surer seats; 0: the plain rule). {auto}; given alone, the noise floor is "
+                             f"{NOISE_FLOOR:g}.")(f)
 
 
 def _multiple_of_32(ctx, param, value):
