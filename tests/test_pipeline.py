@@ -245,6 +245,7 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
         full = [json.loads((chain / "regions" / f"{Path(d['cloud']).stem}.pick.json").read_text())["full_clearance"]
                 for d in mine if d["cloud"]]
         assert int(row["picks_full_clearance"]) == sum(f is True for f in full)
+    assert sum(int(row["picks_full_clearance"]) for row in summary.values()) > 0   # not all relaxed
     md = (tmp_path / "summary.md").read_text()
     rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
     assert f"port d_s {rec['port_diameter_mm']:g} mm" in md
