@@ -10,7 +10,7 @@ from click.testing import CliRunner
 
 from apple_cli.cli import cli
 from apple_cli.ply import PlyError, PointCloud, read_ply, write_ply
-from apple_cli.regions import fit_local_spheres, label_cloud
+from apple_cli.regions import RegionsError, fit_local_spheres, label_cloud
 
 
 def sphere_view(R, centre=(0.01, -0.02, 0.75), n=6000, sigma=0.0, seed=0, cap=0.3):
@@ -164,7 +164,7 @@ def test_alternative_picks_are_other_seats_with_the_same_margin(tmp_path):
     # best first: the score (facing, then clearance) does not rise along the list
     facing = [a.facing_deg for a in picks]
     assert facing[0] == min(facing)
-    with pytest.raises(Exception, match="alternatives must be >= 0"):
+    with pytest.raises(RegionsError, match="alternatives must be >= 0"):
         label_cloud(pts, alternatives=-1)
     # the CLI: pick.json lists them (with the base frame when asked); a run without them redoes the file
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(pts))
@@ -215,8 +215,6 @@ def test_nan_and_duplicate_points():
 def test_a_cloud_not_in_metres_is_refused_with_a_hint(tmp_path, scale):
     # centimetres or millimetres put every point beyond any camera's range; without the check
     # all of them were dropped as corrupt and the cloud reported as having too few points
-    from apple_cli.regions import RegionsError
-
     pts = sphere_view(0.04, n=3000)
     with pytest.raises(RegionsError, match=r"median \d+(\.\d+)? m from the camera.*millimetres"):
         label_cloud(pts * scale)
@@ -409,7 +407,7 @@ def test_bad_camera_to_base_is_refused_before_any_output(tmp_path, matrix, messa
 
 def test_camera_to_base_as_translation_and_quaternion(tmp_path):
     from apple_cli.camera import quaternion_to_rotation
-    from apple_cli.pipeline import load_camera_to_base
+    from apple_cli.pipeline import PipelineError, load_camera_to_base
 
     q = np.array([0.1, -0.7, 0.2, 0.67])
     q /= np.linalg.norm(q)
@@ -425,7 +423,7 @@ def test_camera_to_base_as_translation_and_quaternion(tmp_path):
         (tmp_path / name).write_text(json.dumps(doc, default=float))
         assert np.allclose(load_camera_to_base(tmp_path / name), matrix, atol=1e-12), name
     (tmp_path / "bad.json").write_text(json.dumps({"translation": t, "rotation_xyzw": [0, 0, 0, 2]}))
-    with pytest.raises(Exception, match="unit quaternion"):
+    with pytest.raises(PipelineError, match="unit quaternion"):
         load_camera_to_base(tmp_path / "bad.json")
 
 
@@ -536,7 +534,7 @@ def test_confidence_rule_is_conservative_only_near_the_limit():
 
 
 def test_confidence_only_removes_seats_and_zero_is_the_plain_rule():
-    from apple_cli.regions import RegionsError, label_from_curvature
+    from apple_cli.regions import label_from_curvature
 
     # a 27 mm sphere under D435-like noise reads close to the lip's 40 1/m
     pts = sphere_view(0.027, sigma=0.0023, n=3000, seed=3)
@@ -777,7 +775,7 @@ def test_noise_floor_widens_the_margins_by_the_residual(tmp_path):
     # at one confidence a wider margin can only take seats away, never add one
     wider, plain = label_cloud(noisy, noise_floor=0.7).label, label_cloud(noisy, noise_floor=0.0).label
     assert not (wider & ~plain).any() and wider.sum() < plain.sum()
-    with pytest.raises(Exception, match="noise floor must be >= 0"):
+    with pytest.raises(RegionsError, match="noise floor must be >= 0"):
         label_cloud(noisy, noise_floor=-1)
     # the CLI records it, and a run with another floor redoes the file
     from apple_cli.ply import PointCloud, write_ply
