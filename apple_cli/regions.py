@@ -885,7 +885,8 @@ def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):
 
 def choose_pick(points, label, normal, radius, margin_m: float, refit=None, preferred=None) -> Pick:
     """The suitable point that faces the camera best, with ``margin_m`` of clearance from every
-    unsuitable or unfitted point (relaxed by halves down to 2 mm when none has it).
+    unsuitable or unfitted point (when none has it, the margin is halved until some point has it,
+    down to the first half at or under 2 mm: 10, 5, 2.5, 1.25 mm for a margin of 10 mm).
 
     Args:
         refit: optional ``f(point) -> (position, normal)`` of one point, for a precise position and
