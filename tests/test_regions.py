@@ -128,6 +128,25 @@ def test_pick_says_when_its_margin_was_relaxed():
     assert label_cloud(np.zeros((5, 3)) + [0, 0, 0.7]).pick.full_clearance is None
 
 
+def test_relaxed_margin_stops_at_the_first_half_under_2_mm():
+    # a suitable strip across a 60 mm plate facing the camera: the margin of 10 mm is halved to
+    # 5, 2.5 and at last 1.25 mm, so a strip whose centre line is 1.75 mm from the nearest
+    # unsuitable point still gets a pick and one 1.0 mm from it gets none (grid of 0.25 mm)
+    from apple_cli.regions import choose_pick
+
+    g = np.arange(-30.0, 30.25, 0.25) * 1e-3
+    x, y = np.meshgrid(g, g)
+    pts = np.column_stack([x.ravel(), y.ravel(), np.full(x.size, 0.7)])
+    normal = np.tile([0.0, 0.0, -1.0], (len(pts), 1))
+    radius = np.full(len(pts), np.inf)
+    for half_width_mm, status in ((1.5, "ok"), (0.75, "no-suitable-region")):
+        label = np.abs(pts[:, 0]) < half_width_mm * 1e-3 + 1e-9
+        pick = choose_pick(pts, label, normal, radius, 0.010)
+        assert pick.status == status
+        if status == "ok":
+            assert pick.margin_mm == pytest.approx(1.75) and pick.full_clearance is False
+
+
 def test_pick_keeps_margin_from_unsuitable_points():
     pts = sphere_view(0.04, n=8000)
     reg = label_cloud(pts, pick_margin_mm=10)
