@@ -163,8 +163,11 @@ def test_table_distance_moves_the_table_and_keeps_the_apples_in_view():
     for k, ap in enumerate(near.apples):
         assert 0.5 - 0.1 < ap.centre[2] < 0.5
         assert (rendered.labels == k + 1).sum() > 2000
-    # the default distance draws the very same scene as before the option
+    # the default distance draws the very same scene as before the option (the first apple's
+    # centre as 0.2.2, which had no option, placed it)
     a, b = make_scene(4, 4, 4, 0), make_scene(4, 4, 4, 0, table_distance_m=0.8)
     assert all(np.array_equal(x.centre, y.centre) for x, y in zip(a.apples, b.apples))
+    assert a.apples[0].centre.tolist() == pytest.approx([0.2319012028942963, -0.044425178175232664,
+                                                         0.7593649990184085], abs=1e-12)
     with pytest.raises(SynthError, match="400-1500 mm"):
         make_scene(4, table_distance_m=0.3)
