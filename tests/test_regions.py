@@ -304,6 +304,44 @@ def test_ply_ascii_and_bad_files(tmp_path):
         read_ply(tmp_path / "junk.ply")
 
 
+@pytest.mark.parametrize("kind", ["cloud-ascii", "cloud-binary", "mesh-ascii", "mesh-binary"])
+def test_ply_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
+    import open3d as o3d
+
+    what, encoding = kind.split("-")
+    ascii_ = encoding == "ascii"
+    path = tmp_path / f"apple_{kind}.ply"
+    if what == "cloud":   # double x y z, normals, uchar colours
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sphere_view(0.035, n=3000, sigma=0.0013, seed=2)))
+        pc.colors = o3d.utility.Vector3dVector(np.random.default_rng(1).integers(0, 256, (3000, 3)) / 255.0)
+        pc.estimate_normals()
+        o3d.io.write_point_cloud(str(path), pc, write_ascii=ascii_)
+        theirs = o3d.io.read_point_cloud(str(path))
+        verts, colours, extra = theirs.points, theirs.colors, ["nx", "ny", "nz"]
+    else:                 # vertices, then a face element of lists, which the reader must step over
+        mesh = o3d.geometry.TriangleMesh.create_sphere(0.04, 20).translate([0.0, 0.0, 0.7])
+        o3d.io.write_triangle_mesh(str(path), mesh, write_ascii=ascii_, write_vertex_normals=False)
+        assert b"element face" in path.read_bytes()[:400]
+        verts, colours, extra = o3d.io.read_triangle_mesh(str(path)).vertices, None, []
+    back = read_ply(path)
+    assert np.array_equal(back.points, np.asarray(verts)) and list(back.extra) == extra
+    if colours is None:
+        assert back.colors is None
+    else:
+        assert np.array_equal(back.colors, np.round(np.asarray(colours) * 255).astype(np.uint8))
+
+
+def test_big_endian_double_ply_reads_exactly(tmp_path):
+    pts = sphere_view(0.03, n=500, sigma=0.0013, seed=4)
+    header = ("ply\nformat binary_big_endian 1.0\nelement vertex 500\nproperty double x\nproperty double y\n"
+              "property double z\nproperty uchar label\nend_header\n")
+    body = np.empty(500, dtype=[("p", ">f8", 3), ("label", "u1")])
+    body["p"], body["label"] = pts, np.arange(500) % 2
+    (tmp_path / "be.ply").write_bytes(header.encode() + body.tobytes())
+    back = read_ply(tmp_path / "be.ply")
+    assert np.array_equal(back.points, pts) and np.array_equal(back.extra["label"], np.arange(500) % 2)
+
+
 @pytest.mark.parametrize("kind", ["ascii", "binary", "binary_compressed"])
 def test_pcd_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
     import open3d as o3d
