@@ -318,7 +318,7 @@ def test_ply_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
         o3d.io.write_point_cloud(str(path), pc, write_ascii=ascii_)
         theirs = o3d.io.read_point_cloud(str(path))
         verts, colours, extra = theirs.points, theirs.colors, ["nx", "ny", "nz"]
-    else:                 # vertices, then a face element of lists, which the reader must step over
+    else:                 # the vertices, then a face element of lists (read no further than the vertices)
         mesh = o3d.geometry.TriangleMesh.create_sphere(0.04, 20).translate([0.0, 0.0, 0.7])
         o3d.io.write_triangle_mesh(str(path), mesh, write_ascii=ascii_, write_vertex_normals=False)
         assert b"element face" in path.read_bytes()[:400]
