@@ -304,6 +304,17 @@ def test_ply_ascii_and_bad_files(tmp_path):
         read_ply(tmp_path / "junk.ply")
 
 
+def open3d_apple():
+    """An Open3D cloud of a noisy 35 mm cap with colours and normals, as other tools write them."""
+    import open3d as o3d
+
+    pts = sphere_view(0.035, n=3000, sigma=0.0013, seed=2)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    pc.colors = o3d.utility.Vector3dVector(np.random.default_rng(1).integers(0, 256, (len(pts), 3)) / 255.0)
+    pc.estimate_normals()
+    return pc
+
+
 @pytest.mark.parametrize("kind", ["cloud-ascii", "cloud-binary", "mesh-ascii", "mesh-binary"])
 def test_ply_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
     import open3d as o3d
@@ -312,9 +323,7 @@ def test_ply_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
     ascii_ = encoding == "ascii"
     path = tmp_path / f"apple_{kind}.ply"
     if what == "cloud":   # double x y z, normals, uchar colours
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sphere_view(0.035, n=3000, sigma=0.0013, seed=2)))
-        pc.colors = o3d.utility.Vector3dVector(np.random.default_rng(1).integers(0, 256, (3000, 3)) / 255.0)
-        pc.estimate_normals()
+        pc = open3d_apple()
         o3d.io.write_point_cloud(str(path), pc, write_ascii=ascii_)
         theirs = o3d.io.read_point_cloud(str(path))
         verts, colours, extra = theirs.points, theirs.colors, ["nx", "ny", "nz"]
@@ -348,10 +357,8 @@ def test_pcd_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
 
     from apple_cli.pcd import read_pcd
 
-    pts = sphere_view(0.035, n=3000, sigma=0.0013, seed=2)
-    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    pc.colors = o3d.utility.Vector3dVector(np.random.default_rng(1).integers(0, 256, (len(pts), 3)) / 255.0)
-    pc.estimate_normals()
+    pc = open3d_apple()
+    pts = np.asarray(pc.points)
     path = tmp_path / f"apple_{kind}.pcd"
     o3d.io.write_point_cloud(str(path), pc, write_ascii=kind == "ascii", compressed=kind == "binary_compressed")
     assert f"DATA {kind}".encode() in path.read_bytes()[:400]
