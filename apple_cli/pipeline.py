@@ -117,13 +117,17 @@ def load_camera_to_base(path) -> np.ndarray:
     try:
         if p.suffix == ".npy":
             m = np.load(p, allow_pickle=False)
+            if m.dtype.kind not in "iuf":  # strings, complex, records: casting would hide what is wrong
+                raise ValueError(f"the array holds {m.dtype} values, not real numbers")
         else:
             m = _transform_matrix(json.loads(p.read_text()))
+        m = np.asarray(m, dtype=float)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise PipelineError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion ({exc})") from exc
-    m = np.asarray(m, dtype=float)
-    if m.shape != (4, 4) or not np.isfinite(m).all():
+    if m.shape != (4, 4):
         raise PipelineError(f"{p}: expected a finite 4x4 matrix, got shape {m.shape}")
+    if not np.isfinite(m).all():
+        raise PipelineError(f"{p}: expected a finite 4x4 matrix, got NaN, infinite or null entries")
     r = m[:3, :3]
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or not np.allclose(m[3], [0, 0, 0, 1]):
         raise PipelineError(f"{p}: not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")

@@ -469,6 +469,29 @@ def test_bad_camera_to_base_is_refused_before_any_output(tmp_path, matrix, messa
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("array, message", [
+    (np.array([["1", "0", "0", "0"]] * 4), "holds <U1 values, not real numbers"),
+    (np.eye(4) * (1 + 1j), "holds complex128 values"),
+    (np.array([np.eye(4)], dtype=object), "Object arrays cannot be loaded"),
+    (np.full((4, 4), np.nan), "got NaN, infinite or null entries"),
+])
+def test_bad_camera_to_base_npy_is_refused_in_one_line(tmp_path, array, message):
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1000)))
+    base = tmp_path / "base.npy"
+    np.save(base, array, allow_pickle=True)
+    args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out"), "--camera-to-base", str(base)]
+    res = CliRunner().invoke(cli, args)
+    lines = res.output.splitlines()
+    assert res.exit_code == 1 and len(lines) == 1 and lines[0].startswith(f"Error: {base}: "), res.output
+    assert message in lines[0]
+    assert not (tmp_path / "out").exists()
+    # --debug lets the same error through with its traceback instead
+    res = CliRunner().invoke(cli, ["--debug"] + args)
+    from apple_cli.pipeline import PipelineError
+    assert res.exit_code == 1 and isinstance(res.exception, PipelineError) and message in str(res.exception)
+    assert "Error:" not in res.output
+
+
 def test_camera_to_base_as_translation_and_quaternion(tmp_path):
     from apple_cli.camera import quaternion_to_rotation
     from apple_cli.pipeline import PipelineError, load_camera_to_base
@@ -486,6 +509,8 @@ def test_camera_to_base_as_translation_and_quaternion(tmp_path):
     for name, doc in forms.items():
         (tmp_path / name).write_text(json.dumps(doc, default=float))
         assert np.allclose(load_camera_to_base(tmp_path / name), matrix, atol=1e-12), name
+    np.save(tmp_path / "matrix.npy", matrix)
+    assert (load_camera_to_base(tmp_path / "matrix.npy") == matrix).all()
     (tmp_path / "bad.json").write_text(json.dumps({"translation": t, "rotation_xyzw": [0, 0, 0, 2]}))
     with pytest.raises(PipelineError, match="unit quaternion"):
         load_camera_to_base(tmp_path / "bad.json")
