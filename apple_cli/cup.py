@@ -145,27 +145,23 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
     weights estimated from the diameters.
 
     Raises:
-        CupError: no detections.csv, or no apple with a cloud.
+        CupError: no readable detections.csv (see :func:`~apple_cli.detect.stage.read_detections`),
+            or no apple with a cloud.
     """
-    import csv
-
     from apple_cli.clouds import apple_size
+    from apple_cli.detect.stage import read_detections
     from apple_cli.ply import read_ply
 
     folder = Path(folder)
-    try:
-        with open(folder / "detections.csv", newline="") as fh:
-            rows = list(csv.DictReader(fh))
-    except OSError as exc:
-        raise CupError(f"{folder}: no readable detections.csv ({exc.strerror})") from None
+    rows = read_detections(folder, CupError)
     first: dict[str, int] = {}
     for r in rows:
-        if r.get("cloud"):
+        if r["cloud"]:
             rec = r.get("recording", "")
-            first[rec] = min(first.get(rec, int(r["frame"])), int(r["frame"]))
+            first[rec] = min(first.get(rec, r["frame"]), r["frame"])
     diam, rad = [], []
     for r in rows:
-        if r.get("cloud") and int(r["frame"]) == first[r.get("recording", "")]:
+        if r["cloud"] and r["frame"] == first[r.get("recording", "")]:
             d, radius = apple_size(read_ply(folder / r["cloud"]).points)
             if np.isfinite(d):
                 diam.append(d)

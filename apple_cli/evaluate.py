@@ -263,25 +263,21 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
     Raises:
         EvaluationError: no detections.csv / camera.json, or a recording without truth.
     """
-    import csv
-
     import cv2
 
     from apple_cli.camera import Intrinsics
+    from apple_cli.detect.stage import read_camera_recordings, read_detections
     from apple_cli.detect.yolo import box_iou
     from apple_cli.ply import read_ply
 
     import torch
 
     out = Path(out)
-    try:
-        camera = json.loads((out / "camera.json").read_text())
-        rows = list(csv.DictReader((out / "detections.csv").open()))
-    except (OSError, ValueError) as exc:
-        raise EvaluationError(f"{out}: not a detect output folder ({exc})") from None
+    recordings = read_camera_recordings(out, EvaluationError)
+    rows = read_detections(out, EvaluationError)
     n_truth = tp = fp = 0
     mask_ious, xy_err, table_share = [], [], []
-    for name, cam in camera["recordings"].items():
+    for name, cam in recordings.items():
         truth_dir = scene_truth_dir(Path(cam["path"]))
         summary = json.loads((truth_dir / "truth.json").read_text())
         labels = cv2.imread(str(truth_dir / "masks.png"), cv2.IMREAD_UNCHANGED)
@@ -291,15 +287,15 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
         intr = Intrinsics.from_dict(cam["color_intrinsics"]) if "color_intrinsics" in cam else None
         mine = [r for r in rows if r.get("recording", name) == name]
         # every processed frame has a mask file, also those without detections
-        frames = sorted({int(r["frame"]) for r in mine}
+        frames = sorted({r["frame"] for r in mine}
                         | {int(p.stem.rsplit("_f", 1)[1]) for p in (out / "masks").glob(f"{name}_f*.png")})
         for f in frames:
-            dets = sorted((r for r in mine if int(r["frame"]) == f), key=lambda r: -float(r["score"]))
+            dets = sorted((r for r in mine if r["frame"] == f), key=lambda r: -r["score"])
             pred_labels = cv2.imread(str(out / "masks" / f"{name}_f{f:06d}.png"), cv2.IMREAD_UNCHANGED)
             n_truth += int(required.sum())
             taken = np.zeros(len(apples), bool)
             for r in dets:
-                box = torch.tensor([[float(r[k]) for k in ("x1", "y1", "x2", "y2")]], dtype=torch.float64)
+                box = torch.tensor([[r[k] for k in ("x1", "y1", "x2", "y2")]], dtype=torch.float64)
                 ious = box_iou(box, tboxes)[0].numpy() if len(apples) else np.zeros(0)
                 ious[taken] = 0
                 j = int(np.argmax(ious)) if len(ious) else -1
@@ -312,7 +308,7 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
                 if not required[j]:
                     continue
                 tp += 1
-                k = int(r["apple"])
+                k = r["apple"]
                 if pred_labels is not None:
                     pm, tm = pred_labels == k + 1, labels == j + 1
                     mask_ious.append((pm & tm).sum() / max((pm | tm).sum(), 1))

@@ -8,8 +8,6 @@ frame too. Messages are CDR with their ``ros2msg`` schemas.
 
 from __future__ import annotations
 
-import csv
-import json
 from collections import defaultdict
 from pathlib import Path
 
@@ -26,6 +24,7 @@ TOPICS = {"image": "/apple_suction/color/image", "cloud": "/apple_suction/apples
           "base_alternatives": "/apple_suction/base/pick_alternatives"}
 POINT_FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7), ("radius", 16, 7), ("label", 20, 2)]
 POINT_STEP = 24
+MAX_STAMP_NS = 2**31 * 10**9  # builtin_interfaces/Time holds the seconds in an int32
 
 
 class ExportError(AppleSuctionError):
@@ -108,8 +107,10 @@ def collect_frames(folders) -> tuple[dict, dict]:
         pick.json)]}`` and the detect ``camera.json`` recordings by name.
 
     Raises:
-        ExportError: no detect folder among the inputs.
+        ExportError: no detect folder among the inputs, or a stage file that cannot be read
+            (named).
     """
+    from apple_cli.detect.stage import read_camera_recordings, read_detections
     from apple_cli.report import find_outputs
 
     outputs = find_outputs(folders)
@@ -118,18 +119,19 @@ def collect_frames(folders) -> tuple[dict, dict]:
     frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": []})
     cameras = {}
     for det in outputs.detect:
-        cameras.update(json.loads((det / "camera.json").read_text())["recordings"])
-        with open(det / "detections.csv", newline="") as fh:
-            for r in csv.DictReader(fh):
-                key = (r.get("recording", ""), int(r["frame"]))
-                frames[key]["stamp_ns"] = int(r["stamp_ns"])
-                if not r["cloud"]:
-                    continue
-                stem = Path(r["cloud"]).name[:-4]
-                for reg in outputs.regions:
-                    if (reg / f"{stem}.regions.ply").is_file():
-                        frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
-                        break
+        cameras.update(read_camera_recordings(det, ExportError))
+        for r in read_detections(det, ExportError):
+            key = (r.get("recording", ""), r["frame"])
+            frames[key]["stamp_ns"] = stamp = r.get("stamp_ns", 0)
+            if not 0 <= stamp < MAX_STAMP_NS:
+                raise ExportError(f"{det / 'detections.csv'}: stamp_ns {stamp} is outside ROS time (0 to 2^31 s)")
+            if not r["cloud"]:
+                continue
+            stem = Path(r["cloud"]).name[:-4]
+            for reg in outputs.regions:
+                if (reg / f"{stem}.regions.ply").is_file():
+                    frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
+                    break
     return dict(sorted(frames.items())), cameras
 
 
@@ -154,7 +156,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
 
     from apple_cli.camera import pose_in_frame
     from apple_cli.fileio import atomic_output
-    from apple_cli.ply import read_ply
+    from apple_cli.pipeline import read_pick, read_regions_cloud
 
     ts = _typestore()
     T = ts.types
@@ -190,9 +192,9 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                     data=np.ascontiguousarray(img).ravel()), stamp)
             chunks, picks = [], []
             for ply, pick in info["clouds"]:
-                c = read_ply(ply)
+                c = read_regions_cloud(ply, ExportError)
                 chunks.append(pack_cloud(c.points, c.colors, c.extra["radius"], c.extra["label"]))
-                doc = json.loads(pick.read_text()) if pick.is_file() else {}
+                doc = read_pick(pick, ExportError) if pick.is_file() else {}
                 if doc.get("status") == "ok":
                     if camera_to_base is not None:
                         for d in [doc] + doc.get("alternatives", []):

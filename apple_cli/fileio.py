@@ -1,19 +1,24 @@
-"""Atomic, deterministic output files.
+"""Atomic, deterministic output files, and the readers of the stages' own JSON and CSV files.
 
 Every output goes to a temporary file beside its final name and is renamed into place only
 when complete, so a run killed at any moment never leaves a half-written file under the
 final name. Files are not fsync'ed: that guards against an operating-system crash, not a
 killed process, and cost a tenth of a detect frame (one PLY per apple).
+
+A stage that reads another's outputs (``report``, ``export-mcap``, ``design-cup`` on a detect
+folder) may meet a file that was edited by hand, cut short by a full disk or written by another
+tool; the readers turn what is wrong with it into the caller's error, naming the file.
 """
 
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import os
 import tempfile
 from pathlib import Path
-from typing import IO, Any, Iterator
+from typing import IO, Any, Callable, Iterator
 
 
 @contextlib.contextmanager
@@ -104,3 +109,86 @@ def to_jsonable(value: Any) -> Any:
 def write_json(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented, key-ordered JSON atomically (same input, same bytes)."""
     write_text(path, json.dumps(to_jsonable(obj), indent=2, sort_keys=False) + "\n")
+
+
+def read_json(path: str | os.PathLike, error: type[Exception]) -> dict:
+    """The JSON object of a file.
+
+    Args:
+        path: the file.
+        error: the exception class to raise (the calling stage's).
+
+    Returns:
+        The parsed object.
+
+    Raises:
+        error: unreadable, not UTF-8 JSON, or not an object.
+    """
+    try:
+        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise error(f"{path}: not a readable JSON file ({exc})") from None
+    if not isinstance(doc, dict):
+        raise error(f"{path}: expected a JSON object, found {json.dumps(doc)[:40]}")
+    return doc
+
+
+def read_csv_rows(path: str | os.PathLike, error: type[Exception], required: tuple[str, ...] = (),
+                  parse: dict[str, Callable[[str], Any]] | None = None) -> list[dict]:
+    """The rows of a CSV file with a header line, as dicts.
+
+    Args:
+        path: the file.
+        error: the exception class to raise.
+        required: columns the header must have.
+        parse: converters (``int``, ``float``, ...) for the columns present, applied to every row.
+
+    Returns:
+        One dict per row, keyed by the header, with ``parse``'s columns converted.
+
+    Raises:
+        error: unreadable, not UTF-8, a required column missing, a row with more or fewer
+            cells than the header (a file cut short or edited by hand), or a cell a converter
+            refuses (the line and column named).
+    """
+    rows = []
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            reader = csv.DictReader(fh)
+            header = reader.fieldnames or []
+            missing = [c for c in required if c not in header]
+            if missing:
+                raise error(f"{path}: no column {', '.join(missing)} (header: {','.join(header) or 'none'})")
+            for row in reader:
+                # DictReader fills a short row with None and keeps a long row's extra cells under None
+                if None in row or None in row.values():
+                    raise error(f"{path}: line {reader.line_num} does not have the header's {len(header)} cells")
+                for col, convert in (parse or {}).items():
+                    if col in row:
+                        try:
+                            row[col] = convert(row[col])
+                        except ValueError:
+                            raise error(f"{path}: line {reader.line_num}, column {col}: cannot read "
+                                        f"{row[col]!r}") from None
+                rows.append(row)
+    except (OSError, ValueError, csv.Error) as exc:
+        raise error(f"{path}: not a readable CSV file ({exc})") from None
+    return rows
+
+
+@contextlib.contextmanager
+def content_errors(path: str | os.PathLike, error: type[Exception]) -> Iterator[None]:
+    """Turn a lookup or conversion that fails on a file's content (a missing key, a value of the
+    wrong type, a cell that is not a number) into ``error`` naming the file.
+
+    Args:
+        path: the file whose content the block reads.
+        error: the exception class to raise.
+
+    Raises:
+        error: the block raised KeyError, IndexError, TypeError, ValueError or AttributeError.
+    """
+    try:
+        yield
+    except (KeyError, IndexError, TypeError, ValueError, AttributeError) as exc:
+        raise error(f"{path}: unexpected content ({type(exc).__name__}: {exc})") from exc

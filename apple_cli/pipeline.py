@@ -6,13 +6,14 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from pathlib import Path
 
 import numpy as np
 
 from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
-from apple_cli.fileio import to_jsonable, write_json, write_text
+from apple_cli.fileio import read_json, to_jsonable, write_json, write_text
 from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
 from apple_cli.ply import PointCloud, write_ply
 from apple_cli.regions import label_cloud, margin_request
@@ -170,15 +171,15 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     base_matrix = None if camera_to_base is None else np.asarray(camera_to_base, dtype=float).tolist()
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
         try:
-            doc = json.loads(pick_file.read_text())
+            doc = read_pick(pick_file)
             if (doc.get("method") == method and doc.get("cup") == cup and doc.get("margins") == request["margins"]
                     and (request["margins"] != "fixed" or (doc.get("confidence"), doc.get("noise_floor"))
                          == (request["confidence"], request["noise_floor"]))
                     and doc.get("camera_to_base") == base_matrix and doc.get("version") == __version__
                     and doc.get("alternatives_asked", 0) == alternatives):
                 return regions_row(doc)
-        except (OSError, ValueError):
-            pass  # unreadable: redo it
+        except (PipelineError, KeyError, IndexError, TypeError, ValueError):
+            pass  # unreadable, or not the document this version writes: redo it
     cloud = read_cloud(path)
     reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
                       alternatives=alternatives, noise_floor=noise_floor)
@@ -206,6 +207,68 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
                                for a in reg.alternatives]
     write_json(pick_file, doc)
     return regions_row(json.loads(json.dumps(to_jsonable(doc))))
+
+
+def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
+    """A ``pick.json`` document, checked where its readers rely on it: an ``ok`` pick (and each
+    alternative) has a finite ``position`` (in front of the camera) and unit ``approach`` of 3
+    numbers and an ``orientation_xyzw`` of 4, in the camera frame and, when present, in
+    ``base``; ``cup`` holds a positive ``diameter_mm``.
+
+    Args:
+        path: the file.
+        error: the exception class to raise (the reading stage's).
+
+    Returns:
+        The document, as parsed.
+
+    Raises:
+        error: unreadable, not a JSON object, or one of those fields missing or malformed.
+    """
+    doc = read_json(path, error)
+
+    def check(pose, where: str) -> None:
+        for key, n in (("position", 3), ("approach", 3), ("orientation_xyzw", 4)):
+            v = pose.get(key) if isinstance(pose, dict) else None
+            if not (isinstance(v, list) and len(v) == n and all(map(_is_finite_number, v))):
+                raise error(f"{path}: {where}{key} is not {n} finite numbers")
+        if abs(math.hypot(*pose["approach"]) - 1.0) > 1e-3:   # hypot: no overflow warning on huge entries
+            raise error(f"{path}: {where}approach is not a unit vector")
+
+    if doc.get("status") == "ok":
+        others = doc.get("alternatives", [])
+        if not isinstance(others, list):
+            raise error(f"{path}: alternatives is not a list")
+        for pose, where in [(doc, "")] + [(a, f"alternatives[{i}].") for i, a in enumerate(others)]:
+            check(pose, where)
+            if pose["position"][2] <= 0:
+                raise error(f"{path}: {where}position is not in front of the camera (z <= 0)")
+            if "base" in pose:
+                check(pose["base"], f"{where}base.")
+    cup = doc.get("cup")
+    if not (isinstance(cup, dict) and _is_finite_number(cup.get("diameter_mm")) and cup["diameter_mm"] > 0):
+        raise error(f"{path}: cup.diameter_mm is not a positive number")
+    return doc
+
+
+def read_regions_cloud(path: str | Path, error: type[Exception] = PipelineError) -> PointCloud:
+    """An ``X.regions.ply`` as ``regions`` writes it: points, colours, and the ``radius`` and
+    ``label`` properties.
+
+    Raises:
+        PlyError: not a readable PLY.
+        error: a PLY without those colours or properties.
+    """
+    from apple_cli.ply import read_ply
+
+    cloud = read_ply(path)
+    if cloud.colors is None or not {"radius", "label"} <= set(cloud.extra):
+        raise error(f"{path}: not a regions cloud (needs colours and the radius and label properties)")
+    return cloud
+
+
+def _is_finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def regions_row(doc: dict) -> dict:

@@ -8,9 +8,9 @@ by what they hold.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import io
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -58,28 +58,35 @@ def find_outputs(folders) -> StageOutputs:
     return found
 
 
-def _read_csv(path: Path) -> list[dict]:
-    with open(path, newline="") as fh:
-        return list(csv.DictReader(fh))
+def _optional_float(cell: str) -> float | None:
+    return float(cell) if cell else None
 
 
 def summarise(outputs: StageOutputs) -> list[dict]:
-    """One row per recording (``SUMMARY_COLUMNS``)."""
+    """One row per recording (``SUMMARY_COLUMNS``).
+
+    Raises:
+        ReportError: a stage file that cannot be read (named).
+        PlyError: a detect cloud that cannot be read.
+    """
     from apple_cli.clouds import apple_size
+    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.fileio import read_csv_rows
     from apple_cli.ply import read_ply
 
     picks: dict[str, dict] = {}
     source: dict[str, Path] = {}
     for reg in outputs.regions:
-        for row in _read_csv(reg / "regions.csv"):
+        for row in read_csv_rows(reg / "regions.csv", ReportError, required=("cloud", "status", "suitable_fraction"),
+                                 parse={"suitable_fraction": _optional_float, "noise_mm": _optional_float}):
             picks[row["cloud"]] = row
             source[row["cloud"]] = reg
     rows = []
     seen: set[str] = set()
     for det in outputs.detect:
-        camera = json.loads((det / "camera.json").read_text())
-        detections = _read_csv(det / "detections.csv")
-        for name in camera["recordings"]:
+        recordings = read_camera_recordings(det, ReportError)
+        detections = read_detections(det, ReportError)
+        for name in recordings:
             mine = [r for r in detections if r.get("recording", name) == name]
             masks = sorted((det / "masks").glob(f"{name}_f*.png"))
             frames = len(masks)
@@ -106,8 +113,8 @@ def summarise(outputs: StageOutputs) -> list[dict]:
 
 def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
     mine = [picks[c] for c in clouds if c in picks]
-    fracs = [float(p["suitable_fraction"]) for p in mine if p["suitable_fraction"]]
-    noise = [float(p["noise_mm"]) for p in mine if p.get("noise_mm")]   # robust only
+    fracs = [p["suitable_fraction"] for p in mine if p["suitable_fraction"] is not None]
+    noise = [p["noise_mm"] for p in mine if p.get("noise_mm") is not None]   # robust only
     status = [p["status"] for p in mine]
     return {"clouds": len(clouds), "suitable_fraction_mean": round(float(np.mean(fracs)), 4) if fracs else None,
             "picks_ok": status.count("ok"),
@@ -127,34 +134,67 @@ def write_report(folders, out: str | Path, figures: bool = True) -> dict:
         ``{"rows", "figures"}``.
 
     Raises:
-        ReportError: see :func:`find_outputs`.
+        ReportError: see :func:`find_outputs`; a stage file that cannot be read (named). The
+            tables and the cup and force files are read before anything is written; a pick
+            file is read when its figure is drawn, and the summaries are written last.
     """
-    from apple_cli.fileio import write_text
+    from apple_cli.detect.stage import read_camera_recordings
+    from apple_cli.fileio import atomic_path
 
     out = Path(out)
     outputs = find_outputs(folders)
     rows = summarise(outputs)
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
-    w.writeheader()
-    for r in rows:
-        w.writerow({k: "" if v is None else v for k, v in r.items()})
-    write_text(out / "summary.csv", buf.getvalue())
+    notes = _stage_notes(outputs)
     made = []
-    if figures:
-        for det in outputs.detect:
-            camera = json.loads((det / "camera.json").read_text())
-            for name, cam in camera["recordings"].items():
-                if cam.get("image"):
-                    continue
-                png = out / "figures" / f"{name}.png"
-                if recording_figure(det, name, outputs.regions, png):
-                    made.append(png)
-    write_text(out / "summary.md", _markdown(rows, outputs, made, out))
+    # every file goes to a temporary name first and all are renamed at the end: a stage file
+    # that fails halfway through the figures leaves none of this run's files behind
+    with contextlib.ExitStack() as commit:
+        def stage(path: Path, data: bytes) -> None:
+            commit.enter_context(atomic_path(path)).write_bytes(data)
+
+        if figures:
+            for det in outputs.detect:
+                for name, cam in read_camera_recordings(det, ReportError).items():
+                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions)
+                    if png is not None:
+                        made.append(out / "figures" / f"{name}.png")
+                        stage(made[-1], png)
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: "" if v is None else v for k, v in r.items()})
+        stage(out / "summary.csv", buf.getvalue().encode("utf-8"))
+        stage(out / "summary.md", _markdown(rows, notes, made, out).encode("utf-8"))
     return {"rows": rows, "figures": made}
 
 
-def _markdown(rows, outputs: StageOutputs, figures, out: Path) -> str:
+def _stage_notes(outputs: StageOutputs) -> list[str]:
+    """The summary's lines on the cup designs and force fits.
+
+    Raises:
+        ReportError: a ``cup_design.json`` or ``force_fit.json`` without the fields used here.
+    """
+    from apple_cli.fileio import content_errors, read_json
+
+    lines = []
+    for cup in outputs.cup:
+        path = cup / "cup_design.json"
+        with content_errors(path, ReportError):
+            rec = read_json(path, ReportError)["recommended"]
+            port, rim, lip = (float(rec[k]) for k in ("port_diameter_mm", "rim_diameter_mm", "curvature_radius_mm"))
+        lines += ["", f"Cup recommendation ({cup}): port d_s {port:g} mm, rim D_s {rim:g} mm, lip R_vs {lip:g} mm."]
+    for force in outputs.force:
+        path = force / "force_fit.json"
+        with content_errors(path, ReportError):
+            groups = [(str(g["group"]), float(g["slope_n_per_mpa"]), float(g["intercept_n"]), float(g["r2"]))
+                      for g in read_json(path, ReportError)["groups"]]
+        lines += ["", f"Force fit ({force}):"]
+        lines += [f"- {group}: F = {slope:.2f} p {intercept:+.3f} N, R^2 {r2:.4f}" for group, slope, intercept, r2 in groups]
+    return lines
+
+
+def _markdown(rows, notes: list[str], figures, out: Path) -> str:
     lines = ["# apple-suction batch summary", ""]
     if rows:
         recordings = [r for r in rows if r["apples"] is not None]
@@ -164,26 +204,21 @@ def _markdown(rows, outputs: StageOutputs, figures, out: Path) -> str:
         lines += [f"{len(recordings)} recording(s), {total} detection(s), {clouds} cloud(s), {ok} pick(s) ok.", "",
                   "| " + " | ".join(SUMMARY_COLUMNS) + " |", "|" + "---|" * len(SUMMARY_COLUMNS)]
         lines += ["| " + " | ".join("" if r[k] is None else str(r[k]) for k in SUMMARY_COLUMNS) + " |" for r in rows]
-    for cup in outputs.cup:
-        rec = json.loads((cup / "cup_design.json").read_text())["recommended"]
-        lines += ["", f"Cup recommendation ({cup}): port d_s {rec['port_diameter_mm']:g} mm, rim D_s "
-                      f"{rec['rim_diameter_mm']:g} mm, lip R_vs {rec['curvature_radius_mm']:g} mm."]
-    for force in outputs.force:
-        doc = json.loads((force / "force_fit.json").read_text())
-        lines += ["", f"Force fit ({force}):"]
-        lines += [f"- {g['group']}: F = {g['slope_n_per_mpa']:.2f} p {g['intercept_n']:+.3f} N, R^2 {g['r2']:.4f}"
-                  for g in doc["groups"]]
+    lines += notes
     if figures:
         lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.relative_to(out)})" for p in figures]
     return "\n".join(lines) + "\n"
 
 
-def recording_figure(detect_dir: Path, name: str, region_dirs, path: Path) -> bool:
+def recording_figure(detect_dir: Path, name: str, region_dirs) -> bytes | None:
     """The first frame of a recording: colour image with masks and boxes, and its labelled
     clouds seen from the camera (green suitable, red not) with the pick arrows.
 
     Returns:
-        False when the recording or its first frame cannot be read (nothing written).
+        The figure as PNG bytes; None when the recording or its first frame cannot be read.
+
+    Raises:
+        ReportError: a stage file that cannot be read (named).
     """
     import cv2
     import matplotlib
@@ -192,26 +227,29 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, path: Path) -> bo
     import matplotlib.pyplot as plt
 
     from apple_cli.camera import Intrinsics
-    from apple_cli.fileio import atomic_output
-    from apple_cli.ply import read_ply
+    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.pipeline import read_pick, read_regions_cloud
     from apple_cli.recordings import RecordingError, open_recording
 
-    camera = json.loads((detect_dir / "camera.json").read_text())["recordings"][name]
-    masks = sorted((detect_dir / "masks").glob(f"{name}_f*.png"))
-    if not masks:
-        return False
+    camera = read_camera_recordings(detect_dir, ReportError)[name]
+    masks = sorted(p for p in (detect_dir / "masks").glob(f"{name}_f*.png") if p.stem.rsplit("_f", 1)[1].isdigit())
+    if not masks or "color_intrinsics" not in camera:
+        return None
     index = int(masks[0].stem.rsplit("_f", 1)[1])
     try:
         with open_recording(camera["path"]) as rec:
             frame = next(iter(rec.frames(index, index + 1)), None)
     except (RecordingError, OSError):
-        return False
+        return None
     if frame is None:
-        return False
+        return None
     labels = cv2.imread(str(masks[0]), cv2.IMREAD_UNCHANGED)
-    rows = [r for r in _read_csv(detect_dir / "detections.csv")
-            if r.get("recording", name) == name and int(r["frame"]) == index]
-    intr = Intrinsics.from_dict(camera["color_intrinsics"])
+    if labels is None or labels.ndim != 2 or labels.shape != frame.color.shape[:2]:
+        raise ReportError(f"{masks[0]}: not a label image of the frame's size {frame.color.shape[1]}x"
+                          f"{frame.color.shape[0]}")
+    rows = [r for r in read_detections(detect_dir, ReportError) if r.get("recording", name) == name and r["frame"] == index]
+    intr = Intrinsics.from_dict(camera["color_intrinsics"])   # read_camera_recordings checked it
+    h, w = labels.shape
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=100)
     overlay = frame.color.astype(float) / 255.0
     tint = plt.cm.tab10(np.arange(10))[:, :3]
@@ -220,9 +258,11 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, path: Path) -> bo
         overlay[sel] = 0.55 * overlay[sel] + 0.45 * tint[(k - 1) % 10]
     a.imshow(overlay)
     for r in rows:
-        x1, y1, x2, y2 = (float(r[k]) for k in ("x1", "y1", "x2", "y2"))
+        # clipped to the image: a box edited far outside it would overflow the text renderer
+        x1, x2 = np.clip([r["x1"], r["x2"]], 0, w)
+        y1, y2 = np.clip([r["y1"], r["y2"]], 0, h)
         a.add_patch(plt.Rectangle((x1, y1), x2 - x1, y2 - y1, fill=False, color="yellow", lw=1))
-        a.text(x1, y1 - 3, f"{r['apple']} {float(r['score']):.2f}", color="yellow", fontsize=7)
+        a.text(x1, y1 - 3, f"{r['apple']} {r['score']:.2f}", color="yellow", fontsize=7)
     a.set_title(f"{name} frame {index}: detections and masks")
     a.axis("off")
     b.imshow(np.full_like(frame.color, 235))
@@ -233,10 +273,10 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, path: Path) -> bo
         for reg in region_dirs:
             ply, pick = Path(reg) / f"{stem}.regions.ply", Path(reg) / f"{stem}.pick.json"
             if ply.is_file():
-                cloud = read_ply(ply)
+                cloud = read_regions_cloud(ply, ReportError)
                 uv = intr.project(cloud.points)
                 b.scatter(uv[:, 0], uv[:, 1], s=3, c=cloud.colors / 255.0, marker="s", linewidths=0)
-                doc = json.loads(pick.read_text()) if pick.is_file() else {}
+                doc = read_pick(pick, ReportError) if pick.is_file() else {}
                 if doc.get("status") == "ok":
                     p = np.asarray(doc["position"])
                     tip = intr.project(np.array([p - 0.04 * np.asarray(doc["approach"]), p]))
@@ -248,7 +288,7 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, path: Path) -> bo
     b.set_title("suction regions (green suitable, red not), pick and approach (blue)")
     b.axis("off")
     fig.tight_layout()
-    with atomic_output(path, "wb") as fh:
-        fig.savefig(fh, format="png", metadata={"Software": None})
+    png = io.BytesIO()
+    fig.savefig(png, format="png", metadata={"Software": None})
     plt.close(fig)
-    return True
+    return png.getvalue()

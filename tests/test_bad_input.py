@@ -375,3 +375,131 @@ def test_images_of_unexpected_encoding_or_size(encoding, width, height, size, ms
                           data=np.zeros(size, np.uint8))
     with pytest.raises(ImageDecodeError, match=msg):
         decode_color(img)
+
+
+@pytest.fixture(scope="module")
+def stage_outputs(tmp_path_factory):
+    """The demo's chain on the sample bag: detect, regions, design-cup and fit-force folders."""
+    out = tmp_path_factory.mktemp("chain")
+    runner = CliRunner()
+    for argv in (["detect", str(SAMPLE_BAG), "-o", str(out / "detect"), "--detector", "color"],
+                 ["regions", str(out / "detect"), "-o", str(out / "regions")],
+                 ["design-cup", str(out / "detect"), "-o", str(out / "cup")],
+                 ["fit-force", str(ROOT / "sample_data" / "pull_test.csv"), "-o", str(out / "force"),
+                  "--group-by", "object"]):
+        r = runner.invoke(cli, argv)
+        assert r.exit_code == 0, r.output
+    return out
+
+
+def _corruptions(data: bytes, rng: random.Random):
+    """Ways a stage file goes wrong: cut short, emptied, binary noise, the wrong JSON value,
+    a field of the wrong type, a CSV cell that is not a number."""
+    import json
+
+    import cv2
+
+    yield "empty", b""
+    yield "cut short", data[:len(data) // 2]
+    yield "noise", b"\x00\xff\xfe not text\n"
+    if data.startswith(b"\x89PNG"):
+        yield "a mask of another size", cv2.imencode(".png", np.zeros((10, 10), np.uint8))[1].tobytes()
+        return
+    if data.startswith(b"ply"):
+        yield "a plain cloud", b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n" \
+                               b"property float z\nend_header\n0 0 1\n"
+        return
+    yield "json array", b"[1, 2]"
+    if data.startswith(b"{"):
+        doc = json.loads(data)
+
+        def leaves(d, path=()):
+            items = d.items() if isinstance(d, dict) else enumerate(d[:2]) if isinstance(d, list) else None
+            if items is None:
+                yield path
+            else:
+                for k, v in items:
+                    yield from leaves(v, path + (k,))
+
+        for path in rng.sample(sorted(leaves(doc), key=str), 4):
+            for bad in ("x", None, [1]):
+                changed = json.loads(data)
+                node = changed
+                for k in path[:-1]:
+                    node = node[k]
+                node[path[-1]] = bad
+                yield f"{'/'.join(map(str, path))} = {bad!r}", json.dumps(changed).encode()
+    else:
+        lines = data.split(b"\n")
+        yield "a row cut short", b"\n".join(lines[:2] + [lines[2][:len(lines[2]) // 2]])
+        for _ in range(4):
+            i = rng.randrange(1, len(lines) - 1)
+            cells = lines[i].split(b",")
+            cells[rng.randrange(len(cells))] = b"x"
+            yield f"line {i + 1}, a cell 'x'", b"\n".join(lines[:i] + [b",".join(cells)] + lines[i + 1:])
+
+
+CONSUMERS = {  # each stage file, and the commands that read it
+    "detect/camera.json": ["report", "export-mcap"],
+    "detect/detections.csv": ["report", "export-mcap", "design-cup"],
+    "regions/regions.csv": ["report"],
+    "regions/scene_0000_f000000_a00.pick.json": ["report", "export-mcap"],
+    "cup/cup_design.json": ["report"],
+    "force/force_fit.json": ["report"],
+    "regions/scene_0000_f000000_a00.regions.ply": ["report", "export-mcap"],
+    "detect/masks/scene_0000_f000000.png": ["report"],
+}
+
+
+@pytest.mark.parametrize("target", sorted(CONSUMERS))
+def test_corrupt_stage_files_fail_with_one_line(stage_outputs, tmp_path, target):
+    """A stage file edited by hand, cut short or replaced: the commands that read it either
+    work or name it in one line, and write nothing (regions and detect redo a bad cache)."""
+    import shutil
+
+    argv = {"report": ["report", "{w}/detect", "{w}/regions", "{w}/cup", "{w}/force", "-o", "{w}/new/report"],
+            "export-mcap": ["export-mcap", "{w}/detect", "{w}/regions", "-o", "{w}/new/r.mcap"],
+            "design-cup": ["design-cup", "{w}/detect", "-o", "{w}/new/cup"]}
+    rng = random.Random(target)
+    refused = 0
+    for what, blob in _corruptions((stage_outputs / target).read_bytes(), rng):
+        for command in CONSUMERS[target]:
+            work = tmp_path / "w"
+            shutil.rmtree(work, ignore_errors=True)
+            shutil.copytree(stage_outputs, work)
+            (work / target).write_bytes(blob)
+            r = CliRunner().invoke(cli, [a.format(w=work) for a in argv[command]])
+            case = (command, what, r.output)
+            assert r.exit_code in (0, 1) and (r.exception is None or isinstance(r.exception, SystemExit)), case
+            if r.exit_code == 1:
+                refused += 1
+                errors = [line for line in r.output.splitlines() if line.startswith("Error: ")]
+                assert len(errors) == 1, case
+                # a file that is no longer JSON or CSV at all is named; a bad cell may surface
+                # as the cloud file it names
+                assert what not in ("empty", "noise", "json array", "a mask of another size", "a plain cloud") \
+                    or str(work / target) in errors[0], case
+                assert not (work / "new").exists() or not any(p.is_file() for p in (work / "new").rglob("*")), case
+    assert refused >= 3
+
+
+@pytest.mark.parametrize("cache", ["detect/parts/scene_0000.json", "regions/scene_0000_f000000_a00.pick.json"])
+def test_a_corrupt_cache_is_redone(stage_outputs, tmp_path, cache):
+    """A rerun reuses outputs newer than their inputs; one that no longer reads is made again."""
+    import json
+    import shutil
+
+    work = tmp_path / "w"
+    shutil.copytree(stage_outputs, work)
+    good = (work / cache).read_bytes()
+    table = {"detect": "detect/detections.csv", "regions": "regions/regions.csv"}[cache.split("/")[0]]
+    before = (work / table).read_bytes()
+    doc = json.loads(good)
+    argv = {"detect": ["detect", str(SAMPLE_BAG), "-o", str(work / "detect"), "--detector", "color"],
+            "regions": ["regions", str(work / "detect"), "-o", str(work / "regions")]}[cache.split("/")[0]]
+    rows_key = "rows" if "rows" in doc else "position"
+    for blob in (b"", good[:len(good) // 2], b"[1, 2]", json.dumps({**doc, rows_key: "x"}).encode()):
+        (work / cache).write_bytes(blob)
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 0, (blob[:40], r.output)
+        assert (work / cache).read_bytes() == good and (work / table).read_bytes() == before

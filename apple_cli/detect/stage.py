@@ -152,10 +152,8 @@ def detect_input(job: DetectJob) -> dict:
     Raises:
         RecordingError, DetectError, DarknetError: unreadable input or model.
     """
-    import json
-
     from apple_cli import __version__
-    from apple_cli.fileio import write_json
+    from apple_cli.fileio import read_json, write_json
 
     path, out = Path(job.path), Path(job.out)
     if not path.exists():
@@ -165,8 +163,12 @@ def detect_input(job: DetectJob) -> dict:
     # a model retrained into the same file makes other rows too
     models = [Path(f).stat().st_mtime for f in (job.opts.cfg, job.opts.weights) if f and Path(f).is_file()]
     if not job.force and part.is_file() and part.stat().st_mtime > max([input_mtime(path), *models]):
-        doc = json.loads(part.read_text())
-        if doc.get("options") == options and doc.get("version") == __version__:
+        try:
+            doc = read_json(part, DetectError)
+        except DetectError:
+            doc = {}  # unreadable: redo it
+        if (doc.get("options") == options and doc.get("version") == __version__ and doc.get("name") == job.name
+                and _rows_and_camera(doc)):
             return {**doc, "skipped": True}
     if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
         rows, camera = _detect_image(path, job.name, out, job.opts)
@@ -175,6 +177,18 @@ def detect_input(job: DetectJob) -> dict:
     doc = {"name": job.name, "rows": rows, "camera": camera, "options": options, "version": __version__}
     write_json(part, doc)
     return {**doc, "skipped": False}
+
+
+def _rows_and_camera(doc: dict) -> bool:
+    """Whether a cached part holds what :func:`write_detect_tables` needs (else it is redone)."""
+    def good(r) -> bool:
+        return (isinstance(r, dict) and all(k in r for k in DETECTION_COLUMNS)
+                and all(isinstance(r[k], str) for k in ("cloud", "recording"))
+                and all(isinstance(r[k], (int, float)) and not isinstance(r[k], bool)
+                        for k in DETECTION_COLUMNS if k not in ("cloud", "recording")))
+
+    rows = doc.get("rows")
+    return isinstance(doc.get("camera"), dict) and isinstance(rows, list) and all(map(good, rows))
 
 
 def _options_doc(opts: DetectOptions, overrides=None) -> dict:
@@ -356,6 +370,64 @@ def write_detect_tables(out: str | Path, results: list[dict], opts: DetectOption
     doc["detector"] = {"name": opts.detector, "cfg": opts.cfg, "weights": opts.weights, "conf": opts.conf}
     doc["recordings"] = cameras
     write_json(out / "camera.json", doc)
+
+
+def read_detections(folder: str | Path, error: type[Exception] = DetectError) -> list[dict]:
+    """The rows of a detect output's ``detections.csv``: frame, stamp_ns, apple and n_points as
+    int, the box and score as finite float, cloud (``""`` without one) and, in files that have the
+    column, recording as str.
+
+    Args:
+        folder: the detect output folder.
+        error: the exception class to raise (the reading stage's).
+
+    Raises:
+        error: see :func:`~apple_cli.fileio.read_csv_rows`.
+    """
+    from apple_cli.fileio import read_csv_rows
+
+    return read_csv_rows(Path(folder) / "detections.csv", error, required=("frame", "cloud"),
+                         parse={"frame": int, "stamp_ns": int, "apple": int, "n_points": int,
+                                **dict.fromkeys(("x1", "y1", "x2", "y2", "score"), _finite_float)})
+
+
+def _finite_float(cell: str) -> float:
+    value = float(cell)
+    if not np.isfinite(value):
+        raise ValueError(f"{cell!r} is not finite")
+    return value
+
+
+def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectError) -> dict[str, dict]:
+    """``camera.json``'s recordings of a detect output, by name: each an object with the
+    recording's ``path`` (and, for recordings, its ``color_intrinsics``, which must read as
+    :class:`~apple_cli.camera.Intrinsics`).
+
+    Args:
+        folder: the detect output folder.
+        error: the exception class to raise.
+
+    Raises:
+        error: unreadable, not JSON, no such object of recordings, or intrinsics that do not read.
+    """
+    from apple_cli.fileio import read_json
+
+    from apple_cli.camera import Intrinsics
+    from apple_cli.fileio import content_errors
+
+    path = Path(folder) / "camera.json"
+    recordings = read_json(path, error).get("recordings")
+    if not (isinstance(recordings, dict)
+            and all(isinstance(c, dict) and isinstance(c.get("path"), str) for c in recordings.values())):
+        raise error(f"{path}: recordings is not an object of recordings, each with its path")
+    with content_errors(path, error):
+        for cam in recordings.values():
+            if "color_intrinsics" in cam:
+                i = Intrinsics.from_dict(cam["color_intrinsics"])
+                if not (0 < i.width <= 65535 and 0 < i.height <= 65535 and i.fx > 0 and i.fy > 0
+                        and np.isfinite([i.fx, i.fy, i.cx, i.cy]).all()):
+                    raise ValueError(f"color_intrinsics {cam['color_intrinsics']} is not a camera")
+    return recordings
 
 
 def _png(labels: np.ndarray) -> bytes:
