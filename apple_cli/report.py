@@ -134,11 +134,10 @@ def write_report(folders, out: str | Path, figures: bool = True) -> dict:
         ``{"rows", "figures"}``.
 
     Raises:
-        ReportError: see :func:`find_outputs`; a stage file that cannot be read (named). The
-            tables and the cup and force files are read before anything is written; a pick
-            file is read when its figure is drawn, and the summaries are written last.
+        ReportError: see :func:`find_outputs`; a stage file that cannot be read (named). Then
+            nothing is written: the files of a report replace the old ones only all together.
     """
-    from apple_cli.detect.stage import read_camera_recordings
+    from apple_cli.detect.stage import read_camera_recordings, read_detections
     from apple_cli.fileio import atomic_path
 
     out = Path(out)
@@ -149,23 +148,24 @@ def write_report(folders, out: str | Path, figures: bool = True) -> dict:
     # every file goes to a temporary name first and all are renamed at the end: a stage file
     # that fails halfway through the figures leaves none of this run's files behind
     with contextlib.ExitStack() as commit:
-        def stage(path: Path, data: bytes) -> None:
+        def put(path: Path, data: bytes) -> None:
             commit.enter_context(atomic_path(path)).write_bytes(data)
 
         if figures:
             for det in outputs.detect:
-                for name, cam in read_camera_recordings(det, ReportError).items():
-                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions)
+                recordings, detections = read_camera_recordings(det, ReportError), read_detections(det, ReportError)
+                for name, cam in recordings.items():
+                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions, cam, detections)
                     if png is not None:
                         made.append(out / "figures" / f"{name}.png")
-                        stage(made[-1], png)
+                        put(made[-1], png)
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
         w.writeheader()
         for r in rows:
             w.writerow({k: "" if v is None else v for k, v in r.items()})
-        stage(out / "summary.csv", buf.getvalue().encode("utf-8"))
-        stage(out / "summary.md", _markdown(rows, notes, made, out).encode("utf-8"))
+        put(out / "summary.csv", buf.getvalue().encode("utf-8"))
+        put(out / "summary.md", _markdown(rows, notes, made, out).encode("utf-8"))
     return {"rows": rows, "figures": made}
 
 
@@ -210,9 +210,17 @@ def _markdown(rows, notes: list[str], figures, out: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
-def recording_figure(detect_dir: Path, name: str, region_dirs) -> bytes | None:
+def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | None = None,
+                     detections: list[dict] | None = None) -> bytes | None:
     """The first frame of a recording: colour image with masks and boxes, and its labelled
     clouds seen from the camera (green suitable, red not) with the pick arrows.
+
+    Args:
+        detect_dir: the detect output folder.
+        name: the recording's name there.
+        region_dirs: regions output folders to take the labelled clouds and picks from.
+        camera, detections: the recording's ``camera.json`` entry and the folder's detections,
+            when the caller has read them already (else they are read here).
 
     Returns:
         The figure as PNG bytes; None when the recording or its first frame cannot be read.
@@ -231,7 +239,9 @@ def recording_figure(detect_dir: Path, name: str, region_dirs) -> bytes | None:
     from apple_cli.pipeline import read_pick, read_regions_cloud
     from apple_cli.recordings import RecordingError, open_recording
 
-    camera = read_camera_recordings(detect_dir, ReportError)[name]
+    camera = camera or read_camera_recordings(detect_dir, ReportError)[name]
+    if detections is None:
+        detections = read_detections(detect_dir, ReportError)
     masks = sorted(p for p in (detect_dir / "masks").glob(f"{name}_f*.png") if p.stem.rsplit("_f", 1)[1].isdigit())
     if not masks or "color_intrinsics" not in camera:
         return None
@@ -247,7 +257,7 @@ def recording_figure(detect_dir: Path, name: str, region_dirs) -> bytes | None:
     if labels is None or labels.ndim != 2 or labels.shape != frame.color.shape[:2]:
         raise ReportError(f"{masks[0]}: not a label image of the frame's size {frame.color.shape[1]}x"
                           f"{frame.color.shape[0]}")
-    rows = [r for r in read_detections(detect_dir, ReportError) if r.get("recording", name) == name and r["frame"] == index]
+    rows = [r for r in detections if r.get("recording", name) == name and r["frame"] == index]
     intr = Intrinsics.from_dict(camera["color_intrinsics"])   # read_camera_recordings checked it
     h, w = labels.shape
     fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=100)

@@ -410,10 +410,8 @@ def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectEr
     Raises:
         error: unreadable, not JSON, no such object of recordings, or intrinsics that do not read.
     """
-    from apple_cli.fileio import read_json
-
     from apple_cli.camera import Intrinsics
-    from apple_cli.fileio import content_errors
+    from apple_cli.fileio import content_errors, read_json
 
     path = Path(folder) / "camera.json"
     recordings = read_json(path, error).get("recordings")
