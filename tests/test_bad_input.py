@@ -439,6 +439,7 @@ def _corruptions(data: bytes, rng: random.Random):
             yield f"line {i + 1}, a cell 'x'", b"\n".join(lines[:i] + [b",".join(cells)] + lines[i + 1:])
 
 
+SPOILT = ("empty", "cut short", "noise", "json array", "a mask of another size", "a plain cloud")
 CONSUMERS = {  # each stage file, and the commands that read it
     "detect/camera.json": ["report", "export-mcap"],
     "detect/detections.csv": ["report", "export-mcap", "design-cup"],
@@ -471,16 +472,14 @@ def test_corrupt_stage_files_fail_with_one_line(stage_outputs, tmp_path, target)
             r = CliRunner().invoke(cli, [a.format(w=work) for a in argv[command]])
             case = (command, what, r.output)
             assert r.exit_code in (0, 1) and (r.exception is None or isinstance(r.exception, SystemExit)), case
+            if what in SPOILT:  # no longer the kind of file it was: always refused, and named
+                assert r.exit_code == 1 and str(work / target) in r.output, case
             if r.exit_code == 1:
                 refused += 1
                 errors = [line for line in r.output.splitlines() if line.startswith("Error: ")]
                 assert len(errors) == 1, case
-                # a file that is no longer JSON or CSV at all is named; a bad cell may surface
-                # as the cloud file it names
-                assert what not in ("empty", "noise", "json array", "a mask of another size", "a plain cloud") \
-                    or str(work / target) in errors[0], case
                 assert not (work / "new").exists() or not any(p.is_file() for p in (work / "new").rglob("*")), case
-    assert refused >= 3
+    assert refused >= 3 * len(CONSUMERS[target])
 
 
 @pytest.mark.parametrize("cache", ["detect/parts/scene_0000.json", "regions/scene_0000_f000000_a00.pick.json"])
