@@ -74,12 +74,12 @@ def cloud_stem(path: Path) -> str:
 def _lists_no_cloud(folder: Path) -> bool:
     """Whether ``folder`` is a detect output whose ``detections.csv`` lists no cloud (no apple,
     or none with enough depth for one)."""
+    from apple_cli.detect.stage import read_detections
+
     try:
-        with open(folder / "detections.csv", newline="") as fh:
-            rows = csv.DictReader(fh)
-            return rows.fieldnames is not None and "cloud" in rows.fieldnames and not any(r["cloud"] for r in rows)
-    except (OSError, csv.Error, UnicodeDecodeError):
-        return False
+        return not any(r["cloud"] for r in read_detections(folder, PipelineError))
+    except PipelineError:
+        return False  # not a readable detect output: the caller says the folder holds no cloud
 
 
 def _transform_matrix(data) -> np.ndarray:

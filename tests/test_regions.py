@@ -476,6 +476,8 @@ def test_bad_camera_to_base_is_refused_before_any_output(tmp_path, matrix, messa
     (np.full((4, 4), np.nan), "got NaN, infinite or null entries"),
 ])
 def test_bad_camera_to_base_npy_is_refused_in_one_line(tmp_path, array, message):
+    from apple_cli.pipeline import PipelineError
+
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1000)))
     base = tmp_path / "base.npy"
     np.save(base, array, allow_pickle=True)
@@ -487,7 +489,6 @@ def test_bad_camera_to_base_npy_is_refused_in_one_line(tmp_path, array, message)
     assert not (tmp_path / "out").exists()
     # --debug lets the same error through with its traceback instead
     res = CliRunner().invoke(cli, ["--debug"] + args)
-    from apple_cli.pipeline import PipelineError
     assert res.exit_code == 1 and isinstance(res.exception, PipelineError) and message in str(res.exception)
     assert "Error:" not in res.output
 
