@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.tables import numeric_columns, read_csv_table
 
 G = 9.80665  # m/s^2, standard gravity
@@ -194,10 +194,9 @@ def port_diameter_mm(weight_g: float, vacuum_mpa: float, accel: float = 0.0, saf
     """Port diameter d_s whose area holds the apple at this vacuum: F = P A (Eq. 1).
 
     Raises:
-        CupError: a vacuum that is not positive.
+        CupError: a vacuum that is not a positive finite number.
     """
-    if not vacuum_mpa > 0:
-        raise CupError(f"vacuum must be positive, got {vacuum_mpa:g} MPa")
+    vacuum_mpa = require_number(vacuum_mpa, "vacuum (MPa)", CupError, 0.0, above=True)
     area = hold_force_needed(weight_g, accel, safety) / vacuum_mpa  # mm^2
     return 2.0 * math.sqrt(area / math.pi)
 
@@ -299,12 +298,20 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
         The design.
 
     Raises:
-        CupError: no weight to size from, non-positive settings.
+        CupError: no weight to size from, settings that are not positive finite numbers (the
+            acceleration may be 0).
     """
-    if safety <= 0 or rim_diameter_mm <= 0 or not vacuum_mpa or not curvatures_mm:
-        raise CupError("safety, rim diameter, vacuum levels and curvatures must be given and positive")
-    if any(c <= 0 for c in curvatures_mm):
-        raise CupError("cup curvatures must be positive")
+    if not len(vacuum_mpa) or not len(curvatures_mm):
+        raise CupError("vacuum levels and cup curvatures must be given")
+    safety = require_number(safety, "safety factor", CupError, 0.0, above=True)
+    accel = require_number(accel, "acceleration (m/s^2)", CupError, 0.0)
+    rim_diameter_mm = require_number(rim_diameter_mm, "rim diameter (mm)", CupError, 0.0, above=True)
+    vacuum_mpa = [require_number(v, "vacuum (MPa)", CupError, 0.0, above=True) for v in vacuum_mpa]
+    curvatures_mm = [require_number(c, "cup curvature (mm)", CupError, 0.0, above=True) for c in curvatures_mm]
+    if max_weight_g is not None:
+        max_weight_g = require_number(max_weight_g, "--max-weight-g", CupError, 0.0, above=True)
+    if min_radius_mm is not None:
+        min_radius_mm = require_number(min_radius_mm, "--min-radius-mm", CupError, 0.0, above=True)
     weights = measurements.weight_g if measurements is not None else np.array([PAPER_MAX_WEIGHT_G])
     radii = measurements.radius_mm if measurements is not None else np.array([PAPER_MIN_RADIUS_MM])
     w_ok, r_ok = weights[np.isfinite(weights)], radii[np.isfinite(radii)]
@@ -314,8 +321,8 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
         raise CupError("no apple weight or diameter to size the port from (give --max-weight-g)")
     if smallest is None:
         raise CupError("no apple radius or diameter to choose the curvature from (give --min-radius-mm)")
-    if heaviest <= 0 or smallest <= 0:
-        raise CupError("--max-weight-g and --min-radius-mm must be positive")
+    if not (heaviest > 0 and smallest > 0):
+        raise CupError(f"apple weights and radii must be positive, got {heaviest:g} g and {smallest:g} mm")
     ports = []
     for p in vacuum_mpa:
         d = port_diameter_mm(heaviest, p, accel, safety)

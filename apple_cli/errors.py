@@ -5,6 +5,30 @@ of them into one ``Error: ...`` line and exit status 1; anything else is a bug a
 traceback.
 """
 
+import math
+
 
 class AppleSuctionError(Exception):
     """Bad input or an impossible request: reported to the user, not a bug."""
+
+
+def require_number(value, what: str, error: type[AppleSuctionError], minimum: float | None = None,
+                   above: bool = False) -> float:
+    """``value`` as a float, or ``error`` naming ``what`` when it is not a finite number at or
+    above ``minimum`` (strictly above it with ``above``).
+
+    Settings arrive from Python callers as well as from the CLI, and NaN compares false with
+    every limit: checked as ``value <= 0`` it passes, and spoils the results that follow.
+
+    Raises:
+        error: ``value`` is not a number, is NaN or infinite, or is below the limit.
+    """
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise error(f"{what} must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise error(f"{what} must be a finite number, got {number}")
+    if minimum is not None and (number <= minimum if above else number < minimum):
+        raise error(f"{what} must be {'>' if above else '>='} {minimum:g}, got {number:g}")
+    return number

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.regions import Regions, label_cloud, label_from_curvature, margin_request
 
 
@@ -261,7 +261,8 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
         is background in truth), counts.
 
     Raises:
-        EvaluationError: no detections.csv / camera.json, or a recording without truth.
+        EvaluationError: no detections.csv / camera.json, a recording without truth, or an IoU
+            threshold outside (0, 1].
     """
     import cv2
 
@@ -272,6 +273,9 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
 
     import torch
 
+    iou_threshold = require_number(iou_threshold, "the IoU threshold", EvaluationError, 0.0, above=True)
+    if iou_threshold > 1:
+        raise EvaluationError(f"the IoU threshold must be <= 1, got {iou_threshold:g}")
     out = Path(out)
     recordings = read_camera_recordings(out, EvaluationError)
     rows = read_detections(out, EvaluationError)

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.tables import numeric_columns, read_csv_table
 
 TO_MPA = {"pa": 1e-6, "hpa": 1e-4, "kpa": 1e-3, "mpa": 1.0, "bar": 0.1, "psi": 0.00689475729}
@@ -64,10 +64,13 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
         source: where the readings come from, for messages.
 
     Raises:
-        ForceError: an unknown unit, or readings beyond ``MAX_ABSOLUTE_MPA`` (absolute) or
+        ForceError: an unknown unit, an ambient pressure that is not a positive finite number
+            (``absolute``), or readings beyond ``MAX_ABSOLUTE_MPA`` (absolute) or
             ``MAX_GAUGE_MPA`` (gauge), which only a wrong unit gives.
     """
     key = unit.lower()
+    if absolute:
+        ambient_kpa = require_number(ambient_kpa, "ambient pressure (kPa)", ForceError, 0.0, above=True)
     if key not in TO_MPA:
         raise ForceError(f"unknown pressure unit {unit!r} (use Pa, hPa, kPa, MPa, bar or psi)")
     p = np.asarray(values, float) * TO_MPA[key]
@@ -421,10 +424,15 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
         ``(doc, fits)``: the ``force_fit.json`` document and the :class:`LineFit` per group.
 
     Raises:
-        ForceError: a group that cannot be fitted.
+        ForceError: a group that cannot be fitted; a mass or safety factor that is not a
+            positive finite number, or a negative or infinite acceleration.
     """
     from apple_cli.cup import hold_force_needed
 
+    if mass_g is not None:
+        mass_g = require_number(mass_g, "mass (g)", ForceError, 0.0, above=True)
+    accel = require_number(accel, "acceleration (m/s^2)", ForceError, 0.0)
+    safety = require_number(safety, "safety factor", ForceError, 0.0, above=True)
     fits = [fit_hinge(data.pressure_mpa[data.group == g], data.force_n[data.group == g], str(g))
             for g in sorted(set(data.group.tolist()))]
     doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "model": "F = max(0, a p + b)",

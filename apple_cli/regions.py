@@ -35,7 +35,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from apple_cli.camera import rotation_to_quaternion
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, require_number
 
 METHODS = ("robust", "paper")
 FLAT_RADIUS_M = 0.100     # |R| >= 100 mm counts as flat, whatever its sign
@@ -808,20 +808,22 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         :class:`Regions`.
 
     Raises:
-        RegionsError: ``points`` is not (N, 3), the method is unknown, the confidence, the noise
-            floor or the number of alternatives is negative, or the points' median distance from
+        RegionsError: ``points`` is not (N, 3), the method is unknown, a cup size is not a
+            positive finite number, the pick margin, the confidence, the noise floor or the
+            number of alternatives is negative (or not finite), or the points' median distance from
             the camera is beyond ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres,
             not metres).
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
+    cup_curvature_mm = require_number(cup_curvature_mm, "cup curvature (mm)", RegionsError, 0.0, above=True)
+    cup_diameter_mm = require_number(cup_diameter_mm, "cup diameter (mm)", RegionsError, 0.0, above=True)
+    if pick_margin_mm is not None:
+        pick_margin_mm = require_number(pick_margin_mm, "pick margin (mm)", RegionsError, 0.0)
     request = margin_request("robust", confidence, noise_floor)  # given values are checked for either method
     if request["margins"] == "fixed":
-        confidence, noise_floor = request["confidence"], request["noise_floor"]
-        if not confidence >= 0:
-            raise RegionsError(f"confidence must be >= 0 standard errors, got {confidence}")
-        if not noise_floor >= 0:
-            raise RegionsError(f"noise floor must be >= 0, got {noise_floor}")
+        confidence = require_number(request["confidence"], "confidence (standard errors)", RegionsError, 0.0)
+        noise_floor = require_number(request["noise_floor"], "noise floor", RegionsError, 0.0)
     if alternatives < 0:
         raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
     pts = np.asarray(points, dtype=np.float64)

@@ -502,3 +502,88 @@ def test_a_corrupt_cache_is_redone(stage_outputs, tmp_path, cache):
         r = CliRunner().invoke(cli, argv)
         assert r.exit_code == 0, (blob[:40], r.output)
         assert (work / cache).read_bytes() == good and (work / table).read_bytes() == before
+
+
+def _float_options():
+    """Every option of every subcommand that takes a float, as (command, flag)."""
+    import importlib
+
+    import click
+
+    from apple_cli.cli import COMMANDS
+
+    found = []
+    for name in COMMANDS:
+        command = importlib.import_module(f"apple_cli.cli.{name.replace('-', '_')}").command
+        found += [(name, p.opts[0]) for p in command.params
+                  if isinstance(p, click.Option) and isinstance(p.type, click.types.FloatParamType)]
+    return found
+
+
+def test_float_options_are_found():
+    # the parametrisation below must not go quiet if the options move
+    options = _float_options()
+    assert ("regions", "--cup-diameter-mm") in options and ("fit-force", "--ambient-kpa") in options
+    assert len(options) >= 25
+
+
+@pytest.mark.parametrize("command,flag", _float_options())
+def test_float_flags_refuse_nan_and_infinity(command, flag):
+    # NaN passes every range check and inf every range without an upper end: before, such a
+    # flag wrote outputs full of NaN (regions, fit-force) or crashed (design-cup --safety)
+    for value in ("nan", "inf", "-inf"):
+        r = CliRunner().invoke(cli, [command, flag, value])
+        assert r.exit_code == 2, (command, flag, value, r.output)
+        assert f"Invalid value for '{flag}'" in r.output and "Traceback" not in r.output, r.output
+
+
+def test_a_nan_flag_writes_nothing(stage_outputs, tmp_path):
+    for argv in (["regions", str(stage_outputs / "detect"), "-o", str(tmp_path / "r"), "--cup-curvature-mm", "nan"],
+                 ["design-cup", str(stage_outputs / "detect"), "-o", str(tmp_path / "c"), "--safety", "inf"],
+                 ["fit-force", str(ROOT / "sample_data" / "pull_test.csv"), "-o", str(tmp_path / "f"),
+                  "--mass-g", "nan"]):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 2 and "is not a finite number" in r.output, r.output
+    assert not any(tmp_path.iterdir())
+
+
+def _library_settings():
+    from apple_cli.cup import CupError, design_cup, port_diameter_mm
+    from apple_cli.detect.stage import DetectError, DetectOptions
+    from apple_cli.force import ForceData, ForceError, fit_force, to_vacuum_mpa
+    from apple_cli.regions import RegionsError, label_cloud
+
+    pts = np.random.default_rng(0).normal(scale=0.01, size=(200, 3)) + [0.0, 0.0, 0.7]
+    p = np.linspace(0.01, 0.06, 12)
+    data = ForceData(p, 50 * p - 0.5, np.array(["all"] * 12), "test", "MPa", [])
+    return [
+        (RegionsError, "cup diameter", lambda v: label_cloud(pts, cup_diameter_mm=v)),
+        (RegionsError, "cup curvature", lambda v: label_cloud(pts, cup_curvature_mm=v)),
+        (RegionsError, "pick margin", lambda v: label_cloud(pts, pick_margin_mm=v)),
+        (RegionsError, "confidence", lambda v: label_cloud(pts, confidence=v)),
+        (RegionsError, "noise floor", lambda v: label_cloud(pts, noise_floor=v)),
+        (CupError, "safety", lambda v: design_cup(safety=v)),
+        (CupError, "acceleration", lambda v: design_cup(accel=v)),
+        (CupError, "rim diameter", lambda v: design_cup(rim_diameter_mm=v)),
+        (CupError, "vacuum", lambda v: design_cup(vacuum_mpa=(0.04, v))),
+        (CupError, "cup curvature", lambda v: design_cup(curvatures_mm=(25.0, v))),
+        (CupError, "max-weight-g", lambda v: design_cup(max_weight_g=v)),
+        (CupError, "min-radius-mm", lambda v: design_cup(min_radius_mm=v)),
+        (CupError, "vacuum", lambda v: port_diameter_mm(200.0, v)),
+        (ForceError, "mass", lambda v: fit_force(data, mass_g=v)),
+        (ForceError, "acceleration", lambda v: fit_force(data, mass_g=200.0, accel=v)),
+        (ForceError, "safety", lambda v: fit_force(data, mass_g=200.0, safety=v)),
+        (ForceError, "ambient pressure", lambda v: to_vacuum_mpa([50.0], "kPa", absolute=True, ambient_kpa=v)),
+        (DetectError, "score threshold", lambda v: DetectOptions(conf=v)),
+        (DetectError, "minimum depth", lambda v: DetectOptions(min_depth=v)),
+        (DetectError, "maximum depth", lambda v: DetectOptions(max_depth=v)),
+    ]
+
+
+@pytest.mark.parametrize("case", range(len(_library_settings())))
+def test_library_settings_refuse_nan_infinity_and_negatives(case):
+    # a ROS node calls these directly, past the CLI's checks
+    error, what, call = _library_settings()[case]
+    for value in (float("nan"), float("inf"), -1.0, "x"):
+        with pytest.raises(error, match=what):
+            call(value)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from apple_cli.cli.options import list_option_command, motion_options, output_dir_option
+from apple_cli.cli.options import FiniteFloatRange, list_option_command, motion_options, output_dir_option
 from apple_cli.cup import DEFAULT_DENSITY_G_CM3, design_cup, design_report, plot_contact_areas, read_measurements
 from apple_cli.fileio import write_json, write_text
 
@@ -14,19 +14,19 @@ from apple_cli.fileio import write_json, write_text
 @list_option_command("design-cup", "--vacuum-mpa", "--curvature-mm")
 @click.argument("measurements", required=False, type=click.Path())
 @output_dir_option
-@click.option("--vacuum-mpa", multiple=True, type=click.FloatRange(min=0, min_open=True), default=(0.04, 0.06),
+@click.option("--vacuum-mpa", multiple=True, type=FiniteFloatRange(min=0, min_open=True), default=(0.04, 0.06),
               show_default=True, help="Vacuum level(s) to size the port for.")
 @motion_options
-@click.option("--rim-diameter-mm", default=30.0, show_default=True, type=click.FloatRange(min=0, min_open=True),
+@click.option("--rim-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
               help="Outer rim diameter D_s.")
-@click.option("--curvature-mm", multiple=True, type=click.FloatRange(min=0, min_open=True),
+@click.option("--curvature-mm", multiple=True, type=FiniteFloatRange(min=0, min_open=True),
               default=(25.0, 30.0, 35.0), show_default=True, help="Candidate lip curvature radii R_vs.")
-@click.option("--max-weight-g", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--max-weight-g", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="Size for this weight instead of the heaviest measured apple.")
-@click.option("--min-radius-mm", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--min-radius-mm", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="Choose the curvature for this radius instead of the smallest measured one.")
 @click.option("--density-g-cm3", default=DEFAULT_DENSITY_G_CM3, show_default=True,
-              type=click.FloatRange(min=0, min_open=True), help="Density for weights estimated from diameters.")
+              type=FiniteFloatRange(min=0, min_open=True), help="Density for weights estimated from diameters.")
 @click.option("--paper-equations", is_flag=True, help="Contact areas by the paper's literal Eq. 3.")
 def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
             min_radius_mm, density_g_cm3, paper_equations):

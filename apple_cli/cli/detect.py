@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import (batch_options, finish_batch, frame_range, model_options, output_dir_option, progress,
-                                   topic_options, topic_overrides)
+from apple_cli.cli.options import (FiniteFloatRange, batch_options, finish_batch, frame_range, model_options,
+                                   output_dir_option, progress, topic_options, topic_overrides)
 from apple_cli.detect.stage import DetectOptions, detect_batch
 
 MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a millimetre flag
@@ -22,8 +22,8 @@ MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a m
 @click.option("--every", default=1, show_default=True, type=click.IntRange(min=1), help="Every N-th frame.")
 @click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
               help="Static scenes: fuse N consecutive frames (per-pixel median depth).")
-@click.option("--min-depth-mm", default=100.0, show_default=True, type=click.FloatRange(min=0))
-@click.option("--max-depth-mm", default=3000.0, show_default=True, type=click.FloatRange(min=0))
+@click.option("--min-depth-mm", default=100.0, show_default=True, type=FiniteFloatRange(min=0))
+@click.option("--max-depth-mm", default=3000.0, show_default=True, type=FiniteFloatRange(min=0))
 @topic_options
 @batch_options
 def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, frames, every, fuse, min_depth_mm,

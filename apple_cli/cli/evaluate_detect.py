@@ -6,12 +6,13 @@ import json
 
 import click
 
+from apple_cli.cli.options import FiniteFloatRange
 from apple_cli.evaluate import evaluate_detections
 
 
 @click.command("evaluate-detect")
 @click.argument("outputs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
-@click.option("--iou", default=0.5, show_default=True, type=click.FloatRange(0, 1, min_open=True),
+@click.option("--iou", default=0.5, show_default=True, type=FiniteFloatRange(0, 1, min_open=True),
               help="Box IoU for a match.")
 def command(outputs, iou):
     """Recall, precision, mask IoU, centroid error and table share of each detect OUT folder

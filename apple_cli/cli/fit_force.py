@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from apple_cli.cli.options import motion_options, output_dir_option
+from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_option
 from apple_cli.fileio import write_json, write_text
 from apple_cli.force import UNIT_NAMES, falling_force_notes, fit_force, force_report, plot_force, read_force_data
 
@@ -24,10 +24,11 @@ from apple_cli.force import UNIT_NAMES, falling_force_notes, fit_force, force_re
 @click.option("--absolute/--gauge", default=None,
               help="Readings are absolute pressure (vacuum = ambient - p), or gauge vacuum. Default: absolute for "
                    "sensor_msgs/FluidPressure (so the message defines it), gauge for CSV and Float topics.")
-@click.option("--ambient-kpa", default=101.325, show_default=True, type=float, help="Ambient pressure for --absolute.")
+@click.option("--ambient-kpa", default=101.325, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
+              help="Ambient pressure for --absolute.")
 @click.option("--force-axis", type=click.Choice(["x", "y", "z", "norm"]), default="z", show_default=True,
               help="Wrench component used as the pull force.")
-@click.option("--mass-g", type=click.FloatRange(min=0, min_open=True), default=None,
+@click.option("--mass-g", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="Also give the vacuum needed to hold an apple of this mass.")
 @motion_options
 def command(data, output, group_by, pressure_col, force_col, pressure_topic, force_topic, pressure_unit,

@@ -2,9 +2,22 @@
 
 from __future__ import annotations
 
+import math
+
 import click
 
 from apple_cli.recordings import TopicOverrides
+
+
+class FiniteFloatRange(click.FloatRange):
+    """``click.FloatRange`` that also refuses NaN and infinities: NaN passes every range
+    check, and ``inf`` any range without an upper end."""
+
+    def convert(self, value, param, ctx):
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{number} is not a finite number.", param, ctx)
+        return number
 
 
 def topic_options(f):
@@ -32,9 +45,9 @@ def output_dir_option(f):
 
 def cup_options(f):
     """``--cup-curvature-mm --cup-diameter-mm``."""
-    f = click.option("--cup-diameter-mm", default=30.0, show_default=True, type=click.FloatRange(min=1.0),
+    f = click.option("--cup-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=1.0),
                      help="Outer rim diameter D_s of the cup; neighbourhoods are D_s/2 in radius.")(f)
-    f = click.option("--cup-curvature-mm", default=25.0, show_default=True, type=click.FloatRange(min=1.0),
+    f = click.option("--cup-curvature-mm", default=25.0, show_default=True, type=FiniteFloatRange(min=1.0),
                      help="Curvature radius R_vs of the cup's lip.")(f)
     return f
 
@@ -47,11 +60,11 @@ def margin_options(f):
     table = ", ".join(f"{c:g} / {fl:g} at {g * 1e3:g} mm" for g, c, fl in GAUGE_MARGINS)
     auto = (f"Without margin options both follow each cloud's noise gauge (confidence / floor: {table}, "
             f"linear between, constant beyond)")
-    f = click.option("--noise-floor", type=click.FloatRange(min=0), show_default="from the noise gauge",
+    f = click.option("--noise-floor", type=FiniteFloatRange(min=0), show_default="from the noise gauge",
                      help=f"robust: a floor under each standard error, in residual SDs over (D_s/2)^2, for the "
                           f"noise neighbouring points share. {auto}; given alone, the confidence is "
                           f"{CONFIDENCE:g}.")(f)
-    return click.option("--confidence", type=click.FloatRange(min=0), show_default="from the noise gauge",
+    return click.option("--confidence", type=FiniteFloatRange(min=0), show_default="from the noise gauge",
                         help=f"robust: standard errors the curvature must clear both limits by (higher: fewer, "
                              f"surer seats; 0: the plain rule). {auto}; given alone, the noise floor is "
                              f"{NOISE_FLOOR:g}.")(f)
@@ -71,7 +84,7 @@ def model_options(f):
                                "yolov3-tiny cfg, which finds the installed COCO weights.")),
         (("--weights",), dict(type=click.Path(dir_okay=False), default=None,
                               help="Darknet .weights or .safetensors matching --cfg.")),
-        (("--conf",), dict(default=0.25, show_default=True, type=click.FloatRange(0, 1), help="Score threshold.")),
+        (("--conf",), dict(default=0.25, show_default=True, type=FiniteFloatRange(0, 1), help="Score threshold.")),
         (("--class-id",), dict(type=click.IntRange(min=0), default=None,
                                help="Class to keep (default: 'apple' from a names file, 47 for 80-class COCO, "
                                     "else 0).")),
@@ -113,9 +126,9 @@ def finish_batch(failures, total: int) -> None:
 
 def motion_options(f):
     """``--safety --accel``: the holding force is m (g + accel) x safety."""
-    f = click.option("--accel", default=0.0, show_default=True, type=click.FloatRange(min=0),
+    f = click.option("--accel", default=0.0, show_default=True, type=FiniteFloatRange(min=0),
                      help="Acceleration (m/s^2) on top of gravity during motion.")(f)
-    f = click.option("--safety", default=1.0, show_default=True, type=click.FloatRange(min=0, min_open=True),
+    f = click.option("--safety", default=1.0, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
                      help="Safety factor on the holding force.")(f)
     return f
 

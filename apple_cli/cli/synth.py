@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from apple_cli.cli.options import progress
+from apple_cli.cli.options import FiniteFloatRange, progress
 from apple_cli.synth import write_scene
 from apple_cli.synth.scene import COLOR_MODES, DEPTH_MODES, TABLE_DISTANCE_M, TABLE_DISTANCE_RANGE_M, write_yolo_sample
 
@@ -33,14 +33,14 @@ def _apple_range(ctx, param, value):
 @click.option("--new-realsense-format", is_flag=True, help="Write the librealsense >= 2.49 Image layout.")
 @click.option("--compressed-images", is_flag=True,
               help="MCAP: record the compressed topics (PNG colour, compressedDepth PNG depth) instead of raw images.")
-@click.option("--noise-scale", default=1.0, show_default=True, type=click.FloatRange(min=0.0),
+@click.option("--noise-scale", default=1.0, show_default=True, type=FiniteFloatRange(min=0.0),
               help="Multiplier of the D435 depth-noise model (0: noise-free, no holes).")
 @click.option("--color-size", "color_mode", default=COLOR_MODES[0], show_default=True, type=click.Choice(COLOR_MODES),
               help="Colour stream mode, WxH (a D435's).")
 @click.option("--depth-size", "depth_mode", default=DEPTH_MODES[0], show_default=True, type=click.Choice(DEPTH_MODES),
               help="Depth stream mode, WxH (a D435's; the depth noise scales with its focal length).")
 @click.option("--table-distance-mm", default=TABLE_DISTANCE_M * 1000, show_default=True,
-              type=click.FloatRange(*(d * 1000 for d in TABLE_DISTANCE_RANGE_M)),
+              type=FiniteFloatRange(*(d * 1000 for d in TABLE_DISTANCE_RANGE_M)),
               help="From the camera to the table (the apples spread over a patch that scales with it).")
 def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compressed_images, noise_scale,
             color_mode, depth_mode, table_distance_mm):

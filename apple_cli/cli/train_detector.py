@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import progress
+from apple_cli.cli.options import FiniteFloatRange, progress
 from apple_cli.detect.train import train_detector
 
 
@@ -20,7 +20,7 @@ from apple_cli.detect.train import train_detector
 @click.option("--epochs", default=12, show_default=True, type=click.IntRange(min=1))
 @click.option("--img", default=320, show_default=True, type=click.IntRange(min=32), help="Net input size (x32).")
 @click.option("--batch", default=16, show_default=True, type=click.IntRange(min=1))
-@click.option("--lr", default=1e-3, show_default=True, type=click.FloatRange(min=0, min_open=True))
+@click.option("--lr", default=1e-3, show_default=True, type=FiniteFloatRange(min=0, min_open=True))
 @click.option("--anchors", default="auto", show_default=True, type=click.Choice(["auto", "cfg"]),
               help="auto: k-means (1 - IoU) on the training boxes; cfg: keep the cfg's.")
 @click.option("--freeze", default=None, type=click.IntRange(min=0),

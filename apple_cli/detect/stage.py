@@ -17,7 +17,7 @@ import numpy as np
 from apple_cli.camera import register_depth_to_color
 from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_still_fits
 from apple_cli.detect.mask import box_padding, mask_window, verified_masks
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, require_number
 
 # the contract's columns, then the recording's name (which input a row came from)
 DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "score", "n_points", "cloud",
@@ -46,6 +46,22 @@ class DetectOptions:
     fuse: int = 1
     min_depth: float = 0.1
     max_depth: float = 3.0
+
+    def __post_init__(self):
+        """Refuse settings no run could use (NaN included: it passes every comparison).
+
+        Raises:
+            DetectError: a score threshold outside [0, 1], a depth range that is negative,
+                empty or not finite, or ``every`` or ``fuse`` below 1.
+        """
+        conf = require_number(self.conf, "the score threshold", DetectError, 0.0)
+        if conf > 1:
+            raise DetectError(f"the score threshold must be <= 1, got {conf:g}")
+        low = require_number(self.min_depth, "the minimum depth (m)", DetectError, 0.0)
+        if not require_number(self.max_depth, "the maximum depth (m)", DetectError, 0.0) > low:
+            raise DetectError(f"the depth range must not be empty, got {low:g}-{self.max_depth:g} m")
+        if self.every < 1 or self.fuse < 1:
+            raise DetectError(f"every and fuse must be at least 1, got {self.every} and {self.fuse}")
 
 
 def make_detector(opts: DetectOptions):

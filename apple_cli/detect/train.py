@@ -16,6 +16,7 @@ from torch import nn
 from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_darknet_weights
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
+from apple_cli.errors import require_number
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 
@@ -337,7 +338,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
         same bytes) and, under ``"seconds"``, the time the training took.
 
     Raises:
-        TrainError: bad data, a checkpoint that does not fit.
+        TrainError: bad data, a checkpoint that does not fit, a learning rate that is not a
+            positive finite number.
     """
     import time
 
@@ -345,6 +347,7 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     from apple_cli.detect.yolo import WEIGHTS_DIR
     from apple_cli.fileio import write_json, write_text
 
+    lr = require_number(lr, "the learning rate", TrainError, 0.0, above=True)
     output = Path(output)
     if output.suffix not in (".safetensors", ".weights"):
         raise TrainError(f"{output}: the model file must end in .safetensors or .weights")

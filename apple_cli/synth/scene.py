@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.synth.apples import PALETTES, AppleShape, albedo
 
 COLOR_INTRINSICS = Intrinsics(640, 480, 613.2037, 613.4193, 319.9388, 239.1830, "Inverse Brown Conrady")
@@ -409,8 +409,8 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
         The truth summary (what ``truth.json`` holds).
 
     Raises:
-        SynthError: no frames, an impossible apple count, a mode the camera does not have or
-            a table out of range.
+        SynthError: no frames, an impossible apple count, a mode the camera does not have, a
+            table out of range or a noise scale that is negative or not finite.
     """
     import cv2
 
@@ -419,6 +419,7 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
 
     if frames < 1:
         raise SynthError("--frames must be at least 1")
+    noise_scale = require_number(noise_scale, "the noise scale", SynthError, 0.0)
     color_intr, depth_intr = d435_intrinsics("color", color_mode), d435_intrinsics("depth", depth_mode)
     spec = make_scene(seed, n_min, n_max, index, table_distance_m)
     rendered = render_scene(spec, color_intr=color_intr, depth_intr=depth_intr)
