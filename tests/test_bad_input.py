@@ -587,3 +587,47 @@ def test_library_settings_refuse_nan_infinity_and_negatives(case):
     for value in (float("nan"), float("inf"), -1.0, "x"):
         with pytest.raises(error, match=what):
             call(value)
+
+
+def test_running_out_of_memory_is_one_line(monkeypatch, tmp_path):
+    import apple_cli.cli.info as info
+
+    def too_large(path):
+        raise MemoryError("Unable to allocate 25.7 GiB for an array")
+
+    monkeypatch.setattr(info, "cloud_summary", too_large)
+    cloud = tmp_path / "a.ply"
+    r = CliRunner().invoke(cli, ["info", str(cloud)])
+    assert r.exit_code == 1 and r.output.strip() == "Error: out of memory (Unable to allocate 25.7 GiB for an array)"
+    r = CliRunner().invoke(cli, ["--debug", "info", str(cloud)])
+    assert isinstance(r.exception, MemoryError)
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["detect", "--img", "96000"], "must be 32-4096, got 96000"),   # a 25.7 GiB letterbox before
+    (["detect", "--img", "100"], "must be a multiple of 32, got 100"),
+    (["evaluate-detector", "--img", "8192"], "must be 32-4096"),
+    (["train-detector", "--img", "33"], "must be a multiple of 32, got 33"),  # a shape error deep in the loss before
+    (["synth", "--seed", "-5"], "-5 is not in the range x>=0"),             # numpy's traceback before
+    (["train-detector", "--seed", str(2 ** 64)], "is not in the range"),     # torch's overflow before
+])
+def test_int_flags_out_of_range_are_usage_errors(argv, message):
+    r = CliRunner().invoke(cli, argv)
+    assert r.exit_code == 2 and message in r.output and "Traceback" not in r.output, r.output
+
+
+def test_library_refuses_impossible_sizes_and_seeds(tmp_path):
+    from apple_cli.detect.stage import DetectError, DetectOptions
+    from apple_cli.detect.train import TrainError, train_detector
+    from apple_cli.synth.scene import SynthError, make_scene
+
+    with pytest.raises(DetectError, match="must be 32-4096"):
+        DetectOptions(img_size=96000)
+    with pytest.raises(DetectError, match="multiple of 32"):
+        DetectOptions(img_size=100)
+    with pytest.raises(SynthError, match="seed"):
+        make_scene(-5)
+    with pytest.raises(TrainError, match="multiple of 32"):
+        train_detector(tmp_path, tmp_path / "m.safetensors", img=33)
+    with pytest.raises(TrainError, match="seed"):
+        train_detector(tmp_path, tmp_path / "m.safetensors", seed=-1)

@@ -19,8 +19,8 @@ COMMANDS = ("info", "synth", "detect", "evaluate-detect", "regions", "evaluate-r
 
 
 class _Group(click.Group):
-    """Loads subcommands lazily; turns toolkit errors into ``Error: ...`` and exit 1 (usage
-    errors stay exit 2)."""
+    """Loads subcommands lazily; turns toolkit errors and running out of memory into
+    ``Error: ...`` and exit 1 (usage errors stay exit 2)."""
 
     def list_commands(self, ctx):
         return list(COMMANDS)
@@ -35,10 +35,13 @@ class _Group(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except AppleSuctionError as exc:
+        except (AppleSuctionError, MemoryError) as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            click.echo(f"Error: {exc}", err=True)
+            # running out of memory is an input too large for this machine, not a bug: no
+            # traceback helps
+            message = exc if isinstance(exc, AppleSuctionError) else f"out of memory ({exc or 'an allocation failed'})"
+            click.echo(f"Error: {message}", err=True)
             sys.exit(1)
         except KeyboardInterrupt:
             click.echo("Error: interrupted", err=True)

@@ -70,9 +70,12 @@ def margin_options(f):
                              f"{NOISE_FLOOR:g}.")(f)
 
 
-def _multiple_of_32(ctx, param, value):
-    if value is not None and value % 32:
-        raise click.BadParameter("must be a multiple of 32")
+def net_size(ctx, param, value):
+    """A YOLO input size: a multiple of 32 up to ``MAX_NET_SIZE`` (None stays None)."""
+    from apple_cli.detect.stage import net_size_problem
+
+    if value is not None and net_size_problem(value):
+        raise click.BadParameter(net_size_problem(value))
     return value
 
 
@@ -88,7 +91,7 @@ def model_options(f):
         (("--class-id",), dict(type=click.IntRange(min=0), default=None,
                                help="Class to keep (default: 'apple' from a names file, 47 for 80-class COCO, "
                                     "else 0).")),
-        (("--img", "img_size"), dict(type=click.IntRange(min=32), default=None, callback=_multiple_of_32,
+        (("--img", "img_size"), dict(type=click.IntRange(min=32), default=None, callback=net_size,
                                      help="YOLO input size, a multiple of 32 (default: the cfg's).")),
     ]):
         f = click.option(*args, **kwargs)(f)

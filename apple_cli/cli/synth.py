@@ -24,7 +24,8 @@ def _apple_range(ctx, param, value):
 @click.command("synth")
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option("--scenes", default=4, show_default=True, type=click.IntRange(min=1), help="Number of scenes.")
-@click.option("--seed", default=0, show_default=True, type=int, help="Random seed (same seed, same bytes).")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),
+              help="Random seed (same seed, same bytes).")
 @click.option("--format", "fmt", default="both", show_default=True, type=click.Choice(["bag", "mcap", "both", "yolo"]),
               help="librealsense .bag, ROS2 realsense2_camera MCAP (rosbag2 folder), both, or a YOLO "
                    "detection dataset (images/ + labels/, colour only).")

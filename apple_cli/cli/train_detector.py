@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import FiniteFloatRange, progress
-from apple_cli.detect.train import train_detector
+from apple_cli.cli.options import FiniteFloatRange, net_size, progress
+from apple_cli.detect.train import MAX_SEED, train_detector
 
 
 @click.command("train-detector")
@@ -18,14 +18,15 @@ from apple_cli.detect.train import train_detector
 @click.option("--init", default="coco-tiny", show_default=True,
               help="coco-tiny (official COCO weights), none (random) or a model file.")
 @click.option("--epochs", default=12, show_default=True, type=click.IntRange(min=1))
-@click.option("--img", default=320, show_default=True, type=click.IntRange(min=32), help="Net input size (x32).")
+@click.option("--img", default=320, show_default=True, type=click.IntRange(min=32), callback=net_size,
+              help="Net input size (x32).")
 @click.option("--batch", default=16, show_default=True, type=click.IntRange(min=1))
 @click.option("--lr", default=1e-3, show_default=True, type=FiniteFloatRange(min=0, min_open=True))
 @click.option("--anchors", default="auto", show_default=True, type=click.Choice(["auto", "cfg"]),
               help="auto: k-means (1 - IoU) on the training boxes; cfg: keep the cfg's.")
 @click.option("--freeze", default=None, type=click.IntRange(min=0),
               help="Leading cfg blocks kept fixed (default 9 from COCO, else 0).")
-@click.option("--seed", default=0, show_default=True, type=int, help="Same seed, same model.")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED), help="Same seed, same model.")
 @click.option("--resume", is_flag=True, help="Continue from OUTPUT.ckpt.safetensors.")
 def command(data, output, cfg, init, epochs, img, batch, lr, anchors, freeze, seed, resume):
     """Train on a YOLO-format folder (images/ + labels/*.txt, normalised cx cy w h), e.g. the

@@ -24,6 +24,17 @@ DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "scor
                      "recording"]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 MIN_CLOUD_POINTS = 30
+MAX_NET_SIZE = 4096  # a YOLO input past 4K is a typo, and its tensors would not fit in memory
+
+
+def net_size_problem(size: int) -> str | None:
+    """What is wrong with ``size`` as a YOLO input size (None when nothing): Darknet's
+    strides need a multiple of 32, from 32 to ``MAX_NET_SIZE``."""
+    if size % 32:
+        return f"the network input size must be a multiple of 32, got {size}"
+    if not 32 <= size <= MAX_NET_SIZE:
+        return f"the network input size must be 32-{MAX_NET_SIZE}, got {size}"
+    return None
 
 
 class DetectError(AppleSuctionError):
@@ -52,7 +63,8 @@ class DetectOptions:
 
         Raises:
             DetectError: a score threshold outside [0, 1], a depth range that is negative,
-                empty or not finite, or ``every`` or ``fuse`` below 1.
+                empty or not finite, a network input size :func:`net_size_problem` refuses,
+                or ``every`` or ``fuse`` below 1.
         """
         conf = require_number(self.conf, "the score threshold", DetectError, 0.0)
         if conf > 1:
@@ -60,6 +72,8 @@ class DetectOptions:
         low = require_number(self.min_depth, "the minimum depth (m)", DetectError, 0.0)
         if not require_number(self.max_depth, "the maximum depth (m)", DetectError, 0.0) > low:
             raise DetectError(f"the depth range must not be empty, got {low:g}-{self.max_depth:g} m")
+        if self.img_size is not None and net_size_problem(self.img_size):
+            raise DetectError(net_size_problem(self.img_size))
         if self.every < 1 or self.fuse < 1:
             raise DetectError(f"every and fuse must be at least 1, got {self.every} and {self.fuse}")
 

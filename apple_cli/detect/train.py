@@ -14,11 +14,13 @@ import torch
 from torch import nn
 
 from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_darknet_weights
+from apple_cli.detect.stage import net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
 from apple_cli.errors import require_number
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+MAX_SEED = 2 ** 64 - 1  # the most torch.manual_seed takes
 
 
 class TrainError(DarknetError):
@@ -339,7 +341,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
 
     Raises:
         TrainError: bad data, a checkpoint that does not fit, a learning rate that is not a
-            positive finite number.
+            positive finite number, an input size :func:`net_size_problem` refuses, a seed
+            outside 0-``MAX_SEED``.
     """
     import time
 
@@ -348,6 +351,10 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     from apple_cli.fileio import write_json, write_text
 
     lr = require_number(lr, "the learning rate", TrainError, 0.0, above=True)
+    if net_size_problem(img):
+        raise TrainError(net_size_problem(img))
+    if not 0 <= seed <= MAX_SEED:
+        raise TrainError(f"the seed must be 0-{MAX_SEED}, got {seed}")
     output = Path(output)
     if output.suffix not in (".safetensors", ".weights"):
         raise TrainError(f"{output}: the model file must end in .safetensors or .weights")

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from apple_cli.detect.darknet import Darknet, DarknetError, load_cfg, read_darknet_weights
+from apple_cli.detect.stage import net_size_problem
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[2] / "weights"
 APPLE_CFG = WEIGHTS_DIR / "apple-yolov3-tiny.cfg"
@@ -253,8 +254,8 @@ class YoloDetector:
             raise DarknetError(f"--class-id {class_id}: the model has {self.model.num_classes} classes")
         self.class_id = class_id
         self.img_size = img_size or self.model.width
-        if self.img_size % 32:
-            raise DarknetError(f"image size {self.img_size} is not a multiple of 32")
+        if net_size_problem(self.img_size):  # the cfg's width too
+            raise DarknetError(net_size_problem(self.img_size))
         self.conf, self.iou = conf, iou
 
     @torch.no_grad()

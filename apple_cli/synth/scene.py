@@ -114,9 +114,12 @@ def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0,
             over a patch of the table that scales with it, so that they stay in view.
 
     Raises:
-        SynthError: an apple count range that is empty or too large to place, or a table
-            distance outside ``TABLE_DISTANCE_RANGE_M``.
+        SynthError: a negative seed or index (numpy's generators take none), an apple count
+            range that is empty or too large to place, or a table distance outside
+            ``TABLE_DISTANCE_RANGE_M``.
     """
+    if seed < 0 or index < 0:
+        raise SynthError(f"the seed and the scene index must be >= 0, got {seed} and {index}")
     if not (0 <= n_min <= n_max <= 12):
         raise SynthError(f"apples MIN:MAX must satisfy 0 <= MIN <= MAX <= 12, got {n_min}:{n_max}")
     lo, hi = TABLE_DISTANCE_RANGE_M
