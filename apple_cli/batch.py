@@ -245,7 +245,10 @@ def _dask_client(dask: str, jobs: int):
                                        dashboard_address=None)
             client = Client(cluster)
         else:
-            cluster, client = None, Client(dask)
+            try:
+                cluster, client = None, Client(dask)
+            except (OSError, ValueError) as exc:  # no scheduler there, or not an address
+                raise BatchError(f"cannot join the Dask scheduler at {dask}: {exc}") from None
         client.run(_worker_init, 1)
         _CLIENTS[key] = (client, cluster)
     return _CLIENTS[key][0]

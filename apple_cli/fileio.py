@@ -20,6 +20,12 @@ import tempfile
 from pathlib import Path
 from typing import IO, Any, Callable, Iterator
 
+from apple_cli.errors import AppleSuctionError
+
+
+class OutputError(AppleSuctionError):
+    """An output that cannot be written where it was asked for."""
+
 
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike, mode: str = "wb") -> Iterator[IO]:
@@ -49,16 +55,27 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
     Returns:
         A context manager yielding the temporary path (not yet created).
+
+    Raises:
+        OutputError: the folder cannot be made or written to, or ``path`` cannot be replaced.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:  # a file where the folder should be, no permission, a full disk
+        there = next((p for p in path.parents if p.exists()), None)
+        why = f"{there} is not a folder" if there is not None and not there.is_dir() else exc.strerror or exc
+        raise OutputError(f"{path}: cannot write here ({why})") from exc
     os.close(fd)
     os.unlink(tmp)
     try:
         yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except OSError as exc:  # a folder of that name, say
+            raise OutputError(f"{path}: cannot replace it ({exc.strerror or exc})") from exc
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)

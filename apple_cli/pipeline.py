@@ -53,7 +53,7 @@ def cloud_inputs(inputs) -> list[Path]:
         elif p.is_file():
             files.append(p)
         else:
-            raise PipelineError(f"{p}: no such file or folder")
+            raise PipelineError(f"{p}: {'not a file or folder' if p.exists() else 'no such file or folder'}")
     seen: dict[str, Path] = {}
     unique = []
     for f in files:

@@ -589,18 +589,55 @@ def test_library_settings_refuse_nan_infinity_and_negatives(case):
             call(value)
 
 
-def test_running_out_of_memory_is_one_line(monkeypatch, tmp_path):
+@pytest.mark.parametrize("error,line", [
+    (MemoryError("Unable to allocate 25.7 GiB for an array"), "Error: out of memory (Unable to allocate 25.7 GiB for an array)"),
+    (PermissionError(13, "Permission denied", "a.ply"), "Error: a.ply: Permission denied"),
+    (OSError(5, "Input/output error"), "Error: Input/output error"),
+])
+def test_system_errors_are_one_line(monkeypatch, tmp_path, error, line):
+    # not bugs: an input too large for the machine, a file the system refuses
     import apple_cli.cli.info as info
 
-    def too_large(path):
-        raise MemoryError("Unable to allocate 25.7 GiB for an array")
+    def fails(path):
+        raise error
 
-    monkeypatch.setattr(info, "cloud_summary", too_large)
+    monkeypatch.setattr(info, "cloud_summary", fails)
     cloud = tmp_path / "a.ply"
     r = CliRunner().invoke(cli, ["info", str(cloud)])
-    assert r.exit_code == 1 and r.output.strip() == "Error: out of memory (Unable to allocate 25.7 GiB for an array)"
+    assert r.exit_code == 1 and r.output.strip() == line, r.output
     r = CliRunner().invoke(cli, ["--debug", "info", str(cloud)])
-    assert isinstance(r.exception, MemoryError)
+    assert r.exception is error
+
+
+def test_outputs_where_none_can_be_written(stage_outputs, tmp_path):
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    cloud = next((stage_outputs / "detect" / "clouds").glob("*.ply"))
+    for argv, named in ((["regions", str(cloud), "-o", str(a_file / "out")], "a_file is not a folder"),
+                        (["export-mcap", str(stage_outputs / "detect"), str(stage_outputs / "regions"), "-o",
+                          str(a_file / "r.mcap")], "a_file is not a folder"),
+                        (["fit-force", str(ROOT / "sample_data" / "pull_test.csv"), "-o", str(a_file / "f")],
+                         "a_file is not a folder")):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and "cannot write here" in r.output and named in r.output, r.output
+        assert len(r.output.strip().splitlines()) == 1 and "Traceback" not in r.output
+    taken = tmp_path / "taken"
+    (taken / f"{cloud.stem}.pick.json").mkdir(parents=True)  # a folder where a file goes
+    r = CliRunner().invoke(cli, ["regions", str(cloud), "-o", str(taken)])
+    assert r.exit_code == 1 and "cannot replace it" in r.output and "Traceback" not in r.output, r.output
+    assert (taken / f"{cloud.stem}.pick.json").is_dir() and not list(taken.glob(".*.tmp"))
+
+
+def test_a_device_or_a_bad_scheduler_is_one_line(stage_outputs, tmp_path):
+    for argv, message in ((["info", "/dev/null"], "Error: /dev/null: not a file or folder"),
+                          (["detect", "/dev/null", "-o", str(tmp_path / "d")], "Error: /dev/null: not a file or folder"),
+                          (["regions", "/dev/null", "-o", str(tmp_path / "r")], "Error: /dev/null: not a file or folder"),
+                          (["regions", str(stage_outputs / "detect"), "-o", str(tmp_path / "r"), "--dask", "foo"],
+                           "Error: cannot join the Dask scheduler at foo")):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip().splitlines()[-1].startswith(message), (argv, r.output)
+        assert "Traceback" not in r.output
+    assert not (tmp_path / "r").exists() and not (tmp_path / "d").exists()
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -19,8 +19,8 @@ COMMANDS = ("info", "synth", "detect", "evaluate-detect", "regions", "evaluate-r
 
 
 class _Group(click.Group):
-    """Loads subcommands lazily; turns toolkit errors and running out of memory into
-    ``Error: ...`` and exit 1 (usage errors stay exit 2)."""
+    """Loads subcommands lazily; turns toolkit errors, running out of memory and system errors
+    into ``Error: ...`` and exit 1 (usage errors stay exit 2)."""
 
     def list_commands(self, ctx):
         return list(COMMANDS)
@@ -35,17 +35,25 @@ class _Group(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
-        except (AppleSuctionError, MemoryError) as exc:
+        except (AppleSuctionError, MemoryError, OSError) as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            # running out of memory is an input too large for this machine, not a bug: no
-            # traceback helps
-            message = exc if isinstance(exc, AppleSuctionError) else f"out of memory ({exc or 'an allocation failed'})"
-            click.echo(f"Error: {message}", err=True)
+            click.echo(f"Error: {_one_line(exc)}", err=True)
             sys.exit(1)
         except KeyboardInterrupt:
             click.echo("Error: interrupted", err=True)
             sys.exit(130)
+
+
+def _one_line(exc: BaseException) -> str:
+    """The message of an error the user can act on. Running out of memory (an input too large
+    for this machine) and the system refusing a file (no permission, a full disk, an I/O error)
+    are not bugs either, and their tracebacks help no one."""
+    if isinstance(exc, MemoryError):
+        return f"out of memory ({exc or 'an allocation failed'})"
+    if isinstance(exc, OSError) and exc.strerror:
+        return f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
+    return str(exc) or type(exc).__name__
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

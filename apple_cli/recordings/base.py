@@ -64,13 +64,15 @@ def open_any_reader(path: Path):
 
     if not path.exists():
         raise RecordingError(f"{path}: no such file or folder")
+    if not (path.is_file() or path.is_dir()):  # a device or a pipe: reading one could block forever
+        raise RecordingError(f"{path}: not a file or folder")
     if path.is_dir() and not (path / "metadata.yaml").exists():
         mcaps = sorted(path.glob("*.mcap"))
         if len(mcaps) != 1:
             raise RecordingError(f"{path}: a folder without metadata.yaml is not a rosbag2 recording")
         path = mcaps[0]
-    reader = AnyReader([path])
     try:
+        reader = AnyReader([path])  # it already refuses a storage format it does not know
         reader.open()
     except Exception as exc:  # rosbags raises many types for broken files
         msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
