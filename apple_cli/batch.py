@@ -273,7 +273,15 @@ atexit.register(close_workers)
 
 
 def raise_for_failures(failures: list[Failure], total: int) -> None:
-    """One :class:`BatchError` naming every failed input, if any failed."""
+    """Raise one error naming every failed input, if any failed.
+
+    Args:
+        failures: what :func:`run_batch` returned as failed.
+        total: how many inputs the batch had (a single input's message is the error itself).
+
+    Raises:
+        BatchError: ``failures`` is not empty.
+    """
     if failures:
         detail = "; ".join(f.message if f.message.startswith(f.item) else f"{f.item}: {f.message}" for f in failures)
         raise BatchError(detail if total == 1 else f"{len(failures)} of {total} input(s) failed: {detail}")

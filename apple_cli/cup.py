@@ -44,6 +44,7 @@ class AppleMeasurements:
 
     @property
     def count(self) -> int:
+        """How many apples were measured."""
         return len(self.weight_g)
 
 
@@ -272,6 +273,7 @@ class CupDesign:
     settings: dict
 
     def as_dict(self) -> dict:
+        """The ``cup_design.json`` document."""
         return {"ports": self.ports, "recommended": self.recommended, "apples": self.apples,
                 "contact": self.contact, "holds": self.holds, "settings": self.settings}
 

@@ -111,7 +111,20 @@ def scene_truth_dir(rec_path: Path) -> Path:
 
 def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_points: int = 200) -> list[Path]:
     """Write ``OUT/<scene>_f<frame>_a<apple>.ply`` clouds cut with the truth masks (for
-    ``regions`` when no detector has run)."""
+    ``regions`` when no detector has run).
+
+    Args:
+        rec_path: a synth recording with its ``.truth`` folder beside it.
+        out: the folder to write to.
+        frame_index: which frame to cut.
+        min_points: apples with fewer cloud points are left out.
+
+    Returns:
+        The clouds written.
+
+    Raises:
+        EvaluationError: the recording has no such frame, or its truth cannot be read.
+    """
     from apple_cli.ply import PointCloud, write_ply
     from apple_cli.recordings import open_recording
 

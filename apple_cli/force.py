@@ -309,6 +309,7 @@ class LineFit:
                 "threshold_mpa": [p0 - t * se_p0, p0 + t * se_p0]}
 
     def predict(self, p) -> np.ndarray:
+        """The fitted force (N) at vacuum ``p`` (MPa): ``max(0, a p + b)``."""
         return np.maximum(0.0, self.slope * np.asarray(p, float) + self.intercept)
 
     def pressure_for(self, force_n: float) -> float:
@@ -316,6 +317,7 @@ class LineFit:
         return (force_n - self.intercept) / self.slope if self.slope > 0 else math.nan
 
     def as_dict(self) -> dict:
+        """This group's entry in ``force_fit.json``."""
         return {"group": self.group, "slope_n_per_mpa": self.slope, "intercept_n": self.intercept, "r2": self.r2,
                 "threshold_mpa": self.threshold, "n": self.n, "n_total": self.n_total,
                 "residual_sd_n": self.residual_sd, "ci95": self.ci95()}

@@ -93,7 +93,16 @@ def _parse_header(raw: bytes, path: Path):
 
 
 def read_cloud_bytes(path: Path, kind: str, error: type[PlyError]) -> bytes:
-    """A cloud file's bytes, or ``error`` naming what is wrong (a folder, an unreadable file)."""
+    """A cloud file's bytes.
+
+    Args:
+        path: the file.
+        kind: its format, for messages (``"PLY"``, ``"PCD"``).
+        error: the reader's exception class.
+
+    Raises:
+        error: ``path`` is a folder or cannot be read.
+    """
     if path.is_dir():
         raise error(f"{path}: is a directory, expected a {kind} file")
     try:

@@ -148,6 +148,9 @@ def fit_local_spheres(points: np.ndarray, radius: float, method: str = "hyper", 
 
     Returns:
         :class:`SphereFits`.
+
+    Raises:
+        RegionsError: an unknown ``method``.
     """
     points = np.asarray(points, dtype=np.float64)
     q = points if query is None else np.asarray(query, dtype=np.float64)

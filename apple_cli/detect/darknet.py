@@ -36,12 +36,15 @@ class Block:
     line: int = 0
 
     def int(self, key: str, default: int | None = None) -> int:
+        """``key`` as an integer (``default`` when the block lacks it)."""
         return int(self._get(key, default))
 
     def float(self, key: str, default: float | None = None) -> float:
+        """``key`` as a float (``default`` when the block lacks it)."""
         return float(self._get(key, default))
 
     def ints(self, key: str, default: str | None = None) -> list[int]:
+        """``key`` as a comma-separated list of integers (``anchors``, ``mask``, ``layers``)."""
         text = str(self._get(key, default))
         return [int(x) for x in text.split(",") if x.strip()]
 
@@ -77,7 +80,19 @@ def parse_cfg(path: str | os.PathLike) -> list[Block]:
 
 
 def parse_cfg_text(text: str, name: str = "cfg") -> list[Block]:
-    """:func:`parse_cfg` on a string."""
+    """:func:`parse_cfg` on a string.
+
+    Args:
+        text: the cfg's contents.
+        name: what to call it in messages (its path).
+
+    Returns:
+        The blocks in order, ``[net]`` first.
+
+    Raises:
+        DarknetError: a line that is neither ``[section]`` nor ``key=value``, a section this
+            port does not build, or a first section other than ``[net]``.
+    """
     blocks: list[Block] = []
     for n, raw in enumerate(text.splitlines(), 1):
         line = raw.split("#", 1)[0].split(";", 1)[0].strip()
@@ -132,6 +147,8 @@ class _Pad(nn.Module):
         self.pad = (total // 2, total - total // 2, total // 2, total - total // 2)
 
     def forward(self, x):
+        """``x`` padded by repeating its edges (the extra cell of an odd total on the right and
+        bottom)."""
         return nn.functional.pad(x, self.pad, mode="replicate") if any(self.pad) else x
 
 
@@ -224,6 +241,7 @@ class Darknet(nn.Module):
 
     @property
     def yolo_layers(self) -> list[YoloLayer]:
+        """The detection heads, in cfg order."""
         return [self.layers[i] for i in self.yolo_index]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:

@@ -96,7 +96,11 @@ def load_dataset(folder: str | Path) -> list[Sample]:
 
 def samples_from_synth(folder: Path, min_pixels: int = 30) -> list[Sample]:
     """The first colour frame of each ``synth`` recording in ``folder`` (``.bag`` preferred, else
-    its rosbag2 folder) with the truth boxes of apples showing at least ``min_pixels``."""
+    its rosbag2 folder) with the truth boxes of apples showing at least ``min_pixels``.
+
+    Raises:
+        TrainError: a recording or truth that cannot be read, or no recording with its truth.
+    """
     from apple_cli.recordings import RecordingError, open_recording
 
     out = []
@@ -125,6 +129,9 @@ def kmeans_anchors(wh: np.ndarray, k: int, seed: int = 0, iters: int = 300) -> n
 
     Returns:
         (k, 2) anchors sorted by area.
+
+    Raises:
+        TrainError: fewer boxes than anchors.
     """
     wh = np.asarray(wh, float)
     if len(wh) < k:

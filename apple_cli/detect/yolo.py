@@ -96,6 +96,10 @@ def load_safetensors(model: Darknet, path: Path) -> dict:
 
     Returns:
         The file's metadata.
+
+    Raises:
+        DarknetError: a file safetensors cannot read, or tensors whose names or shapes differ
+            from the cfg's.
     """
     from safetensors import SafetensorError
     from safetensors.torch import load_file
@@ -193,6 +197,7 @@ def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float = 0.45) 
 
 
 def xywh_to_xyxy(b: torch.Tensor) -> torch.Tensor:
+    """Boxes as centre x, y, width, height (last axis) -> corners x1, y1, x2, y2."""
     return torch.cat([b[..., :2] - b[..., 2:4] / 2, b[..., :2] + b[..., 2:4] / 2], -1)
 
 

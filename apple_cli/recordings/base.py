@@ -59,7 +59,19 @@ class TopicPlan:
 
 
 def open_any_reader(path: Path):
-    """Open ``path`` with rosbags, turning its errors into one-line :class:`RecordingError` s."""
+    """Open ``path`` with rosbags.
+
+    Args:
+        path: a ``.bag``, a ``.mcap``, a rosbag2 folder, or a folder holding one ``.mcap``.
+
+    Returns:
+        An open ``rosbags.highlevel.AnyReader``.
+
+    Raises:
+        RecordingError: a missing path, a device or pipe, a folder that is no recording, or
+            anything rosbags refuses, in one line (with the ``reindex`` command for an
+            unindexed bag).
+    """
     from rosbags.highlevel import AnyReader
 
     if not path.exists():
@@ -83,7 +95,11 @@ def open_any_reader(path: Path):
 
 
 def intrinsics_from_camera_info(msg) -> Intrinsics:
-    """:class:`Intrinsics` of a sensor_msgs CameraInfo (ROS1 or ROS2 field names)."""
+    """:class:`Intrinsics` of a sensor_msgs CameraInfo (ROS1 or ROS2 field names).
+
+    Raises:
+        RecordingError: a K matrix that is not 3x3, not finite, or has no positive focal lengths.
+    """
     k = np.asarray(getattr(msg, "k", None) if hasattr(msg, "k") else msg.K, dtype=float).ravel()
     d = np.asarray(getattr(msg, "d", None) if hasattr(msg, "d") else msg.D, dtype=float).ravel()
     if k.size != 9 or not np.isfinite(k).all() or k[0] <= 0 or k[4] <= 0:
@@ -93,7 +109,11 @@ def intrinsics_from_camera_info(msg) -> Intrinsics:
 
 
 def extrinsic_from_msg(msg) -> Extrinsic:
-    """Depth-to-colour :class:`Extrinsic` of a geometry_msgs Transform or a realsense Extrinsics."""
+    """Depth-to-colour :class:`Extrinsic` of a geometry_msgs Transform or a realsense Extrinsics.
+
+    Raises:
+        RecordingError: an Extrinsics message without nine rotation entries.
+    """
     if hasattr(msg, "rotation") and hasattr(msg.rotation, "w"):
         q = msg.rotation
         t = msg.translation

@@ -96,7 +96,11 @@ def _decode_compressed_depth(msg, units_m: float) -> np.ndarray:
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    """A lossless PNG of an image as OpenCV stores it (BGR channel order, or one 16-bit channel)."""
+    """A lossless PNG of an image as OpenCV stores it (BGR channel order, or one 16-bit channel).
+
+    Raises:
+        ImageDecodeError: an image OpenCV cannot encode as PNG.
+    """
     import cv2
 
     ok, png = cv2.imencode(".png", np.ascontiguousarray(image))

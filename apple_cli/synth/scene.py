@@ -81,6 +81,7 @@ class ApplePlacement:
     touching: list[int] = field(default_factory=list)
 
     def to_world(self, local: np.ndarray) -> np.ndarray:
+        """Points in the apple's own frame -> the world (the depth camera's optical frame)."""
         return local @ self.rotation.T + self.centre
 
 
