@@ -323,6 +323,16 @@ def test_topic_override_missing_topic(tmp_path):
         open_recording(FIXTURE, TopicOverrides(color="/nope"))
 
 
+def test_one_topic_for_colour_and_depth_is_refused():
+    # every message was taken for depth, and detect then said only "no colour frame paired"
+    from apple_cli.recordings import TopicOverrides
+
+    depth = "/device_0/sensor_0/Depth_0/image/data"
+    for overrides in (TopicOverrides(color=depth), TopicOverrides(color=depth, depth=depth)):
+        with pytest.raises(RecordingError, match=f"both be read from {depth}"):
+            open_recording(FIXTURE, overrides)
+
+
 def test_plan_keeps_each_cameras_topics_together():
     from apple_cli.recordings.base import TopicOverrides
     from apple_cli.recordings.ros_driver import plan_driver_topics

@@ -40,7 +40,8 @@ def open_recording(path: str | Path, overrides: TopicOverrides | None = None) ->
         A :class:`RosRecording` (a context manager) with ``summary()`` and ``frames()``.
 
     Raises:
-        RecordingError: missing, truncated, unindexed or foreign files; no image topics.
+        RecordingError: missing, truncated, unindexed or foreign files; no image topics; one
+            topic for both colour and depth.
     """
     path = Path(path)
     if path.is_file() and path.suffix not in RECORDING_SUFFIXES:
@@ -54,6 +55,9 @@ def open_recording(path: str | Path, overrides: TopicOverrides | None = None) ->
             plan = plan_topics(topics, overrides or TopicOverrides())
         except RecordingError as exc:
             raise RecordingError(f"{path}: {exc}") from exc
+        if plan.color == plan.depth:  # every message would be taken for depth: no frame at all
+            raise RecordingError(f"{path}: colour and depth would both be read from {plan.color}: "
+                                 f"--color-topic and --depth-topic must name different topics")
         return RosRecording(path, fmt, reader, plan)
     except BaseException:
         reader.close()
