@@ -13,15 +13,15 @@ class AppleSuctionError(Exception):
 
 
 def require_number(value, what: str, error: type[AppleSuctionError], minimum: float | None = None,
-                   above: bool = False) -> float:
+                   above: bool = False, maximum: float | None = None) -> float:
     """``value`` as a float, or ``error`` naming ``what`` when it is not a finite number at or
-    above ``minimum`` (strictly above it with ``above``).
+    above ``minimum`` (strictly above it with ``above``) and at or below ``maximum``.
 
     Settings arrive from Python callers as well as from the CLI, and NaN compares false with
     every limit: checked as ``value <= 0`` it passes, and spoils the results that follow.
 
     Raises:
-        error: ``value`` is not a number, is NaN or infinite, or is below the limit.
+        error: ``value`` is not a number, is NaN or infinite, or is outside the limits.
     """
     try:
         number = float(value)
@@ -31,4 +31,6 @@ def require_number(value, what: str, error: type[AppleSuctionError], minimum: fl
         raise error(f"{what} must be a finite number, got {number}")
     if minimum is not None and (number <= minimum if above else number < minimum):
         raise error(f"{what} must be {'>' if above else '>='} {minimum:g}, got {number:g}")
+    if maximum is not None and number > maximum:
+        raise error(f"{what} must be <= {maximum:g}, got {number:g}")
     return number

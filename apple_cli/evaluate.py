@@ -286,9 +286,7 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
 
     import torch
 
-    iou_threshold = require_number(iou_threshold, "the IoU threshold", EvaluationError, 0.0, above=True)
-    if iou_threshold > 1:
-        raise EvaluationError(f"the IoU threshold must be <= 1, got {iou_threshold:g}")
+    iou_threshold = require_number(iou_threshold, "the IoU threshold", EvaluationError, 0.0, above=True, maximum=1.0)
     out = Path(out)
     recordings = read_camera_recordings(out, EvaluationError)
     rows = read_detections(out, EvaluationError)

@@ -550,6 +550,7 @@ def test_a_nan_flag_writes_nothing(stage_outputs, tmp_path):
 def _library_settings():
     from apple_cli.cup import CupError, design_cup, port_diameter_mm
     from apple_cli.detect.stage import DetectError, DetectOptions
+    from apple_cli.evaluate import EvaluationError, evaluate_detections
     from apple_cli.force import ForceData, ForceError, fit_force, to_vacuum_mpa
     from apple_cli.regions import RegionsError, label_cloud
 
@@ -577,6 +578,7 @@ def _library_settings():
         (DetectError, "score threshold", lambda v: DetectOptions(conf=v)),
         (DetectError, "minimum depth", lambda v: DetectOptions(min_depth=v)),
         (DetectError, "maximum depth", lambda v: DetectOptions(max_depth=v)),
+        (EvaluationError, "IoU threshold", lambda v: evaluate_detections("unread", v)),  # checked before reading
     ]
 
 
@@ -658,6 +660,8 @@ def test_library_refuses_impossible_sizes_and_seeds(tmp_path):
     from apple_cli.detect.train import TrainError, train_detector
     from apple_cli.synth.scene import SynthError, make_scene
 
+    with pytest.raises(DetectError, match="score threshold must be <= 1, got 2"):
+        DetectOptions(conf=2)
     with pytest.raises(DetectError, match="must be 32-4096"):
         DetectOptions(img_size=96000)
     with pytest.raises(DetectError, match="multiple of 32"):

@@ -66,9 +66,7 @@ class DetectOptions:
                 empty or not finite, a network input size :func:`net_size_problem` refuses,
                 or ``every`` or ``fuse`` below 1.
         """
-        conf = require_number(self.conf, "the score threshold", DetectError, 0.0)
-        if conf > 1:
-            raise DetectError(f"the score threshold must be <= 1, got {conf:g}")
+        require_number(self.conf, "the score threshold", DetectError, 0.0, maximum=1.0)
         low = require_number(self.min_depth, "the minimum depth (m)", DetectError, 0.0)
         if not require_number(self.max_depth, "the maximum depth (m)", DetectError, 0.0) > low:
             raise DetectError(f"the depth range must not be empty, got {low:g}-{self.max_depth:g} m")
