@@ -646,7 +646,8 @@ def test_a_device_or_a_bad_scheduler_is_one_line(stage_outputs, tmp_path):
     (["detect", "--img", "96000"], "must be 32-4096, got 96000"),   # a 25.7 GiB letterbox before
     (["detect", "--img", "100"], "must be a multiple of 32, got 100"),
     (["evaluate-detector", "--img", "8192"], "must be 32-4096"),
-    (["train-detector", "--img", "33"], "must be a multiple of 32, got 33"),  # a shape error deep in the loss before
+    (["train-detector", "--img", "33"], "must be a multiple of 32, got 33"),
+    (["train-detector", "--img", "8192"], "must be 32-4096, got 8192"),
     (["synth", "--seed", "-5"], "-5 is not in the range x>=0"),             # numpy's traceback before
     (["train-detector", "--seed", str(2 ** 64)], "is not in the range"),     # torch's overflow before
 ])

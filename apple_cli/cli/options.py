@@ -74,8 +74,8 @@ def net_size(ctx, param, value):
     """A YOLO input size: a multiple of 32 up to ``MAX_NET_SIZE`` (None stays None)."""
     from apple_cli.detect.stage import net_size_problem
 
-    if value is not None and net_size_problem(value):
-        raise click.BadParameter(net_size_problem(value))
+    if value is not None and (problem := net_size_problem(value)):
+        raise click.BadParameter(problem)
     return value
 
 

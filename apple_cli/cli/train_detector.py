@@ -31,8 +31,6 @@ from apple_cli.detect.train import MAX_SEED, train_detector
 def command(data, output, cfg, init, epochs, img, batch, lr, anchors, freeze, seed, resume):
     """Train on a YOLO-format folder (images/ + labels/*.txt, normalised cx cy w h), e.g. the
     output of `apple-suction synth DIR --format yolo`. A checkpoint is written after every epoch."""
-    if img % 32:
-        raise click.BadParameter("must be a multiple of 32", param_hint="--img")
     record = train_detector(data, output, cfg, init, epochs, img, batch, anchors, seed, lr, resume,
                             progress=lambda it, label: progress(it, label), log=lambda m: click.echo(m, err=True),
                             freeze=freeze)

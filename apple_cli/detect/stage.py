@@ -70,8 +70,8 @@ class DetectOptions:
         low = require_number(self.min_depth, "the minimum depth (m)", DetectError, 0.0)
         if not require_number(self.max_depth, "the maximum depth (m)", DetectError, 0.0) > low:
             raise DetectError(f"the depth range must not be empty, got {low:g}-{self.max_depth:g} m")
-        if self.img_size is not None and net_size_problem(self.img_size):
-            raise DetectError(net_size_problem(self.img_size))
+        if self.img_size is not None and (problem := net_size_problem(self.img_size)):
+            raise DetectError(problem)
         if self.every < 1 or self.fuse < 1:
             raise DetectError(f"every and fuse must be at least 1, got {self.every} and {self.fuse}")
 

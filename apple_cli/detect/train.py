@@ -358,8 +358,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     from apple_cli.fileio import write_json, write_text
 
     lr = require_number(lr, "the learning rate", TrainError, 0.0, above=True)
-    if net_size_problem(img):
-        raise TrainError(net_size_problem(img))
+    if problem := net_size_problem(img):
+        raise TrainError(problem)
     if not 0 <= seed <= MAX_SEED:
         raise TrainError(f"the seed must be 0-{MAX_SEED}, got {seed}")
     output = Path(output)

@@ -259,8 +259,8 @@ class YoloDetector:
             raise DarknetError(f"--class-id {class_id}: the model has {self.model.num_classes} classes")
         self.class_id = class_id
         self.img_size = img_size or self.model.width
-        if net_size_problem(self.img_size):  # the cfg's width too
-            raise DarknetError(net_size_problem(self.img_size))
+        if problem := net_size_problem(self.img_size):  # the cfg's width too
+            raise DarknetError(problem)
         self.conf, self.iou = conf, iou
 
     @torch.no_grad()
