@@ -101,10 +101,13 @@ def read_cloud_bytes(path: Path, kind: str, error: type[PlyError]) -> bytes:
         error: the reader's exception class.
 
     Raises:
-        error: ``path`` is a folder or cannot be read.
+        error: ``path`` is a folder, a device or a pipe (reading one could block forever), or
+            cannot be read.
     """
     if path.is_dir():
         raise error(f"{path}: is a directory, expected a {kind} file")
+    if path.exists() and not path.is_file():
+        raise error(f"{path}: not a file or folder")
     try:
         return path.read_bytes()
     except OSError as exc:

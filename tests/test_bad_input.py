@@ -1,6 +1,7 @@
 """Bad input: a seeded mutation suite over every reader, one-line errors from every
 subcommand, writes that survive being killed, and byte-identical reruns."""
 
+import os
 import random
 import signal
 import subprocess
@@ -640,6 +641,20 @@ def test_a_device_or_a_bad_scheduler_is_one_line(stage_outputs, tmp_path):
         assert r.exit_code == 1 and r.output.strip().splitlines()[-1].startswith(message), (argv, r.output)
         assert "Traceback" not in r.output
     assert not (tmp_path / "r").exists() and not (tmp_path / "d").exists()
+    fifo = tmp_path / "cloud.ply"  # a pipe with a cloud's name: reading it would wait for a writer
+    os.mkfifo(fifo)
+
+    def waited(signum, frame):
+        raise TimeoutError("info waited on the pipe")
+
+    previous = signal.signal(signal.SIGALRM, waited)  # fail, not hang, if the pipe is read
+    signal.alarm(20)
+    try:
+        r = CliRunner().invoke(cli, ["info", str(fifo)])
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+    assert r.exit_code == 1 and r.output.strip() == f"Error: {fifo}: not a file or folder", r.output
 
 
 @pytest.mark.parametrize("argv,message", [
