@@ -7,6 +7,8 @@ measures region selection alone, not detection.
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -40,21 +42,56 @@ def load_truth(truth_dir: str | Path) -> SceneTruth:
     """Read ``scene_NNNN.truth/``.
 
     Raises:
-        EvaluationError: a file is missing or unreadable.
+        EvaluationError: a file is missing, unreadable (cut short, corrupt) or inconsistent
+            with the others.
     """
     import cv2
 
     d = Path(truth_dir)
     try:
-        summary = json.loads((d / "truth.json").read_text())
+        summary = json.loads((d / "truth.json").read_text(encoding="utf-8"))
         labels = cv2.imread(str(d / "masks.png"), cv2.IMREAD_UNCHANGED)
-        z = np.load(d / "truth.npz", allow_pickle=False)
-        arrays = {k: z[k] for k in ("pixel", "point", "apple", "radius", "normal", "color_depth")}
-    except (OSError, KeyError, ValueError) as exc:
+        with np.load(d / "truth.npz", allow_pickle=False) as z:
+            arrays = {k: z[k] for k in ("pixel", "point", "apple", "radius", "normal", "color_depth")}
+    except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise EvaluationError(f"{d}: not a synth truth folder ({exc})") from exc
-    if labels is None:
-        raise EvaluationError(f"{d}/masks.png: cannot be read")
+    if labels is None or labels.ndim != 2:
+        raise EvaluationError(f"{d}/masks.png: cannot be read as a label image")
+    problem = _truth_problem(summary, labels, arrays)
+    if problem:
+        raise EvaluationError(f"{d}: inconsistent synth truth ({problem})")
     return SceneTruth(summary, labels, **arrays)
+
+
+def _truth_problem(summary, labels: np.ndarray, arrays: dict[str, np.ndarray]) -> str | None:
+    """What makes a truth folder's parts disagree (a hand edit, another tool's file), or None."""
+    apples = summary.get("apples") if isinstance(summary, dict) else None
+    if not isinstance(apples, list) or not all(isinstance(a, dict) for a in apples):
+        return "truth.json has no list of apples"
+    for i, a in enumerate(apples):
+        box, centre = a.get("box"), a.get("centre")
+        if not (box is None or _numbers(box, 4)) or not _numbers(centre, 3) \
+                or not _numbers([a.get("visible_pixels")], 1):
+            return f"truth.json: apple {i} lacks a box, centre or visible_pixels"
+    if not isinstance(summary.get("scene"), str):
+        return "truth.json has no scene name"
+    n = len(arrays["apple"])
+    shapes = {"pixel": (n, 2), "point": (n, 3), "apple": (n,), "radius": (n,), "normal": (n, 3),
+              "color_depth": labels.shape}
+    for k, shape in shapes.items():
+        if arrays[k].shape != shape or not np.issubdtype(arrays[k].dtype, np.number):
+            return f"truth.npz: {k} is {arrays[k].dtype}{list(arrays[k].shape)}, expected {list(shape)}"
+    if n and not (0 <= arrays["apple"].min() and arrays["apple"].max() < len(apples)):
+        return f"truth.npz names apples outside the {len(apples)} of truth.json"
+    if int(labels.max(initial=0)) > len(apples):
+        return f"masks.png labels more than the {len(apples)} apples of truth.json"
+    return None
+
+
+def _numbers(value, count: int) -> bool:
+    """``value`` is a list of ``count`` finite numbers (JSON's, so no bools)."""
+    return isinstance(value, list) and len(value) == count and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in value)
 
 
 def oracle_clouds(frame, truth: SceneTruth) -> dict[int, tuple[np.ndarray, tuple]]:
@@ -294,9 +331,8 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
     mask_ious, xy_err, table_share = [], [], []
     for name, cam in recordings.items():
         truth_dir = scene_truth_dir(Path(cam["path"]))
-        summary = json.loads((truth_dir / "truth.json").read_text())
-        labels = cv2.imread(str(truth_dir / "masks.png"), cv2.IMREAD_UNCHANGED)
-        apples = summary["apples"]
+        truth = load_truth(truth_dir)
+        labels, apples = truth.labels, truth.summary["apples"]
         required = np.array([a["box"] is not None and a["visible_pixels"] >= MIN_VISIBLE_PX for a in apples])
         tboxes = torch.tensor([a["box"] if a["box"] else [0, 0, 0, 0] for a in apples], dtype=torch.float64)
         intr = Intrinsics.from_dict(cam["color_intrinsics"]) if "color_intrinsics" in cam else None

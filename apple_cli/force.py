@@ -169,16 +169,13 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
         ForceError: unreadable recording, a missing topic (the message lists those present),
             no overlap in time, a Float pressure without a unit, readings only a wrong unit gives.
     """
-    from rosbags.highlevel import AnyReader
+    from apple_cli.recordings.base import RecordingError, damage_message, open_any_reader
 
     path = Path(path)
-    if not path.exists():
-        raise ForceError(f"{path}: no such file or folder")
     try:
-        reader = AnyReader([path])
-        reader.open()
-    except Exception as exc:  # rosbags raises many types for damaged containers
-        raise ForceError(f"{path}: cannot open as a bag or MCAP ({exc})") from None
+        reader = open_any_reader(path)
+    except RecordingError as exc:
+        raise ForceError(str(exc)) from exc
     try:
         conns = {c.topic: c.msgtype for c in reader.connections}
         present = ", ".join(f"{t} ({m})" for t, m in sorted(conns.items())) or "none"
@@ -208,7 +205,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
         except ForceError:
             raise
         except Exception as exc:
-            raise ForceError(f"{path}: damaged recording ({exc})") from None
+            raise ForceError(f"{path}: damaged recording ({damage_message(exc)})") from exc
     finally:
         reader.close()
     if unit is None:

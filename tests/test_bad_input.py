@@ -635,12 +635,13 @@ def test_a_device_or_a_bad_scheduler_is_one_line(stage_outputs, tmp_path):
     for argv, message in ((["info", "/dev/null"], "Error: /dev/null: not a file or folder"),
                           (["detect", "/dev/null", "-o", str(tmp_path / "d")], "Error: /dev/null: not a file or folder"),
                           (["regions", "/dev/null", "-o", str(tmp_path / "r")], "Error: /dev/null: not a file or folder"),
+                          (["fit-force", "/dev/null", "-o", str(tmp_path / "f")], "Error: /dev/null: not a file or folder"),
                           (["regions", str(stage_outputs / "detect"), "-o", str(tmp_path / "r"), "--dask", "foo"],
                            "Error: cannot join the Dask scheduler at foo")):
         r = CliRunner().invoke(cli, argv)
         assert r.exit_code == 1 and r.output.strip().splitlines()[-1].startswith(message), (argv, r.output)
         assert "Traceback" not in r.output
-    assert not (tmp_path / "r").exists() and not (tmp_path / "d").exists()
+    assert not any((tmp_path / d).exists() for d in "rdf")
     fifo = tmp_path / "cloud.ply"  # a pipe with a cloud's name: reading it would wait for a writer
     os.mkfifo(fifo)
 
@@ -688,3 +689,130 @@ def test_library_refuses_impossible_sizes_and_seeds(tmp_path):
         train_detector(tmp_path, tmp_path / "m.safetensors", img=33)
     with pytest.raises(TrainError, match="seed"):
         train_detector(tmp_path, tmp_path / "m.safetensors", seed=-1)
+
+
+def test_damaged_recordings_say_what_is_wrong(tmp_path):
+    """Damage that rosbags reports in terms of Python, not of the file: a rosbag2 topic that
+    YAML reads as a number (a TypeError traceback before), an MCAP record whose length field is
+    garbage (``MemoryError`` as the whole message before)."""
+    import shutil
+    import struct
+
+    folder = tmp_path / "scene_0001"
+    shutil.copytree(SAMPLE_MCAP.parent, folder)
+    meta = folder / "metadata.yaml"
+    text = meta.read_text()
+    meta.write_text(text.replace("name: /camera/camera/color/camera_info", "name: 0", 1))
+    assert meta.read_text() != text
+    r = CliRunner().invoke(cli, ["detect", str(folder), "-o", str(tmp_path / "d"), "--detector", "color"])
+    assert r.exit_code == 1 and (r.exception is None or isinstance(r.exception, SystemExit)), r.output
+    assert r.output.strip() == (f"Error: {folder}: cannot open recording: topic 0 of type "
+                                "'sensor_msgs/msg/CameraInfo' is not named by strings (damaged metadata)"), r.output
+    data = bytearray(SAMPLE_MCAP.read_bytes())
+    assert data[8] == 0x01  # the Header record after the magic: opcode, then a uint64 length
+    data[9:17] = struct.pack("<Q", 2 ** 40)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    for argv in (["info", str(bad)], ["fit-force", str(bad), "-o", str(tmp_path / "f")]):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {bad}: cannot open recording: damaged file (a record declares a length larger than "
+            "this machine's memory)"), r.output
+    assert not (tmp_path / "d").exists() and not (tmp_path / "f").exists()
+
+
+def test_damaged_synth_truth_is_one_line(tmp_path, synth_noise_free):
+    """evaluate-regions and evaluate-detect read a scene's truth folder: a cut-short or corrupt
+    truth.npz (zipfile's and zlib's tracebacks before), arrays that disagree with each other or
+    with truth.json, a truth.json without its apples: each is named in one line."""
+    import json
+    import shutil
+
+    src = next(synth_noise_free[0].glob("*.bag"))
+    det = tmp_path / "det"
+    r = CliRunner().invoke(cli, ["detect", str(src), "-o", str(det), "--detector", "color", "--frames", "0:1"])
+    assert r.exit_code == 0, r.output
+    truth = src.with_suffix(".truth")
+    npz = (truth / "truth.npz").read_bytes()
+    with np.load(truth / "truth.npz") as z:
+        arrays = {k: z[k] for k in z.files}
+    short_normals = dict(arrays, normal=arrays["normal"][:-1])
+    summary = json.loads((truth / "truth.json").read_text())
+    cases = [
+        ("truth.npz", npz[:len(npz) // 2], "not a synth truth folder (File is not a zip file)"),
+        ("truth.npz", npz[:40] + bytes(64) + npz[104:], "not a synth truth folder ("),
+        ("truth.npz", short_normals, "inconsistent synth truth (truth.npz: normal is float32"),
+        ("truth.npz", dict(arrays, apple=arrays["apple"] + 100), "truth.npz names apples outside the"),
+        ("truth.json", dict(summary, apples={"0": summary["apples"][0]}), "truth.json has no list of apples"),
+        ("truth.json", dict(summary, apples=[dict(summary["apples"][0], centre=None)]),
+         "truth.json: apple 0 lacks a box, centre or visible_pixels"),
+    ]
+    for name, content, message in cases:
+        scene = tmp_path / "s"
+        shutil.rmtree(scene, ignore_errors=True)
+        scene.mkdir()
+        bag = scene / src.name
+        shutil.copy(src, bag)
+        shutil.copytree(truth, scene / truth.name)
+        target = scene / truth.name / name
+        if isinstance(content, bytes):
+            target.write_bytes(content)
+        elif name.endswith(".npz"):
+            np.savez(target, **content)
+        else:
+            target.write_text(json.dumps(content))
+        camera = json.loads((det / "camera.json").read_text())
+        for rec in camera["recordings"].values():
+            rec["path"] = str(bag)
+        (det / "camera.json").write_text(json.dumps(camera))
+        for argv in (["evaluate-regions", str(bag), "--method", "robust"], ["evaluate-detect", str(det)]):
+            r = CliRunner().invoke(cli, argv)
+            case = (name, message, argv[0], r.output)
+            assert r.exit_code == 1 and (r.exception is None or isinstance(r.exception, SystemExit)), case
+            lines = r.output.strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith(f"Error: {scene / truth.name}") and message in lines[0], case
+
+
+def test_a_cloud_cell_outside_clouds_is_refused(stage_outputs, tmp_path):
+    """detections.csv names each cloud as clouds/NAME.ply; a hand-edited cell that points
+    elsewhere (up and out of the folder, an absolute path) or holds a NUL byte (a ValueError
+    traceback in report before) is named in one line by every command that reads the file."""
+    import shutil
+
+    table = (stage_outputs / "detect" / "detections.csv").read_text()
+    first = table.splitlines()[1].split(",")[9]
+    assert first.startswith("clouds/") and first.endswith(".ply")
+    argv = (["report", "{w}/detect", "{w}/regions", "-o", "{w}/new/report", "--no-figures"],
+            ["design-cup", "{w}/detect", "-o", "{w}/new/cup"],
+            ["export-mcap", "{w}/detect", "{w}/regions", "-o", "{w}/new/r.mcap"])
+    for cell in ("../../regions/x.ply", "/etc/hostname", "clouds/a\x00b.ply", "clouds/sub/x.ply"):
+        work = tmp_path / "w"
+        shutil.rmtree(work, ignore_errors=True)
+        shutil.copytree(stage_outputs, work)
+        (work / "detect" / "detections.csv").write_text(table.replace(first, cell, 1))
+        for command in argv:
+            r = CliRunner().invoke(cli, [a.format(w=work) for a in command])
+            case = (cell, command[0], r.output)
+            assert r.exit_code == 1 and (r.exception is None or isinstance(r.exception, SystemExit)), case
+            assert r.output.strip() == (f"Error: {work / 'detect' / 'detections.csv'}: line 2, column cloud: "
+                                        f"cannot read {cell!r}"), case
+            assert not (work / "new").exists(), case
+
+
+def test_detections_without_a_box_column_are_refused(stage_outputs, tmp_path):
+    """A detections.csv whose header lost a column that report's figures and evaluate-detect
+    read (y1: a KeyError traceback in evaluate-detect before) is refused by name."""
+    import shutil
+
+    work = tmp_path / "w"
+    shutil.copytree(stage_outputs, work)
+    table = work / "detect" / "detections.csv"
+    header, rest = table.read_text().split("\n", 1)
+    assert ",y1," in header
+    table.write_text(header.replace(",y1,", ",why1,") + "\n" + rest)
+    for argv in (["evaluate-detect", str(work / "detect")],
+                 ["report", str(work / "detect"), str(work / "regions"), "-o", str(work / "new")]):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip() == f"Error: {table}: no column y1 (header: " \
+            f"{header.replace(',y1,', ',why1,')})", (argv, r.output)
+    assert not (work / "new").exists()

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -402,8 +403,9 @@ def write_detect_tables(out: str | Path, results: list[dict], opts: DetectOption
 
 def read_detections(folder: str | Path, error: type[Exception] = DetectError) -> list[dict]:
     """The rows of a detect output's ``detections.csv``: frame, stamp_ns, apple and n_points as
-    int, the box and score as finite float, cloud (``""`` without one) and, in files that have the
-    column, recording as str.
+    int, the box and score as finite float, cloud (``clouds/NAME.ply``, ``""`` without one) and,
+    in files that have the column, recording as str. The columns that ``report``'s figures and
+    ``evaluate-detect`` read are required: frame, apple, the box, score and cloud.
 
     Args:
         folder: the detect output folder.
@@ -414,9 +416,18 @@ def read_detections(folder: str | Path, error: type[Exception] = DetectError) ->
     """
     from apple_cli.fileio import read_csv_rows
 
-    return read_csv_rows(Path(folder) / "detections.csv", error, required=("frame", "cloud"),
-                         parse={"frame": int, "stamp_ns": int, "apple": int, "n_points": int,
+    return read_csv_rows(Path(folder) / "detections.csv", error,
+                         required=("frame", "apple", "x1", "y1", "x2", "y2", "score", "cloud"),
+                         parse={"frame": int, "stamp_ns": int, "apple": int, "n_points": int, "cloud": _cloud_cell,
                                 **dict.fromkeys(("x1", "y1", "x2", "y2", "score"), _finite_float)})
+
+
+def _cloud_cell(cell: str) -> str:
+    # detect writes "" or clouds/NAME.ply; anything else (a hand edit) could send the readers
+    # outside the folder, or hand the system a NUL byte it refuses with a ValueError
+    if cell and not re.fullmatch(r"clouds/[^/\\\x00]+\.ply", cell):
+        raise ValueError(f"{cell!r} is not clouds/NAME.ply")
+    return cell
 
 
 def _finite_float(cell: str) -> float:

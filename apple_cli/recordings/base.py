@@ -87,11 +87,31 @@ def open_any_reader(path: Path):
         reader = AnyReader([path])  # it already refuses a storage format it does not know
         reader.open()
     except Exception as exc:  # rosbags raises many types for broken files
-        msg = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        msg = damage_message(exc)
         if path.suffix == ".bag" and ("not indexed" in msg or "index looks damaged" in msg):
             msg += f" (an interrupted recording or a cut-off copy: apple-suction reindex {path} -o FIXED.bag)"
         raise RecordingError(f"{path}: cannot open recording: {msg}") from exc
+    # a rosbag2 metadata.yaml may say `name: 0`, which YAML reads as a number
+    odd = next((c for c in reader.connections if not (isinstance(c.topic, str) and isinstance(c.msgtype, str))), None)
+    if odd is not None:
+        reader.close()
+        raise RecordingError(f"{path}: cannot open recording: topic {odd.topic!r} of type {odd.msgtype!r} "
+                             "is not named by strings (damaged metadata)")
     return reader
+
+
+def damage_message(exc: BaseException) -> str:
+    """One line saying what a reader library's exception means about the file it read.
+
+    A length field that a damaged file sets to garbage makes a reader allocate more than an
+    index can hold (OverflowError) or than the machine has (MemoryError); neither says so.
+    """
+    if isinstance(exc, OverflowError):
+        return "damaged file (a record declares an impossible length)"
+    if isinstance(exc, MemoryError):
+        return "damaged file (a record declares a length larger than this machine's memory)"
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def intrinsics_from_camera_info(msg) -> Intrinsics:
@@ -267,7 +287,7 @@ class RosRecording:
         except RecordingError:
             raise
         except Exception as exc:
-            raise RecordingError(f"{self.path}: cannot read: {exc}") from exc
+            raise RecordingError(f"{self.path}: cannot read: {damage_message(exc)}") from exc
         return state
 
     def _apply_static(self, state: dict, topic: str, msg) -> None:
@@ -405,7 +425,7 @@ class RosRecording:
         except RecordingError:
             raise
         except Exception as exc:
-            raise RecordingError(f"{self.path}: cannot read: {exc}") from exc
+            raise RecordingError(f"{self.path}: cannot read: {damage_message(exc)}") from exc
 
     def _stamp(self, msg, bag_ns: int) -> int:
         ns = header_stamp_ns(msg) if self.plan.stamp_from_header else None
