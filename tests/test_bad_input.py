@@ -816,3 +816,23 @@ def test_detections_without_a_box_column_are_refused(stage_outputs, tmp_path):
         assert r.exit_code == 1 and r.output.strip() == f"Error: {table}: no column y1 (header: " \
             f"{header.replace(',y1,', ',why1,')})", (argv, r.output)
     assert not (work / "new").exists()
+
+
+def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
+    """A label file of binary bytes (a UnicodeDecodeError traceback in train-detector and
+    evaluate-detector before), or with a row that is not 'class cx cy w h' in 0..1."""
+    from apple_cli.synth.scene import write_yolo_sample
+
+    write_yolo_sample(tmp_path / "data", 0, 3, 2, 4)
+    (label,) = (tmp_path / "data" / "labels").glob("*.txt")
+    rows = len(label.read_text().splitlines())
+    for content, message in ((b"0 0.5 0.5 0.1 0.1\n\xff\xfe\n", "not a text label file (invalid start byte at byte 18)"),
+                             (label.read_bytes() + b"0 0.5 nan 0.1 0.1\n", f"line {rows + 1}: values must be normalised to 0..1"),
+                             (b"0 0.5 0.5\n", "line 1: expected 'class cx cy w h'")):
+        label.write_bytes(content)
+        for argv in (["train-detector", str(tmp_path / "data"), "-o", str(tmp_path / "m.safetensors"),
+                      "--epochs", "1", "--img", "64", "--init", "none"],
+                     ["evaluate-detector", str(tmp_path / "data"), "--img", "64"]):
+            r = CliRunner().invoke(cli, argv)
+            assert r.exit_code == 1 and r.output.strip() == f"Error: {label}: {message}", (argv, r.output)
+    assert not (tmp_path / "m.safetensors").exists()

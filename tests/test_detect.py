@@ -160,6 +160,29 @@ def test_plain_image_gives_boxes_and_masks(tmp_path):
     assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
 
 
+def test_a_folder_of_photos_is_its_images(tmp_path):
+    """``detect DIR`` on a folder of photos (no rosbag2 metadata.yaml, no .mcap) reads its
+    images in name order, as naming them does; a rosbag2 folder stays one recording."""
+    import shutil
+
+    from apple_cli.detect.stage import expand_photo_folders
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for name in ("b.png", "a.jpg"):
+        shutil.copy(real("ecopom_fuji_orchard_1_0m_P1.png"), photos / name)  # a .jpg of PNG bytes reads too
+    (photos / "notes.txt").write_text("not an image")
+    run_detect([photos, "-o", tmp_path / "dir", "--detector", "color"])
+    run_detect([photos / "a.jpg", photos / "b.png", "-o", tmp_path / "files", "--detector", "color"])
+    by_dir, by_files = rows(tmp_path / "dir"), rows(tmp_path / "files")
+    assert by_dir == by_files and {r["recording"] for r in by_dir} == {"a", "b"} and len(by_dir) >= 2
+    assert sorted(p.name for p in (tmp_path / "dir" / "masks").iterdir()) == ["a_f000000.png", "b_f000000.png"]
+    rosbag2 = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0001"
+    assert expand_photo_folders([rosbag2, photos]) == [str(rosbag2), str(photos / "a.jpg"), str(photos / "b.png")]
+    assert (tmp_path / "dir" / "parts").is_dir()  # a folder without images stays whole
+    assert expand_photo_folders([tmp_path / "dir" / "parts"]) == [str(tmp_path / "dir" / "parts")]
+
+
 def test_wrong_sized_weights_are_refused(tmp_path):
     w = tmp_path / "short.weights"
     w.write_bytes(np.array([0, 2, 0], "<i4").tobytes() + np.zeros(1, "<u8").tobytes() + b"\0" * 400)

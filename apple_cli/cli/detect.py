@@ -28,8 +28,8 @@ MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a m
 @batch_options
 def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, frames, every, fuse, min_depth_mm,
             max_depth_mm, jobs, dask, force, **topics):
-    """Find apples in recordings (.bag, rosbag2 folder, .mcap) or colour images (PNG/JPG: boxes
-    and masks only) and cut each apple's point cloud.
+    """Find apples in recordings (.bag, rosbag2 folder, .mcap) or colour images (PNG/JPG, or a
+    folder of them: boxes and masks only) and cut each apple's point cloud.
 
     Writes OUT/detections.csv, OUT/clouds/*.ply, OUT/masks/*.png and OUT/camera.json."""
     if max_depth_mm < MIN_CAMERA_RANGE_MM:
@@ -48,4 +48,4 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
         skipped = sum(r["skipped"] for r in done)
         click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) "
                    f"-> {output}")
-    finish_batch(failures, len(inputs))
+    finish_batch(failures, len(results))

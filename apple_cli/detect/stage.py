@@ -360,18 +360,39 @@ def unique_names(paths) -> list[str]:
     return names
 
 
+def expand_photo_folders(inputs) -> list[str]:
+    """The inputs, with each folder of photos replaced by its images (PNG, JPG, BMP) in name
+    order. A folder with a ``metadata.yaml`` or an ``.mcap`` is a recording and stays whole; so
+    does a folder with no images, for the recording reader to refuse."""
+    expanded = []
+    for p in map(Path, inputs):
+        if p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap")):
+            images = sorted(str(f) for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
+            if images:
+                expanded.extend(images)
+                continue
+        expanded.append(str(p))
+    return expanded
+
+
 def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, jobs: int = 1,
                  dask: str | None = None, force: bool = False, progress=None):
     """Detect in many inputs and write ``detections.csv`` and ``camera.json`` for those that
     worked (in input order, whichever way the batch ran).
 
+    Args:
+        inputs: recordings (``.bag``, ``.mcap``, rosbag2 folders), images, or folders of
+            images (see :func:`expand_photo_folders`).
+
     Returns:
-        ``(results, failures)`` as :func:`apple_cli.batch.run_batch`.
+        ``(results, failures)`` as :func:`apple_cli.batch.run_batch`, one result per recording
+        or image.
     """
     from apple_cli.batch import run_batch
 
     if opts.detector == "yolo":
         _detector(opts)  # a bad model fails once, here, not once per input (and is reused serially)
+    inputs = expand_photo_folders(inputs)
     names = unique_names(inputs)
     jobs_list = [DetectJob(str(p), n, str(out), opts, overrides, force) for p, n in zip(inputs, names)]
     results, failures = run_batch(detect_input, jobs_list, jobs, dask, progress, "detect")

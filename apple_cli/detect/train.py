@@ -14,12 +14,11 @@ import torch
 from torch import nn
 
 from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_darknet_weights
-from apple_cli.detect.stage import net_size_problem
+from apple_cli.detect.stage import IMAGE_SUFFIXES, net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
 from apple_cli.errors import require_number
 
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 MAX_SEED = 2 ** 64 - 1  # the most torch.manual_seed takes
 
 
@@ -57,7 +56,7 @@ def load_dataset(folder: str | Path) -> list[Sample]:
     recordings with their truth (the first colour frame of each and its truth boxes).
 
     Raises:
-        TrainError: no images, a label file with bad rows.
+        TrainError: no images, a label file that is not text or has bad rows.
     """
     import cv2
 
@@ -72,7 +71,11 @@ def load_dataset(folder: str | Path) -> list[Sample]:
         lab = lab_dir / f"{img.stem}.txt"
         rows = []
         if lab.is_file():
-            for n, line in enumerate(lab.read_text().splitlines(), 1):
+            try:
+                text = lab.read_text(encoding="utf-8")
+            except UnicodeDecodeError as exc:
+                raise TrainError(f"{lab}: not a text label file ({exc.reason} at byte {exc.start})") from None
+            for n, line in enumerate(text.splitlines(), 1):
                 if not line.strip():
                     continue
                 parts = line.split()

@@ -111,7 +111,8 @@ def damage_message(exc: BaseException) -> str:
     if isinstance(exc, MemoryError):
         return "damaged file (a record declares a length larger than this machine's memory)"
     text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__
+    # an exception without words (a bare assert in the reader) says only that the file broke it
+    return text.splitlines()[0] if text else f"damaged file ({type(exc).__name__} in the reader)"
 
 
 def intrinsics_from_camera_info(msg) -> Intrinsics:
