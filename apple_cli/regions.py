@@ -777,7 +777,8 @@ def _require_metres(points: np.ndarray) -> None:
     having too few points."""
     finite = points[np.isfinite(points).all(axis=1)]
     if len(finite):
-        median = float(np.median(np.linalg.norm(finite, axis=1)))
+        with np.errstate(over="ignore"):  # a corrupt point at 1e300 m is inf here, as good as its value
+            median = float(np.median(np.linalg.norm(finite, axis=1)))
         if median > MAX_MEDIAN_RANGE_M:
             raise RegionsError(f"points lie a median {median:.4g} m from the camera, beyond any depth camera's "
                                f"range: coordinates must be metres (is it in millimetres or centimetres?)")

@@ -836,3 +836,47 @@ def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
             r = CliRunner().invoke(cli, argv)
             assert r.exit_code == 1 and r.output.strip() == f"Error: {label}: {message}", (argv, r.output)
     assert not (tmp_path / "m.safetensors").exists()
+
+
+def test_supervisely_objects_without_a_class_or_points(tmp_path):
+    """evaluate-detector on a photo reads its Supervisely boxes: an object without its
+    classTitle (a KeyError traceback before) or its points is named; a polygon counts by its
+    bounding box, as a rectangle by its corners."""
+    import json
+    import shutil
+
+    from apple_cli.detect.train import supervisely_boxes
+
+    src = FIXTURE.parent / "ecopom_fuji_orchard_1_0m_P1.json"
+    doc = json.loads(src.read_text())
+    boxes = supervisely_boxes(src)
+    assert len(boxes) == len(doc["objects"]) and sum(t == "apple_manual_annot" for t, _ in boxes) == 7
+    first = doc["objects"][0]
+    (x1, y1), (x2, y2) = first["points"]["exterior"]
+    assert boxes[0] == (first["classTitle"], [min(x1, x2), min(y1, y2), max(x1, x2), max(y1, y2)])
+    polygon = dict(first, geometryType="polygon", points={"exterior": [[10, 40], [30, 5], [50, 60]], "interior": []})
+    (tmp_path / "p.json").write_text(json.dumps({"objects": [polygon]}))
+    assert supervisely_boxes(tmp_path / "p.json") == [(first["classTitle"], [10.0, 5.0, 50.0, 60.0])]
+    photo = tmp_path / "photo.png"
+    shutil.copy(FIXTURE.parent / "ecopom_fuji_orchard_1_0m_P1.png", photo)
+    for i, broken in ((3, {k: v for k, v in doc["objects"][3].items() if k != "classTitle"}),
+                      (5, dict(doc["objects"][5], points={"exterior": [[1, "x"], [2, 3]]})),
+                      (0, "not an object")):
+        objects = list(doc["objects"])
+        objects[i] = broken
+        (tmp_path / "photo.json").write_text(json.dumps(dict(doc, objects=objects)))
+        r = CliRunner().invoke(cli, ["evaluate-detector", str(photo)])
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {tmp_path / 'photo.json'}: object {i} has no classTitle or no exterior points"), r.output
+
+
+def test_damage_messages_are_one_short_line():
+    from apple_cli.recordings.base import damage_message
+
+    assert damage_message(ValueError("Could not parse:\n  'MSG: x/y'\n")) == "Could not parse: 'MSG: x/y'"
+    assert damage_message(AssertionError()) == "damaged file (AssertionError in the reader)"
+    assert damage_message(OverflowError("cannot fit 'int' into an index-sized integer")) == \
+        "damaged file (a record declares an impossible length)"
+    assert "larger than this machine's memory" in damage_message(MemoryError())
+    long = damage_message(ValueError("x" * 1000))
+    assert len(long) == 160 and long.endswith("...")

@@ -3,6 +3,7 @@
 import json
 import re
 import struct
+import warnings
 
 import numpy as np
 import pytest
@@ -240,7 +241,10 @@ def test_a_cloud_not_in_metres_is_refused_with_a_hint(tmp_path, scale):
     # a few corrupt coordinates among metres are dropped, not taken for a unit
     odd = pts.copy()
     odd[:10] = 1e6
-    reg = label_cloud(odd)
+    odd[5:10] = 1e300  # whose squares overflow: dropped as quietly (a RuntimeWarning before)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        reg = label_cloud(odd)
     assert np.isnan(reg.radius[:10]).all() and reg.label[10:].mean() > 0.95
     # in a batch the other clouds are still written, and the bad one is named
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(pts))

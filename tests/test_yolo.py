@@ -73,8 +73,9 @@ def test_one_float_short_is_refused_with_both_counts(tmp_path):
 def test_bad_cfgs(text, msg):
     from apple_cli.detect.darknet import Darknet
 
-    with pytest.raises(DarknetError, match=msg):
-        Darknet(parse_cfg_text(text))
+    with pytest.raises(DarknetError, match=msg) as err:
+        Darknet(parse_cfg_text(text, "bad.cfg"), "bad.cfg")
+    assert str(err.value).startswith("bad.cfg: "), err.value  # every message names the file
 
 
 def test_decode_on_hand_made_logits():

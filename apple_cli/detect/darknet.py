@@ -166,21 +166,24 @@ class Darknet(nn.Module):
         self.blocks = blocks[1:]
         self.net = blocks[0]
         self.name = name
-        self.width = self.net.int("width", 416)
-        self.height = self.net.int("height", 416)
         self.layers = nn.ModuleList()
         self.yolo_index: list[int] = []
         self.sources: dict[int, list[int]] = {}  # route/shortcut block -> the blocks it reads
-        channels: list[int] = []
-        in_ch = self.net.int("channels", 3)
-        for i, blk in enumerate(self.blocks):
-            try:
-                module, out_ch = self._make(blk, i, in_ch, channels)
-            except (ValueError, IndexError) as exc:
-                raise DarknetError(f"{name}: [{blk.kind}] at line {blk.line}: {exc}") from None
-            self.layers.append(module)
-            channels.append(out_ch)
-            in_ch = out_ch
+        try:  # a block's own errors ("[kind] at line N: ...") do not know the file's name
+            self.width = self.net.int("width", 416)
+            self.height = self.net.int("height", 416)
+            channels: list[int] = []
+            in_ch = self.net.int("channels", 3)
+            for i, blk in enumerate(self.blocks):
+                try:
+                    module, out_ch = self._make(blk, i, in_ch, channels)
+                except (ValueError, IndexError) as exc:
+                    raise DarknetError(f"[{blk.kind}] at line {blk.line}: {exc}") from None
+                self.layers.append(module)
+                channels.append(out_ch)
+                in_ch = out_ch
+        except DarknetError as exc:
+            raise DarknetError(f"{name}: {exc}") from None
         if not self.yolo_index:
             raise DarknetError(f"{name}: no [yolo] section")
         classes = {self.layers[i].num_classes for i in self.yolo_index}

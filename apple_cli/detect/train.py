@@ -521,6 +521,35 @@ def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.
             "recall": tp_at / max(n_truth, 1), "precision": tp_at / max(tp_at + fp_at, 1), "conf": conf}
 
 
+def supervisely_boxes(path: str | Path) -> list[tuple[str, list[float]]]:
+    """The objects of a Supervisely image annotation as ``(classTitle, [x1, y1, x2, y2])``: a
+    rectangle's corners, or the bounding box of another geometry's exterior points.
+
+    Raises:
+        TrainError: unreadable, not JSON, no ``objects`` list, or an object without a class
+            title or with fewer than two finite exterior points.
+    """
+    try:
+        objects = json.loads(Path(path).read_text(encoding="utf-8"))["objects"]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise TrainError(f"{path}: not a Supervisely annotation ({exc})") from None
+    if not isinstance(objects, list):
+        raise TrainError(f"{path}: not a Supervisely annotation (objects is not a list)")
+    labelled = []
+    for i, o in enumerate(objects):
+        points = o.get("points") if isinstance(o, dict) else None
+        exterior = points.get("exterior") if isinstance(points, dict) else None
+        try:
+            xy = np.array(exterior, dtype=float)
+        except (TypeError, ValueError):
+            xy = np.zeros((0, 2))
+        if not isinstance(o.get("classTitle") if isinstance(o, dict) else None, str) or xy.ndim != 2 \
+                or xy.shape[1] != 2 or len(xy) < 2 or not np.isfinite(xy).all():
+            raise TrainError(f"{path}: object {i} has no classTitle or no exterior points")
+        labelled.append((o["classTitle"], [*xy.min(0).tolist(), *xy.max(0).tolist()]))
+    return labelled
+
+
 def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_manual_annot",
                       distractor_prefix: str = "TB_manual") -> dict:
     """Recall of hand-boxed apples in a photo with a Supervisely annotation (``IMAGE.json``
@@ -534,17 +563,13 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
 
     image = Path(image)
     ann = image.with_suffix(".json")
-    try:
-        objects = json.loads(ann.read_text())["objects"]
-    except (OSError, ValueError, KeyError) as exc:
-        raise TrainError(f"{ann}: not a Supervisely annotation ({exc})") from None
+    labelled = supervisely_boxes(ann)
     im = cv2.imread(str(image), cv2.IMREAD_COLOR)
     if im is None:
         raise TrainError(f"{image}: not a readable image")
 
     def boxes(pred):
-        return torch.tensor([sum(o["points"]["exterior"], []) for o in objects if pred(o["classTitle"])],
-                            dtype=torch.float64).reshape(-1, 4)
+        return torch.tensor([box for title, box in labelled if pred(title)], dtype=torch.float64).reshape(-1, 4)
 
     apples, distractors = boxes(lambda c: c == truth_class), boxes(lambda c: c.startswith(distractor_prefix))
     det = detector.detect([cv2.cvtColor(im, cv2.COLOR_BGR2RGB)])[0]

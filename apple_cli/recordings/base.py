@@ -110,9 +110,11 @@ def damage_message(exc: BaseException) -> str:
         return "damaged file (a record declares an impossible length)"
     if isinstance(exc, MemoryError):
         return "damaged file (a record declares a length larger than this machine's memory)"
-    text = str(exc).strip()
+    text = " ".join(str(exc).split())  # some span lines ("Could not parse:" and then what)
+    if len(text) > 160:  # the rest is the file's own text (a message definition, say)
+        text = text[:157] + "..."
     # an exception without words (a bare assert in the reader) says only that the file broke it
-    return text.splitlines()[0] if text else f"damaged file ({type(exc).__name__} in the reader)"
+    return text or f"damaged file ({type(exc).__name__} in the reader)"
 
 
 def intrinsics_from_camera_info(msg) -> Intrinsics:
