@@ -187,7 +187,15 @@ def weight_from_diameter(diameter_mm, density_g_cm3: float = DEFAULT_DENSITY_G_C
 
 
 def hold_force_needed(weight_g: float, accel: float = 0.0, safety: float = 1.0) -> float:
-    """Force (N) that holds ``weight_g`` against gravity plus ``accel`` (m/s^2), times ``safety``."""
+    """Force (N) that holds ``weight_g`` against gravity plus ``accel`` (m/s^2), times ``safety``.
+
+    Raises:
+        CupError: a weight or safety factor that is not a positive finite number, or a
+            negative acceleration.
+    """
+    weight_g = require_number(weight_g, "weight (g)", CupError, 0.0, above=True)
+    accel = require_number(accel, "acceleration (m/s^2)", CupError, 0.0)
+    safety = require_number(safety, "safety factor", CupError, 0.0, above=True)
     return weight_g / 1000.0 * (G + accel) * safety
 
 
@@ -195,7 +203,8 @@ def port_diameter_mm(weight_g: float, vacuum_mpa: float, accel: float = 0.0, saf
     """Port diameter d_s whose area holds the apple at this vacuum: F = P A (Eq. 1).
 
     Raises:
-        CupError: a vacuum that is not a positive finite number.
+        CupError: a vacuum, weight or safety factor that is not a positive finite number, or a
+            negative acceleration.
     """
     vacuum_mpa = require_number(vacuum_mpa, "vacuum (MPa)", CupError, 0.0, above=True)
     area = hold_force_needed(weight_g, accel, safety) / vacuum_mpa  # mm^2

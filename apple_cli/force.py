@@ -335,10 +335,18 @@ def fit_hinge(pressure_mpa, force_n, group: str = "all") -> LineFit:
     with a positive force.
 
     Raises:
-        ForceError: fewer than 3 samples in the linear part, or no pressure spread.
+        ForceError: readings that are not finite numbers or not one force per pressure,
+            fewer than 3 samples in the linear part, or no pressure spread.
     """
-    p = np.asarray(pressure_mpa, float)
-    f = np.asarray(force_n, float)
+    try:
+        p = np.asarray(pressure_mpa, float).ravel()
+        f = np.asarray(force_n, float).ravel()
+    except (TypeError, ValueError) as exc:
+        raise ForceError(f"group {group}: readings must be numbers ({exc})") from None
+    if len(p) != len(f):
+        raise ForceError(f"group {group}: {len(p)} pressure(s) but {len(f)} force(s)")
+    if not (np.isfinite(p).all() and np.isfinite(f).all()):
+        raise ForceError(f"group {group}: readings must be finite (NaN or infinity among them)")
     if len(p) < 3:
         raise ForceError(f"group {group}: {len(p)} sample(s), at least 3 needed")
     active = f > 0 if (f > 0).sum() >= 3 else np.ones(len(p), bool)

@@ -830,7 +830,13 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         noise_floor = require_number(request["noise_floor"], "noise floor", RegionsError, 0.0)
     if alternatives < 0:
         raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
-    pts = np.asarray(points, dtype=np.float64)
+    try:
+        pts = np.asarray(points)
+        if np.iscomplexobj(pts):  # float64 would drop the imaginary part with only a warning
+            raise TypeError("complex numbers")
+        pts = pts.astype(np.float64, copy=False)
+    except (TypeError, ValueError) as exc:  # strings, ragged lists
+        raise RegionsError(f"points must be an (N, 3) array of real numbers ({exc})") from None
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
     _require_metres(pts)

@@ -572,6 +572,9 @@ def _library_settings():
         (CupError, "max-weight-g", lambda v: design_cup(max_weight_g=v)),
         (CupError, "min-radius-mm", lambda v: design_cup(min_radius_mm=v)),
         (CupError, "vacuum", lambda v: port_diameter_mm(200.0, v)),
+        (CupError, "weight", lambda v: port_diameter_mm(v, 0.04)),
+        (CupError, "acceleration", lambda v: port_diameter_mm(200.0, 0.04, accel=v)),
+        (CupError, "safety", lambda v: port_diameter_mm(200.0, 0.04, safety=v)),
         (ForceError, "mass", lambda v: fit_force(data, mass_g=v)),
         (ForceError, "acceleration", lambda v: fit_force(data, mass_g=200.0, accel=v)),
         (ForceError, "safety", lambda v: fit_force(data, mass_g=200.0, safety=v)),
@@ -880,3 +883,18 @@ def test_damage_messages_are_one_short_line():
     assert "larger than this machine's memory" in damage_message(MemoryError())
     long = damage_message(ValueError("x" * 1000))
     assert len(long) == 160 and long.endswith("...")
+
+
+def test_fit_hinge_refuses_readings_it_cannot_fit():
+    """fit_hinge is public (a node fits its own samples): NaN readings (a LAPACK 'illegal value'
+    on stderr and a LinAlgError before), text (a ValueError), unequal lengths (an IndexError)."""
+    from apple_cli.force import ForceError, fit_hinge
+
+    p, f = [0.01, 0.02, 0.03, 0.04], [1.0, 2.0, 3.0, 4.0]
+    for pressure, force, message in (([0.01, np.nan, 0.03, 0.04], f, "readings must be finite"),
+                                     (p, [1.0, 2.0, np.inf, 4.0], "readings must be finite"),
+                                     (["a"] * 4, f, "readings must be numbers"),
+                                     (p, f[:3], "4 pressure\\(s\\) but 3 force\\(s\\)")):
+        with pytest.raises(ForceError, match=f"group g: {message}"):
+            fit_hinge(pressure, force, "g")
+    assert fit_hinge(p, f).slope == pytest.approx(100.0)

@@ -231,6 +231,17 @@ def test_nan_and_duplicate_points():
     assert reg.label[:3000].mean() > 0.95
 
 
+@pytest.mark.parametrize("points", [np.array([["a", "b", "c"]] * 20), np.ones((20, 3), complex) * 0.7,
+                                    [[0.0, 0.0, 0.7], [0.0, 0.7]]], ids=["strings", "complex", "ragged"])
+def test_points_that_are_not_real_numbers_are_refused(points):
+    # a ROS node hands over whatever it has: numpy's ValueError, or a ComplexWarning while the
+    # imaginary parts were dropped, before
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(RegionsError, match=r"points must be an \(N, 3\) array of real numbers"):
+            label_cloud(points)
+
+
 @pytest.mark.parametrize("scale", [100.0, 1000.0])
 def test_a_cloud_not_in_metres_is_refused_with_a_hint(tmp_path, scale):
     # centimetres or millimetres put every point beyond any camera's range; without the check

@@ -537,16 +537,17 @@ def supervisely_boxes(path: str | Path) -> list[tuple[str, list[float]]]:
         raise TrainError(f"{path}: not a Supervisely annotation (objects is not a list)")
     labelled = []
     for i, o in enumerate(objects):
-        points = o.get("points") if isinstance(o, dict) else None
-        exterior = points.get("exterior") if isinstance(points, dict) else None
+        o = o if isinstance(o, dict) else {}
+        points = o.get("points") if isinstance(o.get("points"), dict) else {}
         try:
-            xy = np.array(exterior, dtype=float)
-        except (TypeError, ValueError):
+            xy = np.array(points.get("exterior"), dtype=float)
+        except (TypeError, ValueError):  # ragged or not numbers
             xy = np.zeros((0, 2))
-        if not isinstance(o.get("classTitle") if isinstance(o, dict) else None, str) or xy.ndim != 2 \
-                or xy.shape[1] != 2 or len(xy) < 2 or not np.isfinite(xy).all():
+        title = o.get("classTitle")
+        if not isinstance(title, str) or xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2 \
+                or not np.isfinite(xy).all():
             raise TrainError(f"{path}: object {i} has no classTitle or no exterior points")
-        labelled.append((o["classTitle"], [*xy.min(0).tolist(), *xy.max(0).tolist()]))
+        labelled.append((title, [*xy.min(0).tolist(), *xy.max(0).tolist()]))
     return labelled
 
 
