@@ -241,8 +241,10 @@ def _dask_client(dask: str, jobs: int):
                        for k, v in {"MALLOC_TRIM_THRESHOLD_": None, **DASK_WORKER_MALLOC_ENV}.items()}
             threads = max(1, (os.cpu_count() or 1) // max(1, jobs))
             with _worker_threads(threads), dask_config.config.set(environ):
+                # None still binds the scheduler's HTTP server to 8787, and a second run at the
+                # same time warns that the port is taken; ":0" takes any free one
                 cluster = LocalCluster(n_workers=max(1, jobs), threads_per_worker=1, processes=True,
-                                       dashboard_address=None)
+                                       dashboard_address=":0")
             client = Client(cluster)
         else:
             try:
