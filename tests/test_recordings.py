@@ -182,6 +182,22 @@ def test_frame_from_live_messages_equals_the_recordings_frame():
     al = frame_from_messages(color, aligned_depth, rospy_info)
     assert al.aligned and al.stamp_ns == 12_000_000_005 and al.depth_intrinsics == f.color_intrinsics
     assert np.array_equal(al.depth_in_color, np.round(f.depth_in_color / 0.001).astype(np.float32) * np.float32(0.001))
+    # the data as rospy holds it (bytes: np.asarray read them as text, a ValueError before) and
+    # as rclpy does (array.array of unsigned bytes)
+    import array
+
+    for wrap in (bytes, lambda a: array.array("B", bytes(a))):
+        def rewrapped(msg):
+            return SimpleNamespace(**{k: getattr(msg, k) for k in ("header", "height", "width", "encoding",
+                                                                  "is_bigendian", "step")}, data=wrap(msg.data))
+        again = frame_from_messages(rewrapped(color), rewrapped(depth), ci, di, transform)
+        assert np.array_equal(again.color, f.color) and np.array_equal(again.depth_in_color, f.depth_in_color)
+    for units in (0.0, -0.001, float("nan"), "0.001"):  # each gave a frame without depth, silently
+        with pytest.raises(RecordingError, match="depth units of .* are not a positive number"):
+            frame_from_messages(color, depth, ci, di, transform, depth_units_m=units)
+    for rotation in (SimpleNamespace(x=0, y=0, z=0, w=0), SimpleNamespace(x=np.nan, y=0, z=0, w=1)):
+        with pytest.raises(RecordingError, match="depth-to-colour transform is not a rotation"):
+            frame_from_messages(color, depth, ci, di, SimpleNamespace(rotation=rotation, translation=transform.translation))
     with pytest.raises(RecordingError, match="unaligned depth needs depth_to_color"):
         frame_from_messages(color, depth, ci, di)
     with pytest.raises(RecordingError, match="frame 0: depth image is 640x480, camera_info says 320x240"):

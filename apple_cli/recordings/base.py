@@ -135,17 +135,24 @@ def extrinsic_from_msg(msg) -> Extrinsic:
     """Depth-to-colour :class:`Extrinsic` of a geometry_msgs Transform or a realsense Extrinsics.
 
     Raises:
-        RecordingError: an Extrinsics message without nine rotation entries.
+        RecordingError: an Extrinsics message without nine rotation entries or three
+            translation entries, a zero quaternion, or entries that are not finite.
     """
     if hasattr(msg, "rotation") and hasattr(msg.rotation, "w"):
-        q = msg.rotation
-        t = msg.translation
-        return Extrinsic(quaternion_to_rotation([q.x, q.y, q.z, q.w]), np.array([t.x, t.y, t.z], dtype=float))
+        q = np.array([msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w], dtype=float)
+        t = np.array([msg.translation.x, msg.translation.y, msg.translation.z], dtype=float)
+        if not (np.isfinite(q).all() and np.isfinite(t).all() and np.linalg.norm(q) > 1e-6):
+            raise RecordingError(f"depth-to-colour transform is not a rotation and a translation "
+                                 f"(quaternion {q.tolist()}, translation {t.tolist()})")
+        return Extrinsic(quaternion_to_rotation(q), t)
     rot = np.asarray(msg.rotation, dtype=float)
-    if rot.size != 9:
-        raise RecordingError("extrinsics message has no 3x3 rotation")
+    t = np.asarray(msg.translation, dtype=float).ravel()
+    if rot.size != 9 or t.size < 3:
+        raise RecordingError("extrinsics message has no 3x3 rotation and translation")
+    if not (np.isfinite(rot).all() and np.isfinite(t[:3]).all()):
+        raise RecordingError("extrinsics message has entries that are not finite")
     # realsense2_camera publishes the rotation column-major
-    return Extrinsic(rot.reshape(3, 3, order="F"), np.asarray(msg.translation, dtype=float).ravel()[:3])
+    return Extrinsic(rot.reshape(3, 3, order="F"), t[:3])
 
 
 def header_stamp_ns(msg) -> int | None:
@@ -167,8 +174,12 @@ def decoded_frame(index: int, stamps: tuple[int, int], color_msg, depth_msg, dep
 
     Raises:
         RecordingError: ``frame <index>: ...`` for an undecodable image or one whose size is
-            not its camera_info's.
+            not its camera_info's, or depth units that are not a positive number.
     """
+    if isinstance(depth_units_m, bool) or not (isinstance(depth_units_m, (int, float, np.floating))
+                                              and 0 < depth_units_m <= 1):
+        # NaN, zero or negative units would silently give a frame without depth
+        raise RecordingError(f"frame {index}: depth units of {depth_units_m!r} m are not a positive number up to 1")
     try:
         color = decode_color(color_msg)
         depth = decode_depth(depth_msg, depth_units_m)

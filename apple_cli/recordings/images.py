@@ -17,9 +17,18 @@ _COLOR_CHANNELS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8u
 _YUV = {"yuyv": "yuyv", "yuv422_yuy2": "yuyv", "yuy2": "yuyv", "yuv422": "uyvy", "uyvy": "uyvy"}
 
 
+def message_bytes(data) -> np.ndarray:
+    """An Image message's ``data`` as a flat uint8 array, whoever made the message: rospy
+    gives ``bytes``, rclpy an ``array.array('B')``, rosbags a numpy array, a hand-made message
+    may hold a list of ints."""
+    if isinstance(data, (bytes, bytearray, memoryview)) or getattr(data, "typecode", None) == "B":
+        return np.frombuffer(data, dtype=np.uint8)  # no copy; np.asarray would read bytes as text
+    return np.asarray(data, dtype=np.uint8).ravel()
+
+
 def _checked_buffer(msg, bytes_per_pixel: int) -> np.ndarray:
     h, w, step = int(msg.height), int(msg.width), int(msg.step)
-    data = np.asarray(msg.data, dtype=np.uint8)
+    data = message_bytes(msg.data)
     if h <= 0 or w <= 0:
         raise ImageDecodeError(f"image is {w}x{h}")
     if step < w * bytes_per_pixel or len(data) < step * h:
