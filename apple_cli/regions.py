@@ -771,10 +771,10 @@ def usable_points(points: np.ndarray) -> np.ndarray:
         return np.isfinite(points).all(axis=1) & (np.abs(points) < MAX_COORD_M).all(axis=1)
 
 
-def _require_metres(points: np.ndarray) -> None:
-    """Refuse a cloud whose points lie mostly beyond any depth camera's range: its unit is
-    not metres, and every point would otherwise be dropped as corrupt, the cloud reported as
-    having too few points."""
+def _require_camera_frame(points: np.ndarray) -> None:
+    """Refuse a cloud whose points lie mostly beyond any depth camera's range (its unit is
+    not metres) or behind the camera (it is in another frame, a robot's base say): every point
+    would otherwise be dropped, the cloud reported as having too few points."""
     finite = points[np.isfinite(points).all(axis=1)]
     if len(finite):
         with np.errstate(over="ignore"):  # a corrupt point at 1e300 m is inf here, as good as its value
@@ -782,6 +782,10 @@ def _require_metres(points: np.ndarray) -> None:
         if median > MAX_MEDIAN_RANGE_M:
             raise RegionsError(f"points lie a median {median:.4g} m from the camera, beyond any depth camera's "
                                f"range: coordinates must be metres (is it in millimetres or centimetres?)")
+        depth = float(np.median(finite[:, 2]))
+        if depth <= 0:  # no pick could face a camera they are behind: the cloud is in another frame
+            raise RegionsError(f"points lie a median {depth:.4g} m along the camera's z axis, not in front of it: "
+                               f"coordinates must be in the camera's optical frame (x right, y down, z forward)")
 
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
@@ -839,7 +843,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         raise RegionsError(f"points must be an (N, 3) array of real numbers ({exc})") from None
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
-    _require_metres(pts)
+    _require_camera_frame(pts)
     finite = usable_points(pts)
     N = len(pts)
     radius = np.full(N, np.nan)

@@ -242,6 +242,18 @@ def test_points_that_are_not_real_numbers_are_refused(points):
             label_cloud(points)
 
 
+def test_a_cloud_behind_the_camera_is_refused_with_a_hint(tmp_path):
+    # a cloud in a robot's base frame (z up, the table below the origin) put every point out of
+    # the picks' reach, and regions wrote "too-few-points" with all 3,000 points labelled suitable
+    pts = sphere_view(0.04, n=3000) * [1.0, 1.0, -1.0]
+    with pytest.raises(RegionsError, match=r"median -0\.\d+ m along the camera's z axis.*optical frame"):
+        label_cloud(pts)
+    write_ply(tmp_path / "base.ply", PointCloud(pts))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "base.ply"), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 1 and res.output.startswith(f"Error: {tmp_path / 'base.ply'}: points lie a median")
+    assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("scale", [100.0, 1000.0])
 def test_a_cloud_not_in_metres_is_refused_with_a_hint(tmp_path, scale):
     # centimetres or millimetres put every point beyond any camera's range; without the check
