@@ -5,9 +5,11 @@ import csv
 import json
 import os
 import platform
+import socket
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -51,19 +53,14 @@ def test_dask_local_equals_serial(two_scenes, tmp_path):
     detect_batch(recs, tmp_path / "serial", opts)
     close_workers()  # this test starts its own LocalCluster
     env_before = dict(os.environ)
-    import socket
-    import warnings
-
-    busy = socket.socket()  # as another run's cluster would: Dask's default HTTP port taken
-    try:
-        busy.bind(("127.0.0.1", 8787))
-        busy.listen()
-    except OSError:
-        pass  # taken already, which tests the same
-    with warnings.catch_warnings():
+    with socket.socket() as busy, warnings.catch_warnings():
+        try:  # as another run's cluster would: Dask's default HTTP port taken
+            busy.bind(("127.0.0.1", 8787))
+            busy.listen()
+        except OSError:
+            pass  # taken already, which tests the same
         warnings.filterwarnings("error", message="Port .* is already in use")  # it warned before
         detect_batch(recs, tmp_path / "dask", opts, jobs=2, dask="local")
-    busy.close()
     assert dict(os.environ) == env_before  # the workers' settings do not leak into this process
     seen = _dask_client("local", 2).run(os.getenv, "MALLOC_MMAP_THRESHOLD_")  # the cluster kept for the chain
     assert sorted(seen.values()) == [DASK_WORKER_MALLOC_ENV["MALLOC_MMAP_THRESHOLD_"]] * 2
