@@ -183,6 +183,16 @@ def test_a_folder_of_photos_is_its_images(tmp_path):
     assert expand_photo_folders([tmp_path / "dir" / "parts"]) == [str(tmp_path / "dir" / "parts")]
 
 
+def test_frames_past_the_end_say_how_long_the_recording_is(synth_noisy, tmp_path):
+    src, _ = synth_noisy  # two frames per recording
+    r = CliRunner().invoke(cli, ["detect", str(src / "scene_0000.bag"), "-o", str(tmp_path / "o"),
+                                 "--detector", "color", "--frames", "5:9"])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {src / 'scene_0000.bag'}: no colour frame paired with depth from frame 5 on (the recording "
+        "holds 2 colour and 2 depth image(s))"), r.output
+    assert not (tmp_path / "o").exists()
+
+
 def test_wrong_sized_weights_are_refused(tmp_path):
     w = tmp_path / "short.weights"
     w.write_bytes(np.array([0, 2, 0], "<i4").tobytes() + np.zeros(1, "<u8").tobytes() + b"\0" * 400)

@@ -317,6 +317,11 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                     cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
                     write_ply(out / cloud, PointCloud(pts, cols))
                 rows.append(_row(frame.index, frame.stamp_ns, k, b, len(pts) if cloud else 0, cloud, name))
+        if camera is None and o.start > 0:  # say how far the recording goes, for a --frames past its end
+            counts = {s.name: s.frames for s in rec.summary().streams}
+            raise DetectError(f"{path}: no colour frame paired with depth from frame {o.start} on (the "
+                              f"recording holds {counts.get('color', 0)} colour and {counts.get('depth', 0)} "
+                              f"depth image(s))")
     if camera is None:
         raise DetectError(f"{path}: no colour frame paired with depth in the selected range")
     if plane_c is not None:
