@@ -6,7 +6,6 @@ measures region selection alone, not detection.
 
 from __future__ import annotations
 
-import json
 import zipfile
 import zlib
 from dataclasses import dataclass, replace
@@ -47,9 +46,11 @@ def load_truth(truth_dir: str | Path) -> SceneTruth:
     """
     import cv2
 
+    from apple_cli.fileio import read_json
+
     d = Path(truth_dir)
+    summary = read_json(d / "truth.json", EvaluationError)
     try:
-        summary = json.loads((d / "truth.json").read_text(encoding="utf-8"))
         labels = cv2.imread(str(d / "masks.png"), cv2.IMREAD_UNCHANGED)
         with np.load(d / "truth.npz", allow_pickle=False) as z:
             arrays = {k: z[k] for k in ("pixel", "point", "apple", "radius", "normal", "color_depth")}
@@ -63,9 +64,9 @@ def load_truth(truth_dir: str | Path) -> SceneTruth:
     return SceneTruth(summary, labels, **arrays)
 
 
-def _truth_problem(summary, labels: np.ndarray, arrays: dict[str, np.ndarray]) -> str | None:
+def _truth_problem(summary: dict, labels: np.ndarray, arrays: dict[str, np.ndarray]) -> str | None:
     """What makes a truth folder's parts disagree (a hand edit, another tool's file), or None."""
-    apples = summary.get("apples") if isinstance(summary, dict) else None
+    apples = summary.get("apples")
     if not isinstance(apples, list) or not all(isinstance(a, dict) for a in apples):
         return "truth.json has no list of apples"
     for i, a in enumerate(apples):

@@ -192,8 +192,8 @@ def test_frame_from_live_messages_equals_the_recordings_frame():
                                                                   "is_bigendian", "step")}, data=wrap(msg.data))
         again = frame_from_messages(rewrapped(color), rewrapped(depth), ci, di, transform)
         assert np.array_equal(again.color, f.color) and np.array_equal(again.depth_in_color, f.depth_in_color)
-    for units in (0.0, -0.001, float("nan"), "0.001"):  # each gave a frame without depth, silently
-        with pytest.raises(RecordingError, match="depth units of .* are not a positive number"):
+    for units in (0.0, -0.001, float("nan"), "x", 2.0):  # each gave a frame without depth, silently
+        with pytest.raises(RecordingError, match=r"frame 0: depth units \(m\) must be"):
             frame_from_messages(color, depth, ci, di, transform, depth_units_m=units)
     for rotation in (SimpleNamespace(x=0, y=0, z=0, w=0), SimpleNamespace(x=np.nan, y=0, z=0, w=1)):
         with pytest.raises(RecordingError, match="depth-to-colour transform is not a rotation"):

@@ -104,6 +104,7 @@ def samples_from_synth(folder: Path, min_pixels: int = 30) -> list[Sample]:
     Raises:
         TrainError: a recording or truth that cannot be read, or no recording with its truth.
     """
+    from apple_cli.evaluate import EvaluationError, load_truth
     from apple_cli.recordings import RecordingError, open_recording
 
     out = []
@@ -113,10 +114,10 @@ def samples_from_synth(folder: Path, min_pixels: int = 30) -> list[Sample]:
         if rec is None:
             continue
         try:
-            summary = json.loads((truth_dir / "truth.json").read_text())
+            summary = load_truth(truth_dir).summary  # checked: every apple has its box and visible_pixels
             with open_recording(rec) as r:
                 frame = next(iter(r.frames(0, 1)), None)
-        except (OSError, ValueError, RecordingError) as exc:
+        except (OSError, ValueError, RecordingError, EvaluationError) as exc:
             raise TrainError(f"{rec}: cannot be used for training ({exc})") from None
         if frame is None:
             continue
@@ -526,15 +527,14 @@ def supervisely_boxes(path: str | Path) -> list[tuple[str, list[float]]]:
     rectangle's corners, or the bounding box of another geometry's exterior points.
 
     Raises:
-        TrainError: unreadable, not JSON, no ``objects`` list, or an object without a class
+        TrainError: unreadable, not a JSON object, no ``objects`` list, or an object without a class
             title or with fewer than two finite exterior points.
     """
-    try:
-        objects = json.loads(Path(path).read_text(encoding="utf-8"))["objects"]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise TrainError(f"{path}: not a Supervisely annotation ({exc})") from None
+    from apple_cli.fileio import read_json
+
+    objects = read_json(path, TrainError).get("objects")
     if not isinstance(objects, list):
-        raise TrainError(f"{path}: not a Supervisely annotation (objects is not a list)")
+        raise TrainError(f"{path}: not a Supervisely annotation (no list of objects)")
     labelled = []
     for i, o in enumerate(objects):
         o = o if isinstance(o, dict) else {}

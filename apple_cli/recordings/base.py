@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
 from apple_cli.recordings.images import ImageDecodeError, decode_color, decode_depth
 
@@ -176,10 +176,9 @@ def decoded_frame(index: int, stamps: tuple[int, int], color_msg, depth_msg, dep
         RecordingError: ``frame <index>: ...`` for an undecodable image or one whose size is
             not its camera_info's, or depth units that are not a positive number.
     """
-    if isinstance(depth_units_m, bool) or not (isinstance(depth_units_m, (int, float, np.floating))
-                                              and 0 < depth_units_m <= 1):
-        # NaN, zero or negative units would silently give a frame without depth
-        raise RecordingError(f"frame {index}: depth units of {depth_units_m!r} m are not a positive number up to 1")
+    # NaN, zero or negative units would silently give a frame without depth
+    depth_units_m = require_number(depth_units_m, f"frame {index}: depth units (m)", RecordingError, 0.0,
+                                   above=True, maximum=1.0)
     try:
         color = decode_color(color_msg)
         depth = decode_depth(depth_msg, depth_units_m)
