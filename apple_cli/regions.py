@@ -109,9 +109,13 @@ def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = N
 
 def neighbour_matrix(points: np.ndarray, radius: float, query: np.ndarray | None = None) -> sparse.csr_matrix:
     """Sparse 0/1 matrix (queries x points) of pairs closer than ``radius``."""
-    idx, splits, _ = radius_pairs(points, radius, query)
+    idx, splits, dist2 = radius_pairs(points, radius, query)
     nq = len(splits) - 1
-    return sparse.csr_matrix((np.ones(len(idx)), idx, splits), shape=(nq, len(points)))
+    # the distances' buffer becomes the ones: a fresh array of a million pairs costs more to
+    # fault in than the fill
+    ones = dist2 if dist2.dtype == np.float64 and dist2.flags.writeable else np.empty(len(idx))
+    ones.fill(1.0)
+    return sparse.csr_matrix((ones, idx, splits), shape=(nq, len(points)))
 
 
 def _moments(adj: sparse.csr_matrix, u: np.ndarray) -> dict:
