@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import errno
 import json
 import os
 import tempfile
@@ -70,7 +71,8 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     os.close(fd)
     os.unlink(tmp)
     try:
-        yield Path(tmp)
+        with write_errors_named(path, tmp):
+            yield Path(tmp)
         os.chmod(tmp, 0o666 & ~_umask())
         try:
             os.replace(tmp, path)
@@ -79,6 +81,31 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        raise
+
+
+# what writing the data itself can meet: full disk or quota, a file-size limit, a read-only or
+# failing file system
+_WRITE_ERRNOS = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EIO})
+
+
+@contextlib.contextmanager
+def write_errors_named(path: str | os.PathLike, temporary: str | os.PathLike | None = None) -> Iterator[None]:
+    """Name ``path`` in a write error raised inside the block: a full disk shows up in a
+    writer's ``fh.write()``, whose OSError names no file (or only its temporary name).
+
+    Args:
+        path: the output being written.
+        temporary: the name it is written under until complete, if any.
+
+    Raises:
+        OSError: the same error, with ``filename`` set to ``path``.
+    """
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno in _WRITE_ERRNOS and exc.filename in (None, str(temporary)):
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
         raise
 
 

@@ -634,6 +634,36 @@ def test_outputs_where_none_can_be_written(stage_outputs, tmp_path):
     assert (taken / f"{cloud.stem}.pick.json").is_dir() and not list(taken.glob(".*.tmp"))
 
 
+def _file_size_limit(limit):
+    # a full disk without mounting one: writes past the limit fail with EFBIG, as writes to a
+    # full disk fail with ENOSPC, inside the writer's fh.write()
+    def apply():
+        import resource
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    return apply
+
+
+def test_a_full_disk_names_the_output_and_leaves_nothing_half_written(stage_outputs, tmp_path):
+    cloud = next((stage_outputs / "detect" / "clouds").glob("*.ply"))
+    exe = str(ROOT / ".venv" / "bin" / "apple-suction")
+    for argv, output in ((["regions", str(cloud), "-o", str(tmp_path / "r")], f"{cloud.stem}.regions.ply"),
+                         # rosbags' MCAP writer fills a folder of its own
+                         (["synth", str(tmp_path / "s"), "--scenes", "1", "--seed", "1", "--frames", "1",
+                           "--format", "mcap"], "s/scene_0000"),
+                         (["detect", str(SAMPLE_BAG), "-o", str(tmp_path / "d"), "--detector", "color"],
+                          "_a00.ply")):
+        r = subprocess.run([exe, *argv], capture_output=True, text=True, cwd=ROOT, preexec_fn=_file_size_limit(20_000))
+        assert r.returncode == 1 and r.stderr.startswith("Error: "), r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
+        line = r.stderr.strip()
+        assert line.endswith(": File too large") and line[len("Error: "):-len(": File too large")].endswith(output), line
+    left = [p for p in tmp_path.rglob("*") if p.name.startswith(".")]
+    assert left == [], left   # no temporary file or staging folder stays behind
+    assert not list((tmp_path / "r").glob("*.regions.ply"))
+
+
 def test_a_device_or_a_bad_scheduler_is_one_line(stage_outputs, tmp_path):
     for argv, message in ((["info", "/dev/null"], "Error: /dev/null: not a file or folder"),
                           (["detect", "/dev/null", "-o", str(tmp_path / "d")], "Error: /dev/null: not a file or folder"),

@@ -19,6 +19,7 @@ from typing import Iterable
 import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics
+from apple_cli.fileio import write_errors_named
 from apple_cli.recordings.base import RecordingError, TopicOverrides, TopicPlan, find_topic
 from apple_cli.recordings.images import encode_compressed_depth, png_bytes
 from apple_cli.recordings.realsense_bag import _camera_info, _require, header_msg, image_msg
@@ -149,7 +150,7 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
     tmpdir = Path(tempfile.mkdtemp(prefix=f".{path.name}.", dir=path.parent))
     staging = tmpdir / path.name
     try:
-        with Writer(staging, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        with write_errors_named(path), Writer(staging, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
             def conn(topic, msgtype):
                 return writer.add_connection(f"{namespace}/{topic}", msgtype, typestore=ts)
 
