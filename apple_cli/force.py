@@ -179,9 +179,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     try:
         conns = {c.topic: c.msgtype for c in reader.connections}
         present = ", ".join(f"{t} ({m})" for t, m in sorted(conns.items())) or "none"
-        ptopic = _find_topic(conns, pressure_topic, PRESSURE_TYPES, "pressure", ("pressure", "vacuum"))
-        ftopic = _find_topic(conns, force_topic, FORCE_TYPES - {"std_msgs/msg/Float32", "std_msgs/msg/Float64"}
-                             if force_topic is None else FORCE_TYPES, "force", ("wrench", "force", "ft"))
+        ptopic, ftopic = pull_test_topics(conns, pressure_topic, force_topic)
         for kind, given, topic in (("pressure", pressure_topic, ptopic), ("force", force_topic, ftopic)):
             if topic is None:
                 types = ", ".join(sorted(PRESSURE_TYPES if kind == "pressure" else FORCE_TYPES))
@@ -240,7 +238,24 @@ def _unit_hint(readings) -> str:
     return hint + ")"
 
 
-def _find_topic(conns, given, types, kind, words):
+def pull_test_topics(types: dict[str, str], pressure_topic: str | None = None, force_topic: str | None = None
+                     ) -> tuple[str | None, str | None]:
+    """The pressure and force topics :func:`read_force_recording` reads.
+
+    Args:
+        types: topic -> message type of a recording.
+        pressure_topic, force_topic: topics named by the user (None: found by type and name).
+
+    Returns:
+        ``(pressure topic, force topic)``, each None where none is found.
+    """
+    ptopic = _find_topic(types, pressure_topic, PRESSURE_TYPES, ("pressure", "vacuum"))
+    ftopic = _find_topic(types, force_topic, FORCE_TYPES - {"std_msgs/msg/Float32", "std_msgs/msg/Float64"}
+                         if force_topic is None else FORCE_TYPES, ("wrench", "force", "ft"))
+    return ptopic, ftopic
+
+
+def _find_topic(conns, given, types, words):
     if given is not None:
         return given if given in conns else None
     for t, m in sorted(conns.items()):

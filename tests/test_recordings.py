@@ -1,6 +1,7 @@
 """Recording readers against the real librealsense fixture and rewritten variants."""
 
 
+import json
 import dataclasses
 from pathlib import Path
 
@@ -51,8 +52,6 @@ def test_real_fixture_frames_pair_by_nearest_stamp():
 
 
 def test_info_json_cli_on_real_fixture():
-    import json
-
     res = CliRunner().invoke(cli, ["info", "--json", str(FIXTURE)])
     assert res.exit_code == 0, res.output
     d = json.loads(res.output)
@@ -327,10 +326,34 @@ def test_bag_without_images_names_what_is_there():
     with pytest.raises(RecordingError, match="no colour image topic; image topics present: none "
                                              r"\(the recording has topics wrench\)"):
         open_recording(bag)
-    res = CliRunner().invoke(cli, ["info", str(real("velasale_suction_vert_trial_0.bag"))])
+    # detect and regions need images; info describes what there is instead (it used to fail)
+    res = CliRunner().invoke(cli, ["detect", str(real("velasale_suction_vert_trial_0.bag")), "-o", "unused"])
     assert res.exit_code == 1
     assert res.output.strip().endswith("(the recording has topics /gripper/pressure, wrench)")
     assert res.output.count("\n") == 1 and res.output.startswith("Error: ")
+
+
+def test_info_lists_the_topics_of_a_pull_test():
+    # the real pull test: what it holds, and what fit-force will read from it
+    res = CliRunner().invoke(cli, ["info", str(real("velasale_suction_vert_trial_0.bag"))])
+    assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    assert lines[0].endswith("(ros1-bag, 8.028 s): no camera images, 2 topic(s)")
+    assert lines[1].split() == ["/gripper/pressure", "std_msgs/msg/Float32", "304", "messages"]
+    assert lines[2].split() == ["wrench", "geometry_msgs/msg/WrenchStamped", "4014", "messages"]
+    assert lines[3] == ("  a pull test: fit-force reads the pressure from /gripper/pressure (a plain number: give "
+                        "--pressure-unit) and the force from wrench")
+    res = CliRunner().invoke(cli, ["info", "--json", str(real("velasale_suction_trial_8.bag"))])
+    doc = json.loads(res.output)
+    assert res.exit_code == 0 and doc["streams"] == [] and doc["topics"] == ["wrench"]
+    assert doc["message_counts"] == {"wrench": 7089} and doc["pull_test"] == {"pressure_topic": None,
+                                                                              "force_topic": "wrench"}
+    res = CliRunner().invoke(cli, ["info", str(real("velasale_suction_trial_8.bag"))])
+    assert res.exit_code == 0 and res.output.splitlines()[-1].startswith(
+        "  not a whole pull test for fit-force: no pressure topic (")
+    # a topic asked for by name is still looked for, and its absence is an error
+    res = CliRunner().invoke(cli, ["info", str(real("velasale_suction_trial_8.bag")), "--color-topic", "/c"])
+    assert res.exit_code == 1 and res.output.startswith("Error: ") and "/c" in res.output, res.output
 
 
 def test_topic_override_missing_topic(tmp_path):

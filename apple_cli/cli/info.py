@@ -10,7 +10,7 @@ import click
 from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.cloudfile import CLOUD_SUFFIXES, cloud_summary
 from apple_cli.fileio import to_jsonable
-from apple_cli.recordings import open_recording
+from apple_cli.recordings import TopicListing, TopicOverrides, has_camera_images, list_topics, open_recording
 
 
 @click.command("info")
@@ -32,7 +32,13 @@ def command(recording, as_json, **kwargs):
                    f"{cloud['finite_points']} with finite coordinates; colours: {'yes' if cloud['colors'] else 'no'}; "
                    f"properties: {', '.join(cloud['properties']) or 'none'}\n  extent (m): {box}; median range {rng}")
         return
-    with open_recording(recording, topic_overrides(kwargs)) as rec:
+    overrides = topic_overrides(kwargs)
+    if overrides == TopicOverrides():   # topics asked for by name must be there: the camera path says so
+        listing = list_topics(recording)
+        if not has_camera_images(listing):
+            _echo_listing(listing, as_json)
+            return
+    with open_recording(recording, overrides) as rec:
         summary = rec.summary().as_dict()
     if as_json:
         click.echo(json.dumps(to_jsonable(summary), indent=2))
@@ -52,3 +58,27 @@ def command(recording, as_json, **kwargs):
         t = ", ".join(f"{v:.5f}" for v in ext["translation"])
         q = ", ".join(f"{v:.5f}" for v in ext["rotation_xyzw"])
         click.echo(f"  depth->colour: t = [{t}] m, q(xyzw) = [{q}]")
+
+
+def _echo_listing(listing: TopicListing, as_json: bool) -> None:
+    """A recording without camera images: its topics, and whether fit-force can read it."""
+    from apple_cli.force import PRESSURE_TYPES, pull_test_topics
+
+    pressure, force = pull_test_topics(listing.types)
+    if as_json:
+        doc = listing.as_dict()
+        doc["pull_test"] = {"pressure_topic": pressure, "force_topic": force}
+        click.echo(json.dumps(to_jsonable(doc), indent=2))
+        return
+    click.echo(f"{listing.path}  ({listing.format}, {listing.duration_s:.3f} s): no camera images, "
+               f"{len(listing.types)} topic(s)")
+    width = max((len(t) for t in listing.types), default=0)
+    for topic, msgtype in sorted(listing.types.items()):
+        click.echo(f"  {topic:<{width}}  {msgtype}  {listing.messages[topic]} messages")
+    if pressure and force:
+        unit = "" if listing.types[pressure].endswith("FluidPressure") else " (a plain number: give --pressure-unit)"
+        click.echo(f"  a pull test: fit-force reads the pressure from {pressure}{unit} and the force from {force}")
+    elif pressure or force:
+        missing = (f"no pressure topic ({', '.join(sorted(PRESSURE_TYPES))})" if force else
+                   "no force topic (geometry_msgs WrenchStamped or Wrench)")
+        click.echo(f"  not a whole pull test for fit-force: {missing}")

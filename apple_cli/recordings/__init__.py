@@ -10,14 +10,16 @@ from pathlib import Path
 
 from apple_cli.recordings.base import (RecordingError, RosRecording, TopicOverrides, TopicPlan, frame_from_messages,
                                        open_any_reader)
-from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
+from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary, TopicListing
 from apple_cli.recordings.realsense_bag import is_realsense_layout, plan_realsense_topics, write_realsense_bag
 from apple_cli.recordings.ros_driver import plan_driver_topics, write_ros2_recording
 
-__all__ = ["Frame", "RecordingError", "RecordingSummary", "StreamSummary", "TopicOverrides", "TopicPlan",
-           "frame_from_messages", "open_recording", "write_realsense_bag", "write_ros2_recording", "RECORDING_SUFFIXES"]
+__all__ = ["Frame", "RecordingError", "RecordingSummary", "StreamSummary", "TopicListing", "TopicOverrides",
+           "TopicPlan", "frame_from_messages", "has_camera_images", "list_topics", "open_recording",
+           "write_realsense_bag", "write_ros2_recording", "RECORDING_SUFFIXES"]
 
 RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
+IMAGE_TYPES = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"})
 
 
 def recording_format(path: Path, topics) -> str:
@@ -27,6 +29,39 @@ def recording_format(path: Path, topics) -> str:
     if path.suffix == ".mcap":
         return "mcap"
     return "realsense-bag" if is_realsense_layout(topics) else "ros1-bag"
+
+
+def _require_recording_suffix(path: Path) -> None:
+    if path.is_file() and path.suffix not in RECORDING_SUFFIXES:
+        raise RecordingError(f"{path}: not a recording (expected .bag, .mcap or a rosbag2 folder)")
+
+
+def list_topics(path: str | Path) -> TopicListing:
+    """Every topic of a recording with its message type and count, from its index alone.
+
+    Args:
+        path: a ``.bag``, a ``.mcap`` or a rosbag2 folder.
+
+    Returns:
+        A :class:`TopicListing`.
+
+    Raises:
+        RecordingError: a missing, foreign or unreadable recording.
+    """
+    path = Path(path)
+    _require_recording_suffix(path)
+    reader = open_any_reader(path)
+    try:
+        types = {c.topic: c.msgtype for c in reader.connections}
+        counts = {t: sum(c.msgcount for c in reader.connections if c.topic == t) for t in types}
+        return TopicListing(str(path), recording_format(path, set(types)), reader.duration / 1e9, types, counts)
+    finally:
+        reader.close()
+
+
+def has_camera_images(listing: TopicListing) -> bool:
+    """Whether any topic of ``listing`` carries images (raw or compressed)."""
+    return any(t in IMAGE_TYPES for t in listing.types.values())
 
 
 def open_recording(path: str | Path, overrides: TopicOverrides | None = None) -> RosRecording:
@@ -44,8 +79,7 @@ def open_recording(path: str | Path, overrides: TopicOverrides | None = None) ->
             topic for both colour and depth.
     """
     path = Path(path)
-    if path.is_file() and path.suffix not in RECORDING_SUFFIXES:
-        raise RecordingError(f"{path}: not a recording (expected .bag, .mcap or a rosbag2 folder)")
+    _require_recording_suffix(path)
     reader = open_any_reader(path)
     try:
         topics = {c.topic for c in reader.connections}

@@ -100,3 +100,20 @@ class RecordingSummary:
             "cameras": self.cameras,
             "camera": self.camera,
         }
+
+
+@dataclass
+class TopicListing:
+    """What ``info`` prints about a recording without camera images (a pull test, say)."""
+
+    path: str
+    format: str
+    duration_s: float
+    types: dict[str, str]        # topic -> message type
+    messages: dict[str, int]     # topic -> message count
+
+    def as_dict(self) -> dict:
+        """The ``info --json`` shape: ``streams`` is empty, ``topics`` as in a camera summary."""
+        return {"path": self.path, "format": self.format, "duration_s": self.duration_s, "streams": [],
+                "topics": sorted(self.types), "topic_types": dict(sorted(self.types.items())),
+                "message_counts": dict(sorted(self.messages.items()))}
