@@ -136,12 +136,42 @@ def rotation_to_quaternion(r: np.ndarray) -> list[float]:
     return [float(v) for v in q]
 
 
+def rigid_transform_problem(transform) -> str | None:
+    """What keeps ``transform`` from being a 4x4 rigid transform (a rotation and a translation),
+    or None when it is one.
+
+    A mirror (a rotation block with determinant -1, e.g. a y-up/y-down mix-up in a calibration)
+    is orthonormal too; it is refused, as it turns a right-handed pose into a left-handed one
+    whose quaternion means nothing.
+    """
+    try:
+        m = np.asarray(transform, dtype=float)
+    except (TypeError, ValueError) as exc:
+        return f"not a matrix of numbers ({exc})"
+    if m.shape != (4, 4):
+        return f"expected a finite 4x4 matrix, got shape {m.shape}"
+    if not np.isfinite(m).all():
+        return "expected a finite 4x4 matrix, got NaN, infinite or null entries"
+    r = m[:3, :3]
+    if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or not np.allclose(m[3], [0, 0, 0, 1]):
+        return "not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)"
+    if np.linalg.det(r) < 0:
+        return "a mirror, not a rotation (its 3x3 block has determinant -1: an axis flipped?)"
+    return None
+
+
 def pose_in_frame(transform: np.ndarray, position, approach, orientation_xyzw) -> dict:
     """A pick pose carried by a 4x4 rigid transform (e.g. camera to robot base).
 
     Returns:
         ``{"position", "approach", "orientation_xyzw"}`` in the transform's target frame.
+
+    Raises:
+        CameraError: ``transform`` is not rigid (:func:`rigid_transform_problem`).
     """
+    problem = rigid_transform_problem(transform)
+    if problem is not None:
+        raise CameraError(f"transform: {problem}")
     r, t = np.asarray(transform, float)[:3, :3], np.asarray(transform, float)[:3, 3]
     return {"position": r @ np.asarray(position, float) + t, "approach": r @ np.asarray(approach, float),
             "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(orientation_xyzw))}

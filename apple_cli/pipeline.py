@@ -111,7 +111,7 @@ def load_camera_to_base(path) -> np.ndarray:
     """A 4x4 rigid transform from JSON (see :func:`_transform_matrix`) or .npy.
 
     Raises:
-        PipelineError: unreadable, not 4x4, not rigid, or a translation beyond
+        PipelineError: unreadable, not 4x4, not rigid (a mirror included), or a translation beyond
             ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
     """
     p = Path(path)
@@ -125,13 +125,11 @@ def load_camera_to_base(path) -> np.ndarray:
         m = np.asarray(m, dtype=float)
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise PipelineError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion ({exc})") from exc
-    if m.shape != (4, 4):
-        raise PipelineError(f"{p}: expected a finite 4x4 matrix, got shape {m.shape}")
-    if not np.isfinite(m).all():
-        raise PipelineError(f"{p}: expected a finite 4x4 matrix, got NaN, infinite or null entries")
-    r = m[:3, :3]
-    if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or not np.allclose(m[3], [0, 0, 0, 1]):
-        raise PipelineError(f"{p}: not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)")
+    from apple_cli.camera import rigid_transform_problem
+
+    problem = rigid_transform_problem(m)
+    if problem is not None:
+        raise PipelineError(f"{p}: {problem}")
     shift = float(np.linalg.norm(m[:3, 3]))
     if shift > MAX_CAMERA_TO_BASE_M:
         raise PipelineError(f"{p}: the camera lies {shift:.4g} m from the robot base; the translation must be "

@@ -482,6 +482,8 @@ def test_organised_pcd_keeps_its_nan_pixels_in_place(tmp_path):
 @pytest.mark.parametrize("matrix, message", [
     ([[1, 0, 0, 500], [0, 1, 0, 0], [0, 0, 1, 1000], [0, 0, 0, 1]], r"lies 1118 m from the robot base.*millimetres"),
     ([[2, 0, 0, 0.5], [0, 1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]], "not a rigid transform"),
+    # orthonormal, but y flipped: it passed and gave left-handed base poses
+    ([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]], r"a mirror, not a rotation .*determinant -1"),
     ([[1, 0, 0], [0, 1, 0], [0, 0, 1]], "expected a finite 4x4 matrix, got shape"),
     ("not json", "cannot read a 4x4 matrix"),
 ])
@@ -903,3 +905,19 @@ def test_noise_floor_widens_the_margins_by_the_residual(tmp_path):
         assert CliRunner().invoke(cli, args + extra).exit_code == 0
         pick = json.loads((tmp_path / "out" / "apple.pick.json").read_text())
         assert pick["noise_floor"] == floor and pick["margins"] == "fixed"
+
+
+def test_pose_in_frame_refuses_what_is_not_rigid():
+    # a ROS node hands tf2's matrix straight to the library: the same checks as --camera-to-base
+    from apple_cli.camera import CameraError, pose_in_frame, quaternion_to_rotation
+
+    turn = np.eye(4)
+    turn[:3, :3] = quaternion_to_rotation([0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])  # 90 degrees about z
+    turn[:3, 3] = [0.1, 0.2, 0.3]
+    pose = pose_in_frame(turn, [1.0, 0, 0], [0, 0, 1.0], [0, 0, 0, 1.0])
+    assert np.allclose(pose["position"], [0.1, 1.2, 0.3]) and np.allclose(pose["approach"], [0, 0, 1])
+    assert np.allclose(pose["orientation_xyzw"], [0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])
+    for bad, message in ((np.diag([1.0, -1.0, 1.0, 1.0]), "a mirror"), (np.eye(3), "shape (3, 3)"),
+                         (np.diag([1.0, 1.0, np.nan, 1.0]), "NaN"), (np.diag([2.0, 1.0, 1.0, 1.0]), "not a rigid")):
+        with pytest.raises(CameraError, match=re.escape(message)):
+            pose_in_frame(bad, [0, 0, 1.0], [0, 0, 1.0], [0, 0, 0, 1.0])
