@@ -59,6 +59,22 @@ def _header(ts, stamp_ns: int, frame_id: str):
                                     frame_id=frame_id)
 
 
+def require_frame_id(name, what: str, error: type[Exception]) -> str:
+    """A tf frame name: not empty, no leading slash (tf2 refuses one), no spaces or control
+    characters.
+
+    Raises:
+        ``error``: the name and what is wrong with it.
+    """
+    if not isinstance(name, str) or not name:
+        raise error(f"the {what} frame name is empty")
+    if name.startswith("/"):
+        raise error(f"the {what} frame name {name!r} starts with '/', which tf2 refuses: {name.lstrip('/')!r}")
+    if not name.isprintable() or any(c.isspace() for c in name):
+        raise error(f"the {what} frame name {name!r} holds spaces or control characters")
+    return name
+
+
 def _pose(ts, position, q_xyzw):
     T = ts.types
     return T["geometry_msgs/msg/Pose"](position=T["geometry_msgs/msg/Point"](x=float(position[0]), y=float(position[1]),
@@ -136,7 +152,7 @@ def collect_frames(folders) -> tuple[dict, dict]:
 
 
 def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = None,
-                images: bool = True) -> dict:
+                images: bool = True, camera_frame: str = CAMERA_FRAME, base_frame: str = BASE_FRAME) -> dict:
     """Write the results of detect (+ regions) folders as one MCAP file (atomically).
 
     Args:
@@ -145,12 +161,17 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
         camera_to_base: optional 4x4; adds the picks and markers in the base frame (picks need
             regions run with ``--camera-to-base`` for the base pose; otherwise it is computed here).
         images: include each frame's colour image (read again from its recording).
+        camera_frame: the ``header.frame_id`` of the camera-frame messages (the tf name of the
+            colour optical frame: realsense-ros names it after its camera, e.g.
+            ``cam_left_color_optical_frame``).
+        base_frame: the ``header.frame_id`` of the base-frame messages (MoveIt's planning
+            frame: ``base`` on a Sawyer, ``base_link`` or ``world`` elsewhere).
 
     Returns:
         Message counts per topic.
 
     Raises:
-        ExportError: see :func:`collect_frames`.
+        ExportError: see :func:`collect_frames`; a frame name that tf2 cannot take.
     """
     from mcap.writer import CompressionType, Writer
 
@@ -158,6 +179,8 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     from apple_cli.fileio import atomic_output
     from apple_cli.pipeline import read_pick, read_regions_cloud
 
+    for what, name in (("camera", camera_frame), ("base", base_frame)):
+        require_frame_id(name, what, ExportError)
     ts = _typestore()
     T = ts.types
     frames, cameras = collect_frames(folders)
@@ -183,7 +206,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
 
         for (rec, index), info in frames.items():
             stamp = info["stamp_ns"]
-            header = _header(ts, stamp, CAMERA_FRAME)
+            header = _header(ts, stamp, camera_frame)
             img = colour_frames.get((rec, index))
             if img is not None:
                 h, wd = img.shape[:2]
@@ -219,7 +242,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             put("markers", "visualization_msgs/msg/MarkerArray", _markers(ts, header, picks, cup_d, False), stamp)
             base_picks = [d for d in picks if "base" in d]
             if camera_to_base is not None or base_picks:
-                bh = _header(ts, stamp, BASE_FRAME)
+                bh = _header(ts, stamp, base_frame)
                 for doc in base_picks:
                     put("base_pick", "geometry_msgs/msg/PoseStamped", T["geometry_msgs/msg/PoseStamped"](
                         header=bh, pose=_pose(ts, doc["base"]["position"], doc["base"]["orientation_xyzw"])), stamp)

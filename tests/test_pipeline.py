@@ -236,6 +236,35 @@ def test_mcap_carries_the_alternative_picks(chain, tmp_path):
                                              1.0 - want[0]["position"][2]])
 
 
+def test_mcap_frame_names(chain, tmp_path):
+    # a planner whose frame is not "base", a camera that realsense-ros named after itself
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    base = tmp_path / "base.json"
+    base.write_text(json.dumps([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]]))
+    args = ["export-mcap", str(chain / "detect"), str(chain / "regions"), "-o", str(tmp_path / "r.mcap"),
+            "--camera-to-base", str(base), "--no-images"]
+    r = CliRunner().invoke(cli, args + ["--base-frame", "base_link", "--camera-frame", "cam_left_color_optical_frame"])
+    assert r.exit_code == 0, r.output
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        frames = {}
+        for sch, ch, m in make_reader(fh).iter_messages():
+            msg = ts.deserialize_cdr(m.data, sch.name)
+            headers = [mk.header for mk in msg.markers] if hasattr(msg, "markers") else [msg.header]
+            frames.setdefault(ch.topic, set()).update(h.frame_id for h in headers)
+    assert frames == {"/apple_suction/apples/cloud": {"cam_left_color_optical_frame"},
+                      "/apple_suction/picks": {"cam_left_color_optical_frame"},
+                      "/apple_suction/markers": {"cam_left_color_optical_frame"},
+                      "/apple_suction/base/picks": {"base_link"}, "/apple_suction/base/markers": {"base_link"}}
+    for flag, name, message in (("--base-frame", "/base_link", "starts with '/', which tf2 refuses: 'base_link'"),
+                                ("--camera-frame", "", "the camera frame name is empty"),
+                                ("--base-frame", "base link", "holds spaces")):
+        r = CliRunner().invoke(cli, args + [flag, name])
+        assert r.exit_code == 2 and message in r.output, r.output
+
+
 def test_report_numbers_match_the_stages(chain, tmp_path):
     r = CliRunner().invoke(cli, ["report", str(chain / "detect"), str(chain / "regions"), str(chain / "cup"),
                                  "-o", str(tmp_path)])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.export import export_mcap
+from apple_cli.export import BASE_FRAME, CAMERA_FRAME, export_mcap, require_frame_id
 from apple_cli.pipeline import load_camera_to_base
 
 
@@ -14,10 +14,21 @@ from apple_cli.pipeline import load_camera_to_base
 @click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None,
               help="4x4 camera-to-robot-base transform (JSON or .npy): picks and markers in the base frame too.")
 @click.option("--no-images", is_flag=True, help="Leave the colour images out (smaller file).")
-def command(outputs, output, camera_to_base, no_images):
+@click.option("--camera-frame", default=CAMERA_FRAME, show_default=True, metavar="FRAME",
+              help="frame_id of the camera-frame messages (the colour optical frame's tf name).")
+@click.option("--base-frame", default=BASE_FRAME, show_default=True, metavar="FRAME",
+              help="frame_id of the base-frame messages (e.g. base_link, world).")
+def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame):
     """Write detect and regions output folders as one MCAP of ROS 2 CDR messages: colour image,
     labelled clouds (PointCloud2: x y z rgb radius label), pick poses (PoseStamped) and markers
-    (MarkerArray: approach arrows, cup discs) per frame, frame camera_color_optical_frame."""
+    (MarkerArray: approach arrows, cup discs) per frame, in the camera's frame (and the base's with
+    --camera-to-base)."""
+    for what, name in (("camera", camera_frame), ("base", base_frame)):
+        try:
+            require_frame_id(name, what, ValueError)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint=f"--{what}-frame") from None
     base = load_camera_to_base(camera_to_base) if camera_to_base else None
-    counts = export_mcap(outputs, output, base, images=not no_images)
+    counts = export_mcap(outputs, output, base, images=not no_images, camera_frame=camera_frame,
+                         base_frame=base_frame)
     click.echo((", ".join(f"{t}: {n}" for t, n in counts.items()) or "no messages") + f" -> {output}")
