@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError, require_number
-from apple_cli.regions import Regions, label_cloud, label_from_curvature, margin_request
+from apple_cli.regions import Regions, label_cloud, label_from_curvature, margin_request, pick_margin
 
 
 class EvaluationError(AppleSuctionError):
@@ -184,13 +184,15 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
                      fuse: int = 1, noise_free_points: bool = False, groups: int = 1,
-                     confidence: float | None = None, noise_floor: float | None = None) -> dict:
+                     confidence: float | None = None, noise_floor: float | None = None,
+                     pick_margin_mm: float | None = None) -> dict:
     """Score ``label_cloud`` on synth recordings.
 
     Args:
         scenes: recordings written by ``synth`` (``.bag`` or rosbag2 folders); the truth folder
             is found beside each (``<name>.truth``).
-        method, cup_curvature_mm, cup_diameter_mm, confidence, noise_floor: as :func:`label_cloud`.
+        method, cup_curvature_mm, cup_diameter_mm, confidence, noise_floor, pick_margin_mm: as
+            :func:`label_cloud`.
         frame_index: the first frame scored.
         min_points: apples with fewer visible points are skipped (occluded).
         fuse: fuse this many frames (per-pixel median depth, as ``detect --fuse``) before
@@ -204,7 +206,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
         "valid_pick_rate_ci95", "full_clearance_share", "valid_pick_rate_full_clearance",
         "valid_pick_rate_relaxed", "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median",
-        "apples", "points", ...}``; ``valid_pick_rate_ci95`` is the rate's 95 % Wilson interval
+        "apples", "points", "pick_margin_mm", ...}``; ``valid_pick_rate_ci95`` is the rate's 95 % Wilson interval
         (:func:`wilson_interval`; also for the rates split by :attr:`Pick.full_clearance`); the
         jitter is how far an apple's pick moves from one group to the next (None for one group);
         ``noise_mm_median`` is the median over apples of :attr:`Regions.noise_m` (``robust``;
@@ -219,6 +221,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     from apple_cli.detect.stage import fused_frames
     from apple_cli.recordings import open_recording
 
+    clearance = pick_margin(cup_diameter_mm, pick_margin_mm)
     tot = {"tp": 0, "tn": 0, "fp": 0, "fn": 0}
     rerr, picks, jitter, noise, used, full = [], [], [], [], [], []
     for rec_path in scenes:
@@ -235,7 +238,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                 if len(pts) < min_points:
                     continue
                 reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
-                                  noise_floor=noise_floor)
+                                  noise_floor=noise_floor, pick_margin_mm=clearance)
                 s = score_apple(pts, reg, truth, k, cup_curvature_mm)
                 for key in tot:
                     tot[key] += s[key]
@@ -261,6 +264,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "noise_mm_median": float(np.median(noise)) if noise else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
+            "pick_margin_mm": clearance,
             **margin_request(method, confidence, noise_floor),
             "confidence_median": float(np.median([c for c, _ in used])) if used else None,
             "noise_floor_median": float(np.median([f for _, f in used])) if used else None,

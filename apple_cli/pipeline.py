@@ -16,7 +16,7 @@ from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import read_json, to_jsonable, write_json, write_text
 from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
 from apple_cli.ply import PointCloud, write_ply
-from apple_cli.regions import label_cloud, margin_request
+from apple_cli.regions import label_cloud, margin_request, pick_margin
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
                    "radius_mm", "margin_mm", "method", "noise_mm", "full_clearance"]
@@ -139,13 +139,16 @@ def load_camera_to_base(path) -> np.ndarray:
 
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
                      camera_to_base: np.ndarray | None = None, force: bool = True,
-                     confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None) -> dict:
+                     confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None,
+                     pick_margin_mm: float | None = None) -> dict:
     """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
         confidence, noise_floor: as :func:`~apple_cli.regions.label_cloud`; ``pick.json``
             records the values used and ``margins`` (``auto`` when both follow the noise gauge,
             ``fixed``; null for ``paper``).
+        pick_margin_mm: the clearance the pick keeps (``label_cloud``'s; ``pick.json`` records
+            the value used as ``clearance_required_mm``).
         alternatives: further picks to offer (``label_cloud``'s); with any, ``pick.json`` gets
             ``alternatives`` (each pick's pose fields, and ``base`` with ``camera_to_base``)
             and ``alternatives_asked``.
@@ -165,6 +168,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     stem = cloud_stem(path)
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
     request = margin_request(method, confidence, noise_floor)
+    clearance = pick_margin(cup_diameter_mm, pick_margin_mm)
     pick_file = out / f"{stem}.pick.json"
     base_matrix = None if camera_to_base is None else np.asarray(camera_to_base, dtype=float).tolist()
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
@@ -174,19 +178,21 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
                     and (request["margins"] != "fixed" or (doc.get("confidence"), doc.get("noise_floor"))
                          == (request["confidence"], request["noise_floor"]))
                     and doc.get("camera_to_base") == base_matrix and doc.get("version") == __version__
-                    and doc.get("alternatives_asked", 0) == alternatives):
+                    and doc.get("alternatives_asked", 0) == alternatives
+                    and doc.get("clearance_required_mm") == clearance):
                 return regions_row(doc)
         except (PipelineError, KeyError, IndexError, TypeError, ValueError):
             pass  # unreadable, or not the document this version writes: redo it
     cloud = read_cloud(path)
     reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
-                      alternatives=alternatives, noise_floor=noise_floor)
+                      alternatives=alternatives, noise_floor=noise_floor, pick_margin_mm=clearance)
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
         "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}))
     pick = reg.pick
     doc = {"cloud": path.name, **pick.as_dict(),
            "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method,
+           "clearance_required_mm": clearance,
            "margins": request["margins"], "confidence": reg.confidence, "noise_floor": reg.noise_floor,
            "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}

@@ -304,6 +304,8 @@ class Regions:
             ``alternatives``; fewer when the region has no more room).
         confidence, noise_floor: ``robust``: the margins the labels used (given, or from the
             noise gauge); None for ``paper`` or a cloud with too few points.
+        pick_margin_mm: the clearance from unsuitable points the pick was asked to keep
+            (``Pick.full_clearance`` says whether it did).
     """
 
     radius: np.ndarray
@@ -320,6 +322,7 @@ class Regions:
     alternatives: list[Pick] = field(default_factory=list)
     confidence: float | None = None
     noise_floor: float | None = None
+    pick_margin_mm: float | None = None
 
     @property
     def suitable_fraction(self) -> float:
@@ -830,8 +833,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     cup_curvature_mm = require_number(cup_curvature_mm, "cup curvature (mm)", RegionsError, 0.0, above=True)
     cup_diameter_mm = require_number(cup_diameter_mm, "cup diameter (mm)", RegionsError, 0.0, above=True)
-    if pick_margin_mm is not None:
-        pick_margin_mm = require_number(pick_margin_mm, "pick margin (mm)", RegionsError, 0.0)
+    margin = pick_margin(cup_diameter_mm, pick_margin_mm)
     request = margin_request("robust", confidence, noise_floor)  # given values are checked for either method
     if request["margins"] == "fixed":
         confidence = require_number(request["confidence"], "confidence (standard errors)", RegionsError, 0.0)
@@ -856,7 +858,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     label = np.zeros(N, dtype=bool)
     curvature_se = np.full(N, np.nan) if method == "robust" else None
     empty = Regions(radius, curvature, label, normal, Pick("too-few-points"), method, cup_curvature_mm,
-                    cup_diameter_mm, n_points=N, curvature_se=curvature_se)
+                    cup_diameter_mm, n_points=N, curvature_se=curvature_se, pick_margin_mm=margin)
     good = pts[finite]
     if len(good) < MIN_NEIGHBOURS:
         return empty
@@ -879,7 +881,6 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     curvature[finite] = k
     normal[finite] = nrm
     label[finite] = lab
-    margin = cup_diameter_mm / 3.0 if pick_margin_mm is None else pick_margin_mm
     preferred = None
     if method == "robust":
         # flat spots facing the camera are often the shoulders of a stem cavity: a surely
@@ -891,7 +892,21 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
                          preferred=preferred, count=1 + alternatives, spacing_m=cup_diameter_mm / 2000.0)
     used = {"confidence": confidence, "noise_floor": noise_floor} if method == "robust" else {}
     return Regions(radius, curvature, label, normal, picks[0], method, cup_curvature_mm, cup_diameter_mm,
-                   n_points=N, curvature_se=curvature_se, noise_m=noise_m, alternatives=picks[1:], **used)
+                   n_points=N, curvature_se=curvature_se, noise_m=noise_m, alternatives=picks[1:],
+                   pick_margin_mm=margin, **used)
+
+
+def pick_margin(cup_diameter_mm: float, pick_margin_mm: float | None = None) -> float:
+    """The clearance (mm) a pick keeps from unsuitable points: ``pick_margin_mm`` when given,
+    else a third of the rim diameter (10 mm for the 30 mm cup: a few mm of positioning error
+    still leave the rim on suitable surface).
+
+    Raises:
+        RegionsError: a given margin that is negative or not finite.
+    """
+    if pick_margin_mm is None:
+        return cup_diameter_mm / 3.0
+    return require_number(pick_margin_mm, "pick margin (mm)", RegionsError, 0.0)
 
 
 def _refit(points: np.ndarray, radius: float, method: str, q: np.ndarray):

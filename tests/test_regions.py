@@ -3,6 +3,7 @@
 import json
 import re
 import struct
+import time
 import warnings
 
 import numpy as np
@@ -127,6 +128,32 @@ def test_pick_says_when_its_margin_was_relaxed():
         assert (reg.pick.margin_mm >= 10.0) is full and reg.pick.margin_mm <= rd * 1000
         assert all(a.full_clearance is (a.margin_mm >= 10.0) for a in reg.alternatives)
     assert label_cloud(np.zeros((5, 3)) + [0, 0, 0.7]).pick.full_clearance is None
+
+
+def test_pick_margin_flag_sets_the_clearance_and_redoes_the_pick(tmp_path):
+    # a flat disc 25 mm in radius: its centre keeps 20 mm from the silhouette, not 30
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.025, 0.025, size=(8000, 2))
+    xy = xy[(xy ** 2).sum(axis=1) < 0.025 ** 2][:4000]
+    write_ply(tmp_path / "in" / "disc.ply", PointCloud(np.column_stack([xy, np.full(len(xy), 0.7)])))
+    pick_json = tmp_path / "out" / "disc.pick.json"
+    args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")]
+    for flag, required, full in (([], 10.0, True), (["--pick-margin-mm", "20"], 20.0, True),
+                                 (["--pick-margin-mm", "30"], 30.0, False)):
+        before = pick_json.stat().st_mtime_ns if pick_json.exists() else None
+        r = CliRunner().invoke(cli, args + flag)
+        assert r.exit_code == 0, r.output
+        doc = json.loads(pick_json.read_text())
+        assert pick_json.stat().st_mtime_ns != before   # another clearance redoes the pick
+        assert doc["clearance_required_mm"] == required and doc["full_clearance"] is full
+        assert (doc["margin_mm"] >= required) is full and doc["status"] == "ok"
+        time.sleep(0.01)
+        mtime = pick_json.stat().st_mtime_ns
+        assert CliRunner().invoke(cli, args + flag).exit_code == 0
+        assert pick_json.stat().st_mtime_ns == mtime    # the same one reuses it
+    assert label_cloud(np.column_stack([xy, np.full(len(xy), 0.7)]), pick_margin_mm=20).pick_margin_mm == 20
+    with pytest.raises(RegionsError, match="pick margin"):
+        label_cloud(np.column_stack([xy, np.full(len(xy), 0.7)]), pick_margin_mm=float("nan"))
 
 
 def test_relaxed_margin_stops_at_the_first_half_under_2_mm():

@@ -6,7 +6,7 @@ import json
 
 import click
 
-from apple_cli.cli.options import cup_options, margin_options
+from apple_cli.cli.options import cup_options, margin_options, pick_margin_option
 from apple_cli.evaluate import evaluate_regions, write_oracle_clouds
 from apple_cli.fileio import to_jsonable
 
@@ -17,6 +17,7 @@ from apple_cli.fileio import to_jsonable
 @click.option("--method", "methods", multiple=True, default=("paper", "robust"), show_default=True,
               type=click.Choice(["robust", "paper"]), help="Methods to score (repeatable).")
 @margin_options
+@pick_margin_option
 @click.option("--write-clouds", type=click.Path(file_okay=False), default=None,
               help="Also write the truth-cut apple clouds (PLY) of each recording's first frame here.")
 @click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
@@ -27,8 +28,8 @@ from apple_cli.fileio import to_jsonable
 @click.option("--groups", default=1, show_default=True, type=click.IntRange(min=1),
               help="Score this many consecutive groups of --fuse frames and report how far each "
                    "apple's pick moves between them (pick_jitter_mm_*).")
-def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, confidence, noise_floor, write_clouds, fuse,
-            noise_free_points, groups):
+def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, confidence, noise_floor, pick_margin_mm,
+            write_clouds, fuse, noise_free_points, groups):
     """Score region selection on synth recordings (clouds cut with the truth masks): TPR, TNR,
     balanced accuracy, radius error and valid-pick rate, as JSON lines."""
     if write_clouds:
@@ -37,5 +38,5 @@ def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, confidence, 
     for m in methods:
         res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm, fuse=fuse,
                                noise_free_points=noise_free_points, groups=groups,
-                               confidence=confidence, noise_floor=noise_floor)
+                               confidence=confidence, noise_floor=noise_floor, pick_margin_mm=pick_margin_mm)
         click.echo(json.dumps(to_jsonable(res)))

@@ -70,6 +70,14 @@ def margin_options(f):
                              f"{NOISE_FLOOR:g}.")(f)
 
 
+def pick_margin_option(f):
+    """``--pick-margin-mm``: the clearance the pick keeps from unsuitable points."""
+    return click.option("--pick-margin-mm", type=FiniteFloatRange(min=0), default=None,
+                        show_default="a third of --cup-diameter-mm, 10 mm",
+                        help="Clearance the pick keeps from every unsuitable point, for the robot's positioning "
+                             "error; a pick that cannot keep it all gets full_clearance false.")(f)
+
+
 def net_size(ctx, param, value):
     """A YOLO input size: a multiple of 32 up to ``MAX_NET_SIZE`` (None stays None)."""
     from apple_cli.detect.stage import net_size_problem

@@ -9,7 +9,7 @@ import click
 
 from apple_cli.batch import run_batch
 from apple_cli.cli.options import (batch_options, cup_options, finish_batch, margin_options, output_dir_option,
-                                   progress)
+                                   pick_margin_option, progress)
 from apple_cli.pipeline import cloud_inputs, load_camera_to_base, regions_for_file, write_regions_table
 
 
@@ -20,14 +20,15 @@ from apple_cli.pipeline import cloud_inputs, load_camera_to_base, regions_for_fi
 @click.option("--method", default="robust", show_default=True, type=click.Choice(["robust", "paper"]),
               help="robust: unbiased signed curvature; paper: the paper's Eq. 7-9.")
 @margin_options
+@pick_margin_option
 @click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None,
               help="4x4 camera-to-robot-base transform (JSON or .npy); adds the pose in the base frame.")
 @click.option("--alternatives", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
               help="Also offer up to N further picks (each a cup radius from the picks before it), "
                    "for a planner that finds the first unreachable.")
 @batch_options
-def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidence, noise_floor, camera_to_base,
-            alternatives, jobs, dask, force):
+def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidence, noise_floor, pick_margin_mm,
+            camera_to_base, alternatives, jobs, dask, force):
     """Label every point of each PLY or PCD cloud (or detect folder) and choose a pick pose.
 
     Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv."""
@@ -35,7 +36,8 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
     base = load_camera_to_base(camera_to_base) if camera_to_base else None
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,
                    cup_diameter_mm=cup_diameter_mm, method=method, camera_to_base=base, force=force,
-                   confidence=confidence, alternatives=alternatives, noise_floor=noise_floor)
+                   confidence=confidence, alternatives=alternatives, noise_floor=noise_floor,
+                   pick_margin_mm=pick_margin_mm)
     results, failures = run_batch(work, files, jobs, dask, progress, "regions")
     rows = [r for r in results if r is not None]
     if rows or not failures:  # nothing written when every input failed
