@@ -50,24 +50,96 @@ class Intrinsics:
                    tuple(float(c) for c in d.get("distortion", (0.0,) * 5)))
 
     def _distorts(self) -> bool:
-        return any(abs(c) > 0 for c in self.coeffs[:5])
+        return any(c != 0 for c in self.coeffs)   # NaN too: it is refused, not read as zero
+
+    def distortion_problem(self) -> str | None:
+        """Why these coefficients cannot be applied, or None: a model other than the Brown-Conrady
+        family (plumb_bob, Brown Conrady, Modified Brown Conrady, Inverse Brown Conrady) with any
+        coefficient set, more than five coefficients set, or one that is not finite."""
+        if not self._distorts():
+            return None
+        if not all(np.isfinite(self.coeffs)):
+            return f"distortion coefficients {list(self.coeffs)} are not all finite"
+        if _distortion_kind(self.model) is None:
+            return (f"distortion model {self.model!r} with coefficients {list(self.coeffs)} is not supported "
+                    f"(only the Brown-Conrady family: {', '.join(BROWN_MODELS)})")
+        if any(abs(c) > 0 for c in self.coeffs[5:]):
+            return f"distortion model {self.model!r} has more than five coefficients set ({list(self.coeffs)})"
+        return None
 
     def project(self, points: np.ndarray) -> np.ndarray:
-        """Pixel coordinates (N, 2) of camera-frame points (N, 3); z must be > 0."""
+        """Pixel coordinates (N, 2) of camera-frame points (N, 3); z must be > 0.
+
+        Distortion follows librealsense: Brown Conrady and plumb_bob coefficients distort the
+        pinhole coordinates, Modified Brown Conrady applies the tangential part after the
+        radial one, and Inverse Brown Conrady coefficients undistort, so projecting solves them
+        by iteration."""
         x = points[:, 0] / points[:, 2]
         y = points[:, 1] / points[:, 2]
         if self._distorts():
-            k1, k2, p1, p2, k3 = (list(self.coeffs) + [0.0] * 5)[:5]
-            r2 = x * x + y * y
-            radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
-            x, y = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
-                    y * radial + 2 * p2 * x * y + p1 * (r2 + 2 * y * y))
+            kind = self._checked_kind()
+            x, y = _invert(_polynomial(self.coeffs, "brown"), x, y) if kind == "inverse" else \
+                _polynomial(self.coeffs, kind)(x, y)
         return np.stack([self.fx * x + self.cx, self.fy * y + self.cy], axis=1)
 
     def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Camera-frame directions with z = 1 through pixels (u, v) (distortion ignored:
-        RealSense depth streams are rectified)."""
-        return np.stack([(u - self.cx) / self.fx, (v - self.cy) / self.fy, np.ones_like(u, dtype=float)], axis=-1)
+        """Camera-frame directions with z = 1 through pixels (u, v), the inverse of
+        :meth:`project` (the pinhole model when no coefficient is set, as on a D435, whose
+        depth streams are rectified and whose colour coefficients are zero)."""
+        x, y = (u - self.cx) / self.fx, (v - self.cy) / self.fy
+        if self._distorts():
+            kind = self._checked_kind()
+            x, y = _polynomial(self.coeffs, "brown")(x, y) if kind == "inverse" else \
+                _invert(_polynomial(self.coeffs, kind), x, y)
+        return np.stack([x, y, np.ones_like(x, dtype=float)], axis=-1)
+
+    def _checked_kind(self) -> str:
+        problem = self.distortion_problem()
+        if problem is not None:
+            raise CameraError(problem)
+        return _distortion_kind(self.model)
+
+
+# the Brown-Conrady family by the names librealsense and ROS give it, and what its coefficients do
+BROWN_MODELS = ("plumb_bob", "Brown Conrady", "Modified Brown Conrady", "Inverse Brown Conrady")
+_KINDS = {"plumbbob": "brown", "brownconrady": "brown", "modifiedbrownconrady": "modified",
+          "inversebrownconrady": "inverse"}
+
+
+def _distortion_kind(model: str) -> str | None:
+    """``brown``, ``modified``, ``inverse`` or None (another model) for a model's name in any
+    spelling (``Inverse Brown Conrady``, ``inverse_brown_conrady``)."""
+    return _KINDS.get("".join(c for c in str(model).lower() if c.isalnum()))
+
+
+def _polynomial(coeffs, kind: str):
+    """The Brown-Conrady map of normalised coordinates, k1 k2 p1 p2 k3: ``brown`` adds the
+    tangential terms of the undistorted point, ``modified`` those of the radially scaled one."""
+    k1, k2, p1, p2, k3 = (list(coeffs) + [0.0] * 5)[:5]
+
+    def apply(x, y):
+        r2 = x * x + y * y
+        radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+        if kind == "modified":
+            x, y = x * radial, y * radial
+            return x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)
+        return (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                y * radial + 2 * p2 * x * y + p1 * (r2 + 2 * y * y))
+    return apply
+
+
+def _invert(fn, x, y, iterations: int = 30, tol: float = 1e-12):
+    """The (a, b) with fn(a, b) = (x, y), by fixed-point steps from (x, y): the distortion of
+    a camera lens moves a point by a few per cent, so each step gains a factor of that (a
+    handful of steps reach ``tol``, in normalised coordinates)."""
+    a, b = x, y
+    for _ in range(iterations):
+        fa, fb = fn(a, b)
+        da, db = fa - x, fb - y
+        a, b = a - da, b - db
+        if np.size(da) == 0 or max(np.abs(da).max(), np.abs(db).max()) < tol:
+            break
+    return a, b
 
 
 @dataclass(frozen=True)
