@@ -143,8 +143,9 @@ def sources(tmp_path_factory):
     with open_recording(FIXTURE) as rec:
         f = next(rec.frames())
     mm = np.round(f.depth / 0.001).astype(np.uint16)
-    write_ros2_recording(d / "compressed", [(10**9 + k, f.color, mm) for k in range(2)], COLOR_INTRINSICS,
-                         DEPTH_INTRINSICS, DEPTH_TO_COLOR, compressed=True)
+    for name, codec in (("compressed", "png"), ("rvl", "rvl")):
+        write_ros2_recording(d / name, [(10**9 + k, f.color, mm) for k in range(2)], COLOR_INTRINSICS,
+                             DEPTH_INTRINSICS, DEPTH_TO_COLOR, compressed=True, depth_codec=codec)
     return d
 
 
@@ -157,6 +158,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("mcap", SAMPLE_MCAP, read_recording, 40),
         ("reindexed bag", FIXTURE, reindex_and_read, 24),
         ("compressed mcap", s / "compressed" / "compressed.mcap", read_recording, 24),
+        ("rvl mcap", s / "rvl" / "rvl.mcap", read_recording, 24),
         ("binary ply", s / "cloud.ply", read_cloud, 30),
         ("ascii ply", s / "ascii.ply", read_cloud, 16),
         ("compressed pcd", s / "lzf.pcd", read_cloud, 24),
@@ -190,7 +192,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
             p.unlink()
     print(f"mutation suite: {tried} inputs, {handled} refused with one-line toolkit errors, "
           f"{tried - handled - len(escaped)} still readable, {len(escaped)} escaped")
-    assert tried >= 324
+    assert tried >= 348
     assert not escaped, escaped[:5]
     assert handled > 100  # most mutations are caught, the rest still read
 

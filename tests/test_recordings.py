@@ -1,8 +1,8 @@
 """Recording readers against the real librealsense fixture and rewritten variants."""
 
 
-import json
 import dataclasses
+import json
 from pathlib import Path
 
 import numpy as np
@@ -99,14 +99,16 @@ def test_compressed_topics_read_like_raw_images(tmp_path):
     mm = np.round(f.depth / 0.001).astype(np.uint16)  # the real depth frame, holes included
     frames = [(1_000_000_000 + k, f.color, mm) for k in range(2)]
     paths = [write_ros2_recording(tmp_path / name, frames, COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR,
-                                  compressed=c) for name, c in (("raw", False), ("cmp", True))]
-    with open_recording(paths[0].parent) as a, open_recording(paths[1].parent) as b:
-        streams = b.summary().as_dict()["streams"]
-        assert [s["topic"] for s in streams] == ["/camera/camera/color/image_raw/compressed",
-                                                 "/camera/camera/depth/image_rect_raw/compressedDepth"]
-        for fa, fb in zip(a.frames(), b.frames(), strict=True):
-            assert np.array_equal(fa.color, fb.color) and np.array_equal(fa.depth, fb.depth)
-            assert np.count_nonzero(fb.depth == 0) > 1000  # the real frame's holes stay holes
+                                  compressed=c, depth_codec=codec)
+             for name, c, codec in (("raw", False, "png"), ("cmp", True, "png"), ("rvl", True, "rvl"))]
+    for compressed in paths[1:]:
+        with open_recording(paths[0].parent) as a, open_recording(compressed.parent) as b:
+            streams = b.summary().as_dict()["streams"]
+            assert [s["topic"] for s in streams] == ["/camera/camera/color/image_raw/compressed",
+                                                     "/camera/camera/depth/image_rect_raw/compressedDepth"]
+            for fa, fb in zip(a.frames(), b.frames(), strict=True):
+                assert np.array_equal(fa.color, fb.color) and np.array_equal(fa.depth, fb.depth)
+                assert np.count_nonzero(fb.depth == 0) > 1000  # the real frame's holes stay holes
     # raw images win when both were recorded
     both = {"/c/color/image_raw", "/c/color/image_raw/compressed", "/c/depth/image_rect_raw",
             "/c/depth/image_rect_raw/compressedDepth", "/c/aligned_depth_to_color/image_raw/compressedDepth"}
@@ -138,7 +140,25 @@ def test_compressed_depth_codecs():
     # a plain 16-bit PNG (image_transport's compressed plugin) is read in the depth units
     plain = SimpleNamespace(format="16UC1; png compressed", data=cv2.imencode(".png", q)[1].tobytes())
     assert np.array_equal(decode_depth(plain, 0.001), q.astype(np.float32) * np.float32(0.001))
-    bad = [("16UC1; compressedDepth rvl", b"\0" * 40, "RVL codec is not supported"),
+    # RVL: a stream worked out by hand from the codec (0 0 5 7: two zeros, two values, deltas
+    # 5 and 2 zig-zagged to 10 and 4: nibbles 2 2 A 1 4, one word, first nibble on top)
+    from apple_cli.recordings.images import decode_rvl, encode_rvl
+
+    assert encode_rvl(np.array([0, 0, 5, 7], np.uint16)) == bytes.fromhex("0040a122")
+    assert decode_rvl(bytes.fromhex("0040a122"), 4).tolist() == [0, 0, 5, 7]
+    rvl = SimpleNamespace(format="32FC1; compressedDepth rvl",
+                          data=struct.pack("<iffII", 0, a, b, 3, 2) + encode_rvl(q))
+    assert np.array_equal(decode_depth(rvl, 0.001), got)   # what the PNG of the same q gives
+    head = struct.pack("<iff", 0, 0.0, 0.0)
+    bad = [("16UC1; compressedDepth rvl", head + struct.pack("<II", 100, 100) + b"\0" * 40, "100x100 cannot come"),
+           ("16UC1; compressedDepth rvl", head + struct.pack("<II", 2, 2) + bytes.fromhex("0040a122")[:3],
+            "no complete number"),
+           ("16UC1; compressedDepth rvl", head + struct.pack("<II", 3, 1) + bytes.fromhex("0040a122"),
+            "runs past the image's 3 pixels"),
+           ("16UC1; compressedDepth rvl", head + struct.pack("<II", 4, 2) + bytes.fromhex("0040a122"),
+            "ends after 4 of 8 pixels"),
+           ("16UC1; compressedDepth rvl", head + struct.pack("<II", 1, 1) + bytes.fromhex("ffffffff000000ff"),
+            "a number of 11 nibbles"),
            ("16UC1; compressedDepth png", b"\0" * 12 + b"nope", "no PNG after the 12-byte config header"),
            ("16UC1; png compressed", cv2.imencode(".png", np.zeros((4, 4, 3), np.uint8))[1].tobytes(),
             "not a one-channel 16-bit image"),

@@ -124,7 +124,7 @@ def compressed_image_msg(ts, stamp_ns: int, fmt: str, data: bytes, frame_id: str
 def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],
                          color_intrinsics: Intrinsics, depth_intrinsics: Intrinsics,
                          depth_to_color: Extrinsic, namespace: str = "/camera/camera",
-                         compressed: bool = False) -> Path:
+                         compressed: bool = False, depth_codec: str = "png") -> Path:
     """Record frames as realsense2_camera topics into a rosbag2 folder with MCAP storage.
 
     Args:
@@ -136,6 +136,8 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
             a recording made over a network often has: ``color/image_raw/compressed`` (PNG,
             lossless, where the driver's default is JPEG) and
             ``depth/image_rect_raw/compressedDepth`` (``16UC1; compressedDepth png``).
+        depth_codec: with ``compressed``, the compressedDepth codec: ``png`` (the transport's
+            default) or ``rvl`` (its faster one, ROS 2 Humble on).
 
     Returns:
         The path of the ``.mcap`` file inside the folder.
@@ -176,8 +178,9 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
                 if compressed:
                     put(c_img, t, compressed_image_msg(ts, t, "rgb8; png compressed bgr8", png_bytes(color[:, :, ::-1]),
                                                        "camera_color_optical_frame"))
-                    put(d_img, t, compressed_image_msg(ts, t, "16UC1; compressedDepth png",
-                                                       encode_compressed_depth(depth), "camera_depth_optical_frame"))
+                    put(d_img, t, compressed_image_msg(ts, t, f"16UC1; compressedDepth {depth_codec}",
+                                                       encode_compressed_depth(depth, depth_codec),
+                                                       "camera_depth_optical_frame"))
                 else:
                     put(c_img, t, image_msg(ts, t, color, "rgb8", "camera_color_optical_frame", ros2=True))
                     put(d_img, t, image_msg(ts, t, depth.astype("<u2"), "16UC1", "camera_depth_optical_frame",
