@@ -660,7 +660,8 @@ def test_a_full_disk_names_the_output_and_leaves_nothing_half_written(stage_outp
         assert r.returncode == 1 and r.stderr.startswith("Error: "), r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr, r.stderr
         line = r.stderr.strip()
-        assert line.endswith(": File too large") and line[len("Error: "):-len(": File too large")].endswith(output), line
+        named = line[len("Error: "):-len(": File too large")]
+        assert line.endswith(": File too large") and named.endswith(output), line
     left = [p for p in tmp_path.rglob("*") if p.name.startswith(".")]
     assert left == [], left   # no temporary file or staging folder stays behind
     assert not list((tmp_path / "r").glob("*.regions.ply"))

@@ -43,7 +43,8 @@ def test_distortion_matches_opencv_and_librealsense():
     x, y = (u.ravel() - 636.0) / 640.0, (v.ravel() - 362.0) / 641.0
     r2 = x * x + y * y
     f = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
-    want = np.column_stack([x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x), y * f + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)])
+    want = np.column_stack([x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                            y * f + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)])
     assert np.allclose(inverse.rays(u.ravel(), v.ravel())[:, :2], want, rtol=0, atol=1e-15)
 
 

@@ -8,26 +8,26 @@ from apple_cli.export import BASE_FRAME, CAMERA_FRAME, export_mcap, require_fram
 from apple_cli.pipeline import load_camera_to_base
 
 
+def _frame_name(ctx, param, value):
+    """A tf frame name (:func:`~apple_cli.export.require_frame_id`), else a usage error."""
+    return require_frame_id(value, param.name.split("_")[0], click.BadParameter)
+
+
 @click.command("export-mcap")
 @click.argument("outputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap file to write.")
 @click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None,
               help="4x4 camera-to-robot-base transform (JSON or .npy): picks and markers in the base frame too.")
 @click.option("--no-images", is_flag=True, help="Leave the colour images out (smaller file).")
-@click.option("--camera-frame", default=CAMERA_FRAME, show_default=True, metavar="FRAME",
+@click.option("--camera-frame", default=CAMERA_FRAME, show_default=True, metavar="FRAME", callback=_frame_name,
               help="frame_id of the camera-frame messages (the colour optical frame's tf name).")
-@click.option("--base-frame", default=BASE_FRAME, show_default=True, metavar="FRAME",
+@click.option("--base-frame", default=BASE_FRAME, show_default=True, metavar="FRAME", callback=_frame_name,
               help="frame_id of the base-frame messages (e.g. base_link, world).")
 def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame):
     """Write detect and regions output folders as one MCAP of ROS 2 CDR messages: colour image,
     labelled clouds (PointCloud2: x y z rgb radius label), pick poses (PoseStamped) and markers
     (MarkerArray: approach arrows, cup discs) per frame, in the camera's frame (and the base's with
     --camera-to-base)."""
-    for what, name in (("camera", camera_frame), ("base", base_frame)):
-        try:
-            require_frame_id(name, what, ValueError)
-        except ValueError as exc:
-            raise click.BadParameter(str(exc), param_hint=f"--{what}-frame") from None
     base = load_camera_to_base(camera_to_base) if camera_to_base else None
     counts = export_mcap(outputs, output, base, images=not no_images, camera_frame=camera_frame,
                          base_frame=base_frame)
