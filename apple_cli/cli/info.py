@@ -10,7 +10,8 @@ import click
 from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.cloudfile import CLOUD_SUFFIXES, cloud_summary
 from apple_cli.fileio import to_jsonable
-from apple_cli.recordings import TopicListing, TopicOverrides, has_camera_images, list_topics, open_recording
+from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, has_camera_images, list_topics,
+                                  open_recording)
 
 
 @click.command("info")
@@ -33,13 +34,17 @@ def command(recording, as_json, **kwargs):
                    f"properties: {', '.join(cloud['properties']) or 'none'}\n  extent (m): {box}; median range {rng}")
         return
     overrides = topic_overrides(kwargs)
-    if overrides == TopicOverrides():   # topics asked for by name must be there: the camera path says so
-        listing = list_topics(recording)
-        if not has_camera_images(listing):
-            _echo_listing(listing, as_json)
-            return
-    with open_recording(recording, overrides) as rec:
-        summary = rec.summary().as_dict()
+    try:
+        with open_recording(recording, overrides) as rec:
+            summary = rec.summary().as_dict()
+    except RecordingError:
+        # a recording without images (a pull test) is described by its topics instead; topics
+        # asked for by name must be there, so their absence stays an error
+        listing = list_topics(recording) if overrides == TopicOverrides() else None
+        if listing is None or has_camera_images(listing):
+            raise
+        _echo_listing(listing, as_json)
+        return
     if as_json:
         click.echo(json.dumps(to_jsonable(summary), indent=2))
         return
