@@ -67,7 +67,7 @@ def test_registered_cloud_of_a_distorted_colour_camera_lies_on_the_surface(model
     off_plane = np.abs(in_depth @ normal - offset)
     # within the splat's rounding to whole colour pixels (0.3 mm median)
     assert len(pts) > 0.5 * 640 * 480 and off_plane.max() < 1.0e-3, off_plane.max()
-    # read through a pinhole model (what the toolkit did before), the same pixels miss it
+    # read through a pinhole model, as 0.2.3 read every colour pixel, the same pixels miss it
     # by three times that
     pinhole = Intrinsics(640, 480, 380.0, 380.5, 318.0, 243.0)
     wrong, _ = backproject(registered, pinhole)
