@@ -341,14 +341,14 @@ def test_cut_off_real_bag_gives_back_its_whole_chunks(tmp_path):
         assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith((".out", "out"))) == []
 
 
-def test_bag_without_images_names_what_is_there():
+def test_bag_without_images_names_what_is_there(tmp_path):
     bag = real("velasale_suction_trial_8.bag")
     with pytest.raises(RecordingError, match="no colour image topic; image topics present: none "
                                              r"\(the recording has topics wrench\)"):
         open_recording(bag)
     # detect and regions need images; info describes what there is instead (it used to fail)
-    res = CliRunner().invoke(cli, ["detect", str(real("velasale_suction_vert_trial_0.bag")), "-o", "unused"])
-    assert res.exit_code == 1
+    res = CliRunner().invoke(cli, ["detect", str(real("velasale_suction_vert_trial_0.bag")), "-o", str(tmp_path / "d")])
+    assert res.exit_code == 1 and not (tmp_path / "d").exists()
     assert res.output.strip().endswith("(the recording has topics /gripper/pressure, wrench)")
     assert res.output.count("\n") == 1 and res.output.startswith("Error: ")
 
