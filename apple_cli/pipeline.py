@@ -19,7 +19,11 @@ from apple_cli.ply import PointCloud, write_ply
 from apple_cli.regions import label_cloud, margin_request, pick_margin
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
-                   "radius_mm", "margin_mm", "method", "noise_mm", "full_clearance"]
+                   "radius_mm", "margin_mm", "method", "noise_mm", "full_clearance",
+                   # the whole pose, for a planner that reads the table: the orientation, and the pose
+                   # in the robot base frame when regions had --camera-to-base (else empty)
+                   "qx", "qy", "qz", "qw", "base_x", "base_y", "base_z", "base_ux", "base_uy", "base_uz",
+                   "base_qx", "base_qy", "base_qz", "base_qw"]
 
 
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
@@ -277,14 +281,19 @@ def _is_finite_number(x) -> bool:
 
 def regions_row(doc: dict) -> dict:
     """The ``regions.csv`` row of a ``pick.json`` document."""
-    pos = doc["position"] or [None] * 3
-    app = doc["approach"] or [None] * 3
+    def pose(side: dict | None, prefix: str) -> dict:
+        side = side or {}
+        values = [*(side.get("position") or [None] * 3), *(side.get("approach") or [None] * 3),
+                  *(side.get("orientation_xyzw") or [None] * 4)]
+        return dict(zip((prefix + k for k in ("x", "y", "z", "ux", "uy", "uz", "qx", "qy", "qz", "qw")), values))
+
     frac = doc["suitable_fraction"]
     return {"cloud": doc["cloud"], "status": doc["status"], "n_points": doc["n_points"],
-            "suitable_fraction": None if frac is None else round(frac, 6), "x": pos[0], "y": pos[1], "z": pos[2],
-            "ux": app[0], "uy": app[1], "uz": app[2], "radius_mm": doc["radius_mm"], "margin_mm": doc["margin_mm"],
+            "suitable_fraction": None if frac is None else round(frac, 6), **pose(doc, ""),
+            "radius_mm": doc["radius_mm"], "margin_mm": doc["margin_mm"],
             "method": doc["method"], "noise_mm": doc.get("noise_mm"),
-            "full_clearance": None if doc.get("full_clearance") is None else int(doc["full_clearance"])}
+            "full_clearance": None if doc.get("full_clearance") is None else int(doc["full_clearance"]),
+            **pose(doc.get("base"), "base_")}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:

@@ -1,5 +1,6 @@
 """Suction labels on analytic shapes, edge cases, PLY round trips and the CLI."""
 
+import csv
 import json
 import re
 import struct
@@ -594,7 +595,13 @@ def test_regions_cli_outputs(tmp_path):
     expected = label_cloud(read_ply(tmp_path / "in" / "apple.ply").points).noise_m * 1000.0
     assert pick["noise_mm"] == pytest.approx(expected, rel=1e-9) and 0 < pick["noise_mm"] < 0.02
     # the sphere's cap leaves room for the whole pick margin
-    assert rows[1].endswith(f",robust,{pick['noise_mm']:.6f},1") and pick["full_clearance"] is True
+    row = next(csv.DictReader(rows))
+    assert (row["method"], row["noise_mm"], row["full_clearance"]) == ("robust", f"{pick['noise_mm']:.6f}", "1")
+    assert pick["full_clearance"] is True
+    # the whole pose in both frames, as pick.json has it
+    for prefix, side in (("", pick), ("base_", pick["base"])):
+        got = [float(row[prefix + k]) for k in ("x", "y", "z", "ux", "uy", "uz", "qx", "qy", "qz", "qw")]
+        assert got == pytest.approx([*side["position"], *side["approach"], *side["orientation_xyzw"]], abs=1e-6)
     # same input, same bytes
     first = (tmp_path / "out" / "apple.regions.ply").read_bytes()
     CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out")])
