@@ -19,8 +19,9 @@ from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, 
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @topic_options
 def command(recording, as_json, **kwargs):
-    """Summarise a recording: streams, intrinsics, depth units, depth-to-colour extrinsic; or a
-    PLY/PCD cloud: points, usable points, extent, median range, properties."""
+    """Summarise a recording: streams, intrinsics, depth units, depth-to-colour extrinsic (one
+    without images, such as a pull test: its topics, and those fit-force reads); or a PLY/PCD
+    cloud: points, usable points, extent, median range, properties."""
     if Path(recording).suffix.lower() in CLOUD_SUFFIXES:
         cloud = cloud_summary(recording)
         if as_json:
