@@ -171,3 +171,23 @@ def test_table_distance_moves_the_table_and_keeps_the_apples_in_view():
                                                          0.7593649990184085], abs=1e-12)
     with pytest.raises(SynthError, match="400-1500 mm"):
         make_scene(4, table_distance_m=0.3)
+
+
+def test_compressed_synth_recordings_give_the_raw_ones_clouds(tmp_path):
+    # image_transport's compressed topics, the depth in either codec, read back to the same
+    # clouds byte for byte (PNG colour and both depth codecs are lossless)
+    runner = CliRunner()
+    base = ["--scenes", "1", "--seed", "3", "--frames", "1", "--format", "mcap"]
+    clouds = {}
+    for name, extra in (("raw", []), ("png", ["--compressed-images"]),
+                        ("rvl", ["--compressed-images", "--depth-codec", "rvl"])):
+        assert runner.invoke(cli, ["synth", str(tmp_path / name), *base, *extra]).exit_code == 0
+        r = runner.invoke(cli, ["detect", str(tmp_path / name / "scene_0000"), "-o", str(tmp_path / f"d{name}"),
+                                "--detector", "color"])
+        assert r.exit_code == 0, r.output
+        clouds[name] = {p.name: p.read_bytes() for p in sorted((tmp_path / f"d{name}" / "clouds").glob("*.ply"))}
+    assert clouds["raw"] and clouds["png"] == clouds["raw"] and clouds["rvl"] == clouds["raw"]
+    with open_recording(tmp_path / "rvl" / "scene_0000") as rec:
+        assert rec.summary().streams[1].encoding == "16UC1; compressedDepth rvl"
+    r = runner.invoke(cli, ["synth", str(tmp_path / "x"), *base, "--depth-codec", "rvl"])
+    assert r.exit_code == 2 and "--depth-codec applies to --compressed-images" in r.output

@@ -33,7 +33,9 @@ def _apple_range(ctx, param, value):
 @click.option("--frames", default=2, show_default=True, type=click.IntRange(min=1), help="Frames per recording.")
 @click.option("--new-realsense-format", is_flag=True, help="Write the librealsense >= 2.49 Image layout.")
 @click.option("--compressed-images", is_flag=True,
-              help="MCAP: record the compressed topics (PNG colour, compressedDepth PNG depth) instead of raw images.")
+              help="MCAP: record the compressed topics (PNG colour, compressedDepth depth) instead of raw images.")
+@click.option("--depth-codec", default="png", show_default=True, type=click.Choice(["png", "rvl"]),
+              help="With --compressed-images: the compressedDepth codec (rvl: ROS 2 Humble's faster one).")
 @click.option("--noise-scale", default=1.0, show_default=True, type=FiniteFloatRange(min=0.0),
               help="Multiplier of the D435 depth-noise model (0: noise-free, no holes).")
 @click.option("--color-size", "color_mode", default=COLOR_MODES[0], show_default=True, type=click.Choice(COLOR_MODES),
@@ -43,9 +45,11 @@ def _apple_range(ctx, param, value):
 @click.option("--table-distance-mm", default=TABLE_DISTANCE_M * 1000, show_default=True,
               type=FiniteFloatRange(*(d * 1000 for d in TABLE_DISTANCE_RANGE_M)),
               help="From the camera to the table (the apples spread over a patch that scales with it).")
-def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compressed_images, noise_scale,
-            color_mode, depth_mode, table_distance_mm):
+def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compressed_images, depth_codec,
+            noise_scale, color_mode, depth_mode, table_distance_mm):
     """Render packing-table scenes as RealSense recordings plus per-scene ground truth."""
+    if depth_codec != "png" and not compressed_images:
+        raise click.UsageError("--depth-codec applies to --compressed-images recordings")
     out = Path(out)
     with progress(range(scenes), "synth") as bar:
         for i in bar:
@@ -54,5 +58,5 @@ def command(out, scenes, seed, fmt, apples, frames, new_realsense_format, compre
                                   table_distance_m=table_distance_mm / 1000.0)
                 continue
             write_scene(out, i, seed, apples[0], apples[1], frames, fmt, new_realsense_format, noise_scale,
-                        compressed_images, color_mode, depth_mode, table_distance_mm / 1000.0)
+                        compressed_images, color_mode, depth_mode, table_distance_mm / 1000.0, depth_codec)
     click.echo(f"wrote {scenes} scene(s) to {out}")

@@ -395,7 +395,7 @@ def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, 
 def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames: int, fmt: str,
                 new_realsense_format: bool = False, noise_scale: float = 1.0, compressed_images: bool = False,
                 color_mode: str = COLOR_MODES[0], depth_mode: str = DEPTH_MODES[0],
-                table_distance_m: float = TABLE_DISTANCE_M) -> dict:
+                table_distance_m: float = TABLE_DISTANCE_M, depth_codec: str = "png") -> dict:
     """Render one scene and write its recordings and truth.
 
     Writes ``OUT/scene_NNNN.bag`` (librealsense layout) and/or ``OUT/scene_NNNN/`` (rosbag2 with
@@ -405,7 +405,8 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
     noise-free colour-camera depth ``color_depth``).
 
     ``compressed_images``: the MCAP records image_transport's compressed topics (see
-    :func:`~apple_cli.recordings.write_ros2_recording`). ``color_mode``, ``depth_mode``: the
+    :func:`~apple_cli.recordings.write_ros2_recording`), the depth with ``depth_codec``
+    (``png`` or ``rvl``). ``color_mode``, ``depth_mode``: the
     D435 stream modes ``"WxH"`` (see :func:`d435_intrinsics`); ``table_distance_m``: as
     :func:`make_scene`.
 
@@ -414,7 +415,8 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
 
     Raises:
         SynthError: no frames, an impossible apple count, a mode the camera does not have, a
-            table out of range or a noise scale that is negative or not finite.
+            table out of range, a noise scale that is negative or not finite, or a depth codec
+            other than png and rvl.
     """
     import cv2
 
@@ -424,6 +426,8 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
     if frames < 1:
         raise SynthError("--frames must be at least 1")
     noise_scale = require_number(noise_scale, "the noise scale", SynthError, 0.0)
+    if depth_codec not in ("png", "rvl"):
+        raise SynthError(f"the depth codec is png or rvl, not {depth_codec!r}")
     color_intr, depth_intr = d435_intrinsics("color", color_mode), d435_intrinsics("depth", depth_mode)
     spec = make_scene(seed, n_min, n_max, index, table_distance_m)
     rendered = render_scene(spec, color_intr=color_intr, depth_intr=depth_intr)
@@ -439,7 +443,7 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
                             new_format=new_realsense_format)
     if fmt in ("mcap", "both"):
         write_ros2_recording(out / name, frame_iter(1_700_000_000_000_000_000), color_intr, depth_intr,
-                             DEPTH_TO_COLOR, compressed=compressed_images)
+                             DEPTH_TO_COLOR, compressed=compressed_images, depth_codec=depth_codec)
     truth_dir = out / f"{name}.truth"
     apples = []
     for k, (ap, box) in enumerate(zip(spec.apples, apple_boxes(rendered.labels, len(spec.apples)))):
