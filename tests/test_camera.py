@@ -46,6 +46,19 @@ def test_distortion_matches_opencv_and_librealsense():
     want = np.column_stack([x * f + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
                             y * f + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)])
     assert np.allclose(inverse.rays(u.ravel(), v.ravel())[:, :2], want, rtol=0, atol=1e-15)
+    # and its rs2_project_point_to_pixel for a modified model: the radial scale first, then the
+    # tangential terms of the scaled point (with the unscaled r^2)
+    modified = Intrinsics(1280, 720, 640.0, 641.0, 636.0, 362.0, "Modified Brown Conrady", COEFFS)
+    x, y = pts[:, 0] / pts[:, 2], pts[:, 1] / pts[:, 2]
+    r2 = x * x + y * y
+    f = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 ** 3
+    x, y = x * f, y * f
+    want = np.column_stack([640.0 * (x + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)) + 636.0,
+                            641.0 * (y + 2 * p2 * x * y + p1 * (r2 + 2 * y * y)) + 362.0])
+    assert np.allclose(modified.project(pts), want, rtol=0, atol=1e-9)
+    # Brown Conrady is plumb_bob by librealsense's name
+    brown = Intrinsics(1280, 720, 640.0, 641.0, 636.0, 362.0, "Brown Conrady", COEFFS)
+    assert np.array_equal(brown.project(pts), plumb.project(pts))
 
 
 @pytest.mark.parametrize("model", ["plumb_bob", "Inverse Brown Conrady"])

@@ -217,6 +217,11 @@ def test_frame_from_live_messages_equals_the_recordings_frame():
     for rotation in (SimpleNamespace(x=0, y=0, z=0, w=0), SimpleNamespace(x=np.nan, y=0, z=0, w=1)):
         with pytest.raises(RecordingError, match="depth-to-colour transform is not a rotation"):
             frame_from_messages(color, depth, ci, di, SimpleNamespace(rotation=rotation, translation=transform.translation))
+    # realsense2_camera's Extrinsics (nine entries, column-major): a damaged one is named
+    for rotation, text in ((np.full(9, np.nan), "NaN"), (np.eye(3).ravel() * 2, "not a rigid transform"),
+                           (np.diag([1.0, -1.0, 1.0]).ravel(), "a mirror")):
+        with pytest.raises(RecordingError, match=f"extrinsics message: .*{text}"):
+            frame_from_messages(color, depth, ci, di, SimpleNamespace(rotation=rotation, translation=np.zeros(3)))
     with pytest.raises(RecordingError, match="unaligned depth needs depth_to_color"):
         frame_from_messages(color, depth, ci, di)
     with pytest.raises(RecordingError, match="frame 0: depth image is 640x480, camera_info says 320x240"):

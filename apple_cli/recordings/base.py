@@ -16,7 +16,7 @@ from typing import Iterator
 
 import numpy as np
 
-from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation
+from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation, rigid_transform_problem
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
 from apple_cli.recordings.images import ImageDecodeError, decode_color, decode_depth
@@ -136,7 +136,8 @@ def extrinsic_from_msg(msg) -> Extrinsic:
 
     Raises:
         RecordingError: an Extrinsics message without nine rotation entries or three
-            translation entries, a zero quaternion, or entries that are not finite.
+            translation entries, a zero quaternion, entries that are not finite, or a
+            rotation that is not one (:func:`~apple_cli.camera.rigid_transform_problem`).
     """
     if hasattr(msg, "rotation") and hasattr(msg.rotation, "w"):
         q = np.array([msg.rotation.x, msg.rotation.y, msg.rotation.z, msg.rotation.w], dtype=float)
@@ -149,10 +150,13 @@ def extrinsic_from_msg(msg) -> Extrinsic:
     t = np.asarray(msg.translation, dtype=float).ravel()
     if rot.size != 9 or t.size < 3:
         raise RecordingError("extrinsics message has no 3x3 rotation and translation")
-    if not (np.isfinite(rot).all() and np.isfinite(t[:3]).all()):
-        raise RecordingError("extrinsics message has entries that are not finite")
     # realsense2_camera publishes the rotation column-major
-    return Extrinsic(rot.reshape(3, 3, order="F"), t[:3])
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = rot.reshape(3, 3, order="F"), t[:3]
+    problem = rigid_transform_problem(m)
+    if problem is not None:  # a damaged message would put every point of the cloud off
+        raise RecordingError(f"extrinsics message: {problem}")
+    return Extrinsic(m[:3, :3], m[:3, 3])
 
 
 def header_stamp_ns(msg) -> int | None:

@@ -110,9 +110,7 @@ def encode_rvl(image: np.ndarray) -> bytes:
     if tail:
         seq[-2:] = (tail, 0)
     # nibbles: ceil(bits / 3) of them per number, at least one
-    bits = np.zeros(len(seq), np.int64)
-    big = seq > 0
-    bits[big] = np.floor(np.log2(seq[big])).astype(np.int64) + 1
+    bits = np.frexp(seq.astype(np.float64))[1]    # the bit length, exactly (0 for 0)
     count = np.maximum(1, -(-bits // 3))
     owner = np.repeat(np.arange(len(seq)), count)
     place = np.arange(len(owner)) - np.repeat(np.cumsum(count) - count, count)
