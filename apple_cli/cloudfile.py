@@ -30,7 +30,8 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
 
 def cloud_summary(path: str | os.PathLike) -> dict:
     """What ``info`` says of a PLY or PCD cloud: its points, how many are usable, their extent
-    and median range (metres in the camera frame), colours and other per-point properties.
+    and median range (metres in the camera frame), colours, other per-point properties and,
+    for a cloud ``detect`` cut, its ``source`` (recording, frame, apple, stamp_ns; else None).
 
     Raises:
         PlyError: an unreadable cloud.
@@ -43,4 +44,5 @@ def cloud_summary(path: str | os.PathLike) -> dict:
             "finite_points": int(good.sum()), "colors": cloud.colors is not None,
             "properties": sorted(cloud.extra or {}),
             "min_m": finite.min(axis=0) if len(finite) else None, "max_m": finite.max(axis=0) if len(finite) else None,
-            "median_range_m": float(np.median(np.linalg.norm(finite, axis=1))) if len(finite) else None}
+            "median_range_m": float(np.median(np.linalg.norm(finite, axis=1))) if len(finite) else None,
+            "source": cloud.source}

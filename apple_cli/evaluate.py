@@ -176,7 +176,8 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
         if len(pts) < min_points:
             continue
         path = Path(out) / f"{truth.summary['scene']}_f{frame_index:06d}_a{k:02d}.ply"
-        write_ply(path, PointCloud(pts, frame.color[v, u]))
+        write_ply(path, PointCloud(pts, frame.color[v, u], source={
+            "recording": truth.summary["scene"], "frame": frame_index, "apple": k, "stamp_ns": int(frame.stamp_ns)}))
         written.append(path)
     return written
 

@@ -15,7 +15,7 @@ from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import read_json, to_jsonable, write_json, write_text
 from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
-from apple_cli.ply import PointCloud, write_ply
+from apple_cli.ply import SOURCE_FIELDS, PointCloud, source_problem, write_ply
 from apple_cli.regions import label_cloud, margin_request, pick_margin
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
@@ -23,7 +23,10 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
                    # the whole pose, for a planner that reads the table: the orientation, and the pose
                    # in the robot base frame when regions had --camera-to-base (else empty)
                    "qx", "qy", "qz", "qw", "base_x", "base_y", "base_z", "base_ux", "base_uy", "base_uz",
-                   "base_qx", "base_qy", "base_qz", "base_qw"]
+                   "base_qx", "base_qy", "base_qz", "base_qw",
+                   # where the cloud came from (a detect cloud's source; else empty): the stamp is
+                   # what a tf lookup or a conveyor's travel since the picture needs
+                   "recording", "frame", "apple", "stamp_ns"]
 
 
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
@@ -192,9 +195,9 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
                       alternatives=alternatives, noise_floor=noise_floor, pick_margin_mm=clearance)
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
-        "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}))
+        "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}, cloud.source))
     pick = reg.pick
-    doc = {"cloud": path.name, **pick.as_dict(),
+    doc = {"cloud": path.name, "source": cloud.source, **pick.as_dict(),
            "suitable_fraction": reg.suitable_fraction, "n_points": reg.n_points, "method": method,
            "clearance_required_mm": clearance,
            "margins": request["margins"], "confidence": reg.confidence, "noise_floor": reg.noise_floor,
@@ -221,7 +224,8 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     """A ``pick.json`` document, checked where its readers rely on it: an ``ok`` pick (and each
     alternative) has a finite ``position`` (in front of the camera) and unit ``approach`` of 3
     numbers and an ``orientation_xyzw`` of 4, in the camera frame and, when present, in
-    ``base``; ``cup`` holds a positive ``diameter_mm``.
+    ``base``; ``cup`` holds a positive ``diameter_mm``; a ``source`` is one
+    :func:`~apple_cli.ply.source_problem` accepts.
 
     Args:
         path: the file.
@@ -253,6 +257,9 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
                 raise error(f"{path}: {where}position is not in front of the camera (z <= 0)")
             if "base" in pose:
                 check(pose["base"], f"{where}base.")
+    problem = source_problem(doc.get("source"))
+    if problem:
+        raise error(f"{path}: {problem}")
     cup = doc.get("cup")
     if not (isinstance(cup, dict) and _is_finite_number(cup.get("diameter_mm")) and cup["diameter_mm"] > 0):
         raise error(f"{path}: cup.diameter_mm is not a positive number")
@@ -293,7 +300,7 @@ def regions_row(doc: dict) -> dict:
             "radius_mm": doc["radius_mm"], "margin_mm": doc["margin_mm"],
             "method": doc["method"], "noise_mm": doc.get("noise_mm"),
             "full_clearance": None if doc.get("full_clearance") is None else int(doc["full_clearance"]),
-            **pose(doc.get("base"), "base_")}
+            **pose(doc.get("base"), "base_"), **(doc.get("source") or dict.fromkeys(SOURCE_FIELDS))}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:

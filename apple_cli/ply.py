@@ -7,6 +7,7 @@ elements (faces) are skipped when their size can be known.
 
 from __future__ import annotations
 
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,6 +26,9 @@ _PLY_TYPES = {
 _NUMPY_TO_PLY = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort",
                  "i4": "int", "u4": "uint", "f4": "float", "f8": "double"}
 _MAX_HEADER = 64 * 1024
+# a header comment that says where a cloud came from: ``comment apple-suction source {json}``
+SOURCE_COMMENT = "apple-suction source "
+SOURCE_FIELDS = {"recording": str, "frame": int, "apple": int, "stamp_ns": int}
 
 
 class PlyError(AppleSuctionError):
@@ -39,14 +43,47 @@ class PointCloud:
         points: (N, 3) float64.
         colors: (N, 3) uint8 or None.
         extra: other per-vertex properties by name, each (N,).
+        source: where the cloud came from, for a cloud ``detect`` cut: ``{"recording", "frame",
+            "apple", "stamp_ns"}`` (the recording's name, the frame and apple numbers of
+            ``detections.csv`` and the frame's time stamp in ns); None when unknown. Kept in the
+            PLY header as a comment, which other readers skip.
     """
 
     points: np.ndarray
     colors: np.ndarray | None = None
     extra: dict[str, np.ndarray] | None = None
+    source: dict | None = None
 
     def __len__(self) -> int:
         return len(self.points)
+
+
+def source_problem(source) -> str | None:
+    """What is wrong with a cloud's ``source`` (see :class:`PointCloud`), or None when it is
+    None or a dict of exactly a ``recording`` string, non-negative integer ``frame`` and
+    ``apple`` and an integer ``stamp_ns`` (as the recording stamped the frame)."""
+    if source is None:
+        return None
+    if not isinstance(source, dict) or set(source) != set(SOURCE_FIELDS):
+        return f"source must hold exactly {', '.join(SOURCE_FIELDS)}"
+    for key, kind in SOURCE_FIELDS.items():
+        value = source[key]
+        if not isinstance(value, kind) or isinstance(value, bool):
+            return f"source {key} must be {'a string' if kind is str else 'an integer'}, got {value!r}"
+        if key in ("frame", "apple") and value < 0:
+            return f"source {key} must not be negative, got {value}"
+    return None
+
+
+def _parse_source(text: str, path: Path) -> dict:
+    try:
+        source = json.loads(text)
+    except ValueError:
+        source = text
+    problem = source_problem(source) if isinstance(source, dict) else "source is not a JSON object"
+    if problem:
+        raise PlyError(f"{path}: bad header comment '{SOURCE_COMMENT.strip()}': {problem}")
+    return source
 
 
 def _parse_header(raw: bytes, path: Path):
@@ -60,10 +97,14 @@ def _parse_header(raw: bytes, path: Path):
         lines = raw[:end].decode("ascii").splitlines()
     except UnicodeDecodeError as exc:
         raise PlyError(f"{path}: header is not ASCII") from exc
-    fmt = None
+    fmt = source = None
     elements: list[list] = []  # [name, count, [(prop, dtype) or (prop, list types)]]
     for line in lines[1:]:
         words = line.split()
+        text = line.split(None, 1)[1] if len(words) > 1 else ""
+        if words and words[0] == "comment" and text.startswith(SOURCE_COMMENT):
+            source = _parse_source(text[len(SOURCE_COMMENT):], path)
+            continue
         if not words or words[0] in ("comment", "obj_info"):
             continue
         if words[0] == "format" and len(words) >= 2:
@@ -89,7 +130,7 @@ def _parse_header(raw: bytes, path: Path):
             raise PlyError(f"{path}: unexpected header line {line!r}")
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
         raise PlyError(f"{path}: unknown PLY format {fmt!r}")
-    return fmt, elements, nl + 1
+    return fmt, elements, nl + 1, source
 
 
 def read_cloud_bytes(path: Path, kind: str, error: type[PlyError]) -> bytes:
@@ -124,15 +165,15 @@ def read_ply(path: str | os.PathLike, allow_nan: bool = False) -> PointCloud:
 
     Returns:
         A :class:`PointCloud`; colours from ``red green blue`` when present, every other
-        scalar vertex property in ``extra``.
+        scalar vertex property in ``extra``, ``source`` from its header comment.
 
     Raises:
-        PlyError: missing file, bad header, truncated body, counts larger than the file,
-            no x/y/z, or non-finite coordinates.
+        PlyError: missing file, bad header (a damaged source comment too), truncated body,
+            counts larger than the file, no x/y/z, or non-finite coordinates.
     """
     path = Path(path)
     raw = read_cloud_bytes(path, "PLY", PlyError)
-    fmt, elements, body = _parse_header(raw[:_MAX_HEADER], path)
+    fmt, elements, body, source = _parse_header(raw[:_MAX_HEADER], path)
     vertex = next((e for e in elements if e[0] == "vertex"), None)
     if vertex is None:
         raise PlyError(f"{path}: no vertex element")
@@ -155,7 +196,7 @@ def read_ply(path: str | os.PathLike, allow_nan: bool = False) -> PointCloud:
         colors = np.clip(colors, 0, 255).astype(np.uint8)
     extra = {n: np.asarray(data[n]) for n in names
              if n not in ("x", "y", "z", "red", "green", "blue") and not isinstance(dict(vertex[2])[n], tuple)}
-    return PointCloud(points=pts, colors=colors, extra=extra)
+    return PointCloud(points=pts, colors=colors, extra=extra, source=source)
 
 
 def _read_binary(raw: bytes, offset: int, elements, fmt: str, path: Path) -> dict:
@@ -204,13 +245,19 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, point_dtype: str = "f4
     """Write a binary little-endian PLY atomically.
 
     Properties come in this order: x y z, red green blue (when colours are set), then
-    ``extra`` in insertion order with their own dtypes.
+    ``extra`` in insertion order with their own dtypes; ``source`` goes into a header comment.
 
     Args:
         path: output file.
         cloud: the cloud.
         point_dtype: ``"f4"`` (float) or ``"f8"`` (double) for x, y, z.
+
+    Raises:
+        PlyError: a ``source`` that :func:`source_problem` refuses.
     """
+    problem = source_problem(cloud.source)
+    if problem:
+        raise PlyError(f"{path}: {problem}")
     n = len(cloud.points)
     fields = [(c, "<" + point_dtype) for c in "xyz"]
     if cloud.colors is not None:
@@ -227,8 +274,10 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, point_dtype: str = "f4
             arr[c] = cloud.colors[:, i]
     for name, values in extra.items():
         arr[name] = values
-    header = ["ply", "format binary_little_endian 1.0", "comment apple-suction",
-              f"element vertex {n}"]
+    header = ["ply", "format binary_little_endian 1.0", "comment apple-suction"]
+    if cloud.source is not None:  # ASCII JSON on one line: a name's newline or accent is escaped
+        header.append(f"comment {SOURCE_COMMENT}{json.dumps({k: cloud.source[k] for k in SOURCE_FIELDS})}")
+    header.append(f"element vertex {n}")
     for name, dt in fields:
         header.append(f"property {_NUMPY_TO_PLY[np.dtype(dt).str[1:]]} {name}")
     header.append("end_header")

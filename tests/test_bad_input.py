@@ -485,6 +485,26 @@ def test_corrupt_stage_files_fail_with_one_line(stage_outputs, tmp_path, target)
     assert refused >= 3 * len(CONSUMERS[target])
 
 
+def test_a_damaged_pick_source_is_named(stage_outputs, tmp_path):
+    # pick.json's source (recording, frame, apple, stamp_ns) goes into the report's tables and a
+    # planner's lookups: a wrong type is refused in one line that names the file
+    import json
+    import shutil
+
+    work = tmp_path / "w"
+    shutil.copytree(stage_outputs, work)
+    pick = work / "regions" / "scene_0000_f000000_a00.pick.json"
+    doc = json.loads(pick.read_text())
+    assert doc["source"] == {"recording": "scene_0000", "frame": 0, "apple": 0, "stamp_ns": doc["source"]["stamp_ns"]}
+    for bad, why in (({**doc["source"], "stamp_ns": "soon"}, "stamp_ns must be an integer"),
+                     ({**doc["source"], "apple": -2}, "apple must not be negative"), ([1], "must hold exactly")):
+        pick.write_text(json.dumps({**doc, "source": bad}))
+        r = CliRunner().invoke(cli, ["report", str(work / "detect"), str(work / "regions"), "-o", str(work / "rep")])
+        errors = [line for line in r.output.splitlines() if line.startswith("Error: ")]
+        assert r.exit_code == 1 and errors == [errors[0]] and str(pick) in errors[0] and why in errors[0], r.output
+        assert not (work / "rep").exists()
+
+
 @pytest.mark.parametrize("cache", ["detect/parts/scene_0000.json", "regions/scene_0000_f000000_a00.pick.json"])
 def test_a_corrupt_cache_is_redone(stage_outputs, tmp_path, cache):
     """A rerun reuses outputs newer than their inputs; one that no longer reads is made again."""

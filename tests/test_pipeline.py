@@ -189,6 +189,26 @@ def test_mcap_round_trip(chain, tmp_path):
     assert [mk.color.g for mk in markers if mk.type == 3] == pytest.approx([0.8 if f else 0.2 for f in full])
 
 
+def test_picks_carry_the_stamp_of_their_frame(chain):
+    # each detect cloud says in its header which recording, frame and apple it is and when the
+    # frame was taken; regions passes that on to pick.json, regions.ply and regions.csv, so a
+    # planner can look up tf or a conveyor's travel without joining tables
+    from apple_cli.ply import read_ply
+
+    detections = [r for r in csv.DictReader(open(chain / "detect" / "detections.csv")) if r["cloud"]]
+    table = {r["cloud"]: r for r in csv.DictReader(open(chain / "regions" / "regions.csv"))}
+    assert len(detections) == len(table) == 5
+    for det in detections:
+        want = {"recording": det["recording"], "frame": int(det["frame"]), "apple": int(det["apple"]),
+                "stamp_ns": int(det["stamp_ns"])}
+        name = Path(det["cloud"]).name
+        assert read_ply(chain / "detect" / det["cloud"]).source == want
+        assert read_ply(chain / "regions" / (name[:-4] + ".regions.ply")).source == want
+        assert json.loads((chain / "regions" / (name[:-4] + ".pick.json")).read_text())["source"] == want
+        row = table[name]
+        assert {k: row[k] for k in want} == {k: str(v) for k, v in want.items()}
+
+
 def test_cup_markers_show_relaxed_picks():
     # a relaxed pick's cup disc is red, a full-clearance one amber (an older pick.json: amber)
     from rosbags.typesys import Stores, get_typestore

@@ -342,6 +342,35 @@ def test_ply_round_trip_custom_properties(tmp_path):
     assert np.array_equal(back.extra["radius"], extra["radius"]) and np.array_equal(back.extra["label"], extra["label"])
 
 
+def test_ply_source_comment_round_trip_and_damage(tmp_path):
+    # the source rides in one ASCII header comment: a name with spaces, a newline or an accent
+    # comes back as it went in, other readers skip it, and a damaged one is refused by name
+    import open3d as o3d
+
+    source = {"recording": "run 7\nbelt \u00e9", "frame": 12, "apple": 3, "stamp_ns": 1_700_000_000_123_456_789}
+    pts = np.random.default_rng(1).normal(size=(20, 3))
+    write_ply(tmp_path / "s.ply", PointCloud(pts, source=source))
+    raw = (tmp_path / "s.ply").read_bytes()
+    header = raw[:raw.index(b"end_header")]
+    assert header.isascii() and header.count(b"\n") == 8  # ply, format, 2 comments, element, x y z
+    back = read_ply(tmp_path / "s.ply")
+    assert back.source == source and np.allclose(back.points, pts, atol=1e-6)
+    assert len(o3d.io.read_point_cloud(str(tmp_path / "s.ply")).points) == 20
+    write_ply(tmp_path / "plain.ply", PointCloud(pts))
+    assert read_ply(tmp_path / "plain.ply").source is None
+    for bad, why in (('{"recording": "a", "frame": -1, "apple": 0, "stamp_ns": 5}', "frame must not be negative"),
+                     ('{"recording": "a", "frame": 0, "apple": 0}', "must hold exactly"),
+                     ('{"recording": 7, "frame": 0, "apple": 0, "stamp_ns": 5}', "recording must be a string"),
+                     ('{"recording": "a", "frame": 0.5, "apple": 0, "stamp_ns": 5}', "frame must be an integer"),
+                     ('{"recording": "a", "frame', "not a JSON object")):
+        (tmp_path / "bad.ply").write_bytes(raw.replace(raw[raw.index(b"{"):raw.index(b"\nelement")], bad.encode()))
+        with pytest.raises(PlyError, match=why):
+            read_ply(tmp_path / "bad.ply")
+    with pytest.raises(PlyError, match="apple must be an integer"):
+        write_ply(tmp_path / "w.ply", PointCloud(pts, source={**source, "apple": "3"}))
+    assert not (tmp_path / "w.ply").exists()
+
+
 def test_ply_ascii_and_bad_files(tmp_path):
     (tmp_path / "a.ply").write_text("ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n"
                                     "property float z\nend_header\n0 0 1\n1 2 3\n")

@@ -33,6 +33,10 @@ def command(recording, as_json, **kwargs):
         click.echo(f"{cloud['path']}  ({cloud['format']} cloud)\n  {cloud['points']} points, "
                    f"{cloud['finite_points']} with finite coordinates; colours: {'yes' if cloud['colors'] else 'no'}; "
                    f"properties: {', '.join(cloud['properties']) or 'none'}\n  extent (m): {box}; median range {rng}")
+        if cloud["source"]:
+            src = cloud["source"]
+            click.echo(f"  from {src['recording']}, frame {src['frame']}, apple {src['apple']} "
+                       f"(stamp {src['stamp_ns']} ns)")
         return
     overrides = topic_overrides(kwargs)
     try:

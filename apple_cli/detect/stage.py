@@ -315,7 +315,8 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                 cloud = ""
                 if len(pts) >= MIN_CLOUD_POINTS:
                     cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
-                    write_ply(out / cloud, PointCloud(pts, cols))
+                    write_ply(out / cloud, PointCloud(pts, cols, source={
+                        "recording": name, "frame": int(frame.index), "apple": k, "stamp_ns": int(frame.stamp_ns)}))
                 rows.append(_row(frame.index, frame.stamp_ns, k, b, len(pts) if cloud else 0, cloud, name))
         if camera is None and o.start > 0:  # say how far the recording goes, for a --frames past its end
             counts = {s.name: s.frames for s in rec.summary().streams}
