@@ -74,6 +74,34 @@ def test_frame_without_apples_gives_no_rows(tmp_path):
     assert not __import__("cv2").imread(str(out / "masks" / "scene_0000_f000000.png"), -1).any()
 
 
+def test_real_cloud_is_stamped_with_its_colour_frame_bag_time(tmp_path, monkeypatch):
+    # a box on the real D435 frame (the office scene has no apple, so a stub detector gives one):
+    # the cloud, its pick.json and its regions.csv row carry the bag time librealsense stored
+    # for the colour image, read here with rosbags alone
+    from rosbags.highlevel import AnyReader
+
+    import apple_cli.detect.stage as stage
+
+    o = DetectOptions(detector="color")
+    monkeypatch.setitem(stage._DETECTORS, (o.detector, o.cfg, o.weights, o.conf, o.class_id, o.img_size),
+                        lambda img: np.array([[250.0, 150.0, 390.0, 300.0, 0.9]]))
+    run_detect([FIXTURE, "-o", tmp_path / "det", "--detector", "color"])
+    with AnyReader([FIXTURE]) as reader:
+        stamps = [t for _, t, _ in reader.messages([c for c in reader.connections
+                                                    if c.topic == "/device_0/sensor_1/Color_0/image/data"])]
+    assert len(stamps) == 1
+    (det,) = rows(tmp_path / "det")
+    want = {"recording": FIXTURE.stem, "frame": 0, "apple": 0, "stamp_ns": stamps[0]}
+    assert int(det["stamp_ns"]) == stamps[0] and int(det["n_points"]) > 5000
+    assert read_ply(tmp_path / "det" / det["cloud"]).source == want
+    r = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "reg")])
+    assert r.exit_code == 0, r.output
+    (row,) = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    assert {k: row[k] for k in want} == {k: str(v) for k, v in want.items()}
+    stem = Path(det["cloud"]).stem
+    assert json.loads((tmp_path / "reg" / f"{stem}.pick.json").read_text())["source"] == want
+
+
 def test_depth_limits_in_metres_are_a_usage_error(tmp_path):
     # --max-depth-mm 1.5 meant 1.5 m: every point would be cut away and nothing said
     r = CliRunner().invoke(cli, ["detect", str(FIXTURE), "-o", str(tmp_path / "o"), "--detector", "color",
