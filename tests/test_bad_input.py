@@ -501,7 +501,7 @@ def test_a_damaged_pick_source_is_named(stage_outputs, tmp_path):
         pick.write_text(json.dumps({**doc, "source": bad}))
         r = CliRunner().invoke(cli, ["report", str(work / "detect"), str(work / "regions"), "-o", str(work / "rep")])
         errors = [line for line in r.output.splitlines() if line.startswith("Error: ")]
-        assert r.exit_code == 1 and errors == [errors[0]] and str(pick) in errors[0] and why in errors[0], r.output
+        assert r.exit_code == 1 and len(errors) == 1 and str(pick) in errors[0] and why in errors[0], r.output
         assert not (work / "rep").exists()
 
 
