@@ -163,7 +163,7 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
     Raises:
         EvaluationError: the recording has no such frame, or its truth cannot be read.
     """
-    from apple_cli.ply import PointCloud, write_ply
+    from apple_cli.ply import PointCloud, cloud_source, write_ply
     from apple_cli.recordings import open_recording
 
     truth = load_truth(scene_truth_dir(rec_path))
@@ -176,8 +176,8 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
         if len(pts) < min_points:
             continue
         path = Path(out) / f"{truth.summary['scene']}_f{frame_index:06d}_a{k:02d}.ply"
-        write_ply(path, PointCloud(pts, frame.color[v, u], source={
-            "recording": truth.summary["scene"], "frame": frame_index, "apple": k, "stamp_ns": int(frame.stamp_ns)}))
+        write_ply(path, PointCloud(pts, frame.color[v, u],
+                                   source=cloud_source(truth.summary["scene"], frame_index, k, frame.stamp_ns)))
         written.append(path)
     return written
 

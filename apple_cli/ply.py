@@ -58,6 +58,12 @@ class PointCloud:
         return len(self.points)
 
 
+def cloud_source(recording: str, frame: int, apple: int, stamp_ns: int) -> dict:
+    """The ``source`` of the cloud of ``apple`` in ``frame`` of ``recording``, whose colour image
+    was stamped ``stamp_ns`` (see :class:`PointCloud`)."""
+    return {"recording": recording, "frame": int(frame), "apple": int(apple), "stamp_ns": int(stamp_ns)}
+
+
 def source_problem(source) -> str | None:
     """What is wrong with a cloud's ``source`` (see :class:`PointCloud`), or None when it is
     None or a dict of exactly a ``recording`` string, non-negative integer ``frame`` and
@@ -101,11 +107,10 @@ def _parse_header(raw: bytes, path: Path):
     elements: list[list] = []  # [name, count, [(prop, dtype) or (prop, list types)]]
     for line in lines[1:]:
         words = line.split()
-        text = line.split(None, 1)[1] if len(words) > 1 else ""
-        if words and words[0] == "comment" and text.startswith(SOURCE_COMMENT):
-            source = _parse_source(text[len(SOURCE_COMMENT):], path)
-            continue
         if not words or words[0] in ("comment", "obj_info"):
+            text = line.split(None, 1)[1] if len(words) > 1 else ""
+            if words and words[0] == "comment" and text.startswith(SOURCE_COMMENT):
+                source = _parse_source(text[len(SOURCE_COMMENT):], path)
             continue
         if words[0] == "format" and len(words) >= 2:
             fmt = words[1]

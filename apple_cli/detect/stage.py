@@ -292,7 +292,7 @@ def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 
 
 def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overrides) -> tuple[list, dict]:
     from apple_cli.fileio import write_bytes
-    from apple_cli.ply import PointCloud, write_ply
+    from apple_cli.ply import PointCloud, cloud_source, write_ply
     from apple_cli.recordings import open_recording
 
     detector = _detector(o)
@@ -315,8 +315,8 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                 cloud = ""
                 if len(pts) >= MIN_CLOUD_POINTS:
                     cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
-                    write_ply(out / cloud, PointCloud(pts, cols, source={
-                        "recording": name, "frame": int(frame.index), "apple": k, "stamp_ns": int(frame.stamp_ns)}))
+                    write_ply(out / cloud, PointCloud(pts, cols, source=cloud_source(name, frame.index, k,
+                                                                                     frame.stamp_ns)))
                 rows.append(_row(frame.index, frame.stamp_ns, k, b, len(pts) if cloud else 0, cloud, name))
         if camera is None and o.start > 0:  # say how far the recording goes, for a --frames past its end
             counts = {s.name: s.frames for s in rec.summary().streams}
