@@ -16,6 +16,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError, require_number
+from apple_cli.imagecodec import read_image, unreadable
 from apple_cli.regions import Regions, label_cloud, label_from_curvature, margin_request, pick_margin
 
 
@@ -51,13 +52,13 @@ def load_truth(truth_dir: str | Path) -> SceneTruth:
     d = Path(truth_dir)
     summary = read_json(d / "truth.json", EvaluationError)
     try:
-        labels = cv2.imread(str(d / "masks.png"), cv2.IMREAD_UNCHANGED)
+        labels, said = read_image(d / "masks.png", cv2.IMREAD_UNCHANGED)
         with np.load(d / "truth.npz", allow_pickle=False) as z:
             arrays = {k: z[k] for k in ("pixel", "point", "apple", "radius", "normal", "color_depth")}
     except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile, zlib.error) as exc:
         raise EvaluationError(f"{d}: not a synth truth folder ({exc})") from exc
     if labels is None or labels.ndim != 2:
-        raise EvaluationError(f"{d}/masks.png: cannot be read as a label image")
+        raise EvaluationError(unreadable(f"{d}/masks.png: cannot be read as a label image", said))
     problem = _truth_problem(summary, labels, arrays)
     if problem:
         raise EvaluationError(f"{d}: inconsistent synth truth ({problem})")
@@ -348,7 +349,7 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
                         | {int(p.stem.rsplit("_f", 1)[1]) for p in (out / "masks").glob(f"{name}_f*.png")})
         for f in frames:
             dets = sorted((r for r in mine if r["frame"] == f), key=lambda r: -r["score"])
-            pred_labels = cv2.imread(str(out / "masks" / f"{name}_f{f:06d}.png"), cv2.IMREAD_UNCHANGED)
+            pred_labels, _ = read_image(out / "masks" / f"{name}_f{f:06d}.png", cv2.IMREAD_UNCHANGED)
             n_truth += int(required.sum())
             taken = np.zeros(len(apples), bool)
             for r in dets:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError
+from apple_cli.imagecodec import read_image, unreadable
 
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
                    "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_full_clearance",
@@ -253,10 +254,10 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
         return None
     if frame is None:
         return None
-    labels = cv2.imread(str(masks[0]), cv2.IMREAD_UNCHANGED)
+    labels, said = read_image(masks[0], cv2.IMREAD_UNCHANGED)
     if labels is None or labels.ndim != 2 or labels.shape != frame.color.shape[:2]:
-        raise ReportError(f"{masks[0]}: not a label image of the frame's size {frame.color.shape[1]}x"
-                          f"{frame.color.shape[0]}")
+        raise ReportError(unreadable(f"{masks[0]}: not a label image of the frame's size {frame.color.shape[1]}x"
+                                     f"{frame.color.shape[0]}", said))
     rows = [r for r in detections if r.get("recording", name) == name and r["frame"] == index]
     intr = Intrinsics.from_dict(camera["color_intrinsics"])   # read_camera_recordings checked it
     h, w = labels.shape

@@ -747,6 +747,39 @@ def test_library_refuses_impossible_sizes_and_seeds(tmp_path):
         train_detector(tmp_path, tmp_path / "m.safetensors", seed=-1)
 
 
+def test_damaged_images_add_no_codec_lines(tmp_path, capfd):
+    # libpng and libjpeg write to fd 2 beneath Python: a damaged PNG printed "libpng error: ..."
+    # above the one Error line, and a corrupt JPEG frame "Corrupt JPEG data: ..." while it decoded
+    import cv2
+
+    from apple_cli.recordings.images import ImageDecodeError, decode_color
+
+    img = np.full((120, 160, 3), 110, np.uint8)
+    cv2.circle(img, (80, 60), 25, (30, 40, 200), -1)
+    png = bytearray(cv2.imencode(".png", img)[1].tobytes())
+    png[png.index(b"IDAT") + 20] ^= 0xFF  # inside the compressed pixels
+    (tmp_path / "bad.png").write_bytes(bytes(png))
+    r = subprocess.run([str(ROOT / ".venv" / "bin" / "apple-suction"), "detect", str(tmp_path / "bad.png"), "-o",
+                        str(tmp_path / "o"), "--detector", "color"], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == 1 and r.stdout == "", r
+    lines = r.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"Error: {tmp_path / 'bad.png'}: not a readable image (libpng"), r
+    noisy = (np.random.default_rng(0).random((120, 160, 3)) * 255).astype(np.uint8)
+    jpeg = bytearray(cv2.imencode(".jpg", noisy)[1].tobytes())
+    jpeg[len(jpeg) // 2] ^= 0x55  # libjpeg: "Corrupt JPEG data: 361 extraneous bytes before marker 0xd9"
+
+    class Compressed:  # a sensor_msgs/CompressedImage as the readers see it
+        format = "jpeg"
+        data = bytes(jpeg)
+
+    capfd.readouterr()
+    assert decode_color(Compressed()).shape == (120, 160, 3)  # it still decodes, as before
+    Compressed.data = bytes(png)
+    with pytest.raises(ImageDecodeError, match=r"could not be decoded \(libpng"):
+        decode_color(Compressed())
+    assert capfd.readouterr() == ("", "")
+
+
 def test_damaged_recordings_say_what_is_wrong(tmp_path):
     """Damage that rosbags reports in terms of Python, not of the file: a rosbag2 topic that
     YAML reads as a number (a TypeError traceback before), an MCAP record whose length field is

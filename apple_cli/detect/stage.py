@@ -19,6 +19,7 @@ from apple_cli.camera import register_depth_to_color
 from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_still_fits
 from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
+from apple_cli.imagecodec import read_image, unreadable
 
 # the contract's columns, then the recording's name (which input a row came from)
 DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "score", "n_points", "cloud",
@@ -342,9 +343,9 @@ def _detect_image(path: Path, name: str, out: Path, o: DetectOptions) -> tuple[l
 
     from apple_cli.fileio import write_bytes
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img, said = read_image(path, cv2.IMREAD_COLOR)
     if img is None:
-        raise DetectError(f"{path}: not a readable image")
+        raise DetectError(unreadable(f"{path}: not a readable image", said))
     img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     boxes, labels = verified_masks(img, _detector(o)(img))
     write_bytes(out / "masks" / f"{name}_f000000.png", _png(labels))

@@ -18,6 +18,7 @@ from apple_cli.detect.stage import IMAGE_SUFFIXES, net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
 from apple_cli.errors import require_number
+from apple_cli.imagecodec import read_image, unreadable
 
 MAX_SEED = 2 ** 64 - 1  # the most torch.manual_seed takes
 
@@ -44,9 +45,9 @@ class Sample:
 
         if isinstance(self.image, np.ndarray):
             return self.image
-        im = cv2.imread(str(self.image), cv2.IMREAD_COLOR)
+        im, said = read_image(self.image, cv2.IMREAD_COLOR)
         if im is None:
-            raise TrainError(f"{self.image}: not a readable image")
+            raise TrainError(unreadable(f"{self.image}: not a readable image", said))
         return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
 
 
@@ -86,9 +87,9 @@ def load_dataset(folder: str | Path) -> list[Sample]:
                 if len(parts) < 5 or not all(0 <= v <= 1 for v in (cx, cy, w, h)):
                     raise TrainError(f"{lab}: line {n}: values must be normalised to 0..1")
                 rows.append((cx, cy, w, h))
-        shape = cv2.imread(str(img), cv2.IMREAD_UNCHANGED)
+        shape, said = read_image(img, cv2.IMREAD_UNCHANGED)
         if shape is None:
-            raise TrainError(f"{img}: not a readable image")
+            raise TrainError(unreadable(f"{img}: not a readable image", said))
         H, W = shape.shape[:2]
         b = np.array(rows, float).reshape(-1, 4) * [W, H, W, H]
         samples.append(Sample(img, np.column_stack([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2]), img.stem))
@@ -565,9 +566,9 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
     image = Path(image)
     ann = image.with_suffix(".json")
     labelled = supervisely_boxes(ann)
-    im = cv2.imread(str(image), cv2.IMREAD_COLOR)
+    im, said = read_image(image, cv2.IMREAD_COLOR)
     if im is None:
-        raise TrainError(f"{image}: not a readable image")
+        raise TrainError(unreadable(f"{image}: not a readable image", said))
 
     def boxes(pred):
         return torch.tensor([box for title, box in labelled if pred(title)], dtype=torch.float64).reshape(-1, 4)

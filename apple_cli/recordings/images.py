@@ -7,6 +7,7 @@ import struct
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError
+from apple_cli.imagecodec import decode_image, unreadable
 
 
 class ImageDecodeError(AppleSuctionError):
@@ -47,10 +48,9 @@ def decode_color(msg) -> np.ndarray:
     import cv2
 
     if hasattr(msg, "format"):  # CompressedImage
-        buf = np.frombuffer(bytes(msg.data), dtype=np.uint8)
-        img = cv2.imdecode(buf, cv2.IMREAD_COLOR) if len(buf) else None
+        img, said = decode_image(bytes(msg.data), cv2.IMREAD_COLOR)
         if img is None:
-            raise ImageDecodeError(f"compressed image ({msg.format!r}) could not be decoded")
+            raise ImageDecodeError(unreadable(f"compressed image ({msg.format!r}) could not be decoded", said))
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     enc = msg.encoding.lower()
     h, w = int(msg.height), int(msg.width)
@@ -204,10 +204,11 @@ def _decode_compressed_depth(msg, units_m: float) -> np.ndarray:
             q = _rvl_image(data, fmt)
         elif data[:8] != _PNG_MAGIC:
             raise ImageDecodeError(f"compressed depth {fmt!r}: no PNG after the 12-byte config header")
+    said = ""
     if q is None:
-        q = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        q, said = decode_image(data, cv2.IMREAD_UNCHANGED)
     if q is None or q.dtype != np.uint16 or q.ndim != 2:
-        raise ImageDecodeError(f"compressed depth {fmt!r}: not a one-channel 16-bit image")
+        raise ImageDecodeError(unreadable(f"compressed depth {fmt!r}: not a one-channel 16-bit image", said))
     if kind == "32fc1":
         if "compresseddepth" not in low:
             raise ImageDecodeError(f"compressed depth {fmt!r}: 32FC1 needs the compressedDepth codec")
