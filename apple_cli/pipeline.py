@@ -29,9 +29,6 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
                    "recording", "frame", "apple", "stamp_ns"]
 
 
-MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
-
-
 class PipelineError(AppleSuctionError):
     """Inputs that do not fit a stage."""
 
@@ -87,61 +84,6 @@ def _lists_no_cloud(folder: Path) -> bool:
         return not any(r["cloud"] for r in read_detections(folder, PipelineError))
     except PipelineError:
         return False  # not a readable detect output: the caller says the folder holds no cloud
-
-
-def _transform_matrix(data) -> np.ndarray:
-    """A 4x4 from a JSON value: a nested list, ``{"matrix": ...}``, or a translation with a
-    quaternion, ROS style (``{"translation": {"x", "y", "z"}, "rotation": {"x", "y", "z", "w"}}``,
-    as a TransformStamped's ``transform`` dumps) or as lists (``"translation": [x, y, z],
-    "rotation_xyzw": [x, y, z, w]``)."""
-    from apple_cli.camera import quaternion_to_rotation
-
-    if not isinstance(data, dict):
-        return np.asarray(data, dtype=float)
-    if "matrix" in data:
-        return np.asarray(data["matrix"], dtype=float)
-    data = data.get("transform", data)
-
-    def vector(value, keys):
-        return [value[k] for k in keys] if isinstance(value, dict) else list(value)
-
-    t = np.asarray(vector(data["translation"], "xyz"), dtype=float)
-    q = np.asarray(vector(data["rotation"], "xyzw") if "rotation" in data else data["rotation_xyzw"], dtype=float)
-    if t.shape != (3,) or q.shape != (4,) or not np.isfinite(q).all() or not 0.99 < np.linalg.norm(q) < 1.01:
-        raise ValueError("the translation needs 3 values and the rotation a unit quaternion x, y, z, w")
-    m = np.eye(4)
-    m[:3, :3], m[:3, 3] = quaternion_to_rotation(q / np.linalg.norm(q)), t
-    return m
-
-
-def load_camera_to_base(path) -> np.ndarray:
-    """A 4x4 rigid transform from JSON (see :func:`_transform_matrix`) or .npy.
-
-    Raises:
-        PipelineError: unreadable, not 4x4, not rigid (a mirror included), or a translation beyond
-            ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
-    """
-    p = Path(path)
-    try:
-        if p.suffix == ".npy":
-            m = np.load(p, allow_pickle=False)
-            if m.dtype.kind not in "iuf":  # strings, complex, records: casting would hide what is wrong
-                raise ValueError(f"the array holds {m.dtype} values, not real numbers")
-        else:
-            m = _transform_matrix(json.loads(p.read_text()))
-        m = np.asarray(m, dtype=float)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise PipelineError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion ({exc})") from exc
-    from apple_cli.camera import rigid_transform_problem
-
-    problem = rigid_transform_problem(m)
-    if problem is not None:
-        raise PipelineError(f"{p}: {problem}")
-    shift = float(np.linalg.norm(m[:3, 3]))
-    if shift > MAX_CAMERA_TO_BASE_M:
-        raise PipelineError(f"{p}: the camera lies {shift:.4g} m from the robot base; the translation must be "
-                            f"metres (is it in millimetres?)")
-    return m
 
 
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,

@@ -285,6 +285,28 @@ def test_mcap_frame_names(chain, tmp_path):
         assert r.exit_code == 2 and message in r.output, r.output
 
 
+
+def test_mcap_frame_names_from_the_calibration(chain, tmp_path):
+    # an easy_handeye2 calibration names both frames; a flag still wins over it
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    from conftest import DATA
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    args = ["export-mcap", str(chain / "detect"), str(chain / "regions"), "-o", str(tmp_path / "r.mcap"),
+            "--camera-to-base", str(DATA / "easy_handeye2_eye_on_base.calib"), "--no-images"]
+    for extra, camera, base in (([], "cam_left_color_optical_frame", "panda_link0"),
+                                (["--base-frame", "world"], "cam_left_color_optical_frame", "world")):
+        r = CliRunner().invoke(cli, args + extra)
+        assert r.exit_code == 0, r.output
+        with open(tmp_path / "r.mcap", "rb") as fh:
+            frames = {ch.topic: ts.deserialize_cdr(m.data, sch.name).header.frame_id
+                      for sch, ch, m in make_reader(fh).iter_messages(topics=["/apple_suction/picks",
+                                                                              "/apple_suction/base/picks"])}
+        assert frames == {"/apple_suction/picks": camera, "/apple_suction/base/picks": base}, extra
+
+
 def test_report_numbers_match_the_stages(chain, tmp_path):
     r = CliRunner().invoke(cli, ["report", str(chain / "detect"), str(chain / "regions"), str(chain / "cup"),
                                  "-o", str(tmp_path)])

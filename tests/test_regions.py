@@ -562,7 +562,7 @@ def test_bad_camera_to_base_is_refused_before_any_output(tmp_path, matrix, messa
     (np.full((4, 4), np.nan), "got NaN, infinite or null entries"),
 ])
 def test_bad_camera_to_base_npy_is_refused_in_one_line(tmp_path, array, message):
-    from apple_cli.pipeline import PipelineError
+    from apple_cli.handeye import HandEyeError
 
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1000)))
     base = tmp_path / "base.npy"
@@ -575,32 +575,92 @@ def test_bad_camera_to_base_npy_is_refused_in_one_line(tmp_path, array, message)
     assert not (tmp_path / "out").exists()
     # --debug lets the same error through with its traceback instead
     res = CliRunner().invoke(cli, ["--debug"] + args)
-    assert res.exit_code == 1 and isinstance(res.exception, PipelineError) and message in str(res.exception)
+    assert res.exit_code == 1 and isinstance(res.exception, HandEyeError) and message in str(res.exception)
     assert "Error:" not in res.output
 
 
-def test_camera_to_base_as_translation_and_quaternion(tmp_path):
+def _calibration_pose():
+    """The pose of tests/data's easy_handeye files: a quaternion x, y, z, w, a translation and
+    their 4x4."""
     from apple_cli.camera import quaternion_to_rotation
-    from apple_cli.pipeline import PipelineError, load_camera_to_base
 
-    q = np.array([0.1, -0.7, 0.2, 0.67])
-    q /= np.linalg.norm(q)
+    q = [0.1005596635327556, -0.7039176447292891, 0.2011193270655112, 0.6737497456694624]
     t = [0.42, -0.1, 0.95]
     matrix = np.eye(4)
     matrix[:3, :3], matrix[:3, 3] = quaternion_to_rotation(q), t
+    return q, t, matrix
+
+
+def test_camera_to_base_as_translation_and_quaternion(tmp_path):
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    q, t, matrix = _calibration_pose()
     forms = {"matrix.json": matrix.tolist(),
-             "ros.json": {"translation": dict(zip("xyz", t)), "rotation": dict(zip("xyzw", q.tolist()))},
-             "stamped.json": {"header": {"frame_id": "base"},
+             "ros.json": {"translation": dict(zip("xyz", t)), "rotation": dict(zip("xyzw", q))},
+             "stamped.json": {"header": {"frame_id": "base"}, "child_frame_id": "camera_color_optical_frame",
                               "transform": {"translation": dict(zip("xyz", t)), "rotation": dict(zip("xyzw", q))}},
-             "lists.json": {"translation": t, "rotation_xyzw": q.tolist()}}
+             "lists.json": {"translation": t, "rotation_xyzw": q},
+             "flat.json": {**dict(zip("xyz", t)), **dict(zip(("qx", "qy", "qz", "qw"), q))}}
     for name, doc in forms.items():
-        (tmp_path / name).write_text(json.dumps(doc, default=float))
-        assert np.allclose(load_camera_to_base(tmp_path / name), matrix, atol=1e-12), name
+        (tmp_path / name).write_text(json.dumps(doc))
+        assert np.allclose(read_hand_eye(tmp_path / name).matrix, matrix, atol=1e-12), name
+    assert read_hand_eye(tmp_path / "stamped.json").base_frame == "base"
+    assert read_hand_eye(tmp_path / "matrix.json").base_frame is None
     np.save(tmp_path / "matrix.npy", matrix)
-    assert (load_camera_to_base(tmp_path / "matrix.npy") == matrix).all()
+    assert (read_hand_eye(tmp_path / "matrix.npy").matrix == matrix).all()
     (tmp_path / "bad.json").write_text(json.dumps({"translation": t, "rotation_xyzw": [0, 0, 0, 2]}))
-    with pytest.raises(PipelineError, match="unit quaternion"):
-        load_camera_to_base(tmp_path / "bad.json")
+    with pytest.raises(HandEyeError, match="unit quaternion"):
+        read_hand_eye(tmp_path / "bad.json")
+
+
+def test_camera_to_base_from_easy_handeye_files(tmp_path):
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    from conftest import DATA
+
+    q, t, matrix = _calibration_pose()
+    ros1_file, ros2_file = DATA / "easy_handeye_eye_on_base.yaml", DATA / "easy_handeye2_eye_on_base.calib"
+    ros1, ros2 = read_hand_eye(ros1_file), read_hand_eye(ros2_file)
+    assert np.allclose(ros1.matrix, matrix, atol=1e-12) and np.allclose(ros2.matrix, matrix, atol=1e-12)
+    # tf2 refuses ROS 1's leading slash, so the names come without it
+    assert (ros1.base_frame, ros1.camera_frame) == ("base_link", "camera_color_optical_frame")
+    assert (ros2.base_frame, ros2.camera_frame) == ("panda_link0", "cam_left_color_optical_frame")
+    # the regions of a cloud get the same base pose from the YAML as from the matrix
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1500)))
+    (tmp_path / "m.json").write_text(json.dumps(matrix.tolist()))
+    poses = []
+    for k, calibration in enumerate((tmp_path / "m.json", ros1_file, ros2_file)):
+        out = tmp_path / f"out{k}"
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(out),
+                                       "--camera-to-base", str(calibration)])
+        assert res.exit_code == 0, res.output
+        poses.append(json.loads((out / "apple.pick.json").read_text())["base"])
+    assert poses[0]["position"] == pytest.approx(poses[1]["position"], abs=1e-12) == poses[2]["position"]
+    # what would put the cup somewhere else is refused, each in one line that names the file
+    ros1_text, ros2_text = ros1_file.read_text(), ros2_file.read_text()
+    bad = {
+        "eye_in_hand.yaml": (ros1_text.replace("eye_on_hand: false", "eye_on_hand: true"), "eye-in-hand"),
+        "eye_in_hand.calib": (ros2_text.replace("eye_on_base", "eye_in_hand"), "eye-in-hand"),
+        # realsense-ros's body frame (x forward, z up) and the depth camera's optical frame
+        "link.yaml": (ros1_text.replace("/camera_color_optical_frame", "camera_link"),
+                      "'camera_link', a body frame, not the colour camera's optical frame"),
+        "depth.calib": (ros2_text.replace("cam_left_color", "cam_left_depth"), "the depth or infrared camera's"),
+        "millimetres.yaml": (ros1_text.replace("x: 0.42", "x: 420.0"), "is it in millimetres?"),
+        "duplicate.yaml": (ros1_text + "  x: 3.0\n", 'not YAML: found duplicate key "x"'),
+        # the safe loader builds no objects from tags
+        "tag.yaml": ("!!python/object/apply:os.system [echo hello]\n", "not YAML: could not determine a constructor"),
+        "spaces.yaml": (ros1_text.replace("/base_link", "base link"), "'base link' holds spaces"),
+        "empty.yaml": ("", "cannot read a 4x4 matrix"),
+    }
+    for name, (text, message) in bad.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(HandEyeError) as caught:
+            read_hand_eye(tmp_path / name)
+        assert str(caught.value).startswith(f"{tmp_path / name}: ") and message in str(caught.value), name
+        assert "\n" not in str(caught.value), name
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "never"),
+                                   "--camera-to-base", str(tmp_path / "link.yaml")])
+    assert res.exit_code == 1 and res.output.count("\n") == 1 and not (tmp_path / "never").exists()
 
 
 def test_regions_cli_outputs(tmp_path):

@@ -4,31 +4,36 @@ from __future__ import annotations
 
 import click
 
+from apple_cli.cli.options import camera_to_base_option
 from apple_cli.export import BASE_FRAME, CAMERA_FRAME, export_mcap, require_frame_id
-from apple_cli.pipeline import load_camera_to_base
+from apple_cli.handeye import read_hand_eye
 
 
 def _frame_name(ctx, param, value):
-    """A tf frame name (:func:`~apple_cli.export.require_frame_id`), else a usage error."""
-    return require_frame_id(value, param.name.split("_")[0], click.BadParameter)
+    """A tf frame name (:func:`~apple_cli.export.require_frame_id`), else a usage error; None
+    when not given (the calibration's name, else the default, is used)."""
+    return None if value is None else require_frame_id(value, param.name.split("_")[0], click.BadParameter)
 
 
 @click.command("export-mcap")
 @click.argument("outputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap file to write.")
-@click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None,
-              help="4x4 camera-to-robot-base transform (JSON or .npy): picks and markers in the base frame too.")
+@camera_to_base_option
 @click.option("--no-images", is_flag=True, help="Leave the colour images out (smaller file).")
-@click.option("--camera-frame", default=CAMERA_FRAME, show_default=True, metavar="FRAME", callback=_frame_name,
-              help="frame_id of the camera-frame messages (the colour optical frame's tf name).")
-@click.option("--base-frame", default=BASE_FRAME, show_default=True, metavar="FRAME", callback=_frame_name,
-              help="frame_id of the base-frame messages (e.g. base_link, world).")
+@click.option("--camera-frame", default=None, metavar="FRAME", callback=_frame_name,
+              help=f"frame_id of the camera-frame messages (the colour optical frame's tf name) [default: the "
+                   f"calibration's camera frame when it names one, else {CAMERA_FRAME}]")
+@click.option("--base-frame", default=None, metavar="FRAME", callback=_frame_name,
+              help=f"frame_id of the base-frame messages (e.g. base_link, world) [default: the calibration's "
+                   f"base frame when it names one, else {BASE_FRAME}]")
 def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame):
     """Write detect and regions output folders as one MCAP of ROS 2 CDR messages: colour image,
     labelled clouds (PointCloud2: x y z rgb radius label), pick poses (PoseStamped) and markers
     (MarkerArray: approach arrows, cup discs) per frame, in the camera's frame (and the base's with
     --camera-to-base)."""
-    base = load_camera_to_base(camera_to_base) if camera_to_base else None
-    counts = export_mcap(outputs, output, base, images=not no_images, camera_frame=camera_frame,
-                         base_frame=base_frame)
+    hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
+    named_camera, named_base = (hand_eye.camera_frame, hand_eye.base_frame) if hand_eye else (None, None)
+    counts = export_mcap(outputs, output, hand_eye.matrix if hand_eye else None, images=not no_images,
+                         camera_frame=camera_frame or named_camera or CAMERA_FRAME,
+                         base_frame=base_frame or named_base or BASE_FRAME)
     click.echo((", ".join(f"{t}: {n}" for t, n in counts.items()) or "no messages") + f" -> {output}")

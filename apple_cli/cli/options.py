@@ -70,6 +70,15 @@ def margin_options(f):
                              f"{NOISE_FLOOR:g}.")(f)
 
 
+def camera_to_base_option(f):
+    """``--camera-to-base FILE``: an eye-to-hand calibration (:func:`apple_cli.handeye.read_hand_eye`),
+    read by the command itself so that a bad file is bad data (exit 1), not a usage error."""
+    return click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+                        help="Eye-to-hand calibration, camera optical frame to robot base: a 4x4 (JSON or .npy), "
+                             "a ROS transform (JSON) or an easy_handeye/easy_handeye2 file (YAML); adds the "
+                             "poses in the base frame.")(f)
+
+
 def pick_margin_option(f):
     """``--pick-margin-mm``: the clearance the pick keeps from unsuitable points."""
     return click.option("--pick-margin-mm", type=FiniteFloatRange(min=0), default=None,

@@ -8,9 +8,10 @@ from pathlib import Path
 import click
 
 from apple_cli.batch import run_batch
-from apple_cli.cli.options import (batch_options, cup_options, finish_batch, margin_options, output_dir_option,
-                                   pick_margin_option, progress)
-from apple_cli.pipeline import cloud_inputs, load_camera_to_base, regions_for_file, write_regions_table
+from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_options, finish_batch, margin_options,
+                                   output_dir_option, pick_margin_option, progress)
+from apple_cli.handeye import read_hand_eye
+from apple_cli.pipeline import cloud_inputs, regions_for_file, write_regions_table
 
 
 @click.command("regions")
@@ -21,8 +22,7 @@ from apple_cli.pipeline import cloud_inputs, load_camera_to_base, regions_for_fi
               help="robust: unbiased signed curvature; paper: the paper's Eq. 7-9.")
 @margin_options
 @pick_margin_option
-@click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None,
-              help="4x4 camera-to-robot-base transform (JSON or .npy); adds the pose in the base frame.")
+@camera_to_base_option
 @click.option("--alternatives", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
               help="Also offer up to N further picks (each a cup radius from the picks before it), "
                    "for a planner that finds the first unreachable.")
@@ -33,7 +33,7 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
 
     Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv."""
     files = cloud_inputs(inputs)
-    base = load_camera_to_base(camera_to_base) if camera_to_base else None
+    base = read_hand_eye(camera_to_base).matrix if camera_to_base else None
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,
                    cup_diameter_mm=cup_diameter_mm, method=method, camera_to_base=base, force=force,
                    confidence=confidence, alternatives=alternatives, noise_floor=noise_floor,

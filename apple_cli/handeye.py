@@ -1,0 +1,189 @@
+"""Eye-to-hand calibration files: the rigid transform from the colour camera's optical frame
+(where every cloud and pick lies) to the robot base.
+
+Read from what calibration tools write: a 4x4 matrix (JSON or ``.npy``), a ROS transform with
+a quaternion (JSON), or the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2). A file that
+names its frames is checked against the clouds' frame: a calibration of ``camera_link`` or of
+the depth camera put the cup 15 mm or a quarter turn off, so it is refused.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.errors import AppleSuctionError
+
+MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
+MAX_FILE_BYTES = 1 << 20  # a calibration is a few hundred bytes; anything larger is not one
+YAML_SUFFIXES = (".yaml", ".yml", ".calib")  # .calib: easy_handeye2's saved calibrations
+
+
+class HandEyeError(AppleSuctionError):
+    """A calibration file that cannot be read, or not the eye-to-hand transform the clouds need."""
+
+
+@dataclass(frozen=True)
+class HandEye:
+    """An eye-to-hand calibration.
+
+    Attributes:
+        matrix: 4x4 rigid transform, ``p_base = matrix @ p_camera`` (metres).
+        base_frame: the robot base's tf name, when the file gives one.
+        camera_frame: the camera frame's tf name, when the file gives one (always an optical
+            frame of the colour camera: others are refused).
+    """
+
+    matrix: np.ndarray
+    base_frame: str | None = None
+    camera_frame: str | None = None
+
+
+def _translation_and_quaternion(data: dict) -> np.ndarray:
+    """A 4x4 from a translation and a quaternion x, y, z, w, in the forms tools write: ROS style
+    (``{"translation": {"x", "y", "z"}, "rotation": {"x", "y", "z", "w"}}``), as lists
+    (``"translation": [x, y, z], "rotation_xyzw": [...]``) or flat, as easy_handeye stores it
+    (``{"x", "y", "z", "qx", "qy", "qz", "qw"}``)."""
+    from apple_cli.camera import quaternion_to_rotation
+
+    def vector(value, keys):
+        return [value[k] for k in keys] if isinstance(value, dict) else list(value)
+
+    if "qw" in data:
+        t, q = [data[k] for k in "xyz"], [data[k] for k in ("qx", "qy", "qz", "qw")]
+    else:
+        t = vector(data["translation"], "xyz")
+        q = vector(data["rotation"], "xyzw") if "rotation" in data else data["rotation_xyzw"]
+    t, q = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
+    if t.shape != (3,) or q.shape != (4,) or not np.isfinite(q).all() or not 0.99 < np.linalg.norm(q) < 1.01:
+        raise ValueError("the translation needs 3 values and the rotation a unit quaternion x, y, z, w")
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = quaternion_to_rotation(q / np.linalg.norm(q)), t
+    return m
+
+
+def _frame_name(value, what: str) -> str | None:
+    """A tf frame name as a calibration stores it (ROS 1 names may carry a leading slash, which
+    tf2 refuses), or None when it names none.
+
+    Raises:
+        HandEyeError: a name that tf2 cannot take (:func:`~apple_cli.export.require_frame_id`).
+    """
+    from apple_cli.export import require_frame_id
+
+    if value is None or value == "":
+        return None
+    return require_frame_id(value.lstrip("/") if isinstance(value, str) else value, what, HandEyeError)
+
+
+def _parse(data) -> HandEye:
+    """A :class:`HandEye` from a parsed file (see the module's docstring for the forms).
+
+    Raises:
+        HandEyeError: an eye-in-hand calibration (the camera rides on the arm).
+        ValueError, KeyError, TypeError: the content is none of the forms.
+    """
+    if data is None:
+        raise ValueError("the file holds nothing")
+    if not isinstance(data, dict):
+        return HandEye(np.asarray(data, dtype=float))
+    if "matrix" in data:
+        return HandEye(np.asarray(data["matrix"], dtype=float))
+    params = data.get("parameters")
+    if isinstance(params, dict):  # easy_handeye: parameters + transformation (ROS 1) or transform (ROS 2)
+        if params.get("eye_on_hand") is True or params.get("calibration_type") == "eye_in_hand":
+            raise HandEyeError("an eye-in-hand calibration (the camera rides on the arm): its transform is to "
+                               "the gripper, not the base; look up the camera's pose at each pick's stamp_ns instead")
+        return HandEye(_translation_and_quaternion(data.get("transformation", data.get("transform"))),
+                       _frame_name(params.get("robot_base_frame"), "base"),
+                       _frame_name(params.get("tracking_base_frame"), "camera"))
+    header = data.get("header")  # a TransformStamped: the parent is the base, the child the camera
+    base = _frame_name(header.get("frame_id"), "base") if isinstance(header, dict) else None
+    return HandEye(_translation_and_quaternion(data.get("transform", data)), base,
+                   _frame_name(data.get("child_frame_id"), "camera"))
+
+
+def camera_frame_problem(name: str) -> str | None:
+    """What the tf frame ``name`` is when it is not an optical frame of the colour camera, or
+    None when it is one.
+
+    The test goes by realsense-ros's names: a body frame (``camera_link``, ``camera_color_frame``:
+    x forward, z up) is no optical frame, and the depth and infrared cameras' optical frames lie
+    15 mm or more from the colour camera's.
+    """
+    lower = name.lower()
+    if "optical" not in lower:
+        return "a body frame"
+    if "depth" in lower or "infra" in lower:
+        return "the depth or infrared camera's"
+    return None
+
+
+def read_hand_eye(path: str | Path) -> HandEye:
+    """An eye-to-hand calibration from a file: ``.npy`` (a 4x4 array), ``.yaml``/``.yml``/
+    ``.calib`` (easy_handeye, easy_handeye2, or any of the JSON forms written as YAML), else JSON
+    (a nested list, ``{"matrix": ...}``, a transform, a TransformStamped, easy_handeye's dict).
+
+    Returns:
+        The calibration, with the tf names of its frames when the file gives them.
+
+    Raises:
+        HandEyeError: unreadable or none of the forms; eye-in-hand; a named camera frame that is
+            not the colour camera's optical frame; not a rigid transform (a mirror included); or a
+            translation beyond ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
+    """
+    from apple_cli.camera import rigid_transform_problem
+
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_FILE_BYTES:
+            raise ValueError(f"{p.stat().st_size} bytes, more than a calibration holds")
+        if p.suffix.lower() == ".npy":
+            m = np.load(p, allow_pickle=False)
+            if m.dtype.kind not in "iuf":  # strings, complex, records: casting would hide what is wrong
+                raise ValueError(f"the array holds {m.dtype} values, not real numbers")
+            calibration = HandEye(m)
+        elif p.suffix.lower() in YAML_SUFFIXES:
+            calibration = _parse(_read_yaml(p))
+        else:
+            calibration = _parse(json.loads(p.read_text(encoding="utf-8")))
+        m = np.asarray(calibration.matrix, dtype=float)
+    except HandEyeError as exc:
+        raise HandEyeError(f"{p}: {exc}") from None
+    except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+        raise HandEyeError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion "
+                           f"({_one_line(exc)})") from exc
+    frame_problem = calibration.camera_frame and camera_frame_problem(calibration.camera_frame)
+    if frame_problem:
+        raise HandEyeError(f"{p}: the calibration is of the tf frame {calibration.camera_frame!r}, {frame_problem}, "
+                           f"not the colour camera's optical frame (x right, y down, z forward) that the clouds "
+                           f"are in: calibrate against camera_color_optical_frame, or chain tf to it")
+    problem = rigid_transform_problem(m)
+    if problem is not None:
+        raise HandEyeError(f"{p}: {problem}")
+    shift = float(np.linalg.norm(m[:3, 3]))
+    if shift > MAX_CAMERA_TO_BASE_M:
+        raise HandEyeError(f"{p}: the camera lies {shift:.4g} m from the robot base; the translation must be "
+                           f"metres (is it in millimetres?)")
+    return HandEye(m, calibration.base_frame, calibration.camera_frame)
+
+
+def _read_yaml(path: Path):
+    """A YAML document through ruamel's safe loader (plain data only: no tags that build objects)."""
+    from ruamel.yaml import YAML
+    from ruamel.yaml.error import YAMLError
+
+    try:
+        return YAML(typ="safe", pure=True).load(path.read_text(encoding="utf-8"))
+    except YAMLError as exc:  # its text quotes the file over several lines: the problem and its line
+        mark = getattr(exc, "problem_mark", None)
+        where = f" (line {mark.line + 1})" if mark is not None else ""
+        raise ValueError(f"not YAML: {getattr(exc, 'problem', None) or exc}{where}") from None
+
+
+def _one_line(exc: Exception) -> str:
+    """An exception's text on one line (YAML errors quote the file over several)."""
+    return " ".join(str(exc).split()) or type(exc).__name__
