@@ -12,24 +12,41 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 import threading
 from pathlib import Path
 
 import numpy as np
 
 _LOCK = threading.Lock()  # fd 2 is one per process: two captures at once could leave it redirected
-_sink: tuple[int, object] | None = None  # (pid, temporary file); a forked worker makes its own
+_pipe: tuple[int, int, int] | None = None  # (pid, read end, write end); a forked worker makes its own
 MAX_SAID = 2000  # characters of the codecs' text kept
 
 
-def _sink_file():
-    """This process's scratch file for the codecs' text (a forked child shares its parent's
-    file offset, so it opens its own)."""
-    global _sink
-    if _sink is None or _sink[0] != os.getpid():
-        _sink = (os.getpid(), tempfile.TemporaryFile())
-    return _sink[1]
+def _sink() -> tuple[int, int]:
+    """This process's pipe for the codecs' text, both ends non-blocking: a codec that writes more
+    than the pipe holds (64 KiB) loses the rest instead of blocking, and an empty pipe reads as
+    nothing. A forked child would share its parent's pipe, so it opens its own."""
+    global _pipe
+    if _pipe is None or _pipe[0] != os.getpid():
+        read_end, write_end = os.pipe()
+        os.set_blocking(read_end, False)
+        os.set_blocking(write_end, False)
+        _pipe = (os.getpid(), read_end, write_end)
+    return _pipe[1], _pipe[2]
+
+
+def _drain(fd: int) -> bytes:
+    """Everything waiting in the non-blocking pipe ``fd``."""
+    chunks = []
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except BlockingIOError:
+            break
+        if not chunk:
+            break
+        chunks.append(chunk)
+    return b"".join(chunks)
 
 
 def quietly(decode, *args):
@@ -43,19 +60,16 @@ def quietly(decode, *args):
             saved = os.dup(2)
         except OSError:  # no standard error to borrow (a closed fd 2): nothing to keep quiet
             return decode(*args), ""
-        sink = _sink_file()
-        sink.seek(0)
-        sink.truncate()
+        read_end, write_end = _sink()
         if sys.stderr is not None:
             sys.stderr.flush()  # Python's own buffered text goes where it was meant to
-        os.dup2(sink.fileno(), 2)
+        os.dup2(write_end, 2)
         try:
             result = decode(*args)
         finally:
             os.dup2(saved, 2)
             os.close(saved)
-        sink.seek(0)
-        said = sink.read(4 * MAX_SAID).decode("utf-8", "replace")
+        said = _drain(read_end).decode("utf-8", "replace")
     return result, "; ".join(line.strip() for line in said.splitlines() if line.strip())[:MAX_SAID]
 
 
