@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from apple_cli.cli import cli
 from apple_cli.errors import AppleSuctionError
-from conftest import FIXTURE
+from conftest import DATA, FIXTURE
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE_MCAP = ROOT / "sample_data" / "scene_0001" / "scene_0001.mcap"
@@ -97,6 +97,12 @@ def read_safetensors(p, cfg):
     load_model(cfg, p)
 
 
+def read_hand_eye(p):
+    from apple_cli.handeye import read_hand_eye as read
+
+    read(p)
+
+
 def detect_image(p):
     from apple_cli.detect.stage import DetectOptions, DetectJob, detect_input
 
@@ -169,6 +175,8 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("darknet weights", s / "small.weights", lambda p: read_weights(p, s / "small.cfg"), 16),
         ("safetensors", s / "small.safetensors", lambda p: read_safetensors(p, s / "small.cfg"), 16),
         ("png", s / "apple.png", detect_image, 12),
+        ("easy_handeye yaml", DATA / "easy_handeye_eye_on_base.yaml", read_hand_eye, 16),
+        ("easy_handeye2 calib", DATA / "easy_handeye2_eye_on_base.calib", read_hand_eye, 16),
     ]
     rng = random.Random(20261213)
     tried = handled = 0
@@ -192,7 +200,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
             p.unlink()
     print(f"mutation suite: {tried} inputs, {handled} refused with one-line toolkit errors, "
           f"{tried - handled - len(escaped)} still readable, {len(escaped)} escaped")
-    assert tried >= 348
+    assert tried >= 380
     assert not escaped, escaped[:5]
     assert handled > 100  # most mutations are caught, the rest still read
 
