@@ -20,6 +20,7 @@ from apple_cli.errors import AppleSuctionError
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
 MAX_FILE_BYTES = 1 << 20  # a calibration is a few hundred bytes; anything larger is not one
 YAML_SUFFIXES = (".yaml", ".yml", ".calib")  # .calib: easy_handeye2's saved calibrations
+CALIBRATION_SUFFIXES = (".json", ".npy") + YAML_SUFFIXES
 
 
 class HandEyeError(AppleSuctionError):
@@ -35,11 +36,14 @@ class HandEye:
         base_frame: the robot base's tf name, when the file gives one.
         camera_frame: the camera frame's tf name, when the file gives one (always an optical
             frame of the colour camera: others are refused).
+        form: which of the forms the file held: ``"matrix"``, ``"transform"`` (a translation
+            and a quaternion) or ``"easy_handeye"`` (a file of easy_handeye or easy_handeye2).
     """
 
     matrix: np.ndarray
     base_frame: str | None = None
     camera_frame: str | None = None
+    form: str = "matrix"
 
 
 def _translation_and_quaternion(data: dict) -> np.ndarray:
@@ -99,11 +103,11 @@ def _parse(data) -> HandEye:
                                "the gripper, not the base; look up the camera's pose at each pick's stamp_ns instead")
         return HandEye(_translation_and_quaternion(data.get("transformation", data.get("transform"))),
                        _frame_name(params.get("robot_base_frame"), "base"),
-                       _frame_name(params.get("tracking_base_frame"), "camera"))
+                       _frame_name(params.get("tracking_base_frame"), "camera"), "easy_handeye")
     header = data.get("header")  # a TransformStamped: the parent is the base, the child the camera
     base = _frame_name(header.get("frame_id"), "base") if isinstance(header, dict) else None
     return HandEye(_translation_and_quaternion(data.get("transform", data)), base,
-                   _frame_name(data.get("child_frame_id"), "camera"))
+                   _frame_name(data.get("child_frame_id"), "camera"), "transform")
 
 
 def camera_frame_problem(name: str) -> str | None:
@@ -138,6 +142,9 @@ def read_hand_eye(path: str | Path) -> HandEye:
     from apple_cli.camera import rigid_transform_problem
 
     p = Path(path)
+    if not p.is_file():  # a pipe or a device would be read until it ends, perhaps never
+        raise HandEyeError(f"{p}: " + ("no such file" if not p.exists() else
+                                       "a folder, not a calibration file" if p.is_dir() else "not a file or folder"))
     try:
         if p.stat().st_size > MAX_FILE_BYTES:
             raise ValueError(f"{p.stat().st_size} bytes, more than a calibration holds")
@@ -168,7 +175,33 @@ def read_hand_eye(path: str | Path) -> HandEye:
     if shift > MAX_CAMERA_TO_BASE_M:
         raise HandEyeError(f"{p}: the camera lies {shift:.4g} m from the robot base; the translation must be "
                            f"metres (is it in millimetres?)")
-    return HandEye(m, calibration.base_frame, calibration.camera_frame)
+    return HandEye(m, calibration.base_frame, calibration.camera_frame, calibration.form)
+
+
+def hand_eye_summary(path: str | Path) -> dict:
+    """What ``info`` says of a calibration file, to check it before a robot uses it: the form
+    and frame names, where the camera sits in the base frame and where it looks.
+
+    Returns:
+        ``path``, ``form``, ``base_frame``, ``camera_frame`` (None when unnamed),
+        ``camera_position_m`` (the optical centre in the base frame), ``distance_m`` (from the
+        base's origin), ``rotation_xyzw``, ``optical_axis`` (the camera's z, the direction it
+        looks, in the base frame), ``down_angle_deg`` (that axis from the base's -z: about 0
+        for a camera looking straight down on a base with z up, REP 103), ``matrix``.
+
+    Raises:
+        HandEyeError: as :func:`read_hand_eye`.
+    """
+    from apple_cli.camera import rotation_to_quaternion
+
+    calibration = read_hand_eye(path)
+    m = calibration.matrix
+    axis = m[:3, 2]
+    return {"path": str(path), "form": calibration.form, "base_frame": calibration.base_frame,
+            "camera_frame": calibration.camera_frame, "camera_position_m": m[:3, 3],
+            "distance_m": float(np.linalg.norm(m[:3, 3])), "rotation_xyzw": rotation_to_quaternion(m[:3, :3]),
+            "optical_axis": axis, "down_angle_deg": float(np.degrees(np.arccos(np.clip(-axis[2], -1.0, 1.0)))),
+            "matrix": m}
 
 
 def _read_yaml(path: Path):

@@ -712,14 +712,21 @@ def test_a_device_or_a_bad_scheduler_is_one_line(stage_outputs, tmp_path):
     def waited(signum, frame):
         raise TimeoutError("info waited on the pipe")
 
-    previous = signal.signal(signal.SIGALRM, waited)  # fail, not hang, if the pipe is read
+    calibration = tmp_path / "hand_eye.yaml"  # and one with a calibration's name
+    os.mkfifo(calibration)
+    previous = signal.signal(signal.SIGALRM, waited)  # fail, not hang, if a pipe is read
     signal.alarm(20)
     try:
-        r = CliRunner().invoke(cli, ["info", str(fifo)])
+        runs = [(CliRunner().invoke(cli, ["info", str(fifo)]), fifo),
+                (CliRunner().invoke(cli, ["info", str(calibration)]), calibration),
+                (CliRunner().invoke(cli, ["regions", str(stage_outputs / "detect"), "-o", str(tmp_path / "r"),
+                                          "--camera-to-base", str(calibration)]), calibration)]
     finally:
         signal.alarm(0)
         signal.signal(signal.SIGALRM, previous)
-    assert r.exit_code == 1 and r.output.strip() == f"Error: {fifo}: not a file or folder", r.output
+    for r, pipe in runs:
+        assert r.exit_code == 1 and r.output.strip() == f"Error: {pipe}: not a file or folder", r.output
+    assert not (tmp_path / "r").exists()
 
 
 @pytest.mark.parametrize("argv,message", [

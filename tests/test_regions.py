@@ -663,6 +663,31 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
     assert res.exit_code == 1 and res.output.count("\n") == 1 and not (tmp_path / "never").exists()
 
 
+def test_info_checks_a_calibration_by_where_the_camera_looks(tmp_path):
+    from conftest import DATA
+
+    q, t, matrix = _calibration_pose()
+    res = CliRunner().invoke(cli, ["info", str(DATA / "easy_handeye_eye_on_base.yaml"), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert (doc["form"], doc["base_frame"], doc["camera_frame"]) == ("easy_handeye", "base_link",
+                                                                     "camera_color_optical_frame")
+    assert doc["camera_position_m"] == pytest.approx(t) and doc["distance_m"] == pytest.approx(np.linalg.norm(t))
+    assert doc["rotation_xyzw"] == pytest.approx(q, abs=1e-12)  # this q has w > 0, the sign info gives
+    assert doc["optical_axis"] == pytest.approx(matrix[:3, 2], abs=1e-12)
+    assert doc["down_angle_deg"] == pytest.approx(np.degrees(np.arccos(-matrix[2, 2])))
+    # a camera 1 m over the base looking straight down, its image's x along the base's x
+    (tmp_path / "overhead.json").write_text(json.dumps([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 1.0], [0, 0, 0, 1]]))
+    res = CliRunner().invoke(cli, ["info", str(tmp_path / "overhead.json")])
+    assert res.exit_code == 0, res.output
+    assert res.output.splitlines() == [
+        f"{tmp_path / 'overhead.json'}  (matrix calibration, frames not named)",
+        "  camera at [0.5000, 0.0000, 1.0000] m in the base frame, 1.1180 m from its origin",
+        "  looks along [0.0000, 0.0000, -1.0000] (the optical z axis), 0.0 deg from the base's -z (straight down "
+        "when the base's z is up)",
+        "  rotation q(xyzw) = [1.0000, 0.0000, 0.0000, 0.0000]"]
+
+
 def test_regions_cli_outputs(tmp_path):
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=4000)))
     base = tmp_path / "base.json"

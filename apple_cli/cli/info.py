@@ -1,4 +1,4 @@
-"""``apple-suction info REC``: what a recording holds."""
+"""``apple-suction info REC``: what a recording (or a cloud, or a calibration) holds."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import click
 from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.cloudfile import CLOUD_SUFFIXES, cloud_summary
 from apple_cli.fileio import to_jsonable
+from apple_cli.handeye import CALIBRATION_SUFFIXES, hand_eye_summary
 from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, has_camera_images, list_topics,
                                   open_recording)
 
@@ -20,8 +21,12 @@ from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, 
 @topic_options
 def command(recording, as_json, **kwargs):
     """Summarise a recording: streams, intrinsics, depth units, depth-to-colour extrinsic (one
-    without images, such as a pull test: its topics, and those fit-force reads); or a PLY/PCD
-    cloud: points, usable points, extent, median range, properties."""
+    without images, such as a pull test: its topics, and those fit-force reads); a PLY/PCD
+    cloud: points, usable points, extent, median range, properties; or a --camera-to-base
+    calibration (JSON, .npy, easy_handeye YAML): frames, where the camera sits and looks."""
+    if Path(recording).suffix.lower() in CALIBRATION_SUFFIXES:
+        _echo_calibration(hand_eye_summary(recording), as_json)
+        return
     if Path(recording).suffix.lower() in CLOUD_SUFFIXES:
         cloud = cloud_summary(recording)
         if as_json:
@@ -68,6 +73,26 @@ def command(recording, as_json, **kwargs):
         t = ", ".join(f"{v:.5f}" for v in ext["translation"])
         q = ", ".join(f"{v:.5f}" for v in ext["rotation_xyzw"])
         click.echo(f"  depth->colour: t = [{t}] m, q(xyzw) = [{q}]")
+
+
+def _echo_calibration(doc: dict, as_json: bool) -> None:
+    """A camera-to-base calibration: its frames, where the camera sits in the base frame and
+    where it looks, for a check by eye before a robot moves by it."""
+    if as_json:
+        click.echo(json.dumps(to_jsonable(doc), indent=2))
+        return
+
+    def vector(v):
+        return "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
+
+    named = doc["base_frame"] or doc["camera_frame"]
+    frames = f"{doc['base_frame'] or '?'} <- {doc['camera_frame'] or '?'}" if named else "frames not named"
+    click.echo(f"{doc['path']}  ({doc['form']} calibration, {frames})\n"
+               f"  camera at {vector(doc['camera_position_m'])} m in the base frame, "
+               f"{doc['distance_m']:.4f} m from its origin\n"
+               f"  looks along {vector(doc['optical_axis'])} (the optical z axis), {doc['down_angle_deg']:.1f} deg "
+               f"from the base's -z (straight down when the base's z is up)\n"
+               f"  rotation q(xyzw) = {vector(doc['rotation_xyzw'])}")
 
 
 def _echo_listing(listing: TopicListing, as_json: bool) -> None:
