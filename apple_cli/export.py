@@ -66,7 +66,9 @@ def require_frame_id(name, what: str, error: type[Exception]) -> str:
     Raises:
         ``error``: the name and what is wrong with it.
     """
-    if not isinstance(name, str) or not name:
+    if not isinstance(name, str):
+        raise error(f"the {what} frame name {name!r} is not text")
+    if not name:
         raise error(f"the {what} frame name is empty")
     if name.startswith("/"):
         raise error(f"the {what} frame name {name!r} starts with '/', which tf2 refuses: {name.lstrip('/')!r}")
@@ -152,26 +154,29 @@ def collect_frames(folders) -> tuple[dict, dict]:
 
 
 def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = None,
-                images: bool = True, camera_frame: str = CAMERA_FRAME, base_frame: str = BASE_FRAME) -> dict:
+                images: bool = True, camera_frame: str = CAMERA_FRAME, base_frame: str | None = None) -> dict:
     """Write the results of detect (+ regions) folders as one MCAP file (atomically).
 
     Args:
         folders: detect and regions output folders.
         path: the ``.mcap`` file.
-        camera_to_base: optional 4x4; adds the picks and markers in the base frame (picks need
-            regions run with ``--camera-to-base`` for the base pose; otherwise it is computed here).
+        camera_to_base: optional 4x4; adds the picks and markers in the base frame, carried by
+            it (without it, the base poses are those ``regions --camera-to-base`` wrote).
         images: include each frame's colour image (read again from its recording).
         camera_frame: the ``header.frame_id`` of the camera-frame messages (the tf name of the
             colour optical frame: realsense-ros names it after its camera, e.g.
             ``cam_left_color_optical_frame``).
         base_frame: the ``header.frame_id`` of the base-frame messages (MoveIt's planning
-            frame: ``base`` on a Sawyer, ``base_link`` or ``world`` elsewhere).
+            frame: ``base`` on a Sawyer, ``base_link`` or ``world`` elsewhere). None: ``base``
+            with ``camera_to_base``; without it, the ``base_frame`` the picks recorded (their
+            calibration's), else ``base``.
 
     Returns:
         Message counts per topic.
 
     Raises:
-        ExportError: see :func:`collect_frames`; a frame name that tf2 cannot take.
+        ExportError: see :func:`collect_frames`; a frame name that tf2 cannot take; picks whose
+            base poses were recorded in differently named frames (without ``base_frame``).
     """
     from mcap.writer import CompressionType, Writer
 
@@ -180,10 +185,13 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     from apple_cli.pipeline import read_pick, read_regions_cloud
 
     for what, name in (("camera", camera_frame), ("base", base_frame)):
-        require_frame_id(name, what, ExportError)
+        if name is not None or what == "camera":
+            require_frame_id(name, what, ExportError)
     ts = _typestore()
     T = ts.types
     frames, cameras = collect_frames(folders)
+    if base_frame is None:
+        base_frame = BASE_FRAME if camera_to_base is not None else _recorded_base_frame(frames)
     counts: dict[str, int] = defaultdict(int)
     colour_frames = _colour_frames(frames, cameras) if images else {}
     with atomic_output(path, "wb") as fh:
@@ -219,10 +227,10 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                 chunks.append(pack_cloud(c.points, c.colors, c.extra["radius"], c.extra["label"]))
                 doc = read_pick(pick, ExportError) if pick.is_file() else {}
                 if doc.get("status") == "ok":
-                    if camera_to_base is not None:
+                    if camera_to_base is not None:  # the transform given here, over what regions used
                         for d in [doc] + doc.get("alternatives", []):
-                            d.setdefault("base", pose_in_frame(camera_to_base, d["position"], d["approach"],
-                                                               d["orientation_xyzw"]))
+                            d["base"] = pose_in_frame(camera_to_base, d["position"], d["approach"],
+                                                      d["orientation_xyzw"])
                     picks.append(doc)
             data = b"".join(chunks)
             n = len(data) // POINT_STEP
@@ -255,6 +263,28 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                     stamp)
         w.finish()
     return {TOPICS[k]: v for k, v in counts.items()}
+
+
+def _recorded_base_frame(frames: dict) -> str:
+    """The base frame that the picks' base poses were recorded in (``pick.json``'s
+    ``base_frame``, from the calibration ``regions`` read), or ``base`` when none is named.
+
+    Raises:
+        ExportError: picks recorded in differently named base frames.
+    """
+    from apple_cli.pipeline import read_pick
+
+    named = set()
+    for info in frames.values():
+        for _, pick in info["clouds"]:
+            if pick.is_file():
+                doc = read_pick(pick, ExportError)
+                if "base" in doc and doc.get("base_frame"):
+                    named.add(doc["base_frame"])
+    if len(named) > 1:
+        raise ExportError(f"the picks' base poses are in differently named frames ({', '.join(sorted(named))}): "
+                          f"name one with --base-frame, or give --camera-to-base")
+    return named.pop() if named else BASE_FRAME
 
 
 def _colour_frames(frames: dict, cameras: dict) -> dict:

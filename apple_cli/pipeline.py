@@ -26,7 +26,9 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
                    "base_qx", "base_qy", "base_qz", "base_qw",
                    # where the cloud came from (a detect cloud's source; else empty): the stamp is
                    # what a tf lookup or a conveyor's travel since the picture needs
-                   "recording", "frame", "apple", "stamp_ns"]
+                   "recording", "frame", "apple", "stamp_ns",
+                   # the tf name of the frame of the base_ columns, when the calibration gave one
+                   "base_frame"]
 
 
 class PipelineError(AppleSuctionError):
@@ -89,7 +91,7 @@ def _lists_no_cloud(folder: Path) -> bool:
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
                      camera_to_base: np.ndarray | None = None, force: bool = True,
                      confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None,
-                     pick_margin_mm: float | None = None) -> dict:
+                     pick_margin_mm: float | None = None, base_frame: str | None = None) -> dict:
     """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
@@ -101,9 +103,12 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
         alternatives: further picks to offer (``label_cloud``'s); with any, ``pick.json`` gets
             ``alternatives`` (each pick's pose fields, and ``base`` with ``camera_to_base``)
             and ``alternatives_asked``.
+        base_frame: the tf name of the robot base frame (a calibration's, see
+            :func:`~apple_cli.handeye.read_hand_eye`), recorded with ``camera_to_base`` as
+            ``pick.json``'s ``base_frame``.
         force: redo even when ``X.pick.json`` is newer than the PLY and made with the same
-            settings (the camera-to-base transform included) by the same toolkit version (else
-            its row is reused).
+            settings (the camera-to-base transform and its base frame included) by the same
+            toolkit version (else its row is reused).
 
     Returns:
         The row for ``regions.csv``.
@@ -120,13 +125,15 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     clearance = pick_margin(cup_diameter_mm, pick_margin_mm)
     pick_file = out / f"{stem}.pick.json"
     base_matrix = None if camera_to_base is None else np.asarray(camera_to_base, dtype=float).tolist()
+    base_frame = None if camera_to_base is None else base_frame
     if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
         try:
             doc = read_pick(pick_file)
             if (doc.get("method") == method and doc.get("cup") == cup and doc.get("margins") == request["margins"]
                     and (request["margins"] != "fixed" or (doc.get("confidence"), doc.get("noise_floor"))
                          == (request["confidence"], request["noise_floor"]))
-                    and doc.get("camera_to_base") == base_matrix and doc.get("version") == __version__
+                    and doc.get("camera_to_base") == base_matrix and doc.get("base_frame") == base_frame
+                    and doc.get("version") == __version__
                     and doc.get("alternatives_asked", 0) == alternatives
                     and doc.get("clearance_required_mm") == clearance):
                 return regions_row(doc)
@@ -151,6 +158,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
 
     if camera_to_base is not None:
         doc["camera_to_base"] = base_matrix  # the transform the base poses used (a new one redoes them)
+        doc["base_frame"] = base_frame  # its tf name, when the calibration gave one
         if pick.status == "ok":
             doc["base"] = in_base(pick)
     if alternatives:
@@ -167,7 +175,7 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     alternative) has a finite ``position`` (in front of the camera) and unit ``approach`` of 3
     numbers and an ``orientation_xyzw`` of 4, in the camera frame and, when present, in
     ``base``; ``cup`` holds a positive ``diameter_mm``; a ``source`` is one
-    :func:`~apple_cli.ply.source_problem` accepts.
+    :func:`~apple_cli.ply.source_problem` accepts; a ``base_frame`` is a tf name.
 
     Args:
         path: the file.
@@ -202,6 +210,13 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     problem = source_problem(doc.get("source"))
     if problem:
         raise error(f"{path}: {problem}")
+    if doc.get("base_frame") is not None:
+        from apple_cli.export import require_frame_id
+
+        try:
+            require_frame_id(doc["base_frame"], "base", ValueError)
+        except ValueError as exc:
+            raise error(f"{path}: base_frame: {exc}") from None
     cup = doc.get("cup")
     if not (isinstance(cup, dict) and _is_finite_number(cup.get("diameter_mm")) and cup["diameter_mm"] > 0):
         raise error(f"{path}: cup.diameter_mm is not a positive number")
@@ -242,7 +257,8 @@ def regions_row(doc: dict) -> dict:
             "radius_mm": doc["radius_mm"], "margin_mm": doc["margin_mm"],
             "method": doc["method"], "noise_mm": doc.get("noise_mm"),
             "full_clearance": None if doc.get("full_clearance") is None else int(doc["full_clearance"]),
-            **pose(doc.get("base"), "base_"), **(doc.get("source") or dict.fromkeys(SOURCE_FIELDS))}
+            **pose(doc.get("base"), "base_"), **(doc.get("source") or dict.fromkeys(SOURCE_FIELDS)),
+            "base_frame": doc.get("base_frame")}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:

@@ -286,25 +286,62 @@ def test_mcap_frame_names(chain, tmp_path):
 
 
 
-def test_mcap_frame_names_from_the_calibration(chain, tmp_path):
-    # an easy_handeye2 calibration names both frames; a flag still wins over it
+def test_frame_names_from_the_calibration(chain, tmp_path):
+    # an easy_handeye2 calibration names both frames: regions records the base's with its poses,
+    # and export-mcap labels its messages with them; a flag still wins
     from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_typestore
 
     from conftest import DATA
 
+    calib = DATA / "easy_handeye2_eye_on_base.calib"
+    r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "reg"), "--camera-to-base",
+                                 str(calib)])
+    assert r.exit_code == 0, r.output
+    rows = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    assert {row["base_frame"] for row in rows} == {"panda_link0"}
+    assert {row["base_frame"] for row in csv.DictReader(open(chain / "regions" / "regions.csv"))} == {""}
+    assert json.loads((tmp_path / "reg" / (rows[0]["cloud"][:-4] + ".pick.json")).read_text())["base_frame"] == \
+        "panda_link0"
     ts = get_typestore(Stores.ROS2_HUMBLE)
-    args = ["export-mcap", str(chain / "detect"), str(chain / "regions"), "-o", str(tmp_path / "r.mcap"),
-            "--camera-to-base", str(DATA / "easy_handeye2_eye_on_base.calib"), "--no-images"]
-    for extra, camera, base in (([], "cam_left_color_optical_frame", "panda_link0"),
-                                (["--base-frame", "world"], "cam_left_color_optical_frame", "world")):
-        r = CliRunner().invoke(cli, args + extra)
+
+    def frame_ids(*args):
+        r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), *args, "-o", str(tmp_path / "r.mcap"),
+                                     "--no-images"])
         assert r.exit_code == 0, r.output
         with open(tmp_path / "r.mcap", "rb") as fh:
-            frames = {ch.topic: ts.deserialize_cdr(m.data, sch.name).header.frame_id
-                      for sch, ch, m in make_reader(fh).iter_messages(topics=["/apple_suction/picks",
-                                                                              "/apple_suction/base/picks"])}
-        assert frames == {"/apple_suction/picks": camera, "/apple_suction/base/picks": base}, extra
+            return {ch.topic: ts.deserialize_cdr(m.data, sch.name).header.frame_id
+                    for sch, ch, m in make_reader(fh).iter_messages(topics=["/apple_suction/picks",
+                                                                            "/apple_suction/base/picks"])}
+
+    camera = "cam_left_color_optical_frame"
+    plain = str(chain / "regions")  # regions without a calibration: export-mcap's carries the poses
+    assert frame_ids(plain, "--camera-to-base", str(calib)) == {"/apple_suction/picks": camera,
+                                                                "/apple_suction/base/picks": "panda_link0"}
+    assert frame_ids(plain, "--camera-to-base", str(calib), "--base-frame", "world")["/apple_suction/base/picks"] \
+        == "world"
+    # no calibration given to export-mcap: the picks' own base poses, in the frame they recorded
+    assert frame_ids(str(tmp_path / "reg")) == {"/apple_suction/picks": "camera_color_optical_frame",
+                                                "/apple_suction/base/picks": "panda_link0"}
+    # picks recorded in two differently named base frames cannot share one name
+    r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "reg2"), "--camera-to-base",
+                                 str(DATA / "easy_handeye_eye_on_base.yaml")])
+    assert r.exit_code == 0, r.output
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for k, row in enumerate(rows):
+        stem = row["cloud"][:-4]
+        for suffix in (".pick.json", ".regions.ply"):
+            src = tmp_path / ("reg" if k % 2 else "reg2") / (stem + suffix)
+            (mixed / (stem + suffix)).write_bytes(src.read_bytes())
+    write_regions_rows = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    with open(mixed / "regions.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(write_regions_rows[0]))
+        w.writeheader()
+        w.writerows(write_regions_rows)
+    r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(mixed), "-o", str(tmp_path / "m.mcap")])
+    assert r.exit_code == 1 and "differently named frames (base_link, panda_link0)" in r.output, r.output
+    assert frame_ids(str(mixed), "--base-frame", "base_link")["/apple_suction/base/picks"] == "base_link"
 
 
 def test_report_numbers_match_the_stages(chain, tmp_path):

@@ -25,15 +25,17 @@ def _frame_name(ctx, param, value):
                    f"calibration's camera frame when it names one, else {CAMERA_FRAME}]")
 @click.option("--base-frame", default=None, metavar="FRAME", callback=_frame_name,
               help=f"frame_id of the base-frame messages (e.g. base_link, world) [default: the calibration's "
-                   f"base frame when it names one, else {BASE_FRAME}]")
+                   f"base frame when it names one, else (without --camera-to-base) the one the picks recorded, "
+                   f"else {BASE_FRAME}]")
 def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame):
     """Write detect and regions output folders as one MCAP of ROS 2 CDR messages: colour image,
     labelled clouds (PointCloud2: x y z rgb radius label), pick poses (PoseStamped) and markers
     (MarkerArray: approach arrows, cup discs) per frame, in the camera's frame (and the base's with
     --camera-to-base)."""
     hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
-    named_camera, named_base = (hand_eye.camera_frame, hand_eye.base_frame) if hand_eye else (None, None)
+    if hand_eye is not None:  # its names, unless the flags say otherwise (without: the picks' own)
+        camera_frame = camera_frame or hand_eye.camera_frame
+        base_frame = base_frame or hand_eye.base_frame
     counts = export_mcap(outputs, output, hand_eye.matrix if hand_eye else None, images=not no_images,
-                         camera_frame=camera_frame or named_camera or CAMERA_FRAME,
-                         base_frame=base_frame or named_base or BASE_FRAME)
+                         camera_frame=camera_frame or CAMERA_FRAME, base_frame=base_frame)
     click.echo((", ".join(f"{t}: {n}" for t, n in counts.items()) or "no messages") + f" -> {output}")

@@ -33,9 +33,11 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
 
     Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv."""
     files = cloud_inputs(inputs)
-    base = read_hand_eye(camera_to_base).matrix if camera_to_base else None
+    hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,
-                   cup_diameter_mm=cup_diameter_mm, method=method, camera_to_base=base, force=force,
+                   cup_diameter_mm=cup_diameter_mm, method=method, force=force,
+                   camera_to_base=hand_eye.matrix if hand_eye else None,
+                   base_frame=hand_eye.base_frame if hand_eye else None,
                    confidence=confidence, alternatives=alternatives, noise_floor=noise_floor,
                    pick_margin_mm=pick_margin_mm)
     results, failures = run_batch(work, files, jobs, dask, progress, "regions")
