@@ -23,6 +23,7 @@ $(VENV)/.installed: pyproject.toml
 # newer, so touching one recording redoes only its chain -------------------------------------
 RECORDINGS := sample_data/scene_0000.bag sample_data/scene_0001/scene_0001.mcap
 MODEL      ?= weights/apple-yolov3-tiny.cfg weights/apple-yolov3-tiny.safetensors
+CALIBRATION ?= sample_data/hand_eye.yaml
 DETECT_FLAGS ?=
 
 $(DEMO)/info/%.json: sample_data/% $(VENV)/.installed
@@ -32,8 +33,8 @@ $(DEMO)/info/%.json: sample_data/% $(VENV)/.installed
 $(DEMO)/detect/detections.csv: $(RECORDINGS) $(MODEL) $(VENV)/.installed
 	$(CLI) detect $(RECORDINGS) -o $(@D) $(DETECT_FLAGS)
 
-$(DEMO)/regions/regions.csv: $(DEMO)/detect/detections.csv
-	$(CLI) regions $(DEMO)/detect -o $(@D)
+$(DEMO)/regions/regions.csv: $(DEMO)/detect/detections.csv $(CALIBRATION)
+	$(CLI) regions $(DEMO)/detect -o $(@D) $(if $(CALIBRATION),--camera-to-base $(CALIBRATION))
 
 $(DEMO)/cup/cup_design.json: $(DEMO)/detect/detections.csv
 	$(CLI) design-cup $(DEMO)/detect -o $(@D)
@@ -49,8 +50,8 @@ $(DEMO)/results.mcap: $(DEMO)/detect/detections.csv $(DEMO)/regions/regions.csv
 	$(CLI) export-mcap $(DEMO)/detect $(DEMO)/regions -o $@
 
 # no recipe: `make -q demo` is 0 once every output is up to date
-demo: $(VENV)/.installed $(DEMO)/info/scene_0000.bag.json $(DEMO)/info/scene_0001.json $(DEMO)/report/summary.md \
-      $(DEMO)/results.mcap
+demo: $(VENV)/.installed $(DEMO)/info/scene_0000.bag.json $(DEMO)/info/scene_0001.json \
+      $(DEMO)/info/hand_eye.yaml.json $(DEMO)/report/summary.md $(DEMO)/results.mcap
 
 test: $(VENV)/.installed
 	$(BIN)/python -m pytest tests

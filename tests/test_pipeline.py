@@ -125,6 +125,13 @@ def test_make_rebuilds_only_the_touched_chain(two_scenes, tmp_path):
     assert subprocess.run(cmd + ["-q", target]).returncode == 0
     picks = {p.name: p.stat().st_mtime_ns for p in (tmp_path / "regions").glob("*.pick.json")}
     assert any(n.startswith("scene_0000") for n in picks) and any(n.startswith("scene_0001") for n in picks)
+    # the sample calibration puts the robot's base on the table, 0.8 m under the camera, z up:
+    # every pick sits on an apple's upper side, 2-12 cm above the table, approached from above
+    for name in picks:
+        doc = json.loads((tmp_path / "regions" / name).read_text())
+        if doc["status"] == "ok":
+            assert doc["base_frame"] == "base_link" and 0.02 < doc["base"]["position"][2] < 0.12, (name, doc["base"])
+            assert doc["base"]["approach"][2] < -0.5, (name, doc["base"])
     time.sleep(0.05)
     os.utime(two_scenes / "scene_0000.bag")
     assert subprocess.run(cmd + ["-q", target]).returncode != 0
