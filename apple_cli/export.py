@@ -274,17 +274,18 @@ def _recorded_base_frame(frames: dict) -> str:
     """
     from apple_cli.pipeline import read_pick
 
-    named = set()
+    named = set()  # None for base poses whose calibration named no frame
     for info in frames.values():
         for _, pick in info["clouds"]:
             if pick.is_file():
                 doc = read_pick(pick, ExportError)
-                if "base" in doc and doc.get("base_frame"):
-                    named.add(doc["base_frame"])
+                if "base" in doc:
+                    named.add(doc.get("base_frame"))
     if len(named) > 1:
-        raise ExportError(f"the picks' base poses are in differently named frames ({', '.join(sorted(named))}): "
+        names = ", ".join(sorted(n or "unnamed" for n in named))
+        raise ExportError(f"the picks' base poses are in differently named frames ({names}): "
                           f"name one with --base-frame, or give --camera-to-base")
-    return named.pop() if named else BASE_FRAME
+    return next(iter(named), None) or BASE_FRAME
 
 
 def _colour_frames(frames: dict, cameras: dict) -> dict:

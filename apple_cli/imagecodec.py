@@ -18,21 +18,31 @@ from pathlib import Path
 import numpy as np
 
 _LOCK = threading.Lock()  # fd 2 is one per process: two captures at once could leave it redirected
-_pipe: tuple[int, int, int] | None = None  # (pid, read end, write end); a forked worker makes its own
+_pipe: tuple[int, int] | None = None  # (read end, write end); a forked child makes its own
 MAX_SAID = 2000  # characters of the codecs' text kept
 
 
 def _sink() -> tuple[int, int]:
     """This process's pipe for the codecs' text, both ends non-blocking: a codec that writes more
     than the pipe holds (64 KiB) loses the rest instead of blocking, and an empty pipe reads as
-    nothing. A forked child would share its parent's pipe, so it opens its own."""
+    nothing."""
     global _pipe
-    if _pipe is None or _pipe[0] != os.getpid():
+    if _pipe is None:
         read_end, write_end = os.pipe()
         os.set_blocking(read_end, False)
         os.set_blocking(write_end, False)
-        _pipe = (os.getpid(), read_end, write_end)
-    return _pipe[1], _pipe[2]
+        _pipe = (read_end, write_end)
+    return _pipe
+
+
+def _after_fork_in_child() -> None:
+    """A forked child gets a lock of its own (one held by another of the parent's threads at the
+    fork would never be released) and a pipe of its own (text from two processes would mix)."""
+    global _LOCK, _pipe
+    _LOCK, _pipe = threading.Lock(), None
+
+
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 def _drain(fd: int) -> bytes:
