@@ -292,7 +292,6 @@ def test_mcap_frame_names(chain, tmp_path):
         assert r.exit_code == 2 and message in r.output, r.output
 
 
-
 def test_frame_names_from_the_calibration(chain, tmp_path):
     # an easy_handeye2 calibration names both frames: regions records the base's with its poses,
     # and export-mcap labels its messages with them; a flag still wins
@@ -341,11 +340,7 @@ def test_frame_names_from_the_calibration(chain, tmp_path):
         for suffix in (".pick.json", ".regions.ply"):
             src = tmp_path / ("reg" if k % 2 else "reg2") / (stem + suffix)
             (mixed / (stem + suffix)).write_bytes(src.read_bytes())
-    write_regions_rows = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
-    with open(mixed / "regions.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=list(write_regions_rows[0]))
-        w.writeheader()
-        w.writerows(write_regions_rows)
+    (mixed / "regions.csv").write_bytes((tmp_path / "reg" / "regions.csv").read_bytes())
     r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(mixed), "-o", str(tmp_path / "m.mcap")])
     assert r.exit_code == 1 and "differently named frames (base_link, panda_link0)" in r.output, r.output
     assert frame_ids(str(mixed), "--base-frame", "base_link")["/apple_suction/base/picks"] == "base_link"
