@@ -97,6 +97,8 @@ def _parse(data) -> HandEye:
     if "matrix" in data:
         return HandEye(np.asarray(data["matrix"], dtype=float))
     params = data.get("parameters")
+    if not isinstance(params, dict) and "transformation" in data:
+        params = data  # the same keys side by side, as `rosparam dump` writes easy_handeye's namespace
     if isinstance(params, dict):  # easy_handeye: parameters + transformation (ROS 1) or transform (ROS 2)
         if params.get("eye_on_hand") is True or params.get("calibration_type") == "eye_in_hand":
             raise HandEyeError("an eye-in-hand calibration (the camera rides on the arm): its transform is to "

@@ -625,6 +625,13 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
     # tf2 refuses ROS 1's leading slash, so the names come without it
     assert (ros1.base_frame, ros1.camera_frame) == ("base_link", "camera_color_optical_frame")
     assert (ros2.base_frame, ros2.camera_frame) == ("panda_link0", "cam_left_color_optical_frame")
+    # `rosparam dump` of easy_handeye's namespace: the parameters beside the transformation
+    dumped = tmp_path / "dumped.yaml"
+    dumped.write_text("eye_on_hand: false\nrobot_base_frame: base\ntracking_base_frame: camera_color_optical_frame\n"
+                      "transformation: {" + ", ".join(f"{k}: {v!r}" for k, v in zip(("x", "y", "z"), t))
+                      + ", " + ", ".join(f"{k}: {v!r}" for k, v in zip(("qx", "qy", "qz", "qw"), q)) + "}\n")
+    flat = read_hand_eye(dumped)
+    assert np.allclose(flat.matrix, matrix, atol=1e-12) and (flat.base_frame, flat.form) == ("base", "easy_handeye")
     # the regions of a cloud get the same base pose from the YAML as from the matrix
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1500)))
     (tmp_path / "m.json").write_text(json.dumps(matrix.tolist()))
