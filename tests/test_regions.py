@@ -634,7 +634,7 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
     assert np.allclose(flat.matrix, matrix, atol=1e-12) and (flat.base_frame, flat.form) == ("base", "easy_handeye")
     # the regions of a cloud get the same base pose from the YAML as from the matrix
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1500)))
-    (tmp_path / "m.json").write_text(json.dumps(matrix.tolist()))
+    (tmp_path / "m.json").write_text(json.dumps(ros1.matrix.tolist()))  # the same bits, but no frame names
     poses = []
     for k, calibration in enumerate((tmp_path / "m.json", ros1_file, ros2_file)):
         out = tmp_path / f"out{k}"
@@ -643,6 +643,11 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
         assert res.exit_code == 0, res.output
         poses.append(json.loads((out / "apple.pick.json").read_text())["base"])
     assert poses[0]["position"] == pytest.approx(poses[1]["position"], abs=1e-12) == poses[2]["position"]
+    # the base frame's name is part of the settings: the same transform under no name redoes the pick
+    args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out1"), "--camera-to-base"]
+    assert json.loads((tmp_path / "out1" / "apple.pick.json").read_text())["base_frame"] == "base_link"
+    assert CliRunner().invoke(cli, args + [str(tmp_path / "m.json")]).exit_code == 0
+    assert json.loads((tmp_path / "out1" / "apple.pick.json").read_text())["base_frame"] is None
     # what would put the cup somewhere else is refused, each in one line that names the file
     ros1_text, ros2_text = ros1_file.read_text(), ros2_file.read_text()
     bad = {
