@@ -37,6 +37,21 @@ def best_of(fn, repeat=7):
     return min(times)
 
 
+def best_interleaved(fns: dict, repeat=7) -> dict:
+    """The best time of each of ``fns`` over ``repeat`` rounds that call them in turn: a machine
+    whose speed drifts (a shared VM) then slows each of them alike, where timing one after the
+    other put the baseline and the method in different phases of the drift."""
+    for fn in fns.values():
+        fn()
+    best = dict.fromkeys(fns, float("inf"))
+    for _ in range(repeat):
+        for name, fn in fns.items():
+            t = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - t)
+    return best
+
+
 def lstsq_loop(pts, r=0.015):
     tree = cKDTree(pts)
     out = np.empty(len(pts))
@@ -58,17 +73,17 @@ def tangent_fit_loop(pts, query, r=0.015):
 def main():
     pts = apple_cloud()
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-    t_o3d = best_of(lambda: pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(0.015)))
-    t_robust = best_of(lambda: label_cloud(pts))
 
     def labels_only():
         k, se, _, gauge = smoothed_curvature(pts, 0.015, noise_floor=None)   # the default margins
         return label_from_curvature(k, 25.0, se, margins_for_noise(gauge)[0])
 
     assert (labels_only() == label_cloud(pts).label).all()
-    t_labels = best_of(labels_only)
-    t_paper = best_of(lambda: label_cloud(pts, method="paper"))
-    t_loop = best_of(lambda: lstsq_loop(pts), repeat=1)
+    best = best_interleaved({"o3d": lambda: pc.estimate_normals(o3d.geometry.KDTreeSearchParamRadius(0.015)),
+                             "robust": lambda: label_cloud(pts), "labels": labels_only,
+                             "paper": lambda: label_cloud(pts, method="paper")})
+    t_o3d, t_robust, t_labels, t_paper = (best[k] for k in ("o3d", "robust", "labels", "paper"))
+    t_loop = best_of(lambda: lstsq_loop(pts), repeat=2)
     anchors = pts[anchor_subset(pts, 0.015 * ANCHOR_SPACING)]
     # the loop computes what the default computes at its anchors
     assert np.allclose(tangent_fit_loop(pts, anchors), local_quadric_fits(pts, anchors, 0.015)[0], rtol=1e-6,
