@@ -21,7 +21,7 @@ TOPICS = {"image": "/apple_suction/color/image", "cloud": "/apple_suction/apples
           "pick": "/apple_suction/picks", "markers": "/apple_suction/markers",
           "base_pick": "/apple_suction/base/picks", "base_markers": "/apple_suction/base/markers",
           "alternatives": "/apple_suction/pick_alternatives",
-          "base_alternatives": "/apple_suction/base/pick_alternatives"}
+          "base_alternatives": "/apple_suction/base/pick_alternatives", "tf_static": "/tf_static"}
 POINT_FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7), ("radius", 16, 7), ("label", 20, 2)]
 POINT_STEP = 24
 MAX_STAMP_NS = 2**31 * 10**9  # builtin_interfaces/Time holds the seconds in an int32
@@ -176,7 +176,8 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
 
     Raises:
         ExportError: see :func:`collect_frames`; a frame name that tf2 cannot take; picks whose
-            base poses were recorded in differently named frames (without ``base_frame``).
+            base poses were recorded in differently named frames (without ``base_frame``); a
+            recorded ``camera_to_base`` that is not rigid.
     """
     from mcap.writer import CompressionType, Writer
 
@@ -190,8 +191,14 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     ts = _typestore()
     T = ts.types
     frames, cameras = collect_frames(folders)
+    names, recorded_matrix = (set(), None) if camera_to_base is not None else _recorded_base(frames)
     if base_frame is None:
-        base_frame = BASE_FRAME if camera_to_base is not None else _recorded_base_frame(frames)
+        if len(names) > 1:
+            listed = ", ".join(sorted(n or "unnamed" for n in names))
+            raise ExportError(f"the picks' base poses are in differently named frames ({listed}): "
+                              f"name one with --base-frame, or give --camera-to-base")
+        base_frame = next(iter(names), None) or BASE_FRAME
+    tf_matrix = camera_to_base if camera_to_base is not None else recorded_matrix
     counts: dict[str, int] = defaultdict(int)
     colour_frames = _colour_frames(frames, cameras) if images else {}
     with atomic_output(path, "wb") as fh:
@@ -212,6 +219,10 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                           sequence=counts[key])
             counts[key] += 1
 
+        if tf_matrix is not None and frames:  # for Foxglove and RViz, the two frames in one view
+            stamp = min(info["stamp_ns"] for info in frames.values())
+            put("tf_static", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=[
+                _transform_stamped(ts, stamp, base_frame, camera_frame, tf_matrix)]), stamp)
         for (rec, index), info in frames.items():
             stamp = info["stamp_ns"]
             header = _header(ts, stamp, camera_frame)
@@ -265,27 +276,44 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     return {TOPICS[k]: v for k, v in counts.items()}
 
 
-def _recorded_base_frame(frames: dict) -> str:
-    """The base frame that the picks' base poses were recorded in (``pick.json``'s
-    ``base_frame``, from the calibration ``regions`` read), or ``base`` when none is named.
+def _recorded_base(frames: dict) -> tuple[set, np.ndarray | None]:
+    """The names of the base frames that the picks' base poses were recorded in (``pick.json``'s
+    ``base_frame``, from the calibration ``regions`` read; None for an unnamed one) and the
+    ``camera_to_base`` they were carried by (None when the picks disagree or have none).
 
     Raises:
-        ExportError: picks recorded in differently named base frames.
+        ExportError: a ``camera_to_base`` that is not a rigid 4x4 (the file named).
     """
+    from apple_cli.camera import rigid_transform_problem
     from apple_cli.pipeline import read_pick
 
-    named = set()  # None for base poses whose calibration named no frame
+    named, matrices = set(), set()  # None among the names: base poses whose calibration named no frame
     for info in frames.values():
         for _, pick in info["clouds"]:
             if pick.is_file():
                 doc = read_pick(pick, ExportError)
                 if "base" in doc:
                     named.add(doc.get("base_frame"))
-    if len(named) > 1:
-        names = ", ".join(sorted(n or "unnamed" for n in named))
-        raise ExportError(f"the picks' base poses are in differently named frames ({names}): "
-                          f"name one with --base-frame, or give --camera-to-base")
-    return next(iter(named), None) or BASE_FRAME
+                if "camera_to_base" in doc:
+                    problem = rigid_transform_problem(doc["camera_to_base"])
+                    if problem:
+                        raise ExportError(f"{pick}: camera_to_base: {problem}")
+                    matrices.add(tuple(map(tuple, doc["camera_to_base"])))
+    return named, np.array(next(iter(matrices))) if len(matrices) == 1 else None
+
+
+def _transform_stamped(ts, stamp_ns: int, parent: str, child: str, matrix: np.ndarray):
+    """A geometry_msgs/TransformStamped of a 4x4: ``child``'s pose in ``parent``."""
+    from apple_cli.camera import rotation_to_quaternion
+
+    T = ts.types
+    m = np.asarray(matrix, dtype=float)
+    q = rotation_to_quaternion(m[:3, :3])
+    return T["geometry_msgs/msg/TransformStamped"](
+        header=_header(ts, stamp_ns, parent), child_frame_id=child,
+        transform=T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=float(m[0, 3]), y=float(m[1, 3]), z=float(m[2, 3])),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
 
 
 def _colour_frames(frames: dict, cameras: dict) -> dict:

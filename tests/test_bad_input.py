@@ -511,9 +511,13 @@ def test_a_damaged_pick_source_is_named(stage_outputs, tmp_path):
         errors = [line for line in r.output.splitlines() if line.startswith("Error: ")]
         assert r.exit_code == 1 and len(errors) == 1 and str(pick) in errors[0] and why in errors[0], r.output
         assert not (work / "rep").exists()
-    # so is a base frame name that tf2 cannot take, which export-mcap would put in its headers
-    for bad, why in ((3, "base_frame: the base frame name 3 is not text"), ("base link", "holds spaces")):
-        pick.write_text(json.dumps({**doc, "base_frame": bad}))
+    # so is a base frame name that tf2 cannot take, which export-mcap would put in its headers, and
+    # a recorded transform goes into its /tf_static: it must be a rigid 4x4
+    for key, bad, why in (("base_frame", 3, "base_frame: the base frame name 3 is not text"),
+                          ("base_frame", "base link", "holds spaces"),
+                          ("camera_to_base", [[1, 0], [0, 1]], "camera_to_base: expected a finite 4x4 matrix"),
+                          ("camera_to_base", "eye", "camera_to_base: not a matrix of numbers")):
+        pick.write_text(json.dumps({**doc, key: bad}))
         r = CliRunner().invoke(cli, ["export-mcap", str(work / "detect"), str(work / "regions"), "-o",
                                      str(work / "r.mcap"), "--no-images"])
         errors = [line for line in r.output.splitlines() if line.startswith("Error: ")]

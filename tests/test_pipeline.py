@@ -165,7 +165,8 @@ def test_mcap_round_trip(chain, tmp_path):
                           "/apple_suction/picks": "geometry_msgs/msg/PoseStamped",
                           "/apple_suction/markers": "visualization_msgs/msg/MarkerArray",
                           "/apple_suction/base/picks": "geometry_msgs/msg/PoseStamped",
-                          "/apple_suction/base/markers": "visualization_msgs/msg/MarkerArray"}
+                          "/apple_suction/base/markers": "visualization_msgs/msg/MarkerArray",
+                          "/tf_static": "tf2_msgs/msg/TFMessage"}
         assert all(s.encoding == "ros2msg" for s in summary.schemas.values())
         msgs = [(ch.topic, ts.deserialize_cdr(m.data, sch.name)) for sch, ch, m in reader.iter_messages()]
     clouds = [m for t, m in msgs if t == "/apple_suction/apples/cloud"]
@@ -187,6 +188,12 @@ def test_mcap_round_trip(chain, tmp_path):
     bp = [m for t, m in msgs if t == "/apple_suction/base/picks"][0].pose.position
     assert [bp.x, bp.y, bp.z] == pytest.approx([pick0["position"][0] + 0.5, -pick0["position"][1],
                                                 1.0 - pick0["position"][2]])
+    # one static transform relates the two frames, so a viewer shows both sets of topics together
+    (tf,) = [m for t, m in msgs if t == "/tf_static"]
+    (link,) = tf.transforms
+    assert (link.header.frame_id, link.child_frame_id) == ("base", "camera_color_optical_frame")
+    v, q = link.transform.translation, link.transform.rotation
+    assert [v.x, v.y, v.z, q.x, q.y, q.z, q.w] == [0.5, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]  # a half turn about x
     markers = [m for t, m in msgs if t == "/apple_suction/markers"][0].markers
     assert {mk.type for mk in markers} == {0, 3}  # arrows and cylinders
     # the cup discs are amber where the pick kept its whole clearance, red where it was relaxed
@@ -279,12 +286,14 @@ def test_mcap_frame_names(chain, tmp_path):
         frames = {}
         for sch, ch, m in make_reader(fh).iter_messages():
             msg = ts.deserialize_cdr(m.data, sch.name)
-            headers = [mk.header for mk in msg.markers] if hasattr(msg, "markers") else [msg.header]
+            headers = ([mk.header for mk in msg.markers] if hasattr(msg, "markers") else
+                       [t.header for t in msg.transforms] if hasattr(msg, "transforms") else [msg.header])
             frames.setdefault(ch.topic, set()).update(h.frame_id for h in headers)
     assert frames == {"/apple_suction/apples/cloud": {"cam_left_color_optical_frame"},
                       "/apple_suction/picks": {"cam_left_color_optical_frame"},
                       "/apple_suction/markers": {"cam_left_color_optical_frame"},
-                      "/apple_suction/base/picks": {"base_link"}, "/apple_suction/base/markers": {"base_link"}}
+                      "/apple_suction/base/picks": {"base_link"}, "/apple_suction/base/markers": {"base_link"},
+                      "/tf_static": {"base_link"}}
     for flag, name, message in (("--base-frame", "/base_link", "starts with '/', which tf2 refuses: 'base_link'"),
                                 ("--camera-frame", "", "the camera frame name is empty"),
                                 ("--base-frame", "base link", "holds spaces")):
@@ -326,9 +335,22 @@ def test_frame_names_from_the_calibration(chain, tmp_path):
                                                                 "/apple_suction/base/picks": "panda_link0"}
     assert frame_ids(plain, "--camera-to-base", str(calib), "--base-frame", "world")["/apple_suction/base/picks"] \
         == "world"
-    # no calibration given to export-mcap: the picks' own base poses, in the frame they recorded
+    # no calibration given to export-mcap: the picks' own base poses, in the frame they recorded,
+    # and the transform they recorded as the static one between the frames
     assert frame_ids(str(tmp_path / "reg")) == {"/apple_suction/picks": "camera_color_optical_frame",
                                                 "/apple_suction/base/picks": "panda_link0"}
+    with open(tmp_path / "r.mcap", "rb") as fh:
+        ((sch, _, m),) = list(make_reader(fh).iter_messages(topics=["/tf_static"]))
+    (link,) = ts.deserialize_cdr(m.data, sch.name).transforms
+    from apple_cli.handeye import read_hand_eye
+
+    want = read_hand_eye(calib).matrix
+    v, q = link.transform.translation, link.transform.rotation
+    assert (link.header.frame_id, link.child_frame_id) == ("panda_link0", "camera_color_optical_frame")
+    assert [v.x, v.y, v.z] == pytest.approx(want[:3, 3].tolist(), abs=1e-12)
+    from apple_cli.camera import quaternion_to_rotation
+
+    assert quaternion_to_rotation([q.x, q.y, q.z, q.w]) == pytest.approx(want[:3, :3], abs=1e-12)
     # picks recorded in two differently named base frames cannot share one name
     r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "reg2"), "--camera-to-base",
                                  str(DATA / "easy_handeye_eye_on_base.yaml")])
