@@ -87,8 +87,9 @@ def _parse(data) -> HandEye:
     """A :class:`HandEye` from a parsed file (see the module's docstring for the forms).
 
     Raises:
-        HandEyeError: an eye-in-hand calibration (the camera rides on the arm).
-        ValueError, KeyError, TypeError: the content is none of the forms.
+        HandEyeError: an eye-in-hand calibration (the camera rides on the arm); an object with
+            none of the forms' keys.
+        ValueError, KeyError, TypeError: a form with missing or malformed values.
     """
     if data is None:
         raise ValueError("the file holds nothing")
@@ -106,10 +107,15 @@ def _parse(data) -> HandEye:
         return HandEye(_translation_and_quaternion(data.get("transformation", data.get("transform"))),
                        _frame_name(params.get("robot_base_frame"), "base"),
                        _frame_name(params.get("tracking_base_frame"), "camera"), "easy_handeye")
+    body = data.get("transform", data)
+    if not isinstance(body, dict) or not ({"translation", "qw"} & set(body)):
+        keys = ", ".join(map(str, list(body if isinstance(body, dict) else data)[:6]))
+        raise HandEyeError(f"not a calibration: no 4x4 matrix, translation with a quaternion or easy_handeye "
+                           f"parameters, only {keys}")
     header = data.get("header")  # a TransformStamped: the parent is the base, the child the camera
     base = _frame_name(header.get("frame_id"), "base") if isinstance(header, dict) else None
-    return HandEye(_translation_and_quaternion(data.get("transform", data)), base,
-                   _frame_name(data.get("child_frame_id"), "camera"), "transform")
+    return HandEye(_translation_and_quaternion(body), base, _frame_name(data.get("child_frame_id"), "camera"),
+                   "transform")
 
 
 def camera_frame_problem(name: str) -> str | None:
