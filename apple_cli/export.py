@@ -299,7 +299,10 @@ def _recorded_base(frames: dict) -> tuple[set, np.ndarray | None]:
                     if problem:
                         raise ExportError(f"{pick}: camera_to_base: {problem}")
                     matrices.add(tuple(map(tuple, doc["camera_to_base"])))
-    return named, np.array(next(iter(matrices))) if len(matrices) == 1 else None
+                else:
+                    matrices.add(None)  # a pick made without a calibration: no transform they all share
+    shared = next(iter(matrices)) if len(matrices) == 1 else None
+    return named, None if shared is None else np.array(shared, dtype=float)
 
 
 def _transform_stamped(ts, stamp_ns: int, parent: str, child: str, matrix: np.ndarray):

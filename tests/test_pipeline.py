@@ -366,6 +366,8 @@ def test_frame_names_from_the_calibration(chain, tmp_path):
     r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(mixed), "-o", str(tmp_path / "m.mcap")])
     assert r.exit_code == 1 and "differently named frames (base_link, panda_link0)" in r.output, r.output
     assert frame_ids(str(mixed), "--base-frame", "base_link")["/apple_suction/base/picks"] == "base_link"
+    with open(tmp_path / "r.mcap", "rb") as fh:  # nor one transform between the frames
+        assert not list(make_reader(fh).iter_messages(topics=["/tf_static"]))
 
 
 def test_report_numbers_match_the_stages(chain, tmp_path):
