@@ -366,7 +366,14 @@ def test_frame_names_from_the_calibration(chain, tmp_path):
     r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(mixed), "-o", str(tmp_path / "m.mcap")])
     assert r.exit_code == 1 and "differently named frames (base_link, panda_link0)" in r.output, r.output
     assert frame_ids(str(mixed), "--base-frame", "base_link")["/apple_suction/base/picks"] == "base_link"
-    with open(tmp_path / "r.mcap", "rb") as fh:  # nor one transform between the frames
+    # picks of which only some were made with a calibration share no transform to publish
+    for k, row in enumerate(rows):
+        stem = row["cloud"][:-4]
+        for suffix in (".pick.json", ".regions.ply"):
+            src = (tmp_path / "reg" if k % 2 else chain / "regions") / (stem + suffix)
+            (mixed / (stem + suffix)).write_bytes(src.read_bytes())
+    assert frame_ids(str(mixed))["/apple_suction/base/picks"] == "panda_link0"
+    with open(tmp_path / "r.mcap", "rb") as fh:
         assert not list(make_reader(fh).iter_messages(topics=["/tf_static"]))
 
 
