@@ -191,7 +191,9 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     ts = _typestore()
     T = ts.types
     frames, cameras = collect_frames(folders)
-    names, recorded_matrix = (set(), None) if camera_to_base is not None else _recorded_base(frames)
+    picks_read = {pick: read_pick(pick, ExportError) for info in frames.values() for _, pick in info["clouds"]
+                  if pick.is_file()}
+    names, recorded_matrix = (set(), None) if camera_to_base is not None else _recorded_base(picks_read)
     if base_frame is None:
         if len(names) > 1:
             listed = ", ".join(sorted(n or "unnamed" for n in names))
@@ -236,7 +238,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             for ply, pick in info["clouds"]:
                 c = read_regions_cloud(ply, ExportError)
                 chunks.append(pack_cloud(c.points, c.colors, c.extra["radius"], c.extra["label"]))
-                doc = read_pick(pick, ExportError) if pick.is_file() else {}
+                doc = picks_read.get(pick, {})
                 if doc.get("status") == "ok":
                     if camera_to_base is not None:  # the transform given here, over what regions used
                         for d in [doc] + doc.get("alternatives", []):
@@ -276,31 +278,30 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     return {TOPICS[k]: v for k, v in counts.items()}
 
 
-def _recorded_base(frames: dict) -> tuple[set, np.ndarray | None]:
+def _recorded_base(docs: dict) -> tuple[set, np.ndarray | None]:
     """The names of the base frames that the picks' base poses were recorded in (``pick.json``'s
     ``base_frame``, from the calibration ``regions`` read; None for an unnamed one) and the
-    ``camera_to_base`` they were carried by (None when the picks disagree or have none).
+    ``camera_to_base`` they were all carried by (None when they disagree or some have none).
+
+    Args:
+        docs: the ``pick.json`` documents by path.
 
     Raises:
         ExportError: a ``camera_to_base`` that is not a rigid 4x4 (the file named).
     """
     from apple_cli.camera import rigid_transform_problem
-    from apple_cli.pipeline import read_pick
 
     named, matrices = set(), set()  # None among the names: base poses whose calibration named no frame
-    for info in frames.values():
-        for _, pick in info["clouds"]:
-            if pick.is_file():
-                doc = read_pick(pick, ExportError)
-                if "base" in doc:
-                    named.add(doc.get("base_frame"))
-                if "camera_to_base" in doc:
-                    problem = rigid_transform_problem(doc["camera_to_base"])
-                    if problem:
-                        raise ExportError(f"{pick}: camera_to_base: {problem}")
-                    matrices.add(tuple(map(tuple, doc["camera_to_base"])))
-                else:
-                    matrices.add(None)  # a pick made without a calibration: no transform they all share
+    for pick, doc in docs.items():
+        if "base" in doc:
+            named.add(doc.get("base_frame"))
+        if "camera_to_base" in doc:
+            problem = rigid_transform_problem(doc["camera_to_base"])
+            if problem:
+                raise ExportError(f"{pick}: camera_to_base: {problem}")
+            matrices.add(tuple(map(tuple, doc["camera_to_base"])))
+        else:
+            matrices.add(None)  # a pick made without a calibration: no transform they all share
     shared = next(iter(matrices)) if len(matrices) == 1 else None
     return named, None if shared is None else np.array(shared, dtype=float)
 

@@ -154,8 +154,9 @@ def read_hand_eye(path: str | Path) -> HandEye:
         raise HandEyeError(f"{p}: " + ("no such file" if not p.exists() else
                                        "a folder, not a calibration file" if p.is_dir() else "not a file or folder"))
     try:
-        if p.stat().st_size > MAX_FILE_BYTES:
-            raise ValueError(f"{p.stat().st_size} bytes, more than a calibration holds")
+        size = p.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ValueError(f"{size} bytes, more than a calibration holds")
         if p.suffix.lower() == ".npy":
             m = np.load(p, allow_pickle=False)
             if m.dtype.kind not in "iuf":  # strings, complex, records: casting would hide what is wrong
