@@ -663,6 +663,7 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
         "tag.yaml": ("!!python/object/apply:os.system [echo hello]\n", "not YAML: could not determine a constructor"),
         "spaces.yaml": (ros1_text.replace("/base_link", "base link"), "'base link' holds spaces"),
         "empty.yaml": ("", "cannot read a 4x4 matrix"),
+        "huge.yaml": ("#" * (1 << 20) + "\n", "1048577 bytes, more than a calibration holds"),
         # another JSON file of the toolkit's given by mistake
         "camera.json": (json.dumps({"color_intrinsics": {}, "recordings": {}}),
                         "not a calibration: no 4x4 matrix, translation with a quaternion or easy_handeye parameters, "
