@@ -30,8 +30,9 @@ def _frame_name(ctx, param, value):
 def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame):
     """Write detect and regions output folders as one MCAP of ROS 2 CDR messages: colour image,
     labelled clouds (PointCloud2: x y z rgb radius label), pick poses (PoseStamped) and markers
-    (MarkerArray: approach arrows, cup discs) per frame, in the camera's frame (and the base's with
-    --camera-to-base)."""
+    (MarkerArray: approach arrows, cup discs) per frame, in the camera's frame, and in the base's
+    with --camera-to-base or for picks that regions put in it (with one /tf_static between the
+    two frames when the transform is known)."""
     hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
     if hand_eye is not None:  # its names, unless the flags say otherwise (without: the picks' own)
         camera_frame = camera_frame or hand_eye.camera_frame
