@@ -32,7 +32,7 @@ def command(recording, as_json, **kwargs):
         if as_json:
             click.echo(json.dumps(to_jsonable(cloud), indent=2))
             return
-        box = (" to ".join("[" + ", ".join(f"{v:.4f}" for v in cloud[k]) + "]" for k in ("min_m", "max_m"))
+        box = (" to ".join(_vector(cloud[k]) for k in ("min_m", "max_m"))
                if cloud["min_m"] is not None else "none")
         rng = f"{cloud['median_range_m']:.4f} m" if cloud["median_range_m"] is not None else "none"
         click.echo(f"{cloud['path']}  ({cloud['format']} cloud)\n  {cloud['points']} points, "
@@ -70,9 +70,13 @@ def command(recording, as_json, **kwargs):
                    f"{s['distortion_model']}")
     ext = summary["depth_to_color"]
     if ext:
-        t = ", ".join(f"{v:.5f}" for v in ext["translation"])
-        q = ", ".join(f"{v:.5f}" for v in ext["rotation_xyzw"])
-        click.echo(f"  depth->colour: t = [{t}] m, q(xyzw) = [{q}]")
+        click.echo(f"  depth->colour: t = {_vector(ext['translation'], 5)} m, "
+                   f"q(xyzw) = {_vector(ext['rotation_xyzw'], 5)}")
+
+
+def _vector(values, digits: int = 4) -> str:
+    """``[a, b, c]`` with ``digits`` decimals."""
+    return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
 
 def _echo_calibration(doc: dict, as_json: bool) -> None:
@@ -82,17 +86,14 @@ def _echo_calibration(doc: dict, as_json: bool) -> None:
         click.echo(json.dumps(to_jsonable(doc), indent=2))
         return
 
-    def vector(v):
-        return "[" + ", ".join(f"{x:.4f}" for x in v) + "]"
-
     named = doc["base_frame"] or doc["camera_frame"]
     frames = f"{doc['base_frame'] or '?'} <- {doc['camera_frame'] or '?'}" if named else "frames not named"
     click.echo(f"{doc['path']}  ({doc['form']} calibration, {frames})\n"
-               f"  camera at {vector(doc['camera_position_m'])} m in the base frame, "
+               f"  camera at {_vector(doc['camera_position_m'])} m in the base frame, "
                f"{doc['distance_m']:.4f} m from its origin\n"
-               f"  looks along {vector(doc['optical_axis'])} (the optical z axis), {doc['down_angle_deg']:.1f} deg "
+               f"  looks along {_vector(doc['optical_axis'])} (the optical z axis), {doc['down_angle_deg']:.1f} deg "
                f"from the base's -z (straight down when the base's z is up)\n"
-               f"  rotation q(xyzw) = {vector(doc['rotation_xyzw'])}")
+               f"  rotation q(xyzw) = {_vector(doc['rotation_xyzw'])}")
 
 
 def _echo_listing(listing: TopicListing, as_json: bool) -> None:
