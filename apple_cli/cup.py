@@ -263,6 +263,26 @@ def contact(object_radius_mm: float, cup_curvature_mm: float, port_diameter_mm: 
                    2.0 * math.pi * R * R * (1.0 - sin_t))
 
 
+def lip_problem(curvature_mm: float, rim_diameter_mm: float) -> str | None:
+    """Why a lip of curvature radius R_vs cannot end in a rim of diameter D_s, or None.
+
+    The lip is a zone of a sphere of radius R_vs and the rim its outer edge, a circle on that
+    sphere; no circle on a sphere is wider than its equator, so D_s / 2 <= R_vs.
+
+    Args:
+        curvature_mm: R_vs.
+        rim_diameter_mm: D_s.
+
+    Returns:
+        A message for the user, or None for a cup that can be made.
+    """
+    if rim_diameter_mm / 2.0 > curvature_mm:
+        return (f"a lip of curvature radius {curvature_mm:g} mm cannot end in a {rim_diameter_mm:g} mm rim: "
+                f"no circle on a sphere is wider than its equator, so R_vs must be at least D_s / 2 "
+                f"({rim_diameter_mm / 2.0:g} mm)")
+    return None
+
+
 def recommend_curvature(min_radius_mm: float, candidates) -> float:
     """The largest candidate R_vs below the smallest apple radius, so every apple is flatter
     than the lip and seals on the rim; the whole millimetre below it when no candidate fits."""
@@ -310,7 +330,8 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
 
     Raises:
         CupError: no weight to size from, settings that are not positive finite numbers (the
-            acceleration may be 0).
+            acceleration may be 0), a candidate lip that cannot end in the rim
+            (:func:`lip_problem`), or a smallest apple too small for any lip that can.
     """
     if not len(vacuum_mpa) or not len(curvatures_mm):
         raise CupError("vacuum levels and cup curvatures must be given")
@@ -319,6 +340,8 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
     rim_diameter_mm = require_number(rim_diameter_mm, "rim diameter (mm)", CupError, 0.0, above=True)
     vacuum_mpa = [require_number(v, "vacuum (MPa)", CupError, 0.0, above=True) for v in vacuum_mpa]
     curvatures_mm = [require_number(c, "cup curvature (mm)", CupError, 0.0, above=True) for c in curvatures_mm]
+    for problem in filter(None, (lip_problem(c, rim_diameter_mm) for c in curvatures_mm)):
+        raise CupError(problem)
     if max_weight_g is not None:
         max_weight_g = require_number(max_weight_g, "--max-weight-g", CupError, 0.0, above=True)
     if min_radius_mm is not None:
@@ -346,6 +369,10 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
         raise CupError(f"the port needs {chosen_port:g} mm, not less than the {rim_diameter_mm:g} mm rim: "
                        "raise the vacuum or the rim diameter")
     chosen_curv = recommend_curvature(smallest, curvatures_mm)
+    if lip_problem(chosen_curv, rim_diameter_mm):  # no candidate lay under the smallest apple's radius
+        raise CupError(f"no lip suits both the smallest apple and the {rim_diameter_mm:g} mm rim: it must be "
+                       f"flatter than the apple (R_vs under {smallest:g} mm) and reach the rim (at least "
+                       f"{rim_diameter_mm / 2.0:g} mm); give a smaller --rim-diameter-mm")
     recommended = {"port_diameter_mm": chosen_port, "rim_diameter_mm": rim_diameter_mm,
                    "curvature_radius_mm": chosen_curv,
                    "reason": (f"port holds {heaviest:g} g at {min(vacuum_mpa):g} MPa; lip radius below the "

@@ -35,6 +35,7 @@ from scipy import sparse
 from scipy.spatial import cKDTree
 
 from apple_cli.camera import rotation_to_quaternion
+from apple_cli.cup import lip_problem
 from apple_cli.errors import AppleSuctionError, require_number
 
 METHODS = ("robust", "paper")
@@ -824,7 +825,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
 
     Raises:
         RegionsError: ``points`` is not (N, 3), the method is unknown, a cup size is not a
-            positive finite number, the pick margin, the confidence, the noise floor or the
+            positive finite number, a lip that cannot end in the rim
+            (:func:`apple_cli.cup.lip_problem`), the pick margin, the confidence, the noise floor or the
             number of alternatives is negative (or not finite), or the points' median distance from
             the camera is beyond ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres,
             not metres).
@@ -833,6 +835,9 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
     cup_curvature_mm = require_number(cup_curvature_mm, "cup curvature (mm)", RegionsError, 0.0, above=True)
     cup_diameter_mm = require_number(cup_diameter_mm, "cup diameter (mm)", RegionsError, 0.0, above=True)
+    problem = lip_problem(cup_curvature_mm, cup_diameter_mm)
+    if problem:
+        raise RegionsError(problem)
     margin = pick_margin(cup_diameter_mm, pick_margin_mm)
     request = margin_request("robust", confidence, noise_floor)  # given values are checked for either method
     if request["margins"] == "fixed":

@@ -304,3 +304,20 @@ def test_list_flags_take_several_values(tmp_path):
     assert doc["settings"]["curvatures_mm"] == [20.0, 22.0, 24.0]
     assert doc["recommended"]["curvature_radius_mm"] == 24.0
     assert CliRunner().invoke(cli, ["design-cup", "--curvature-mm", "x", "-o", str(tmp_path)]).exit_code == 2
+
+
+def test_a_lip_must_be_able_to_end_in_its_rim(tmp_path):
+    # the rim is a circle on the lip's sphere, so D_s / 2 <= R_vs; a hemisphere (equality) is a cup
+    from apple_cli.cup import lip_problem
+
+    assert lip_problem(15.0, 30.0) is None and lip_problem(25.0, 30.0) is None
+    assert "at least D_s / 2 (15 mm)" in lip_problem(14.9, 30.0)
+    with pytest.raises(CupError, match="lip of curvature radius 10 mm cannot end in a 30 mm rim"):
+        design_cup(curvatures_mm=(10.0, 25.0))
+    # apples smaller than half the rim: any lip flatter than them is too curved for the rim
+    with pytest.raises(CupError, match="R_vs under 14.5 mm.*at least 15 mm"):
+        design_cup(min_radius_mm=14.5)
+    assert design_cup(min_radius_mm=14.5, rim_diameter_mm=20.0).recommended["curvature_radius_mm"] == 14.0
+    r = CliRunner().invoke(cli, ["design-cup", "--curvature-mm", "12", "25", "-o", str(tmp_path / "c")])
+    assert r.exit_code == 2 and "--curvature-mm, --rim-diameter-mm: a lip of curvature radius 12 mm" in r.output
+    assert not (tmp_path / "c").exists()

@@ -45,6 +45,20 @@ def test_labels_flip_at_cup_curvature(method):
     assert not label_cloud(pts, cup_curvature_mm=26.0, method="paper").label.any()
 
 
+def test_a_cup_whose_lip_cannot_reach_its_rim_is_refused(tmp_path):
+    # the rim is a circle on the lip's sphere: R_vs >= D_s / 2 (a 30 mm rim needs 15 mm)
+    pts = sphere_view(0.04)
+    assert label_cloud(pts, cup_curvature_mm=15.0, cup_diameter_mm=30.0).label.all()
+    for method in ("robust", "paper"):
+        with pytest.raises(RegionsError, match="at least D_s / 2 [(]15 mm[)]"):
+            label_cloud(pts, cup_curvature_mm=14.0, cup_diameter_mm=30.0, method=method)
+    write_ply(tmp_path / "a.ply", PointCloud(pts))
+    r = CliRunner().invoke(cli, ["regions", str(tmp_path / "a.ply"), "-o", str(tmp_path / "out"),
+                                 "--cup-diameter-mm", "60"])
+    assert r.exit_code == 2 and "a lip of curvature radius 25 mm cannot end in a 60 mm rim" in r.output
+    assert not (tmp_path / "out").exists()
+
+
 def test_robust_is_unbiased_under_d435_noise_where_paper_is_not():
     pts = sphere_view(0.035, sigma=0.0023, n=3000)
     robust = label_cloud(pts)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 
 import click
@@ -43,13 +44,29 @@ def output_dir_option(f):
                         help="Output folder (created when missing).")(f)
 
 
+def require_lip(curvatures_mm, rim_diameter_mm: float, flags: str) -> None:
+    """A usage error when a lip given on the command line cannot end in the rim given with it
+    (:func:`apple_cli.cup.lip_problem`); ``flags`` names the two options."""
+    from apple_cli.cup import lip_problem
+
+    for problem in filter(None, (lip_problem(c, rim_diameter_mm) for c in curvatures_mm)):
+        raise click.UsageError(f"{flags}: {problem}")
+
+
 def cup_options(f):
-    """``--cup-curvature-mm --cup-diameter-mm``."""
-    f = click.option("--cup-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=1.0),
-                     help="Outer rim diameter D_s of the cup; neighbourhoods are D_s/2 in radius.")(f)
-    f = click.option("--cup-curvature-mm", default=25.0, show_default=True, type=FiniteFloatRange(min=1.0),
-                     help="Curvature radius R_vs of the cup's lip.")(f)
-    return f
+    """``--cup-curvature-mm --cup-diameter-mm``; a lip that cannot end in the rim is a usage error."""
+    command = f
+
+    @functools.wraps(command)
+    def checked(*args, **kwargs):
+        require_lip([kwargs["cup_curvature_mm"]], kwargs["cup_diameter_mm"], "--cup-curvature-mm, --cup-diameter-mm")
+        return command(*args, **kwargs)
+
+    checked = click.option("--cup-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=1.0),
+                           help="Outer rim diameter D_s of the cup; neighbourhoods are D_s/2 in radius.")(checked)
+    return click.option("--cup-curvature-mm", default=25.0, show_default=True, type=FiniteFloatRange(min=1.0),
+                        help="Curvature radius R_vs of the cup's lip (at least D_s/2: a lip's rim is a circle on "
+                             "its sphere).")(checked)
 
 
 def margin_options(f):
