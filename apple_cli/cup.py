@@ -372,7 +372,8 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
     if lip_problem(chosen_curv, rim_diameter_mm):  # no candidate lay under the smallest apple's radius
         raise CupError(f"no lip suits both the smallest apple and the {rim_diameter_mm:g} mm rim: it must be "
                        f"flatter than the apple (R_vs under {smallest:g} mm) and reach the rim (at least "
-                       f"{rim_diameter_mm / 2.0:g} mm); give a smaller --rim-diameter-mm")
+                       f"{rim_diameter_mm / 2.0:g} mm); give a smaller --rim-diameter-mm (or --min-radius-mm, if "
+                       f"that radius was mismeasured)")
     recommended = {"port_diameter_mm": chosen_port, "rim_diameter_mm": rim_diameter_mm,
                    "curvature_radius_mm": chosen_curv,
                    "reason": (f"port holds {heaviest:g} g at {min(vacuum_mpa):g} MPa; lip radius below the "
