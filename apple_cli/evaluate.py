@@ -183,6 +183,20 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
     return written
 
 
+def _require_truth_cup(truth: SceneTruth, rec_path: Path, cup_diameter_mm: float) -> None:
+    """Refuse to score labels for a cup other than the one the truth labels the surface for:
+    its radii come from patches of ``truth_patch_m`` (D_s / 2), and a wider or narrower cup
+    seals on other surface."""
+    patch = truth.summary.get("truth_patch_m")
+    if not (_numbers([patch], 1) and patch > 0):
+        raise EvaluationError(f"{scene_truth_dir(rec_path)}: inconsistent synth truth (truth.json has no "
+                              f"truth_patch_m)")
+    if abs(2000.0 * patch - cup_diameter_mm) > 1e-6:
+        raise EvaluationError(f"{rec_path}: its truth labels the surface under a {2000.0 * patch:g} mm cup (patches "
+                              f"of {1000.0 * patch:g} mm), not under a {cup_diameter_mm:g} mm one: score with "
+                              f"--cup-diameter-mm {2000.0 * patch:g}")
+
+
 def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_mm: float = 25.0,
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
                      fuse: int = 1, noise_free_points: bool = False, groups: int = 1,
@@ -218,7 +232,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         ``noise_floor_median`` what the clouds used (``robust``; under ``auto`` each cloud's own).
 
     Raises:
-        EvaluationError: a recording without truth or without enough frames.
+        EvaluationError: a recording without truth or without enough frames, or whose truth
+            was computed for another cup diameter than ``cup_diameter_mm``.
     """
     from apple_cli.detect.stage import fused_frames
     from apple_cli.recordings import open_recording
@@ -228,6 +243,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     rerr, picks, jitter, noise, used, full = [], [], [], [], [], []
     for rec_path in scenes:
         truth = load_truth(scene_truth_dir(rec_path))
+        _require_truth_cup(truth, rec_path, cup_diameter_mm)
         stop = frame_index + fuse * groups
         with open_recording(rec_path) as rec:
             frames = list(rec.frames(start=frame_index, stop=stop))

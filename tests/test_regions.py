@@ -928,6 +928,17 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     assert paper["noise_mm_median"] is None
 
 
+def test_evaluate_regions_scores_only_the_cup_its_truth_is_for(synth_noisy):
+    # synth's truth labels the surface under the 30 mm cup (15 mm patches); a 40 mm cup seals
+    # on other surface, so its labels cannot be scored against that truth
+    out, _ = synth_noisy
+    r = CliRunner().invoke(cli, ["evaluate-regions", str(out / "scene_0000.bag"), "--cup-diameter-mm", "40"])
+    lines = r.output.strip().splitlines()
+    assert r.exit_code == 1 and len(lines) == 1
+    assert lines[0].endswith("under a 30 mm cup (patches of 15 mm), not under a 40 mm one: score with "
+                             "--cup-diameter-mm 30")
+
+
 def test_pick_jitter_between_frames(tmp_path, synth_noisy):
     # identical frames give identical picks; noisy frames move them by a measured amount
     from apple_cli.evaluate import evaluate_regions
