@@ -928,15 +928,25 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     assert paper["noise_mm_median"] is None
 
 
-def test_evaluate_regions_scores_only_the_cup_its_truth_is_for(synth_noisy):
+def test_evaluate_regions_scores_only_the_cup_its_truth_is_for(synth_noisy, tmp_path):
     # synth's truth labels the surface under the 30 mm cup (15 mm patches); a 40 mm cup seals
     # on other surface, so its labels cannot be scored against that truth
+    import shutil
+
     out, _ = synth_noisy
     r = CliRunner().invoke(cli, ["evaluate-regions", str(out / "scene_0000.bag"), "--cup-diameter-mm", "40"])
     lines = r.output.strip().splitlines()
     assert r.exit_code == 1 and len(lines) == 1
     assert lines[0].endswith("under a 30 mm cup (patches of 15 mm), not under a 40 mm one: score with "
                              "--cup-diameter-mm 30")
+    # a truth that does not say its patch cannot be scored at all
+    shutil.copy(out / "scene_0000.bag", tmp_path)
+    shutil.copytree(out / "scene_0000.truth", tmp_path / "scene_0000.truth")
+    summary = json.loads((tmp_path / "scene_0000.truth" / "truth.json").read_text())
+    del summary["truth_patch_m"]
+    (tmp_path / "scene_0000.truth" / "truth.json").write_text(json.dumps(summary))
+    r = CliRunner().invoke(cli, ["evaluate-regions", str(tmp_path / "scene_0000.bag")])
+    assert r.exit_code == 1 and r.output.strip().endswith("inconsistent synth truth (truth.json has no truth_patch_m)")
 
 
 def test_pick_jitter_between_frames(tmp_path, synth_noisy):

@@ -21,7 +21,7 @@ from apple_cli.fileio import write_json, write_text
 @click.option("--rim-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
               help="Outer rim diameter D_s.")
 @click.option("--curvature-mm", multiple=True, type=FiniteFloatRange(min=0, min_open=True),
-              default=(25.0, 30.0, 35.0), show_default=True, help="Candidate lip curvature radii R_vs.")
+              default=(25.0, 30.0, 35.0), show_default=True, help="Candidate lip curvature radii R_vs (each at least half the rim diameter).")
 @click.option("--max-weight-g", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="Size for this weight instead of the heaviest measured apple.")
 @click.option("--min-radius-mm", type=FiniteFloatRange(min=0, min_open=True), default=None,
