@@ -263,23 +263,24 @@ def contact(object_radius_mm: float, cup_curvature_mm: float, port_diameter_mm: 
                    2.0 * math.pi * R * R * (1.0 - sin_t))
 
 
-def lip_problem(curvature_mm: float, rim_diameter_mm: float) -> str | None:
+def lip_problem(curvature_mm, rim_diameter_mm: float) -> str | None:
     """Why a lip of curvature radius R_vs cannot end in a rim of diameter D_s, or None.
 
     The lip is a zone of a sphere of radius R_vs and the rim its outer edge, a circle on that
     sphere; no circle on a sphere is wider than its equator, so D_s / 2 <= R_vs.
 
     Args:
-        curvature_mm: R_vs.
+        curvature_mm: R_vs, or several candidates (the first that cannot is named).
         rim_diameter_mm: D_s.
 
     Returns:
-        A message for the user, or None for a cup that can be made.
+        A message for the user, or None for cups that can be made.
     """
-    if rim_diameter_mm / 2.0 > curvature_mm:
-        return (f"a lip of curvature radius {curvature_mm:g} mm cannot end in a {rim_diameter_mm:g} mm rim: "
-                f"no circle on a sphere is wider than its equator, so R_vs must be at least D_s / 2 "
-                f"({rim_diameter_mm / 2.0:g} mm)")
+    for c in np.atleast_1d(curvature_mm).tolist():
+        if rim_diameter_mm / 2.0 > c:
+            return (f"a lip of curvature radius {c:g} mm cannot end in a {rim_diameter_mm:g} mm rim: no circle "
+                    f"on a sphere is wider than its equator, so R_vs must be at least D_s / 2 "
+                    f"({rim_diameter_mm / 2.0:g} mm)")
     return None
 
 
@@ -340,7 +341,8 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
     rim_diameter_mm = require_number(rim_diameter_mm, "rim diameter (mm)", CupError, 0.0, above=True)
     vacuum_mpa = [require_number(v, "vacuum (MPa)", CupError, 0.0, above=True) for v in vacuum_mpa]
     curvatures_mm = [require_number(c, "cup curvature (mm)", CupError, 0.0, above=True) for c in curvatures_mm]
-    for problem in filter(None, (lip_problem(c, rim_diameter_mm) for c in curvatures_mm)):
+    problem = lip_problem(curvatures_mm, rim_diameter_mm)
+    if problem:
         raise CupError(problem)
     if max_weight_g is not None:
         max_weight_g = require_number(max_weight_g, "--max-weight-g", CupError, 0.0, above=True)

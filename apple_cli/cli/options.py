@@ -45,11 +45,12 @@ def output_dir_option(f):
 
 
 def require_lip(curvatures_mm, rim_diameter_mm: float, flags: str) -> None:
-    """A usage error when a lip given on the command line cannot end in the rim given with it
-    (:func:`apple_cli.cup.lip_problem`); ``flags`` names the two options."""
+    """A usage error when a lip given on the command line (one or several) cannot end in the rim
+    given with it (:func:`apple_cli.cup.lip_problem`); ``flags`` names the two options."""
     from apple_cli.cup import lip_problem
 
-    for problem in filter(None, (lip_problem(c, rim_diameter_mm) for c in curvatures_mm)):
+    problem = lip_problem(curvatures_mm, rim_diameter_mm)
+    if problem:
         raise click.UsageError(f"{flags}: {problem}")
 
 
@@ -59,7 +60,7 @@ def cup_options(f):
 
     @functools.wraps(command)
     def checked(*args, **kwargs):
-        require_lip([kwargs["cup_curvature_mm"]], kwargs["cup_diameter_mm"], "--cup-curvature-mm, --cup-diameter-mm")
+        require_lip(kwargs["cup_curvature_mm"], kwargs["cup_diameter_mm"], "--cup-curvature-mm, --cup-diameter-mm")
         return command(*args, **kwargs)
 
     checked = click.option("--cup-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=1.0),
