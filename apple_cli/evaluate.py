@@ -250,8 +250,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         if len(frames) < fuse * groups:
             raise EvaluationError(f"{rec_path}: has no frames {frame_index} to {stop - 1}")
         positions: dict[int, list] = {}
-        for group, depth in fused_frames(frames, fuse):
-            for k, pts in _scored_clouds(replace(group, depth=depth, _registered=None), truth,
+        for fused in fused_frames(frames, fuse):
+            for k, pts in _scored_clouds(replace(fused.frame, depth=fused.depth, _registered=None), truth,
                                          noise_free_points).items():
                 if len(pts) < min_points:
                     continue

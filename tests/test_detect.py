@@ -181,6 +181,63 @@ def test_fusing_frames_lowers_depth_noise(tmp_path):
     assert fused < single / 1.4  # the white part falls as sqrt(N); the correlated part does not
 
 
+def shifted(depth, dx, dy=0.0):
+    """A depth image translated by (dx, dy) pixels (holes where nothing comes in)."""
+    import cv2
+
+    return cv2.warpAffine(depth, np.float32([[1, 0, dx], [0, 1, dy]]), depth.shape[::-1], flags=cv2.INTER_NEAREST)
+
+
+def test_depth_shift_reads_the_real_d435_frames_still_and_their_moves():
+    from rosbags.highlevel import AnyReader
+
+    from apple_cli.detect.stage import depth_shift_px
+    from apple_cli.recordings.images import decode_depth
+
+    with AnyReader([FIXTURE]) as reader:  # both depth frames (the reader pairs only one with colour)
+        conns = [c for c in reader.connections if c.topic.endswith("Depth_0/image/data")]
+        first, second = [decode_depth(reader.deserialize(raw, c.msgtype), 0.001).astype(np.float32)
+                         for c, _, raw in reader.messages(connections=conns)]
+    assert depth_shift_px(first, second) < 0.35  # the same office, a new noise draw: 0.29
+    for dx, dy in ((2, 0), (0, 3), (4, -3)):  # read at half resolution: to about a tenth
+        assert depth_shift_px(first, shifted(second, dx, dy)) == pytest.approx(np.hypot(dx, dy), rel=0.15, abs=0.1)
+    assert np.isnan(depth_shift_px(first, np.zeros_like(first)))  # no depth: cannot tell
+
+
+def test_fusing_leaves_out_the_frames_a_belt_moved(tmp_path):
+    """A belt that carries the apples 8 mm (4 depth pixels) over a still table between frames 0
+    and 1: ``--fuse 3`` fuses frame 0 alone, says so, and gives frame 0's own clouds; the same
+    scene kept still fuses all three without a word."""
+    from dataclasses import replace
+
+    from apple_cli.recordings.realsense_bag import write_realsense_bag
+    from apple_cli.synth.scene import (COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR, make_scene, noisy_depth,
+                                       render_scene)
+
+    spec = make_scene(11, 3, 4)
+    still = render_scene(spec, truth=False)
+    carried = render_scene(replace(spec, apples=[replace(a, centre=a.centre + [0.008, 0, 0]) for a in spec.apples]),
+                           truth=False)
+    for name, scenes in (("belt", (still, carried, carried)), ("still", (still, still, still))):
+        frames = [(1000 + k * 33_333_333, r.color, noisy_depth(r, k)) for k, r in enumerate(scenes)]
+        write_realsense_bag(tmp_path / f"{name}.bag", frames, COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR)
+    belt, still_out, alone = tmp_path / "belt_out", tmp_path / "still_out", tmp_path / "alone"
+    said = run_detect([tmp_path / "belt.bag", "-o", belt, "--detector", "color", "--fuse", "3"]).stderr
+    assert "Warning" in said and "moved within 1 of 1 fused group(s)" in said and "2 frame(s) were left out" in said
+    moved = json.loads((belt / "camera.json").read_text())["recordings"]["belt"]["fuse_moved"]
+    assert moved["groups"] == 1 and moved["frames_left_out"] == 2
+    assert moved["largest_shift_px"] == pytest.approx(0.008 * DEPTH_INTRINSICS.fx / 0.78, abs=0.5)
+    run_detect([tmp_path / "belt.bag", "-o", alone, "--detector", "color", "--frames", "0:1"])
+    clouds = sorted(p.name for p in (alone / "clouds").iterdir())
+    assert len(clouds) >= 3 and clouds == sorted(p.name for p in (belt / "clouds").iterdir())
+    assert all((belt / "clouds" / c).read_bytes() == (alone / "clouds" / c).read_bytes() for c in clouds)
+    said = run_detect([tmp_path / "still.bag", "-o", still_out, "--detector", "color", "--fuse", "3"]).stderr
+    assert "Warning" not in said
+    assert "fuse_moved" not in json.loads((still_out / "camera.json").read_text())["recordings"]["still"]
+    fused = (still_out / "clouds" / clouds[0].replace("belt", "still")).read_bytes()
+    assert fused != (alone / "clouds" / clouds[0]).read_bytes()  # three frames' median depth
+
+
 def test_plain_image_gives_boxes_and_masks(tmp_path):
     photo = real("ecopom_fuji_orchard_1_0m_P1.png")
     out = tmp_path / "out"

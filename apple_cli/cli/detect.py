@@ -6,7 +6,7 @@ import click
 
 from apple_cli.cli.options import (FiniteFloatRange, batch_options, finish_batch, frame_range, model_options,
                                    output_dir_option, progress, topic_options, topic_overrides)
-from apple_cli.detect.stage import DetectOptions, detect_batch
+from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_warning
 
 MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a millimetre flag
 
@@ -21,7 +21,8 @@ MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a m
               help="Frames A (inclusive) to B (exclusive), from 0.")
 @click.option("--every", default=1, show_default=True, type=click.IntRange(min=1), help="Every N-th frame.")
 @click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
-              help="Static scenes: fuse N consecutive frames (per-pixel median depth).")
+              help="Static scenes: fuse N consecutive frames (per-pixel median depth); a frame in which the "
+                   "scene moved against the group's first is left out, with a warning.")
 @click.option("--min-depth-mm", default=100.0, show_default=True, type=FiniteFloatRange(min=0))
 @click.option("--max-depth-mm", default=3000.0, show_default=True, type=FiniteFloatRange(min=0))
 @topic_options
@@ -42,8 +43,9 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
     results, failures = detect_batch(inputs, output, opts, topic_overrides(topics), jobs, dask, force, progress)
     done = [r for r in results if r is not None]
     for r in done:
-        if r["camera"].get("note"):
-            click.echo(f"Warning: {r['camera']['path']}: {r['camera']['note']}", err=True)
+        for said in (r["camera"].get("note"), fuse_warning(r["camera"])):
+            if said:
+                click.echo(f"Warning: {r['camera']['path']}: {said}", err=True)
     if done:
         skipped = sum(r["skipped"] for r in done)
         click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) "

@@ -12,6 +12,7 @@ import io
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,12 +22,18 @@ from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_image, unreadable
 
+if TYPE_CHECKING:
+    from apple_cli.recordings.frame import Frame
+
 # the contract's columns, then the recording's name (which input a row came from)
 DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "score", "n_points", "cloud",
                      "recording"]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 MIN_CLOUD_POINTS = 30
 MAX_NET_SIZE = 4096  # a YOLO input past 4K is a typo, and its tensors would not fit in memory
+# a later frame whose depth moved more than this against its group's first is not fused: a still
+# scene reads under 0.35 px, and 1 depth pixel is about 2 mm at 0.8 m
+FUSE_MAX_SHIFT_PX = 1.0
 
 
 def net_size_problem(size: int) -> str | None:
@@ -101,18 +108,85 @@ def recording_name(path: Path) -> str:
     return path.name if path.is_dir() else path.stem
 
 
-def fused_frames(frames, n: int):
-    """Consecutive groups of ``n`` frames as one: ``(first frame, depth)`` with the colour of
-    the first and, as depth, the per-pixel median of the valid recorded depths (a pixel needs
-    valid depth in half the frames)."""
+@dataclass(frozen=True)
+class FusedGroup:
+    """Consecutive frames fused into one (:func:`fused_frames`).
+
+    Attributes:
+        frame: the group's first frame; its colour, index and stamp are the group's.
+        depth: the per-pixel median depth of the frames kept (the first frame's own depth when
+            no other was kept).
+        left_out: ``(frame index, shift in depth pixels)`` of each frame that had moved against
+            the first by more than the limit, and so was not fused.
+    """
+
+    frame: Frame
+    depth: np.ndarray
+    left_out: tuple[tuple[int, float], ...] = ()
+
+
+def fused_frames(frames, n: int, max_shift_px: float = FUSE_MAX_SHIFT_PX):
+    """Consecutive groups of ``n`` frames as one :class:`FusedGroup`: the colour of the first
+    and, as depth, the per-pixel median of the valid recorded depths (a pixel needs valid depth
+    in half the frames fused). A frame whose depth moved more than ``max_shift_px`` against the
+    group's first (:func:`depth_shift_px`: a bumped camera, a belt that carried the apples) is
+    left out, so the depth stays that of the colour image and its stamp."""
     group = []
     for f in frames:
         group.append(f)
         if len(group) == n:
-            yield group[0], fuse_depths([g.depth for g in group])
+            yield _fuse_group(group, max_shift_px)
             group = []
     if group:
-        yield group[0], fuse_depths([g.depth for g in group])
+        yield _fuse_group(group, max_shift_px)
+
+
+def _fuse_group(group: list, max_shift_px: float) -> FusedGroup:
+    first, kept, left_out = group[0], [group[0].depth], []
+    for f in group[1:]:
+        shift = depth_shift_px(first.depth, f.depth)
+        if shift > max_shift_px:  # NaN (cannot tell) fuses, as before the check
+            left_out.append((int(f.index), round(shift, 2)))
+        else:
+            kept.append(f.depth)
+    return FusedGroup(first, fuse_depths(kept), tuple(left_out))
+
+
+def depth_shift_px(reference: np.ndarray, depth: np.ndarray) -> float:
+    """How far the scene in ``depth`` has moved against ``reference`` (two depth images of one
+    camera, metres, 0 = no depth), in pixels: the translation their phase correlation finds.
+
+    Measured at half resolution, to about a tenth of the shift. A still scene reads under a
+    third of a pixel (the real D435 fixture's two frames: 0.29; still synth frames 0.03-0.32,
+    at noise x1.5 and 1.2 m too), and a belt that carries the apples over a still table reads
+    its travel. One apple that rolls among still ones hardly moves it.
+
+    Returns:
+        The shift's length in pixels; NaN when either image has depth at under 5 % of its
+        pixels (too little to tell).
+    """
+    import cv2
+
+    valid, other = reference > 0, depth > 0
+    if valid.mean() < 0.05 or other.mean() < 0.05:
+        return float("nan")
+    fill = float(np.median(reference[valid]))  # holes read as a flat background in both
+    # at half resolution: a third of the time, and a tenth of a pixel's precision is not needed
+    a, b = (cv2.resize(np.where(ok, d, fill).astype(np.float32), None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+            for d, ok in ((reference, valid), (depth, other)))
+    window = cv2.createHanningWindow((a.shape[1], a.shape[0]), cv2.CV_32F)
+    (dx, dy), _ = cv2.phaseCorrelate(a, b, window)
+    return 2.0 * float(np.hypot(dx, dy))
+
+
+def fuse_warning(camera: dict) -> str | None:
+    """What ``detect`` says of a recording whose fused groups left frames out (None: none did)."""
+    moved = camera.get("fuse_moved")
+    if not moved:
+        return None
+    return (f"the scene moved within {moved['groups']} of {moved['of_groups']} fused group(s) (up to "
+            f"{moved['largest_shift_px']:g} depth pixels from a group's first frame); {moved['frames_left_out']} "
+            f"frame(s) were left out of their fusion (--fuse needs a still camera and still apples)")
 
 
 def fuse_depths(depths: list[np.ndarray]) -> np.ndarray:
@@ -301,7 +375,12 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
     plane = plane_c = None
     camera = None
     with open_recording(path, overrides) as rec:
-        for frame, raw in fused_frames(rec.frames(o.start, o.stop, o.every), o.fuse):
+        groups, moved = 0, []
+        for fused in fused_frames(rec.frames(o.start, o.stop, o.every), o.fuse):
+            frame, raw = fused.frame, fused.depth
+            groups += 1
+            if fused.left_out:
+                moved.append(fused.left_out)
             if camera is None:
                 camera = {"path": str(path), "color_intrinsics": frame.color_intrinsics.as_dict(),
                           "depth_units": rec.summary().depth_units_m,
@@ -326,6 +405,10 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                               f"depth image(s))")
     if camera is None:
         raise DetectError(f"{path}: no colour frame paired with depth in the selected range")
+    if moved:
+        camera["fuse_moved"] = {"groups": len(moved), "of_groups": groups,
+                                "frames_left_out": sum(map(len, moved)),
+                                "largest_shift_px": max(shift for group in moved for _, shift in group)}
     if plane_c is not None:
         camera["table_plane"] = {"normal": plane_c.normal, "d": plane_c.d, "frame": "colour optical"}
     return rows, camera
