@@ -171,14 +171,23 @@ def write_report(folders, out: str | Path, figures: bool = True) -> dict:
 
 
 def _stage_notes(outputs: StageOutputs) -> list[str]:
-    """The summary's lines on the cup designs and force fits.
+    """The summary's lines on what ``detect`` warned of, the cup designs and the force fits.
 
     Raises:
-        ReportError: a ``cup_design.json`` or ``force_fit.json`` without the fields used here.
+        ReportError: a ``camera.json``, ``cup_design.json`` or ``force_fit.json`` without the
+            fields used here.
     """
+    from apple_cli.detect.stage import fuse_warning, read_camera_recordings
     from apple_cli.fileio import content_errors, read_json
 
     lines = []
+    for det in outputs.detect:
+        said = []
+        with content_errors(det / "camera.json", ReportError):
+            for name, cam in read_camera_recordings(det, ReportError).items():
+                said += [f"- {name}: {text}" for text in (cam.get("note"), fuse_warning(cam)) if text]
+        if said:
+            lines += ["", f"Warnings ({det}):"] + said
     for cup in outputs.cup:
         path = cup / "cup_design.json"
         with content_errors(path, ReportError):

@@ -15,6 +15,20 @@ def real(name: str) -> Path:
     pytest.skip(f"{REAL / name} not present")
 
 
+def fixture_depth_frames() -> list:
+    """Both depth frames of the real librealsense fixture, metres (float32, 0 = no depth): the
+    recording reader pairs only one of them with its single colour frame."""
+    import numpy as np
+    from rosbags.highlevel import AnyReader
+
+    from apple_cli.recordings.images import decode_depth
+
+    with AnyReader([FIXTURE]) as reader:
+        conns = [c for c in reader.connections if c.topic.endswith("Depth_0/image/data")]
+        return [decode_depth(reader.deserialize(raw, c.msgtype), 0.001).astype(np.float32)
+                for c, _, raw in reader.messages(connections=conns)]
+
+
 @pytest.fixture(scope="session")
 def synth_noise_free(tmp_path_factory):
     """One noise-free scene, bag and MCAP."""

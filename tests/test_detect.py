@@ -15,7 +15,7 @@ from apple_cli.detect.mask import masks_in_boxes
 from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_depths
 from apple_cli.evaluate import evaluate_detections
 from apple_cli.ply import read_ply
-from conftest import FIXTURE, real
+from conftest import FIXTURE, fixture_depth_frames, real
 
 
 def run_detect(args):
@@ -189,15 +189,9 @@ def shifted(depth, dx, dy=0.0):
 
 
 def test_depth_shift_reads_the_real_d435_frames_still_and_their_moves():
-    from rosbags.highlevel import AnyReader
-
     from apple_cli.detect.stage import depth_shift_px
-    from apple_cli.recordings.images import decode_depth
 
-    with AnyReader([FIXTURE]) as reader:  # both depth frames (the reader pairs only one with colour)
-        conns = [c for c in reader.connections if c.topic.endswith("Depth_0/image/data")]
-        first, second = [decode_depth(reader.deserialize(raw, c.msgtype), 0.001).astype(np.float32)
-                         for c, _, raw in reader.messages(connections=conns)]
+    first, second = fixture_depth_frames()
     assert depth_shift_px(first, second) < 0.35  # the same office, a new noise draw: 0.29
     for dx, dy in ((2, 0), (0, 3), (4, -3)):  # read at half resolution: to about a tenth
         assert depth_shift_px(first, shifted(second, dx, dy)) == pytest.approx(np.hypot(dx, dy), rel=0.15, abs=0.1)
@@ -236,6 +230,25 @@ def test_fusing_leaves_out_the_frames_a_belt_moved(tmp_path):
     assert "fuse_moved" not in json.loads((still_out / "camera.json").read_text())["recordings"]["still"]
     fused = (still_out / "clouds" / clouds[0].replace("belt", "still")).read_bytes()
     assert fused != (alone / "clouds" / clouds[0]).read_bytes()  # three frames' median depth
+    # the batch report repeats the warning; a hand-edited record of it is named, and a cached
+    # part whose record is spoilt is made again
+    from apple_cli.report import write_report
+
+    write_report([belt], tmp_path / "report", figures=False)
+    assert "- belt: the scene moved within 1 of 1 fused group(s)" in (tmp_path / "report" / "summary.md").read_text()
+    write_report([still_out], tmp_path / "still_report", figures=False)
+    assert "Warnings" not in (tmp_path / "still_report" / "summary.md").read_text()
+    camera_json = belt / "camera.json"
+    good = camera_json.read_text()
+    camera_json.write_text(good.replace('"largest_shift_px": ', '"largest_shift_px": "far", "was": '))
+    r = CliRunner().invoke(cli, ["report", str(belt), "-o", str(tmp_path / "bad_report")])
+    errors = [line for line in r.output.splitlines() if line.startswith("Error: ")]
+    assert r.exit_code == 1 and len(errors) == 1 and "camera.json" in errors[0] and "fuse_moved" in errors[0], r.output
+    assert not (tmp_path / "bad_report").exists()
+    part = belt / "parts" / "belt.json"
+    part.write_text(part.read_text().replace('"frames_left_out": 2', '"frames_left_out": "two"'))
+    said = run_detect([tmp_path / "belt.bag", "-o", belt, "--detector", "color", "--fuse", "3"]).stderr
+    assert "2 frame(s) were left out" in said and camera_json.read_text() == good
 
 
 def test_plain_image_gives_boxes_and_masks(tmp_path):

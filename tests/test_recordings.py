@@ -477,5 +477,9 @@ def test_two_cameras_in_one_recording(tmp_path):
         assert cam["topics"]["color"] == f"{ns}/color/image_raw"
         rows = (out / "detections.csv").read_text().splitlines()[1:]
         assert len(rows) == counts[ns]
+        res = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "report"), "--no-figures"])
+        assert res.exit_code == 0, res.output
+        said = "- both: 2 cameras recorded" in (tmp_path / "report" / "summary.md").read_text()
+        assert said == (not args)  # the report repeats the warning of the run it sums up
     res = CliRunner().invoke(cli, ["info", str(FIXTURE), "--camera", "/camera"])
     assert res.exit_code == 1 and "a librealsense .bag holds one camera" in res.output

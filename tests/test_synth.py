@@ -12,7 +12,7 @@ from apple_cli.cli import cli
 from apple_cli.evaluate import load_truth
 from apple_cli.recordings import open_recording
 
-from conftest import FIXTURE
+from conftest import fixture_depth_frames
 
 
 def temporal_noise_sd(a, b, near, far, rng):
@@ -30,15 +30,9 @@ def test_noise_model_matches_the_real_d435():
     # the real librealsense recording's two depth frames (an office, 640x480) against the synth
     # model sigma = z^2 0.08 / (fx_depth 0.05 m): real / model is 0.63, 1.03, 1.32 and 0.99 at
     # 0.6-0.75, 0.75-0.9, 0.9-1.2 and 1.2-1.6 m (the surfaces differ), 0.96 on average
-    from rosbags.highlevel import AnyReader
-
-    from apple_cli.recordings.images import decode_depth
     from apple_cli.synth.scene import depth_noise_sigma, make_scene, noisy_depth, render_scene
 
-    with AnyReader([FIXTURE]) as reader:  # both depth frames (the reader pairs only one with colour)
-        conns = [c for c in reader.connections if c.topic.endswith("Depth_0/image/data")]
-        frames = [np.rint(decode_depth(reader.deserialize(raw, c.msgtype), 0.001) * 1000)
-                  for c, _, raw in reader.messages(connections=conns)]
+    frames = [np.rint(d.astype(np.float64) * 1000) for d in fixture_depth_frames()]
     rng = np.random.default_rng(0)
     ratios = []
     for near, far in ((0.6, 0.75), (0.75, 0.9), (0.9, 1.2), (1.2, 1.6)):

@@ -180,10 +180,24 @@ def depth_shift_px(reference: np.ndarray, depth: np.ndarray) -> float:
 
 
 def fuse_warning(camera: dict) -> str | None:
-    """What ``detect`` says of a recording whose fused groups left frames out (None: none did)."""
+    """What ``detect`` says of a recording whose fused groups left frames out.
+
+    Args:
+        camera: the recording's entry in ``camera.json``.
+
+    Returns:
+        The warning; None when no frame was left out (no ``fuse_moved``).
+
+    Raises:
+        ValueError: a ``fuse_moved`` that is not what ``detect`` writes (a hand edit, say).
+    """
     moved = camera.get("fuse_moved")
-    if not moved:
+    if moved is None:
         return None
+    counts = ("groups", "of_groups", "frames_left_out")
+    if not (isinstance(moved, dict) and all(type(moved.get(k)) is int and moved[k] > 0 for k in counts)
+            and type(moved.get("largest_shift_px")) in (int, float) and np.isfinite(moved["largest_shift_px"])):
+        raise ValueError(f"fuse_moved {moved!r} is not what detect writes")
     return (f"the scene moved within {moved['groups']} of {moved['of_groups']} fused group(s) (up to "
             f"{moved['largest_shift_px']:g} depth pixels from a group's first frame); {moved['frames_left_out']} "
             f"frame(s) were left out of their fusion (--fuse needs a still camera and still apples)")
@@ -291,8 +305,16 @@ def _rows_and_camera(doc: dict) -> bool:
                 and all(isinstance(r[k], (int, float)) and not isinstance(r[k], bool)
                         for k in DETECTION_COLUMNS if k not in ("cloud", "recording")))
 
+    def warns(camera) -> bool:  # its warning can be said again
+        try:
+            fuse_warning(camera)
+        except ValueError:
+            return False
+        return True
+
     rows = doc.get("rows")
-    return isinstance(doc.get("camera"), dict) and isinstance(rows, list) and all(map(good, rows))
+    return (isinstance(doc.get("camera"), dict) and warns(doc["camera"]) and isinstance(rows, list)
+            and all(map(good, rows)))
 
 
 def _options_doc(opts: DetectOptions, overrides=None) -> dict:
