@@ -111,7 +111,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
             toolkit version (else its row is reused).
 
     Returns:
-        The row for ``regions.csv``.
+        The row for ``regions.csv`` (:func:`regions_row`).
 
     Raises:
         PlyError: an unreadable cloud.
@@ -152,6 +152,8 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
            "margins": request["margins"], "confidence": reg.confidence, "noise_floor": reg.noise_floor,
            "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
+    if reg.warnings:
+        doc["warnings"] = reg.warnings
 
     def in_base(p):
         return pose_in_frame(camera_to_base, p.position, p.approach, p.orientation_xyzw)
@@ -175,7 +177,8 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     alternative) has a finite ``position`` (in front of the camera) and unit ``approach`` of 3
     numbers and an ``orientation_xyzw`` of 4, in the camera frame and, when present, in
     ``base``; ``cup`` holds a positive ``diameter_mm``; a ``source`` is one
-    :func:`~apple_cli.ply.source_problem` accepts; a ``base_frame`` is a tf name.
+    :func:`~apple_cli.ply.source_problem` accepts; a ``base_frame`` is a tf name; ``warnings``,
+    when present, is a list of text.
 
     Args:
         path: the file.
@@ -220,6 +223,9 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     cup = doc.get("cup")
     if not (isinstance(cup, dict) and _is_finite_number(cup.get("diameter_mm")) and cup["diameter_mm"] > 0):
         raise error(f"{path}: cup.diameter_mm is not a positive number")
+    warnings = doc.get("warnings", [])
+    if not (isinstance(warnings, list) and all(isinstance(w, str) for w in warnings)):
+        raise error(f"{path}: warnings is not a list of text")
     return doc
 
 
@@ -244,7 +250,8 @@ def _is_finite_number(x) -> bool:
 
 
 def regions_row(doc: dict) -> dict:
-    """The ``regions.csv`` row of a ``pick.json`` document."""
+    """The ``regions.csv`` row of a ``pick.json`` document, and under ``warnings`` (not a
+    column) what ``regions`` warned of for the cloud."""
     def pose(side: dict | None, prefix: str) -> dict:
         side = side or {}
         values = [*(side.get("position") or [None] * 3), *(side.get("approach") or [None] * 3),
@@ -258,13 +265,13 @@ def regions_row(doc: dict) -> dict:
             "method": doc["method"], "noise_mm": doc.get("noise_mm"),
             "full_clearance": None if doc.get("full_clearance") is None else int(doc["full_clearance"]),
             **pose(doc.get("base"), "base_"), **(doc.get("source") or dict.fromkeys(SOURCE_FIELDS)),
-            "base_frame": doc.get("base_frame")}
+            "base_frame": doc.get("base_frame"), "warnings": doc.get("warnings", [])}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:
     """``regions.csv``: one row per cloud, floats to 6 decimals."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=REGIONS_COLUMNS, lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=REGIONS_COLUMNS, lineterminator="\n", extrasaction="ignore")  # warnings
     w.writeheader()
     for row in rows:
         w.writerow({k: (f"{v:.6f}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))

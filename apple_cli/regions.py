@@ -307,6 +307,8 @@ class Regions:
             noise gauge); None for ``paper`` or a cloud with too few points.
         pick_margin_mm: the clearance from unsuitable points the pick was asked to keep
             (``Pick.full_clearance`` says whether it did).
+        warnings: what looked wrong with the cloud while it was labelled
+            (:func:`not_one_apple`); empty when nothing did.
     """
 
     radius: np.ndarray
@@ -324,6 +326,7 @@ class Regions:
     confidence: float | None = None
     noise_floor: float | None = None
     pick_margin_mm: float | None = None
+    warnings: list[str] = field(default_factory=list)
 
     @property
     def suitable_fraction(self) -> float:
@@ -771,6 +774,28 @@ def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standar
 
 MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point near a camera
 MAX_MEDIAN_RANGE_M = 20.0  # a D435 sees to about 10 m: a cloud mostly farther is not in metres
+MAX_APPLE_SPAN_M = 0.2  # the largest apples are about 110 mm across: a wider cloud holds more
+
+
+def cloud_span_m(points: np.ndarray) -> float:
+    """The cloud's largest extent along the camera's x, y or z axis (m), from the 2nd to the
+    98th percentile so that a few stray points do not count; NaN for an empty cloud."""
+    if not len(points):
+        return float("nan")
+    lo, hi = np.percentile(points, [2, 98], axis=0)
+    return float(np.max(hi - lo))
+
+
+def not_one_apple(points: np.ndarray) -> str | None:
+    """Why ``points`` (metres, finite) cannot be one apple's cloud, or None: a cloud wider
+    than ``MAX_APPLE_SPAN_M`` (a whole scene exported from the RealSense Viewer, say) is
+    labelled like any surface, and its pick goes wherever the best seat is, on a table too."""
+    span = cloud_span_m(points)
+    if not span > MAX_APPLE_SPAN_M:
+        return None
+    return (f"the cloud spans {span * 1000:.0f} mm, wider than any apple ({MAX_APPLE_SPAN_M * 1000:.0f} mm at "
+            f"most): its labels and pick cover whatever else it holds (a table, other apples); give one cloud "
+            f"per apple (detect cuts them)")
 
 
 def usable_points(points: np.ndarray) -> np.ndarray:
@@ -867,6 +892,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     good = pts[finite]
     if len(good) < MIN_NEIGHBOURS:
         return empty
+    warnings = [said] if (said := not_one_apple(good)) else []
     r = cup_diameter_mm / 2000.0
     noise_m = None
     if method == "paper":
@@ -898,7 +924,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     used = {"confidence": confidence, "noise_floor": noise_floor} if method == "robust" else {}
     return Regions(radius, curvature, label, normal, picks[0], method, cup_curvature_mm, cup_diameter_mm,
                    n_points=N, curvature_se=curvature_se, noise_m=noise_m, alternatives=picks[1:],
-                   pick_margin_mm=margin, **used)
+                   pick_margin_mm=margin, warnings=warnings, **used)
 
 
 def pick_margin(cup_diameter_mm: float, pick_margin_mm: float | None = None) -> float:

@@ -296,6 +296,37 @@ def test_a_cloud_behind_the_camera_is_refused_with_a_hint(tmp_path):
     assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
 
 
+def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
+    """A whole scene (the real D435 fixture's office, as the RealSense Viewer exports one) got a
+    full-clearance pick on a wall without a word; it is still labelled, with a warning."""
+    from apple_cli.camera import backproject
+    from apple_cli.recordings import open_recording
+    from conftest import FIXTURE
+
+    assert label_cloud(sphere_view(0.045, n=3000)).warnings == []  # a 90 mm apple
+    pair = np.concatenate([sphere_view(0.04, n=2000), sphere_view(0.04, centre=(0.31, -0.02, 0.75), n=2000)])
+    said = label_cloud(pair).warnings
+    assert len(said) == 1 and re.match(r"the cloud spans 3[5-9]\d mm, wider than any apple [(]200 mm", said[0])
+    with open_recording(FIXTURE) as rec:
+        frame = next(rec.frames())
+    office, _ = backproject(frame.depth, frame.depth_intrinsics)
+    write_ply(tmp_path / "office.ply", PointCloud(office[::25]))
+    out = tmp_path / "out"
+    for rerun in (False, True):  # the second run reuses the pick and says it again
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "office.ply"), "-o", str(out)])
+        assert res.exit_code == 0 and "1 cloud(s), 1 with a pick" in res.stdout, res.output
+        assert re.fullmatch(r"Warning: office\.ply: the cloud spans 1\d{3} mm, wider than any apple .*cuts them[)]\n",
+                            res.stderr), res.stderr
+    doc = json.loads((out / "office.pick.json").read_text())
+    assert doc["status"] == "ok" and len(doc["warnings"]) == 1
+    assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame")  # no new column
+    doc["warnings"] = "wide"  # a spoilt record of it: the cache is made again
+    (out / "office.pick.json").write_text(json.dumps(doc))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "office.ply"), "-o", str(out)])
+    assert res.exit_code == 0 and "Warning: office.ply: the cloud spans" in res.stderr
+    assert isinstance(json.loads((out / "office.pick.json").read_text())["warnings"], list)
+
+
 @pytest.mark.parametrize("scale", [100.0, 1000.0])
 def test_a_cloud_not_in_metres_is_refused_with_a_hint(tmp_path, scale):
     # centimetres or millimetres put every point beyond any camera's range; without the check

@@ -42,6 +42,9 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
                    pick_margin_mm=pick_margin_mm)
     results, failures = run_batch(work, files, jobs, dask, progress, "regions")
     rows = [r for r in results if r is not None]
+    for r in rows:
+        for said in r["warnings"]:
+            click.echo(f"Warning: {r['cloud']}: {said}", err=True)
     if rows or not failures:  # nothing written when every input failed
         write_regions_table(Path(output) / "regions.csv", rows)
         ok = sum(r["status"] == "ok" for r in rows)
