@@ -171,14 +171,16 @@ def write_report(folders, out: str | Path, figures: bool = True) -> dict:
 
 
 def _stage_notes(outputs: StageOutputs) -> list[str]:
-    """The summary's lines on what ``detect`` warned of, the cup designs and the force fits.
+    """The summary's lines on what ``detect`` and ``regions`` warned of, the cup designs and
+    the force fits.
 
     Raises:
-        ReportError: a ``camera.json``, ``cup_design.json`` or ``force_fit.json`` without the
-            fields used here.
+        ReportError: a ``camera.json``, ``pick.json``, ``cup_design.json`` or ``force_fit.json``
+            without the fields used here.
     """
     from apple_cli.detect.stage import fuse_warning, read_camera_recordings
-    from apple_cli.fileio import content_errors, read_json
+    from apple_cli.fileio import content_errors, read_csv_rows, read_json
+    from apple_cli.pipeline import cloud_stem, read_pick
 
     lines = []
     for det in outputs.detect:
@@ -188,6 +190,14 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
                 said += [f"- {name}: {text}" for text in (cam.get("note"), fuse_warning(cam)) if text]
         if said:
             lines += ["", f"Warnings ({det}):"] + said
+    for reg in outputs.regions:
+        said = []
+        for row in read_csv_rows(reg / "regions.csv", ReportError, required=("cloud",)):
+            pick = reg / f"{cloud_stem(Path(row['cloud']))}.pick.json"
+            if pick.is_file():
+                said += [f"- {row['cloud']}: {text}" for text in read_pick(pick, ReportError).get("warnings", [])]
+        if said:
+            lines += ["", f"Warnings ({reg}):"] + said
     for cup in outputs.cup:
         path = cup / "cup_design.json"
         with content_errors(path, ReportError):

@@ -319,6 +319,9 @@ def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
                             res.stderr), res.stderr
     doc = json.loads((out / "office.pick.json").read_text())
     assert doc["status"] == "ok" and len(doc["warnings"]) == 1
+    res = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "report")])
+    assert res.exit_code == 0, res.output
+    assert f"Warnings ({out}):\n- office.ply: {doc['warnings'][0]}" in (tmp_path / "report" / "summary.md").read_text()
     assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame")  # no new column
     doc["warnings"] = "wide"  # a spoilt record of it: the cache is made again
     (out / "office.pick.json").write_text(json.dumps(doc))
