@@ -140,40 +140,64 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
     return AppleMeasurements(weight[keep], radius[keep], diameter[keep], estimated[keep], str(path), notes)
 
 
+EDGE_PX = 2  # a box this near the image's border holds an apple the image cuts off
+
+
 def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G_CM3) -> AppleMeasurements:
     """Apple sizes from a ``detect`` output: each apple's cloud in the first frame of its
     recording (later frames see the same apples) measured by :func:`apple_cli.clouds.apple_size`;
     weights estimated from the diameters.
 
+    Apples whose box touches the image's border (within ``EDGE_PX``; ``camera.json`` gives the
+    image sizes) are measured too, and a note counts them: the image cuts them off, so they read
+    small (a synth apple of R = 29 mm half out of view: 26.8 mm). Leaving them out would lose the
+    smallest apple the lip must seal on; a radius read small only chooses a more curved lip.
+
     Raises:
         CupError: no readable detections.csv (see :func:`~apple_cli.detect.stage.read_detections`),
-            or no apple with a cloud.
+            a ``camera.json`` that does not read, or no apple with a cloud.
     """
     from apple_cli.clouds import apple_size
-    from apple_cli.detect.stage import read_detections
+    from apple_cli.detect.stage import read_camera_recordings, read_detections
     from apple_cli.ply import read_ply
 
     folder = Path(folder)
     rows = read_detections(folder, CupError)
+    cameras = read_camera_recordings(folder, CupError) if (folder / "camera.json").exists() else {}
     first: dict[str, int] = {}
     for r in rows:
         if r["cloud"]:
             rec = r.get("recording", "")
             first[rec] = min(first.get(rec, r["frame"]), r["frame"])
-    diam, rad = [], []
+    diam, rad, cut = [], [], 0
     for r in rows:
         if r["cloud"] and r["frame"] == first[r.get("recording", "")]:
             d, radius = apple_size(read_ply(folder / r["cloud"]).points)
             if np.isfinite(d):
                 diam.append(d)
                 rad.append(radius)
+                cut += _at_image_edge(r, cameras.get(r.get("recording", ""), {}))
     if not diam:
         raise CupError(f"{folder}: no apple cloud to measure")
     diam, rad = np.array(diam), np.array(rad)
     est = np.ones(len(diam), bool)
     notes = [f"{len(diam)} apple(s) measured from their clouds (first frame of {len(first)} recording(s)); "
              f"weights estimated from the diameter (sphere, {density_g_cm3:g} g/cm^3)"]
+    if cut:
+        notes.append(f"{cut} of them cut off by the image's edge: their sizes may read small (a lip chosen for "
+                     f"them is more curved than needed; the heaviest apple may be heavier)")
     return AppleMeasurements(weight_from_diameter(diam, density_g_cm3), rad, diam, est, str(folder), notes)
+
+
+def _at_image_edge(row: dict, camera: dict) -> bool:
+    """Whether a detection's box touches the border of its colour image (``camera``: its
+    ``camera.json`` entry; False without the image size)."""
+    size = camera.get("color_intrinsics") or {}
+    width, height = size.get("width"), size.get("height")
+    if not (width and height):
+        return False
+    return (min(row["x1"], row["y1"]) <= EDGE_PX or row["x2"] >= width - EDGE_PX
+            or row["y2"] >= height - EDGE_PX)
 
 
 def _looks_like_date(name: str) -> bool:

@@ -452,7 +452,7 @@ def _corruptions(data: bytes, rng: random.Random):
 
 SPOILT = ("empty", "cut short", "noise", "json array", "a mask of another size", "a plain cloud")
 CONSUMERS = {  # each stage file, and the commands that read it
-    "detect/camera.json": ["report", "export-mcap"],
+    "detect/camera.json": ["report", "export-mcap", "design-cup"],
     "detect/detections.csv": ["report", "export-mcap", "design-cup"],
     "regions/regions.csv": ["report"],
     "regions/scene_0000_f000000_a00.pick.json": ["report", "export-mcap"],

@@ -321,3 +321,36 @@ def test_a_lip_must_be_able_to_end_in_its_rim(tmp_path):
     r = CliRunner().invoke(cli, ["design-cup", "--curvature-mm", "12", "25", "-o", str(tmp_path / "c")])
     assert r.exit_code == 2 and "--curvature-mm, --rim-diameter-mm: a lip of curvature radius 12 mm" in r.output
     assert not (tmp_path / "c").exists()
+
+
+def test_apples_cut_off_by_the_image_edge_are_measured_and_counted(tmp_path):
+    """An apple half out of view reads small; design-cup still measures it (it may be the
+    smallest, which the lip must seal on) and says how many were cut off."""
+    from dataclasses import replace
+
+    from apple_cli.clouds import apple_size
+    from apple_cli.cup import measurements_from_detect
+    from apple_cli.ply import read_ply
+    from apple_cli.recordings.realsense_bag import write_realsense_bag
+    from apple_cli.synth.scene import (COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR, make_scene, noisy_depth,
+                                       render_scene)
+
+    spec = make_scene(11, 3, 4)
+    small = spec.apples[0]  # R about 29 mm, the others 37-40
+    edge_x = -COLOR_INTRINSICS.cx / COLOR_INTRINSICS.fx * small.centre[2]  # the image's left edge at its depth
+    for name, x in (("inside", small.centre[0]), ("cut", edge_x - 0.1 * small.shape.a)):
+        scene = render_scene(replace(spec, apples=[replace(small, centre=small.centre * [0, 1, 1] + [x, 0, 0])]
+                                     + spec.apples[1:]), truth=False)
+        write_realsense_bag(tmp_path / f"{name}.bag", [(1000, scene.color, noisy_depth(scene, 0))], COLOR_INTRINSICS,
+                            DEPTH_INTRINSICS, DEPTH_TO_COLOR)
+        r = CliRunner().invoke(cli, ["detect", str(tmp_path / f"{name}.bag"), "-o", str(tmp_path / name),
+                                     "--detector", "color"])
+        assert r.exit_code == 0, r.output
+    inside, cut = (measurements_from_detect(tmp_path / name) for name in ("inside", "cut"))
+    assert inside.count == cut.count == 4 and not any("cut off" in n for n in inside.notes)
+    assert any(n.startswith("1 of them cut off by the image's edge") for n in cut.notes)
+    assert cut.radius_mm.min() < inside.radius_mm.min() - 1.0  # half out of view, it reads small
+    rows = (tmp_path / "cut" / "detections.csv").read_text().splitlines()[1:]
+    at_edge = [row for row in rows if row.split(",")[3] == "0.0"]  # x1 at the border
+    assert len(at_edge) == 1
+    assert apple_size(read_ply(tmp_path / "cut" / at_edge[0].split(",")[9]).points)[1] < small.shape.a * 1000 - 1.0
