@@ -312,7 +312,7 @@ def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
     office, _ = backproject(frame.depth, frame.depth_intrinsics)
     write_ply(tmp_path / "office.ply", PointCloud(office[::25]))
     out = tmp_path / "out"
-    for rerun in (False, True):  # the second run reuses the pick and says it again
+    for _ in range(2):  # the second run reuses the pick and says it again
         res = CliRunner().invoke(cli, ["regions", str(tmp_path / "office.ply"), "-o", str(out)])
         assert res.exit_code == 0 and "1 cloud(s), 1 with a pick" in res.stdout, res.output
         assert re.fullmatch(r"Warning: office\.ply: the cloud spans 1\d{3} mm, wider than any apple .*cuts them[)]\n",
