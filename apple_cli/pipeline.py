@@ -269,11 +269,12 @@ def regions_row(doc: dict) -> dict:
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:
-    """``regions.csv``: one row per cloud, floats to 6 decimals."""
+    """``regions.csv``: one row per cloud, its ``REGIONS_COLUMNS`` (the row's ``warnings`` are not
+    one), floats to 6 decimals."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=REGIONS_COLUMNS, lineterminator="\n", extrasaction="ignore")  # warnings
+    w = csv.DictWriter(buf, fieldnames=REGIONS_COLUMNS, lineterminator="\n")
     w.writeheader()
     for row in rows:
         w.writerow({k: (f"{v:.6f}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
-                    for k, v in row.items()})
+                    for k, v in ((k, row.get(k)) for k in REGIONS_COLUMNS)})
     write_text(path, buf.getvalue())
