@@ -17,7 +17,8 @@ from scipy.spatial import cKDTree
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_image, unreadable
-from apple_cli.regions import Regions, label_cloud, label_from_curvature, margin_request, pick_margin
+from apple_cli.regions import (TOOL_LENGTH_MM, Regions, ToolCorridor, label_cloud, label_from_curvature,
+                                margin_request, pick_margin)
 
 
 class EvaluationError(AppleSuctionError):
@@ -201,7 +202,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                      cup_diameter_mm: float = 30.0, frame_index: int = 0, min_points: int = 200,
                      fuse: int = 1, noise_free_points: bool = False, groups: int = 1,
                      confidence: float | None = None, noise_floor: float | None = None,
-                     pick_margin_mm: float | None = None) -> dict:
+                     pick_margin_mm: float | None = None, tool_diameter_mm: float | None = None,
+                     tool_length_mm: float = TOOL_LENGTH_MM) -> dict:
     """Score ``label_cloud`` on synth recordings.
 
     Args:
@@ -217,6 +219,9 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             depth sensor: what is left is what one view cannot see).
         groups: score this many consecutive groups of ``fuse`` frames; with more than one, how
             far each apple's pick moves between them is measured too (the scene is still).
+        tool_diameter_mm, tool_length_mm: the tool whose path each pick keeps clear of the
+            frame's other apples, as ``regions`` does (:class:`~apple_cli.regions.ToolCorridor`;
+            the rim's diameter by default; a length of 0 checks nothing).
 
     Returns:
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
@@ -226,7 +231,9 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         (:func:`wilson_interval`; also for the rates split by :attr:`Pick.full_clearance`); the
         jitter is how far an apple's pick moves from one group to the next (None for one group);
         ``noise_mm_median`` is the median over apples of :attr:`Regions.noise_m` (``robust``;
-        None for ``paper``), for comparing recordings' noise with these scenes'. ``margins``,
+        None for ``paper``), for comparing recordings' noise with these scenes'.
+        ``corridor_blocked_share`` is the share of ``ok`` picks whose tool path still runs into
+        another apple (every seat's did; None when nothing was checked). ``margins``,
         ``confidence`` and ``noise_floor`` say what was asked
         (:func:`~apple_cli.regions.margin_request`), ``confidence_median`` and
         ``noise_floor_median`` what the clouds used (``robust``; under ``auto`` each cloud's own).
@@ -240,7 +247,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
 
     clearance = pick_margin(cup_diameter_mm, pick_margin_mm)
     tot = {"tp": 0, "tn": 0, "fp": 0, "fn": 0}
-    rerr, picks, jitter, noise, used, full = [], [], [], [], [], []
+    rerr, picks, jitter, noise, used, full, blocked = [], [], [], [], [], [], []
+    tool_diameter_mm = cup_diameter_mm if tool_diameter_mm is None else tool_diameter_mm
     for rec_path in scenes:
         truth = load_truth(scene_truth_dir(rec_path))
         _require_truth_cup(truth, rec_path, cup_diameter_mm)
@@ -251,12 +259,16 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             raise EvaluationError(f"{rec_path}: has no frames {frame_index} to {stop - 1}")
         positions: dict[int, list] = {}
         for fused in fused_frames(frames, fuse):
-            for k, pts in _scored_clouds(replace(fused.frame, depth=fused.depth, _registered=None), truth,
-                                         noise_free_points).items():
+            clouds = _scored_clouds(replace(fused.frame, depth=fused.depth, _registered=None), truth,
+                                    noise_free_points)
+            for k, pts in clouds.items():
                 if len(pts) < min_points:
                     continue
+                others = [q for j, q in clouds.items() if j != k]
+                corridor = (ToolCorridor(np.concatenate(others) if others else np.zeros((0, 3)), tool_diameter_mm,
+                                         tool_length_mm) if tool_length_mm > 0 else None)
                 reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
-                                  noise_floor=noise_floor, pick_margin_mm=clearance)
+                                  noise_floor=noise_floor, pick_margin_mm=clearance, corridor=corridor)
                 s = score_apple(pts, reg, truth, k, cup_curvature_mm)
                 for key in tot:
                     tot[key] += s[key]
@@ -269,6 +281,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                     used.append((reg.confidence, reg.noise_floor))
                 if reg.pick.status == "ok":
                     positions.setdefault(k, []).append(reg.pick.position)
+                    if reg.pick.corridor_clear is not None:
+                        blocked.append(not reg.pick.corridor_clear)
         for ps in positions.values():  # each move from one group's pick to the next one's
             jitter += list(np.linalg.norm(np.diff(np.asarray(ps), axis=0), axis=1) * 1000.0)
     tpr = tot["tp"] / max(tot["tp"] + tot["fn"], 1)
@@ -281,6 +295,7 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
             "pick_jitter_mm_median": float(np.median(jitter)) if jitter else None,
             "pick_jitter_mm_p90": float(np.percentile(jitter, 90)) if jitter else None,
             "noise_mm_median": float(np.median(noise)) if noise else None,
+            "corridor_blocked_share": float(np.mean(blocked)) if blocked else None,
             "apples": len(picks), "points": sum(tot.values()), "fuse": fuse, "groups": groups,
             "pick_margin_mm": clearance,
             **margin_request(method, confidence, noise_floor),

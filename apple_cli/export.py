@@ -107,8 +107,9 @@ def _markers(ts, header, picks: list[dict], cup_diameter_m: float, in_base: bool
             **{**common, "ns": "approach", "points": ends}, id=i, type=0, pose=_pose(ts, [0, 0, 0], [0, 0, 0, 1]),
             scale=T["geometry_msgs/msg/Vector3"](x=0.004, y=0.008, z=0.01),
             color=colour(r=0.1, g=0.3, b=1.0, a=1.0))
-        # amber: the pick kept its whole clearance; red: it was relaxed (a pick to confirm)
-        relaxed = doc.get("full_clearance") is False
+        # amber: the pick kept its whole clearance and a clear tool path; red: it was relaxed, or
+        # its path runs into another apple (a pick to confirm)
+        relaxed = doc.get("full_clearance") is False or doc.get("corridor_clear") is False
         disc = T["visualization_msgs/msg/Marker"](
             **{**common, "ns": "cup"}, id=i, type=3, pose=_pose(ts, p, side["orientation_xyzw"]),
             scale=T["geometry_msgs/msg/Vector3"](x=cup_diameter_m, y=cup_diameter_m, z=0.002),

@@ -15,8 +15,8 @@ from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import read_json, to_jsonable, write_json, write_text
 from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
-from apple_cli.ply import SOURCE_FIELDS, PointCloud, source_problem, write_ply
-from apple_cli.regions import label_cloud, margin_request, pick_margin
+from apple_cli.ply import SOURCE_FIELDS, PlyError, PointCloud, read_ply_source, source_problem, write_ply
+from apple_cli.regions import TOOL_LENGTH_MM, ToolCorridor, label_cloud, margin_request, pick_margin
 
 REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
                    "radius_mm", "margin_mm", "method", "noise_mm", "full_clearance",
@@ -28,7 +28,9 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
                    # what a tf lookup or a conveyor's travel since the picture needs
                    "recording", "frame", "apple", "stamp_ns",
                    # the tf name of the frame of the base_ columns, when the calibration gave one
-                   "base_frame"]
+                   "base_frame",
+                   # 1/0: the tool's path is clear of the frame's other apples (empty: not checked)
+                   "corridor_clear"]
 
 
 class PipelineError(AppleSuctionError):
@@ -72,6 +74,39 @@ def cloud_inputs(inputs) -> list[Path]:
     return unique
 
 
+def frame_neighbours(files: list[Path]) -> dict[Path, list[Path]]:
+    """For each cloud, the other clouds of the same recording and frame (their PLY headers'
+    ``source``, which ``detect`` writes): the apples its tool must not run into.
+
+    Clouds without a source (PCD files, other tools' PLYs) or whose header cannot be read get
+    none; an unreadable file fails in its own job.
+    """
+    frames: dict[tuple, list[Path]] = {}
+    key_of: dict[Path, tuple] = {}
+    for f in files:
+        try:
+            source = read_ply_source(f) if f.suffix.lower() == ".ply" else None
+        except (PlyError, OSError):
+            source = None
+        if source is not None:
+            key_of[f] = (source["recording"], source["frame"])
+            frames.setdefault(key_of[f], []).append(f)
+    return {f: [g for g in frames[key_of[f]] if g != f] if f in key_of else [] for f in files}
+
+
+def _obstacles(paths: list[Path]) -> tuple[np.ndarray, list[str]]:
+    """The points of the neighbour clouds that can be read, and their names (an unreadable
+    one fails in its own job)."""
+    points, names = [], []
+    for g in paths:
+        try:
+            points.append(read_cloud(g).points)
+        except (PlyError, OSError):
+            continue
+        names.append(g.name)
+    return (np.concatenate(points) if points else np.zeros((0, 3))), names
+
+
 def cloud_stem(path: Path) -> str:
     """The name a cloud's outputs take: ``X`` for ``X.ply`` or ``X.pcd``."""
     return path.name[:-4] if path.suffix.lower() in CLOUD_SUFFIXES else path.name
@@ -91,7 +126,9 @@ def _lists_no_cloud(folder: Path) -> bool:
 def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diameter_mm: float, method: str,
                      camera_to_base: np.ndarray | None = None, force: bool = True,
                      confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None,
-                     pick_margin_mm: float | None = None, base_frame: str | None = None) -> dict:
+                     pick_margin_mm: float | None = None, base_frame: str | None = None,
+                     neighbours: list[Path] = (), tool_diameter_mm: float | None = None,
+                     tool_length_mm: float = TOOL_LENGTH_MM) -> dict:
     """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
@@ -106,9 +143,13 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
         base_frame: the tf name of the robot base frame (a calibration's, see
             :func:`~apple_cli.handeye.read_hand_eye`), recorded with ``camera_to_base`` as
             ``pick.json``'s ``base_frame``.
-        force: redo even when ``X.pick.json`` is newer than the PLY and made with the same
-            settings (the camera-to-base transform and its base frame included) by the same
-            toolkit version (else its row is reused).
+        neighbours: the other clouds of X's frame (:func:`frame_neighbours`); with any, the
+            picks keep the tool's path clear of them (:class:`~apple_cli.regions.ToolCorridor`
+            of ``tool_diameter_mm``, the rim's by default, and ``tool_length_mm``; 0 checks
+            nothing) and ``pick.json`` records ``corridor`` (the tool and the clouds read).
+        force: redo even when ``X.pick.json`` is newer than the PLY (and its neighbours) and
+            made with the same settings (the camera-to-base transform and its base frame
+            included) by the same toolkit version (else its row is reused).
 
     Returns:
         The row for ``regions.csv`` (:func:`regions_row`).
@@ -126,7 +167,11 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     pick_file = out / f"{stem}.pick.json"
     base_matrix = None if camera_to_base is None else np.asarray(camera_to_base, dtype=float).tolist()
     base_frame = None if camera_to_base is None else base_frame
-    if not force and pick_file.is_file() and path.is_file() and pick_file.stat().st_mtime > path.stat().st_mtime:
+    tool = {"tool_diameter_mm": cup_diameter_mm if tool_diameter_mm is None else tool_diameter_mm,
+            "tool_length_mm": tool_length_mm}
+    neighbours = [Path(g) for g in neighbours] if tool_length_mm > 0 else []
+    if not force and pick_file.is_file() and path.is_file() and all(
+            pick_file.stat().st_mtime > f.stat().st_mtime for f in [path, *neighbours] if f.is_file()):
         try:
             doc = read_pick(pick_file)
             if (doc.get("method") == method and doc.get("cup") == cup and doc.get("margins") == request["margins"]
@@ -135,13 +180,18 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
                     and doc.get("camera_to_base") == base_matrix and doc.get("base_frame") == base_frame
                     and doc.get("version") == __version__
                     and doc.get("alternatives_asked", 0) == alternatives
-                    and doc.get("clearance_required_mm") == clearance):
+                    and doc.get("clearance_required_mm") == clearance
+                    and (doc.get("corridor") or {}).get("obstacle_clouds", []) == [g.name for g in neighbours]
+                    and (not neighbours or {k: doc["corridor"].get(k) for k in tool} == tool)):
                 return regions_row(doc)
         except (PipelineError, KeyError, IndexError, TypeError, ValueError):
             pass  # unreadable, or not the document this version writes: redo it
     cloud = read_cloud(path)
+    obstacles, obstacle_names = _obstacles(neighbours)
+    corridor = ToolCorridor(obstacles, tool["tool_diameter_mm"], tool_length_mm) if obstacle_names else None
     reg = label_cloud(cloud.points, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
-                      alternatives=alternatives, noise_floor=noise_floor, pick_margin_mm=clearance)
+                      alternatives=alternatives, noise_floor=noise_floor, pick_margin_mm=clearance,
+                      corridor=corridor)
     colors = np.where(reg.label[:, None], np.array([0, 200, 0], np.uint8), np.array([220, 0, 0], np.uint8))
     write_ply(out / f"{stem}.regions.ply", PointCloud(cloud.points, colors.astype(np.uint8), {
         "radius": reg.radius.astype(np.float32), "label": reg.label.astype(np.uint8)}, cloud.source))
@@ -152,6 +202,8 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
            "margins": request["margins"], "confidence": reg.confidence, "noise_floor": reg.noise_floor,
            "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
+    if corridor is not None:
+        doc["corridor"] = {**tool, "obstacle_clouds": obstacle_names}
     if reg.warnings:
         doc["warnings"] = reg.warnings
 
@@ -178,7 +230,8 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     numbers and an ``orientation_xyzw`` of 4, in the camera frame and, when present, in
     ``base``; ``cup`` holds a positive ``diameter_mm``; a ``source`` is one
     :func:`~apple_cli.ply.source_problem` accepts; a ``base_frame`` is a tf name; ``warnings``,
-    when present, is a list of text.
+    when present, is a list of text; ``corridor_clear`` is true, false or null, and a
+    ``corridor`` names its ``obstacle_clouds`` in a list.
 
     Args:
         path: the file.
@@ -226,6 +279,12 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     warnings = doc.get("warnings", [])
     if not (isinstance(warnings, list) and all(isinstance(w, str) for w in warnings)):
         raise error(f"{path}: warnings is not a list of text")
+    if doc.get("corridor_clear") not in (None, True, False):
+        raise error(f"{path}: corridor_clear is not true, false or null")
+    corridor = doc.get("corridor", {})
+    names = corridor.get("obstacle_clouds", []) if isinstance(corridor, dict) else None
+    if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):
+        raise error(f"{path}: corridor.obstacle_clouds is not a list of cloud names")
     return doc
 
 
@@ -265,7 +324,9 @@ def regions_row(doc: dict) -> dict:
             "method": doc["method"], "noise_mm": doc.get("noise_mm"),
             "full_clearance": None if doc.get("full_clearance") is None else int(doc["full_clearance"]),
             **pose(doc.get("base"), "base_"), **(doc.get("source") or dict.fromkeys(SOURCE_FIELDS)),
-            "base_frame": doc.get("base_frame"), "warnings": doc.get("warnings", [])}
+            "base_frame": doc.get("base_frame"),
+            "corridor_clear": None if doc.get("corridor_clear") is None else int(doc["corridor_clear"]),
+            "warnings": doc.get("warnings", [])}
 
 
 def write_regions_table(path: Path, rows: list[dict]) -> None:

@@ -138,6 +138,24 @@ def _parse_header(raw: bytes, path: Path):
     return fmt, elements, nl + 1, source
 
 
+HEADER_LIMIT = 65536  # bytes read for a header alone: detect's headers take a few hundred
+
+
+def read_ply_source(path: str | os.PathLike) -> dict | None:
+    """The ``source`` a PLY's header records (see :func:`cloud_source`), reading the header
+    alone; None for a cloud without one.
+
+    Raises:
+        PlyError: not a PLY file, a header longer than ``HEADER_LIMIT`` bytes, or a malformed
+            source comment.
+        OSError: the file cannot be read.
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        raw = f.read(HEADER_LIMIT)
+    return _parse_header(raw, path)[3]
+
+
 def read_cloud_bytes(path: Path, kind: str, error: type[PlyError]) -> bytes:
     """A cloud file's bytes.
 

@@ -61,6 +61,9 @@ NOISE_FLOOR = 0.0         # robust: each fit's standard error is at least this m
 GAUGE_MARGINS = ((1.1e-3, 1.5, 0.7), (1.4e-3, CONFIDENCE, NOISE_FLOOR), (1.8e-3, CONFIDENCE, NOISE_FLOOR),
                  (2.2e-3, 1.5, 0.0))
 PICK_CLEARANCE_WEIGHT = 1.0  # clearance up to twice the margin weighs as much as facing the camera
+TOOL_LENGTH_MM = 100.0       # how far back from the seat the tool's corridor is kept clear
+CORRIDOR_SPARE_M = 0.005     # seats are chosen with this much more room: the refit normal and the
+                             # robot's positioning error move the tool by a few mm at its far end
 
 
 class RegionsError(AppleSuctionError):
@@ -265,6 +268,9 @@ class Pick:
         full_clearance: whether the pick keeps the whole pick margin (D_s/3 unless asked) from
             every unsuitable point and the silhouette; False where no seat had it and the
             margin was relaxed (such picks fail several times as often), None without a pick.
+        corridor_clear: whether the tool's path along the approach is free of the obstacles
+            given (:class:`ToolCorridor`: the other apples of the frame); False where every
+            seat's path was blocked and the pick had to take one; None when nothing was checked.
     """
 
     status: str
@@ -276,12 +282,90 @@ class Pick:
     margin_mm: float | None = None
     facing_deg: float | None = None
     full_clearance: bool | None = None
+    corridor_clear: bool | None = None
 
     def as_dict(self) -> dict:
         """Plain values, for JSON."""
         return {"status": self.status, "position": self.position, "approach": self.approach,
                 "orientation_xyzw": self.orientation_xyzw, "radius_mm": self.radius_mm,
-                "margin_mm": self.margin_mm, "facing_deg": self.facing_deg, "full_clearance": self.full_clearance}
+                "margin_mm": self.margin_mm, "facing_deg": self.facing_deg, "full_clearance": self.full_clearance,
+                "corridor_clear": self.corridor_clear}
+
+
+@dataclass(frozen=True)
+class ToolCorridor:
+    """What the tool must not run into on its way to the seat.
+
+    The tool is taken as a cylinder of ``diameter_mm`` along the approach, from the seat back
+    ``length_mm``: the cup and the body it is mounted on. A seat whose cylinder holds an
+    obstacle point (another apple of the same frame, a touching neighbour above all) would
+    drive the tool into it, so the pick takes such a seat only when no other has a clear path
+    (:attr:`Pick.corridor_clear` then says False).
+
+    Attributes:
+        obstacles: (M, 3) points, metres, in the cloud's frame (non-finite rows are ignored).
+        diameter_mm: the tool's width (the cup's rim at least).
+        length_mm: how far back from the seat the path is checked.
+    """
+
+    obstacles: np.ndarray
+    diameter_mm: float
+    length_mm: float = TOOL_LENGTH_MM
+
+
+def checked_corridor(corridor: ToolCorridor | None) -> ToolCorridor | None:
+    """``corridor`` with its obstacles as an (M, 3) float array, or None when there is none
+    or its length is 0 (nothing to check).
+
+    Raises:
+        RegionsError: obstacles that are not an (M, 3) array of real numbers, a tool diameter
+            that is not a positive finite number, or a length that is negative or not finite.
+    """
+    if corridor is None:
+        return None
+    diameter = require_number(corridor.diameter_mm, "tool diameter (mm)", RegionsError, 0.0, above=True)
+    length = require_number(corridor.length_mm, "tool length (mm)", RegionsError, 0.0)
+    obstacles = _real_array(corridor.obstacles, "obstacles")
+    if obstacles.size == 0:
+        obstacles = obstacles.reshape(0, 3)
+    if obstacles.ndim != 2 or obstacles.shape[1] != 3:
+        raise RegionsError(f"obstacles must be an (M, 3) array, got shape {obstacles.shape}")
+    return ToolCorridor(obstacles, diameter, length) if length > 0 else None
+
+
+class CorridorCheck:
+    """:class:`ToolCorridor`'s obstacles in a k-d tree, for testing many seats' tool paths.
+
+    A seat's path is the cylinder of the tool's radius about the line from the seat back along
+    its outward normal (against the approach) for the tool's length, covered by balls of that
+    radius half a radius apart (they leave out at most 3 % of the radius at the wall).
+    """
+
+    def __init__(self, corridor: ToolCorridor, seats: np.ndarray):
+        """
+        Args:
+            corridor: the tool and its obstacles.
+            seats: (C, 3) every point a pick may take (obstacles out of their reach are dropped).
+        """
+        self.radius_m, self.length_m = corridor.diameter_mm / 2000.0, corridor.length_mm / 1000.0
+        obstacles = corridor.obstacles[usable_points(corridor.obstacles)]
+        if len(seats) and len(obstacles):
+            reach = self.length_m + self.radius_m + CORRIDOR_SPARE_M
+            lo, hi = seats.min(axis=0) - reach, seats.max(axis=0) + reach
+            obstacles = obstacles[((obstacles >= lo) & (obstacles <= hi)).all(axis=1)]
+        self._tree = cKDTree(obstacles) if len(obstacles) else None
+
+    def blocked(self, seats: np.ndarray, outward: np.ndarray, spare_m: float = 0.0) -> np.ndarray:
+        """(C,) True where the path from ``seats`` (C, 3) along ``outward`` (C, 3, unit vectors
+        from the apple back towards the tool), ``spare_m`` wider than the tool all round,
+        holds an obstacle point."""
+        if self._tree is None or not len(seats):
+            return np.zeros(len(seats), dtype=bool)
+        radius = self.radius_m + spare_m
+        steps = np.linspace(0.0, self.length_m, int(np.ceil(self.length_m / (0.5 * radius))) + 1)
+        axis = seats[:, None, :] + steps[None, :, None] * outward[:, None, :]
+        hit = np.isfinite(self._tree.query(axis.reshape(-1, 3), k=1, distance_upper_bound=radius)[0])
+        return hit.reshape(len(seats), len(steps)).any(axis=1)
 
 
 @dataclass
@@ -823,7 +907,8 @@ def _require_camera_frame(points: np.ndarray) -> None:
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,
                 method: str = "robust", pick_margin_mm: float | None = None,
-                confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None) -> Regions:
+                confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None,
+                corridor: ToolCorridor | None = None) -> Regions:
     """Label every point suitable or not for the cup and choose a pick pose.
 
     Args:
@@ -844,6 +929,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
             another seat with another approach (see :func:`choose_picks`).
         noise_floor: ``robust``: the floor under the standard errors, in residual SDs over
             (D_s/2)^2 (see :func:`smoothed_curvature`).
+        corridor: what the tool must not run into (:class:`ToolCorridor`, e.g. the other
+            apples' clouds of the frame); the picks then say whether their path is clear.
 
     Returns:
         :class:`Regions`.
@@ -854,7 +941,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
             (:func:`apple_cli.cup.lip_problem`), the pick margin, the confidence, the noise floor or the
             number of alternatives is negative (or not finite), or the points' median distance from
             the camera is beyond ``MAX_MEDIAN_RANGE_M`` (a cloud in millimetres or centimetres,
-            not metres).
+            not metres); a corridor :func:`checked_corridor` refuses.
     """
     if method not in METHODS:
         raise RegionsError(f"unknown method {method!r} (choose from {', '.join(METHODS)})")
@@ -870,13 +957,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         noise_floor = require_number(request["noise_floor"], "noise floor", RegionsError, 0.0)
     if alternatives < 0:
         raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
-    try:
-        pts = np.asarray(points)
-        if np.iscomplexobj(pts):  # float64 would drop the imaginary part with only a warning
-            raise TypeError("complex numbers")
-        pts = pts.astype(np.float64, copy=False)
-    except (TypeError, ValueError) as exc:  # strings, ragged lists
-        raise RegionsError(f"points must be an (N, 3) array of real numbers ({exc})") from None
+    pts = _real_array(points, "points")
+    corridor = checked_corridor(corridor)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
     _require_camera_frame(pts)
@@ -920,11 +1002,27 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         with np.errstate(invalid="ignore"):
             preferred[finite] = lab & (k - confidence * se > 1.0 / FLAT_RADIUS_M)
     picks = choose_picks(pts, label, normal, radius, margin / 1000.0, refit=(lambda q: _refit(good, r, method, q)),
-                         preferred=preferred, count=1 + alternatives, spacing_m=cup_diameter_mm / 2000.0)
+                         preferred=preferred, count=1 + alternatives, spacing_m=cup_diameter_mm / 2000.0,
+                         corridor=corridor)
     used = {"confidence": confidence, "noise_floor": noise_floor} if method == "robust" else {}
     return Regions(radius, curvature, label, normal, picks[0], method, cup_curvature_mm, cup_diameter_mm,
                    n_points=N, curvature_se=curvature_se, noise_m=noise_m, alternatives=picks[1:],
                    pick_margin_mm=margin, warnings=warnings, **used)
+
+
+def _real_array(values, what: str) -> np.ndarray:
+    """``values`` as a float64 array.
+
+    Raises:
+        RegionsError: strings, ragged lists or complex numbers.
+    """
+    try:
+        arr = np.asarray(values)
+        if np.iscomplexobj(arr):  # float64 would drop the imaginary part with only a warning
+            raise TypeError("complex numbers")
+        return arr.astype(np.float64, copy=False)
+    except (TypeError, ValueError) as exc:  # strings, ragged lists
+        raise RegionsError(f"{what} must be an (N, 3) array of real numbers ({exc})") from None
 
 
 def pick_margin(cup_diameter_mm: float, pick_margin_mm: float | None = None) -> float:
@@ -967,13 +1065,16 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
 
 
 def choose_picks(points, label, normal, radius, margin_m: float, refit=None, preferred=None, count: int = 1,
-                 spacing_m: float = 0.015) -> list[Pick]:
+                 spacing_m: float = 0.015, corridor: ToolCorridor | None = None) -> list[Pick]:
     """:func:`choose_pick`'s pose and up to ``count - 1`` alternatives, for a planner that
     finds the first unreachable.
 
     The alternatives come from the same pool and clearance as the best pick, each the best of
     what lies at least ``spacing_m`` from the picks before it (so a second try is not the same
     seat), in falling order of the same score.
+
+    With a ``corridor``, seats whose tool path is blocked (:class:`CorridorCheck`) come after
+    every seat with a clear one, whatever their clearance or pool.
 
     Returns:
         The picks, best first: one ``ok`` pick or more, or a single pick with the failing status.
@@ -999,6 +1100,12 @@ def choose_picks(points, label, normal, radius, margin_m: float, refit=None, pre
     pools = [np.ones(len(idx), dtype=bool)]
     if preferred is not None and preferred[idx].any():
         pools.insert(0, preferred[idx])
+    check = None if corridor is None else CorridorCheck(corridor, points[idx])
+    if check is not None:
+        outward = normal[idx] / np.linalg.norm(normal[idx], axis=1, keepdims=True)
+        blocked = check.blocked(points[idx], outward, CORRIDOR_SPARE_M)
+        if blocked.any():  # a clear path first: a relaxed margin costs less than a bumped neighbour
+            pools = [p & ~blocked for p in pools] + pools
     needs = [margin_m]
     while needs[-1] > 0.002:
         needs.append(needs[-1] / 2)
@@ -1028,10 +1135,11 @@ def choose_picks(points, label, normal, radius, margin_m: float, refit=None, pre
             if np.isfinite(fn).all():
                 position, n = fpos, fn
         approach = -n / np.linalg.norm(n)
+        clear = None if check is None else not check.blocked(position[None], -approach[None])[0]
         picks.append(Pick("ok", i, position, approach, approach_quaternion(approach),
                           float(radius[i] * 1000.0), float(clearance.values[best] * 1000.0),
                           float(np.degrees(np.arccos(np.clip(facing[best], -1, 1)))),
-                          full_clearance=bool(clearance.values[best] >= margin_m)))
+                          full_clearance=bool(clearance.values[best] >= margin_m), corridor_clear=clear))
         open_ &= np.linalg.norm(points[idx] - points[i], axis=1) >= spacing_m
     return picks
 

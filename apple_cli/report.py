@@ -21,7 +21,7 @@ from apple_cli.imagecodec import read_image, unreadable
 
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
                    "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_full_clearance",
-                   "picks_no_suitable_region", "picks_too_few_points", "noise_mm_median"]
+                   "picks_no_suitable_region", "picks_too_few_points", "noise_mm_median", "picks_corridor_blocked"]
 
 
 class ReportError(AppleSuctionError):
@@ -124,7 +124,10 @@ def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
                                      if all("full_clearance" in p for p in mine) else None),
             "picks_no_suitable_region": status.count("no-suitable-region"),
             "picks_too_few_points": status.count("too-few-points"),
-            "noise_mm_median": round(float(np.median(noise)), 4) if noise else None}
+            "noise_mm_median": round(float(np.median(noise)), 4) if noise else None,
+            # picks whose tool path runs into another apple of the frame (before 0.2.9: no column)
+            "picks_corridor_blocked": (sum(p["corridor_clear"] == "0" for p in mine)
+                                       if all("corridor_clear" in p for p in mine) else None)}
 
 
 def write_report(folders, out: str | Path, figures: bool = True) -> dict:

@@ -203,6 +203,113 @@ def test_pick_keeps_margin_from_unsuitable_points():
     assert reg.pick.facing_deg < 15
 
 
+def points_in_tool_path(pick, obstacles, diameter_mm=30.0, length_mm=100.0):
+    """How many ``obstacles`` lie in the cylinder a tool of that size sweeps back from the
+    pick along its approach (a brute-force reference for the k-d tree check)."""
+    d = np.asarray(pick.position) - obstacles
+    along = d @ pick.approach
+    across = np.linalg.norm(d - along[:, None] * pick.approach, axis=1)
+    return int(((along >= 0) & (along <= length_mm / 1000) & (across < diameter_mm / 2000)).sum())
+
+
+def test_the_pick_keeps_the_tool_path_clear_of_other_apples(tmp_path):
+    """The best seat faces the camera, but an apple hangs 50 mm above it (a neighbour on a
+    higher tray, a branch): the cup would have driven into it. The pick takes a seat whose
+    path is clear; with no clear seat at all it keeps the best one and says so."""
+    from apple_cli.regions import ToolCorridor
+
+    apple = sphere_view(0.04, centre=(0.0, 0.0, 0.75), n=5000)
+    above = sphere_view(0.02, centre=(0.0, 0.0, 0.66), n=1500)
+    alone = label_cloud(apple)
+    assert alone.pick.corridor_clear is None and alone.pick.facing_deg < 3
+    assert points_in_tool_path(alone.pick, above) > 100
+    reg = label_cloud(apple, corridor=ToolCorridor(above, 30.0), alternatives=2)
+    for pick in [reg.pick] + reg.alternatives:
+        assert pick.status == "ok" and pick.corridor_clear is True and pick.full_clearance
+        assert points_in_tool_path(pick, above) == 0 and reg.label[pick.index]
+    assert 10 < reg.pick.facing_deg < 40  # the nearest clear side, still facing the camera
+    assert np.array_equal(reg.label, alone.label)  # the labels do not depend on the obstacles
+    # a wider tool needs a seat further round
+    wide = label_cloud(apple, corridor=ToolCorridor(above, 60.0))
+    assert wide.pick.corridor_clear is True and points_in_tool_path(wide.pick, above, 60.0) == 0
+    assert wide.pick.facing_deg > reg.pick.facing_deg
+    # nothing in reach, or a length of 0: the same pick as alone (checked, or not at all)
+    far = label_cloud(apple, corridor=ToolCorridor(above + [0.5, 0, 0], 30.0))
+    assert far.pick.corridor_clear is True and np.array_equal(far.pick.position, alone.pick.position)
+    off = label_cloud(apple, corridor=ToolCorridor(above, 30.0, length_mm=0.0))
+    assert off.pick.corridor_clear is None and np.array_equal(off.pick.position, alone.pick.position)
+    # a plate across the whole view blocks every path: the best seat, flagged
+    u, v = np.meshgrid(np.linspace(-0.2, 0.2, 81), np.linspace(-0.2, 0.2, 81))
+    plate = np.column_stack([u.ravel(), v.ravel(), np.full(u.size, 0.69)])
+    plate[:5] = np.nan  # non-finite obstacle rows are ignored
+    shut = label_cloud(apple, corridor=ToolCorridor(plate, 30.0))
+    assert shut.pick.status == "ok" and shut.pick.corridor_clear is False
+    assert np.array_equal(shut.pick.position, alone.pick.position)
+    for bad, match in (((np.zeros((3, 2)), 30.0, 100.0), r"obstacles must be an \(M, 3\) array"),
+                       ((["a", "b", "c"], 30.0, 100.0), "obstacles must be an"),
+                       ((above, 0.0, 100.0), r"tool diameter \(mm\) must be > 0"),
+                       ((above, 30.0, -1.0), r"tool length \(mm\) must be >= 0"),
+                       ((above, 30.0, float("nan")), "tool length")):
+        with pytest.raises(RegionsError, match=match):
+            label_cloud(apple, corridor=ToolCorridor(*bad))
+
+
+def test_regions_keeps_each_pick_clear_of_the_other_clouds_of_its_frame(tmp_path):
+    """``regions`` on detect's clouds: those of one recording and frame are each other's
+    obstacles; another frame's, or a cloud without a source, are not."""
+    from apple_cli.ply import cloud_source
+
+    apple = sphere_view(0.04, centre=(0.0, 0.0, 0.75), n=5000)
+    above = sphere_view(0.02, centre=(0.0, 0.0, 0.66), n=1500)
+    clouds = tmp_path / "det" / "clouds"
+    write_ply(clouds / "rec_f000000_a00.ply", PointCloud(apple, source=cloud_source("rec", 0, 0, 10)))
+    write_ply(clouds / "rec_f000000_a01.ply", PointCloud(above, source=cloud_source("rec", 0, 1, 10)))
+    write_ply(clouds / "rec_f000001_a00.ply", PointCloud(apple, source=cloud_source("rec", 1, 0, 20)))
+    write_ply(clouds / "loose.ply", PointCloud(apple))  # no source: nothing known around it
+    out = tmp_path / "out"
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = {r["cloud"]: r for r in csv.DictReader(open(out / "regions.csv"))}
+    assert {c: (r["status"], r["corridor_clear"]) for c, r in rows.items()} == {
+        "loose.ply": ("ok", ""), "rec_f000000_a00.ply": ("ok", "1"),
+        "rec_f000000_a01.ply": ("no-suitable-region", ""),  # R = 20 mm: too curved for the lip
+        "rec_f000001_a00.ply": ("ok", "")}
+    doc = json.loads((out / "rec_f000000_a00.pick.json").read_text())
+    assert doc["corridor"] == {"tool_diameter_mm": 30.0, "tool_length_mm": 100.0,
+                               "obstacle_clouds": ["rec_f000000_a01.ply"]}
+    moved, alone = (json.loads((out / f"{n}.pick.json").read_text()) for n in ("rec_f000000_a00", "rec_f000001_a00"))
+    assert moved["facing_deg"] > 10 > alone["facing_deg"] and moved["corridor_clear"] is True
+    assert "corridor" not in alone and alone["corridor_clear"] is None
+    # the neighbour moves out of the way: the cached pick is made again, without the detour
+    write_ply(clouds / "rec_f000000_a01.ply", PointCloud(above + [0.3, 0, 0], source=cloud_source("rec", 0, 1, 10)))
+    assert CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(out)]).exit_code == 0
+    again = json.loads((out / "rec_f000000_a00.pick.json").read_text())
+    assert again["position"] == alone["position"] and again["corridor_clear"] is True
+    # a wider tool (a new setting redoes it), and no check at all
+    write_ply(clouds / "rec_f000000_a01.ply", PointCloud(above, source=cloud_source("rec", 0, 1, 10)))
+    assert CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(out),
+                                    "--tool-diameter-mm", "60"]).exit_code == 0
+    wide = json.loads((out / "rec_f000000_a00.pick.json").read_text())
+    assert wide["corridor"]["tool_diameter_mm"] == 60.0 and wide["facing_deg"] > moved["facing_deg"]
+    assert CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(out),
+                                    "--tool-length-mm", "0"]).exit_code == 0
+    off = json.loads((out / "rec_f000000_a00.pick.json").read_text())
+    assert "corridor" not in off and off["corridor_clear"] is None and off["position"] == alone["position"]
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(out), "--tool-diameter-mm", "0"])
+    assert res.exit_code == 2 and "--tool-diameter-mm" in res.output
+    # a neighbour that cannot be read fails on its own; the others are labelled around the rest
+    (clouds / "rec_f000000_a01.ply").write_bytes(b"ply\nformat ascii 1.0\nelement vertex 5\n")
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "out2")])
+    assert res.exit_code == 1 and "rec_f000000_a01.ply" in res.output.splitlines()[-1]
+    doc = json.loads((tmp_path / "out2" / "rec_f000000_a00.pick.json").read_text())
+    assert "corridor" not in doc and doc["corridor_clear"] is None
+    # a spoilt record of the check is not taken from the cache
+    doc["corridor_clear"] = "yes"
+    (tmp_path / "out2" / "rec_f000000_a00.pick.json").write_text(json.dumps(doc))
+    CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "out2")])
+    assert json.loads((tmp_path / "out2" / "rec_f000000_a00.pick.json").read_text())["corridor_clear"] is None
+
+
 def test_alternative_picks_are_other_seats_with_the_same_margin(tmp_path):
     from apple_cli.camera import quaternion_to_rotation
 
@@ -322,7 +429,7 @@ def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
     res = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "report")])
     assert res.exit_code == 0, res.output
     assert f"Warnings ({out}):\n- office.ply: {doc['warnings'][0]}" in (tmp_path / "report" / "summary.md").read_text()
-    assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame")  # no new column
+    assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame,corridor_clear")  # no new column
     doc["warnings"] = "wide"  # a spoilt record of it: the cache is made again
     (out / "office.pick.json").write_text(json.dumps(doc))
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "office.ply"), "-o", str(out)])

@@ -6,7 +6,7 @@ import json
 
 import click
 
-from apple_cli.cli.options import cup_options, margin_options, pick_margin_option
+from apple_cli.cli.options import cup_options, margin_options, pick_margin_option, tool_options
 from apple_cli.evaluate import evaluate_regions, write_oracle_clouds
 from apple_cli.fileio import to_jsonable
 
@@ -28,8 +28,9 @@ from apple_cli.fileio import to_jsonable
 @click.option("--groups", default=1, show_default=True, type=click.IntRange(min=1),
               help="Score this many consecutive groups of --fuse frames and report how far each "
                    "apple's pick moves between them (pick_jitter_mm_*).")
+@tool_options
 def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, confidence, noise_floor, pick_margin_mm,
-            write_clouds, fuse, noise_free_points, groups):
+            write_clouds, fuse, noise_free_points, groups, tool_diameter_mm, tool_length_mm):
     """Score region selection on synth recordings (clouds cut with the truth masks): TPR, TNR,
     balanced accuracy, radius error and valid-pick rate, as JSON lines."""
     if write_clouds:
@@ -38,5 +39,6 @@ def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, confidence, 
     for m in methods:
         res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm, fuse=fuse,
                                noise_free_points=noise_free_points, groups=groups,
-                               confidence=confidence, noise_floor=noise_floor, pick_margin_mm=pick_margin_mm)
+                               confidence=confidence, noise_floor=noise_floor, pick_margin_mm=pick_margin_mm,
+                               tool_diameter_mm=tool_diameter_mm, tool_length_mm=tool_length_mm)
         click.echo(json.dumps(to_jsonable(res)))

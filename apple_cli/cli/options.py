@@ -105,6 +105,18 @@ def pick_margin_option(f):
                              "error; a pick that cannot keep it all gets full_clearance false.")(f)
 
 
+def tool_options(f):
+    """``--tool-diameter-mm --tool-length-mm``: the tool whose path to the seat is kept clear
+    of the frame's other apples."""
+    f = click.option("--tool-length-mm", type=FiniteFloatRange(min=0), default=100.0, show_default=True,
+                     help="How far back from the seat the tool's path is kept clear of the frame's other apples; "
+                          "0 checks nothing.")(f)
+    return click.option("--tool-diameter-mm", type=FiniteFloatRange(min=1.0), default=None,
+                        show_default="--cup-diameter-mm",
+                        help="Width of the cup and the body it is mounted on, along the approach: a pick whose "
+                             "path would run into another apple gets corridor_clear false.")(f)
+
+
 def net_size(ctx, param, value):
     """A YOLO input size: a multiple of 32 up to ``MAX_NET_SIZE`` (None stays None)."""
     from apple_cli.detect.stage import net_size_problem

@@ -9,9 +9,9 @@ import click
 
 from apple_cli.batch import run_batch
 from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_options, finish_batch, margin_options,
-                                   output_dir_option, pick_margin_option, progress)
+                                   output_dir_option, pick_margin_option, progress, tool_options)
 from apple_cli.handeye import read_hand_eye
-from apple_cli.pipeline import cloud_inputs, regions_for_file, write_regions_table
+from apple_cli.pipeline import cloud_inputs, frame_neighbours, regions_for_file, write_regions_table
 
 
 @click.command("regions")
@@ -26,21 +26,25 @@ from apple_cli.pipeline import cloud_inputs, regions_for_file, write_regions_tab
 @click.option("--alternatives", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
               help="Also offer up to N further picks (each a cup radius from the picks before it), "
                    "for a planner that finds the first unreachable.")
+@tool_options
 @batch_options
 def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidence, noise_floor, pick_margin_mm,
-            camera_to_base, alternatives, jobs, dask, force):
+            camera_to_base, alternatives, tool_diameter_mm, tool_length_mm, jobs, dask, force):
     """Label every point of each PLY or PCD cloud (or detect folder) and choose a pick pose.
 
-    Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv."""
+    Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv.
+    Clouds of one frame (detect's) keep each pick's tool path clear of the other apples."""
     files = cloud_inputs(inputs)
+    neighbours = frame_neighbours(files)
     hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,
                    cup_diameter_mm=cup_diameter_mm, method=method, force=force,
                    camera_to_base=hand_eye.matrix if hand_eye else None,
                    base_frame=hand_eye.base_frame if hand_eye else None,
                    confidence=confidence, alternatives=alternatives, noise_floor=noise_floor,
-                   pick_margin_mm=pick_margin_mm)
-    results, failures = run_batch(work, files, jobs, dask, progress, "regions")
+                   pick_margin_mm=pick_margin_mm, tool_diameter_mm=tool_diameter_mm, tool_length_mm=tool_length_mm)
+    results, failures = run_batch(partial(_label_among, neighbours=neighbours, work=work), files, jobs, dask,
+                                  progress, "regions")
     rows = [r for r in results if r is not None]
     for r in rows:
         for said in r["warnings"]:
@@ -51,3 +55,8 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
         full = sum(r["full_clearance"] == 1 for r in rows)
         click.echo(f"{len(rows)} cloud(s), {ok} with a pick ({full} with full clearance) -> {output}")
     finish_batch(failures, len(files))
+
+
+def _label_among(path, neighbours, work):
+    """``work`` on one cloud with the other clouds of its frame (a picklable batch item)."""
+    return work(path, neighbours=neighbours[path])
