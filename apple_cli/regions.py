@@ -325,7 +325,7 @@ def checked_corridor(corridor: ToolCorridor | None) -> ToolCorridor | None:
         return None
     diameter = require_number(corridor.diameter_mm, "tool diameter (mm)", RegionsError, 0.0, above=True)
     length = require_number(corridor.length_mm, "tool length (mm)", RegionsError, 0.0)
-    obstacles = _real_array(corridor.obstacles, "obstacles")
+    obstacles = _real_array(corridor.obstacles, "obstacles", "(M, 3)")
     if obstacles.size == 0:
         obstacles = obstacles.reshape(0, 3)
     if obstacles.ndim != 2 or obstacles.shape[1] != 3:
@@ -957,7 +957,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
         noise_floor = require_number(request["noise_floor"], "noise floor", RegionsError, 0.0)
     if alternatives < 0:
         raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
-    pts = _real_array(points, "points")
+    pts = _real_array(points, "points", "(N, 3)")
     corridor = checked_corridor(corridor)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")
@@ -1010,8 +1010,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
                    pick_margin_mm=margin, warnings=warnings, **used)
 
 
-def _real_array(values, what: str) -> np.ndarray:
-    """``values`` as a float64 array.
+def _real_array(values, what: str, shape: str) -> np.ndarray:
+    """``values`` as a float64 array (``what`` and ``shape`` name it in the message).
 
     Raises:
         RegionsError: strings, ragged lists or complex numbers.
@@ -1022,7 +1022,7 @@ def _real_array(values, what: str) -> np.ndarray:
             raise TypeError("complex numbers")
         return arr.astype(np.float64, copy=False)
     except (TypeError, ValueError) as exc:  # strings, ragged lists
-        raise RegionsError(f"{what} must be an (N, 3) array of real numbers ({exc})") from None
+        raise RegionsError(f"{what} must be an {shape} array of real numbers ({exc})") from None
 
 
 def pick_margin(cup_diameter_mm: float, pick_margin_mm: float | None = None) -> float:
