@@ -1100,6 +1100,7 @@ def choose_picks(points, label, normal, radius, margin_m: float, refit=None, pre
     pools = [np.ones(len(idx), dtype=bool)]
     if preferred is not None and preferred[idx].any():
         pools.insert(0, preferred[idx])
+    corridor = checked_corridor(corridor)  # a caller of this function alone gets the checks too
     check = None if corridor is None else CorridorCheck(corridor, points[idx])
     if check is not None:
         outward = normal[idx] / np.linalg.norm(normal[idx], axis=1, keepdims=True)
