@@ -149,6 +149,20 @@ def scene_truth_dir(rec_path: Path) -> Path:
     return rec_path.parent / f"{name}.truth"
 
 
+def recording_truth(rec_path: str | Path) -> SceneTruth:
+    """The truth ``synth`` wrote beside a recording (:func:`scene_truth_dir`).
+
+    Raises:
+        EvaluationError: there is none (a recording ``synth`` did not write), or
+            :func:`load_truth` refuses it.
+    """
+    truth_dir = scene_truth_dir(rec_path)
+    if not truth_dir.is_dir():
+        raise EvaluationError(f"{rec_path}: no synth truth beside it ({truth_dir} is missing): only recordings "
+                              "that apple-suction synth wrote can be scored")
+    return load_truth(truth_dir)
+
+
 def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_points: int = 200) -> list[Path]:
     """Write ``OUT/<scene>_f<frame>_a<apple>.ply`` clouds cut with the truth masks (for
     ``regions`` when no detector has run).
@@ -168,11 +182,11 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
     from apple_cli.ply import PointCloud, cloud_source, write_ply
     from apple_cli.recordings import open_recording
 
-    truth = load_truth(scene_truth_dir(rec_path))
-    with open_recording(rec_path) as rec:
+    with open_recording(rec_path) as rec:  # first: a folder of recordings is named as such
         frame = next(iter(rec.frames(start=frame_index, stop=frame_index + 1)), None)
     if frame is None:
         raise EvaluationError(f"{rec_path}: has no frame {frame_index}")
+    truth = recording_truth(rec_path)
     written = []
     for k, (pts, (v, u)) in oracle_clouds(frame, truth).items():
         if len(pts) < min_points:
@@ -250,13 +264,13 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
     rerr, picks, jitter, noise, used, full, blocked = [], [], [], [], [], [], []
     tool_diameter_mm = cup_diameter_mm if tool_diameter_mm is None else tool_diameter_mm
     for rec_path in scenes:
-        truth = load_truth(scene_truth_dir(rec_path))
-        _require_truth_cup(truth, rec_path, cup_diameter_mm)
         stop = frame_index + fuse * groups
-        with open_recording(rec_path) as rec:
+        with open_recording(rec_path) as rec:  # first: a folder of recordings is named as such
             frames = list(rec.frames(start=frame_index, stop=stop))
         if len(frames) < fuse * groups:
             raise EvaluationError(f"{rec_path}: has no frames {frame_index} to {stop - 1}")
+        truth = recording_truth(rec_path)
+        _require_truth_cup(truth, rec_path, cup_diameter_mm)
         positions: dict[int, list] = {}
         for fused in fused_frames(frames, fuse):
             clouds = _scored_clouds(replace(fused.frame, depth=fused.depth, _registered=None), truth,
@@ -368,8 +382,7 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
     n_truth = tp = fp = 0
     mask_ious, xy_err, table_share = [], [], []
     for name, cam in recordings.items():
-        truth_dir = scene_truth_dir(Path(cam["path"]))
-        truth = load_truth(truth_dir)
+        truth = recording_truth(cam["path"])
         labels, apples = truth.labels, truth.summary["apples"]
         required = np.array([a["box"] is not None and a["visible_pixels"] >= MIN_VISIBLE_PX for a in apples])
         tboxes = torch.tensor([a["box"] if a["box"] else [0, 0, 0, 0] for a in apples], dtype=torch.float64)

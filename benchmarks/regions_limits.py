@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
-from apple_cli.evaluate import load_truth, oracle_clouds, scene_truth_dir
+from apple_cli.evaluate import oracle_clouds, recording_truth
 from apple_cli.recordings import open_recording
 from apple_cli.regions import fit_local_spheres, label_from_curvature, margins_for_noise, smoothed_curvature
 
@@ -37,7 +37,7 @@ def collect(folders):
     cols = {"truth": [], "noisy": [], "se": [], "shipped": [], "noisy_hyper": [], "noise_free": [],
             "visible_truth": []}
     for rec_path in sorted(p for d in folders for p in Path(d).glob("*.bag")):
-        truth = load_truth(scene_truth_dir(rec_path))
+        truth = recording_truth(rec_path)
         with open_recording(rec_path) as rec:
             frame = next(iter(rec.frames(start=0, stop=1)))
         for k, (pts, _) in oracle_clouds(frame, truth).items():

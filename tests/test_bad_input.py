@@ -889,6 +889,24 @@ def test_damaged_synth_truth_is_one_line(tmp_path, synth_noise_free):
             assert len(lines) == 1 and lines[0].startswith(f"Error: {scene / truth.name}") and message in lines[0], case
 
 
+def test_a_folder_of_recordings_and_a_recording_without_truth_are_named(tmp_path, synth_noise_free):
+    """A synth (or capture) folder given whole where one recording is wanted: info, detect and
+    evaluate-regions say it holds recordings and how to pass them; a real recording given to
+    evaluate-regions says it has no synth truth (before: a missing truth.json)."""
+    folder, _ = synth_noise_free
+    for argv in (["info", str(folder)], ["detect", str(folder), "-o", str(tmp_path / "d"), "--detector", "color"],
+                 ["evaluate-regions", str(folder)]):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {folder}: a folder holding 2 recording(s), not a recording itself: pass them "
+            f"(e.g. {folder}/*.bag)"), r.output
+    assert not (tmp_path / "d").exists()
+    r = CliRunner().invoke(cli, ["evaluate-regions", str(FIXTURE)])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {FIXTURE}: no synth truth beside it ({FIXTURE.with_suffix('.truth')} is missing): only "
+        "recordings that apple-suction synth wrote can be scored"), r.output
+
+
 def test_a_cloud_cell_outside_clouds_is_refused(stage_outputs, tmp_path):
     """detections.csv names each cloud as clouds/NAME.ply; a hand-edited cell that points
     elsewhere (up and out of the folder, an absolute path) or holds a NUL byte (a ValueError

@@ -22,6 +22,9 @@ from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
 from apple_cli.recordings.images import ImageDecodeError, decode_color, decode_depth
 
 
+RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
+
+
 class RecordingError(AppleSuctionError):
     """A recording that cannot be opened or read."""
 
@@ -81,7 +84,7 @@ def open_any_reader(path: Path):
     if path.is_dir() and not (path / "metadata.yaml").exists():
         mcaps = sorted(path.glob("*.mcap"))
         if len(mcaps) != 1:
-            raise RecordingError(f"{path}: a folder without metadata.yaml is not a rosbag2 recording")
+            raise RecordingError(_folder_problem(path))
         path = mcaps[0]
     try:
         reader = AnyReader([path])  # it already refuses a storage format it does not know
@@ -98,6 +101,20 @@ def open_any_reader(path: Path):
         raise RecordingError(f"{path}: cannot open recording: topic {odd.topic!r} of type {odd.msgtype!r} "
                              "is not named by strings (damaged metadata)")
     return reader
+
+
+
+def _folder_problem(path: Path) -> str:
+    """Why a folder without ``metadata.yaml`` is no recording, naming the recordings it holds
+    (a ``synth`` or capture folder given whole) and how to pass them."""
+    held = sorted(p for p in path.iterdir()  # a .db3 is part of a rosbag2 folder, not a recording alone
+                  if (p.is_file() and p.suffix in (".bag", ".mcap")) or (p / "metadata.yaml").is_file())
+    if not held:
+        return f"{path}: a folder without metadata.yaml is not a rosbag2 recording"
+    files = [p for p in held if p.is_file()]
+    example = f"{path}/*{files[0].suffix}" if files else str(held[0])
+    return (f"{path}: a folder holding {len(held)} recording(s), not a recording itself: pass them "
+            f"(e.g. {example})")
 
 
 def damage_message(exc: BaseException) -> str:
