@@ -224,7 +224,8 @@ def test_picks_carry_the_stamp_of_their_frame(chain):
 
 
 def test_cup_markers_show_relaxed_picks():
-    # a relaxed pick's cup disc is red, a full-clearance one amber (an older pick.json: amber)
+    # a relaxed pick's cup disc is red, a full-clearance one amber (an older pick.json: amber);
+    # so is one whose tool path runs into another apple
     from rosbags.typesys import Stores, get_typestore
 
     from apple_cli.export import _markers
@@ -233,9 +234,12 @@ def test_cup_markers_show_relaxed_picks():
     header = ts.types["std_msgs/msg/Header"](stamp=ts.types["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
                                              frame_id="camera_color_optical_frame")
     pose = {"position": [0.0, 0.0, 0.7], "approach": [0.0, 0.0, 1.0], "orientation_xyzw": [0.0, 0.0, 0.0, 1.0]}
-    picks = [{**pose, "full_clearance": True}, {**pose, "full_clearance": False}, pose]
+    picks = [{**pose, "full_clearance": True}, {**pose, "full_clearance": False}, pose,
+             {**pose, "full_clearance": True, "corridor_clear": False},
+             {**pose, "full_clearance": True, "corridor_clear": True}]
     discs = [mk for mk in _markers(ts, header, picks, 0.03, False).markers if mk.type == 3]
-    assert [(mk.color.r, round(mk.color.g, 3)) for mk in discs] == [(1.0, 0.8), (1.0, 0.2), (1.0, 0.8)]
+    assert [(mk.color.r, round(mk.color.g, 3)) for mk in discs] == [(1.0, 0.8), (1.0, 0.2), (1.0, 0.8), (1.0, 0.2),
+                                                                    (1.0, 0.8)]
 
 
 def test_mcap_carries_the_alternative_picks(chain, tmp_path):

@@ -306,8 +306,19 @@ def test_regions_keeps_each_pick_clear_of_the_other_clouds_of_its_frame(tmp_path
     # a spoilt record of the check is not taken from the cache
     doc["corridor_clear"] = "yes"
     (tmp_path / "out2" / "rec_f000000_a00.pick.json").write_text(json.dumps(doc))
-    CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "out2")])
+    assert CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "out2")]).exit_code == 1
     assert json.loads((tmp_path / "out2" / "rec_f000000_a00.pick.json").read_text())["corridor_clear"] is None
+    # a tool too wide for any clear path: the pick stays, flagged, and report counts it
+    write_ply(clouds / "rec_f000000_a01.ply", PointCloud(above, source=cloud_source("rec", 0, 1, 10)))
+    shut = tmp_path / "shut"
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(shut), "--tool-diameter-mm", "200"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((shut / "rec_f000000_a00.pick.json").read_text())
+    assert doc["status"] == "ok" and doc["corridor_clear"] is False and doc["position"] == alone["position"]
+    res = CliRunner().invoke(cli, ["report", str(shut), "-o", str(tmp_path / "report"), "--no-figures"])
+    assert res.exit_code == 0, res.output
+    (row,) = csv.DictReader(open(tmp_path / "report" / "summary.csv"))  # a regions folder alone: one row
+    assert (row["picks_ok"], row["picks_corridor_blocked"]) == ("3", "1"), row
 
 
 def test_alternative_picks_are_other_seats_with_the_same_margin(tmp_path):
@@ -429,7 +440,7 @@ def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
     res = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "report")])
     assert res.exit_code == 0, res.output
     assert f"Warnings ({out}):\n- office.ply: {doc['warnings'][0]}" in (tmp_path / "report" / "summary.md").read_text()
-    assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame,corridor_clear")  # no new column
+    assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame,corridor_clear")  # no column for the warnings
     doc["warnings"] = "wide"  # a spoilt record of it: the cache is made again
     (out / "office.pick.json").write_text(json.dumps(doc))
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "office.ply"), "-o", str(out)])
@@ -1067,6 +1078,14 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     # fits' normals) reads about 1.5 mm; a perfect sensor leaves only the apple's own misfit
     assert 1.2 < robust["noise_mm_median"] < 1.8 and ceiling["noise_mm_median"] < 0.1
     assert paper["noise_mm_median"] is None
+    # the tool's path: checked by default against the other apples; a tool wider than the scene
+    # finds every path blocked and keeps the unchecked picks, flagged; a length of 0 checks nothing
+    assert 0 <= robust["corridor_blocked_share"] <= 1
+    unchecked = evaluate_regions(bag, "robust", tool_length_mm=0.0)
+    shut = evaluate_regions(bag, "robust", tool_diameter_mm=1000.0)
+    assert unchecked["corridor_blocked_share"] is None and shut["corridor_blocked_share"] == 1.0
+    assert shut["valid_pick_rate"] == unchecked["valid_pick_rate"]
+    assert shut["balanced_accuracy"] == unchecked["balanced_accuracy"] == robust["balanced_accuracy"]
 
 
 def test_evaluate_regions_scores_only_the_cup_its_truth_is_for(synth_noisy, tmp_path):

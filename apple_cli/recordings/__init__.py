@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from apple_cli.recordings.base import (RECORDING_SUFFIXES, RecordingError, RosRecording, TopicOverrides, TopicPlan,
-                                       frame_from_messages, open_any_reader)
+from apple_cli.recordings.base import (RecordingError, RosRecording, TopicOverrides, TopicPlan, frame_from_messages,
+                                       open_any_reader)
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary, TopicListing
 from apple_cli.recordings.realsense_bag import is_realsense_layout, plan_realsense_topics, write_realsense_bag
 from apple_cli.recordings.ros_driver import plan_driver_topics, write_ros2_recording
@@ -18,6 +18,7 @@ __all__ = ["Frame", "RecordingError", "RecordingSummary", "StreamSummary", "Topi
            "TopicPlan", "frame_from_messages", "has_camera_images", "list_topics", "open_recording",
            "write_realsense_bag", "write_ros2_recording", "RECORDING_SUFFIXES"]
 
+RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
 IMAGE_TYPES = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"})
 
 

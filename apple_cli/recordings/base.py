@@ -22,9 +22,6 @@ from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
 from apple_cli.recordings.images import ImageDecodeError, decode_color, decode_depth
 
 
-RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
-
-
 class RecordingError(AppleSuctionError):
     """A recording that cannot be opened or read."""
 
@@ -101,7 +98,6 @@ def open_any_reader(path: Path):
         raise RecordingError(f"{path}: cannot open recording: topic {odd.topic!r} of type {odd.msgtype!r} "
                              "is not named by strings (damaged metadata)")
     return reader
-
 
 
 def _folder_problem(path: Path) -> str:
