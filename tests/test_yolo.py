@@ -219,6 +219,8 @@ def test_real_orchard_photo_as_in_the_model_card():
     assert (ours["apples_found"], ours["distractors_called_apple"]) == (3, 1)
     coco = evaluate_on_photo(YoloDetector(*coco_tiny_files(), img_size=1024), photo)
     assert (coco["apples_found"], coco["distractors_called_apple"]) == (4, 0)
+    coco = evaluate_on_photo(YoloDetector(*coco_tiny_files(), img_size=1280), photo)
+    assert (coco["apples_found"], coco["distractors_called_apple"]) == (6, 1)
 
 
 def test_training_reads_synth_recordings(tmp_path):
