@@ -279,8 +279,8 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                 if len(pts) < min_points:
                     continue
                 others = [q for j, q in clouds.items() if j != k]
-                corridor = (ToolCorridor(np.concatenate(others) if others else np.zeros((0, 3)), tool_diameter_mm,
-                                         tool_length_mm) if tool_length_mm > 0 else None)
+                corridor = ToolCorridor(np.concatenate(others) if others else np.zeros((0, 3)), tool_diameter_mm,
+                                        tool_length_mm)  # label_cloud checks nothing at a length of 0
                 reg = label_cloud(pts, cup_curvature_mm, cup_diameter_mm, method=method, confidence=confidence,
                                   noise_floor=noise_floor, pick_margin_mm=clearance, corridor=corridor)
                 s = score_apple(pts, reg, truth, k, cup_curvature_mm)

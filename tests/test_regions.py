@@ -1078,9 +1078,10 @@ def test_evaluate_regions_on_synth_truth(synth_noisy):
     # fits' normals) reads about 1.5 mm; a perfect sensor leaves only the apple's own misfit
     assert 1.2 < robust["noise_mm_median"] < 1.8 and ceiling["noise_mm_median"] < 0.1
     assert paper["noise_mm_median"] is None
-    # the tool's path: checked by default against the other apples; a tool wider than the scene
-    # finds every path blocked and keeps the unchecked picks, flagged; a length of 0 checks nothing
-    assert 0 <= robust["corridor_blocked_share"] <= 1
+    # the tool's path: checked by default against the other apples, and every pick here finds a
+    # clear one; a tool wider than the scene finds every path blocked and keeps the unchecked
+    # picks, flagged; a length of 0 checks nothing
+    assert robust["corridor_blocked_share"] == 0.0
     unchecked = evaluate_regions(bag, "robust", tool_length_mm=0.0)
     shut = evaluate_regions(bag, "robust", tool_diameter_mm=1000.0)
     assert unchecked["corridor_blocked_share"] is None and shut["corridor_blocked_share"] == 1.0
