@@ -38,6 +38,7 @@ class ForceData:
     source: str
     pressure_unit: str
     notes: list[str]
+    absolute: bool = False  # the readings were absolute pressures (vacuum = ambient - p)
 
 
 def _unit_of(name: str) -> str | None:
@@ -150,7 +151,8 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
     else:
         group = np.full(int(keep.sum()), "all")
     vacuum = to_vacuum_mpa(values[pcol][keep], unit, bool(absolute), ambient_kpa, source=str(path))
-    return ForceData(vacuum, values[fcol][keep], group, str(path), UNIT_NAMES.get(unit.lower(), unit), notes)
+    return ForceData(vacuum, values[fcol][keep], group, str(path), UNIT_NAMES.get(unit.lower(), unit), notes,
+                     bool(absolute))
 
 
 def read_force_recording(path: str | Path, pressure_topic: str | None = None, force_topic: str | None = None,
@@ -221,7 +223,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
              f"{ftopic} ({ftype}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure samples"]
     vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path))
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
-                     notes)
+                     notes, bool(absolute))
 
 
 def _unit_hint(readings) -> str:
@@ -427,15 +429,25 @@ def compare_fits(data: ForceData, fits: list[LineFit]) -> list[dict]:
     return out
 
 
-def falling_force_notes(fits: list[LineFit]) -> list[str]:
+def falling_force_notes(fits: list[LineFit], absolute: bool = False) -> list[str]:
     """One note per group whose force falls as the vacuum rises.
 
     A suction cup pulls harder the deeper the vacuum, so a negative slope means the pressure
     was read the wrong way round; the usual cause is an absolute-pressure sensor (the real
     rig's, in hPa) read as vacuum. Such a fit holds nothing (``pressure_for`` is NaN).
+
+    Args:
+        fits: the groups' fits.
+        absolute: the readings were taken as absolute pressures, so the note names ``--gauge``
+            as the other reading instead of ``--absolute``.
+
+    Returns:
+        The notes, one per falling group, in the order of ``fits``.
     """
-    return [f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); readings of "
-            f"absolute pressure need --absolute, vacuum readings --gauge" for f in fits if f.slope <= 0]
+    taken, other = ("absolute pressure", "a vacuum (gauge) sensor needs --gauge") if absolute else \
+        ("vacuum", "an absolute-pressure sensor needs --absolute")
+    return [f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); the readings "
+            f"were taken as {taken}: {other}" for f in fits if f.slope <= 0]
 
 
 def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
@@ -459,7 +471,7 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
             for g in sorted(set(data.group.tolist()))]
     doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "model": "F = max(0, a p + b)",
            "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits),
-           "notes": data.notes + falling_force_notes(fits)}
+           "notes": data.notes + falling_force_notes(fits, data.absolute)}
     if mass_g is not None:
         need = hold_force_needed(mass_g, accel, safety)
         doc["hold"] = {"mass_g": mass_g, "accel_m_s2": accel, "safety": safety, "force_n": need,

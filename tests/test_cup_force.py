@@ -238,7 +238,7 @@ def test_absolute_readings_taken_as_vacuum_are_flagged(tmp_path):
                                  str(out), "--pressure-unit", "hPa", "--mass-g", "200"])
     assert r.exit_code == 0, r.output
     assert "Warning: group all: the force falls as the vacuum rises (slope -9" in r.stderr
-    assert "need --absolute" in r.stderr
+    assert "the readings were taken as vacuum: an absolute-pressure sensor needs --absolute" in r.stderr
     doc = json.loads((out / "force_fit.json").read_text())
     assert doc["groups"][0]["slope_n_per_mpa"] == pytest.approx(-92.99, abs=0.01)
     assert any("force falls as the vacuum rises" in n for n in doc["notes"])
@@ -249,6 +249,15 @@ def test_absolute_readings_taken_as_vacuum_are_flagged(tmp_path):
                                                absolute=True))
     assert fits[0].slope == pytest.approx(92.99, abs=0.01)
     assert falling_force_notes(fits) == [] and not any("falls" in n for n in doc["notes"])
+    # the other way round: vacuum readings taken as absolute pressures; the note names --gauge
+    csv = tmp_path / "gauge.csv"
+    csv.write_text("vacuum_kpa,force_n\n" + "".join(f"{k},{0.05 * k - 0.5:.3f}\n" for k in range(20, 80, 5)))
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "a"), "--absolute"])
+    assert r.exit_code == 0, r.output
+    assert ("the force falls as the vacuum rises (slope -50.00 N/MPa); the readings were taken as absolute "
+            "pressure: a vacuum (gauge) sensor needs --gauge") in r.stderr
+    notes = json.loads((tmp_path / "a" / "force_fit.json").read_text())["notes"]
+    assert any("needs --gauge" in n for n in notes) and not any("needs --absolute" in n for n in notes)
 
 
 def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):

@@ -47,5 +47,5 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     plot_force(samples, fits, out / "force_fit.png", out / "force_box.png")
     for f in fits:
         click.echo(f"{f.group}: F = {f.slope:.2f} p {f.intercept:+.3f} N (R^2 {f.r2:.4f}, n {f.n})")
-    for note in falling_force_notes(fits):
+    for note in falling_force_notes(fits, samples.absolute):
         click.echo(f"Warning: {note}", err=True)
