@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import errno
+import io
 import json
 import os
 import tempfile
@@ -192,29 +193,35 @@ def read_csv_rows(path: str | os.PathLike, error: type[Exception], required: tup
 
     Raises:
         error: unreadable, not UTF-8, a required column missing, a row with more or fewer
-            cells than the header (a file cut short or edited by hand), or a cell a converter
-            refuses (the line and column named).
+            cells than the header (a file cut short or edited by hand), a last line without its
+            line end (a file cut short inside its last cell, which would otherwise read as a
+            shorter value), or a cell a converter refuses (the line and column named).
     """
     rows = []
     try:
         with open(path, newline="", encoding="utf-8") as fh:
-            reader = csv.DictReader(fh)
-            header = reader.fieldnames or []
-            missing = [c for c in required if c not in header]
-            if missing:
-                raise error(f"{path}: no column {', '.join(missing)} (header: {','.join(header) or 'none'})")
-            for row in reader:
-                # DictReader fills a short row with None and keeps a long row's extra cells under None
-                if None in row or None in row.values():
-                    raise error(f"{path}: line {reader.line_num} does not have the header's {len(header)} cells")
-                for col, convert in (parse or {}).items():
-                    if col in row:
-                        try:
-                            row[col] = convert(row[col])
-                        except ValueError:
-                            raise error(f"{path}: line {reader.line_num}, column {col}: cannot read "
-                                        f"{row[col]!r}") from None
-                rows.append(row)
+            text = fh.read()
+        if text and not text.endswith(("\n", "\r")):
+            last = text.count("\n") + 1
+            raise error(f"{path}: line {last} has no line end: the file was cut short "
+                        "(a hand edit must end with a line break)")
+        reader = csv.DictReader(io.StringIO(text, newline=""))
+        header = reader.fieldnames or []
+        missing = [c for c in required if c not in header]
+        if missing:
+            raise error(f"{path}: no column {', '.join(missing)} (header: {','.join(header) or 'none'})")
+        for row in reader:
+            # DictReader fills a short row with None and keeps a long row's extra cells under None
+            if None in row or None in row.values():
+                raise error(f"{path}: line {reader.line_num} does not have the header's {len(header)} cells")
+            for col, convert in (parse or {}).items():
+                if col in row:
+                    try:
+                        row[col] = convert(row[col])
+                    except ValueError:
+                        raise error(f"{path}: line {reader.line_num}, column {col}: cannot read "
+                                    f"{row[col]!r}") from None
+            rows.append(row)
     except (OSError, ValueError, csv.Error) as exc:
         raise error(f"{path}: not a readable CSV file ({exc})") from None
     return rows

@@ -443,6 +443,8 @@ def _corruptions(data: bytes, rng: random.Random):
     else:
         lines = data.split(b"\n")
         yield "a row cut short", b"\n".join(lines[:2] + [lines[2][:len(lines[2]) // 2]])
+        # cut inside the last row's last cell: as many cells as the header, one of them shorter
+        yield "the last cell cut short", data.rstrip(b"\n")[:-3]
         for _ in range(4):
             i = rng.randrange(1, len(lines) - 1)
             cells = lines[i].split(b",")
@@ -450,7 +452,8 @@ def _corruptions(data: bytes, rng: random.Random):
             yield f"line {i + 1}, a cell 'x'", b"\n".join(lines[:i] + [b",".join(cells)] + lines[i + 1:])
 
 
-SPOILT = ("empty", "cut short", "noise", "json array", "a mask of another size", "a plain cloud")
+SPOILT = ("empty", "cut short", "the last cell cut short", "noise", "json array", "a mask of another size",
+          "a plain cloud")
 CONSUMERS = {  # each stage file, and the commands that read it
     "detect/camera.json": ["report", "export-mcap", "design-cup"],
     "detect/detections.csv": ["report", "export-mcap", "design-cup"],
