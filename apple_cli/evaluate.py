@@ -241,7 +241,9 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
         ``{"tpr", "tnr", "balanced_accuracy", "radius_error_median", "valid_pick_rate",
         "valid_pick_rate_ci95", "full_clearance_share", "valid_pick_rate_full_clearance",
         "valid_pick_rate_relaxed", "pick_jitter_mm_median", "pick_jitter_mm_p90", "noise_mm_median",
-        "apples", "points", "pick_margin_mm", ...}``; ``valid_pick_rate_ci95`` is the rate's 95 % Wilson interval
+        "apples", "points", "pick_margin_mm", ...}``; a rate with nothing to count is None (``tpr``
+        without truth-suitable points, ``tnr`` without unsuitable ones, and then the balanced
+        accuracy too); ``valid_pick_rate_ci95`` is the rate's 95 % Wilson interval
         (:func:`wilson_interval`; also for the rates split by :attr:`Pick.full_clearance`); the
         jitter is how far an apple's pick moves from one group to the next (None for one group);
         ``noise_mm_median`` is the median over apples of :attr:`Regions.noise_m` (``robust``;
@@ -299,9 +301,9 @@ def evaluate_regions(scenes: list[Path], method: str = "robust", cup_curvature_m
                         blocked.append(not reg.pick.corridor_clear)
         for ps in positions.values():  # each move from one group's pick to the next one's
             jitter += list(np.linalg.norm(np.diff(np.asarray(ps), axis=0), axis=1) * 1000.0)
-    tpr = tot["tp"] / max(tot["tp"] + tot["fn"], 1)
-    tnr = tot["tn"] / max(tot["tn"] + tot["fp"], 1)
-    return {"method": method, "tpr": tpr, "tnr": tnr, "balanced_accuracy": 0.5 * (tpr + tnr),
+    tpr, tnr = rate(tot["tp"], tot["tp"] + tot["fn"]), rate(tot["tn"], tot["tn"] + tot["fp"])
+    return {"method": method, "tpr": tpr, "tnr": tnr,
+            "balanced_accuracy": None if tpr is None or tnr is None else 0.5 * (tpr + tnr),
             "radius_error_median": float(np.median(rerr)) if rerr else None,
             "valid_pick_rate": float(np.mean(picks)) if picks else None,
             "valid_pick_rate_ci95": wilson_interval(int(np.sum(picks)), len(picks)) if picks else None,
@@ -328,6 +330,12 @@ def _by_clearance(valid: list[bool], full: list[bool]) -> dict:
         out[f"valid_pick_rate_{name}"] = float(valid[sel].mean()) if some else None
         out[f"valid_pick_rate_{name}_ci95"] = wilson_interval(int(valid[sel].sum()), int(sel.sum())) if some else None
     return out
+
+
+def rate(hits: int, trials: int) -> float | None:
+    """``hits / trials``, or None when there was nothing to count: a recall over no apples, or
+    a true-negative rate over no unsuitable points, is undefined, not 0."""
+    return hits / trials if trials else None
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> list[float]:
@@ -360,7 +368,8 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
         ``recall, precision, mask_iou`` (median over matches), ``centroid_xy_error_mm``
         (median distance in x, y of a cloud's centroid from the apple's centre),
         ``table_share_max`` and ``clouds_over_5pct_table`` (cloud points whose colour pixel
-        is background in truth), counts.
+        is background in truth), counts. Recall is None without truth apples to find, and
+        precision None without detections.
 
     Raises:
         EvaluationError: no detections.csv / camera.json, a recording without truth, or an IoU
@@ -424,7 +433,7 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
                     bg = np.ones(len(pts), bool)
                     bg[inside] = labels[uv[inside, 1], uv[inside, 0]] == 0
                     table_share.append(float(bg.mean()))
-    return {"recall": tp / max(n_truth, 1), "precision": tp / max(tp + fp, 1), "truth_apples": n_truth,
+    return {"recall": rate(tp, n_truth), "precision": rate(tp, tp + fp), "truth_apples": n_truth,
             "true_positives": tp, "false_positives": fp,
             "mask_iou_median": float(np.median(mask_ious)) if mask_ious else None,
             "centroid_xy_error_mm_median": float(np.median(xy_err)) if xy_err else None,

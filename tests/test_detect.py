@@ -72,6 +72,14 @@ def test_frame_without_apples_gives_no_rows(tmp_path):
     run_detect([tmp_path / "scene_0000.bag", "-o", out, "--detector", "color"])
     assert rows(out) == []
     assert not __import__("cv2").imread(str(out / "masks" / "scene_0000_f000000.png"), -1).any()
+    # nothing to find and nothing found: recall and precision are undefined, not 0
+    score = evaluate_detections(out)
+    assert (score["recall"], score["precision"], score["truth_apples"], score["false_positives"]) == (None, None, 0, 0)
+    # nor are labels scored on no apple points: a balanced accuracy of 0 would read as all wrong
+    from apple_cli.evaluate import evaluate_regions
+
+    empty = evaluate_regions([tmp_path / "scene_0000.bag"])
+    assert (empty["tpr"], empty["tnr"], empty["balanced_accuracy"], empty["apples"]) == (None, None, None, 0)
 
 
 def test_real_cloud_is_stamped_with_its_colour_frame_bag_time(tmp_path, monkeypatch):

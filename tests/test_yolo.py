@@ -209,6 +209,31 @@ def test_shipped_apple_model_beats_coco_on_unseen_synth(tmp_path):
     assert apple["ap50"] > coco["ap50"] + 0.5
 
 
+def test_detector_scores_on_images_without_apples():
+    # rates over nothing are undefined (None), not 0; a box where no apple is counts false
+    from apple_cli.detect.train import Sample, evaluate_detector
+
+    class Stub:
+        conf = 0.25
+
+        def __init__(self, found):
+            self.found = np.array(found, dtype=np.float32).reshape(-1, 5)
+
+        def detect(self, images):
+            return [self.found for _ in images]
+
+    empty = [Sample(np.zeros((64, 64, 3), np.uint8), np.zeros((0, 4)))]
+    quiet = evaluate_detector(Stub([]), empty)
+    assert (quiet["ap50"], quiet["recall"], quiet["precision"], quiet["apples"]) == (None, None, None, 0)
+    wrong = evaluate_detector(Stub([[1, 1, 20, 20, 0.9]]), empty)
+    assert (wrong["ap50"], wrong["recall"], wrong["precision"]) == (None, None, 0.0)
+    one = [Sample(np.zeros((64, 64, 3), np.uint8), np.array([[1.0, 1.0, 20.0, 20.0]]))]
+    hit = evaluate_detector(Stub([[1, 1, 20, 20, 0.9]]), one)
+    assert (hit["ap50"], hit["recall"], hit["precision"]) == (1.0, 1.0, 1.0)
+    missed = evaluate_detector(Stub([]), one)
+    assert (missed["ap50"], missed["recall"], missed["precision"]) == (0.0, 0.0, None)
+
+
 def test_real_orchard_photo_as_in_the_model_card():
     from apple_cli.detect.train import evaluate_on_photo
     from conftest import real

@@ -485,8 +485,11 @@ def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.
     """AP50 (all-point interpolation) and recall/precision at the detector's confidence.
 
     The detector runs once at a low confidence; recall and precision count the detections at
-    or above its own ``conf``.
+    or above its own ``conf``. Without truth boxes AP50 and recall are None (undefined, not
+    0), and without detections at ``conf`` so is precision.
     """
+    from apple_cli.evaluate import rate
+
     conf = detector.conf
     detector.conf = 0.001
     scored, n_truth = [], 0
@@ -519,8 +522,8 @@ def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.
     mpre = np.concatenate([[1], precision, [0]])
     mpre = np.maximum.accumulate(mpre[::-1])[::-1]
     ap = float(np.sum((mrec[1:] - mrec[:-1]) * mpre[1:]))
-    return {"images": len(samples), "apples": n_truth, "ap50": ap,
-            "recall": tp_at / max(n_truth, 1), "precision": tp_at / max(tp_at + fp_at, 1), "conf": conf}
+    return {"images": len(samples), "apples": n_truth, "ap50": ap if n_truth else None,
+            "recall": rate(tp_at, n_truth), "precision": rate(tp_at, tp_at + fp_at), "conf": conf}
 
 
 def supervisely_boxes(path: str | Path) -> list[tuple[str, list[float]]]:
