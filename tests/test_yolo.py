@@ -155,6 +155,48 @@ def test_a_cfg_alone_finds_its_weights_or_is_refused(tmp_path):
     assert r.exit_code == 2 and "multiple of 32" in r.output
 
 
+def quarter_tiny_cfg(folder):
+    """yolov3-tiny at a quarter of its width (every filters= line but the heads' divided by 4):
+    quick to train."""
+    lines = []
+    for line in TINY.read_text().splitlines():
+        if line.startswith("filters=") and line != "filters=255":
+            line = f"filters={int(line.split('=')[1]) // 4}"
+        lines.append(line)
+    cfg = folder / "quarter.cfg"
+    cfg.write_text("\n".join(lines))
+    return cfg
+
+
+def test_resume_refuses_a_spoilt_checkpoint_and_says_when_there_is_none(tmp_path):
+    from safetensors import safe_open
+    from safetensors.torch import save_file
+
+    from apple_cli.detect.train import TrainError, train_detector
+    from apple_cli.synth.scene import write_yolo_sample
+
+    write_yolo_sample(tmp_path / "data", 0, 3, 2, 4)
+    cfg, model = quarter_tiny_cfg(tmp_path), tmp_path / "m.safetensors"
+    said = []
+    train_detector(tmp_path / "data", model, cfg, init="none", epochs=1, img=64, batch=1, resume=True, log=said.append)
+    ckpt = tmp_path / "m.safetensors.ckpt.safetensors"
+    assert said[0] == f"no checkpoint {ckpt} to resume from: training from epoch 1" and ckpt.is_file()
+    whole, trained = ckpt.read_bytes(), model.read_bytes()
+    with safe_open(str(ckpt), "pt") as fh:
+        meta, tensors = fh.metadata(), {k: fh.get_tensor(k).clone() for k in fh.keys()}  # not views of the file
+    first_model_tensor = sorted(k for k in tensors if k.startswith("model."))[0]
+    spoilt = {"cut short": lambda: ckpt.write_bytes(whole[:len(whole) // 2]),
+              "no epoch": lambda: save_file(tensors, ckpt, {k: v for k, v in meta.items() if k != "epoch"}),
+              "a tensor missing": lambda: save_file({k: v for k, v in tensors.items() if k != first_model_tensor},
+                                                    ckpt, meta)}
+    for what, spoil in spoilt.items():
+        spoil()
+        with pytest.raises(TrainError, match=r"m\.safetensors\.ckpt\.safetensors: not a (readable checkpoint|"
+                                             r"checkpoint of this training).*; delete it or drop --resume"):
+            train_detector(tmp_path / "data", model, cfg, init="none", epochs=2, img=64, batch=1, resume=True)
+        assert model.read_bytes() == trained, what
+
+
 def test_a_few_training_steps_lower_the_loss(tmp_path):
     from apple_cli.detect.train import load_dataset, train_detector
     from apple_cli.synth.scene import write_yolo_sample
@@ -162,14 +204,7 @@ def test_a_few_training_steps_lower_the_loss(tmp_path):
     for i in range(4):
         write_yolo_sample(tmp_path / "data", i, 3, 2, 4)
     assert len(load_dataset(tmp_path / "data")) == 4
-    # quarter width: every filters= line but the heads' divided by 4
-    lines = []
-    for line in TINY.read_text().splitlines():
-        if line.startswith("filters=") and line != "filters=255":
-            line = f"filters={int(line.split('=')[1]) // 4}"
-        lines.append(line)
-    cfg = tmp_path / "quarter.cfg"
-    cfg.write_text("\n".join(lines))
+    cfg = quarter_tiny_cfg(tmp_path)
     rec = train_detector(tmp_path / "data", tmp_path / "m.safetensors", cfg, init="none", epochs=6, img=128,
                          batch=1, seed=1, lr=3e-3)
     losses = [h["loss"] for h in rec["history"]]

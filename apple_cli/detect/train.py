@@ -326,6 +326,37 @@ def _load_optimizer_state(opt: torch.optim.Optimizer, tensors: dict[str, torch.T
     opt.load_state_dict(sd)
 
 
+def _resume_from(ckpt: Path, cfg_text: str, model: Darknet, opt: torch.optim.Optimizer) -> tuple[int, list[dict]]:
+    """Load a checkpoint of :func:`train_detector` into ``model`` and ``opt``.
+
+    Returns:
+        The epochs it had done and their history.
+
+    Raises:
+        TrainError: a file that is no checkpoint of this cfg (cut short by a crash or a full
+            disk, or made by another run).
+    """
+    from safetensors import SafetensorError, safe_open
+
+    again = "delete it or drop --resume"
+    try:
+        with safe_open(str(ckpt), "pt") as fh:
+            meta = fh.metadata() or {}
+            tensors = {k: fh.get_tensor(k) for k in fh.keys()}
+    except (SafetensorError, OSError, ValueError) as exc:
+        raise TrainError(f"{ckpt}: not a readable checkpoint ({exc}); {again}") from None
+    if meta.get("cfg") != cfg_text:
+        raise TrainError(f"{ckpt}: made for another cfg; {again}")
+    try:
+        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        _load_optimizer_state(opt, {k: v for k, v in tensors.items() if k.startswith("opt.")})
+        start, history = int(meta["epoch"]), json.loads(meta.get("history", "[]"))
+    except (KeyError, ValueError, RuntimeError) as exc:  # json's errors are ValueErrors
+        said = " ".join(str(exc).split())  # torch's missing keys come on several lines
+        raise TrainError(f"{ckpt}: not a checkpoint of this training ({type(exc).__name__}: {said}); {again}") from None
+    return start, history
+
+
 def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None = None, init: str = "coco-tiny",
                    epochs: int = 30, img: int = 320, batch: int = 16, anchors: str = "auto", seed: int = 0,
                    lr: float = 1e-3, resume: bool = False, progress=None, max_images: int | None = None,
@@ -417,17 +448,9 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     start = 0
     history: list[dict] = []
     if resume and ckpt.is_file():
-        from safetensors import safe_open
-
-        with safe_open(str(ckpt), "pt") as fh:
-            meta = fh.metadata() or {}
-            tensors = {k: fh.get_tensor(k) for k in fh.keys()}
-        if meta.get("cfg") != cfg_text:
-            raise TrainError(f"{ckpt}: made for another cfg; delete it or drop --resume")
-        model.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-        _load_optimizer_state(opt, {k: v for k, v in tensors.items() if k.startswith("opt.")})
-        start = int(meta["epoch"])
-        history = json.loads(meta.get("history", "[]"))
+        start, history = _resume_from(ckpt, cfg_text, model, opt)
+    elif resume and log:
+        log(f"no checkpoint {ckpt} to resume from: training from epoch 1")
     steps_per_epoch = math.ceil(len(samples) / batch)
     total_steps = steps_per_epoch * epochs
     cache: dict = {}
