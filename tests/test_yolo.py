@@ -78,6 +78,67 @@ def test_bad_cfgs(text, msg):
     assert str(err.value).startswith("bad.cfg: "), err.value  # every message names the file
 
 
+def tiny_cfg_lines_changed(folder, name, change):
+    """weights/yolov3-tiny.cfg with ``change(lines)`` applied, written as ``folder/name``."""
+    lines = TINY.read_text().splitlines()
+    change(lines)
+    path = folder / name
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_a_cfg_that_does_not_fit_its_input_size_names_the_layer(tmp_path):
+    # the 3x3 convolution after the stride-1 maxpool, its pad=1 gone: at 64 (a 2x2 map there)
+    # the kernel is larger than the map; at 320 the map shrinks from 10 to 8, and the upsampled
+    # 16 no longer matches the 20 it is routed with
+    from apple_cli.detect.darknet import Darknet
+    from apple_cli.detect.train import train_detector
+    from apple_cli.detect.yolo import YoloDetector, save_safetensors
+    from apple_cli.synth.scene import write_yolo_sample
+
+    def drop_pad(lines):
+        at = lines.index("filters=1024")
+        assert lines[at + 1:at + 4] == ["size=3", "stride=1", "pad=1"]
+        del lines[at + 3]
+
+    cfg = tiny_cfg_lines_changed(tmp_path, "nopad.cfg", drop_pad)
+    model = Darknet(parse_cfg_text(cfg.read_text(), str(cfg)), str(cfg))
+    save_safetensors(model, tmp_path / "nopad.safetensors")
+    frame = np.zeros((48, 64, 3), np.uint8)
+    with pytest.raises(DarknetError, match=r"nopad\.cfg: \[convolutional\] at line \d+ does not fit a 64x64 input "
+                                           r"\(.*Kernel size can't be greater"):
+        YoloDetector(cfg, tmp_path / "nopad.safetensors", img_size=64).detect([frame])
+    with pytest.raises(DarknetError, match=r"nopad\.cfg: \[route\] at line \d+ does not fit a 320x320 input"):
+        YoloDetector(cfg, tmp_path / "nopad.safetensors", img_size=320).detect([frame])
+    write_yolo_sample(tmp_path / "data", 0, 3, 2, 4)
+    with pytest.raises(DarknetError, match=r"nopad\.cfg: \[convolutional\] at line \d+ does not fit a 64x64"):
+        train_detector(tmp_path / "data", tmp_path / "m.safetensors", cfg, init="none", epochs=1, img=64)
+    assert not (tmp_path / "m.safetensors").exists()
+    # a head with batch_normalize has no bias to hold the objectness prior
+    bn_head = tiny_cfg_lines_changed(tmp_path, "bnhead.cfg", lambda lines: lines.insert(
+        max(i for i in range(lines.index("[yolo]")) if lines[i] == "[convolutional]") + 1, "batch_normalize=1"))
+    with pytest.raises(DarknetError, match=r"bnhead\.cfg: the convolution before the \[yolo\] at line \d+ has "
+                                           r"batch_normalize=1"):
+        train_detector(tmp_path / "data", tmp_path / "m.safetensors", bn_head, init="none", epochs=1, img=64)
+    with pytest.raises(DarknetError, match=r"noyolo\.cfg: no \[yolo\] section"):
+        train_detector(tmp_path / "data", tmp_path / "m.safetensors",
+                       tiny_cfg_lines_changed(tmp_path, "noyolo.cfg", lambda lines: lines.__delitem__(
+                           slice(lines.index("[yolo]"), None))), init="none", epochs=1, img=64)
+
+
+def test_torch_running_out_of_memory_in_a_layer_is_a_memory_error(monkeypatch):
+    # torch's CPU allocator raises a RuntimeError; the CLI says "out of memory" for a MemoryError
+    model = load_cfg(TINY)
+
+    def refuse(x):
+        raise RuntimeError("[enforce fail at alloc_cpu.cpp:127] DefaultCPUAllocator: can't allocate memory: "
+                           "you tried to allocate 1073741824 bytes.")
+
+    monkeypatch.setattr(model.layers[0], "forward", refuse)
+    with pytest.raises(MemoryError, match="can't allocate memory"):
+        model(torch.zeros(1, 3, 64, 64))
+
+
 def test_decode_on_hand_made_logits():
     layer = YoloLayer([(10.0, 20.0), (30.0, 40.0)], num_classes=2)
     raw = torch.zeros(1, 2, 2, 2, 7)  # B, A, H, W, 5+C

@@ -248,18 +248,32 @@ class Darknet(nn.Module):
         return [self.layers[i] for i in self.yolo_index]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """Returns each head's raw logits (B, A, H, W, 5+C)."""
+        """Returns each head's raw logits (B, A, H, W, 5+C).
+
+        Raises:
+            DarknetError: a layer that cannot take what reaches it at this input size (a kernel
+                larger than what is left of the image, a route joining maps of different sizes).
+            MemoryError: torch could not allocate a layer's output.
+        """
         cache: list[torch.Tensor] = []
         heads = []
+        size = f"{x.shape[-1]}x{x.shape[-2]}"
         for i, (blk, layer) in enumerate(zip(self.blocks, self.layers)):
-            if blk.kind == "route":
-                x = torch.cat([cache[k] for k in self.sources[i]], 1)
-            elif blk.kind == "shortcut":
-                x = x + cache[self.sources[i][0]]
-            elif blk.kind == "yolo":
-                heads.append(layer(x))
-            else:
-                x = layer(x)
+            try:
+                if blk.kind == "route":
+                    x = torch.cat([cache[k] for k in self.sources[i]], 1)
+                elif blk.kind == "shortcut":
+                    x = x + cache[self.sources[i][0]]
+                elif blk.kind == "yolo":
+                    heads.append(layer(x))
+                else:
+                    x = layer(x)
+            except RuntimeError as exc:  # torch's shape errors and CPU allocation failures
+                said = " ".join(str(exc).split())
+                if isinstance(exc, torch.OutOfMemoryError) or "allocate" in said:
+                    raise MemoryError(said) from None
+                raise DarknetError(f"{self.name}: [{blk.kind}] at line {blk.line} does not fit a {size} input "
+                                   f"({said})") from None
             cache.append(x)
         return heads
 

@@ -401,14 +401,15 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     output = Path(output)
     if output.suffix not in (".safetensors", ".weights"):
         raise TrainError(f"{output}: the model file must end in .safetensors or .weights")
+    base_cfg = Path(cfg) if cfg else WEIGHTS_DIR / "yolov3-tiny.cfg"
+    text = base_cfg.read_text()
+    blocks = parse_cfg_text(text, str(base_cfg))
+    base = Darknet(blocks, str(base_cfg))  # building it names the cfg's errors; before the seed: it draws weights
+    n_anchor = len(base.blocks[base.yolo_index[0]].ints("anchors")) // 2
     torch.manual_seed(seed)
     samples = load_dataset(data)
     if max_images:
         samples = samples[:max_images]
-    base_cfg = Path(cfg) if cfg else WEIGHTS_DIR / "yolov3-tiny.cfg"
-    text = base_cfg.read_text()
-    blocks = parse_cfg_text(text, str(base_cfg))
-    n_anchor = len(blocks[[b.kind for b in blocks].index("yolo")].ints("anchors")) // 2
     new_anchors = None
     if anchors == "auto":
         wh = np.concatenate([(s.boxes[:, 2:] - s.boxes[:, :2]) for s in samples])
@@ -417,7 +418,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
             h, w = samples[0].rgb().shape[:2]
             new_anchors = kmeans_anchors(wh * min(img / w, img / h), n_anchor, seed)
     cfg_text = one_class_cfg(text, new_anchors, img)
-    model = Darknet(parse_cfg_text(cfg_text, str(output.with_suffix(".cfg"))), str(output.with_suffix(".cfg")))
+    # named after the cfg given (its lines are the one-class text's): OUTPUT.cfg is not written yet
+    model = Darknet(parse_cfg_text(cfg_text, str(base_cfg)), str(base_cfg))
     if init == "coco-tiny":
         copied = init_from_coco(model)
     elif init == "none":
@@ -432,6 +434,9 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     # objectness starts low (few cells hold an apple): a prior of 0.01
     for yl_i in model.yolo_index:
         conv = model.layers[yl_i - 1].conv
+        if conv.bias is None:  # batch_normalize in the head: Darknet's heads are linear, with a bias
+            raise TrainError(f"{base_cfg}: the convolution before the [yolo] at line {base.blocks[yl_i].line} has "
+                             "batch_normalize=1; a detection head needs its bias")
         if init == "coco-tiny" or init == "none":
             with torch.no_grad():
                 nn.init.normal_(conv.weight, 0, 0.01)
