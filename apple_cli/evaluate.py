@@ -149,6 +149,14 @@ def scene_truth_dir(rec_path: Path) -> Path:
     return rec_path.parent / f"{name}.truth"
 
 
+def is_truth_folder(path: str | Path) -> bool:
+    """Whether ``path`` is a folder of ground truth that ``synth`` wrote beside a recording
+    (``OUT/scene_0000.truth`` with its ``truth.json``): what ``OUT/*`` passes along with the
+    recordings."""
+    path = Path(path)
+    return path.name.endswith(".truth") and (path / "truth.json").is_file()
+
+
 def recording_truth(rec_path: str | Path) -> SceneTruth:
     """The truth ``synth`` wrote beside a recording (:func:`scene_truth_dir`).
 

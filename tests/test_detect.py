@@ -50,6 +50,22 @@ def test_color_detector_finds_every_synth_apple(synth_noisy, tmp_path, container
     assert cam["color_intrinsics"]["fx"] == pytest.approx(613.2037) and cam["depth_units"] == pytest.approx(0.001)
 
 
+def test_synth_truth_folders_among_the_inputs_are_skipped(synth_noisy, tmp_path):
+    # `synth OUT` then `detect OUT/*`: the truth folder's masks.png was read as a photo, and
+    # evaluate-detect then refused the output
+    src, summary = synth_noisy
+    r = run_detect([src / "scene_0000", src / "scene_0000.truth", "-o", tmp_path, "--detector", "color",
+                    "--frames", "0:1"])
+    assert f"Warning: skipped 1 synth ground-truth folder(s) ({src / 'scene_0000.truth'})" in r.stderr
+    assert list(json.loads((tmp_path / "camera.json").read_text())["recordings"]) == ["scene_0000"]
+    assert evaluate_detections(tmp_path)["recall"] == 1.0
+    for command in ("detect", "evaluate-regions"):
+        alone = CliRunner().invoke(cli, [command, str(src / "scene_0000.truth"), "-o", str(tmp_path / "x")]
+                                   if command == "detect" else [command, str(src / "scene_0000.truth")])
+        assert alone.exit_code == 2 and "is synth's ground truth, not a recording" in alone.output, alone.output
+    assert not (tmp_path / "x").exists()
+
+
 def test_new_librealsense_layout_and_touching_apples(tmp_path):
     from apple_cli.synth import write_scene
 

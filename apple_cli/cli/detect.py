@@ -5,14 +5,15 @@ from __future__ import annotations
 import click
 
 from apple_cli.cli.options import (FiniteFloatRange, batch_options, finish_batch, frame_range, model_options,
-                                   output_dir_option, progress, topic_options, topic_overrides)
+                                   output_dir_option, progress, topic_options, topic_overrides,
+                                   without_truth_folders)
 from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_warning
 
 MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a millimetre flag
 
 
 @click.command("detect")
-@click.argument("inputs", nargs=-1, required=True, type=click.Path())
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(), callback=without_truth_folders)
 @output_dir_option
 @click.option("--detector", default="yolo", show_default=True, type=click.Choice(["yolo", "color"]),
               help="yolo: Darknet YOLO (shipped apple weights by default); color: colour/shape, no weights.")

@@ -6,13 +6,13 @@ import json
 
 import click
 
-from apple_cli.cli.options import cup_options, margin_options, pick_margin_option, tool_options
+from apple_cli.cli.options import cup_options, margin_options, pick_margin_option, tool_options, without_truth_folders
 from apple_cli.evaluate import evaluate_regions, write_oracle_clouds
 from apple_cli.fileio import to_jsonable
 
 
 @click.command("evaluate-regions")
-@click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True))
+@click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True), callback=without_truth_folders)
 @cup_options
 @click.option("--method", "methods", multiple=True, default=("paper", "robust"), show_default=True,
               type=click.Choice(["robust", "paper"]), help="Methods to score (repeatable).")

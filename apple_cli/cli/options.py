@@ -154,6 +154,23 @@ def progress(iterable, label: str, length: int | None = None):
                              hidden=not sys.stderr.isatty())
 
 
+def without_truth_folders(ctx, param, value):
+    """Drop the ground-truth folders ``synth`` writes beside its recordings from a list of
+    inputs, with a warning: ``synth OUT`` then ``detect OUT/*`` would read a truth folder's
+    masks.png as a photo. Only such folders given is a usage error."""
+    from apple_cli.evaluate import is_truth_folder
+
+    truth = [v for v in value if is_truth_folder(v)]
+    kept = tuple(v for v in value if v not in truth)
+    if truth and not kept:
+        raise click.BadParameter(f"{truth[0]} is synth's ground truth, not a recording: pass the recordings "
+                                 "beside it", param_hint=param.human_readable_name)
+    if truth:
+        click.echo(f"Warning: skipped {len(truth)} synth ground-truth folder(s) ({truth[0]}"
+                   f"{', ...' if len(truth) > 1 else ''}): truth, not recordings", err=True)
+    return kept
+
+
 def batch_options(f):
     """``--jobs --dask --force``: how a stage runs over many inputs."""
     f = click.option("--force", is_flag=True, help="Redo inputs whose outputs are newer than them.")(f)
