@@ -152,6 +152,13 @@ def test_real_fixture_has_no_apples(tmp_path):
     r = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "color"), str(tmp_path / "reg"), "-o",
                                  str(tmp_path / "x.mcap")])
     assert r.exit_code == 0 and "no messages" in r.output, r.output
+    # a recording without messages lasts 0 s (rosbags' sentinel times read -9223372036.855 s)
+    from apple_cli.recordings import list_topics
+
+    assert list_topics(tmp_path / "x.mcap").duration_s == 0.0
+    r = CliRunner().invoke(cli, ["info", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 0 and r.output.startswith(f"{tmp_path / 'x.mcap'}  (mcap, 0.000 s): no camera images"), \
+        r.output
     # nor is an apple seen with too little depth for a cloud (a row without one)
     with open(tmp_path / "color" / "detections.csv", "a") as fh:
         fh.write("0,1,0,1,1,9,9,0.9,0,,rec\n")
@@ -254,6 +261,18 @@ def test_fusing_leaves_out_the_frames_a_belt_moved(tmp_path):
     assert "fuse_moved" not in json.loads((still_out / "camera.json").read_text())["recordings"]["still"]
     fused = (still_out / "clouds" / clouds[0].replace("belt", "still")).read_bytes()
     assert fused != (alone / "clouds" / clouds[0]).read_bytes()  # three frames' median depth
+    # more frames asked than the recording holds: fused from what there is, and said
+    short = tmp_path / "short_out"
+    said = run_detect([tmp_path / "still.bag", "-o", short, "--detector", "color", "--fuse", "5"]).stderr
+    assert "only 3 frame(s) in the selected range, fewer than --fuse 5, so the depth is fused from 3" in said
+    assert json.loads((short / "camera.json").read_text())["recordings"]["still"]["fuse_short"] == 3
+    assert (short / "clouds" / clouds[0].replace("belt", "still")).read_bytes() == fused
+    record = json.loads((short / "camera.json").read_text())
+    for bad in ("two", 5, 0):  # a hand edit: not a count, or not fewer than --fuse
+        record["recordings"]["still"]["fuse_short"] = bad
+        (short / "camera.json").write_text(json.dumps(record))
+        r = CliRunner().invoke(cli, ["report", str(short), "-o", str(tmp_path / "short_report")])
+        assert r.exit_code == 1 and "camera.json" in r.output and f"fuse_short {bad!r}" in r.output, r.output
     # the batch report repeats the warning; a hand-edited record of it is named, and a cached
     # part whose record is spoilt is made again
     from apple_cli.report import write_report

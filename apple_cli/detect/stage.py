@@ -118,11 +118,14 @@ class FusedGroup:
             no other was kept).
         left_out: ``(frame index, shift in depth pixels)`` of each frame that had moved against
             the first by more than the limit, and so was not fused.
+        size: the frames the group took, those left out included (fewer than asked in the
+            last group of a recording that ends).
     """
 
     frame: Frame
     depth: np.ndarray
     left_out: tuple[tuple[int, float], ...] = ()
+    size: int = 1
 
 
 def fused_frames(frames, n: int, max_shift_px: float = FUSE_MAX_SHIFT_PX):
@@ -149,7 +152,7 @@ def _fuse_group(group: list, max_shift_px: float) -> FusedGroup:
             left_out.append((int(f.index), round(shift, 2)))
         else:
             kept.append(f.depth)
-    return FusedGroup(first, fuse_depths(kept), tuple(left_out))
+    return FusedGroup(first, fuse_depths(kept), tuple(left_out), len(group))
 
 
 def depth_shift_px(reference: np.ndarray, depth: np.ndarray) -> float:
@@ -186,21 +189,32 @@ def fuse_warning(camera: dict) -> str | None:
         camera: the recording's entry in ``camera.json``.
 
     Returns:
-        The warning; None when no frame was left out (no ``fuse_moved``).
+        The warning; None when no frame was left out (no ``fuse_moved``) and the recording had
+        frames enough for one whole group (no ``fuse_short``: the most frames a group took).
 
     Raises:
-        ValueError: a ``fuse_moved`` that is not what ``detect`` writes (a hand edit, say).
+        ValueError: a ``fuse_moved`` or ``fuse_short`` that is not what ``detect`` writes (a hand
+            edit, say).
     """
+    said = []
+    short = camera.get("fuse_short")
+    if short is not None:
+        fuse = camera.get("fuse")
+        if not (type(short) is int and type(fuse) is int and 0 < short < fuse):
+            raise ValueError(f"fuse_short {short!r} is not what detect writes")
+        said.append(f"only {short} frame(s) in the selected range, fewer than --fuse {fuse}, so the depth is "
+                    f"fused from {short} frame(s) only")
     moved = camera.get("fuse_moved")
-    if moved is None:
-        return None
-    counts = ("groups", "of_groups", "frames_left_out")
-    if not (isinstance(moved, dict) and all(type(moved.get(k)) is int and moved[k] > 0 for k in counts)
-            and type(moved.get("largest_shift_px")) in (int, float) and np.isfinite(moved["largest_shift_px"])):
-        raise ValueError(f"fuse_moved {moved!r} is not what detect writes")
-    return (f"the scene moved within {moved['groups']} of {moved['of_groups']} fused group(s) (up to "
-            f"{moved['largest_shift_px']:g} depth pixels from a group's first frame); {moved['frames_left_out']} "
-            f"frame(s) were left out of their fusion (--fuse needs a still camera and still apples)")
+    if moved is not None:
+        counts = ("groups", "of_groups", "frames_left_out")
+        if not (isinstance(moved, dict) and all(type(moved.get(k)) is int and moved[k] > 0 for k in counts)
+                and type(moved.get("largest_shift_px")) in (int, float) and np.isfinite(moved["largest_shift_px"])):
+            raise ValueError(f"fuse_moved {moved!r} is not what detect writes")
+        said.append(f"the scene moved within {moved['groups']} of {moved['of_groups']} fused group(s) (up to "
+                    f"{moved['largest_shift_px']:g} depth pixels from a group's first frame); "
+                    f"{moved['frames_left_out']} frame(s) were left out of their fusion (--fuse needs a still "
+                    "camera and still apples)")
+    return "; ".join(said) or None
 
 
 def fuse_depths(depths: list[np.ndarray]) -> np.ndarray:
@@ -397,10 +411,10 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
     plane = plane_c = None
     camera = None
     with open_recording(path, overrides) as rec:
-        groups, moved = 0, []
+        groups, moved, largest = 0, [], 0
         for fused in fused_frames(rec.frames(o.start, o.stop, o.every), o.fuse):
             frame, raw = fused.frame, fused.depth
-            groups += 1
+            groups, largest = groups + 1, max(largest, fused.size)
             if fused.left_out:
                 moved.append(fused.left_out)
             if camera is None:
@@ -427,6 +441,8 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                               f"depth image(s))")
     if camera is None:
         raise DetectError(f"{path}: no colour frame paired with depth in the selected range")
+    if largest < o.fuse:
+        camera["fuse_short"] = largest
     if moved:
         camera["fuse_moved"] = {"groups": len(moved), "of_groups": groups,
                                 "frames_left_out": sum(map(len, moved)),

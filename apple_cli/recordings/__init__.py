@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from apple_cli.recordings.base import (RecordingError, RosRecording, TopicOverrides, TopicPlan, frame_from_messages,
-                                       open_any_reader)
+from apple_cli.recordings.base import (RecordingError, RosRecording, TopicOverrides, TopicPlan, duration_s,
+                                       frame_from_messages, open_any_reader)
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary, TopicListing
 from apple_cli.recordings.realsense_bag import is_realsense_layout, plan_realsense_topics, write_realsense_bag
 from apple_cli.recordings.ros_driver import plan_driver_topics, write_ros2_recording
@@ -54,7 +54,7 @@ def list_topics(path: str | Path) -> TopicListing:
     try:
         types = {c.topic: c.msgtype for c in reader.connections}
         counts = {t: sum(c.msgcount for c in reader.connections if c.topic == t) for t in types}
-        return TopicListing(str(path), recording_format(path, set(types)), reader.duration / 1e9, types, counts)
+        return TopicListing(str(path), recording_format(path, set(types)), duration_s(reader), types, counts)
     finally:
         reader.close()
 

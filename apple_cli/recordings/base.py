@@ -100,6 +100,13 @@ def open_any_reader(path: Path):
     return reader
 
 
+def duration_s(reader) -> float:
+    """From a recording's first message to its last, in seconds: 0 for one without messages,
+    where a rosbags reader's start and end times are still its sentinels (its ``duration``
+    then reads -9.2e9 s)."""
+    return max(reader.end_time - reader.start_time, 0) / 1e9
+
+
 def _folder_problem(path: Path) -> str:
     """Why a folder without ``metadata.yaml`` is no recording, naming the recordings it holds
     (a ``synth`` or capture folder given whole) and how to pass them."""
@@ -371,7 +378,7 @@ class RosRecording:
             units = 1.0 if enc == "32fc1" else self.plan.default_depth_units
         extr = Extrinsic() if self.plan.depth_aligned else state.get("depth_to_color")
         return RecordingSummary(
-            path=str(self.path), format=self.format, duration_s=self._reader.duration / 1e9,
+            path=str(self.path), format=self.format, duration_s=duration_s(self._reader),
             depth_units_m=float(str(np.float32(units))) if units else None, streams=streams,
             depth_to_color=extr, depth_aligned=self.plan.depth_aligned,
             file_version=state.get("file_version"), topics=sorted(self._by_topic), cameras=self.plan.cameras,
