@@ -333,8 +333,8 @@ def _resume_from(ckpt: Path, cfg_text: str, model: Darknet, opt: torch.optim.Opt
         The epochs it had done and their history.
 
     Raises:
-        TrainError: a file that is no checkpoint of this cfg (cut short by a crash or a full
-            disk, or made by another run).
+        TrainError: a file that is no checkpoint of this cfg (cut short, or made by another
+            run).
     """
     from safetensors import SafetensorError, safe_open
 
