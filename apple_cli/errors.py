@@ -12,6 +12,13 @@ class AppleSuctionError(Exception):
     """Bad input or an impossible request: reported to the user, not a bug."""
 
 
+def one_line(exc: BaseException) -> str:
+    """An exception's text on one line: the libraries' messages may span several (YAML quotes
+    the file, torch lists missing keys one a line), and ours are one ``Error:`` line. Empty
+    for an exception without words."""
+    return " ".join(str(exc).split())
+
+
 def require_number(value, what: str, error: type[AppleSuctionError], minimum: float | None = None,
                    above: bool = False, maximum: float | None = None) -> float:
     """``value`` as a float, or ``error`` naming ``what`` when it is not a finite number at or

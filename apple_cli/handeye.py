@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, one_line
 
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
 MAX_FILE_BYTES = 1 << 20  # a calibration is a few hundred bytes; anything larger is not one
@@ -171,7 +171,7 @@ def read_hand_eye(path: str | Path) -> HandEye:
         raise HandEyeError(f"{p}: {exc}") from None
     except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
         raise HandEyeError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion "
-                           f"({_one_line(exc)})") from exc
+                           f"({one_line(exc) or type(exc).__name__})") from exc
     frame_problem = calibration.camera_frame and camera_frame_problem(calibration.camera_frame)
     if frame_problem:
         raise HandEyeError(f"{p}: the calibration is of the tf frame {calibration.camera_frame!r}, {frame_problem}, "
@@ -225,7 +225,3 @@ def _read_yaml(path: Path):
         where = f" (line {mark.line + 1})" if mark is not None else ""
         raise ValueError(f"not YAML: {getattr(exc, 'problem', None) or exc}{where}") from None
 
-
-def _one_line(exc: Exception) -> str:
-    """An exception's text on one line (YAML errors quote the file over several)."""
-    return " ".join(str(exc).split()) or type(exc).__name__

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, one_line
 
 SUPPORTED = {"net", "network", "convolutional", "maxpool", "upsample", "route", "shortcut", "yolo"}
 MAX_CFG_BYTES = 1 << 20
@@ -269,7 +269,7 @@ class Darknet(nn.Module):
                 else:
                     x = layer(x)
             except RuntimeError as exc:  # torch's shape errors and CPU allocation failures
-                said = " ".join(str(exc).split())
+                said = one_line(exc)
                 if isinstance(exc, torch.OutOfMemoryError) or "allocate" in said:
                     raise MemoryError(said) from None
                 raise DarknetError(f"{self.name}: [{blk.kind}] at line {blk.line} does not fit a {size} input "

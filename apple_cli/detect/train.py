@@ -17,7 +17,7 @@ from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read
 from apple_cli.detect.stage import IMAGE_SUFFIXES, net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
-from apple_cli.errors import require_number
+from apple_cli.errors import one_line, require_number
 from apple_cli.imagecodec import read_image, unreadable
 
 MAX_SEED = 2 ** 64 - 1  # the most torch.manual_seed takes
@@ -352,8 +352,8 @@ def _resume_from(ckpt: Path, cfg_text: str, model: Darknet, opt: torch.optim.Opt
         _load_optimizer_state(opt, {k: v for k, v in tensors.items() if k.startswith("opt.")})
         start, history = int(meta["epoch"]), json.loads(meta.get("history", "[]"))
     except (KeyError, ValueError, RuntimeError) as exc:  # json's errors are ValueErrors
-        said = " ".join(str(exc).split())  # torch's missing keys come on several lines
-        raise TrainError(f"{ckpt}: not a checkpoint of this training ({type(exc).__name__}: {said}); {again}") from None
+        raise TrainError(f"{ckpt}: not a checkpoint of this training ({type(exc).__name__}: {one_line(exc)}); "
+                         f"{again}") from None
     return start, history
 
 
@@ -404,7 +404,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     base_cfg = Path(cfg) if cfg else WEIGHTS_DIR / "yolov3-tiny.cfg"
     text = base_cfg.read_text()
     blocks = parse_cfg_text(text, str(base_cfg))
-    base = Darknet(blocks, str(base_cfg))  # building it names the cfg's errors; before the seed: it draws weights
+    with torch.device("meta"):  # building it names the cfg's errors; no weights drawn or stored
+        base = Darknet(blocks, str(base_cfg))
     n_anchor = len(base.blocks[base.yolo_index[0]].ints("anchors")) // 2
     torch.manual_seed(seed)
     samples = load_dataset(data)

@@ -17,7 +17,7 @@ from typing import Iterator
 import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation, rigid_transform_problem
-from apple_cli.errors import AppleSuctionError, require_number
+from apple_cli.errors import AppleSuctionError, one_line, require_number
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
 from apple_cli.recordings.images import ImageDecodeError, decode_color, decode_depth
 
@@ -130,7 +130,7 @@ def damage_message(exc: BaseException) -> str:
         return "damaged file (a record declares an impossible length)"
     if isinstance(exc, MemoryError):
         return "damaged file (a record declares a length larger than this machine's memory)"
-    text = " ".join(str(exc).split())  # some span lines ("Could not parse:" and then what)
+    text = one_line(exc)  # some span lines ("Could not parse:" and then what)
     if len(text) > 160:  # the rest is the file's own text (a message definition, say)
         text = text[:157] + "..."
     # an exception without words (a bare assert in the reader) says only that the file broke it
