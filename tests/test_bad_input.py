@@ -644,6 +644,9 @@ def test_library_settings_refuse_nan_infinity_and_negatives(case):
     (MemoryError("Unable to allocate 25.7 GiB for an array"), "Error: out of memory (Unable to allocate 25.7 GiB for an array)"),
     (PermissionError(13, "Permission denied", "a.ply"), "Error: a.ply: Permission denied"),
     (OSError(5, "Input/output error"), "Error: Input/output error"),
+    # a library's message over several lines (torch's missing keys, YAML quoting the file)
+    (AppleSuctionError("a.ply: cannot read\n\tMissing key(s):\n  x, y"), "Error: a.ply: cannot read Missing key(s): x, y"),
+    (MemoryError("DefaultCPUAllocator:\ncan't allocate"), "Error: out of memory (DefaultCPUAllocator: can't allocate)"),
 ])
 def test_system_errors_are_one_line(monkeypatch, tmp_path, error, line):
     # not bugs: an input too large for the machine, a file the system refuses

@@ -9,7 +9,7 @@ import sys
 import click
 
 from apple_cli import __version__
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, one_line
 
 
 # the subcommands, in help order; each lives in apple_cli/cli/<name with _>.py and is imported
@@ -38,22 +38,23 @@ class _Group(click.Group):
         except (AppleSuctionError, MemoryError, OSError) as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            click.echo(f"Error: {_one_line(exc)}", err=True)
+            click.echo(f"Error: {_user_message(exc)}", err=True)
             sys.exit(1)
         except KeyboardInterrupt:
             click.echo("Error: interrupted", err=True)
             sys.exit(130)
 
 
-def _one_line(exc: BaseException) -> str:
+def _user_message(exc: BaseException) -> str:
     """The message of an error the user can act on. Running out of memory (an input too large
     for this machine) and the system refusing a file (no permission, a full disk, an I/O error)
-    are not bugs either, and their tracebacks help no one."""
+    are not bugs either, and their tracebacks help no one. A message that a library wrote over
+    several lines is joined into one."""
     if isinstance(exc, MemoryError):
-        return f"out of memory ({exc or 'an allocation failed'})"
+        return f"out of memory ({one_line(exc) or 'an allocation failed'})"
     if isinstance(exc, OSError) and exc.strerror:
         return f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
-    return str(exc) or type(exc).__name__
+    return one_line(exc) or type(exc).__name__
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
