@@ -219,14 +219,11 @@ def test_a_cfg_alone_finds_its_weights_or_is_refused(tmp_path):
 def quarter_tiny_cfg(folder):
     """yolov3-tiny at a quarter of its width (every filters= line but the heads' divided by 4):
     quick to train."""
-    lines = []
-    for line in TINY.read_text().splitlines():
-        if line.startswith("filters=") and line != "filters=255":
-            line = f"filters={int(line.split('=')[1]) // 4}"
-        lines.append(line)
-    cfg = folder / "quarter.cfg"
-    cfg.write_text("\n".join(lines))
-    return cfg
+    def quarter(lines):
+        lines[:] = [f"filters={int(line.split('=')[1]) // 4}" if line.startswith("filters=") and line != "filters=255"
+                    else line for line in lines]
+
+    return tiny_cfg_lines_changed(folder, "quarter.cfg", quarter)
 
 
 def test_resume_refuses_a_spoilt_checkpoint_and_says_when_there_is_none(tmp_path):
