@@ -42,7 +42,8 @@ def find_outputs(folders) -> StageOutputs:
     """Sort folders by the files they hold (a folder may hold several stages).
 
     Raises:
-        ReportError: a path that is not a folder, or no stage output at all.
+        ReportError: a path that is not a folder, no stage output at all, or two folders whose
+            outputs would be taken for one (:func:`require_distinct`).
     """
     found = StageOutputs()
     for f in map(Path, folders):
@@ -56,7 +57,34 @@ def find_outputs(folders) -> StageOutputs:
                 hit = True
         if not hit:
             raise ReportError(f"{f}: holds no detections.csv, regions.csv, cup_design.json or force_fit.json")
+    require_distinct(found)
     return found
+
+
+def require_distinct(outputs: StageOutputs) -> None:
+    """Refuse detect folders that hold recordings of one name, and regions folders that label
+    clouds of one name (two detect runs of the same recordings, two methods over one detect
+    output): reports and exports key their rows, figures and frames by those names, and would
+    merge the two runs as one.
+
+    Raises:
+        ReportError: naming both folders and the name they share.
+    """
+    from apple_cli.detect.stage import read_camera_recordings
+
+    holder: dict[str, Path] = {}
+    for det in outputs.detect:
+        for name in read_camera_recordings(det, ReportError):
+            if holder.setdefault(name, det) != det:
+                raise ReportError(f"{holder[name]} and {det} both hold a recording named {name}: give them to "
+                                  "separate runs")
+    holder = {}
+    for reg in outputs.regions:
+        for pick in sorted(reg.glob("*.pick.json")):
+            name = pick.name[:-len(".pick.json")]
+            if holder.setdefault(name, reg) != reg:
+                raise ReportError(f"{holder[name]} and {reg} both label a cloud named {name}: give them to "
+                                  "separate runs")
 
 
 def _optional_float(cell: str) -> float | None:

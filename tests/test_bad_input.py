@@ -496,6 +496,30 @@ def test_corrupt_stage_files_fail_with_one_line(stage_outputs, tmp_path, target)
     assert refused >= 3 * len(CONSUMERS[target])
 
 
+def test_two_runs_of_one_recording_are_not_merged(stage_outputs, tmp_path):
+    # report and export-mcap key rows, figures and frames by recording and cloud names: a
+    # second detect run of the same bag, or a second regions run over one detect output, had
+    # its rows listed twice, its figures written over and its apples exported into the other
+    # run's frames
+    import shutil
+
+    for stage in ("detect", "regions"):
+        shutil.copytree(stage_outputs / stage, tmp_path / f"{stage}2")
+    for twice, shared in ((["detect", "detect2", "regions"], "both hold a recording named scene_0000"),
+                          (["detect", "regions", "regions2"], "both label a cloud named scene_0000_f000000_a00")):
+        folders = [str(stage_outputs / f) if not f.endswith("2") else str(tmp_path / f) for f in twice]
+        for argv in (["report", *folders, "-o", str(tmp_path / "rep")],
+                     ["export-mcap", *folders, "-o", str(tmp_path / "x.mcap")]):
+            r = CliRunner().invoke(cli, argv)
+            assert r.exit_code == 1 and r.output.startswith("Error: ") and shared in r.output, r.output
+            assert len(r.output.strip().splitlines()) == 1, r.output
+    assert not (tmp_path / "rep").exists() and not (tmp_path / "x.mcap").exists()
+    # one run's folders together are one run
+    r = CliRunner().invoke(cli, ["report", str(stage_outputs / "detect"), str(stage_outputs / "regions"), "-o",
+                                 str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0, r.output
+
+
 def test_a_damaged_pick_source_is_named(stage_outputs, tmp_path):
     # pick.json's source (recording, frame, apple, stamp_ns) goes into the report's tables and a
     # planner's lookups: a wrong type is refused in one line that names the file
