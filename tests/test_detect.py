@@ -66,6 +66,33 @@ def test_synth_truth_folders_among_the_inputs_are_skipped(synth_noisy, tmp_path)
     assert not (tmp_path / "x").exists()
 
 
+def test_a_rerun_leaves_no_files_of_the_last_one(tmp_path):
+    # regions labels every cloud in clouds/, and report and evaluate-detect count a recording's
+    # frames by its masks: what an earlier run into the same folder wrote and this one does not
+    # list must go (a narrower --frames, a recording no longer given), and a cached part whose
+    # clouds are gone is made again
+    sample = Path(__file__).resolve().parents[1] / "sample_data"
+    bags, out = [str(sample / "scene_0000.bag"), str(sample / "scene_0001.bag")], tmp_path / "det"
+    run_detect([*bags, "-o", out, "--detector", "color"])
+    both = sorted(p.name for p in (out / "clouds").iterdir())
+    assert {n[:10] for n in both} == {"scene_0000", "scene_0001"}
+    assert len(list((out / "masks").iterdir())) == 4
+    (out / "clouds" / "mine.ply").write_text("not detect's")  # not named as detect names its files: kept
+    run_detect([bags[0], "-o", out, "--detector", "color", "--frames", "0:1"])
+    listed = sorted(Path(r["cloud"]).name for r in rows(out))
+    assert sorted(p.name for p in (out / "clouds").iterdir()) == sorted(listed + ["mine.ply"])
+    assert listed and all(n.startswith("scene_0000_f000000_a") for n in listed)
+    assert [p.name for p in (out / "masks").iterdir()] == ["scene_0000_f000000.png"]
+    r = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0 and "scene_0000,1," in (tmp_path / "rep" / "summary.csv").read_text(), r.output
+    # scene_0001's part is still there, but not its clouds: it is detected again
+    said = run_detect([*bags, "-o", out, "--detector", "color"]).output
+    assert "(0 up to date)" in said and sorted(p.name for p in (out / "clouds").iterdir()) == sorted(both + ["mine.ply"])
+    (out / "clouds" / both[-1]).unlink()
+    said = run_detect([*bags, "-o", out, "--detector", "color"]).output
+    assert "(1 up to date)" in said and (out / "clouds" / both[-1]).is_file()
+
+
 def test_new_librealsense_layout_and_touching_apples(tmp_path):
     from apple_cli.synth import write_scene
 

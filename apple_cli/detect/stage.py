@@ -30,6 +30,8 @@ DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "scor
                      "recording"]
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 MIN_CLOUD_POINTS = 30
+# what detect names its files: masks/<rec>_f<frame>.png and clouds/<rec>_f<frame>_a<apple>.ply
+_OUTPUT_NAME = re.compile(r"(?P<recording>.+)_f\d{6,}(?:\.png|_a\d{2,}\.ply)")
 MAX_NET_SIZE = 4096  # a YOLO input past 4K is a typo, and its tensors would not fit in memory
 # a later frame whose depth moved more than this against its group's first is not fused: a still
 # scene reads under 0.35 px, and 1 depth pixel is about 2 mm at 0.8 m
@@ -300,7 +302,7 @@ def detect_input(job: DetectJob) -> dict:
         except DetectError:
             doc = {}  # unreadable: redo it
         if (doc.get("options") == options and doc.get("version") == __version__ and doc.get("name") == job.name
-                and _rows_and_camera(doc)):
+                and _rows_and_camera(doc) and all((out / r["cloud"]).is_file() for r in doc["rows"] if r["cloud"])):
             return {**doc, "skipped": True}
     if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
         rows, camera = _detect_image(path, job.name, out, job.opts)
@@ -408,6 +410,7 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
 
     detector = _detector(o)
     rows: list[dict] = []
+    written: set[Path] = set()
     plane = plane_c = None
     camera = None
     with open_recording(path, overrides) as rec:
@@ -426,13 +429,16 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                     camera["note"] = rec.plan.note
             found = apples_in_frame(frame, detector, raw, plane, o.min_depth, o.max_depth)
             plane, plane_c = found.plane, found.plane_color
-            write_bytes(out / "masks" / f"{name}_f{frame.index:06d}.png", _png(found.labels))
+            mask = out / "masks" / f"{name}_f{frame.index:06d}.png"
+            write_bytes(mask, _png(found.labels))
+            written.add(mask)
             for k, (b, (pts, cols)) in enumerate(zip(found.boxes, found.clouds)):
                 cloud = ""
                 if len(pts) >= MIN_CLOUD_POINTS:
                     cloud = f"clouds/{name}_f{frame.index:06d}_a{k:02d}.ply"
                     write_ply(out / cloud, PointCloud(pts, cols, source=cloud_source(name, frame.index, k,
                                                                                      frame.stamp_ns)))
+                    written.add(out / cloud)
                 rows.append(_row(frame.index, frame.stamp_ns, k, b, len(pts) if cloud else 0, cloud, name))
         if camera is None and o.start > 0:  # say how far the recording goes, for a --frames past its end
             counts = {s.name: s.frames for s in rec.summary().streams}
@@ -441,6 +447,7 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                               f"depth image(s))")
     if camera is None:
         raise DetectError(f"{path}: no colour frame paired with depth in the selected range")
+    remove_stale_outputs(out, lambda f: f.name == name and f.path not in written)
     if largest < o.fuse:
         camera["fuse_short"] = largest
     if moved:
@@ -525,8 +532,41 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
     jobs_list = [DetectJob(str(p), n, str(out), opts, overrides, force) for p, n in zip(inputs, names)]
     results, failures = run_batch(detect_input, jobs_list, jobs, dask, progress, "detect")
     if len(failures) < len(jobs_list) or not jobs_list:  # nothing written when every input failed
-        write_detect_tables(out, [r for r in results if r is not None], opts)
+        done = [r for r in results if r is not None]
+        write_detect_tables(out, done, opts)
+        kept = {r["name"] for r in done}
+        remove_stale_outputs(out, lambda f: f.name not in kept)
     return results, failures
+
+
+@dataclass(frozen=True)
+class OutputFile:
+    """A mask or cloud file of a detect output, and the recording (or image) it is of."""
+
+    path: Path
+    name: str
+
+
+def remove_stale_outputs(out: str | Path, stale) -> list[Path]:
+    """Delete the masks and clouds of ``OUT`` for which ``stale(OutputFile)`` holds: what an
+    earlier run left that this run's ``detections.csv`` does not list (a recording given then
+    and not now, frames outside a narrower ``--frames``, apples no longer found). Later stages
+    read those folders whole: ``regions OUT`` labels every cloud in ``clouds/``, and
+    ``evaluate-detect`` and ``report`` count a recording's frames by its masks. Only files named
+    as detect names them are touched.
+
+    Returns:
+        The files deleted.
+    """
+    gone = []
+    for sub in ("masks", "clouds"):
+        folder = Path(out) / sub
+        for path in sorted(folder.iterdir()) if folder.is_dir() else ():
+            m = _OUTPUT_NAME.fullmatch(path.name)
+            if m and path.is_file() and stale(OutputFile(path, m["recording"])):
+                path.unlink()
+                gone.append(path)
+    return gone
 
 
 def write_detect_tables(out: str | Path, results: list[dict], opts: DetectOptions) -> None:
