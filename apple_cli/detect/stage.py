@@ -555,6 +555,11 @@ def remove_stale_outputs(out: str | Path, stale) -> list[Path]:
     ``evaluate-detect`` and ``report`` count a recording's frames by its masks. Only files named
     as detect names them are touched.
 
+    Args:
+        out: the detect output folder.
+        stale: called with each mask and cloud file (its path, and the recording or image name
+            its file name starts with); true for those to delete.
+
     Returns:
         The files deleted.
     """
