@@ -386,7 +386,7 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
     import cv2
 
     from apple_cli.camera import Intrinsics
-    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.detect.stage import mask_frames, read_camera_recordings, read_detections
     from apple_cli.detect.yolo import box_iou
     from apple_cli.ply import read_ply
 
@@ -406,8 +406,7 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
         intr = Intrinsics.from_dict(cam["color_intrinsics"]) if "color_intrinsics" in cam else None
         mine = [r for r in rows if r.get("recording", name) == name]
         # every processed frame has a mask file, also those without detections
-        frames = sorted({r["frame"] for r in mine}
-                        | {int(p.stem.rsplit("_f", 1)[1]) for p in (out / "masks").glob(f"{name}_f*.png")})
+        frames = sorted({r["frame"] for r in mine} | set(mask_frames(out, name)))
         for f in frames:
             dets = sorted((r for r in mine if r["frame"] == f), key=lambda r: -r["score"])
             pred_labels, _ = read_image(out / "masks" / f"{name}_f{f:06d}.png", cv2.IMREAD_UNCHANGED)

@@ -99,7 +99,7 @@ def summarise(outputs: StageOutputs) -> list[dict]:
         PlyError: a detect cloud that cannot be read.
     """
     from apple_cli.clouds import apple_size
-    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.detect.stage import mask_frames, read_camera_recordings, read_detections
     from apple_cli.fileio import read_csv_rows
     from apple_cli.ply import read_ply
 
@@ -117,8 +117,7 @@ def summarise(outputs: StageOutputs) -> list[dict]:
         detections = read_detections(det, ReportError)
         for name in recordings:
             mine = [r for r in detections if r.get("recording", name) == name]
-            masks = sorted((det / "masks").glob(f"{name}_f*.png"))
-            frames = len(masks)
+            frames = len(mask_frames(det, name))
             sizes = [apple_size(read_ply(det / r["cloud"]).points)[0] for r in mine if r["cloud"]]
             sizes = [s for s in sizes if np.isfinite(s)]
             clouds = [Path(r["cloud"]).name for r in mine if r["cloud"]]
@@ -286,17 +285,17 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
     import matplotlib.pyplot as plt
 
     from apple_cli.camera import Intrinsics
-    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.detect.stage import mask_frames, read_camera_recordings, read_detections
     from apple_cli.pipeline import read_pick, read_regions_cloud
     from apple_cli.recordings import RecordingError, open_recording
 
     camera = camera or read_camera_recordings(detect_dir, ReportError)[name]
     if detections is None:
         detections = read_detections(detect_dir, ReportError)
-    masks = sorted(p for p in (detect_dir / "masks").glob(f"{name}_f*.png") if p.stem.rsplit("_f", 1)[1].isdigit())
+    masks = mask_frames(detect_dir, name)
     if not masks or "color_intrinsics" not in camera:
         return None
-    index = int(masks[0].stem.rsplit("_f", 1)[1])
+    index, mask = next(iter(masks.items()))
     try:
         with open_recording(camera["path"]) as rec:
             frame = next(iter(rec.frames(index, index + 1)), None)
@@ -304,9 +303,9 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
         return None
     if frame is None:
         return None
-    labels, said = read_image(masks[0], cv2.IMREAD_UNCHANGED)
+    labels, said = read_image(mask, cv2.IMREAD_UNCHANGED)
     if labels is None or labels.ndim != 2 or labels.shape != frame.color.shape[:2]:
-        raise ReportError(unreadable(f"{masks[0]}: not a label image of the frame's size {frame.color.shape[1]}x"
+        raise ReportError(unreadable(f"{mask}: not a label image of the frame's size {frame.color.shape[1]}x"
                                      f"{frame.color.shape[0]}", said))
     rows = [r for r in detections if r.get("recording", name) == name and r["frame"] == index]
     intr = Intrinsics.from_dict(camera["color_intrinsics"])   # read_camera_recordings checked it

@@ -330,6 +330,24 @@ def test_plain_image_gives_boxes_and_masks(tmp_path):
     assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
 
 
+def test_a_recording_whose_name_starts_another_ones_keeps_its_own_masks(tmp_path):
+    # row_f2's mask, row_f2_f000000.png, also matched row's row_f*.png: report counted two
+    # frames of row and halved its apples per frame
+    import shutil
+
+    from apple_cli.detect.stage import mask_frames
+
+    for name in ("row.png", "row_f2.png"):
+        shutil.copy(real("ecopom_fuji_orchard_1_0m_P1.png"), tmp_path / name)
+    out = tmp_path / "out"
+    run_detect([tmp_path / "row.png", tmp_path / "row_f2.png", "-o", out, "--detector", "color"])
+    assert mask_frames(out, "row") == {0: out / "masks" / "row_f000000.png"}
+    assert mask_frames(out, "row_f2") == {0: out / "masks" / "row_f2_f000000.png"}
+    r = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "rep"), "--no-figures"])
+    summary = {line.split(",")[0]: line.split(",")[1] for line in (tmp_path / "rep" / "summary.csv").read_text().splitlines()}
+    assert r.exit_code == 0 and summary["row"] == summary["row_f2"] == "1", (r.output, summary)
+
+
 def test_a_folder_of_photos_is_its_images(tmp_path):
     """``detect DIR`` on a folder of photos (no rosbag2 metadata.yaml, no .mcap) reads its
     images in name order, as naming them does; a rosbag2 folder stays one recording."""

@@ -31,7 +31,7 @@ DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "scor
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 MIN_CLOUD_POINTS = 30
 # what detect names its files: masks/<rec>_f<frame>.png and clouds/<rec>_f<frame>_a<apple>.ply
-_OUTPUT_NAME = re.compile(r"(?P<recording>.+)_f\d{6,}(?:\.png|_a\d{2,}\.ply)")
+_OUTPUT_NAME = re.compile(r"(?P<recording>.+)_f(?P<frame>\d{6,})(?P<apple>_a\d{2,}\.ply|\.png)")
 MAX_NET_SIZE = 4096  # a YOLO input past 4K is a typo, and its tensors would not fit in memory
 # a later frame whose depth moved more than this against its group's first is not fused: a still
 # scene reads under 0.35 px, and 1 depth pixel is about 2 mm at 0.8 m
@@ -545,6 +545,19 @@ class OutputFile:
 
     path: Path
     name: str
+
+
+def mask_frames(out: str | Path, name: str) -> dict[int, Path]:
+    """The masks ``detect`` wrote for the recording (or image) ``name`` in ``OUT/masks``, by
+    frame index, in frame order. Every processed frame has one, with or without apples. Names
+    are matched whole: the masks of ``row_f2`` are not ``row``'s."""
+    found = {}
+    folder = Path(out) / "masks"
+    for path in folder.iterdir() if folder.is_dir() else ():
+        m = _OUTPUT_NAME.fullmatch(path.name)
+        if m and m["apple"] == ".png" and m["recording"] == name:
+            found[int(m["frame"])] = path
+    return dict(sorted(found.items()))
 
 
 def remove_stale_outputs(out: str | Path, stale) -> list[Path]:
