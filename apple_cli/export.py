@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, one_line
 
 CAMERA_FRAME = "camera_color_optical_frame"
 BASE_FRAME = "base"
@@ -155,7 +155,8 @@ def collect_frames(folders) -> tuple[dict, dict]:
 
 
 def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = None,
-                images: bool = True, camera_frame: str = CAMERA_FRAME, base_frame: str | None = None) -> dict:
+                images: bool = True, camera_frame: str = CAMERA_FRAME, base_frame: str | None = None,
+                log=None) -> dict:
     """Write the results of detect (+ regions) folders as one MCAP file (atomically).
 
     Args:
@@ -171,6 +172,8 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             frame: ``base`` on a Sawyer, ``base_link`` or ``world`` elsewhere). None: ``base``
             with ``camera_to_base``; without it, the ``base_frame`` the picks recorded (their
             calibration's), else ``base``.
+        log: called with a line for each recording whose colour images cannot be read again
+            (moved since ``detect``): its frames go out without them.
 
     Returns:
         Message counts per topic.
@@ -203,7 +206,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
         base_frame = next(iter(names), None) or BASE_FRAME
     tf_matrix = camera_to_base if camera_to_base is not None else recorded_matrix
     counts: dict[str, int] = defaultdict(int)
-    colour_frames = _colour_frames(frames, cameras) if images else {}
+    colour_frames = _colour_frames(frames, cameras, log) if images else {}
     with atomic_output(path, "wb") as fh:
         w = Writer(fh, compression=CompressionType.ZSTD)
         w.start(profile="ros2", library="apple-suction")
@@ -321,8 +324,9 @@ def _transform_stamped(ts, stamp_ns: int, parent: str, child: str, matrix: np.nd
             rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
 
 
-def _colour_frames(frames: dict, cameras: dict) -> dict:
-    """The colour image of every exported frame, reading each recording once."""
+def _colour_frames(frames: dict, cameras: dict, log=None) -> dict:
+    """The colour image of every exported frame, reading each recording once; ``log`` hears of
+    a recording that cannot be read."""
     from apple_cli.recordings import RecordingError, open_recording
 
     wanted: dict[str, set] = defaultdict(set)
@@ -338,6 +342,7 @@ def _colour_frames(frames: dict, cameras: dict) -> dict:
                 for f in r.frames(min(indices), max(indices) + 1):
                     if f.index in indices:
                         out[(rec, f.index)] = f.color
-        except (RecordingError, OSError):
-            continue  # the recording moved: export without its images
+        except (RecordingError, OSError) as exc:  # the recording moved: export without its images
+            if log:
+                log(f"{rec}: exported without its colour images: {one_line(exc)}")
     return out

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, one_line
 from apple_cli.imagecodec import read_image, unreadable
 
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
@@ -157,9 +157,10 @@ def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
                                        if all("corridor_clear" in p for p in mine) else None)}
 
 
-def write_report(folders, out: str | Path, figures: bool = True) -> dict:
+def write_report(folders, out: str | Path, figures: bool = True, log=None) -> dict:
     """Write ``OUT/summary.csv``, ``OUT/summary.md`` and (with ``figures``) one PNG per recording
-    under ``OUT/figures/``.
+    under ``OUT/figures/``; ``log`` is called with a line for each recording that gets no figure
+    because it can no longer be read (:func:`recording_figure`).
 
     Returns:
         ``{"rows", "figures"}``.
@@ -186,7 +187,8 @@ def write_report(folders, out: str | Path, figures: bool = True) -> dict:
             for det in outputs.detect:
                 recordings, detections = read_camera_recordings(det, ReportError), read_detections(det, ReportError)
                 for name, cam in recordings.items():
-                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions, cam, detections)
+                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions, cam, detections,
+                                                                               log)
                     if png is not None:
                         made.append(out / "figures" / f"{name}.png")
                         put(made[-1], png)
@@ -261,7 +263,7 @@ def _markdown(rows, notes: list[str], figures, out: Path) -> str:
 
 
 def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | None = None,
-                     detections: list[dict] | None = None) -> bytes | None:
+                     detections: list[dict] | None = None, log=None) -> bytes | None:
     """The first frame of a recording: colour image with masks and boxes, and its labelled
     clouds seen from the camera (green suitable, red not) with the pick arrows.
 
@@ -271,6 +273,7 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
         region_dirs: regions output folders to take the labelled clouds and picks from.
         camera, detections: the recording's ``camera.json`` entry and the folder's detections,
             when the caller has read them already (else they are read here).
+        log: called with a line when the recording cannot be read (moved since ``detect``).
 
     Returns:
         The figure as PNG bytes; None when the recording or its first frame cannot be read.
@@ -299,7 +302,9 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
     try:
         with open_recording(camera["path"]) as rec:
             frame = next(iter(rec.frames(index, index + 1)), None)
-    except (RecordingError, OSError):
+    except (RecordingError, OSError) as exc:
+        if log:
+            log(f"no figure of {name}: {one_line(exc)}")
         return None
     if frame is None:
         return None

@@ -520,6 +520,25 @@ def test_two_runs_of_one_recording_are_not_merged(stage_outputs, tmp_path):
     assert r.exit_code == 0, r.output
 
 
+def test_a_recording_moved_since_detect_is_said(tmp_path):
+    # report's figure and export-mcap's colour images read the recording again: one that has
+    # moved is a warning, and the rest is still written (both said nothing)
+    import shutil
+
+    bag = tmp_path / "moved.bag"
+    shutil.copy(SAMPLE_BAG, bag)
+    for argv in (["detect", str(bag), "-o", str(tmp_path / "det"), "--detector", "color", "--frames", "0:1"],
+                 ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "reg")]):
+        assert CliRunner().invoke(cli, argv).exit_code == 0
+    bag.rename(tmp_path / "elsewhere.bag")
+    r = CliRunner().invoke(cli, ["report", str(tmp_path / "det"), str(tmp_path / "reg"), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 0 and "1 recording(s), 0 figure(s)" in r.stdout, r.output
+    assert r.stderr == f"Warning: no figure of moved: {bag}: no such file or folder\n", r.stderr
+    r = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "det"), str(tmp_path / "reg"), "-o", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 0 and "/apple_suction/picks" in r.stdout and "color/image" not in r.stdout, r.output
+    assert r.stderr == f"Warning: moved: exported without its colour images: {bag}: no such file or folder\n", r.stderr
+
+
 def test_a_damaged_pick_source_is_named(stage_outputs, tmp_path):
     # pick.json's source (recording, frame, apple, stamp_ns) goes into the report's tables and a
     # planner's lookups: a wrong type is refused in one line that names the file

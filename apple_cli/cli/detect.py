@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from apple_cli.cli.options import (FiniteFloatRange, batch_options, finish_batch, frame_range, model_options,
-                                   output_dir_option, progress, topic_options, topic_overrides,
+                                   output_dir_option, progress, topic_options, topic_overrides, warn,
                                    without_truth_folders)
 from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_warning
 
@@ -46,7 +46,7 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
     for r in done:
         for said in (r["camera"].get("note"), fuse_warning(r["camera"])):
             if said:
-                click.echo(f"Warning: {r['camera']['path']}: {said}", err=True)
+                warn(f"{r['camera']['path']}: {said}")
     if done:
         skipped = sum(r["skipped"] for r in done)
         click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) "

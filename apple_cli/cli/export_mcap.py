@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import camera_to_base_option
+from apple_cli.cli.options import camera_to_base_option, warn
 from apple_cli.export import BASE_FRAME, CAMERA_FRAME, export_mcap, require_frame_id
 from apple_cli.handeye import read_hand_eye
 
@@ -38,5 +38,6 @@ def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame
         camera_frame = camera_frame or hand_eye.camera_frame
         base_frame = base_frame or hand_eye.base_frame
     counts = export_mcap(outputs, output, hand_eye.matrix if hand_eye else None, images=not no_images,
-                         camera_frame=camera_frame or CAMERA_FRAME, base_frame=base_frame)
+                         camera_frame=camera_frame or CAMERA_FRAME, base_frame=base_frame,
+                         log=warn)
     click.echo((", ".join(f"{t}: {n}" for t, n in counts.items()) or "no messages") + f" -> {output}")

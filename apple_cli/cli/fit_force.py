@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_option
+from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_option, warn
 from apple_cli.fileio import write_json, write_text
 from apple_cli.force import UNIT_NAMES, falling_force_notes, fit_force, force_report, plot_force, read_force_data
 
@@ -48,4 +48,4 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     for f in fits:
         click.echo(f"{f.group}: F = {f.slope:.2f} p {f.intercept:+.3f} N (R^2 {f.r2:.4f}, n {f.n})")
     for note in falling_force_notes(fits, samples.absolute):
-        click.echo(f"Warning: {note}", err=True)
+        warn(note)

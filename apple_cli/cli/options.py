@@ -154,6 +154,12 @@ def progress(iterable, label: str, length: int | None = None):
                              hidden=not sys.stderr.isatty())
 
 
+def warn(line: str) -> None:
+    """A ``Warning: ...`` line on stderr: the run goes on (the library functions take it as
+    their ``log``)."""
+    click.echo(f"Warning: {line}", err=True)
+
+
 def without_truth_folders(ctx, param, value):
     """Drop the ground-truth folders ``synth`` writes beside its recordings from a list of
     inputs, with a warning: ``synth OUT`` then ``detect OUT/*`` would read a truth folder's
@@ -166,8 +172,8 @@ def without_truth_folders(ctx, param, value):
         raise click.BadParameter(f"{truth[0]} is synth's ground truth, not a recording: pass the recordings "
                                  "beside it", param_hint=param.human_readable_name)
     if truth:
-        click.echo(f"Warning: skipped {len(truth)} synth ground-truth folder(s) ({truth[0]}"
-                   f"{', ...' if len(truth) > 1 else ''}): truth, not recordings", err=True)
+        warn(f"skipped {len(truth)} synth ground-truth folder(s) ({truth[0]}{', ...' if len(truth) > 1 else ''}): "
+             "truth, not recordings")
     return kept
 
 

@@ -9,7 +9,7 @@ import click
 
 from apple_cli.batch import run_batch
 from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_options, finish_batch, margin_options,
-                                   output_dir_option, pick_margin_option, progress, tool_options)
+                                   output_dir_option, pick_margin_option, progress, tool_options, warn)
 from apple_cli.handeye import read_hand_eye
 from apple_cli.pipeline import cloud_inputs, frame_neighbours, regions_for_file, write_regions_table
 
@@ -48,7 +48,7 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
     rows = [r for r in results if r is not None]
     for r in rows:
         for said in r["warnings"]:
-            click.echo(f"Warning: {r['cloud']}: {said}", err=True)
+            warn(f"{r['cloud']}: {said}")
     if rows or not failures:  # nothing written when every input failed
         write_regions_table(Path(output) / "regions.csv", rows)
         ok = sum(r["status"] == "ok" for r in rows)

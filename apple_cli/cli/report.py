@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from apple_cli.cli.options import warn
 from apple_cli.report import write_report
 
 
@@ -15,7 +16,7 @@ def command(outputs, output, no_figures):
     """Summarise detect, regions, design-cup and fit-force output folders: DIR/summary.md,
     DIR/summary.csv (one row per recording: apples per frame, sizes, suitable fraction, pick
     status, the median depth noise the regions' fits read) and DIR/figures/<recording>.png."""
-    res = write_report(outputs, output, figures=not no_figures)
+    res = write_report(outputs, output, figures=not no_figures, log=warn)
     recordings = sum(r["apples"] is not None for r in res["rows"])
     alone = len(res["rows"]) - recordings
     click.echo(f"{recordings} recording(s){f', {alone} regions-only folder(s)' if alone else ''}, "
