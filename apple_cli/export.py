@@ -343,6 +343,7 @@ def _colour_frames(frames: dict, cameras: dict, log=None) -> dict:
                     if f.index in indices:
                         out[(rec, f.index)] = f.color
         except (RecordingError, OSError) as exc:  # the recording moved: export without its images
-            if log:
-                log(f"{rec}: exported without its colour images: {one_line(exc)}")
+            if log:  # a recording cut short since gave its first frames
+                missing = sum((rec, i) not in out for i in indices)
+                log(f"{rec}: {missing} of {len(indices)} frame(s) exported without their colour image: {one_line(exc)}")
     return out

@@ -536,7 +536,8 @@ def test_a_recording_moved_since_detect_is_said(tmp_path):
     assert r.stderr == f"Warning: no figure of moved: {bag}: no such file or folder\n", r.stderr
     r = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "det"), str(tmp_path / "reg"), "-o", str(tmp_path / "x.mcap")])
     assert r.exit_code == 0 and "/apple_suction/picks" in r.stdout and "color/image" not in r.stdout, r.output
-    assert r.stderr == f"Warning: moved: exported without its colour images: {bag}: no such file or folder\n", r.stderr
+    assert r.stderr == (f"Warning: moved: 1 of 1 frame(s) exported without their colour image: {bag}: no such file or "
+                        "folder\n"), r.stderr
 
 
 def test_a_damaged_pick_source_is_named(stage_outputs, tmp_path):
