@@ -112,6 +112,28 @@ def cloud_stem(path: Path) -> str:
     return path.name[:-4] if path.suffix.lower() in CLOUD_SUFFIXES else path.name
 
 
+def remove_stale_regions(out: str | Path, labelled) -> list[Path]:
+    """Delete the ``X.regions.ply`` and ``X.pick.json`` in ``OUT`` of clouds this run did not
+    label: an earlier run's, which ``regions.csv`` no longer lists but ``export-mcap`` (it finds
+    a detection's labels by file name) would take for this run's.
+
+    Args:
+        out: the regions output folder.
+        labelled: the clouds this run wrote (their files, or ``regions.csv``'s cloud cells).
+
+    Returns:
+        The files deleted.
+    """
+    keep = {cloud_stem(Path(c)) for c in labelled}
+    gone = []
+    for suffix in (".regions.ply", ".pick.json"):
+        for path in sorted(Path(out).glob(f"*{suffix}")):
+            if path.name[:-len(suffix)] not in keep and path.is_file():
+                path.unlink()
+                gone.append(path)
+    return gone
+
+
 def _lists_no_cloud(folder: Path) -> bool:
     """Whether ``folder`` is a detect output whose ``detections.csv`` lists no cloud (no apple,
     or none with enough depth for one)."""

@@ -520,6 +520,25 @@ def test_two_runs_of_one_recording_are_not_merged(stage_outputs, tmp_path):
     assert r.exit_code == 0, r.output
 
 
+def test_a_regions_rerun_leaves_no_labels_of_the_last_one(stage_outputs, tmp_path):
+    # regions.csv lists this run's clouds only; export-mcap finds a detection's labels by file
+    # name, and exported an earlier run's picks with this run's
+    import shutil
+
+    reg = tmp_path / "regions"
+    shutil.copytree(stage_outputs / "regions", reg)
+    clouds = sorted((stage_outputs / "detect" / "clouds").glob("*.ply"))
+    assert len(list(reg.glob("*.pick.json"))) == len(clouds) > 1
+    (reg / "notes.json").write_text("{}")  # not a regions output: kept
+    r = CliRunner().invoke(cli, ["regions", str(clouds[0]), "-o", str(reg)])
+    assert r.exit_code == 0, r.output
+    assert sorted(p.name for p in reg.iterdir()) == sorted(
+        [f"{clouds[0].stem}.pick.json", f"{clouds[0].stem}.regions.ply", "notes.json", "regions.csv"])
+    r = CliRunner().invoke(cli, ["export-mcap", str(stage_outputs / "detect"), str(reg), "-o", str(tmp_path / "x.mcap"),
+                                 "--no-images"])
+    assert r.exit_code == 0 and "/apple_suction/picks: 1," in r.output, r.output
+
+
 def test_a_recording_moved_since_detect_is_said(tmp_path):
     # report's figure and export-mcap's colour images read the recording again: one that has
     # moved is a warning, and the rest is still written (both said nothing)

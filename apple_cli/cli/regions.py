@@ -11,7 +11,8 @@ from apple_cli.batch import run_batch
 from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_options, finish_batch, margin_options,
                                    output_dir_option, pick_margin_option, progress, tool_options, warn)
 from apple_cli.handeye import read_hand_eye
-from apple_cli.pipeline import cloud_inputs, frame_neighbours, regions_for_file, write_regions_table
+from apple_cli.pipeline import (cloud_inputs, frame_neighbours, regions_for_file, remove_stale_regions,
+                                write_regions_table)
 
 
 @click.command("regions")
@@ -51,6 +52,7 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
             warn(f"{r['cloud']}: {said}")
     if rows or not failures:  # nothing written when every input failed
         write_regions_table(Path(output) / "regions.csv", rows)
+        remove_stale_regions(output, [r["cloud"] for r in rows])
         ok = sum(r["status"] == "ok" for r in rows)
         full = sum(r["full_clearance"] == 1 for r in rows)
         click.echo(f"{len(rows)} cloud(s), {ok} with a pick ({full} with full clearance) -> {output}")
