@@ -129,7 +129,7 @@ def collect_frames(folders) -> tuple[dict, dict]:
         ExportError: no detect folder among the inputs, or a stage file that cannot be read
             (named).
     """
-    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.detect.stage import read_detections
     from apple_cli.report import find_outputs
 
     outputs = find_outputs(folders)
@@ -138,7 +138,7 @@ def collect_frames(folders) -> tuple[dict, dict]:
     frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": []})
     cameras = {}
     for det in outputs.detect:
-        cameras.update(read_camera_recordings(det, ExportError))
+        cameras.update(outputs.recordings[det])
         for r in read_detections(det, ExportError):
             key = (r.get("recording", ""), r["frame"])
             frames[key]["stamp_ns"] = stamp = r.get("stamp_ns", 0)
@@ -345,5 +345,6 @@ def _colour_frames(frames: dict, cameras: dict, log=None) -> dict:
         except (RecordingError, OSError) as exc:  # the recording moved: export without its images
             if log:  # a recording cut short since gave its first frames
                 missing = sum((rec, i) not in out for i in indices)
-                log(f"{rec}: {missing} of {len(indices)} frame(s) exported without their colour image: {one_line(exc)}")
+                log(f"{rec}: {missing} of {len(indices)} frame(s) exported without their colour image: "
+                    f"{one_line(exc)}")
     return out

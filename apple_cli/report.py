@@ -36,15 +36,21 @@ class StageOutputs:
     regions: list[Path] = field(default_factory=list)
     cup: list[Path] = field(default_factory=list)
     force: list[Path] = field(default_factory=list)
+    # each detect folder's camera.json recordings by name (read once, by find_outputs)
+    recordings: dict[Path, dict[str, dict]] = field(default_factory=dict)
 
 
 def find_outputs(folders) -> StageOutputs:
-    """Sort folders by the files they hold (a folder may hold several stages).
+    """Sort folders by the files they hold (a folder may hold several stages), and read each
+    detect folder's ``camera.json``.
 
     Raises:
-        ReportError: a path that is not a folder, no stage output at all, or two folders whose
-            outputs would be taken for one (:func:`require_distinct`).
+        ReportError: a path that is not a folder, no stage output at all, a ``camera.json`` that
+            does not read, or two folders whose outputs would be taken for one
+            (:func:`require_distinct`).
     """
+    from apple_cli.detect.stage import read_camera_recordings
+
     found = StageOutputs()
     for f in map(Path, folders):
         if not f.is_dir():
@@ -57,6 +63,7 @@ def find_outputs(folders) -> StageOutputs:
                 hit = True
         if not hit:
             raise ReportError(f"{f}: holds no detections.csv, regions.csv, cup_design.json or force_fit.json")
+    found.recordings = {det: read_camera_recordings(det, ReportError) for det in found.detect}
     require_distinct(found)
     return found
 
@@ -70,11 +77,9 @@ def require_distinct(outputs: StageOutputs) -> None:
     Raises:
         ReportError: naming both folders and the name they share.
     """
-    from apple_cli.detect.stage import read_camera_recordings
-
     holder: dict[str, Path] = {}
     for det in outputs.detect:
-        for name in read_camera_recordings(det, ReportError):
+        for name in outputs.recordings[det]:
             if holder.setdefault(name, det) != det:
                 raise ReportError(f"{holder[name]} and {det} both hold a recording named {name}: give them to "
                                   "separate runs")
@@ -99,7 +104,7 @@ def summarise(outputs: StageOutputs) -> list[dict]:
         PlyError: a detect cloud that cannot be read.
     """
     from apple_cli.clouds import apple_size
-    from apple_cli.detect.stage import mask_frames, read_camera_recordings, read_detections
+    from apple_cli.detect.stage import mask_frames, read_detections
     from apple_cli.fileio import read_csv_rows
     from apple_cli.ply import read_ply
 
@@ -113,9 +118,8 @@ def summarise(outputs: StageOutputs) -> list[dict]:
     rows = []
     seen: set[str] = set()
     for det in outputs.detect:
-        recordings = read_camera_recordings(det, ReportError)
         detections = read_detections(det, ReportError)
-        for name in recordings:
+        for name in outputs.recordings[det]:
             mine = [r for r in detections if r.get("recording", name) == name]
             frames = len(mask_frames(det, name))
             sizes = [apple_size(read_ply(det / r["cloud"]).points)[0] for r in mine if r["cloud"]]
@@ -169,7 +173,7 @@ def write_report(folders, out: str | Path, figures: bool = True, log=None) -> di
         ReportError: see :func:`find_outputs`; a stage file that cannot be read (named). Then
             nothing is written: the files of a report replace the old ones only all together.
     """
-    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.detect.stage import read_detections
     from apple_cli.fileio import atomic_path
 
     out = Path(out)
@@ -185,8 +189,8 @@ def write_report(folders, out: str | Path, figures: bool = True, log=None) -> di
 
         if figures:
             for det in outputs.detect:
-                recordings, detections = read_camera_recordings(det, ReportError), read_detections(det, ReportError)
-                for name, cam in recordings.items():
+                detections = read_detections(det, ReportError)
+                for name, cam in outputs.recordings[det].items():
                     png = None if cam.get("image") else recording_figure(det, name, outputs.regions, cam, detections,
                                                                                log)
                     if png is not None:
@@ -210,7 +214,7 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
         ReportError: a ``camera.json``, ``pick.json``, ``cup_design.json`` or ``force_fit.json``
             without the fields used here.
     """
-    from apple_cli.detect.stage import fuse_warning, read_camera_recordings
+    from apple_cli.detect.stage import fuse_warning
     from apple_cli.fileio import content_errors, read_csv_rows, read_json
     from apple_cli.pipeline import cloud_stem, read_pick
 
@@ -218,7 +222,7 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
     for det in outputs.detect:
         said = []
         with content_errors(det / "camera.json", ReportError):
-            for name, cam in read_camera_recordings(det, ReportError).items():
+            for name, cam in outputs.recordings[det].items():
                 said += [f"- {name}: {text}" for text in (cam.get("note"), fuse_warning(cam)) if text]
         if said:
             lines += ["", f"Warnings ({det}):"] + said

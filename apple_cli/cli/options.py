@@ -172,8 +172,8 @@ def without_truth_folders(ctx, param, value):
         raise click.BadParameter(f"{truth[0]} is synth's ground truth, not a recording: pass the recordings "
                                  "beside it", param_hint=param.human_readable_name)
     if truth:
-        warn(f"skipped {len(truth)} synth ground-truth folder(s) ({truth[0]}{', ...' if len(truth) > 1 else ''}): "
-             "truth, not recordings")
+        more = ", ..." if len(truth) > 1 else ""
+        warn(f"skipped {len(truth)} synth ground-truth folder(s) ({truth[0]}{more}): truth, not recordings")
     return kept
 
 
