@@ -35,29 +35,60 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
     """A CSV as a pandas DataFrame: comma-separated, or semicolon-separated with decimal
     commas, or tab-separated (:func:`csv_dialect`).
 
+    Empty values past the header's last name (a separator at the end of each row, as many
+    loggers write) are dropped. Without ``index_col=False`` pandas would take the first column
+    for row labels there and shift every value one column left.
+
     Args:
         path: the file.
         error: the exception class to raise (the caller's module error).
         folder_hint: what was expected, for the message when ``path`` is a folder.
 
     Raises:
-        error: a folder, a missing file, or text pandas cannot parse.
+        error: a folder, a missing file, text pandas cannot parse, or a row with a value past
+            the header's last name.
     """
+    import warnings
+
     import pandas as pd
 
     path = Path(path)
     if path.is_dir():
         raise error(f"{path}: is a folder, expected {folder_hint}")
+
+    def read(**options):
+        with open(path, "rb") as f, warnings.catch_warnings():
+            # pandas only warns when it drops values past the header's last name
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            # a decimal point in a semicolon table stays text here; numeric_columns reads it
+            return pd.read_csv(f, sep=sep, decimal=decimal, skipinitialspace=True, index_col=False,
+                               **options)
+
     try:
         with open(path, "rb") as f:
             sep, decimal = csv_dialect(f.readline().decode("utf-8-sig", errors="replace"))
-            f.seek(0)
-            # a decimal point in a semicolon table stays text here; numeric_columns reads it
-            return pd.read_csv(f, sep=sep, decimal=decimal, skipinitialspace=True)
+        try:
+            return read()
+        except pd.errors.ParserWarning:
+            width, row = _values_past_header(path, sep)
+            if row is not None:
+                raise error(f"{path}: row {row} has more values than the header has names") from None
+            return read(usecols=range(width))
     except FileNotFoundError:
         raise error(f"{path}: no such file") from None
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
         raise error(f"{path}: not a readable CSV ({str(exc).splitlines()[0]})") from None
+
+
+def _values_past_header(path: Path, sep: str) -> tuple[int, int | None]:
+    """How many names the CSV's header has, and the row number (the header is row 1) of the
+    first row with a non-empty value past them (None if there is none)."""
+    import csv
+
+    with open(path, encoding="utf-8-sig", errors="replace", newline="") as f:
+        rows = csv.reader(f, delimiter=sep, skipinitialspace=True)
+        width = len(next(rows))
+        return width, next((n for n, row in enumerate(rows, 2) if any(v.strip() for v in row[width:])), None)
 
 
 def numeric_columns(frame, path: str | Path, error: type[Exception]):

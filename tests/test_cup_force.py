@@ -70,6 +70,11 @@ def test_real_caliper_table_uses_latest_diameter():
     (read_force_table, ForceError, "pressure_mpa,weight\n0.1,3\n", "no force column"),
     (read_force_table, ForceError, "pressure_mpa,force_n\n0.1,abc\n", "not a number"),
     (read_force_table, ForceError, "pressure_mpa,force_lbf\n0.1,3\n", "not in newtons"),
+    # pandas would take the first column for row labels and read 3.1 as the pressure
+    (read_force_table, ForceError, "pressure_mpa,force_n\n0.02,3.1,7\n0.04,6\n",
+     "row 2 has more values than the header has names"),
+    (read_measurements, CupError, "weight_g;diameter_mm\n200;75;\n150;65;1\n",
+     "row 3 has more values than the header has names"),
     # kPa readings in a column without a suffix (taken as MPa): 80 MPa is no suction rig's
     (read_force_table, ForceError, "pressure,force_n\n40,2.0\n80,5.7\n",
      r"the pressure reaches 80 MPa with the readings taken as MPa"),
@@ -122,6 +127,23 @@ def test_tables_from_other_locales_read_the_same(tmp_path, dialect):
     assert design_cup(local).ports == design_cup(plain).ports
     np.testing.assert_array_equal(local.weight_g, [87.86, 319.90])
     np.testing.assert_array_equal(local.radius_mm, plain.radius_mm)
+
+
+@pytest.mark.parametrize("ending", [",", ",,", ", "])
+def test_a_separator_ending_each_row_reads_as_nothing(tmp_path, ending):
+    """Loggers that end every data row, but not the header, with a separator: without care
+    pandas shifts each value one column left (the force read as the pressure)."""
+    plain = "object,pressure_mpa,force_n\n" + "".join(f"{o},{p},{f:.4f}\n" for o, _, _, p, f in paper_lines())
+    sizes = "weight_g,diameter_mm\n87.86,57.32\n319.90,94.48\n"
+    for name, text, read in (("pull", plain, lambda f: read_force_table(f, group_by=("object",))),
+                             ("sizes", sizes, read_measurements)):
+        (tmp_path / f"{name}.csv").write_text(text)
+        header, rows = text.split("\n", 1)
+        (tmp_path / f"{name}-ended.csv").write_text(header + "\n" + rows.replace("\n", ending + "\n"))
+        want, got = read(tmp_path / f"{name}.csv"), read(tmp_path / f"{name}-ended.csv")
+        for field in ("pressure_mpa", "force_n", "group") if name == "pull" else ("weight_g", "diameter_mm"):
+            np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+    assert list(got.weight_g) == [87.86, 319.90]
 
 
 def test_design_cup_cli_outputs(tmp_path):
