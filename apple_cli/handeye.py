@@ -56,8 +56,14 @@ def _translation_and_quaternion(data: dict) -> np.ndarray:
     def vector(value, keys):
         return [value[k] for k in keys] if isinstance(value, dict) else list(value)
 
+    if not isinstance(data, dict) or not {"qw", "translation"} & set(data):
+        has = (f"it has only {', '.join(map(str, data))}" if data and isinstance(data, dict) else
+               "it is empty" if not data else f"it is a {type(data).__name__}")
+        raise ValueError(f"the transform needs translation and rotation, or x, y, z, qx, qy, qz, qw: {has}")
     if "qw" in data:
         t, q = [data[k] for k in "xyz"], [data[k] for k in ("qx", "qy", "qz", "qw")]
+    elif not {"rotation", "rotation_xyzw"} & set(data):
+        raise ValueError("a translation without a rotation (rotation or rotation_xyzw)")
     else:
         t = vector(data["translation"], "xyz")
         q = vector(data["rotation"], "xyzw") if "rotation" in data else data["rotation_xyzw"]
@@ -170,8 +176,10 @@ def read_hand_eye(path: str | Path) -> HandEye:
     except HandEyeError as exc:
         raise HandEyeError(f"{p}: {exc}") from None
     except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+        # a KeyError's text is the bare key: say that it is missing
+        why = f"no {exc.args[0]!r}" if isinstance(exc, KeyError) and exc.args else one_line(exc)
         raise HandEyeError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion "
-                           f"({one_line(exc) or type(exc).__name__})") from exc
+                           f"({why or type(exc).__name__})") from exc
     frame_problem = calibration.camera_frame and camera_frame_problem(calibration.camera_frame)
     if frame_problem:
         raise HandEyeError(f"{p}: the calibration is of the tf frame {calibration.camera_frame!r}, {frame_problem}, "

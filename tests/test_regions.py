@@ -829,6 +829,10 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
         "tag.yaml": ("!!python/object/apply:os.system [echo hello]\n", "not YAML: could not determine a constructor"),
         "spaces.yaml": (ros1_text.replace("/base_link", "base link"), "'base link' holds spaces"),
         "empty.yaml": ("", "cannot read a 4x4 matrix"),
+        # easy_handeye's transformation cut short: say what is missing, not a bare key
+        "short.yaml": (re.sub(r"  q[wxyz]: .*\n", "", ros1_text),
+                       "needs translation and rotation, or x, y, z, qx, qy, qz, qw: it has only x, y, z"),
+        "no_z.yaml": (ros1_text.replace("  z:", "  w:"), "(no 'z')"),
         "huge.yaml": ("#" * (1 << 20) + "\n", "1048577 bytes, more than a calibration holds"),
         # another JSON file of the toolkit's given by mistake
         "camera.json": (json.dumps({"color_intrinsics": {}, "recordings": {}}),
