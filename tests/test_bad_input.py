@@ -1023,21 +1023,35 @@ def test_detections_without_a_box_column_are_refused(stage_outputs, tmp_path):
 
 def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
     """A label file of binary bytes (a UnicodeDecodeError traceback in train-detector and
-    evaluate-detector before), or with a row that is not 'class cx cy w h' in 0..1."""
+    evaluate-detector before), or with a row that is neither 'class cx cy w h' in 0..1 nor a
+    polygon (a row of 6 values, or a polygon's first 4 coordinates, was read as a box)."""
+    from apple_cli.detect.train import label_box, load_dataset
     from apple_cli.synth.scene import write_yolo_sample
 
     write_yolo_sample(tmp_path / "data", 0, 3, 2, 4)
     (label,) = (tmp_path / "data" / "labels").glob("*.txt")
-    rows = len(label.read_text().splitlines())
+    text = label.read_text()
+    rows = len(text.splitlines())
+    # a segmentation export: each polygon counts by its bounding box
+    boxes = load_dataset(tmp_path / "data")[0].boxes
+    label.write_text("".join(f"{line.split()[0]} {cx - w / 2} {cy} {cx} {cy - h / 2} {cx + w / 2} {cy + h / 2}\n"
+                             for line in text.splitlines() for cx, cy, w, h in [map(float, line.split()[1:])]))
+    np.testing.assert_allclose(load_dataset(tmp_path / "data")[0].boxes, boxes, atol=1e-9)
+    assert label_box("0 0.1 0.2 0.3 0.25 0.2 0.6 0.15 0.3") == pytest.approx((0.2, 0.4, 0.2, 0.4))
     for content, message in ((b"0 0.5 0.5 0.1 0.1\n\xff\xfe\n", "not a text label file (invalid start byte at byte 18)"),
-                             (label.read_bytes() + b"0 0.5 nan 0.1 0.1\n", f"line {rows + 1}: values must be normalised to 0..1"),
-                             (b"0 0.5 0.5\n", "line 1: expected 'class cx cy w h'")):
+                             (text.encode() + b"0 0.5 nan 0.1 0.1\n", f"line {rows + 1}: values must be normalised to 0..1"),
+                             (b"0 0.5 0.5\n", "line 1: expected 'class cx cy w h' or a polygon 'class x1 y1 x2 y2 x3 y3 ...', "
+                                              "got 3 values"),
+                             (b"0 0.5 0.5 0.1 0.1 0.9\n", "line 1: expected 'class cx cy w h' or a polygon"),
+                             (b"-1 0.5 0.5 0.1 0.1\n", "line 1: the class -1 is not a whole number >= 0"),
+                             (b"0 apple 0.5 0.1 0.1\n", "line 1: expected 'class cx cy w h'")):
         label.write_bytes(content)
         for argv in (["train-detector", str(tmp_path / "data"), "-o", str(tmp_path / "m.safetensors"),
                       "--epochs", "1", "--img", "64", "--init", "none"],
                      ["evaluate-detector", str(tmp_path / "data"), "--img", "64"]):
             r = CliRunner().invoke(cli, argv)
-            assert r.exit_code == 1 and r.output.strip() == f"Error: {label}: {message}", (argv, r.output)
+            assert r.exit_code == 1 and r.output.strip().startswith(f"Error: {label}: {message}"), (argv, r.output)
+            assert r.output.count("\n") == 1
     assert not (tmp_path / "m.safetensors").exists()
 
 

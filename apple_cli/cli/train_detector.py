@@ -29,8 +29,9 @@ from apple_cli.detect.train import MAX_SEED, train_detector
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED), help="Same seed, same model.")
 @click.option("--resume", is_flag=True, help="Continue from OUTPUT.ckpt.safetensors.")
 def command(data, output, cfg, init, epochs, img, batch, lr, anchors, freeze, seed, resume):
-    """Train on a YOLO-format folder (images/ + labels/*.txt, normalised cx cy w h), e.g. the
-    output of `apple-suction synth DIR --format yolo`. A checkpoint is written after every epoch."""
+    """Train on a YOLO-format folder (images/ + labels/*.txt, normalised cx cy w h, or polygons
+    taken by their boxes), e.g. the output of `apple-suction synth DIR --format yolo`. A
+    checkpoint is written after every epoch."""
     record = train_detector(data, output, cfg, init, epochs, img, batch, anchors, seed, lr, resume,
                             progress=lambda it, label: progress(it, label), log=lambda m: click.echo(m, err=True),
                             freeze=freeze)

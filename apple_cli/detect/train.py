@@ -51,10 +51,41 @@ class Sample:
         return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
 
 
+def label_box(line: str) -> tuple[float, float, float, float]:
+    """The box of one row of a YOLO label file: ``class cx cy w h``, or a segmentation
+    polygon ``class x1 y1 x2 y2 x3 y3 ...`` (what segmentation datasets and exports hold),
+    taken by its bounding box, as Ultralytics does when it trains a detector on one.
+
+    Returns:
+        ``(cx, cy, w, h)``, normalised to the image size.
+
+    Raises:
+        ValueError: another number of values (a polygon's would have been read as a box), a
+            class that is not a whole number >= 0, or a value outside 0..1.
+    """
+    parts = line.split()
+    try:
+        cls, *values = (float(x) for x in parts)
+    except ValueError:
+        raise ValueError("expected 'class cx cy w h'") from None
+    if len(values) != 4 and (len(values) < 6 or len(values) % 2):
+        raise ValueError(f"expected 'class cx cy w h' or a polygon 'class x1 y1 x2 y2 x3 y3 ...', "
+                         f"got {len(parts)} values")
+    if not (cls >= 0 and cls.is_integer()):
+        raise ValueError(f"the class {parts[0]} is not a whole number >= 0")
+    if not all(0 <= v <= 1 for v in values):
+        raise ValueError("values must be normalised to 0..1")
+    if len(values) == 4:
+        return tuple(values)
+    xs, ys = values[0::2], values[1::2]
+    return ((min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2, max(xs) - min(xs), max(ys) - min(ys))
+
+
 def load_dataset(folder: str | Path) -> list[Sample]:
-    """YOLO-format data: ``images/`` and ``labels/*.txt`` (class cx cy w h, normalised; every
-    class is taken as apple), as ``synth --format yolo`` writes; or a folder of ``synth``
-    recordings with their truth (the first colour frame of each and its truth boxes).
+    """YOLO-format data: ``images/`` and ``labels/*.txt`` (class cx cy w h, normalised, or a
+    segmentation polygon: :func:`label_box`; every class is taken as apple), as
+    ``synth --format yolo`` writes; or a folder of ``synth`` recordings with their truth (the
+    first colour frame of each and its truth boxes).
 
     Raises:
         TrainError: no images, a label file that is not text or has bad rows.
@@ -77,16 +108,11 @@ def load_dataset(folder: str | Path) -> list[Sample]:
             except UnicodeDecodeError as exc:
                 raise TrainError(f"{lab}: not a text label file ({exc.reason} at byte {exc.start})") from None
             for n, line in enumerate(text.splitlines(), 1):
-                if not line.strip():
-                    continue
-                parts = line.split()
-                try:
-                    _, cx, cy, w, h = (float(x) for x in parts[:5])
-                except ValueError:
-                    raise TrainError(f"{lab}: line {n}: expected 'class cx cy w h'") from None
-                if len(parts) < 5 or not all(0 <= v <= 1 for v in (cx, cy, w, h)):
-                    raise TrainError(f"{lab}: line {n}: values must be normalised to 0..1")
-                rows.append((cx, cy, w, h))
+                if line.strip():
+                    try:
+                        rows.append(label_box(line))
+                    except ValueError as exc:
+                        raise TrainError(f"{lab}: line {n}: {exc}") from None
         shape, said = read_image(img, cv2.IMREAD_UNCHANGED)
         if shape is None:
             raise TrainError(unreadable(f"{img}: not a readable image", said))
