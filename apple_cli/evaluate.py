@@ -171,12 +171,18 @@ def recording_truth(rec_path: str | Path) -> SceneTruth:
     return load_truth(truth_dir)
 
 
-def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_points: int = 200) -> list[Path]:
-    """Write ``OUT/<scene>_f<frame>_a<apple>.ply`` clouds cut with the truth masks (for
-    ``regions`` when no detector has run).
+def write_oracle_clouds(recordings, out: str | Path, frame_index: int = 0, min_points: int = 200) -> list[Path]:
+    """Write ``OUT/<rec>_f<frame>_a<apple>.ply``: the clouds of one frame of each synth
+    recording, cut with the truth masks (for ``regions`` when no detector has run).
+
+    The clouds are named as ``detect`` names its own, by recording, made unique as it makes
+    them (:func:`~apple_cli.detect.stage.unique_names`): two ``scene_0000.bag`` from two synth
+    runs keep both sets. Every recording is cut before anything is written, so one that cannot
+    be read leaves the folder as it was; clouds named so that this call did not write (an
+    earlier call's) are deleted, as ``detect`` deletes its own.
 
     Args:
-        rec_path: a synth recording with its ``.truth`` folder beside it.
+        recordings: synth recordings, each with its ``.truth`` folder beside it.
         out: the folder to write to.
         frame_index: which frame to cut.
         min_points: apples with fewer cloud points are left out.
@@ -185,25 +191,26 @@ def write_oracle_clouds(rec_path: Path, out: Path, frame_index: int = 0, min_poi
         The clouds written.
 
     Raises:
-        EvaluationError: the recording has no such frame, or its truth cannot be read.
+        EvaluationError: a recording has no such frame, or its truth cannot be read.
     """
+    from apple_cli.detect.stage import remove_stale_outputs, unique_names
     from apple_cli.ply import PointCloud, cloud_source, write_ply
     from apple_cli.recordings import open_recording
 
-    with open_recording(rec_path) as rec:  # first: a folder of recordings is named as such
-        frame = next(iter(rec.frames(start=frame_index, stop=frame_index + 1)), None)
-    if frame is None:
-        raise EvaluationError(f"{rec_path}: has no frame {frame_index}")
-    truth = recording_truth(rec_path)
-    written = []
-    for k, (pts, (v, u)) in oracle_clouds(frame, truth).items():
-        if len(pts) < min_points:
-            continue
-        path = Path(out) / f"{truth.summary['scene']}_f{frame_index:06d}_a{k:02d}.ply"
-        write_ply(path, PointCloud(pts, frame.color[v, u],
-                                   source=cloud_source(truth.summary["scene"], frame_index, k, frame.stamp_ns)))
-        written.append(path)
-    return written
+    clouds = {}
+    for rec_path, name in zip(recordings, unique_names(recordings)):
+        with open_recording(rec_path) as rec:  # first: a folder of recordings is named as such
+            frame = next(iter(rec.frames(start=frame_index, stop=frame_index + 1)), None)
+        if frame is None:
+            raise EvaluationError(f"{rec_path}: has no frame {frame_index}")
+        for k, (pts, (v, u)) in oracle_clouds(frame, recording_truth(rec_path)).items():
+            if len(pts) >= min_points:
+                clouds[Path(out) / f"{name}_f{frame_index:06d}_a{k:02d}.ply"] = PointCloud(
+                    pts, frame.color[v, u], source=cloud_source(name, frame_index, k, frame.stamp_ns))
+    for path, cloud in clouds.items():
+        write_ply(path, cloud)
+    remove_stale_outputs(out, lambda f: f.path.suffix == ".ply" and f.path not in clouds, folders=("",))
+    return list(clouds)
 
 
 def _require_truth_cup(truth: SceneTruth, rec_path: Path, cup_diameter_mm: float) -> None:

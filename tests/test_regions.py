@@ -1114,6 +1114,41 @@ def test_evaluate_regions_scores_only_the_cup_its_truth_is_for(synth_noisy, tmp_
     assert r.exit_code == 1 and r.output.strip().endswith("inconsistent synth truth (truth.json has no truth_patch_m)")
 
 
+def test_truth_cut_clouds_of_recordings_named_alike_are_all_kept(tmp_path, synth_noisy, synth_noise_free):
+    """evaluate-regions --write-clouds: two synth runs' scene_0000.bag wrote one set of names,
+    the second over the first (116 of the 203 held-out clouds were left); each set now keeps
+    its own names, as detect names them, and a rerun deletes what it did not write."""
+    import shutil
+
+    from apple_cli.evaluate import EvaluationError, write_oracle_clouds
+    from apple_cli.ply import read_ply_source
+
+    noisy, free = synth_noisy[0] / "scene_0000.bag", synth_noise_free[0] / "scene_0000.bag"
+    out = tmp_path / "clouds"
+    for recordings, folder in (([free], tmp_path / "alone"), ([noisy, free], out)):
+        r = CliRunner().invoke(cli, ["evaluate-regions", *map(str, recordings), "--method", "robust",
+                                     "--write-clouds", str(folder)])
+        assert r.exit_code == 0, r.output
+    alone = {p.name: read_ply(p).points for p in (tmp_path / "alone").iterdir()}
+    names = sorted(p.name for p in out.iterdir())
+    second = [n for n in names if n.startswith("scene_0000_bag_f000000_a")]
+    assert len(second) == len(alone) >= 3 and len(names) - len(second) >= 3
+    for name in second:  # the second recording's clouds, under detect's name for it
+        np.testing.assert_array_equal(read_ply(out / name).points, alone[name.replace("_bag", "")])
+        assert read_ply_source(out / name)["recording"] == "scene_0000_bag"
+    # a recording that cannot be cut leaves the folder as it was
+    (tmp_path / "lost").mkdir()
+    shutil.copy(free, tmp_path / "lost")
+    (out / "notes.txt").write_text("mine")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    with pytest.raises(EvaluationError):
+        write_oracle_clouds([free, tmp_path / "lost" / "scene_0000.bag"], out)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    # a rerun on one recording: the other's clouds go, files not named as clouds stay
+    write_oracle_clouds([free], out)
+    assert sorted(p.name for p in out.iterdir()) == sorted([*alone, "notes.txt"])
+
+
 def test_pick_jitter_between_frames(tmp_path, synth_noisy):
     # identical frames give identical picks; noisy frames move them by a measured amount
     from apple_cli.evaluate import evaluate_regions

@@ -19,7 +19,8 @@ from apple_cli.fileio import to_jsonable
 @margin_options
 @pick_margin_option
 @click.option("--write-clouds", type=click.Path(file_okay=False), default=None,
-              help="Also write the truth-cut apple clouds (PLY) of each recording's first frame here.")
+              help="Also write the truth-cut apple clouds (PLY) of each recording's first frame here, "
+                   "named as detect names its clouds.")
 @click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
               help="Fuse this many frames (per-pixel median depth, as detect --fuse) before scoring.")
 @click.option("--noise-free-points", is_flag=True,
@@ -34,8 +35,7 @@ def command(recordings, cup_curvature_mm, cup_diameter_mm, methods, confidence, 
     """Score region selection on synth recordings (clouds cut with the truth masks): TPR, TNR,
     balanced accuracy, radius error and valid-pick rate, as JSON lines."""
     if write_clouds:
-        for rec in recordings:
-            write_oracle_clouds(rec, write_clouds)
+        write_oracle_clouds(recordings, write_clouds)
     for m in methods:
         res = evaluate_regions(list(recordings), m, cup_curvature_mm, cup_diameter_mm, fuse=fuse,
                                noise_free_points=noise_free_points, groups=groups,

@@ -564,7 +564,7 @@ def mask_frames(out: str | Path, name: str) -> dict[int, Path]:
     return dict(sorted(found.items()))
 
 
-def remove_stale_outputs(out: str | Path, stale) -> list[Path]:
+def remove_stale_outputs(out: str | Path, stale, folders: tuple[str, ...] = ("masks", "clouds")) -> list[Path]:
     """Delete the masks and clouds of ``OUT`` for which ``stale(OutputFile)`` holds: what an
     earlier run left that this run's ``detections.csv`` does not list (a recording given then
     and not now, frames outside a narrower ``--frames``, apples no longer found). Later stages
@@ -576,12 +576,13 @@ def remove_stale_outputs(out: str | Path, stale) -> list[Path]:
         out: the detect output folder.
         stale: called with each mask and cloud file (its path, and the recording or image name
             its file name starts with); true for those to delete.
+        folders: the folders of ``out`` to look in (``""``: ``out`` itself).
 
     Returns:
         The files deleted.
     """
     gone = []
-    for sub in ("masks", "clouds"):
+    for sub in folders:
         folder = Path(out) / sub
         for path in sorted(folder.iterdir()) if folder.is_dir() else ():
             m = _OUTPUT_NAME.fullmatch(path.name)
