@@ -333,6 +333,33 @@ def test_plain_image_gives_boxes_and_masks(tmp_path):
     assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
 
 
+def test_the_colour_detector_on_an_image_without_colour_says_so(tmp_path, synth_noisy):
+    """A greyscale photo, or a recording whose colour topic is mono8 (an infrared topic given
+    by mistake): the colour detector finds apples by their hue, and found none without a word."""
+    import cv2
+
+    from apple_cli.detect.stage import colourless_note
+    from apple_cli.recordings import open_recording
+
+    photo = cv2.imread(str(real("ecopom_fuji_orchard_1_0m_P1.png")))
+    cv2.imwrite(str(tmp_path / "grey.png"), cv2.cvtColor(photo, cv2.COLOR_BGR2GRAY))
+    cv2.imwrite(str(tmp_path / "colour.png"), photo)
+    for name, detector, warned in (("grey", "color", True), ("colour", "color", False), ("grey", "yolo", False)):
+        out = tmp_path / f"{name}-{detector}"
+        r = CliRunner().invoke(cli, ["detect", str(tmp_path / f"{name}.png"), "-o", str(out), "--detector", detector])
+        assert r.exit_code == 0, r.output
+        note = json.loads((out / "camera.json").read_text())["recordings"][name].get("note")
+        assert (note is not None) == warned and ("Warning:" in r.output) == warned, r.output
+        if name == "grey" and detector == "color":
+            assert rows(out) == [] and note.startswith("its image has no colour")
+    assert rows(tmp_path / "colour-color")  # the same photo in colour has apples
+    with open_recording(synth_noisy[0] / "scene_0000.bag") as rec:
+        colour = next(iter(rec.frames(0, 1))).color
+    grey = np.repeat(colour[..., :1], 3, axis=2)
+    assert colourless_note(colour, DetectOptions("color")) is None
+    assert colourless_note(grey, DetectOptions("color")) and colourless_note(grey, DetectOptions("yolo")) is None
+
+
 def test_a_recording_whose_name_starts_another_ones_keeps_its_own_masks(tmp_path):
     # row_f2's mask, row_f2_f000000.png, also matched row's row_f*.png: report counted two
     # frames of row and halved its apples per frame

@@ -248,6 +248,18 @@ def grown_boxes(boxes: np.ndarray, margin: float = 8.0) -> np.ndarray:
 _DETECTORS: dict = {}
 
 
+def colourless_note(color: np.ndarray, opts: DetectOptions) -> str | None:
+    """What to tell a user who gave the colour detector an image without colour (its three
+    channels equal: a mono8 or infrared stream, a greyscale photo); None otherwise. That
+    detector finds apples by their hue, so it finds none there, and would say nothing."""
+    if opts.detector != "color" or color.ndim != 3 or color.shape[2] != 3:
+        return None
+    if (color[..., 0] == color[..., 1]).all() and (color[..., 1] == color[..., 2]).all():
+        return "its image has no colour (a greyscale or infrared stream?): the colour detector finds apples " \
+               "by their hue, so it finds none there"
+    return None
+
+
 def _detector(opts: DetectOptions):
     """The detector of these options, built once per process."""
     key = (opts.detector, opts.cfg, opts.weights, opts.conf, opts.class_id, opts.img_size)
@@ -425,8 +437,9 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                           "depth_units": rec.summary().depth_units_m,
                           "depth_to_color": frame.depth_to_color.as_dict(), "aligned": frame.aligned,
                           "fuse": o.fuse, "topics": {"color": rec.plan.color, "depth": rec.plan.depth}}
-                if rec.plan.note:
-                    camera["note"] = rec.plan.note
+                note = "; ".join(filter(None, (rec.plan.note, colourless_note(frame.color, o))))
+                if note:
+                    camera["note"] = note
             found = apples_in_frame(frame, detector, raw, plane, o.min_depth, o.max_depth)
             plane, plane_c = found.plane, found.plane_color
             mask = out / "masks" / f"{name}_f{frame.index:06d}.png"
@@ -478,7 +491,9 @@ def _detect_image(path: Path, name: str, out: Path, o: DetectOptions) -> tuple[l
     boxes, labels = verified_masks(img, _detector(o)(img))
     write_bytes(out / "masks" / f"{name}_f000000.png", _png(labels))
     rows = [_row(0, 0, k, b, 0, "", name) for k, b in enumerate(boxes)]
-    return rows, {"path": str(path), "image": True, "width": img.shape[1], "height": img.shape[0]}
+    camera = {"path": str(path), "image": True, "width": img.shape[1], "height": img.shape[0]}
+    note = colourless_note(img, o)
+    return rows, camera if note is None else {**camera, "note": note}
 
 
 def unique_names(paths) -> list[str]:
