@@ -197,7 +197,7 @@ def write_oracle_clouds(recordings, out: str | Path, frame_index: int = 0, min_p
     from apple_cli.ply import PointCloud, cloud_source, write_ply
     from apple_cli.recordings import open_recording
 
-    clouds = {}
+    recordings, clouds = list(recordings), {}
     for rec_path, name in zip(recordings, unique_names(recordings)):
         with open_recording(rec_path) as rec:  # first: a folder of recordings is named as such
             frame = next(iter(rec.frames(start=frame_index, stop=frame_index + 1)), None)
