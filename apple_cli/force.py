@@ -108,7 +108,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
             other than newtons, no rows, readings only a wrong pressure unit gives.
     """
     path = Path(path)
-    df = read_csv_table(path, ForceError, "a CSV file or a recording")
+    df = read_csv_table(path, ForceError, "a CSV file or a recording", text_columns=group_by)
     names = [str(c) for c in df.columns]
 
     def pick(given, prefixes, what):
@@ -146,7 +146,11 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
     if (~keep).any():
         notes.append(f"{int((~keep).sum())} row(s) with an empty pressure or force skipped")
     if group_by:
-        labels = df[list(group_by)].astype(str).agg(lambda r: ", ".join(f"{k}={v}" for k, v in r.items()), axis=1)
+        cells = df[list(group_by)]
+        empty = int((cells.isna().any(axis=1) & keep).sum())
+        if empty:
+            notes.append(f"{empty} row(s) without a {' or '.join(map(repr, group_by))} value, grouped as (empty)")
+        labels = cells.fillna("(empty)").agg(lambda r: ", ".join(f"{k}={v}" for k, v in r.items()), axis=1)
         group = labels.to_numpy(str)[keep]
     else:
         group = np.full(int(keep.sum()), "all")

@@ -31,7 +31,8 @@ def csv_dialect(header: str) -> tuple[str, str]:
     return ",", "."
 
 
-def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = "a CSV file"):
+def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = "a CSV file",
+                   text_columns=()):
     """A CSV as a pandas DataFrame: comma-separated, or semicolon-separated with decimal
     commas, or tab-separated (:func:`csv_dialect`).
 
@@ -43,6 +44,8 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
         path: the file.
         error: the exception class to raise (the caller's module error).
         folder_hint: what was expected, for the message when ``path`` is a folder.
+        text_columns: columns kept as the text written (empty cells NaN), not read as numbers:
+            labels such as a trial number, which one empty cell would turn from ``1`` to ``1.0``.
 
     Raises:
         error: a folder, a missing file, text pandas cannot parse, or a row with a value past
@@ -62,7 +65,7 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
             warnings.simplefilter("error", pd.errors.ParserWarning)
             # a decimal point in a semicolon table stays text here; numeric_columns reads it
             return pd.read_csv(f, sep=sep, decimal=decimal, skipinitialspace=True, index_col=False,
-                               **options)
+                               dtype=dict.fromkeys(text_columns, str), **options)
 
     try:
         with open(path, "rb") as f:

@@ -146,6 +146,19 @@ def test_a_separator_ending_each_row_reads_as_nothing(tmp_path, ending):
     assert list(got.weight_g) == [87.86, 319.90]
 
 
+def test_group_labels_are_the_text_written(tmp_path):
+    """A numbered trial column with one empty cell: pandas read it as floats, and every group
+    became trial=1.0, trial=2.0 and trial=nan in force_fit.json."""
+    rows = "".join(f"{t},{p},{150 * p:.3f}\n" for t in ("1", "", "2") for p in (0.02, 0.04, 0.06))
+    for body, groups in ((rows, ["trial=(empty)", "trial=1", "trial=2"]),
+                         (rows.replace("\n,", "\n3,"), ["trial=1", "trial=2", "trial=3"])):
+        (tmp_path / "pull.csv").write_text("trial,pressure_mpa,force_n\n" + body)
+        data = read_force_table(tmp_path / "pull.csv", group_by=("trial",))
+        assert sorted(set(data.group)) == groups and len(data.group) == 9
+        assert any("3 row(s) without a 'trial' value" in n for n in data.notes) == ("trial=(empty)" in groups)
+        assert [f["group"] for f in fit_force(data)[0]["groups"]] == groups
+
+
 def test_design_cup_cli_outputs(tmp_path):
     csv = tmp_path / "m.csv"
     csv.write_text("diameter_mm\n60\n70\n80\n")
