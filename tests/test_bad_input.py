@@ -1042,7 +1042,8 @@ def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
                              (text.encode() + b"0 0.5 nan 0.1 0.1\n", f"line {rows + 1}: values must be normalised to 0..1"),
                              (b"0 0.5 0.5\n", "line 1: expected 'class cx cy w h' or a polygon 'class x1 y1 x2 y2 x3 y3 ...', "
                                               "got 3 values"),
-                             (b"0 0.5 0.5 0.1 0.1 0.9\n", "line 1: expected 'class cx cy w h' or a polygon"),
+                             (b"0 0.5 0.5 0.1 0.1 0.9\n", "line 1: expected 'class cx cy w h' or a polygon 'class x1 y1 x2 "
+                                                          "y2 x3 y3 ...', got 6 values"),
                              (b"-1 0.5 0.5 0.1 0.1\n", "line 1: the class -1 is not a whole number >= 0"),
                              (b"0 apple 0.5 0.1 0.1\n", "line 1: expected 'class cx cy w h'")):
         label.write_bytes(content)
@@ -1050,8 +1051,7 @@ def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
                       "--epochs", "1", "--img", "64", "--init", "none"],
                      ["evaluate-detector", str(tmp_path / "data"), "--img", "64"]):
             r = CliRunner().invoke(cli, argv)
-            assert r.exit_code == 1 and r.output.strip().startswith(f"Error: {label}: {message}"), (argv, r.output)
-            assert r.output.count("\n") == 1
+            assert r.exit_code == 1 and r.output == f"Error: {label}: {message}\n", (argv, r.output)
     assert not (tmp_path / "m.safetensors").exists()
 
 
