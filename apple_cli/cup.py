@@ -18,6 +18,7 @@ from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.tables import numeric_columns, read_csv_table
 
 G = 9.80665  # m/s^2, standard gravity
+STANDARD_ATMOSPHERE_MPA = 0.101325  # the most vacuum a cup can draw (vacuum_problem)
 DEFAULT_DENSITY_G_CM3 = 0.80  # a typical fresh apple (0.75-0.85 g/cm^3)
 # The paper's Table 1 extremes: used when no measurements are given.
 PAPER_MAX_WEIGHT_G = 319.90
@@ -227,10 +228,14 @@ def port_diameter_mm(weight_g: float, vacuum_mpa: float, accel: float = 0.0, saf
     """Port diameter d_s whose area holds the apple at this vacuum: F = P A (Eq. 1).
 
     Raises:
-        CupError: a vacuum, weight or safety factor that is not a positive finite number, or a
+        CupError: a vacuum, weight or safety factor that is not a positive finite number, a
+            vacuum no cup can draw (:func:`vacuum_problem`), or a
             negative acceleration.
     """
     vacuum_mpa = require_number(vacuum_mpa, "vacuum (MPa)", CupError, 0.0, above=True)
+    problem = vacuum_problem(vacuum_mpa)
+    if problem:
+        raise CupError(problem)
     area = hold_force_needed(weight_g, accel, safety) / vacuum_mpa  # mm^2
     return 2.0 * math.sqrt(area / math.pi)
 
@@ -308,6 +313,27 @@ def lip_problem(curvature_mm, rim_diameter_mm: float) -> str | None:
     return None
 
 
+def vacuum_problem(vacuum_mpa) -> str | None:
+    """Why a vacuum level cannot be a cup's, or None.
+
+    A cup's vacuum is the ambient pressure less the absolute pressure under it, so even a
+    perfect vacuum draws only the atmosphere's 0.101325 MPa; more is a supply pressure (the
+    paper's pump ran at 0.1-0.5 MPa) or another unit.
+
+    Args:
+        vacuum_mpa: a vacuum level, or several (the first that cannot is named).
+
+    Returns:
+        A message for the user, or None for levels a cup can hold at.
+    """
+    for v in np.atleast_1d(vacuum_mpa).tolist():
+        if v > STANDARD_ATMOSPHERE_MPA:
+            return (f"a vacuum of {v:g} MPa is more than the atmosphere's {STANDARD_ATMOSPHERE_MPA:g} MPa, which "
+                    "a perfect vacuum would draw: give the vacuum under the cup (0.04-0.06 MPa in the paper), not "
+                    "a pump's supply pressure")
+    return None
+
+
 def recommend_curvature(min_radius_mm: float, candidates) -> float:
     """The largest candidate R_vs below the smallest apple radius, so every apple is flatter
     than the lip and seals on the rim; the whole millimetre below it when no candidate fits."""
@@ -355,7 +381,8 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
 
     Raises:
         CupError: no weight to size from, settings that are not positive finite numbers (the
-            acceleration may be 0), a candidate lip that cannot end in the rim
+            acceleration may be 0), a vacuum above the atmosphere's (:func:`vacuum_problem`),
+            a candidate lip that cannot end in the rim
             (:func:`lip_problem`), or a smallest apple too small for any lip that can.
     """
     if not len(vacuum_mpa) or not len(curvatures_mm):

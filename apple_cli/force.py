@@ -460,6 +460,8 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
 
     Returns:
         ``(doc, fits)``: the ``force_fit.json`` document and the :class:`LineFit` per group.
+        With ``mass_g``, ``doc["hold"]`` gives each group's vacuum, the vacuum range its samples
+        cover (``measured_mpa``) and :func:`extrapolated_hold_notes`.
 
     Raises:
         ForceError: a group that cannot be fitted; a mass or safety factor that is not a
@@ -471,16 +473,43 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
         mass_g = require_number(mass_g, "mass (g)", ForceError, 0.0, above=True)
     accel = require_number(accel, "acceleration (m/s^2)", ForceError, 0.0)
     safety = require_number(safety, "safety factor", ForceError, 0.0, above=True)
-    fits = [fit_hinge(data.pressure_mpa[data.group == g], data.force_n[data.group == g], str(g))
-            for g in sorted(set(data.group.tolist()))]
+    groups = sorted(set(data.group.tolist()))
+    fits = [fit_hinge(data.pressure_mpa[data.group == g], data.force_n[data.group == g], str(g)) for g in groups]
     doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "model": "F = max(0, a p + b)",
            "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits),
            "notes": data.notes + falling_force_notes(fits, data.absolute)}
     if mass_g is not None:
         need = hold_force_needed(mass_g, accel, safety)
+        measured = {f.group: data.pressure_mpa[data.group == g] for f, g in zip(fits, groups)}
+        measured = {name: [float(p.min()), float(p.max())] for name, p in measured.items()}
+        pressures = {f.group: f.pressure_for(need) for f in fits}
         doc["hold"] = {"mass_g": mass_g, "accel_m_s2": accel, "safety": safety, "force_n": need,
-                       "pressure_mpa": {f.group: f.pressure_for(need) for f in fits}}
+                       "pressure_mpa": pressures, "measured_mpa": measured,
+                       "notes": extrapolated_hold_notes(pressures, measured)}
     return doc, fits
+
+
+def extrapolated_hold_notes(pressures: dict, measured: dict) -> list[str]:
+    """One note per group whose holding vacuum lies outside the vacuum its pull test covered.
+
+    The line is known only where it was measured: the paper's pull tests ran at 0.1-0.5 MPa,
+    above the 0.04-0.06 MPa it sized the port for, where its zero crossing is itself an
+    extrapolation.
+
+    Args:
+        pressures: group -> the vacuum (MPa) that holds the apple (NaN where none does).
+        measured: group -> ``[lowest, highest]`` vacuum (MPa) among its samples.
+
+    Returns:
+        The notes, in the order of ``pressures``.
+    """
+    notes = []
+    for group, p in pressures.items():
+        lo, hi = measured[group]
+        if math.isfinite(p) and not lo <= p <= hi:
+            notes.append(f"group {group}: {p:.4f} MPa is {'below' if p < lo else 'above'} the {lo:.4g} to {hi:.4g} "
+                         "MPa its pull test covered: the fitted line is extrapolated there")
+    return notes
 
 
 def force_report(doc: dict) -> str:
@@ -504,6 +533,8 @@ def force_report(doc: dict) -> str:
                   f"Force needed {h['force_n']:.3f} N (accel {h['accel_m_s2']:g} m/s^2, safety {h['safety']:g}).", ""]
         lines += [f"- {g}: {p:.4f} MPa" if p is not None and math.isfinite(p) else
                   f"- {g}: none (its force does not rise with the vacuum)" for g, p in h["pressure_mpa"].items()]
+        if h.get("notes"):
+            lines += [""] + [f"Note: {n}." for n in h["notes"]]
     return "\n".join(lines) + "\n"
 
 

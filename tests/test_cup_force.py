@@ -221,6 +221,31 @@ def test_fit_recovers_paper_lines_and_compares_groups(tmp_path):
     assert len({*same.group}) == 3
 
 
+def test_a_holding_vacuum_outside_the_pull_test_is_said_to_be_extrapolated(tmp_path):
+    # the paper's pull tests ran at 0.1-0.5 MPa: its heaviest apple (319.9 g, 3.137 N) is held
+    # below that, on each line's extension
+    csv = tmp_path / "pull.csv"
+    csv.write_text("object,pressure_mpa,force_n\n" + "".join(f"{o},{p},{f:.4f}\n" for o, _, _, p, f in paper_lines()))
+    data = read_force_table(csv, group_by=("object",))
+    hold = fit_force(data, mass_g=319.9)[0]["hold"]
+    assert hold["measured_mpa"] == {"object=apple": [0.1, 0.5], "object=ball": [0.1, 0.5]}
+    assert hold["pressure_mpa"]["object=apple"] == pytest.approx((3.137 + 0.9) / 49.52, abs=0.004)
+    assert hold["notes"] == [f"group object={o}: {hold['pressure_mpa'][f'object={o}']:.4f} MPa is below the 0.1 to "
+                             "0.5 MPa its pull test covered: the fitted line is extrapolated there" for o in ("apple", "ball")]
+    # 1 kg (9.8 N) needs about 0.2 MPa on both lines: measured there, nothing to say
+    assert fit_force(data, mass_g=1000)[0]["hold"]["notes"] == []
+    # 3 kg needs 0.6 MPa: above
+    assert all(" is above the 0.1 to 0.5 MPa " in n for n in fit_force(data, mass_g=3000)[0]["hold"]["notes"])
+    out = tmp_path / "o"
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(out), "--group-by", "object", "--mass-g", "319.9"])
+    assert r.exit_code == 0, r.output
+    p = hold["pressure_mpa"]
+    assert r.stdout.splitlines()[-1] == (f"holding 319.9 g (3.137 N): object=apple {p['object=apple']:.4f} MPa "
+                                         f"(extrapolated: measured 0.1 to 0.5 MPa), object=ball "
+                                         f"{p['object=ball']:.4f} MPa (extrapolated: measured 0.1 to 0.5 MPa)")
+    assert f"Note: {hold['notes'][0]}." in (out / "force_fit.md").read_text()
+
+
 def test_hinge_fit_ignores_the_zero_part():
     p = np.linspace(0, 0.5, 51)
     f = np.maximum(0, 50 * p - 5)  # zero below 0.1 MPa
@@ -364,6 +389,25 @@ def test_a_lip_must_be_able_to_end_in_its_rim(tmp_path):
     assert design_cup(min_radius_mm=14.5, rim_diameter_mm=20.0).recommended["curvature_radius_mm"] == 14.0
     r = CliRunner().invoke(cli, ["design-cup", "--curvature-mm", "12", "25", "-o", str(tmp_path / "c")])
     assert r.exit_code == 2 and "--curvature-mm, --rim-diameter-mm: a lip of curvature radius 12 mm" in r.output
+    assert not (tmp_path / "c").exists()
+
+
+def test_a_vacuum_cannot_exceed_the_atmosphere(tmp_path):
+    # vacuum = ambient - absolute >= 0, so a perfect vacuum draws 0.101325 MPa; 0.5 MPa is a
+    # pump's supply pressure, which would size a port of a third the area that holds
+    from apple_cli.cup import vacuum_problem
+
+    assert vacuum_problem(0.101325) is None and vacuum_problem((0.04, 0.06)) is None
+    said = ("a vacuum of 0.5 MPa is more than the atmosphere's 0.101325 MPa, which a perfect vacuum would draw: "
+            "give the vacuum under the cup (0.04-0.06 MPa in the paper), not a pump's supply pressure")
+    assert vacuum_problem((0.04, 0.5, 0.2)) == said
+    for call in (lambda: design_cup(vacuum_mpa=(0.04, 0.5)), lambda: port_diameter_mm(300.0, 0.5)):
+        with pytest.raises(CupError) as err:
+            call()
+        assert str(err.value) == said
+    assert port_diameter_mm(319.9, 0.1) == pytest.approx(2 * math.sqrt(319.9 / 1000 * 9.80665 / 0.1 / math.pi))
+    r = CliRunner().invoke(cli, ["design-cup", "--vacuum-mpa", "0.04", "0.5", "-o", str(tmp_path / "c")])
+    assert r.exit_code == 2 and r.output.splitlines()[-1] == f"Error: --vacuum-mpa: {said}"
     assert not (tmp_path / "c").exists()
 
 

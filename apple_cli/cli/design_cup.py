@@ -8,7 +8,8 @@ import click
 
 from apple_cli.cli.options import (FiniteFloatRange, list_option_command, motion_options, output_dir_option,
                                   require_lip)
-from apple_cli.cup import DEFAULT_DENSITY_G_CM3, design_cup, design_report, plot_contact_areas, read_measurements
+from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, design_cup, design_report, plot_contact_areas, read_measurements,
+                           vacuum_problem)
 from apple_cli.fileio import write_json, write_text
 
 
@@ -16,7 +17,7 @@ from apple_cli.fileio import write_json, write_text
 @click.argument("measurements", required=False, type=click.Path())
 @output_dir_option
 @click.option("--vacuum-mpa", multiple=True, type=FiniteFloatRange(min=0, min_open=True), default=(0.04, 0.06),
-              show_default=True, help="Vacuum level(s) to size the port for.")
+              show_default=True, help="Vacuum level(s) under the cup to size the port for (at most the atmosphere's 0.101325 MPa).")
 @motion_options
 @click.option("--rim-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
               help="Outer rim diameter D_s.")
@@ -38,6 +39,9 @@ def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, cu
 
     Writes OUT/cup_design.json, OUT/cup_design.md and OUT/contact_area.png."""
     require_lip(curvature_mm, rim_diameter_mm, "--curvature-mm, --rim-diameter-mm")
+    problem = vacuum_problem(vacuum_mpa)
+    if problem:
+        raise click.UsageError(f"--vacuum-mpa: {problem}")
     apples = read_measurements(measurements, density_g_cm3) if measurements else None
     design = design_cup(apples, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
                         min_radius_mm, paper_equations)

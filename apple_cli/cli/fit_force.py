@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import click
@@ -47,5 +48,17 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     plot_force(samples, fits, out / "force_fit.png", out / "force_box.png")
     for f in fits:
         click.echo(f"{f.group}: F = {f.slope:.2f} p {f.intercept:+.3f} N (R^2 {f.r2:.4f}, n {f.n})")
+    if "hold" in doc:
+        hold = doc["hold"]
+        click.echo(f"holding {hold['mass_g']:g} g ({hold['force_n']:.3f} N): " + ", ".join(
+            _hold_text(g, p, hold["measured_mpa"][g]) for g, p in hold["pressure_mpa"].items()))
     for note in falling_force_notes(fits, samples.absolute):
         warn(note)
+
+
+def _hold_text(group: str, vacuum_mpa: float, measured_mpa: list[float]) -> str:
+    lo, hi = measured_mpa
+    if not math.isfinite(vacuum_mpa):
+        return f"{group} none"
+    outside = "" if lo <= vacuum_mpa <= hi else f" (extrapolated: measured {lo:.4g} to {hi:.4g} MPa)"
+    return f"{group} {vacuum_mpa:.4f} MPa{outside}"
