@@ -51,6 +51,30 @@ def _unit_of(name: str) -> str | None:
 # pump's supply pressure such as the paper's 0.1-0.5 MPa) stays well below 20 bar
 MAX_ABSOLUTE_MPA = 0.2
 MAX_GAUGE_MPA = 2.0
+# the atmosphere on the ground: about 34 kPa on Everest's summit, 107 kPa at the Dead Sea
+AMBIENT_KPA_RANGE = (30.0, 110.0)
+
+
+def ambient_problem(ambient_kpa: float) -> str | None:
+    """Why an ambient pressure (kPa) is no atmosphere's on the ground, or None.
+
+    A rig's ambient pressure lies within :data:`AMBIENT_KPA_RANGE`; a value outside it is in
+    another unit (1013.25 is the atmosphere in hPa, 14.7 in psi), and would shift every
+    vacuum by the difference.
+
+    Returns:
+        A message for the user that names the unit the value looks like, or None.
+    """
+    lo, hi = AMBIENT_KPA_RANGE
+    if lo <= ambient_kpa <= hi:
+        return None
+    problem = (f"an ambient pressure of {ambient_kpa:g} kPa is no atmosphere's on the ground ({lo:g} to {hi:g} kPa, "
+               "101.325 at sea level)")
+    for key, mpa in TO_MPA.items():
+        kpa = ambient_kpa * mpa * 1e3
+        if key != "kpa" and lo <= kpa <= hi:
+            return f"{problem}: in {UNIT_NAMES[key]} it would be {kpa:.4g} kPa"
+    return problem
 
 
 def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325,
@@ -66,12 +90,16 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
 
     Raises:
         ForceError: an unknown unit, an ambient pressure that is not a positive finite number
-            (``absolute``), or readings beyond ``MAX_ABSOLUTE_MPA`` (absolute) or
-            ``MAX_GAUGE_MPA`` (gauge), which only a wrong unit gives.
+            or not an atmosphere's (``absolute``; :func:`ambient_problem`), or readings beyond
+            ``MAX_ABSOLUTE_MPA`` (absolute) or ``MAX_GAUGE_MPA`` (gauge), which only a wrong
+            unit gives.
     """
     key = unit.lower()
     if absolute:
         ambient_kpa = require_number(ambient_kpa, "ambient pressure (kPa)", ForceError, 0.0, above=True)
+        problem = ambient_problem(ambient_kpa)
+        if problem:
+            raise ForceError(problem)
     if key not in TO_MPA:
         raise ForceError(f"unknown pressure unit {unit!r} (use Pa, hPa, kPa, MPa, bar or psi)")
     p = np.asarray(values, float) * TO_MPA[key]

@@ -246,6 +246,26 @@ def test_a_holding_vacuum_outside_the_pull_test_is_said_to_be_extrapolated(tmp_p
     assert f"Note: {hold['notes'][0]}." in (out / "force_fit.md").read_text()
 
 
+def test_an_ambient_pressure_in_another_unit_is_refused(tmp_path):
+    # the atmosphere in hPa given to --ambient-kpa made every vacuum of the real rig 0.91-0.97 MPa,
+    # and the fit's intercept -85 N, without a word
+    from apple_cli.force import ambient_problem, to_vacuum_mpa
+
+    assert ambient_problem(101.325) is None and ambient_problem(54.0) is None  # sea level, 5,000 m
+    for value, unit in ((1013.25, "hPa"), (0.101325, "MPa"), (14.696, "psi"), (101325, "Pa"), (1.01325, "bar")):
+        assert ambient_problem(value) == (f"an ambient pressure of {value:g} kPa is no atmosphere's on the ground "
+                                          f"(30 to 110 kPa, 101.325 at sea level): in {unit} it would be 101.3 kPa")
+        with pytest.raises(ForceError) as err:
+            to_vacuum_mpa([50.0], "kPa", absolute=True, ambient_kpa=value)
+        assert str(err.value) == ambient_problem(value)
+    assert ambient_problem(20.0).endswith("101.325 at sea level)")  # no unit makes it an atmosphere
+    assert to_vacuum_mpa([50.0], "kPa", ambient_kpa=1013.25).tolist() == [0.05]  # gauge readings do not use it
+    r = CliRunner().invoke(cli, ["fit-force", str(real("velasale_suction_vert_trial_0.bag")), "-o", str(tmp_path / "o"),
+                                 "--pressure-unit", "hPa", "--absolute", "--ambient-kpa", "1013.25"])
+    assert r.exit_code == 2 and r.output.splitlines()[-1] == f"Error: --ambient-kpa: {ambient_problem(1013.25)}"
+    assert not (tmp_path / "o").exists()
+
+
 def test_hinge_fit_ignores_the_zero_part():
     p = np.linspace(0, 0.5, 51)
     f = np.maximum(0, 50 * p - 5)  # zero below 0.1 MPa

@@ -17,7 +17,8 @@ from apple_cli.fileio import write_json, write_text
 @click.argument("measurements", required=False, type=click.Path())
 @output_dir_option
 @click.option("--vacuum-mpa", multiple=True, type=FiniteFloatRange(min=0, min_open=True), default=(0.04, 0.06),
-              show_default=True, help="Vacuum level(s) under the cup to size the port for (at most the atmosphere's 0.101325 MPa).")
+              show_default=True,
+              help="Vacuum level(s) under the cup to size the port for (at most the atmosphere's 0.101325 MPa).")
 @motion_options
 @click.option("--rim-diameter-mm", default=30.0, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
               help="Outer rim diameter D_s.")

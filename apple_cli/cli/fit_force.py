@@ -9,7 +9,7 @@ import click
 
 from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_option, warn
 from apple_cli.fileio import write_json, write_text
-from apple_cli.force import UNIT_NAMES, falling_force_notes, fit_force, force_report, plot_force, read_force_data
+from apple_cli.force import UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report, plot_force, read_force_data
 
 
 @click.command("fit-force")
@@ -26,7 +26,7 @@ from apple_cli.force import UNIT_NAMES, falling_force_notes, fit_force, force_re
               help="Readings are absolute pressure (vacuum = ambient - p), or gauge vacuum. Default: absolute for "
                    "sensor_msgs/FluidPressure (so the message defines it), gauge for CSV and Float topics.")
 @click.option("--ambient-kpa", default=101.325, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
-              help="Ambient pressure for --absolute.")
+              help="Ambient pressure for --absolute (30-110 kPa: the atmosphere on the ground).")
 @click.option("--force-axis", type=click.Choice(["x", "y", "z", "norm"]), default="z", show_default=True,
               help="Wrench component used as the pull force.")
 @click.option("--mass-g", type=FiniteFloatRange(min=0, min_open=True), default=None,
@@ -38,6 +38,9 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     force topics; compare groups.
 
     Writes OUT/force_fit.json, OUT/force_fit.md, OUT/force_fit.png and OUT/force_box.png."""
+    problem = ambient_problem(ambient_kpa)
+    if problem:
+        raise click.UsageError(f"--ambient-kpa: {problem}")
     samples = read_force_data(data, pressure_col=pressure_col, force_col=force_col, group_by=group_by,
                               pressure_topic=pressure_topic, force_topic=force_topic, pressure_unit=pressure_unit,
                               absolute=absolute, ambient_kpa=ambient_kpa, force_axis=force_axis)
