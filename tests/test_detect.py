@@ -164,6 +164,31 @@ def test_depth_limits_in_metres_are_a_usage_error(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+def test_a_depth_range_that_keeps_no_apple_says_so(tmp_path):
+    # the sample table lies at 800 mm: a range set for another camera height listed every apple
+    # without a cloud, and said nothing
+    from apple_cli.detect.stage import depth_range_note
+
+    bag = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0000.bag"
+    for flags, kept in ((["--min-depth-mm", "2000"], "2000-3000 mm"), (["--max-depth-mm", "600"], "100-600 mm")):
+        out = tmp_path / flags[0]
+        r = run_detect([bag, "-o", out, "--detector", "color", *flags])
+        said = (f"8 of 8 apple(s) got no cloud: 0% of the depth lies within the {kept} that --min-depth-mm and "
+                "--max-depth-mm keep (its median is 800 mm)")
+        assert f"Warning: {bag}: {said}" in r.stderr
+        assert json.loads((out / "camera.json").read_text())["recordings"]["scene_0000"]["note"] == said
+        assert len(rows(out)) == 8 and all(row["cloud"] == "" for row in rows(out))
+    depth = np.full((4, 4), 0.8, np.float32)
+    assert depth_range_note(depth, 0, 3, DetectOptions("color")) is None  # every apple got its cloud
+    assert depth_range_note(depth, 1, 3, DetectOptions("color")) is None  # the depth lies in range: not why
+    assert depth_range_note(np.zeros((4, 4), np.float32), 1, 3, DetectOptions("color", max_depth=0.5)) is None
+    assert depth_range_note(depth, 1, 3, DetectOptions("color", max_depth=0.5)).startswith("1 of 3 apple(s) got no")
+    # the default range, on the same bag: no note
+    out = tmp_path / "default"
+    run_detect([bag, "-o", out, "--detector", "color"])
+    assert "note" not in json.loads((out / "camera.json").read_text())["recordings"]["scene_0000"]
+
+
 def test_real_fixture_has_no_apples(tmp_path):
     for det in ("color", "coco"):
         out = tmp_path / det

@@ -260,6 +260,30 @@ def colourless_note(color: np.ndarray, opts: DetectOptions) -> str | None:
     return None
 
 
+def depth_range_note(depth: np.ndarray, cloudless: int, apples: int, opts: DetectOptions) -> str | None:
+    """What to tell a user whose depth range left apples without a cloud; None otherwise.
+
+    Args:
+        depth: a frame's depth (metres, 0 where invalid) in which apples got no cloud.
+        cloudless, apples: apples without a cloud, and all apples, of the recording.
+        opts: the options, for the depth range.
+
+    Returns:
+        The note when most of the frame's valid depth lies outside ``min_depth..max_depth``
+        (a range in the wrong unit, or one set for another camera height): each of these boxes
+        then lists no cloud, and nothing else would say why.
+    """
+    valid = depth[np.isfinite(depth) & (depth > 0)]
+    if not cloudless or not valid.size:
+        return None
+    inside = float(np.mean((valid >= opts.min_depth) & (valid <= opts.max_depth)))
+    if inside >= 0.5:
+        return None
+    return (f"{cloudless} of {apples} apple(s) got no cloud: {inside:.0%} of the depth lies within the "
+            f"{opts.min_depth * 1e3:g}-{opts.max_depth * 1e3:g} mm that --min-depth-mm and --max-depth-mm keep "
+            f"(its median is {float(np.median(valid)) * 1e3:.0f} mm)")
+
+
 def _detector(opts: DetectOptions):
     """The detector of these options, built once per process."""
     key = (opts.detector, opts.cfg, opts.weights, opts.conf, opts.class_id, opts.img_size)
@@ -427,6 +451,7 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
     camera = None
     with open_recording(path, overrides) as rec:
         groups, moved, largest = 0, [], 0
+        cloudless, cloudless_depth = 0, None  # apples without a cloud, and the first frame's depth with one
         for fused in fused_frames(rec.frames(o.start, o.stop, o.every), o.fuse):
             frame, raw = fused.frame, fused.depth
             groups, largest = groups + 1, max(largest, fused.size)
@@ -453,6 +478,9 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                                                                                      frame.stamp_ns)))
                     written.add(out / cloud)
                 rows.append(_row(frame.index, frame.stamp_ns, k, b, len(pts) if cloud else 0, cloud, name))
+                if not cloud:
+                    cloudless += 1
+                    cloudless_depth = raw if cloudless_depth is None else cloudless_depth
         if camera is None and o.start > 0:  # say how far the recording goes, for a --frames past its end
             counts = {s.name: s.frames for s in rec.summary().streams}
             raise DetectError(f"{path}: no colour frame paired with depth from frame {o.start} on (the "
@@ -461,6 +489,10 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
     if camera is None:
         raise DetectError(f"{path}: no colour frame paired with depth in the selected range")
     remove_stale_outputs(out, lambda f: f.name == name and f.path not in written)
+    if cloudless:
+        note = depth_range_note(cloudless_depth, cloudless, len(rows), o)
+        if note:
+            camera["note"] = "; ".join(filter(None, (camera.get("note"), note)))
     if largest < o.fuse:
         camera["fuse_short"] = largest
     if moved:
