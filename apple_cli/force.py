@@ -19,6 +19,12 @@ from apple_cli.tables import numeric_columns, read_csv_table
 
 TO_MPA = {"pa": 1e-6, "hpa": 1e-4, "kpa": 1e-3, "mpa": 1.0, "bar": 0.1, "psi": 0.00689475729}
 UNIT_NAMES = {"pa": "Pa", "hpa": "hPa", "kpa": "kPa", "mpa": "MPa", "bar": "bar", "psi": "psi"}
+FORCE_TO_N = {"n": 1.0, "kn": 1e3, "mn": 1e-3, "kgf": 9.80665, "gf": 9.80665e-3, "lbf": 4.4482216152605}
+FORCE_UNIT_NAMES = {"n": "N", "kn": "kN", "mn": "mN", "kgf": "kgf", "gf": "gf", "lbf": "lbf"}
+# what a force column's name may end in, per unit; a load cell or force gauge set to "kg" or
+# "g" shows kilograms- or grams-force
+_FORCE_SUFFIXES = {"n": "n", "newton": "n", "newtons": "n", "kn": "kn", "mn": "mn", "kgf": "kgf", "kg": "kgf",
+                   "gf": "gf", "g": "gf", "lbf": "lbf", "lb": "lbf"}
 PRESSURE_TYPES = {"std_msgs/msg/Float32", "std_msgs/msg/Float64", "sensor_msgs/msg/FluidPressure"}
 FORCE_TYPES = {"geometry_msgs/msg/WrenchStamped", "geometry_msgs/msg/Wrench", "std_msgs/msg/Float32",
                "std_msgs/msg/Float64"}
@@ -39,11 +45,32 @@ class ForceData:
     pressure_unit: str
     notes: list[str]
     absolute: bool = False  # the readings were absolute pressures (vacuum = ambient - p)
+    force_unit: str = "N"  # the unit the force was read in (force_n is in newtons)
 
 
 def _unit_of(name: str) -> str | None:
     m = re.search(r"[_\s(\[](pa|hpa|kpa|mpa|bar|psi)[)\]]?$", name.strip().lower())
     return m.group(1) if m else None
+
+
+def force_unit_key(unit: str) -> str:
+    """The key of ``FORCE_TO_N`` for a force unit (any case; ``kg``, ``g`` and ``lb`` are taken
+    as kilograms-, grams- and pounds-force).
+
+    Raises:
+        ForceError: a unit this does not know.
+    """
+    key = _FORCE_SUFFIXES.get(unit.strip().lower())
+    if key is None:
+        raise ForceError(f"unknown force unit {unit!r} (use N, kN, mN, kgf, gf or lbf)")
+    return key
+
+
+def _force_unit_of(name: str) -> str | None:
+    """The unit a force column's name ends in (``force_kgf``, ``Force (N)``): a key of
+    ``FORCE_TO_N``, "" for a suffix that is no unit (``force_z``), None without one."""
+    m = re.search(r"[_\s(\[]([a-z]+)[)\]]?$", name.strip().lower())
+    return None if m is None else _FORCE_SUFFIXES.get(m.group(1), "")
 
 
 # beyond these only a wrong unit (kPa read as MPa, say) gives a reading: an absolute sensor on
@@ -114,12 +141,14 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
 
 def read_force_table(path: str | Path, pressure_col: str | None = None, force_col: str | None = None,
                      group_by=(), pressure_unit: str | None = None, absolute: bool | None = False,
-                     ambient_kpa: float = 101.325) -> ForceData:
+                     ambient_kpa: float = 101.325, force_unit: str | None = None) -> ForceData:
     """Read a pull-test CSV.
 
     By default the pressure is the first column whose name starts with ``pressure`` (else
     ``vacuum``) and the force the first starting with ``force``; the pressure unit comes from a
-    name suffix (``_mpa``, ``_kpa``, ``_hpa``, ``_pa``, ``_bar``, ``_psi``), else MPa.
+    name suffix (``_mpa``, ``_kpa``, ``_hpa``, ``_pa``, ``_bar``, ``_psi``), else MPa, and the
+    force unit likewise (``_n``, ``_kn``, ``_mn``, ``_kgf`` or ``_kg``, ``_gf`` or ``_g``,
+    ``_lbf`` or ``_lb``), else N.
 
     Args:
         path: the CSV file.
@@ -127,13 +156,15 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         group_by: columns whose value combinations form the groups.
         pressure_unit: overrides the unit from the name.
         absolute, ambient_kpa: see :func:`to_vacuum_mpa` (None: gauge readings).
+        force_unit: overrides the force unit from the name (see :func:`force_unit_key`).
 
     Returns:
         The samples; rows with an empty pressure or force are dropped (counted in ``notes``).
 
     Raises:
-        ForceError: unreadable CSV, missing columns, text in number columns, a force unit
-            other than newtons, no rows, readings only a wrong pressure unit gives.
+        ForceError: unreadable CSV, missing columns, text in number columns, a force column
+            found by its name whose suffix is no force unit, no rows, readings only a wrong
+            pressure unit gives.
     """
     path = Path(path)
     df = read_csv_table(path, ForceError, "a CSV file or a recording", text_columns=group_by)
@@ -156,10 +187,17 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
     for g in group_by:
         if g not in names:
             raise ForceError(f"{path}: no grouping column {g!r} (columns: {', '.join(names)})")
-    funit = re.search(r"_([a-z]+)$", fcol.strip().lower())
-    if funit and funit.group(1) not in ("n", "newton", "newtons") and force_col is None:
-        raise ForceError(f"{path}: force column {fcol!r} is not in newtons (name it *_n)")
     notes = []
+    if force_unit is not None:
+        funit = force_unit_key(force_unit)
+    else:
+        funit = _force_unit_of(fcol)
+        if funit == "" and force_col is None:
+            raise ForceError(f"{path}: force column {fcol!r} names no force unit (N, kN, mN, kgf, gf or lbf: a "
+                             "suffix such as _n, or --force-unit)")
+        if not funit:
+            funit = "n"
+            notes.append(f"force unit of {fcol!r} assumed N (no unit suffix; use --force-unit)")
     unit = pressure_unit or _unit_of(pcol)
     if unit is None:
         unit = "mpa"
@@ -183,19 +221,23 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
     else:
         group = np.full(int(keep.sum()), "all")
     vacuum = to_vacuum_mpa(values[pcol][keep], unit, bool(absolute), ambient_kpa, source=str(path))
-    return ForceData(vacuum, values[fcol][keep], group, str(path), UNIT_NAMES.get(unit.lower(), unit), notes,
-                     bool(absolute))
+    if funit != "n":
+        notes.append(f"force read in {FORCE_UNIT_NAMES[funit]} (x {FORCE_TO_N[funit]:g} N)")
+    return ForceData(vacuum, values[fcol][keep] * FORCE_TO_N[funit], group, str(path),
+                     UNIT_NAMES.get(unit.lower(), unit), notes, bool(absolute), FORCE_UNIT_NAMES[funit])
 
 
 def read_force_recording(path: str | Path, pressure_topic: str | None = None, force_topic: str | None = None,
                          pressure_unit: str | None = None, absolute: bool | None = None,
-                         ambient_kpa: float = 101.325, force_axis: str = "z") -> ForceData:
+                         ambient_kpa: float = 101.325, force_axis: str = "z",
+                         force_unit: str | None = None) -> ForceData:
     """Read a pull test from a ROS1 bag, rosbag2 folder or MCAP.
 
     Pressure: std_msgs Float32/Float64 (unit required via ``pressure_unit``) or
     sensor_msgs/FluidPressure (Pa, and absolute unless ``absolute`` is False: the message
     defines it so; a Float is gauge vacuum unless ``absolute``). Force: geometry_msgs
-    WrenchStamped/Wrench (``force_axis`` x, y, z or norm) or Float32/Float64 (N). Topics are
+    WrenchStamped/Wrench (``force_axis`` x, y, z or norm) or Float32/Float64, in N unless
+    ``force_unit`` (:func:`force_unit_key`) says otherwise. Topics are
     found by type and name when not given. The force is interpolated linearly at each pressure
     sample's time (receive time in the recording), inside the time span both cover.
 
@@ -206,6 +248,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     from apple_cli.recordings.base import RecordingError, damage_message, open_any_reader
 
     path = Path(path)
+    funit = force_unit_key(force_unit) if force_unit is not None else "n"
     try:
         reader = open_any_reader(path)
     except RecordingError as exc:
@@ -250,12 +293,14 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     inside = (pt >= ft[0]) & (pt <= ft[-1]) & np.isfinite(pv)
     if inside.sum() < 2:
         raise ForceError(f"{path}: {ptopic} and {ftopic} do not overlap in time")
-    force = np.interp((pt[inside] - ft[0]).astype(float), (ft - ft[0]).astype(float), fv)
+    force = np.interp((pt[inside] - ft[0]).astype(float), (ft - ft[0]).astype(float), fv) * FORCE_TO_N[funit]
+    in_unit = "" if funit == "n" else f", {FORCE_UNIT_NAMES[funit]}"
     notes = [f"{ptopic} ({ptype}, {UNIT_NAMES.get(unit.lower(), unit)}{', absolute' if absolute else ''}) and "
-             f"{ftopic} ({ftype}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure samples"]
+             f"{ftopic} ({ftype}{in_unit}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure "
+             "samples"]
     vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path))
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
-                     notes, bool(absolute))
+                     notes, bool(absolute), FORCE_UNIT_NAMES[funit])
 
 
 def _unit_hint(readings) -> str:
@@ -311,8 +356,9 @@ def _force_value(msg, msgtype: str, axis: str) -> float:
 def read_force_data(path: str | Path, **kwargs) -> ForceData:
     """A CSV (by suffix ``.csv``/``.txt``) or a recording; keyword arguments as the readers."""
     p = Path(path)
-    table_keys = ("pressure_col", "force_col", "group_by", "pressure_unit", "absolute", "ambient_kpa")
-    rec_keys = ("pressure_topic", "force_topic", "pressure_unit", "absolute", "ambient_kpa", "force_axis")
+    table_keys = ("pressure_col", "force_col", "group_by", "pressure_unit", "absolute", "ambient_kpa", "force_unit")
+    rec_keys = ("pressure_topic", "force_topic", "pressure_unit", "absolute", "ambient_kpa", "force_axis",
+                "force_unit")
     if p.suffix.lower() in (".csv", ".txt"):
         return read_force_table(p, **{k: v for k, v in kwargs.items() if k in table_keys})
     return read_force_recording(p, **{k: v for k, v in kwargs.items() if k in rec_keys})
@@ -503,7 +549,8 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
     safety = require_number(safety, "safety factor", ForceError, 0.0, above=True)
     groups = sorted(set(data.group.tolist()))
     fits = [fit_hinge(data.pressure_mpa[data.group == g], data.force_n[data.group == g], str(g)) for g in groups]
-    doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "model": "F = max(0, a p + b)",
+    doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "force_unit_in": data.force_unit,
+           "model": "F = max(0, a p + b)",
            "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits),
            "notes": data.notes + falling_force_notes(fits, data.absolute)}
     if mass_g is not None:

@@ -69,7 +69,8 @@ def test_real_caliper_table_uses_latest_diameter():
     (read_measurements, CupError, "", "not a readable CSV"),
     (read_force_table, ForceError, "pressure_mpa,weight\n0.1,3\n", "no force column"),
     (read_force_table, ForceError, "pressure_mpa,force_n\n0.1,abc\n", "not a number"),
-    (read_force_table, ForceError, "pressure_mpa,force_lbf\n0.1,3\n", "not in newtons"),
+    (read_force_table, ForceError, "pressure_mpa,force_z\n0.1,3\n",
+     r"force column 'force_z' names no force unit \(N, kN, mN, kgf, gf or lbf: a suffix such as _n, or --force-unit\)"),
     # pandas would take the first column for row labels and read 3.1 as the pressure
     (read_force_table, ForceError, "pressure_mpa,force_n\n0.02,3.1,7\n0.04,6\n",
      "row 2 has more values than the header has names"),
@@ -264,6 +265,46 @@ def test_an_ambient_pressure_in_another_unit_is_refused(tmp_path):
                                  "--pressure-unit", "hPa", "--absolute", "--ambient-kpa", "1013.25"])
     assert r.exit_code == 2 and r.output.splitlines()[-1] == f"Error: --ambient-kpa: {ambient_problem(1013.25)}"
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("name,per_newton,unit", [
+    ("force_kgf", 1 / 9.80665, "kgf"), ("force_kg", 1 / 9.80665, "kgf"), ("Force (lbf)", 1 / 4.4482216152605, "lbf"),
+    ("force_g", 1000 / 9.80665, "gf"), ("force_kn", 1e-3, "kN"), ("force_mN", 1e3, "mN"), ("force_n", 1.0, "N"),
+])
+def test_a_force_gauge_in_other_units_gives_the_same_line(tmp_path, name, per_newton, unit):
+    # force gauges and load cells show kgf, gf or lbf as often as N: such a column was refused
+    # ("not in newtons"), and one given by --force-col was read as newtons
+    lines = paper_lines()
+    csv = tmp_path / "pull.csv"
+    csv.write_text(f"object,pressure_mpa,{name}\n" + "".join(f"{o},{p},{f * per_newton!r}\n" for o, _, _, p, f in lines))
+    data = read_force_table(csv, group_by=("object",))
+    np.testing.assert_allclose(data.force_n, [f for *_, f in lines], rtol=1e-12, atol=1e-12)
+    assert data.force_unit == unit and fit_force(data)[0]["force_unit_in"] == unit
+    assert any(n.startswith(f"force read in {unit} (x ") for n in data.notes) == (unit != "N")
+    # the flag names the unit of a column without one, and overrides a name's
+    plain = tmp_path / "plain.csv"
+    plain.write_text(csv.read_text().replace(name, "force", 1))
+    assert "force unit of 'force' assumed N (no unit suffix; use --force-unit)" in read_force_table(plain).notes
+    np.testing.assert_allclose(read_force_table(plain, force_unit=unit).force_n, data.force_n, rtol=1e-12)
+    np.testing.assert_allclose(read_force_table(csv, force_unit="N").force_n, data.force_n * per_newton, rtol=1e-12)
+
+
+def test_force_unit_flag(tmp_path):
+    csv = tmp_path / "pull.csv"
+    csv.write_text("pressure_mpa,force\n" + "".join(f"{p},{f / 9.80665!r}\n" for _, _, _, p, f in paper_lines()))
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o"), "--force-unit", "kgf"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "o" / "force_fit.json").read_text())["force_unit_in"] == "kgf"
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "s"), "--force-unit", "stone"])
+    assert r.exit_code == 2 and "Invalid value for '--force-unit'" in r.output
+    with pytest.raises(ForceError, match=r"unknown force unit 'stone' \(use N, kN, mN, kgf, gf or lbf\)"):
+        read_force_table(csv, force_unit="stone")
+    # a recording's force too: the real rig's wrench in newtons, read as kgf, is 9.80665 times larger
+    bag = real("velasale_suction_vert_trial_0.bag")
+    newton = read_force_recording(bag, pressure_unit="hPa", absolute=True)
+    kgf = read_force_recording(bag, pressure_unit="hPa", absolute=True, force_unit="kgf")
+    np.testing.assert_allclose(kgf.force_n, newton.force_n * 9.80665, rtol=1e-12)
+    assert newton.force_unit == "N" and "WrenchStamped, kgf, axis z" in kgf.notes[0]
 
 
 def test_hinge_fit_ignores_the_zero_part():

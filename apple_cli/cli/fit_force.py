@@ -9,7 +9,8 @@ import click
 
 from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_option, warn
 from apple_cli.fileio import write_json, write_text
-from apple_cli.force import UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report, plot_force, read_force_data
+from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report,
+                             plot_force, read_force_data)
 
 
 @click.command("fit-force")
@@ -17,11 +18,13 @@ from apple_cli.force import UNIT_NAMES, ambient_problem, falling_force_notes, fi
 @output_dir_option
 @click.option("--group-by", multiple=True, metavar="COL", help="CSV column(s) forming the groups (repeat).")
 @click.option("--pressure-col", default=None, help="CSV pressure column (default: first named pressure*).")
-@click.option("--force-col", default=None, help="CSV force column in N (default: first named force*).")
+@click.option("--force-col", default=None, help="CSV force column (default: first named force*).")
 @click.option("--pressure-topic", default=None, help="Recording: the pressure topic (found when omitted).")
 @click.option("--force-topic", default=None, help="Recording: the force topic (found when omitted).")
 @click.option("--pressure-unit", type=click.Choice(list(UNIT_NAMES.values()), case_sensitive=False), default=None,
               help="Unit of the pressure readings (CSV default: from the column name, else MPa).")
+@click.option("--force-unit", type=click.Choice(list(FORCE_UNIT_NAMES.values()), case_sensitive=False), default=None,
+              help="Unit of the force readings (default: from a CSV column's name, such as force_kgf, else N).")
 @click.option("--absolute/--gauge", default=None,
               help="Readings are absolute pressure (vacuum = ambient - p), or gauge vacuum. Default: absolute for "
                    "sensor_msgs/FluidPressure (so the message defines it), gauge for CSV and Float topics.")
@@ -33,7 +36,7 @@ from apple_cli.force import UNIT_NAMES, ambient_problem, falling_force_notes, fi
               help="Also give the vacuum needed to hold an apple of this mass.")
 @motion_options
 def command(data, output, group_by, pressure_col, force_col, pressure_topic, force_topic, pressure_unit,
-            absolute, ambient_kpa, force_axis, mass_g, safety, accel):
+            force_unit, absolute, ambient_kpa, force_axis, mass_g, safety, accel):
     """Fit F = max(0, a p + b) per group to a pull-test CSV or a bag/MCAP with pressure and
     force topics; compare groups.
 
@@ -43,7 +46,8 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
         raise click.UsageError(f"--ambient-kpa: {problem}")
     samples = read_force_data(data, pressure_col=pressure_col, force_col=force_col, group_by=group_by,
                               pressure_topic=pressure_topic, force_topic=force_topic, pressure_unit=pressure_unit,
-                              absolute=absolute, ambient_kpa=ambient_kpa, force_axis=force_axis)
+                              absolute=absolute, ambient_kpa=ambient_kpa, force_axis=force_axis,
+                              force_unit=force_unit)
     doc, fits = fit_force(samples, mass_g, accel, safety)
     out = Path(output)
     write_json(out / "force_fit.json", doc)
