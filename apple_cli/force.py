@@ -67,10 +67,15 @@ def force_unit_key(unit: str) -> str:
 
 
 def _force_unit_of(name: str) -> str | None:
-    """The unit a force column's name ends in (``force_kgf``, ``Force (N)``): a key of
-    ``FORCE_TO_N``, "" for a suffix that is no unit (``force_z``), None without one."""
-    m = re.search(r"[_\s(\[]([a-z]+)[)\]]?$", name.strip().lower())
-    return None if m is None else _FORCE_SUFFIXES.get(m.group(1), "")
+    """The unit a force column's name ends in (``force_kgf``, ``Force (N)``, ``force N``): a
+    key of ``FORCE_TO_N``; "" for a suffix that is no unit (``force_z``, ``force (raw)``); None
+    without one (``force``, ``force reading``: a last word is a unit only when it names one)."""
+    name = name.strip().lower()
+    m = re.search(r"(?:_([a-z]+)|[(\[]([a-z]+)[)\]])$", name)
+    if m:
+        return _FORCE_SUFFIXES.get(m.group(1) or m.group(2), "")
+    m = re.search(r"\s([a-z]+)$", name)
+    return _FORCE_SUFFIXES.get(m.group(1)) if m else None
 
 
 # beyond these only a wrong unit (kPa read as MPa, say) gives a reading: an absolute sensor on
@@ -197,7 +202,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
                              "suffix such as _n, or --force-unit)")
         if not funit:
             funit = "n"
-            notes.append(f"force unit of {fcol!r} assumed N (no unit suffix; use --force-unit)")
+            notes.append(f"force unit of {fcol!r} assumed N (its name gives none; use --force-unit)")
     unit = pressure_unit or _unit_of(pcol)
     if unit is None:
         unit = "mpa"

@@ -284,9 +284,18 @@ def test_a_force_gauge_in_other_units_gives_the_same_line(tmp_path, name, per_ne
     # the flag names the unit of a column without one, and overrides a name's
     plain = tmp_path / "plain.csv"
     plain.write_text(csv.read_text().replace(name, "force", 1))
-    assert "force unit of 'force' assumed N (no unit suffix; use --force-unit)" in read_force_table(plain).notes
+    assert "force unit of 'force' assumed N (its name gives none; use --force-unit)" in read_force_table(plain).notes
     np.testing.assert_allclose(read_force_table(plain, force_unit=unit).force_n, data.force_n, rtol=1e-12)
     np.testing.assert_allclose(read_force_table(csv, force_unit="N").force_n, data.force_n * per_newton, rtol=1e-12)
+
+
+def test_force_units_from_column_names():
+    from apple_cli.force import _force_unit_of
+
+    for name, key in (("force_kgf", "kgf"), ("Force (N)", "n"), ("force [lbf]", "lbf"), ("force N", "n"),
+                      ("force_z", ""), ("force (raw)", ""), ("force", None), ("force reading", None),
+                      ("Force measured", None), ("force_newtons", "n")):
+        assert _force_unit_of(name) == key, name
 
 
 def test_force_unit_flag(tmp_path):
