@@ -20,6 +20,7 @@ from apple_cli.tables import numeric_columns, read_csv_table
 G = 9.80665  # m/s^2, standard gravity
 STANDARD_ATMOSPHERE_MPA = 0.101325  # the most vacuum a cup can draw (vacuum_problem)
 DEFAULT_DENSITY_G_CM3 = 0.80  # a typical fresh apple (0.75-0.85 g/cm^3)
+DENSITY_G_CM3_RANGE = (0.3, 1.5)  # any fruit's; outside it a density is in another unit (density_problem)
 # The paper's Table 1 extremes: used when no measurements are given.
 PAPER_MAX_WEIGHT_G = 319.90
 PAPER_MIN_RADIUS_MM = 26.5
@@ -205,8 +206,33 @@ def _looks_like_date(name: str) -> bool:
     return bool(re.match(r"^\d{1,4}[/.-]\d{1,2}[/.-]\d{1,4}$", name.strip()))
 
 
+def density_problem(density_g_cm3: float) -> str | None:
+    """Why a density cannot be an apple's, or None: outside :data:`DENSITY_G_CM3_RANGE` it is
+    in another unit (800 is an apple in kg/m^3), and would make every estimated weight a
+    thousand times too large or too small.
+
+    Returns:
+        A message for the user that names the unit the value looks like, or None.
+    """
+    lo, hi = DENSITY_G_CM3_RANGE
+    if lo <= density_g_cm3 <= hi:
+        return None
+    problem = f"a density of {density_g_cm3:g} g/cm^3 is no fruit's ({lo:g} to {hi:g}; an apple's is about 0.8)"
+    for unit, factor in (("kg/m^3", 1e-3), ("g/mm^3", 1e3)):
+        if lo <= density_g_cm3 * factor <= hi:
+            return f"{problem}: in {unit} it would be {density_g_cm3 * factor:.4g} g/cm^3"
+    return problem
+
+
 def weight_from_diameter(diameter_mm, density_g_cm3: float = DEFAULT_DENSITY_G_CM3):
-    """Weight (g) of a sphere of the given diameter (mm) and density (g/cm^3)."""
+    """Weight (g) of a sphere of the given diameter (mm) and density (g/cm^3).
+
+    Raises:
+        CupError: a density no fruit has (:func:`density_problem`).
+    """
+    problem = density_problem(require_number(density_g_cm3, "density (g/cm^3)", CupError, 0.0, above=True))
+    if problem:
+        raise CupError(problem)
     r_cm = np.asarray(diameter_mm, float) / 20.0
     return density_g_cm3 * 4.0 / 3.0 * math.pi * r_cm ** 3
 

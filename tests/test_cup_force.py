@@ -481,6 +481,28 @@ def test_a_vacuum_cannot_exceed_the_atmosphere(tmp_path):
     assert not (tmp_path / "c").exists()
 
 
+def test_a_density_in_another_unit_is_refused(tmp_path):
+    # 800 (an apple in kg/m^3) sized a 328 mm port for the caliper apples and was refused as a port
+    # wider than the rim; 0.0008 (g/mm^3) sized a 1 mm one without a word
+    from apple_cli.cup import density_problem, weight_from_diameter
+
+    assert density_problem(0.8) is None and density_problem(1.1) is None
+    for value, unit in ((800, "kg/m^3"), (0.0008, "g/mm^3")):
+        said = (f"a density of {value:g} g/cm^3 is no fruit's (0.3 to 1.5; an apple's is about 0.8): in {unit} it "
+                "would be 0.8 g/cm^3")
+        assert density_problem(value) == said
+        with pytest.raises(CupError) as err:
+            read_measurements(real("ecopom_caliper_diameters.csv"), density_g_cm3=value)
+        assert str(err.value) == said
+        r = CliRunner().invoke(cli, ["design-cup", str(real("ecopom_caliper_diameters.csv")), "-o",
+                                     str(tmp_path / "c"), "--density-g-cm3", str(value)])
+        assert r.exit_code == 2 and r.output.splitlines()[-1] == f"Error: --density-g-cm3: {said}"
+        assert not (tmp_path / "c").exists()
+    assert density_problem(5.0).endswith("about 0.8)")  # no unit makes it a fruit's
+    # an 80 mm apple at 0.8 g/cm^3: 214.5 g
+    assert weight_from_diameter(80.0) == pytest.approx(0.8 * 4 / 3 * math.pi * 4.0 ** 3)
+
+
 def test_apples_cut_off_by_the_image_edge_are_measured_and_counted(tmp_path):
     """An apple half out of view reads small; design-cup still measures it (it may be the
     smallest, which the lip must seal on) and says how many were cut off."""

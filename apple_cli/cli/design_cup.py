@@ -8,8 +8,8 @@ import click
 
 from apple_cli.cli.options import (FiniteFloatRange, list_option_command, motion_options, output_dir_option,
                                   require_lip)
-from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, design_cup, design_report, plot_contact_areas, read_measurements,
-                           vacuum_problem)
+from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, density_problem, design_cup, design_report, plot_contact_areas,
+                           read_measurements, vacuum_problem)
 from apple_cli.fileio import write_json, write_text
 
 
@@ -40,9 +40,10 @@ def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, cu
 
     Writes OUT/cup_design.json, OUT/cup_design.md and OUT/contact_area.png."""
     require_lip(curvature_mm, rim_diameter_mm, "--curvature-mm, --rim-diameter-mm")
-    problem = vacuum_problem(vacuum_mpa)
-    if problem:
-        raise click.UsageError(f"--vacuum-mpa: {problem}")
+    for flag, problem in (("--vacuum-mpa", vacuum_problem(vacuum_mpa)),
+                          ("--density-g-cm3", density_problem(density_g_cm3))):
+        if problem:
+            raise click.UsageError(f"{flag}: {problem}")
     apples = read_measurements(measurements, density_g_cm3) if measurements else None
     design = design_cup(apples, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
                         min_radius_mm, paper_equations)
