@@ -125,9 +125,7 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
         lo, hi = _PLAUSIBLE[name]
         odd = np.flatnonzero(np.isfinite(arr) & ((arr < lo) | (arr > hi)))
         if odd.size:
-            unit = name.rsplit("_", 1)[1]
-            raise CupError(f"{path}: {name} row {odd[0] + 2}: {arr[odd[0]]:g} {unit} is no apple's "
-                           f"({lo:g}-{hi:g} {unit}); is the column in another unit?")
+            raise CupError(f"{path}: {name} row {odd[0] + 2}: {size_problem(name, float(arr[odd[0]]))}")
     estimated = ~np.isfinite(weight) & np.isfinite(diameter)
     weight = np.where(estimated, weight_from_diameter(diameter, density_g_cm3), weight)
     radius = np.where(np.isfinite(radius), radius, diameter / 2.0)
@@ -200,6 +198,28 @@ def _at_image_edge(row: dict, camera: dict) -> bool:
         return False
     return (min(row["x1"], row["y1"]) <= EDGE_PX or row["x2"] >= width - EDGE_PX
             or row["y2"] >= height - EDGE_PX)
+
+
+def size_problem(name: str, value: float) -> str | None:
+    """Why a size cannot be an apple's, or None.
+
+    Args:
+        name: ``weight_g``, ``diameter_mm``, ``height_mm`` or ``radius_mm``.
+        value: the size, in the unit the name ends in.
+
+    Returns:
+        None within ``_PLAUSIBLE``; else a message that names the unit the value looks like
+        (0.32 g is 320 g in kg, 3.5 mm is 35 mm in cm), or asks which it is in.
+    """
+    lo, hi = _PLAUSIBLE[name]
+    if lo <= value <= hi:
+        return None
+    unit = name.rsplit("_", 1)[1]
+    problem = f"{value:g} {unit} is no apple's ({lo:g}-{hi:g} {unit})"
+    for other, factor in ((("kg", 1000.0),) if unit == "g" else (("cm", 10.0), ("m", 1000.0))):
+        if lo <= value * factor <= hi:
+            return f"{problem}: in {other} it would be {value * factor:g} {unit}"
+    return f"{problem}; is it in another unit?"
 
 
 def _looks_like_date(name: str) -> bool:
@@ -407,7 +427,8 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
 
     Raises:
         CupError: no weight to size from, settings that are not positive finite numbers (the
-            acceleration may be 0), a vacuum above the atmosphere's (:func:`vacuum_problem`),
+            acceleration may be 0), a vacuum above the atmosphere's (:func:`vacuum_problem`), a
+            ``max_weight_g`` or ``min_radius_mm`` no apple has (:func:`size_problem`),
             a candidate lip that cannot end in the rim
             (:func:`lip_problem`), or a smallest apple too small for any lip that can.
     """
@@ -425,6 +446,11 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
         max_weight_g = require_number(max_weight_g, "--max-weight-g", CupError, 0.0, above=True)
     if min_radius_mm is not None:
         min_radius_mm = require_number(min_radius_mm, "--min-radius-mm", CupError, 0.0, above=True)
+    for flag, name, value in (("--max-weight-g", "weight_g", max_weight_g),
+                              ("--min-radius-mm", "radius_mm", min_radius_mm)):
+        problem = None if value is None else size_problem(name, value)
+        if problem:
+            raise CupError(f"{flag}: {problem}")
     weights = measurements.weight_g if measurements is not None else np.array([PAPER_MAX_WEIGHT_G])
     radii = measurements.radius_mm if measurements is not None else np.array([PAPER_MIN_RADIUS_MM])
     w_ok, r_ok = weights[np.isfinite(weights)], radii[np.isfinite(radii)]

@@ -544,12 +544,16 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
 
     Raises:
         ForceError: a group that cannot be fitted; a mass or safety factor that is not a
-            positive finite number, or a negative or infinite acceleration.
+            positive finite number, a mass no apple has (:func:`apple_cli.cup.size_problem`), or
+            a negative or infinite acceleration.
     """
-    from apple_cli.cup import hold_force_needed
+    from apple_cli.cup import hold_force_needed, size_problem
 
     if mass_g is not None:
         mass_g = require_number(mass_g, "mass (g)", ForceError, 0.0, above=True)
+        problem = size_problem("weight_g", mass_g)
+        if problem:
+            raise ForceError(f"mass: {problem}")
     accel = require_number(accel, "acceleration (m/s^2)", ForceError, 0.0)
     safety = require_number(safety, "safety factor", ForceError, 0.0, above=True)
     groups = sorted(set(data.group.tolist()))

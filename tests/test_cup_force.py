@@ -2,6 +2,7 @@
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +14,8 @@ from apple_cli.force import (ForceData, ForceError, falling_force_notes, fit_for
                               read_force_table)
 from apple_cli.tables import csv_dialect
 from conftest import real
+
+PULL_TEST = Path(__file__).resolve().parents[1] / "sample_data" / "pull_test.csv"
 
 
 def test_paper_table1_extremes_give_paper_port_diameters(tmp_path):
@@ -63,8 +66,12 @@ def test_real_caliper_table_uses_latest_diameter():
     (read_measurements, CupError, "weight_g,diameter_mm\n100,-3\n", "must be positive"),
     (read_measurements, CupError, "weight_g,diameter_mm\n100,abc\n", "not a number"),
     # centimetres and kilograms in the millimetre and gram columns: absurd cups, said at once
-    (read_measurements, CupError, "diameter_mm\n7.5\n8.1\n", r"diameter_mm row 2: 7.5 mm is no apple's \(20-200 mm\)"),
-    (read_measurements, CupError, "weight_g,radius_mm\n250,36\n0.3,35\n", "weight_g row 3: 0.3 g is no apple's"),
+    (read_measurements, CupError, "diameter_mm\n7.5\n8.1\n",
+     r"diameter_mm row 2: 7\.5 mm is no apple's \(20-200 mm\): in cm it would be 75 mm$"),
+    (read_measurements, CupError, "weight_g,radius_mm\n250,36\n0.3,35\n",
+     r"weight_g row 3: 0\.3 g is no apple's \(5-2000 g\): in kg it would be 300 g$"),
+    (read_measurements, CupError, "radius_mm\n350\n", r"radius_mm row 2: 350 mm is no apple's \(10-100 mm\); is it in "
+                                                       r"another unit\?$"),
     (read_measurements, CupError, "colour,shape\nred,round\n", "no weight_g"),
     (read_measurements, CupError, "", "not a readable CSV"),
     (read_force_table, ForceError, "pressure_mpa,weight\n0.1,3\n", "no force column"),
@@ -235,8 +242,8 @@ def test_a_holding_vacuum_outside_the_pull_test_is_said_to_be_extrapolated(tmp_p
                              "0.5 MPa its pull test covered: the fitted line is extrapolated there" for o in ("apple", "ball")]
     # 1 kg (9.8 N) needs about 0.2 MPa on both lines: measured there, nothing to say
     assert fit_force(data, mass_g=1000)[0]["hold"]["notes"] == []
-    # 3 kg needs 0.6 MPa: above
-    assert all(" is above the 0.1 to 0.5 MPa " in n for n in fit_force(data, mass_g=3000)[0]["hold"]["notes"])
+    # 1.5 kg at a safety factor of 2 (29.4 N) needs 0.6 MPa: above
+    assert all(" is above the 0.1 to 0.5 MPa " in n for n in fit_force(data, mass_g=1500, safety=2)[0]["hold"]["notes"])
     out = tmp_path / "o"
     r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(out), "--group-by", "object", "--mass-g", "319.9"])
     assert r.exit_code == 0, r.output
@@ -501,6 +508,24 @@ def test_a_density_in_another_unit_is_refused(tmp_path):
     assert density_problem(5.0).endswith("about 0.8)")  # no unit makes it a fruit's
     # an 80 mm apple at 0.8 g/cm^3: 214.5 g
     assert weight_from_diameter(80.0) == pytest.approx(0.8 * 4 / 3 * math.pi * 4.0 ** 3)
+
+
+def test_sizing_flags_in_another_unit_are_refused(tmp_path):
+    # --max-weight-g 0.32 (kg) sized a 0.32 mm port and --mass-g 0.3 a hold at no vacuum, without a word
+    cases = (("design-cup", "--max-weight-g", "0.32", "0.32 g is no apple's (5-2000 g): in kg it would be 320 g"),
+             ("design-cup", "--min-radius-mm", "3.5", "3.5 mm is no apple's (10-100 mm): in cm it would be 35 mm"),
+             ("fit-force", "--mass-g", "0.3", "0.3 g is no apple's (5-2000 g): in kg it would be 300 g"))
+    for command, flag, value, said in cases:
+        data = [str(PULL_TEST)] if command == "fit-force" else []
+        r = CliRunner().invoke(cli, [command, *data, "-o", str(tmp_path / "o"), flag, value])
+        assert r.exit_code == 2 and r.output.splitlines()[-1] == f"Error: {flag}: {said}", r.output
+        assert not (tmp_path / "o").exists()
+    with pytest.raises(CupError, match=r"^--max-weight-g: 0\.32 g is no apple's"):
+        design_cup(max_weight_g=0.32)
+    with pytest.raises(CupError, match=r"^--min-radius-mm: 265 mm is no apple's \(10-100 mm\); is it in another"):
+        design_cup(min_radius_mm=265)
+    with pytest.raises(ForceError, match=r"^mass: 0\.3 g is no apple's"):
+        fit_force(read_force_table(PULL_TEST), mass_g=0.3)
 
 
 def test_apples_cut_off_by_the_image_edge_are_measured_and_counted(tmp_path):

@@ -9,7 +9,7 @@ import click
 from apple_cli.cli.options import (FiniteFloatRange, list_option_command, motion_options, output_dir_option,
                                   require_lip)
 from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, density_problem, design_cup, design_report, plot_contact_areas,
-                           read_measurements, vacuum_problem)
+                           read_measurements, size_problem, vacuum_problem)
 from apple_cli.fileio import write_json, write_text
 
 
@@ -40,8 +40,11 @@ def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, cu
 
     Writes OUT/cup_design.json, OUT/cup_design.md and OUT/contact_area.png."""
     require_lip(curvature_mm, rim_diameter_mm, "--curvature-mm, --rim-diameter-mm")
-    for flag, problem in (("--vacuum-mpa", vacuum_problem(vacuum_mpa)),
-                          ("--density-g-cm3", density_problem(density_g_cm3))):
+    problems = [("--vacuum-mpa", vacuum_problem(vacuum_mpa)), ("--density-g-cm3", density_problem(density_g_cm3))]
+    problems += [(flag, size_problem(name, value)) for flag, name, value in
+                 (("--max-weight-g", "weight_g", max_weight_g), ("--min-radius-mm", "radius_mm", min_radius_mm))
+                 if value is not None]
+    for flag, problem in problems:
         if problem:
             raise click.UsageError(f"{flag}: {problem}")
     apples = read_measurements(measurements, density_g_cm3) if measurements else None

@@ -8,6 +8,7 @@ from pathlib import Path
 import click
 
 from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_option, warn
+from apple_cli.cup import size_problem
 from apple_cli.fileio import write_json, write_text
 from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report,
                              plot_force, read_force_data)
@@ -41,9 +42,11 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     force topics; compare groups.
 
     Writes OUT/force_fit.json, OUT/force_fit.md, OUT/force_fit.png and OUT/force_box.png."""
-    problem = ambient_problem(ambient_kpa)
-    if problem:
-        raise click.UsageError(f"--ambient-kpa: {problem}")
+    problems = [("--ambient-kpa", ambient_problem(ambient_kpa)),
+                ("--mass-g", size_problem("weight_g", mass_g) if mass_g is not None else None)]
+    for flag, problem in problems:
+        if problem:
+            raise click.UsageError(f"{flag}: {problem}")
     samples = read_force_data(data, pressure_col=pressure_col, force_col=force_col, group_by=group_by,
                               pressure_topic=pressure_topic, force_topic=force_topic, pressure_unit=pressure_unit,
                               absolute=absolute, ambient_kpa=ambient_kpa, force_axis=force_axis,
