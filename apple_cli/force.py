@@ -596,6 +596,28 @@ def extrapolated_hold_notes(pressures: dict, measured: dict) -> list[str]:
     return notes
 
 
+def hold_summary(hold: dict) -> str:
+    """One line on a ``force_fit.json``'s ``hold``: each group's vacuum, marked where the line
+    is extrapolated (``holding 319.9 g (3.137 N): object=apple 0.0817 MPa (extrapolated:
+    measured 0.1 to 0.5 MPa), ...``; a ``hold`` written before ``measured_mpa`` has no marks).
+
+    Raises:
+        KeyError, TypeError, ValueError: a ``hold`` without the fields :func:`fit_force` writes.
+    """
+    said = []
+    measured = hold.get("measured_mpa", {})
+    for group, p in hold["pressure_mpa"].items():
+        if p is None or not math.isfinite(p):
+            said.append(f"{group} none")
+            continue
+        outside = ""
+        if group in measured:
+            lo, hi = (float(x) for x in measured[group])
+            outside = "" if lo <= p <= hi else f" (extrapolated: measured {lo:.4g} to {hi:.4g} MPa)"
+        said.append(f"{group} {float(p):.4f} MPa{outside}")
+    return f"holding {float(hold['mass_g']):g} g ({float(hold['force_n']):.3f} N): " + ", ".join(said)
+
+
 def force_report(doc: dict) -> str:
     """``force_fit.md``."""
     lines = ["# Suction force fit", "", f"Data: {doc['source']} ({doc['model']}, vacuum in MPa, force in N).", ""]

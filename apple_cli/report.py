@@ -216,6 +216,7 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
     """
     from apple_cli.detect.stage import fuse_warning
     from apple_cli.fileio import content_errors, read_csv_rows, read_json
+    from apple_cli.force import hold_summary
     from apple_cli.pipeline import cloud_stem, read_pick
 
     lines = []
@@ -243,10 +244,13 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
     for force in outputs.force:
         path = force / "force_fit.json"
         with content_errors(path, ReportError):
+            doc = read_json(path, ReportError)
             groups = [(str(g["group"]), float(g["slope_n_per_mpa"]), float(g["intercept_n"]), float(g["r2"]))
-                      for g in read_json(path, ReportError)["groups"]]
+                      for g in doc["groups"]]
+            hold = [f"- {hold_summary(doc['hold'])}"] if "hold" in doc else []
         lines += ["", f"Force fit ({force}):"]
         lines += [f"- {group}: F = {slope:.2f} p {intercept:+.3f} N, R^2 {r2:.4f}" for group, slope, intercept, r2 in groups]
+        lines += hold
     return lines
 
 

@@ -323,6 +323,27 @@ def test_force_unit_flag(tmp_path):
     assert newton.force_unit == "N" and "WrenchStamped, kgf, axis z" in kgf.notes[0]
 
 
+def test_report_repeats_the_holding_vacuum(tmp_path):
+    from apple_cli.force import hold_summary
+
+    out = tmp_path / "force"
+    r = CliRunner().invoke(cli, ["fit-force", str(PULL_TEST), "-o", str(out), "--group-by", "object", "--mass-g", "319.9"])
+    assert r.exit_code == 0, r.output
+    doc = json.loads((out / "force_fit.json").read_text())
+    line = hold_summary(doc["hold"])
+    assert line.startswith("holding 319.9 g (3.137 N): object=apple 0.0817 MPa (extrapolated: measured 0.1 to 0.5 MPa)")
+    assert r.stdout.splitlines()[-1] == line
+    r = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    assert f"- {line}" in (tmp_path / "rep" / "summary.md").read_text()
+    # a force_fit.json of 0.2.9, before measured_mpa: the vacuums without marks
+    del doc["hold"]["measured_mpa"], doc["hold"]["notes"]
+    assert hold_summary(doc["hold"]) == "holding 319.9 g (3.137 N): object=apple 0.0817 MPa, object=ball 0.0912 MPa"
+    (out / "force_fit.json").write_text(json.dumps(doc))
+    r = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "old")])
+    assert r.exit_code == 0 and "object=ball 0.0912 MPa" in (tmp_path / "old" / "summary.md").read_text(), r.output
+
+
 def test_hinge_fit_ignores_the_zero_part():
     p = np.linspace(0, 0.5, 51)
     f = np.maximum(0, 50 * p - 5)  # zero below 0.1 MPa

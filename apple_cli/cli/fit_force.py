@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import click
@@ -11,7 +10,7 @@ from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_o
 from apple_cli.cup import size_problem
 from apple_cli.fileio import write_json, write_text
 from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report,
-                             plot_force, read_force_data)
+                             hold_summary, plot_force, read_force_data)
 
 
 @click.command("fit-force")
@@ -59,16 +58,7 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     for f in fits:
         click.echo(f"{f.group}: F = {f.slope:.2f} p {f.intercept:+.3f} N (R^2 {f.r2:.4f}, n {f.n})")
     if "hold" in doc:
-        hold = doc["hold"]
-        click.echo(f"holding {hold['mass_g']:g} g ({hold['force_n']:.3f} N): " + ", ".join(
-            _hold_text(g, p, hold["measured_mpa"][g]) for g, p in hold["pressure_mpa"].items()))
+        click.echo(hold_summary(doc["hold"]))
     for note in falling_force_notes(fits, samples.absolute):
         warn(note)
 
-
-def _hold_text(group: str, vacuum_mpa: float, measured_mpa: list[float]) -> str:
-    lo, hi = measured_mpa
-    if not math.isfinite(vacuum_mpa):
-        return f"{group} none"
-    outside = "" if lo <= vacuum_mpa <= hi else f" (extrapolated: measured {lo:.4g} to {hi:.4g} MPa)"
-    return f"{group} {vacuum_mpa:.4f} MPa{outside}"
