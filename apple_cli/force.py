@@ -9,7 +9,7 @@ from __future__ import annotations
 import itertools
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +46,7 @@ class ForceData:
     notes: list[str]
     absolute: bool = False  # the readings were absolute pressures (vacuum = ambient - p)
     force_unit: str = "N"  # the unit the force was read in (force_n is in newtons)
+    warnings: list[str] = field(default_factory=list)  # notes the CLI also says on stderr
 
 
 def _unit_of(name: str) -> str | None:
@@ -271,7 +272,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
         unit = pressure_unit or ("Pa" if ptype.endswith("FluidPressure") else None)
         if absolute is None:
             absolute = ptype.endswith("FluidPressure")
-        pt, pv, ft, fv = [], [], [], []
+        pt, pv, ft, fv, fxyz = [], [], [], [], []
         wanted = [c for c in reader.connections if c.topic in (ptopic, ftopic)]
         try:
             for conn, stamp, raw in reader.messages(connections=wanted):
@@ -282,6 +283,9 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
                 else:
                     ft.append(stamp)
                     fv.append(_force_value(msg, ftype, force_axis))
+                    if not ftype.startswith("std_msgs"):
+                        f = msg.wrench.force if ftype.endswith("WrenchStamped") else msg.force
+                        fxyz.append((f.x, f.y, f.z))
         except ForceError:
             raise
         except Exception as exc:
@@ -304,8 +308,35 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
              f"{ftopic} ({ftype}{in_unit}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure "
              "samples"]
     vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path))
+    said = pull_axis_note(np.asarray(fxyz, float).reshape(-1, 3) * FORCE_TO_N[funit], force_axis)
+    warnings = [said] if said else []
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
-                     notes, bool(absolute), FORCE_UNIT_NAMES[funit])
+                     notes, bool(absolute), FORCE_UNIT_NAMES[funit], warnings)
+
+
+def pull_axis_note(forces: np.ndarray, axis: str) -> str | None:
+    """What to tell a user whose ``--force-axis`` is not the wrench's pull axis; None otherwise.
+
+    A pull test loads one axis of the force sensor, and which one depends on how the sensor is
+    mounted: the real velasale rig pulls along z, its x and y spanning a fifth of that.
+    Fitted on a side axis, the line is mostly noise, with nothing to say why.
+
+    Args:
+        forces: (N, 3) the wrench's force readings, N.
+        axis: ``x``, ``y``, ``z`` or ``norm`` (the norm takes every axis: no note).
+
+    Returns:
+        The note when another axis spans more than twice the range of ``axis``.
+    """
+    if axis not in "xyz" or len(forces) < 2:
+        return None
+    spans = np.ptp(forces, axis=0)
+    chosen, widest = spans["xyz".index(axis)], int(np.argmax(spans))
+    if not spans[widest] > 2.0 * chosen:
+        return None
+    other = "xyz"[widest]
+    return (f"the force was read on the wrench's {axis} axis, whose readings span {chosen:.3g} N, while its {other} "
+            f"axis spans {spans[widest]:.3g} N: if {other} is the pull axis, give --force-axis {other}")
 
 
 def _unit_hint(readings) -> str:
@@ -561,7 +592,7 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
     doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "force_unit_in": data.force_unit,
            "model": "F = max(0, a p + b)",
            "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits),
-           "notes": data.notes + falling_force_notes(fits, data.absolute)}
+           "notes": data.notes + data.warnings + falling_force_notes(fits, data.absolute)}
     if mass_g is not None:
         need = hold_force_needed(mass_g, accel, safety)
         measured = {f.group: data.pressure_mpa[data.group == g] for f, g in zip(fits, groups)}

@@ -418,6 +418,26 @@ def test_absolute_readings_taken_as_vacuum_are_flagged(tmp_path):
     assert any("needs --gauge" in n for n in notes) and not any("needs --absolute" in n for n in notes)
 
 
+def test_a_side_axis_of_the_wrench_is_flagged(tmp_path):
+    # the real rig pulls along z; read on x or y the line is noise (R^2 0.18, 0.10), without a word
+    from apple_cli.force import pull_axis_note
+
+    bag = real("velasale_suction_vert_trial_0.bag")
+    for axis, span in (("x", "1.61"), ("y", "1.26")):
+        r = CliRunner().invoke(cli, ["fit-force", str(bag), "-o", str(tmp_path / axis), "--pressure-unit", "hPa",
+                                     "--absolute", "--force-axis", axis])
+        assert r.exit_code == 0, r.output
+        said = (f"the force was read on the wrench's {axis} axis, whose readings span {span} N, while its z axis "
+                "spans 6.16 N: if z is the pull axis, give --force-axis z")
+        assert r.stderr.splitlines()[0] == f"Warning: {said}"
+        assert said in json.loads((tmp_path / axis / "force_fit.json").read_text())["notes"]
+    for axis in ("z", "norm"):
+        assert read_force_recording(bag, pressure_unit="hPa", absolute=True, force_axis=axis).warnings == []
+    forces = np.array([[0.0, 0.0, 0.0], [1.0, 0.4, 2.0]])
+    assert pull_axis_note(forces, "z") is None and pull_axis_note(forces, "x") is None  # 2.0 is not over twice 1.0
+    assert pull_axis_note(forces, "y").startswith("the force was read on the wrench's y axis, whose readings span 0.4")
+
+
 def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
