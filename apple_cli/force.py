@@ -84,6 +84,7 @@ def _force_unit_of(name: str) -> str | None:
 # pump's supply pressure such as the paper's 0.1-0.5 MPa) stays well below 20 bar
 MAX_ABSOLUTE_MPA = 0.2
 MAX_GAUGE_MPA = 2.0
+NEGATIVE_NOISE_MPA = 1e-3  # readings this far under 0 are noise about a sensor's zero, not a sign convention
 # the atmosphere on the ground: about 34 kPa on Everest's summit, 107 kPa at the Dead Sea
 AMBIENT_KPA_RANGE = (30.0, 110.0)
 
@@ -111,8 +112,12 @@ def ambient_problem(ambient_kpa: float) -> str | None:
 
 
 def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325,
-                  source: str = "pressure") -> np.ndarray:
+                  source: str = "pressure", notes: list[str] | None = None) -> np.ndarray:
     """Convert pressure readings to vacuum in MPa.
+
+    Gauge readings below the atmosphere, as vacuum sensors show them (-60 kPa), are vacuum
+    -p: readings whose positive part is at most a tenth of their negative one (noise about
+    zero) are taken so, and said in ``notes``.
 
     Args:
         values: readings in ``unit``.
@@ -120,12 +125,13 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
         absolute: the readings are absolute pressures; vacuum = ambient - p.
         ambient_kpa: ambient pressure for ``absolute``.
         source: where the readings come from, for messages.
+        notes: where to say how the readings were taken (None: not said).
 
     Raises:
         ForceError: an unknown unit, an ambient pressure that is not a positive finite number
-            or not an atmosphere's (``absolute``; :func:`ambient_problem`), or readings beyond
+            or not an atmosphere's (``absolute``; :func:`ambient_problem`), readings beyond
             ``MAX_ABSOLUTE_MPA`` (absolute) or ``MAX_GAUGE_MPA`` (gauge), which only a wrong
-            unit gives.
+            unit gives, or absolute readings below 0 (gauge readings).
     """
     key = unit.lower()
     if absolute:
@@ -142,7 +148,18 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
         raise ForceError(f"{source}: the {'absolute pressure' if absolute else 'pressure'} reaches {worst:.4g} MPa "
                          f"with the readings taken as {UNIT_NAMES.get(key, unit)}, more than {limit:g} MPa: they "
                          f"are in another unit (give --pressure-unit, or a suffix such as _kpa on the column)")
-    return ambient_kpa * 1e-3 - p if absolute else p
+    lo, hi = (float(p.min()), float(p.max())) if len(p) else (0.0, 0.0)
+    if absolute:
+        if lo < -NEGATIVE_NOISE_MPA:
+            raise ForceError(f"{source}: absolute pressures go down to {lo * 1e3:.4g} kPa, below a perfect vacuum: "
+                             "they are gauge readings (leave out --absolute)")
+        return ambient_kpa * 1e-3 - p
+    if lo < -NEGATIVE_NOISE_MPA and hi <= -0.1 * lo:
+        if notes is not None:
+            notes.append(f"the gauge readings lie below the atmosphere (down to {lo * 1e3:.4g} kPa), as a vacuum "
+                         "sensor shows them: vacuum taken as -p")
+        return -p
+    return p
 
 
 def read_force_table(path: str | Path, pressure_col: str | None = None, force_col: str | None = None,
@@ -226,7 +243,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         group = labels.to_numpy(str)[keep]
     else:
         group = np.full(int(keep.sum()), "all")
-    vacuum = to_vacuum_mpa(values[pcol][keep], unit, bool(absolute), ambient_kpa, source=str(path))
+    vacuum = to_vacuum_mpa(values[pcol][keep], unit, bool(absolute), ambient_kpa, source=str(path), notes=notes)
     if funit != "n":
         notes.append(f"force read in {FORCE_UNIT_NAMES[funit]} (x {FORCE_TO_N[funit]:g} N)")
     return ForceData(vacuum, values[fcol][keep] * FORCE_TO_N[funit], group, str(path),
@@ -307,7 +324,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     notes = [f"{ptopic} ({ptype}, {UNIT_NAMES.get(unit.lower(), unit)}{', absolute' if absolute else ''}) and "
              f"{ftopic} ({ftype}{in_unit}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure "
              "samples"]
-    vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path))
+    vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path), notes=notes)
     said = pull_axis_note(np.asarray(fxyz, float).reshape(-1, 3) * FORCE_TO_N[funit], force_axis)
     warnings = [said] if said else []
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),

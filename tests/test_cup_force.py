@@ -438,6 +438,31 @@ def test_a_side_axis_of_the_wrench_is_flagged(tmp_path):
     assert pull_axis_note(forces, "y").startswith("the force was read on the wrench's y axis, whose readings span 0.4")
 
 
+def test_negative_gauge_readings_are_vacuum(tmp_path):
+    # vacuum sensors show gauge pressure below the atmosphere as negative (-20 to -85 kPa): read
+    # as vacuum, the force fell as the "vacuum" rose and the warning named --absolute, which fails
+    csv = tmp_path / "neg.csv"
+    csv.write_text("pressure_kpa,force_n\n" + "".join(f"{-k},{0.05 * k - 0.5:.3f}\n" for k in range(20, 90, 5)))
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 0 and not r.stderr, r.output
+    doc = json.loads((tmp_path / "o" / "force_fit.json").read_text())
+    assert doc["groups"][0]["slope_n_per_mpa"] == pytest.approx(50) and doc["groups"][0]["intercept_n"] == pytest.approx(-0.5)
+    assert doc["notes"] == ["the gauge readings lie below the atmosphere (down to -85 kPa), as a vacuum sensor shows "
+                            "them: vacuum taken as -p"]
+    # noise about zero (a tenth of the range at most) keeps the sign; a positive line is left alone
+    from apple_cli.force import to_vacuum_mpa
+
+    said = []
+    assert to_vacuum_mpa([0.5, -5.0, -60.0], "kPa", notes=said).tolist() == pytest.approx([-0.0005, 0.005, 0.06])
+    assert said and to_vacuum_mpa([7.0, -5.0, -60.0], "kPa").tolist() == pytest.approx([0.007, -0.005, -0.06])
+    assert to_vacuum_mpa([-0.5, 20.0, 60.0], "kPa").tolist() == pytest.approx([-0.0005, 0.02, 0.06])
+    # the same readings given as absolute: below a perfect vacuum, refused
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "a"), "--absolute"])
+    assert r.exit_code == 1 and r.output.splitlines()[-1] == (
+        f"Error: {csv}: absolute pressures go down to -85 kPa, below a perfect vacuum: they are gauge readings "
+        "(leave out --absolute)")
+
+
 def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
