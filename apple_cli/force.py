@@ -17,8 +17,11 @@ import numpy as np
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.tables import numeric_columns, read_csv_table
 
-TO_MPA = {"pa": 1e-6, "hpa": 1e-4, "kpa": 1e-3, "mpa": 1.0, "bar": 0.1, "psi": 0.00689475729}
-UNIT_NAMES = {"pa": "Pa", "hpa": "hPa", "kpa": "kPa", "mpa": "MPa", "bar": "bar", "psi": "psi"}
+# vacuum gauges also read in millimetres or inches of mercury (760 mmHg, 29.92 inHg: the atmosphere)
+TO_MPA = {"pa": 1e-6, "hpa": 1e-4, "kpa": 1e-3, "mpa": 1.0, "bar": 0.1, "psi": 0.00689475729,
+          "mmhg": 133.322387415e-6, "torr": 101325.0 / 760.0 * 1e-6, "inhg": 3386.389e-6}
+UNIT_NAMES = {"pa": "Pa", "hpa": "hPa", "kpa": "kPa", "mpa": "MPa", "bar": "bar", "psi": "psi", "mmhg": "mmHg",
+              "torr": "Torr", "inhg": "inHg"}
 FORCE_TO_N = {"n": 1.0, "kn": 1e3, "mn": 1e-3, "kgf": 9.80665, "gf": 9.80665e-3, "lbf": 4.4482216152605}
 FORCE_UNIT_NAMES = {"n": "N", "kn": "kN", "mn": "mN", "kgf": "kgf", "gf": "gf", "lbf": "lbf"}
 # what a force column's name may end in, per unit; a load cell or force gauge set to "kg" or
@@ -50,7 +53,7 @@ class ForceData:
 
 
 def _unit_of(name: str) -> str | None:
-    m = re.search(r"[_\s(\[](pa|hpa|kpa|mpa|bar|psi)[)\]]?$", name.strip().lower())
+    m = re.search(r"[_\s(\[](pa|hpa|kpa|mpa|bar|psi|mmhg|torr|inhg)[)\]]?$", name.strip().lower())
     return m.group(1) if m else None
 
 
@@ -104,10 +107,12 @@ def ambient_problem(ambient_kpa: float) -> str | None:
         return None
     problem = (f"an ambient pressure of {ambient_kpa:g} kPa is no atmosphere's on the ground ({lo:g} to {hi:g} kPa, "
                "101.325 at sea level)")
-    for key, mpa in TO_MPA.items():
-        kpa = ambient_kpa * mpa * 1e3
-        if key != "kpa" and lo <= kpa <= hi:
-            return f"{problem}: in {UNIT_NAMES[key]} it would be {kpa:.4g} kPa"
+    # of the units that make it an atmosphere, the one nearest the standard (760 is mmHg, not hPa)
+    looks = sorted((abs(ambient_kpa * mpa * 1e3 - 101.325), key) for key, mpa in TO_MPA.items()
+                   if key != "kpa" and lo <= ambient_kpa * mpa * 1e3 <= hi)
+    if looks:
+        key = looks[0][1]
+        return f"{problem}: in {UNIT_NAMES[key]} it would be {ambient_kpa * TO_MPA[key] * 1e3:.4g} kPa"
     return problem
 
 
@@ -121,7 +126,7 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
 
     Args:
         values: readings in ``unit``.
-        unit: Pa, hPa, kPa, MPa, bar or psi (any case).
+        unit: Pa, hPa, kPa, MPa, bar, psi, mmHg, Torr or inHg (any case).
         absolute: the readings are absolute pressures; vacuum = ambient - p.
         ambient_kpa: ambient pressure for ``absolute``.
         source: where the readings come from, for messages.
@@ -140,7 +145,7 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
         if problem:
             raise ForceError(problem)
     if key not in TO_MPA:
-        raise ForceError(f"unknown pressure unit {unit!r} (use Pa, hPa, kPa, MPa, bar or psi)")
+        raise ForceError(f"unknown pressure unit {unit!r} (use {', '.join(UNIT_NAMES.values())})")
     p = np.asarray(values, float) * TO_MPA[key]
     limit = MAX_ABSOLUTE_MPA if absolute else MAX_GAUGE_MPA
     worst = float(np.max(np.abs(p))) if len(p) else 0.0
@@ -169,7 +174,8 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
 
     By default the pressure is the first column whose name starts with ``pressure`` (else
     ``vacuum``) and the force the first starting with ``force``; the pressure unit comes from a
-    name suffix (``_mpa``, ``_kpa``, ``_hpa``, ``_pa``, ``_bar``, ``_psi``), else MPa, and the
+    name suffix (``_mpa``, ``_kpa``, ``_hpa``, ``_pa``, ``_bar``, ``_psi``, ``_mmhg``, ``_torr``,
+    ``_inhg``), else MPa, and the
     force unit likewise (``_n``, ``_kn``, ``_mn``, ``_kgf`` or ``_kg``, ``_gf`` or ``_g``,
     ``_lbf`` or ``_lb``), else N.
 

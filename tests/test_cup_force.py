@@ -260,13 +260,14 @@ def test_an_ambient_pressure_in_another_unit_is_refused(tmp_path):
     from apple_cli.force import ambient_problem, to_vacuum_mpa
 
     assert ambient_problem(101.325) is None and ambient_problem(54.0) is None  # sea level, 5,000 m
-    for value, unit in ((1013.25, "hPa"), (0.101325, "MPa"), (14.696, "psi"), (101325, "Pa"), (1.01325, "bar")):
+    for value, unit in ((1013.25, "hPa"), (0.101325, "MPa"), (14.696, "psi"), (101325, "Pa"), (1.01325, "bar"),
+                        (29.92, "inHg"), (760, "Torr")):
         assert ambient_problem(value) == (f"an ambient pressure of {value:g} kPa is no atmosphere's on the ground "
                                           f"(30 to 110 kPa, 101.325 at sea level): in {unit} it would be 101.3 kPa")
         with pytest.raises(ForceError) as err:
             to_vacuum_mpa([50.0], "kPa", absolute=True, ambient_kpa=value)
         assert str(err.value) == ambient_problem(value)
-    assert ambient_problem(20.0).endswith("101.325 at sea level)")  # no unit makes it an atmosphere
+    assert ambient_problem(3.0).endswith("101.325 at sea level)")  # no unit makes it an atmosphere
     assert to_vacuum_mpa([50.0], "kPa", ambient_kpa=1013.25).tolist() == [0.05]  # gauge readings do not use it
     r = CliRunner().invoke(cli, ["fit-force", str(real("velasale_suction_vert_trial_0.bag")), "-o", str(tmp_path / "o"),
                                  "--pressure-unit", "hPa", "--absolute", "--ambient-kpa", "1013.25"])
@@ -505,6 +506,14 @@ def test_units_from_column_names(tmp_path):
     with pytest.raises(ForceError, match="reaches 3 MPa with the readings taken as bar"):
         read_force_table(csv, pressure_unit="bar")
     assert isinstance(d, ForceData)
+    # vacuum gauges in mercury: 300 mmHg and 11.81 inHg are both 40 kPa
+    for name, value in (("vacuum_mmhg", 300.0), ("vacuum (inHg)", 11.8118), ("vacuum_torr", 300.0)):
+        csv.write_text(f'"{name}",force_n\n{value},1.5\n{2 * value},3.5\n')
+        assert read_force_table(csv).pressure_mpa.tolist() == pytest.approx([0.04, 0.08], rel=1e-4), name
+    csv.write_text("vacuum,force_n\n5.9059,0.5\n11.8118,1.5\n23.6236,3.5\n")
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o"), "--pressure-unit", "inHg"])
+    assert r.exit_code == 0, r.output
+    assert json.loads((tmp_path / "o" / "force_fit.json").read_text())["pressure_unit_in"] == "inHg"
 
 
 def test_list_flags_take_several_values(tmp_path):
