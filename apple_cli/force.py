@@ -107,7 +107,7 @@ def ambient_problem(ambient_kpa: float) -> str | None:
         return None
     problem = (f"an ambient pressure of {ambient_kpa:g} kPa is no atmosphere's on the ground ({lo:g} to {hi:g} kPa, "
                "101.325 at sea level)")
-    # of the units that make it an atmosphere, the one nearest the standard (760 is mmHg, not hPa)
+    # of the units that make it an atmosphere, the one nearest the standard (760 is Torr, not hPa)
     looks = sorted((abs(ambient_kpa * mpa * 1e3 - 101.325), key) for key, mpa in TO_MPA.items()
                    if key != "kpa" and lo <= ambient_kpa * mpa * 1e3 <= hi)
     if looks:
@@ -175,9 +175,8 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
     By default the pressure is the first column whose name starts with ``pressure`` (else
     ``vacuum``) and the force the first starting with ``force``; the pressure unit comes from a
     name suffix (``_mpa``, ``_kpa``, ``_hpa``, ``_pa``, ``_bar``, ``_psi``, ``_mmhg``, ``_torr``,
-    ``_inhg``), else MPa, and the
-    force unit likewise (``_n``, ``_kn``, ``_mn``, ``_kgf`` or ``_kg``, ``_gf`` or ``_g``,
-    ``_lbf`` or ``_lb``), else N.
+    ``_inhg``), else MPa, and the force unit likewise (``_n``, ``_kn``, ``_mn``, ``_kgf`` or
+    ``_kg``, ``_gf`` or ``_g``, ``_lbf`` or ``_lb``), else N.
 
     Args:
         path: the CSV file.
@@ -306,9 +305,8 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
                 else:
                     ft.append(stamp)
                     fv.append(_force_value(msg, ftype, force_axis))
-                    if not ftype.startswith("std_msgs"):
-                        f = msg.wrench.force if ftype.endswith("WrenchStamped") else msg.force
-                        fxyz.append((f.x, f.y, f.z))
+                    if (xyz := _force_vector(msg, ftype)) is not None:
+                        fxyz.append(xyz)
         except ForceError:
             raise
         except Exception as exc:
@@ -341,7 +339,7 @@ def pull_axis_note(forces: np.ndarray, axis: str) -> str | None:
     """What to tell a user whose ``--force-axis`` is not the wrench's pull axis; None otherwise.
 
     A pull test loads one axis of the force sensor, and which one depends on how the sensor is
-    mounted: the real velasale rig pulls along z, its x and y spanning a fifth of that.
+    mounted: the real velasale rig pulls along z, its x and y spanning a quarter of that or less.
     Fitted on a side axis, the line is mostly noise, with nothing to say why.
 
     Args:
@@ -403,13 +401,19 @@ def _find_topic(conns, given, types, words):
     return typed[0] if typed else None
 
 
-def _force_value(msg, msgtype: str, axis: str) -> float:
+def _force_vector(msg, msgtype: str) -> tuple[float, float, float] | None:
+    """A Wrench's force; None for a Float force topic."""
     if msgtype.startswith("std_msgs"):
-        return float(msg.data)
+        return None
     f = msg.wrench.force if msgtype.endswith("WrenchStamped") else msg.force
-    if axis == "norm":
-        return math.sqrt(f.x * f.x + f.y * f.y + f.z * f.z)
-    return float(getattr(f, axis))
+    return float(f.x), float(f.y), float(f.z)
+
+
+def _force_value(msg, msgtype: str, axis: str) -> float:
+    xyz = _force_vector(msg, msgtype)
+    if xyz is None:
+        return float(msg.data)
+    return math.hypot(*xyz) if axis == "norm" else xyz["xyz".index(axis)]
 
 
 def read_force_data(path: str | Path, **kwargs) -> ForceData:
