@@ -275,8 +275,7 @@ def port_diameter_mm(weight_g: float, vacuum_mpa: float, accel: float = 0.0, saf
 
     Raises:
         CupError: a vacuum, weight or safety factor that is not a positive finite number, a
-            vacuum no cup can draw (:func:`vacuum_problem`), or a
-            negative acceleration.
+            vacuum no cup can draw (:func:`vacuum_problem`), or a negative acceleration.
     """
     vacuum_mpa = require_number(vacuum_mpa, "vacuum (MPa)", CupError, 0.0, above=True)
     problem = vacuum_problem(vacuum_mpa)
@@ -428,9 +427,9 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
     Raises:
         CupError: no weight to size from, settings that are not positive finite numbers (the
             acceleration may be 0), a vacuum above the atmosphere's (:func:`vacuum_problem`), a
-            ``max_weight_g`` or ``min_radius_mm`` no apple has (:func:`size_problem`),
-            a candidate lip that cannot end in the rim
-            (:func:`lip_problem`), or a smallest apple too small for any lip that can.
+            ``max_weight_g`` or ``min_radius_mm`` no apple has (:func:`size_problem`), a
+            candidate lip that cannot end in the rim (:func:`lip_problem`), or a smallest apple
+            too small for any lip that can.
     """
     if not len(vacuum_mpa) or not len(curvatures_mm):
         raise CupError("vacuum levels and cup curvatures must be given")
