@@ -450,7 +450,8 @@ def test_negative_gauge_readings_are_vacuum(tmp_path):
     assert doc["groups"][0]["slope_n_per_mpa"] == pytest.approx(50) and doc["groups"][0]["intercept_n"] == pytest.approx(-0.5)
     assert doc["notes"] == ["the gauge readings lie below the atmosphere (down to -85 kPa), as a vacuum sensor shows "
                             "them: vacuum taken as -p"]
-    # noise about zero (a tenth of the range at most) keeps the sign; a positive line is left alone
+    # a positive reading up to a tenth of the most negative one is noise about zero: still negated;
+    # a larger one, or a positive line, keeps its sign
     from apple_cli.force import to_vacuum_mpa
 
     said = []
@@ -546,7 +547,7 @@ def test_a_lip_must_be_able_to_end_in_its_rim(tmp_path):
 
 def test_a_vacuum_cannot_exceed_the_atmosphere(tmp_path):
     # vacuum = ambient - absolute >= 0, so a perfect vacuum draws 0.101325 MPa; 0.5 MPa is a
-    # pump's supply pressure, which would size a port of a third the area that holds
+    # pump's supply pressure, and a port sized for it has 0.04 / 0.5 of the area 0.04 MPa needs
     from apple_cli.cup import vacuum_problem
 
     assert vacuum_problem(0.101325) is None and vacuum_problem((0.04, 0.06)) is None
