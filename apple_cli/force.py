@@ -323,16 +323,53 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     inside = (pt >= ft[0]) & (pt <= ft[-1]) & np.isfinite(pv)
     if inside.sum() < 2:
         raise ForceError(f"{path}: {ptopic} and {ftopic} do not overlap in time")
+    bridged, gap_note = force_gaps(pt, ft, inside, ftopic)
+    inside &= ~bridged
+    if inside.sum() < 2:
+        raise ForceError(f"{path}: {gap_note}, and fewer than 2 pressure samples are left")
     force = np.interp((pt[inside] - ft[0]).astype(float), (ft - ft[0]).astype(float), fv) * FORCE_TO_N[funit]
     in_unit = "" if funit == "n" else f", {FORCE_UNIT_NAMES[funit]}"
     notes = [f"{ptopic} ({ptype}, {UNIT_NAMES.get(unit.lower(), unit)}{', absolute' if absolute else ''}) and "
              f"{ftopic} ({ftype}{in_unit}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure "
-             "samples"]
+             "samples"] + ([gap_note] if gap_note else [])
     vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path), notes=notes)
     said = pull_axis_note(np.asarray(fxyz, float).reshape(-1, 3) * FORCE_TO_N[funit], force_axis)
     warnings = [said] if said else []
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
                      notes, bool(absolute), FORCE_UNIT_NAMES[funit], warnings)
+
+
+MIN_FORCE_GAP_NS = 100_000_000  # a force topic's gaps shorter than this are bridged however fast it runs
+
+
+def force_gaps(pressure_ns: np.ndarray, force_ns: np.ndarray, inside: np.ndarray, force_topic: str
+               ) -> tuple[np.ndarray, str | None]:
+    """The pressure samples that fall in a gap of the force topic, where interpolation would
+    make their force up (a recorder that dropped messages, a sensor that stalled).
+
+    A gap is a pause between two force messages of more than ten times the topic's median
+    period, and at least ``MIN_FORCE_GAP_NS``: the real velasale rig's wrench comes every 2.1 ms,
+    its longest pause 7 ms.
+
+    Args:
+        pressure_ns, force_ns: the messages' times (ns); ``force_ns`` sorted.
+        inside: the pressure samples within the force topic's time span.
+        force_topic: its name, for the note.
+
+    Returns:
+        ``(in a gap, note)``: a mask over the pressure samples, and a note that counts them and
+        names the longest gap (None when there is none).
+    """
+    period = float(np.median(np.diff(force_ns)))
+    limit = max(10.0 * period, MIN_FORCE_GAP_NS)
+    after = np.clip(np.searchsorted(force_ns, pressure_ns, side="right"), 1, len(force_ns) - 1)
+    pause = (force_ns[after] - force_ns[after - 1]).astype(float)
+    bridged = inside & (pause > limit)
+    if not bridged.any():
+        return bridged, None
+    return bridged, (f"{int(bridged.sum())} pressure sample(s) fall in pauses of {force_topic} up to "
+                     f"{pause[bridged].max() / 1e9:.3g} s long (its messages come every {period / 1e9:.3g} s): left "
+                     "out, as their force would be made up")
 
 
 def pull_axis_note(forces: np.ndarray, axis: str) -> str | None:

@@ -465,6 +465,45 @@ def test_negative_gauge_readings_are_vacuum(tmp_path):
         "(leave out --absolute)")
 
 
+def test_pressure_samples_in_a_pause_of_the_force_topic_are_left_out(tmp_path):
+    # the wrench every 5 ms but silent for 1 s: the 20 pressure samples inside that pause were
+    # given a force interpolated across it, made up
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from apple_cli.force import force_gaps
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    v3 = T["geometry_msgs/msg/Vector3"]
+    hdr = T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0), frame_id="")
+    with Writer(tmp_path / "rig", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        cp = w.add_connection("/pressure", "std_msgs/msg/Float32", typestore=ts)
+        cf = w.add_connection("/wrench", "geometry_msgs/msg/WrenchStamped", typestore=ts)
+        messages = [(k * 5_000_000, cf) for k in range(600) if not 200 <= k < 400]  # silent from 1 to 2 s
+        messages += [(2_500_000 + k * 50_000_000, cp) for k in range(59)]
+        for t, conn in sorted(messages, key=lambda m: m[0]):
+            vacuum_kpa = 1 + t / 5e7  # rises 1 kPa every 50 ms
+            if conn is cp:
+                w.write(cp, t, ts.serialize_cdr(T["std_msgs/msg/Float32"](data=vacuum_kpa), cp.msgtype))
+            else:
+                wrench = T["geometry_msgs/msg/Wrench"](force=v3(x=0.0, y=0.0, z=0.05 * vacuum_kpa - 0.5),
+                                                       torque=v3(x=0.0, y=0.0, z=0.0))
+                w.write(cf, t, ts.serialize_cdr(T["geometry_msgs/msg/WrenchStamped"](header=hdr, wrench=wrench),
+                                                cf.msgtype))
+    data = read_force_recording(tmp_path / "rig", pressure_unit="kPa")
+    assert len(data.force_n) == 59 - 20
+    assert ("20 pressure sample(s) fall in pauses of /wrench up to 1 s long (its messages come every 0.005 s): left "
+            "out, as their force would be made up") in data.notes
+    np.testing.assert_allclose(data.force_n, 50 * data.pressure_mpa - 0.5, atol=1e-4)  # what is left is measured
+    # the real rig's wrench pauses 7 ms at most: nothing left out
+    assert len(read_force_recording(real("velasale_suction_vert_trial_0.bag"), pressure_unit="hPa",
+                                    absolute=True).force_n) == 304
+    force_ns = np.array([0, 10, 20, 200, 210]) * 1_000_000
+    bridged, _ = force_gaps(np.array([5, 100, 205]) * 1_000_000, force_ns, np.ones(3, bool), "/f")
+    assert bridged.tolist() == [False, True, False]
+
+
 def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
