@@ -331,10 +331,10 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     in_unit = "" if funit == "n" else f", {FORCE_UNIT_NAMES[funit]}"
     notes = [f"{ptopic} ({ptype}, {UNIT_NAMES.get(unit.lower(), unit)}{', absolute' if absolute else ''}) and "
              f"{ftopic} ({ftype}{in_unit}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure "
-             "samples"] + ([gap_note] if gap_note else [])
+             "samples"]
     vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path), notes=notes)
     said = pull_axis_note(np.asarray(fxyz, float).reshape(-1, 3) * FORCE_TO_N[funit], force_axis)
-    warnings = [said] if said else []
+    warnings = [w for w in (gap_note, said) if w]
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
                      notes, bool(absolute), FORCE_UNIT_NAMES[funit], warnings)
 

@@ -494,7 +494,7 @@ def test_pressure_samples_in_a_pause_of_the_force_topic_are_left_out(tmp_path):
     data = read_force_recording(tmp_path / "rig", pressure_unit="kPa")
     assert len(data.force_n) == 59 - 20
     assert ("20 pressure sample(s) fall in pauses of /wrench up to 1 s long (its messages come every 0.005 s): left "
-            "out, as their force would be made up") in data.notes
+            "out, as their force would be made up") in data.warnings  # said on stderr too
     np.testing.assert_allclose(data.force_n, 50 * data.pressure_mpa - 0.5, atol=1e-4)  # what is left is measured
     # the real rig's wrench pauses 7 ms at most: nothing left out
     assert len(read_force_recording(real("velasale_suction_vert_trial_0.bag"), pressure_unit="hPa",
