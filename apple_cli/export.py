@@ -129,17 +129,16 @@ def collect_frames(folders) -> tuple[dict, dict]:
         ExportError: no detect folder among the inputs, or a stage file that cannot be read
             (named).
     """
-    from apple_cli.detect.stage import read_detections
     from apple_cli.report import find_outputs
 
-    outputs = find_outputs(folders)
+    outputs = find_outputs(folders, ExportError)
     if not outputs.detect:
         raise ExportError("no detect output (detections.csv) among the inputs")
     frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": []})
     cameras = {}
     for det in outputs.detect:
         cameras.update(outputs.recordings[det])
-        for r in read_detections(det, ExportError):
+        for r in outputs.detections[det]:
             key = (r.get("recording", ""), r["frame"])
             frames[key]["stamp_ns"] = stamp = r.get("stamp_ns", 0)
             if not 0 <= stamp < MAX_STAMP_NS:

@@ -36,25 +36,31 @@ class StageOutputs:
     regions: list[Path] = field(default_factory=list)
     cup: list[Path] = field(default_factory=list)
     force: list[Path] = field(default_factory=list)
-    # each detect folder's camera.json recordings by name (read once, by find_outputs)
+    # each detect folder's camera.json recordings by name and detections.csv rows (read once,
+    # by find_outputs)
     recordings: dict[Path, dict[str, dict]] = field(default_factory=dict)
+    detections: dict[Path, list[dict]] = field(default_factory=dict)
 
 
-def find_outputs(folders) -> StageOutputs:
+def find_outputs(folders, error: type[Exception] = ReportError) -> StageOutputs:
     """Sort folders by the files they hold (a folder may hold several stages), and read each
-    detect folder's ``camera.json``.
+    detect folder's ``camera.json`` and ``detections.csv``.
+
+    Args:
+        folders: the stage output folders.
+        error: the exception class to raise (``export-mcap`` raises its own).
 
     Raises:
-        ReportError: a path that is not a folder, no stage output at all, a ``camera.json`` that
-            does not read, or two folders whose outputs would be taken for one
-            (:func:`require_distinct`).
+        error: a path that is not a folder, no stage output at all, a ``camera.json`` or
+            ``detections.csv`` that does not read, or two folders whose outputs would be taken
+            for one (:func:`require_distinct`).
     """
-    from apple_cli.detect.stage import read_camera_recordings
+    from apple_cli.detect.stage import read_camera_recordings, read_detections
 
     found = StageOutputs()
     for f in map(Path, folders):
         if not f.is_dir():
-            raise ReportError(f"{f}: not a folder of stage outputs")
+            raise error(f"{f}: not a folder of stage outputs")
         hit = False
         for attr, marker in (("detect", "detections.csv"), ("regions", "regions.csv"), ("cup", "cup_design.json"),
                              ("force", "force_fit.json")):
@@ -62,33 +68,34 @@ def find_outputs(folders) -> StageOutputs:
                 getattr(found, attr).append(f)
                 hit = True
         if not hit:
-            raise ReportError(f"{f}: holds no detections.csv, regions.csv, cup_design.json or force_fit.json")
-    found.recordings = {det: read_camera_recordings(det, ReportError) for det in found.detect}
-    require_distinct(found)
+            raise error(f"{f}: holds no detections.csv, regions.csv, cup_design.json or force_fit.json")
+    found.recordings = {det: read_camera_recordings(det, error) for det in found.detect}
+    found.detections = {det: read_detections(det, error) for det in found.detect}
+    require_distinct(found, error)
     return found
 
 
-def require_distinct(outputs: StageOutputs) -> None:
+def require_distinct(outputs: StageOutputs, error: type[Exception] = ReportError) -> None:
     """Refuse detect folders that hold recordings of one name, and regions folders that label
     clouds of one name (two detect runs of the same recordings, two methods over one detect
     output): reports and exports key their rows, figures and frames by those names, and would
     merge the two runs as one.
 
     Raises:
-        ReportError: naming both folders and the name they share.
+        error: naming both folders and the name they share.
     """
     holder: dict[str, Path] = {}
     for det in outputs.detect:
         for name in outputs.recordings[det]:
             if holder.setdefault(name, det) != det:
-                raise ReportError(f"{holder[name]} and {det} both hold a recording named {name}: give them to "
+                raise error(f"{holder[name]} and {det} both hold a recording named {name}: give them to "
                                   "separate runs")
     holder = {}
     for reg in outputs.regions:
         for pick in sorted(reg.glob("*.pick.json")):
             name = pick.name[:-len(".pick.json")]
             if holder.setdefault(name, reg) != reg:
-                raise ReportError(f"{holder[name]} and {reg} both label a cloud named {name}: give them to "
+                raise error(f"{holder[name]} and {reg} both label a cloud named {name}: give them to "
                                   "separate runs")
 
 
@@ -104,7 +111,7 @@ def summarise(outputs: StageOutputs) -> list[dict]:
         PlyError: a detect cloud that cannot be read.
     """
     from apple_cli.clouds import apple_size
-    from apple_cli.detect.stage import mask_frames, read_detections
+    from apple_cli.detect.stage import mask_frames
     from apple_cli.fileio import read_csv_rows
     from apple_cli.ply import read_ply
 
@@ -118,9 +125,8 @@ def summarise(outputs: StageOutputs) -> list[dict]:
     rows = []
     seen: set[str] = set()
     for det in outputs.detect:
-        detections = read_detections(det, ReportError)
         for name in outputs.recordings[det]:
-            mine = [r for r in detections if r.get("recording", name) == name]
+            mine = [r for r in outputs.detections[det] if r.get("recording", name) == name]
             frames = len(mask_frames(det, name))
             sizes = [apple_size(read_ply(det / r["cloud"]).points)[0] for r in mine if r["cloud"]]
             sizes = [s for s in sizes if np.isfinite(s)]
@@ -173,7 +179,6 @@ def write_report(folders, out: str | Path, figures: bool = True, log=None) -> di
         ReportError: see :func:`find_outputs`; a stage file that cannot be read (named). Then
             nothing is written: the files of a report replace the old ones only all together.
     """
-    from apple_cli.detect.stage import read_detections
     from apple_cli.fileio import atomic_path
 
     out = Path(out)
@@ -189,10 +194,9 @@ def write_report(folders, out: str | Path, figures: bool = True, log=None) -> di
 
         if figures:
             for det in outputs.detect:
-                detections = read_detections(det, ReportError)
                 for name, cam in outputs.recordings[det].items():
-                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions, cam, detections,
-                                                                               log)
+                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions, cam,
+                                                                         outputs.detections[det], log)
                     if png is not None:
                         made.append(out / "figures" / f"{name}.png")
                         put(made[-1], png)
