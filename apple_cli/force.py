@@ -50,6 +50,7 @@ class ForceData:
     absolute: bool = False  # the readings were absolute pressures (vacuum = ambient - p)
     force_unit: str = "N"  # the unit the force was read in (force_n is in newtons)
     warnings: list[str] = field(default_factory=list)  # notes the CLI also says on stderr
+    pull_axis: str | None = None  # the wrench axis that carries the pull, where --force-axis is not it
 
 
 def _unit_of(name: str) -> str | None:
@@ -88,6 +89,7 @@ def _force_unit_of(name: str) -> str | None:
 MAX_ABSOLUTE_MPA = 0.2
 MAX_GAUGE_MPA = 2.0
 NEGATIVE_NOISE_MPA = 1e-3  # readings this far under 0 are noise about a sensor's zero, not a sign convention
+NEGATIVE_NOISE_N = 0.05  # likewise for a force sensor's zero
 # the atmosphere on the ground: about 34 kPa on Everest's summit, 107 kPa at the Dead Sea
 AMBIENT_KPA_RANGE = (30.0, 110.0)
 
@@ -165,6 +167,33 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
                          "sensor shows them: vacuum taken as -p")
         return -p
     return p
+
+
+def to_pull_force_n(values_n, source: str = "force", notes: list[str] | None = None) -> np.ndarray:
+    """Force readings (N) as the pull on the cup, positive.
+
+    A load cell or wrench sensor may show tension as negative (its axis points away from the
+    pull): readings whose positive part is at most a tenth of their negative one (noise about
+    zero) are taken as -F, and said in ``notes``. Read as they are, they fitted a falling line,
+    whose note blamed the pressure; "fixed" with ``--absolute``, that gave a rising line with a
+    wrong intercept and no word.
+
+    Args:
+        values_n: the readings, N.
+        source: where the readings come from, for the note.
+        notes: where to say how the readings were taken (None: not said).
+
+    Returns:
+        The pull force, N.
+    """
+    f = np.asarray(values_n, float)
+    lo, hi = (float(f.min()), float(f.max())) if len(f) else (0.0, 0.0)
+    if lo < -NEGATIVE_NOISE_N and hi <= -0.1 * lo:
+        if notes is not None:
+            notes.append(f"the {source} readings are negative (down to {lo:.4g} N), as a sensor that shows tension "
+                         "so reads a pull: force taken as -F")
+        return -f
+    return f
 
 
 def read_force_table(path: str | Path, pressure_col: str | None = None, force_col: str | None = None,
@@ -251,7 +280,8 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
     vacuum = to_vacuum_mpa(values[pcol][keep], unit, bool(absolute), ambient_kpa, source=str(path), notes=notes)
     if funit != "n":
         notes.append(f"force read in {FORCE_UNIT_NAMES[funit]} (x {FORCE_TO_N[funit]:g} N)")
-    return ForceData(vacuum, values[fcol][keep] * FORCE_TO_N[funit], group, str(path),
+    force = to_pull_force_n(values[fcol][keep] * FORCE_TO_N[funit], repr(fcol), notes)
+    return ForceData(vacuum, force, group, str(path),
                      UNIT_NAMES.get(unit.lower(), unit), notes, bool(absolute), FORCE_UNIT_NAMES[funit])
 
 
@@ -333,10 +363,11 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
              f"{ftopic} ({ftype}{in_unit}, axis {force_axis}); force interpolated at {int(inside.sum())} pressure "
              "samples"]
     vacuum = to_vacuum_mpa(pv[inside], unit, absolute, ambient_kpa, source=str(path), notes=notes)
-    said = pull_axis_note(np.asarray(fxyz, float).reshape(-1, 3) * FORCE_TO_N[funit], force_axis)
-    warnings = [w for w in (gap_note, said) if w]
+    force = to_pull_force_n(force, f"{ftopic} (axis {force_axis})", notes)
+    wrench = np.asarray(fxyz, float).reshape(-1, 3) * FORCE_TO_N[funit]
+    warnings = [w for w in (gap_note, pull_axis_note(wrench, force_axis)) if w]
     return ForceData(vacuum, force, np.full(int(inside.sum()), "all"), str(path), UNIT_NAMES.get(unit.lower(), unit),
-                     notes, bool(absolute), FORCE_UNIT_NAMES[funit], warnings)
+                     notes, bool(absolute), FORCE_UNIT_NAMES[funit], warnings, pull_axis_of(wrench, force_axis))
 
 
 MIN_FORCE_GAP_NS = 100_000_000  # a force topic's gaps shorter than this are bridged however fast it runs
@@ -372,29 +403,45 @@ def force_gaps(pressure_ns: np.ndarray, force_ns: np.ndarray, inside: np.ndarray
                      "out, as their force would be made up")
 
 
-def pull_axis_note(forces: np.ndarray, axis: str) -> str | None:
-    """What to tell a user whose ``--force-axis`` is not the wrench's pull axis; None otherwise.
+def pull_axis_of(forces: np.ndarray, axis: str) -> str | None:
+    """The wrench axis that carries the pull, where ``axis`` is not it; None otherwise.
 
     A pull test loads one axis of the force sensor, and which one depends on how the sensor is
     mounted: the real velasale rig pulls along z, its x and y spanning a quarter of that or less.
-    Fitted on a side axis, the line is mostly noise, with nothing to say why.
 
     Args:
         forces: (N, 3) the wrench's force readings, N.
-        axis: ``x``, ``y``, ``z`` or ``norm`` (the norm takes every axis: no note).
+        axis: ``x``, ``y``, ``z`` or ``norm`` (the norm takes every axis: None).
 
     Returns:
-        The note when another axis spans more than twice the range of ``axis``.
+        The axis whose readings span more than twice those of ``axis``, or None.
     """
     if axis not in "xyz" or len(forces) < 2:
         return None
     spans = np.ptp(forces, axis=0)
-    chosen, widest = spans["xyz".index(axis)], int(np.argmax(spans))
-    if not spans[widest] > 2.0 * chosen:
+    widest = int(np.argmax(spans))
+    return "xyz"[widest] if spans[widest] > 2.0 * spans["xyz".index(axis)] else None
+
+
+def pull_axis_note(forces: np.ndarray, axis: str) -> str | None:
+    """What to tell a user whose ``--force-axis`` is not the wrench's pull axis
+    (:func:`pull_axis_of`); None otherwise. Fitted on a side axis, the line is mostly noise,
+    with nothing to say why.
+
+    Args:
+        forces: (N, 3) the wrench's force readings, N.
+        axis: ``x``, ``y``, ``z`` or ``norm``.
+
+    Returns:
+        The note, naming both axes' spans, or None.
+    """
+    other = pull_axis_of(forces, axis)
+    if other is None:
         return None
-    other = "xyz"[widest]
-    return (f"the force was read on the wrench's {axis} axis, whose readings span {chosen:.3g} N, while its {other} "
-            f"axis spans {spans[widest]:.3g} N: if {other} is the pull axis, give --force-axis {other}")
+    spans = np.ptp(forces, axis=0)
+    return (f"the force was read on the wrench's {axis} axis, whose readings span {spans['xyz'.index(axis)]:.3g} N, "
+            f"while its {other} axis spans {spans['xyz'.index(other)]:.3g} N: if {other} is the pull axis, give "
+            f"--force-axis {other}")
 
 
 def _unit_hint(readings) -> str:
@@ -607,7 +654,7 @@ def compare_fits(data: ForceData, fits: list[LineFit]) -> list[dict]:
     return out
 
 
-def falling_force_notes(fits: list[LineFit], absolute: bool = False) -> list[str]:
+def falling_force_notes(fits: list[LineFit], absolute: bool = False, pull_axis: str | None = None) -> list[str]:
     """One note per group whose force falls as the vacuum rises.
 
     A suction cup pulls harder the deeper the vacuum, so a negative slope means the pressure
@@ -618,14 +665,21 @@ def falling_force_notes(fits: list[LineFit], absolute: bool = False) -> list[str
         fits: the groups' fits.
         absolute: the readings were taken as absolute pressures, so the note names ``--gauge``
             as the other reading instead of ``--absolute``.
+        pull_axis: the wrench axis that carries the pull, where the force was read on another
+            (:attr:`ForceData.pull_axis`): a side axis's slope is noise, so the note names
+            that axis, not the pressure.
 
     Returns:
         The notes, one per falling group, in the order of ``fits``.
     """
-    taken, other = ("absolute pressure", "a vacuum (gauge) sensor needs --gauge") if absolute else \
-        ("vacuum", "an absolute-pressure sensor needs --absolute")
-    return [f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); the readings "
-            f"were taken as {taken}: {other}" for f in fits if f.slope <= 0]
+    if pull_axis:
+        why = f"the force was read on a side axis of the wrench: give --force-axis {pull_axis} before judging the pressure"
+    elif absolute:
+        why = "the readings were taken as absolute pressure: a vacuum (gauge) sensor needs --gauge"
+    else:
+        why = "the readings were taken as vacuum: an absolute-pressure sensor needs --absolute"
+    return [f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); {why}"
+            for f in fits if f.slope <= 0]
 
 
 def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
@@ -656,7 +710,7 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
     doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "force_unit_in": data.force_unit,
            "model": "F = max(0, a p + b)",
            "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits),
-           "notes": data.notes + data.warnings + falling_force_notes(fits, data.absolute)}
+           "notes": data.notes + data.warnings + falling_force_notes(fits, data.absolute, data.pull_axis)}
     if mass_g is not None:
         need = hold_force_needed(mass_g, accel, safety)
         measured = {f.group: data.pressure_mpa[data.group == g] for f, g in zip(fits, groups)}

@@ -431,6 +431,10 @@ def test_a_side_axis_of_the_wrench_is_flagged(tmp_path):
         said = (f"the force was read on the wrench's {axis} axis, whose readings span {span} N, while its z axis "
                 "spans 6.16 N: if z is the pull axis, give --force-axis z")
         assert r.stderr.splitlines()[0] == f"Warning: {said}"
+        if axis == "x":  # its noise falls with the vacuum: the axis is to blame, not the pressure (was: --gauge)
+            assert r.stderr.splitlines()[1] == (
+                "Warning: group all: the force falls as the vacuum rises (slope -4.42 N/MPa); the force was read on a "
+                "side axis of the wrench: give --force-axis z before judging the pressure")
         assert said in json.loads((tmp_path / axis / "force_fit.json").read_text())["notes"]
     for axis in ("z", "norm"):
         assert read_force_recording(bag, pressure_unit="hPa", absolute=True, force_axis=axis).warnings == []
@@ -463,6 +467,29 @@ def test_negative_gauge_readings_are_vacuum(tmp_path):
     assert r.exit_code == 1 and r.output.splitlines()[-1] == (
         f"Error: {csv}: absolute pressures go down to -85 kPa, below a perfect vacuum: they are gauge readings "
         "(leave out --absolute)")
+
+
+def test_a_pull_read_as_negative_force_is_the_same_line(tmp_path):
+    # a load cell showing tension as negative: read as it was, the force fell with the vacuum and
+    # the warning named --absolute, which gave F = 50 p - 4.6 N without a word
+    from apple_cli.force import to_pull_force_n
+
+    csv = tmp_path / "tension.csv"
+    csv.write_text("vacuum_kpa,force_n\n" + "".join(f"{k},{0.5 - 0.05 * k:.3f}\n" for k in range(20, 90, 5)))
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o")])
+    assert r.exit_code == 0 and not r.stderr, r.output
+    doc = json.loads((tmp_path / "o" / "force_fit.json").read_text())
+    assert doc["groups"][0]["slope_n_per_mpa"] == pytest.approx(50) and doc["groups"][0]["intercept_n"] == pytest.approx(-0.5)
+    assert doc["notes"] == ["the 'force_n' readings are negative (down to -3.75 N), as a sensor that shows tension so "
+                            "reads a pull: force taken as -F"]
+    # now a pressure read the wrong way round is still said to be so
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "a"), "--absolute"])
+    assert r.exit_code == 0 and "the force falls as the vacuum rises (slope -50.00 N/MPa)" in r.stderr
+    # noise about zero on the other side keeps the flip; a real positive part, or noise alone, does not
+    assert to_pull_force_n([0.3, -1.0, -4.0]).tolist() == [-0.3, 1.0, 4.0]
+    assert to_pull_force_n([0.5, -1.0, -4.0]).tolist() == [0.5, -1.0, -4.0]
+    assert to_pull_force_n([-0.51, 0.2, 5.35]).tolist() == [-0.51, 0.2, 5.35]  # the real rig's z range
+    assert to_pull_force_n([-0.04, 0.0]).tolist() == [-0.04, 0.0]
 
 
 def test_pressure_samples_in_a_pause_of_the_force_topic_are_left_out(tmp_path):
@@ -504,7 +531,8 @@ def test_pressure_samples_in_a_pause_of_the_force_topic_are_left_out(tmp_path):
     assert bridged.tolist() == [False, True, False]
 
 
-def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):
+@pytest.mark.parametrize("pull_sign", [1.0, -1.0])  # -1: a wrench sensor whose z points away from the pull
+def test_fluid_pressure_is_absolute_by_its_definition(tmp_path, pull_sign):
     from rosbags.rosbag2 import StoragePlugin, Writer
     from rosbags.typesys import Stores, get_typestore
 
@@ -522,14 +550,16 @@ def test_fluid_pressure_is_absolute_by_its_definition(tmp_path):
             w.write(cp, t, ts.serialize_cdr(T["sensor_msgs/msg/FluidPressure"](header=hdr, fluid_pressure=pa,
                                                                                variance=0.0), cp.msgtype))
             v3 = T["geometry_msgs/msg/Vector3"]
-            wrench = T["geometry_msgs/msg/Wrench"](force=v3(x=0.0, y=0.0, z=max(0.0, 50 * vac - 0.5)),
+            wrench = T["geometry_msgs/msg/Wrench"](force=v3(x=0.0, y=0.0, z=pull_sign * max(0.0, 50 * vac - 0.5)),
                                                    torque=v3(x=0.0, y=0.0, z=0.0))
             w.write(cf, t, ts.serialize_cdr(T["geometry_msgs/msg/WrenchStamped"](header=hdr, wrench=wrench),
                                             cf.msgtype))
     r = CliRunner().invoke(cli, ["fit-force", str(tmp_path / "rig"), "-o", str(tmp_path / "o")])
     assert r.exit_code == 0 and not r.stderr, r.output + r.stderr
-    g = json.loads((tmp_path / "o" / "force_fit.json").read_text())["groups"][0]
+    doc = json.loads((tmp_path / "o" / "force_fit.json").read_text())
+    g = doc["groups"][0]
     assert g["slope_n_per_mpa"] == pytest.approx(50, rel=1e-6) and g["intercept_n"] == pytest.approx(-0.5, abs=1e-6)
+    assert any("force taken as -F" in n for n in doc["notes"]) == (pull_sign < 0)
     # told they are gauge readings, the same samples fall with the "vacuum" and are flagged
     r = CliRunner().invoke(cli, ["fit-force", str(tmp_path / "rig"), "-o", str(tmp_path / "g"), "--gauge"])
     assert r.exit_code == 0 and "Warning: group all: the force falls as the vacuum rises" in r.stderr

@@ -59,6 +59,6 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
         click.echo(f"{f.group}: F = {f.slope:.2f} p {f.intercept:+.3f} N (R^2 {f.r2:.4f}, n {f.n})")
     if "hold" in doc:
         click.echo(hold_summary(doc["hold"]))
-    for note in samples.warnings + falling_force_notes(fits, samples.absolute):
+    for note in samples.warnings + falling_force_notes(fits, samples.absolute, samples.pull_axis):
         warn(note)
 
