@@ -31,6 +31,14 @@ class ExportError(AppleSuctionError):
     """Stage outputs that cannot be exported."""
 
 
+def written_by_export(topics) -> bool:
+    """Whether a recording with these topics is an ``export-mcap`` output (a topic of
+    :data:`TOPICS` besides ``/tf_static``): its colour image has no depth beside it, so it is
+    described by its topics, not read as a camera recording."""
+    ours = set(TOPICS.values()) - {TOPICS["tf_static"]}
+    return any(t in ours for t in topics)
+
+
 def _typestore():
     from rosbags.typesys import Stores, get_typestore
 

@@ -56,7 +56,12 @@ def cloud_inputs(inputs) -> list[Path]:
             found = sorted(x for x in folder.iterdir() if x.suffix.lower() in CLOUD_SUFFIXES and x.is_file()
                            and not x.name.endswith(".regions.ply"))
             if not found and not _lists_no_cloud(p):
-                raise PipelineError(f"{p}: no .ply or .pcd clouds in this folder (nor a detect output that made none)")
+                from apple_cli.report import stage_folder_note
+
+                # a detect output is what regions reads: one without its clouds keeps the message below
+                said = None if (p / "detections.csv").is_file() else stage_folder_note(p, "no clouds to label")
+                raise PipelineError(f"{p}: {said}" if said else
+                                    f"{p}: no .ply or .pcd clouds in this folder (nor a detect output that made none)")
             files += found
         elif p.is_file():
             files.append(p)

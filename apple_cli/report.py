@@ -28,6 +28,27 @@ class ReportError(AppleSuctionError):
     """Nothing to report on."""
 
 
+# the file that marks each stage's output folder: (the StageOutputs field, the command that
+# writes the folder, the file), and the commands that read such a folder
+STAGE_MARKERS = (("detect", "detect", "detections.csv"), ("regions", "regions", "regions.csv"),
+                 ("cup", "design-cup", "cup_design.json"), ("force", "fit-force", "force_fit.json"))
+STAGE_READERS = {"detect": ("regions", "design-cup", "report", "export-mcap"), "regions": ("report", "export-mcap"),
+                 "cup": ("report",), "force": ("report",)}
+
+
+def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> str | None:
+    """What a stage output folder is and which commands read it, for one given where something
+    else is wanted (``instead`` says what it is not); None for a folder that holds no stage's
+    output."""
+    found = [(kind, command, marker) for kind, command, marker in STAGE_MARKERS if (Path(folder) / marker).is_file()]
+    if not found:
+        return None
+    readers = list(dict.fromkeys(r for kind, _, _ in found for r in STAGE_READERS[kind]))
+    said = f"{', '.join(readers[:-1])} and {readers[-1]} read it" if len(readers) > 1 else f"{readers[0]} reads it"
+    return (f"a {' and '.join(c for _, c, _ in found)} output folder ({', '.join(m for _, _, m in found)}), "
+            f"{instead}: {said}")
+
+
 @dataclass
 class StageOutputs:
     """The stage folders found among a report's inputs."""
@@ -62,8 +83,7 @@ def find_outputs(folders, error: type[Exception] = ReportError) -> StageOutputs:
         if not f.is_dir():
             raise error(f"{f}: not a folder of stage outputs")
         hit = False
-        for attr, marker in (("detect", "detections.csv"), ("regions", "regions.csv"), ("cup", "cup_design.json"),
-                             ("force", "force_fit.json")):
+        for attr, _, marker in STAGE_MARKERS:
             if (f / marker).is_file():
                 getattr(found, attr).append(f)
                 hit = True

@@ -976,6 +976,47 @@ def test_a_folder_of_recordings_and_a_recording_without_truth_are_named(tmp_path
         "recordings that apple-suction synth wrote can be scored"), r.output
 
 
+def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
+    """A stage's output folder given where a recording is wanted says what it is and which
+    commands read it (before: a folder without metadata.yaml is not a rosbag2 recording); an
+    export-mcap output is described by its topics (before: no depth image topic)."""
+    import json
+
+    out = stage_outputs
+    said = {"detect": "a detect output folder (detections.csv), not a recording: regions, design-cup, report and "
+                      "export-mcap read it",
+            "regions": "a regions output folder (regions.csv), not a recording: report and export-mcap read it",
+            "cup": "a design-cup output folder (cup_design.json), not a recording: report reads it",
+            "force": "a fit-force output folder (force_fit.json), not a recording: report reads it"}
+    for stage, message in said.items():
+        for argv in (["info", str(out / stage)], ["detect", str(out / stage), "-o", str(tmp_path / "d")],
+                     ["fit-force", str(out / stage), "-o", str(tmp_path / "f")]):
+            r = CliRunner().invoke(cli, argv)
+            assert r.exit_code == 1 and r.output.strip() == f"Error: {out / stage}: {message}", (argv, r.output)
+    r = CliRunner().invoke(cli, ["regions", str(out / "regions"), "-o", str(tmp_path / "r")])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {out / 'regions'}: a regions output folder (regions.csv), no clouds to label: report and export-mcap "
+        "read it"), r.output  # before: no .ply or .pcd clouds in this folder (nor a detect output that made none)
+    clouds = out / "detect" / "clouds"
+    first = sorted(clouds.glob("*.ply"))[0]
+    r = CliRunner().invoke(cli, ["info", str(clouds)])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {clouds}: a folder of {len(list(clouds.glob('*.ply')))} cloud(s), not a recording: regions reads "
+        f"the folder, info each cloud (e.g. {first})"), r.output
+    assert not any((tmp_path / name).exists() for name in "dfr")  # detect read no plot as a photo
+    mcap = tmp_path / "results.mcap"
+    r = CliRunner().invoke(cli, ["export-mcap", str(out / "detect"), str(out / "regions"), "-o", str(mcap)])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["info", str(mcap)])
+    assert r.exit_code == 0 and r.output.startswith(f"{mcap}  (mcap, ") and \
+        "s): an export-mcap output (results, for Foxglove or RViz), " in r.output.splitlines()[0], r.output
+    assert any(line.split()[:2] == ["/apple_suction/picks", "geometry_msgs/msg/PoseStamped"]
+               for line in r.output.splitlines()[1:]), r.output
+    assert json.loads(CliRunner().invoke(cli, ["info", "--json", str(mcap)]).output)["export_mcap"] is True
+    r = CliRunner().invoke(cli, ["detect", str(mcap), "-o", str(tmp_path / "d")])  # still no camera recording
+    assert r.exit_code == 1 and "no depth image topic" in r.output
+
+
 def test_a_cloud_cell_outside_clouds_is_refused(stage_outputs, tmp_path):
     """detections.csv names each cloud as clouds/NAME.ply; a hand-edited cell that points
     elsewhere (up and out of the folder, an absolute path) or holds a NUL byte (a ValueError

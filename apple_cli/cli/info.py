@@ -9,6 +9,7 @@ import click
 
 from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.cloudfile import CLOUD_SUFFIXES, cloud_summary
+from apple_cli.export import written_by_export
 from apple_cli.fileio import to_jsonable
 from apple_cli.handeye import CALIBRATION_SUFFIXES, hand_eye_summary
 from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, has_camera_images, list_topics,
@@ -51,7 +52,7 @@ def command(recording, as_json, **kwargs):
         # a recording without images (a pull test) is described by its topics instead; topics
         # asked for by name must be there, so their absence stays an error
         listing = list_topics(recording) if overrides == TopicOverrides() else None
-        if listing is None or has_camera_images(listing):
+        if listing is None or (has_camera_images(listing) and not written_by_export(listing.types)):
             raise
         _echo_listing(listing, as_json)
         return
@@ -97,16 +98,20 @@ def _echo_calibration(doc: dict, as_json: bool) -> None:
 
 
 def _echo_listing(listing: TopicListing, as_json: bool) -> None:
-    """A recording without camera images: its topics, and whether fit-force can read it."""
+    """A recording without camera images, or an export-mcap output: its topics, and whether
+    fit-force can read it."""
     from apple_cli.force import PRESSURE_TYPES, pull_test_topics
 
     pressure, force = pull_test_topics(listing.types)
+    export = written_by_export(listing.types)
     if as_json:
         doc = listing.as_dict()
         doc["pull_test"] = {"pressure_topic": pressure, "force_topic": force}
+        doc["export_mcap"] = export
         click.echo(json.dumps(to_jsonable(doc), indent=2))
         return
-    click.echo(f"{listing.path}  ({listing.format}, {listing.duration_s:.3f} s): no camera images, "
+    what = "an export-mcap output (results, for Foxglove or RViz)" if export else "no camera images"
+    click.echo(f"{listing.path}  ({listing.format}, {listing.duration_s:.3f} s): {what}, "
                f"{len(listing.types)} topic(s)")
     width = max((len(t) for t in listing.types), default=0)
     for topic, msgtype in sorted(listing.types.items()):

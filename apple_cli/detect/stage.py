@@ -545,14 +545,16 @@ def unique_names(paths) -> list[str]:
 def expand_photo_folders(inputs) -> list[str]:
     """The inputs, with each folder of photos replaced by its images (PNG, JPG, BMP) in name
     order. A folder with a ``metadata.yaml`` or an ``.mcap`` is a recording and stays whole; so
-    do a folder with no images and the truth folder ``synth`` writes beside a recording (its
-    masks.png is no photo), for the recording reader to refuse."""
+    do a folder with no images, the truth folder ``synth`` writes beside a recording (its
+    masks.png is no photo) and a stage's output folder (its figures are no photos), for the
+    recording reader to refuse."""
     from apple_cli.evaluate import is_truth_folder
+    from apple_cli.report import stage_folder_note
 
     expanded = []
     for p in map(Path, inputs):
         if (p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap"))
-                and not is_truth_folder(p)):
+                and not is_truth_folder(p) and stage_folder_note(p) is None):
             images = sorted(str(f) for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
             if images:
                 expanded.extend(images)

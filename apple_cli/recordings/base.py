@@ -110,9 +110,18 @@ def duration_s(reader) -> float:
 def _folder_problem(path: Path) -> str:
     """Why a folder without ``metadata.yaml`` is no recording, naming the recordings it holds
     (a ``synth`` or capture folder given whole) and how to pass them."""
+    from apple_cli.cloudfile import CLOUD_SUFFIXES
+    from apple_cli.report import stage_folder_note
+
     held = sorted(p for p in path.iterdir()  # a .db3 is part of a rosbag2 folder, not a recording alone
                   if (p.is_file() and p.suffix in (".bag", ".mcap")) or (p / "metadata.yaml").is_file())
     if not held:
+        if (note := stage_folder_note(path)) is not None:
+            return f"{path}: {note}"
+        clouds = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in CLOUD_SUFFIXES)
+        if clouds:
+            return (f"{path}: a folder of {len(clouds)} cloud(s), not a recording: regions reads the folder, info "
+                    f"each cloud (e.g. {clouds[0]})")
         return f"{path}: a folder without metadata.yaml is not a rosbag2 recording"
     files = [p for p in held if p.is_file()]
     example = f"{path}/*{files[0].suffix}" if files else str(held[0])
