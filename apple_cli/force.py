@@ -500,15 +500,46 @@ def _force_value(msg, msgtype: str, axis: str) -> float:
     return math.hypot(*xyz) if axis == "norm" else xyz["xyz".index(axis)]
 
 
+# the readers' settings that only one kind of input has: a table's columns and groups, a
+# recording's topics and wrench axis
+TABLE_ONLY = ("pressure_col", "force_col", "group_by")
+RECORDING_ONLY = ("pressure_topic", "force_topic", "force_axis")
+
+
+def is_force_table(path: str | Path) -> bool:
+    """Whether ``path`` is read as a pull-test table (suffix ``.csv``/``.txt``), not a recording."""
+    return Path(path).suffix.lower() in (".csv", ".txt")
+
+
+def misplaced_force_settings(path: str | Path, **kwargs) -> list[str]:
+    """The settings given (not None or empty) that only the other kind of input has: a table's
+    ``group_by`` for a recording, a recording's ``force_axis`` for a table. Read as they were,
+    they were dropped without a word.
+
+    Returns:
+        Their names, in the order of :data:`TABLE_ONLY` or :data:`RECORDING_ONLY`.
+    """
+    other = RECORDING_ONLY if is_force_table(path) else TABLE_ONLY
+    return [k for k in other if kwargs.get(k) not in (None, (), [])]
+
+
 def read_force_data(path: str | Path, **kwargs) -> ForceData:
-    """A CSV (by suffix ``.csv``/``.txt``) or a recording; keyword arguments as the readers."""
+    """A CSV (by suffix ``.csv``/``.txt``) or a recording; keyword arguments as the readers.
+
+    Raises:
+        ForceError: as the reader, or a setting that only the other kind of input has
+            (:func:`misplaced_force_settings`).
+    """
     p = Path(path)
-    table_keys = ("pressure_col", "force_col", "group_by", "pressure_unit", "absolute", "ambient_kpa", "force_unit")
-    rec_keys = ("pressure_topic", "force_topic", "pressure_unit", "absolute", "ambient_kpa", "force_axis",
-                "force_unit")
-    if p.suffix.lower() in (".csv", ".txt"):
-        return read_force_table(p, **{k: v for k, v in kwargs.items() if k in table_keys})
-    return read_force_recording(p, **{k: v for k, v in kwargs.items() if k in rec_keys})
+    table = is_force_table(p)
+    wrong = misplaced_force_settings(p, **kwargs)
+    if wrong:
+        raise ForceError(f"{p}: {', '.join(wrong)} {'is' if len(wrong) == 1 else 'are'} for "
+                         f"{'a recording' if table else 'a CSV table'}, and this is {'a table' if table else 'a recording'}")
+    shared = ("pressure_unit", "absolute", "ambient_kpa", "force_unit")
+    keys = TABLE_ONLY + shared if table else RECORDING_ONLY + shared
+    reader = read_force_table if table else read_force_recording
+    return reader(p, **{k: v for k, v in kwargs.items() if k in keys and v is not None})
 
 
 @dataclass

@@ -469,6 +469,24 @@ def test_negative_gauge_readings_are_vacuum(tmp_path):
         "(leave out --absolute)")
 
 
+def test_flags_of_the_other_kind_of_input_are_refused(tmp_path):
+    # a table's --group-by given with a recording, or a recording's --force-axis with a table, was
+    # dropped without a word: the fit looked grouped, or read on the axis asked for, and was not
+    csv, bag = PULL_TEST, real("velasale_suction_vert_trial_0.bag")
+    for argv, said in (([str(csv), "--force-axis", "x", "--pressure-topic", "/p"],
+                        f"--pressure-topic, --force-axis: for a recording, and {csv} is a table"),
+                       ([str(bag), "--pressure-unit", "hPa", "--group-by", "trial", "--force-col", "f"],
+                        f"--force-col, --group-by: for a CSV table, and {bag} is a recording")):
+        r = CliRunner().invoke(cli, ["fit-force", *argv, "-o", str(tmp_path / "o")])
+        assert r.exit_code == 2 and r.output.splitlines()[-1] == f"Error: {said}", r.output
+    assert not (tmp_path / "o").exists()
+    from apple_cli.force import read_force_data
+
+    with pytest.raises(ForceError, match=r"force_axis is for a recording, and this is a table$"):
+        read_force_data(csv, force_axis="z")
+    assert read_force_data(csv, group_by=("object",), force_axis=None).group.tolist().count("object=apple") == 75
+
+
 def test_a_pull_read_as_negative_force_is_the_same_line(tmp_path):
     # a load cell showing tension as negative: read as it was, the force fell with the vacuum and
     # the warning named --absolute, which gave F = 50 p - 4.6 N without a word

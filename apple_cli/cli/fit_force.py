@@ -10,7 +10,7 @@ from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_o
 from apple_cli.cup import size_problem
 from apple_cli.fileio import write_json, write_text
 from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report,
-                             hold_summary, plot_force, read_force_data)
+                             hold_summary, is_force_table, misplaced_force_settings, plot_force, read_force_data)
 
 
 @click.command("fit-force")
@@ -30,8 +30,8 @@ from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, fall
                    "sensor_msgs/FluidPressure (so the message defines it), gauge for CSV and Float topics.")
 @click.option("--ambient-kpa", default=101.325, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
               help="Ambient pressure for --absolute (30-110 kPa: the atmosphere on the ground).")
-@click.option("--force-axis", type=click.Choice(["x", "y", "z", "norm"]), default="z", show_default=True,
-              help="Wrench component used as the pull force.")
+@click.option("--force-axis", type=click.Choice(["x", "y", "z", "norm"]), default=None,
+              help="Recording: the wrench component used as the pull force (default: z).")
 @click.option("--mass-g", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="Also give the vacuum needed to hold an apple of this mass.")
 @motion_options
@@ -46,10 +46,16 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     for flag, problem in problems:
         if problem:
             raise click.UsageError(f"{flag}: {problem}")
-    samples = read_force_data(data, pressure_col=pressure_col, force_col=force_col, group_by=group_by,
-                              pressure_topic=pressure_topic, force_topic=force_topic, pressure_unit=pressure_unit,
-                              absolute=absolute, ambient_kpa=ambient_kpa, force_axis=force_axis,
-                              force_unit=force_unit)
+    settings = {"pressure_col": pressure_col, "force_col": force_col, "group_by": group_by,
+                "pressure_topic": pressure_topic, "force_topic": force_topic, "force_axis": force_axis}
+    wrong = misplaced_force_settings(data, **settings)
+    if wrong:  # the flags of a table for a recording, or the other way round: they would do nothing
+        table = is_force_table(data)
+        raise click.UsageError(f"{', '.join('--' + k.replace('_', '-') for k in wrong)}: for "
+                               f"{'a recording' if table else 'a CSV table'}, and {data} is "
+                               f"{'a table' if table else 'a recording'}")
+    samples = read_force_data(data, **settings, pressure_unit=pressure_unit, absolute=absolute,
+                              ambient_kpa=ambient_kpa, force_unit=force_unit)
     doc, fits = fit_force(samples, mass_g, accel, safety)
     out = Path(output)
     write_json(out / "force_fit.json", doc)
