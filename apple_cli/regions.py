@@ -858,6 +858,10 @@ def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standar
 
 MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point near a camera
 MAX_MEDIAN_RANGE_M = 20.0  # a D435 sees to about 10 m: a cloud mostly farther is not in metres
+# a D435's depth field of view (87 x 58 deg) reaches 48 deg off its optical axis in the corners,
+# a wide-angle depth camera's (120 x 120 deg) about 68: a cloud mostly farther off is in another
+# frame, whose z is not the camera's line of sight (a robot base's, z up, say)
+MAX_OFF_AXIS_DEG = 70.0
 MAX_APPLE_SPAN_M = 0.2  # the largest apples are about 110 mm across: a wider cloud holds more
 
 
@@ -890,8 +894,10 @@ def usable_points(points: np.ndarray) -> np.ndarray:
 
 def _require_camera_frame(points: np.ndarray) -> None:
     """Refuse a cloud whose points lie mostly beyond any depth camera's range (its unit is
-    not metres) or behind the camera (it is in another frame, a robot's base say): every point
-    would otherwise be dropped, the cloud reported as having too few points."""
+    not metres), behind the camera, or outside any depth camera's field of view
+    (``MAX_OFF_AXIS_DEG``: it is in another frame, a robot's base say): every point would
+    otherwise be dropped, the cloud reported as having too few points, or the pick made to
+    face the frame's origin."""
     finite = points[np.isfinite(points).all(axis=1)]
     if len(finite):
         with np.errstate(over="ignore"):  # a corrupt point at 1e300 m is inf here, as good as its value
@@ -903,6 +909,12 @@ def _require_camera_frame(points: np.ndarray) -> None:
         if depth <= 0:  # no pick could face a camera they are behind: the cloud is in another frame
             raise RegionsError(f"points lie a median {depth:.4g} m along the camera's z axis, not in front of it: "
                                f"coordinates must be in the camera's optical frame (x right, y down, z forward)")
+        off_axis = float(np.degrees(np.median(np.arctan2(np.hypot(finite[:, 0], finite[:, 1]), finite[:, 2]))))
+        if off_axis > MAX_OFF_AXIS_DEG:  # a pick facing the origin would face whatever stands there, not the camera
+            raise RegionsError(f"points lie a median {off_axis:.0f} deg off the camera's z axis, outside any depth "
+                               f"camera's field of view (a D435 sees 48 deg off it at most): coordinates must be in "
+                               f"the camera's optical frame with the camera at the origin (is it in a robot's base "
+                               f"frame?)")
 
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,

@@ -414,6 +414,21 @@ def test_a_cloud_behind_the_camera_is_refused_with_a_hint(tmp_path):
     assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
 
 
+def test_a_cloud_outside_any_cameras_view_is_refused(tmp_path):
+    # the same apple in a base frame with z up and the camera 0.8 m above the table (x = 0.5 m):
+    # it lies in front of the origin, 81 deg off the z axis, and regions picked it facing the
+    # base's origin, without a word
+    pts = sphere_view(0.04, n=3000)
+    base = np.stack([pts[:, 0] + 0.5, -pts[:, 1], 0.8 - pts[:, 2]], axis=1)
+    with pytest.raises(RegionsError, match=r"median 8\d deg off the camera's z axis, outside any depth camera's "
+                                           r"field of view .* \(is it in a robot's base frame\?\)$"):
+        label_cloud(base)
+    # the corner of a D435's depth view (48 deg off the axis) is still a camera's
+    corner = sphere_view(0.04, centre=(0.6 * np.tan(np.radians(43.5)), 0.6 * np.tan(np.radians(29.0)), 0.6), n=3000)
+    assert 47 < np.degrees(np.arctan2(np.hypot(*corner[:, :2].mean(0)), corner[:, 2].mean())) < 49
+    assert label_cloud(corner).pick.status == "ok"
+
+
 def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
     """A whole scene (the real D435 fixture's office, as the RealSense Viewer exports one) got a
     full-clearance pick on a wall without a word; it is still labelled, with a warning."""
