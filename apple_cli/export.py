@@ -180,7 +180,8 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             with ``camera_to_base``; without it, the ``base_frame`` the picks recorded (their
             calibration's), else ``base``.
         log: called with a line for each recording whose colour images cannot be read again
-            (moved since ``detect``): its frames go out without them.
+            (moved since ``detect``): its frames go out without them; and with
+            :func:`calibration_change_note`'s, when it has one.
 
     Returns:
         Message counts per topic.
@@ -205,6 +206,10 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     picks_read = {pick: read_pick(pick, ExportError) for info in frames.values() for _, pick in info["clouds"]
                   if pick.is_file()}
     names, recorded_matrix = (set(), None) if camera_to_base is not None else _recorded_base(picks_read)
+    if camera_to_base is not None and log is not None:
+        note = calibration_change_note(picks_read, camera_to_base)
+        if note:
+            log(note)
     if base_frame is None:
         if len(names) > 1:
             listed = ", ".join(sorted(n or "unnamed" for n in names))
@@ -315,6 +320,33 @@ def _recorded_base(docs: dict) -> tuple[set, np.ndarray | None]:
             matrices.add(None)  # a pick made without a calibration: no transform they all share
     shared = next(iter(matrices)) if len(matrices) == 1 else None
     return named, None if shared is None else np.array(shared, dtype=float)
+
+
+def calibration_change_note(docs: dict, camera_to_base: np.ndarray) -> str | None:
+    """What to say when the picks' base poses were recorded by another ``camera_to_base`` than
+    the one given to the export (a calibration redone since ``regions``): the export's base poses
+    then disagree with ``regions.csv``'s and the ``pick.json`` files'. None when they agree
+    (0.1 mm, 0.01 deg) or recorded none.
+
+    Args:
+        docs: the ``pick.json`` documents by path.
+        camera_to_base: the 4x4 given to the export.
+    """
+    given = np.asarray(camera_to_base, float)
+    moved, turned, changed = 0.0, 0.0, 0
+    recorded = [np.asarray(d["camera_to_base"], float) for d in docs.values() if "camera_to_base" in d]
+    for m in recorded:
+        shift = float(np.linalg.norm(m[:3, 3] - given[:3, 3]))
+        cos = (np.trace(m[:3, :3].T @ given[:3, :3]) - 1.0) / 2.0
+        angle = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        if shift > 1e-4 or angle > 0.01:
+            changed += 1
+            moved, turned = max(moved, shift), max(turned, angle)
+    if not changed:
+        return None
+    return (f"{changed} of {len(recorded)} pick(s) got their base poses from another camera_to_base in regions (up "
+            f"to {moved * 1e3:.1f} mm and {turned:.2f} deg from this --camera-to-base): the export's base poses follow "
+            f"this one, regions.csv's and the pick.json files' do not (rerun regions --camera-to-base to match)")
 
 
 def _transform_stamped(ts, stamp_ns: int, parent: str, child: str, matrix: np.ndarray):

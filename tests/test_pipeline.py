@@ -305,6 +305,29 @@ def test_mcap_frame_names(chain, tmp_path):
         assert r.exit_code == 2 and message in r.output, r.output
 
 
+def test_an_export_with_another_calibration_than_regions_used_says_so(chain, tmp_path):
+    # a calibration redone since regions: the export's base poses follow the new one, while
+    # regions.csv and the pick.json files keep the old; that went without a word
+    from conftest import DATA
+
+    from apple_cli.handeye import read_hand_eye
+
+    old, new = DATA / "easy_handeye2_eye_on_base.calib", tmp_path / "redone.json"
+    redone = read_hand_eye(old).matrix.copy()
+    redone[:3, 3] += [0.012, -0.016, 0.0]  # 20 mm away
+    new.write_text(json.dumps(redone.tolist()))
+    r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "reg"), "--camera-to-base",
+                                 str(old)])
+    assert r.exit_code == 0, r.output
+    n = len(list(csv.DictReader(open(tmp_path / "reg" / "regions.csv"))))
+    for calib, said in ((new, f"Warning: {n} of {n} pick(s) got their base poses from another camera_to_base in "
+                              "regions (up to 20.0 mm and 0.00 deg from this --camera-to-base)"), (old, None)):
+        r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(tmp_path / "reg"), "-o",
+                                     str(tmp_path / "r.mcap"), "--no-images", "--camera-to-base", str(calib)])
+        assert r.exit_code == 0, r.output
+        assert (said in r.stderr and "rerun regions --camera-to-base to match" in r.stderr) if said else not r.stderr
+
+
 def test_frame_names_from_the_calibration(chain, tmp_path):
     # an easy_handeye2 calibration names both frames: regions records the base's with its poses,
     # and export-mcap labels its messages with them; a flag still wins
