@@ -1096,6 +1096,41 @@ def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
     assert not (tmp_path / "m.safetensors").exists()
 
 
+def test_labels_of_several_classes_are_said_and_can_be_chosen(tmp_path):
+    """A YOLO dataset of apples and something else (leaves as class 1, say) trained and scored
+    every box as an apple without a word; --label-class keeps the apples."""
+    import json
+
+    from apple_cli.detect.train import load_dataset
+    from apple_cli.synth.scene import write_yolo_sample
+
+    write_yolo_sample(tmp_path / "data", 0, 3, 2, 4)
+    (label,) = (tmp_path / "data" / "labels").glob("*.txt")
+    apples = len(label.read_text().splitlines())
+    with open(label, "a") as fh:
+        fh.write("1 0.05 0.05 0.04 0.04\n1 0.95 0.05 0.04 0.04\n")
+    said = []
+    assert len(load_dataset(tmp_path / "data", notes=said)[0].boxes) == apples + 2
+    assert said == [f"{label.parent}: the labels hold 2 classes, 0 ({apples} boxes), 1 (2 boxes), all taken as apples "
+                    "(--label-class K keeps those of class K)"]
+    assert len(load_dataset(tmp_path / "data", [0], said)[0].boxes) == apples and len(said) == 1
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(tmp_path / "data"), "--img", "64"])
+    assert r.exit_code == 0 and r.stderr == f"Warning: {said[0]}\n", r.output
+    assert json.loads(r.stdout)["apples"] == apples + 2
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(tmp_path / "data"), "--img", "64", "--label-class", "0"])
+    assert r.exit_code == 0 and not r.stderr and json.loads(r.stdout)["apples"] == apples, r.output
+    r = CliRunner().invoke(cli, ["train-detector", str(tmp_path / "data"), "-o", str(tmp_path / "m.safetensors"),
+                                 "--epochs", "1", "--img", "64", "--init", "none", "--label-class", "0"])
+    assert r.exit_code == 0, r.output
+    record = json.loads((tmp_path / "m.json").read_text())
+    assert (record["boxes"], record["label_classes"], record["notes"]) == (apples, [0], [])
+    r = CliRunner().invoke(cli, ["train-detector", str(tmp_path / "data"), "-o", str(tmp_path / "n.safetensors"),
+                                 "--epochs", "1", "--img", "64", "--init", "none", "--label-class", "2"])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {label.parent}: no box of label class 2 (classes present: 0 ({apples} boxes), 1 (2 boxes))")
+    assert not (tmp_path / "n.safetensors").exists()
+
+
 def test_supervisely_objects_without_a_class_or_points(tmp_path):
     """evaluate-detector on a photo reads its Supervisely boxes: an object without its
     classTitle (a KeyError traceback before) or its points is named; a polygon counts by its

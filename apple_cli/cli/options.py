@@ -145,6 +145,12 @@ def model_options(f):
     return f
 
 
+label_class_option = click.option(
+    "--label-class", "label_class", multiple=True, type=click.IntRange(min=0), metavar="K",
+    help="YOLO labels: the class that is apples (repeat for several; default: every class, with a warning when "
+         "there are several).")
+
+
 def progress(iterable, label: str, length: int | None = None):
     """A progress bar on stderr (hidden when stderr is not a terminal, so logs and error
     output stay clean)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import FiniteFloatRange, net_size, progress
+from apple_cli.cli.options import FiniteFloatRange, label_class_option, net_size, progress
 from apple_cli.detect.train import MAX_SEED, train_detector
 
 
@@ -28,12 +28,13 @@ from apple_cli.detect.train import MAX_SEED, train_detector
               help="Leading cfg blocks kept fixed (default 9 from COCO, else 0).")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, MAX_SEED), help="Same seed, same model.")
 @click.option("--resume", is_flag=True, help="Continue from OUTPUT.ckpt.safetensors.")
-def command(data, output, cfg, init, epochs, img, batch, lr, anchors, freeze, seed, resume):
+@label_class_option
+def command(data, output, cfg, init, epochs, img, batch, lr, anchors, freeze, seed, resume, label_class):
     """Train on a YOLO-format folder (images/ + labels/*.txt, normalised cx cy w h, or polygons
     taken by their boxes), e.g. the output of `apple-suction synth DIR --format yolo`. A
     checkpoint is written after every epoch."""
     record = train_detector(data, output, cfg, init, epochs, img, batch, anchors, seed, lr, resume,
                             progress=lambda it, label: progress(it, label), log=lambda m: click.echo(m, err=True),
-                            freeze=freeze)
+                            freeze=freeze, label_classes=label_class or None)
     click.echo(f"trained {record['epochs']} epoch(s) on {record['images']} image(s) in {record['seconds']} s "
                f"-> {output}")

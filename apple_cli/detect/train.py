@@ -52,12 +52,18 @@ class Sample:
 
 
 def label_box(line: str) -> tuple[float, float, float, float]:
-    """The box of one row of a YOLO label file: ``class cx cy w h``, or a segmentation
-    polygon ``class x1 y1 x2 y2 x3 y3 ...`` (what segmentation datasets and exports hold),
-    taken by its bounding box, as Ultralytics does when it trains a detector on one.
+    """The box of one row of a YOLO label file (:func:`label_row`), without its class."""
+    return label_row(line)[1]
+
+
+def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
+    """The class and box of one row of a YOLO label file: ``class cx cy w h``, or a
+    segmentation polygon ``class x1 y1 x2 y2 x3 y3 ...`` (what segmentation datasets and
+    exports hold), taken by its bounding box, as Ultralytics does when it trains a detector on
+    one.
 
     Returns:
-        ``(cx, cy, w, h)``, normalised to the image size.
+        ``(class, (cx, cy, w, h))``, the box normalised to the image size.
 
     Raises:
         ValueError: another number of values (a polygon's would have been read as a box), a
@@ -76,29 +82,42 @@ def label_box(line: str) -> tuple[float, float, float, float]:
     if not all(0 <= v <= 1 for v in values):
         raise ValueError("values must be normalised to 0..1")
     if len(values) == 4:
-        return tuple(values)
+        return int(cls), tuple(values)
     xs, ys = values[0::2], values[1::2]
-    return ((min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2, max(xs) - min(xs), max(ys) - min(ys))
+    return int(cls), ((min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2, max(xs) - min(xs), max(ys) - min(ys))
 
 
-def load_dataset(folder: str | Path) -> list[Sample]:
+def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None = None) -> list[Sample]:
     """YOLO-format data: ``images/`` and ``labels/*.txt`` (class cx cy w h, normalised, or a
-    segmentation polygon: :func:`label_box`; every class is taken as apple), as
-    ``synth --format yolo`` writes; or a folder of ``synth`` recordings with their truth (the
-    first colour frame of each and its truth boxes).
+    segmentation polygon: :func:`label_row`), as ``synth --format yolo`` writes; or a folder of
+    ``synth`` recordings with their truth (the first colour frame of each and its truth boxes).
+
+    Args:
+        folder: the data.
+        label_classes: the label classes that are apples (None: every class is). A dataset of
+            several classes (apples and leaves, say) trains and scores a detector that calls
+            them all apples.
+        notes: where to say that the labels hold several classes, all taken as apples (None:
+            not said).
 
     Raises:
-        TrainError: no images, a label file that is not text or has bad rows.
+        TrainError: no images, a label file that is not text or has bad rows, ``label_classes``
+            of which no box has one, or ``label_classes`` for synth recordings (whose boxes are
+            all apples).
     """
     import cv2
 
     folder = Path(folder)
     img_dir, lab_dir = folder / "images", folder / "labels"
+    wanted = None if label_classes is None else {int(c) for c in label_classes}
     if not img_dir.is_dir() and any(folder.glob("scene_*.truth")):
+        if wanted is not None:
+            raise TrainError(f"{folder}: synth recordings have no label classes (their boxes are all apples)")
         return samples_from_synth(folder)
     if not img_dir.is_dir():
         raise TrainError(f"{folder}: no images/ folder (expected images/ and labels/, or synth recordings)")
     samples = []
+    counts: dict[int, int] = {}
     for img in sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
         lab = lab_dir / f"{img.stem}.txt"
         rows = []
@@ -110,9 +129,12 @@ def load_dataset(folder: str | Path) -> list[Sample]:
             for n, line in enumerate(text.splitlines(), 1):
                 if line.strip():
                     try:
-                        rows.append(label_box(line))
+                        cls, box = label_row(line)
                     except ValueError as exc:
                         raise TrainError(f"{lab}: line {n}: {exc}") from None
+                    counts[cls] = counts.get(cls, 0) + 1
+                    if wanted is None or cls in wanted:
+                        rows.append(box)
         shape, said = read_image(img, cv2.IMREAD_UNCHANGED)
         if shape is None:
             raise TrainError(unreadable(f"{img}: not a readable image", said))
@@ -121,6 +143,13 @@ def load_dataset(folder: str | Path) -> list[Sample]:
         samples.append(Sample(img, np.column_stack([b[:, :2] - b[:, 2:] / 2, b[:, :2] + b[:, 2:] / 2]), img.stem))
     if not samples:
         raise TrainError(f"{img_dir}: no images")
+    present = ", ".join(f"{c} ({counts[c]} boxes)" for c in sorted(counts)) or "none"
+    if wanted is not None and not wanted & set(counts):
+        raise TrainError(f"{lab_dir}: no box of label class {', '.join(map(str, sorted(wanted)))} (classes present: "
+                         f"{present})")
+    if wanted is None and len(counts) > 1 and notes is not None:
+        notes.append(f"{lab_dir}: the labels hold {len(counts)} classes, {present}, all taken as apples "
+                     "(--label-class K keeps those of class K)")
     return samples
 
 
@@ -386,7 +415,7 @@ def _resume_from(ckpt: Path, cfg_text: str, model: Darknet, opt: torch.optim.Opt
 def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None = None, init: str = "coco-tiny",
                    epochs: int = 30, img: int = 320, batch: int = 16, anchors: str = "auto", seed: int = 0,
                    lr: float = 1e-3, resume: bool = False, progress=None, max_images: int | None = None,
-                   log=None, freeze: int | None = None) -> dict:
+                   log=None, freeze: int | None = None, label_classes=None) -> dict:
     """Fine-tune a one-class YOLO and write ``OUTPUT`` (.safetensors or .weights) with its cfg
     beside it (``OUTPUT`` with suffix ``.cfg``) and a ``.json`` training record.
 
@@ -403,6 +432,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
         progress: a callable wrapping an iterable (a progress bar); ``log``: a callable for lines.
         freeze: blocks at the start of the cfg left as initialised (weights and BN statistics);
             default 9 (tiny's backbone up to stride 16) when starting from COCO, else 0.
+        label_classes: the label classes trained as apples (:func:`load_dataset`; None: every
+            class, and ``log`` is told when there are several).
 
     Returns:
         The training record (also written as JSON; no clock times in it, so a rerun writes the
@@ -434,7 +465,11 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
         base = Darknet(blocks, str(base_cfg))
     n_anchor = len(base.blocks[base.yolo_index[0]].ints("anchors")) // 2
     torch.manual_seed(seed)
-    samples = load_dataset(data)
+    notes: list[str] = []
+    samples = load_dataset(data, label_classes, notes)
+    for note in notes:
+        if log:
+            log(f"Warning: {note}")
     if max_images:
         samples = samples[:max_images]
     new_anchors = None
@@ -527,7 +562,9 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     record = {"data": str(data), "images": len(samples), "boxes": int(sum(len(s.boxes) for s in samples)),
               "cfg": str(base_cfg), "init": init, "tensors_initialised": copied, "epochs": epochs, "img": img,
               "batch": batch, "lr": lr, "seed": seed, "frozen_blocks": freeze, "anchors": None if new_anchors is None
-              else np.round(new_anchors).tolist(), "history": history}
+              else np.round(new_anchors).tolist(), "history": history,
+              "label_classes": None if label_classes is None else sorted({int(c) for c in label_classes}),
+              "notes": notes}
     if output.suffix == ".safetensors":
         save_safetensors(model, output, {"record": json.dumps(record)}, half=True)
     else:
