@@ -1004,6 +1004,18 @@ def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
         f"Error: {clouds}: a folder of {len(list(clouds.glob('*.ply')))} cloud(s), not a recording: regions reads "
         f"the folder, info each cloud (e.g. {first})"), r.output
     assert not any((tmp_path / name).exists() for name in "dfr")  # detect read no plot as a photo
+    # the other folders the toolkit writes or reads, given to info, are named too
+    from apple_cli.synth.scene import write_yolo_sample
+
+    write_yolo_sample(tmp_path / "yolo", 0, 3, 2, 4)
+    truth = ROOT / "sample_data" / "scene_0000.truth"
+    for folder, message in ((tmp_path / "yolo", "a YOLO dataset (images/, labels/), not a recording: train-detector "
+                                                "and evaluate-detector read it, detect its images/"),
+                            (tmp_path / "yolo" / "images", "a folder of 1 image(s), not a recording: detect reads it"),
+                            (truth, "the ground truth synth wrote beside a recording, not a recording: "
+                                    "evaluate-detect and evaluate-regions read it with its recording")):
+        r = CliRunner().invoke(cli, ["info", str(folder)])
+        assert r.exit_code == 1 and r.output.strip() == f"Error: {folder}: {message}", r.output
     mcap = tmp_path / "results.mcap"
     r = CliRunner().invoke(cli, ["export-mcap", str(out / "detect"), str(out / "regions"), "-o", str(mcap)])
     assert r.exit_code == 0, r.output
