@@ -480,6 +480,13 @@ def test_flags_of_the_other_kind_of_input_are_refused(tmp_path):
         r = CliRunner().invoke(cli, ["fit-force", *argv, "-o", str(tmp_path / "o")])
         assert r.exit_code == 2 and r.output.splitlines()[-1] == f"Error: {said}", r.output
     assert not (tmp_path / "o").exists()
+    # an ambient pressure for readings taken as gauge vacuum does nothing: said, the fit as without it
+    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "g"), "--ambient-kpa", "95"])
+    assert r.exit_code == 0 and r.stderr == ("Warning: --ambient-kpa 95 did nothing: the readings were taken as gauge "
+                                             "vacuum (give --absolute if they are absolute pressures)\n"), r.output
+    r = CliRunner().invoke(cli, ["fit-force", str(bag), "-o", str(tmp_path / "a"), "--pressure-unit", "hPa",
+                                 "--absolute", "--ambient-kpa", "100"])
+    assert r.exit_code == 0 and not r.stderr and "F = 92.99 p -0.257 N" in r.stdout, r.output
     from apple_cli.force import read_force_data
 
     with pytest.raises(ForceError, match=r"force_axis is for a recording, and this is a table$"):

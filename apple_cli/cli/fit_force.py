@@ -28,8 +28,9 @@ from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, fall
 @click.option("--absolute/--gauge", default=None,
               help="Readings are absolute pressure (vacuum = ambient - p), or gauge vacuum. Default: absolute for "
                    "sensor_msgs/FluidPressure (so the message defines it), gauge for CSV and Float topics.")
-@click.option("--ambient-kpa", default=101.325, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
-              help="Ambient pressure for --absolute (30-110 kPa: the atmosphere on the ground).")
+@click.option("--ambient-kpa", default=None, type=FiniteFloatRange(min=0, min_open=True),
+              help="Ambient pressure for absolute readings (30-110 kPa: the atmosphere on the ground; default "
+                   "101.325).")
 @click.option("--force-axis", type=click.Choice(["x", "y", "z", "norm"]), default=None,
               help="Recording: the wrench component used as the pull force (default: z).")
 @click.option("--mass-g", type=FiniteFloatRange(min=0, min_open=True), default=None,
@@ -41,7 +42,7 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     force topics; compare groups.
 
     Writes OUT/force_fit.json, OUT/force_fit.md, OUT/force_fit.png and OUT/force_box.png."""
-    problems = [("--ambient-kpa", ambient_problem(ambient_kpa)),
+    problems = [("--ambient-kpa", ambient_problem(ambient_kpa) if ambient_kpa is not None else None),
                 ("--mass-g", size_problem("weight_g", mass_g) if mass_g is not None else None)]
     for flag, problem in problems:
         if problem:
@@ -65,6 +66,9 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
         click.echo(f"{f.group}: F = {f.slope:.2f} p {f.intercept:+.3f} N (R^2 {f.r2:.4f}, n {f.n})")
     if "hold" in doc:
         click.echo(hold_summary(doc["hold"]))
-    for note in samples.warnings + falling_force_notes(fits, samples.absolute, samples.pull_axis):
+    unused = [] if ambient_kpa is None or samples.absolute else [
+        f"--ambient-kpa {ambient_kpa:g} did nothing: the readings were taken as gauge vacuum (give --absolute if "
+        "they are absolute pressures)"]
+    for note in unused + samples.warnings + falling_force_notes(fits, samples.absolute, samples.pull_axis):
         warn(note)
 
