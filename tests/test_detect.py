@@ -356,6 +356,16 @@ def test_plain_image_gives_boxes_and_masks(tmp_path):
     got = rows(out)
     assert all(r["cloud"] == "" and r["n_points"] == "0" for r in got)
     assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
+    # a recording's flags do nothing for an image: said (they looked applied), the same boxes
+    r = CliRunner().invoke(cli, ["detect", str(photo), "-o", str(tmp_path / "f"), "--detector", "color", "--fuse",
+                                 "3", "--min-depth-mm", "500", "--color-topic", "/c"])
+    assert r.exit_code == 0 and r.stderr == ("Warning: --fuse, --min-depth-mm, --color-topic did nothing: the inputs "
+                                             "are images, which have one frame and no depth\n"), r.output
+    assert rows(tmp_path / "f") == got
+    # beside a recording they are its flags: nothing said
+    r = CliRunner().invoke(cli, ["detect", str(photo), str(FIXTURE), "-o", str(tmp_path / "g"), "--detector",
+                                 "color", "--fuse", "2"])
+    assert r.exit_code == 0 and "did nothing" not in r.stderr, r.output
 
 
 def test_the_colour_detector_on_an_image_without_colour_says_so(tmp_path, synth_noisy):

@@ -10,6 +10,25 @@ from apple_cli.cli.options import (FiniteFloatRange, batch_options, finish_batch
 from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_warning
 
 MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a millimetre flag
+# what only a recording has: frames, depth and topics (an image has one frame and no depth)
+RECORDING_PARAMS = ("frames", "every", "fuse", "min_depth_mm", "max_depth_mm", "camera", "color_topic", "depth_topic",
+                    "color_info_topic", "depth_info_topic")
+
+
+def _unused_on_images(inputs) -> str | None:
+    """A warning when every input is an image and flags that only a recording has were given:
+    they did nothing."""
+    from click.core import ParameterSource
+
+    from apple_cli.detect.stage import IMAGE_SUFFIXES, expand_photo_folders
+
+    ctx = click.get_current_context()
+    given = [f"--{p.replace('_', '-')}" for p in RECORDING_PARAMS
+             if ctx.get_parameter_source(p) not in (ParameterSource.DEFAULT, None)]
+    expanded = expand_photo_folders(inputs)
+    if not given or not expanded or not all(x.lower().endswith(IMAGE_SUFFIXES) for x in expanded):
+        return None
+    return f"{', '.join(given)} did nothing: the inputs are images, which have one frame and no depth"
 
 
 @click.command("detect")
@@ -41,6 +60,8 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
         raise click.BadParameter("must be below --max-depth-mm", param_hint="--min-depth-mm")
     opts = DetectOptions(detector, cfg, weights, conf, class_id, img_size, frames[0], frames[1], every, fuse,
                          min_depth_mm / 1000.0, max_depth_mm / 1000.0)
+    if said := _unused_on_images(inputs):
+        warn(said)
     results, failures = detect_batch(inputs, output, opts, topic_overrides(topics), jobs, dask, force, progress)
     done = [r for r in results if r is not None]
     for r in done:
