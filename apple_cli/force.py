@@ -534,8 +534,8 @@ def read_force_data(path: str | Path, **kwargs) -> ForceData:
     table = is_force_table(p)
     wrong = misplaced_force_settings(p, **kwargs)
     if wrong:
-        raise ForceError(f"{p}: {', '.join(wrong)} {'is' if len(wrong) == 1 else 'are'} for "
-                         f"{'a recording' if table else 'a CSV table'}, and this is {'a table' if table else 'a recording'}")
+        kind, other = ("a table", "a recording") if table else ("a recording", "a CSV table")
+        raise ForceError(f"{p}: {', '.join(wrong)} {'is' if len(wrong) == 1 else 'are'} for {other}, and this is {kind}")
     shared = ("pressure_unit", "absolute", "ambient_kpa", "force_unit")
     keys = TABLE_ONLY + shared if table else RECORDING_ONLY + shared
     reader = read_force_table if table else read_force_recording
@@ -686,11 +686,13 @@ def compare_fits(data: ForceData, fits: list[LineFit]) -> list[dict]:
 
 
 def falling_force_notes(fits: list[LineFit], absolute: bool = False, pull_axis: str | None = None) -> list[str]:
-    """One note per group whose force falls as the vacuum rises.
+    """One note per group whose force falls as the vacuum rises, or stays the same.
 
     A suction cup pulls harder the deeper the vacuum, so a negative slope means the pressure
     was read the wrong way round; the usual cause is an absolute-pressure sensor (the real
-    rig's, in hPa) read as vacuum. Such a fit holds nothing (``pressure_for`` is NaN).
+    rig's, in hPa) read as vacuum. A force that never changes (every reading 0 N, say) is a
+    cup that held nothing or the wrong readings, whichever way the pressure is read. Such a fit
+    holds nothing (``pressure_for`` is NaN).
 
     Args:
         fits: the groups' fits.
@@ -704,13 +706,20 @@ def falling_force_notes(fits: list[LineFit], absolute: bool = False, pull_axis: 
         The notes, one per falling group, in the order of ``fits``.
     """
     if pull_axis:
-        why = f"the force was read on a side axis of the wrench: give --force-axis {pull_axis} before judging the pressure"
+        why = (f"the force was read on a side axis of the wrench: give --force-axis {pull_axis} before judging the "
+               "pressure")
     elif absolute:
         why = "the readings were taken as absolute pressure: a vacuum (gauge) sensor needs --gauge"
     else:
         why = "the readings were taken as vacuum: an absolute-pressure sensor needs --absolute"
-    return [f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); {why}"
-            for f in fits if f.slope <= 0]
+    out = []
+    for f in fits:
+        if not math.isfinite(f.r2):  # every reading the same (R^2 has no variance to explain): nothing to turn round
+            out.append(f"group {f.group}: the force stays at {f.intercept:.4g} N whatever the vacuum: the cup held "
+                       "nothing, or these are not the pull's readings (check the force column or topic)")
+        elif f.slope <= 0:
+            out.append(f"group {f.group}: the force falls as the vacuum rises (slope {f.slope:.2f} N/MPa); {why}")
+    return out
 
 
 def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,

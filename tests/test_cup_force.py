@@ -504,7 +504,8 @@ def test_a_pull_read_as_negative_force_is_the_same_line(tmp_path):
     r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o")])
     assert r.exit_code == 0 and not r.stderr, r.output
     doc = json.loads((tmp_path / "o" / "force_fit.json").read_text())
-    assert doc["groups"][0]["slope_n_per_mpa"] == pytest.approx(50) and doc["groups"][0]["intercept_n"] == pytest.approx(-0.5)
+    g = doc["groups"][0]
+    assert g["slope_n_per_mpa"] == pytest.approx(50) and g["intercept_n"] == pytest.approx(-0.5)
     assert doc["notes"] == ["the 'force_n' readings are negative (down to -3.75 N), as a sensor that shows tension so "
                             "reads a pull: force taken as -F"]
     # now a pressure read the wrong way round is still said to be so
@@ -515,6 +516,15 @@ def test_a_pull_read_as_negative_force_is_the_same_line(tmp_path):
     assert to_pull_force_n([0.5, -1.0, -4.0]).tolist() == [0.5, -1.0, -4.0]
     assert to_pull_force_n([-0.51, 0.2, 5.35]).tolist() == [-0.51, 0.2, 5.35]  # the real rig's z range
     assert to_pull_force_n([-0.04, 0.0]).tolist() == [-0.04, 0.0]
+    # a force that never changes (a cup that held nothing, the wrong column) is no pressure read the
+    # wrong way round: the warning named --absolute for all zeros
+    for value in (0, 2):
+        flat = tmp_path / f"flat{value}.csv"
+        flat.write_text("vacuum_kpa,force_n\n" + "".join(f"{k},{value}\n" for k in range(20, 60, 10)))
+        r = CliRunner().invoke(cli, ["fit-force", str(flat), "-o", str(tmp_path / f"f{value}")])
+        assert r.exit_code == 0 and r.stderr == (
+            f"Warning: group all: the force stays at {value} N whatever the vacuum: the cup held nothing, or these "
+            "are not the pull's readings (check the force column or topic)\n"), r.output
 
 
 def test_pressure_samples_in_a_pause_of_the_force_topic_are_left_out(tmp_path):
