@@ -993,6 +993,10 @@ def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
                      ["fit-force", str(out / stage), "-o", str(tmp_path / "f")]):
             r = CliRunner().invoke(cli, argv)
             assert r.exit_code == 1 and r.output.strip() == f"Error: {out / stage}: {message}", (argv, r.output)
+    r = CliRunner().invoke(cli, ["evaluate-detect", str(out / "regions")])  # before: camera.json: no such file
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {out / 'regions'}: a regions output folder (regions.csv), not a detect output: report and "
+        "export-mcap read it"), r.output
     r = CliRunner().invoke(cli, ["regions", str(out / "regions"), "-o", str(tmp_path / "r")])
     assert r.exit_code == 1 and r.output.strip() == (
         f"Error: {out / 'regions'}: a regions output folder (regions.csv), no clouds to label: report and export-mcap "
@@ -1012,8 +1016,8 @@ def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
     for folder, message in ((tmp_path / "yolo", "a YOLO dataset (images/, labels/), not a recording: train-detector "
                                                 "and evaluate-detector read it, detect its images/"),
                             (tmp_path / "yolo" / "images", "a folder of 1 image(s), not a recording: detect reads it"),
-                            (truth, "the ground truth synth wrote beside a recording, not a recording: "
-                                    "evaluate-detect and evaluate-regions read it with its recording")):
+                            (truth, "synth's ground truth, not a recording: evaluate-detect and evaluate-regions "
+                                    "read it beside its recording")):
         r = CliRunner().invoke(cli, ["info", str(folder)])
         assert r.exit_code == 1 and r.output.strip() == f"Error: {folder}: {message}", r.output
     mcap = tmp_path / "results.mcap"

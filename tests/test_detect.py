@@ -66,7 +66,7 @@ def test_synth_truth_folders_among_the_inputs_are_skipped(synth_noisy, tmp_path)
     assert not (tmp_path / "x").exists()
     # from Python, detect_batch does not take it for a folder of photos either: the reader refuses it
     results, failures = detect_batch([src / "scene_0000.truth"], tmp_path / "lib", DetectOptions(detector="color"))
-    assert len(failures) == 1 and "not a rosbag2 recording" in failures[0].message, failures
+    assert len(failures) == 1 and "synth's ground truth, not a recording" in failures[0].message, failures
 
 
 def test_a_rerun_leaves_no_files_of_the_last_one(tmp_path):

@@ -708,12 +708,18 @@ def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectEr
         error: the exception class to raise.
 
     Raises:
-        error: unreadable, not JSON, no such object of recordings, or intrinsics that do not read.
+        error: no detect output, unreadable, not JSON, no such object of recordings, or
+            intrinsics that do not read.
     """
     from apple_cli.camera import Intrinsics
     from apple_cli.fileio import content_errors, read_json
 
     path = Path(folder) / "camera.json"
+    if not path.exists() and not (Path(folder) / "detections.csv").exists():  # no detect output at all
+        from apple_cli.report import stage_folder_note
+
+        said = stage_folder_note(folder, "not a detect output")
+        raise error(f"{folder}: {said}" if said else f"{folder}: not a detect output (no camera.json or detections.csv)")
     recordings = read_json(path, error).get("recordings")
     if not (isinstance(recordings, dict)
             and all(isinstance(c, dict) and isinstance(c.get("path"), str) for c in recordings.values())):

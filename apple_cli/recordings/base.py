@@ -122,8 +122,8 @@ def _folder_problem(path: Path) -> str:
         if (note := stage_folder_note(path)) is not None:
             return f"{path}: {note}"
         if is_truth_folder(path):
-            return (f"{path}: the ground truth synth wrote beside a recording, not a recording: evaluate-detect and "
-                    f"evaluate-regions read it with its recording")
+            return (f"{path}: synth's ground truth, not a recording: evaluate-detect and evaluate-regions read it "
+                    f"beside its recording")
         if (path / "images").is_dir() and (path / "labels").is_dir():
             return (f"{path}: a YOLO dataset (images/, labels/), not a recording: train-detector and "
                     f"evaluate-detector read it, detect its images/")
