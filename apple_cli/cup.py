@@ -200,6 +200,11 @@ def _at_image_edge(row: dict, camera: dict) -> bool:
             or row["y2"] >= height - EDGE_PX)
 
 
+# the units a size given in g or mm may really be in, metric first, then US customary (a US
+# packhouse weighs in pounds and measures in inches): 2.75 read as mm is 69.85 mm in inches
+_OTHER_SIZE_UNITS = {"g": (("kg", 1000.0), ("lb", 453.59237)), "mm": (("cm", 10.0), ("inches", 25.4), ("m", 1000.0))}
+
+
 def size_problem(name: str, value: float) -> str | None:
     """Why a size cannot be an apple's, or None.
 
@@ -208,17 +213,20 @@ def size_problem(name: str, value: float) -> str | None:
         value: the size, in the unit the name ends in.
 
     Returns:
-        None within ``_PLAUSIBLE``; else a message that names the unit the value looks like
-        (0.32 g is 320 g in kg, 3.5 mm is 35 mm in cm), or asks which it is in.
+        None within ``_PLAUSIBLE``; else a message that names each unit the value looks like
+        (0.32 g is 320 g in kg, 145.1 g in lb; 2.75 mm is 27.5 mm in cm, 69.85 mm in inches),
+        or asks which it is in.
     """
     lo, hi = _PLAUSIBLE[name]
     if lo <= value <= hi:
         return None
     unit = name.rsplit("_", 1)[1]
     problem = f"{value:g} {unit} is no apple's ({lo:g}-{hi:g} {unit})"
-    for other, factor in ((("kg", 1000.0),) if unit == "g" else (("cm", 10.0), ("m", 1000.0))):
-        if lo <= value * factor <= hi:
-            return f"{problem}: in {other} it would be {value * factor:g} {unit}"
+    looks = [(other, value * factor) for other, factor in _OTHER_SIZE_UNITS[unit] if lo <= value * factor <= hi]
+    if looks:
+        (first, size), *rest = looks
+        return (f"{problem}: in {first} it would be {size:.4g} {unit}"
+                + "".join(f", in {other} {size:.4g} {unit}" for other, size in rest))
     return f"{problem}; is it in another unit?"
 
 

@@ -67,9 +67,9 @@ def test_real_caliper_table_uses_latest_diameter():
     (read_measurements, CupError, "weight_g,diameter_mm\n100,abc\n", "not a number"),
     # centimetres and kilograms in the millimetre and gram columns: absurd cups, said at once
     (read_measurements, CupError, "diameter_mm\n7.5\n8.1\n",
-     r"diameter_mm row 2: 7\.5 mm is no apple's \(20-200 mm\): in cm it would be 75 mm$"),
+     r"diameter_mm row 2: 7\.5 mm is no apple's \(20-200 mm\): in cm it would be 75 mm, in inches 190\.5 mm$"),
     (read_measurements, CupError, "weight_g,radius_mm\n250,36\n0.3,35\n",
-     r"weight_g row 3: 0\.3 g is no apple's \(5-2000 g\): in kg it would be 300 g$"),
+     r"weight_g row 3: 0\.3 g is no apple's \(5-2000 g\): in kg it would be 300 g, in lb 136\.1 g$"),
     (read_measurements, CupError, "radius_mm\n350\n", r"radius_mm row 2: 350 mm is no apple's \(10-100 mm\); is it in "
                                                        r"another unit\?$"),
     (read_measurements, CupError, "colour,shape\nred,round\n", "no weight_g"),
@@ -692,9 +692,9 @@ def test_a_density_in_another_unit_is_refused(tmp_path):
 
 def test_sizing_flags_in_another_unit_are_refused(tmp_path):
     # --max-weight-g 0.32 (kg) sized a 0.32 mm port and --mass-g 0.3 a hold at no vacuum, without a word
-    cases = (("design-cup", "--max-weight-g", "0.32", "0.32 g is no apple's (5-2000 g): in kg it would be 320 g"),
-             ("design-cup", "--min-radius-mm", "3.5", "3.5 mm is no apple's (10-100 mm): in cm it would be 35 mm"),
-             ("fit-force", "--mass-g", "0.3", "0.3 g is no apple's (5-2000 g): in kg it would be 300 g"))
+    cases = (("design-cup", "--max-weight-g", "0.32", "0.32 g is no apple's (5-2000 g): in kg it would be 320 g, in lb 145.1 g"),
+             ("design-cup", "--min-radius-mm", "3.5", "3.5 mm is no apple's (10-100 mm): in cm it would be 35 mm, in inches 88.9 mm"),
+             ("fit-force", "--mass-g", "0.3", "0.3 g is no apple's (5-2000 g): in kg it would be 300 g, in lb 136.1 g"))
     for command, flag, value, said in cases:
         data = [str(PULL_TEST)] if command == "fit-force" else []
         r = CliRunner().invoke(cli, [command, *data, "-o", str(tmp_path / "o"), flag, value])
