@@ -170,7 +170,7 @@ def read_json(path: str | os.PathLike, error: type[Exception]) -> dict:
         error: unreadable, not UTF-8 JSON, or not an object.
     """
     try:
-        doc = json.loads(Path(path).read_text(encoding="utf-8"))
+        doc = json.loads(Path(path).read_text(encoding="utf-8-sig"))
     except (OSError, ValueError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
         raise error(f"{path}: not a readable JSON file ({exc})") from None
     if not isinstance(doc, dict):

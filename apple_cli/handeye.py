@@ -171,7 +171,7 @@ def read_hand_eye(path: str | Path) -> HandEye:
         elif p.suffix.lower() in YAML_SUFFIXES:
             calibration = _parse(_read_yaml(p))
         else:
-            calibration = _parse(json.loads(p.read_text(encoding="utf-8")))
+            calibration = _parse(json.loads(p.read_text(encoding="utf-8-sig")))
         m = np.asarray(calibration.matrix, dtype=float)
     except HandEyeError as exc:
         raise HandEyeError(f"{p}: {exc}") from None

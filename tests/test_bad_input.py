@@ -1147,6 +1147,30 @@ def test_labels_of_several_classes_are_said_and_can_be_chosen(tmp_path):
     assert not (tmp_path / "n.safetensors").exists()
 
 
+def test_text_files_saved_with_a_byte_order_mark_read_as_without(tmp_path):
+    """Windows editors may save UTF-8 with a byte-order mark: a calibration JSON, a Darknet cfg
+    or a YOLO label file so saved was refused (`Unexpected UTF-8 BOM`, `got '\\ufeff[net]'`,
+    `expected 'class cx cy w h'`), as CSV tables already were not."""
+    from apple_cli.detect.darknet import parse_cfg
+    from apple_cli.detect.train import load_dataset
+    from apple_cli.handeye import read_hand_eye
+    from apple_cli.synth.scene import write_yolo_sample
+
+    bom = b"\xef\xbb\xbf"
+    calibration = tmp_path / "hand_eye.json"
+    calibration.write_bytes(bom + b'{"translation": [0.45, 0.0, 0.8], "rotation": [1.0, 0.0, 0.0, 0.0]}')
+    np.testing.assert_array_equal(read_hand_eye(calibration).matrix[:3, 3], [0.45, 0.0, 0.8])
+    cfg = ROOT / "weights" / "apple-yolov3-tiny.cfg"
+    (tmp_path / "bom.cfg").write_bytes(bom + cfg.read_bytes())
+    assert [(b.kind, b.options) for b in parse_cfg(tmp_path / "bom.cfg")] == \
+        [(b.kind, b.options) for b in parse_cfg(cfg)]
+    write_yolo_sample(tmp_path / "data", 0, 3, 2, 4)
+    (label,) = (tmp_path / "data" / "labels").glob("*.txt")
+    boxes = load_dataset(tmp_path / "data")[0].boxes
+    label.write_bytes(bom + label.read_bytes())
+    np.testing.assert_array_equal(load_dataset(tmp_path / "data")[0].boxes, boxes)
+
+
 def test_supervisely_objects_without_a_class_or_points(tmp_path):
     """evaluate-detector on a photo reads its Supervisely boxes: an object without its
     classTitle (a KeyError traceback before) or its points is named; a polygon counts by its

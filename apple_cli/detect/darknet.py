@@ -73,7 +73,7 @@ def parse_cfg(path: str | os.PathLike) -> list[Block]:
     try:
         if p.stat().st_size > MAX_CFG_BYTES:
             raise DarknetError(f"{p}: {p.stat().st_size} bytes is too large for a cfg")
-        text = p.read_text(encoding="utf-8")
+        text = p.read_text(encoding="utf-8-sig")
     except (OSError, UnicodeDecodeError) as exc:
         raise DarknetError(f"{p}: cannot read cfg ({exc.__class__.__name__}: {exc})") from None
     return parse_cfg_text(text, str(p))

@@ -123,7 +123,7 @@ def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None
         rows = []
         if lab.is_file():
             try:
-                text = lab.read_text(encoding="utf-8")
+                text = lab.read_text(encoding="utf-8-sig")
             except UnicodeDecodeError as exc:
                 raise TrainError(f"{lab}: not a text label file ({exc.reason} at byte {exc.start})") from None
             for n, line in enumerate(text.splitlines(), 1):

@@ -67,7 +67,7 @@ def class_names(cfg: str | os.PathLike, num_classes: int) -> list[str] | None:
     candidates = [cfg.with_suffix(".names")] + sorted(cfg.parent.glob("*.names"))
     for c in candidates:
         if c.is_file():
-            names = [x.strip() for x in c.read_text(encoding="utf-8", errors="replace").splitlines() if x.strip()]
+            names = [x.strip() for x in c.read_text(encoding="utf-8-sig", errors="replace").splitlines() if x.strip()]
             if len(names) == num_classes:
                 return names
     return None
