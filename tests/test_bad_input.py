@@ -1169,6 +1169,15 @@ def test_text_files_saved_with_a_byte_order_mark_read_as_without(tmp_path):
     boxes = load_dataset(tmp_path / "data")[0].boxes
     label.write_bytes(bom + label.read_bytes())
     np.testing.assert_array_equal(load_dataset(tmp_path / "data")[0].boxes, boxes)
+    # train-detector read its cfg on its own: a BOM was refused and bytes that are not UTF-8 were a
+    # UnicodeDecodeError traceback
+    (tmp_path / "binary.cfg").write_bytes(b"\xff\xfe\x00junk")
+    for name, code in (("bom.cfg", 0), ("binary.cfg", 1)):
+        r = CliRunner().invoke(cli, ["train-detector", str(tmp_path / "data"), "-o", str(tmp_path / "m.safetensors"),
+                                     "--cfg", str(tmp_path / name), "--epochs", "1", "--img", "64", "--init", "none"])
+        assert r.exit_code == code and (code == 0 or r.output.strip() == (
+            f"Error: {tmp_path / name}: cannot read cfg (UnicodeDecodeError: 'utf-8' codec can't decode byte 0xff in "
+            "position 0: invalid start byte)")), r.output
 
 
 def test_supervisely_objects_without_a_class_or_points(tmp_path):

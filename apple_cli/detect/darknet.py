@@ -62,6 +62,21 @@ class Block:
         return value
 
 
+def read_cfg_text(path: str | os.PathLike) -> str:
+    """The text of a Darknet cfg (a UTF-8 byte-order mark, as Windows editors save, skipped).
+
+    Raises:
+        DarknetError: unreadable, not UTF-8, or too large for a cfg.
+    """
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_CFG_BYTES:
+            raise DarknetError(f"{p}: {p.stat().st_size} bytes is too large for a cfg")
+        return p.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DarknetError(f"{p}: cannot read cfg ({exc.__class__.__name__}: {exc})") from None
+
+
 def parse_cfg(path: str | os.PathLike) -> list[Block]:
     """Parse a Darknet cfg into blocks (comments and blank lines dropped).
 
@@ -69,14 +84,7 @@ def parse_cfg(path: str | os.PathLike) -> list[Block]:
         DarknetError: unreadable, too large, a line outside a section, an unknown section, or
             no [net] block first.
     """
-    p = Path(path)
-    try:
-        if p.stat().st_size > MAX_CFG_BYTES:
-            raise DarknetError(f"{p}: {p.stat().st_size} bytes is too large for a cfg")
-        text = p.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DarknetError(f"{p}: cannot read cfg ({exc.__class__.__name__}: {exc})") from None
-    return parse_cfg_text(text, str(p))
+    return parse_cfg_text(read_cfg_text(path), str(path))
 
 
 def parse_cfg_text(text: str, name: str = "cfg") -> list[Block]:

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_darknet_weights
+from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_cfg_text, read_darknet_weights
 from apple_cli.detect.stage import IMAGE_SUFFIXES, net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
@@ -459,7 +459,7 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
     if output.suffix not in (".safetensors", ".weights"):
         raise TrainError(f"{output}: the model file must end in .safetensors or .weights")
     base_cfg = Path(cfg) if cfg else WEIGHTS_DIR / "yolov3-tiny.cfg"
-    text = base_cfg.read_text()
+    text = read_cfg_text(base_cfg)
     blocks = parse_cfg_text(text, str(base_cfg))
     with torch.device("meta"):  # building it names the cfg's errors; no weights drawn or stored
         base = Darknet(blocks, str(base_cfg))
