@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -259,12 +260,17 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
                 said += [f"- {row['cloud']}: {text}" for text in read_pick(pick, ReportError).get("warnings", [])]
         if said:
             lines += ["", f"Warnings ({reg}):"] + said
+    labelled = _cups_labelled(outputs.regions)
     for cup in outputs.cup:
         path = cup / "cup_design.json"
         with content_errors(path, ReportError):
             rec = read_json(path, ReportError)["recommended"]
             port, rim, lip = (float(rec[k]) for k in ("port_diameter_mm", "rim_diameter_mm", "curvature_radius_mm"))
         lines += ["", f"Cup recommendation ({cup}): port d_s {port:g} mm, rim D_s {rim:g} mm, lip R_vs {lip:g} mm."]
+        # the labels hold for the cup regions was given: another cup seals elsewhere
+        lines += [f"- {reg} labelled for a rim of {d:g} mm and a lip of {r:g} mm, not this cup's: rerun regions "
+                  f"--cup-diameter-mm {rim:g} --cup-curvature-mm {lip:g} for its seals and picks"
+                  for reg, (d, r) in labelled.items() if not (math.isclose(d, rim) and math.isclose(r, lip))]
     for force in outputs.force:
         path = force / "force_fit.json"
         with content_errors(path, ReportError):
@@ -276,6 +282,26 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
         lines += [f"- {group}: F = {slope:.2f} p {intercept:+.3f} N, R^2 {r2:.4f}" for group, slope, intercept, r2 in groups]
         lines += hold
     return lines
+
+
+def _cups_labelled(regions_dirs) -> dict[Path, tuple[float, float]]:
+    """The cup (rim diameter, lip curvature radius; mm) each regions folder labelled for, from
+    its first ``pick.json`` (one run labels for one cup); folders without one are left out.
+
+    Raises:
+        ReportError: a ``pick.json`` without its cup.
+    """
+    from apple_cli.fileio import content_errors
+    from apple_cli.pipeline import read_pick
+
+    cups = {}
+    for reg in regions_dirs:
+        pick = next(iter(sorted(reg.glob("*.pick.json"))), None)
+        if pick is not None:
+            with content_errors(pick, ReportError):
+                cup = read_pick(pick, ReportError)["cup"]
+                cups[reg] = (float(cup["diameter_mm"]), float(cup["curvature_mm"]))
+    return cups
 
 
 def _markdown(rows, notes: list[str], figures, out: Path) -> str:

@@ -427,6 +427,18 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
     rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
     assert f"port d_s {rec['port_diameter_mm']:g} mm" in md
     assert (tmp_path / "figures" / "scene_0000.png").read_bytes()[:4] == b"\x89PNG"
+    assert "not this cup's" not in md  # regions labelled for the recommended cup
+    # labels made for another lip than the recommended one hold for that lip only: said, with the flags
+    other = rec["curvature_radius_mm"] + 10
+    r = CliRunner().invoke(cli, ["regions", str(chain / "detect"), "-o", str(tmp_path / "r2"), "--cup-curvature-mm",
+                                 str(other)])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["report", str(chain / "detect"), str(tmp_path / "r2"), str(chain / "cup"), "-o",
+                                 str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0, r.output
+    assert (f"- {tmp_path / 'r2'} labelled for a rim of {rec['rim_diameter_mm']:g} mm and a lip of {other:g} mm, not "
+            f"this cup's: rerun regions --cup-diameter-mm {rec['rim_diameter_mm']:g} --cup-curvature-mm "
+            f"{rec['curvature_radius_mm']:g} for its seals and picks") in (tmp_path / "rep" / "summary.md").read_text()
 
 
 def test_report_summarises_clouds_labelled_without_their_detect_output(chain, tmp_path):
