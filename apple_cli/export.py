@@ -331,10 +331,23 @@ def calibration_change_note(docs: dict, camera_to_base: np.ndarray) -> str | Non
     Args:
         docs: the ``pick.json`` documents by path.
         camera_to_base: the 4x4 given to the export.
+
+    Returns:
+        The note, or None.
+
+    Raises:
+        ExportError: a recorded ``camera_to_base`` that is not a rigid 4x4 (the file named).
     """
+    from apple_cli.camera import rigid_transform_problem
+
     given = np.asarray(camera_to_base, float)
     moved, turned, changed = 0.0, 0.0, 0
-    recorded = [np.asarray(d["camera_to_base"], float) for d in docs.values() if "camera_to_base" in d]
+    recorded = []
+    for pick, doc in docs.items():
+        if "camera_to_base" in doc:
+            if problem := rigid_transform_problem(doc["camera_to_base"]):
+                raise ExportError(f"{pick}: camera_to_base: {problem}")
+            recorded.append(np.asarray(doc["camera_to_base"], float))
     for m in recorded:
         shift = float(np.linalg.norm(m[:3, 3] - given[:3, 3]))
         cos = (np.trace(m[:3, :3].T @ given[:3, :3]) - 1.0) / 2.0

@@ -326,6 +326,14 @@ def test_an_export_with_another_calibration_than_regions_used_says_so(chain, tmp
                                      str(tmp_path / "r.mcap"), "--no-images", "--camera-to-base", str(calib)])
         assert r.exit_code == 0, r.output
         assert (said in r.stderr and "rerun regions --camera-to-base to match" in r.stderr) if said else not r.stderr
+    # a pick.json whose recorded transform is damaged is named, as without --camera-to-base (not a traceback)
+    pick = sorted((tmp_path / "reg").glob("*.pick.json"))[0]
+    doc = json.loads(pick.read_text())
+    doc["camera_to_base"] = "oops"
+    pick.write_text(json.dumps(doc))
+    r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(tmp_path / "reg"), "-o",
+                                 str(tmp_path / "r.mcap"), "--no-images", "--camera-to-base", str(new)])
+    assert r.exit_code == 1 and r.output.strip().startswith(f"Error: {pick}: camera_to_base: not a matrix"), r.output
 
 
 def test_frame_names_from_the_calibration(chain, tmp_path):
