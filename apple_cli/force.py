@@ -118,6 +118,16 @@ def ambient_problem(ambient_kpa: float) -> str | None:
     return problem
 
 
+def shown_negative(values: np.ndarray, noise: float) -> bool:
+    """Whether readings show their quantity as negative (a sensor's sign convention): some lie
+    below ``-noise``, and their positive part is at most a tenth of their negative one (noise
+    about the sensor's zero)."""
+    if not len(values):
+        return False
+    lo, hi = float(values.min()), float(values.max())
+    return lo < -noise and hi <= -0.1 * lo
+
+
 def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325,
                   source: str = "pressure", notes: list[str] | None = None) -> np.ndarray:
     """Convert pressure readings to vacuum in MPa.
@@ -155,13 +165,13 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
         raise ForceError(f"{source}: the {'absolute pressure' if absolute else 'pressure'} reaches {worst:.4g} MPa "
                          f"with the readings taken as {UNIT_NAMES.get(key, unit)}, more than {limit:g} MPa: they "
                          f"are in another unit (give --pressure-unit, or a suffix such as _kpa on the column)")
-    lo, hi = (float(p.min()), float(p.max())) if len(p) else (0.0, 0.0)
+    lo = float(p.min()) if len(p) else 0.0
     if absolute:
         if lo < -NEGATIVE_NOISE_MPA:
             raise ForceError(f"{source}: absolute pressures go down to {lo * 1e3:.4g} kPa, below a perfect vacuum: "
                              "they are gauge readings (leave out --absolute)")
         return ambient_kpa * 1e-3 - p
-    if lo < -NEGATIVE_NOISE_MPA and hi <= -0.1 * lo:
+    if shown_negative(p, NEGATIVE_NOISE_MPA):
         if notes is not None:
             notes.append(f"the gauge readings lie below the atmosphere (down to {lo * 1e3:.4g} kPa), as a vacuum "
                          "sensor shows them: vacuum taken as -p")
@@ -187,10 +197,9 @@ def to_pull_force_n(values_n, source: str = "force", notes: list[str] | None = N
         The pull force, N.
     """
     f = np.asarray(values_n, float)
-    lo, hi = (float(f.min()), float(f.max())) if len(f) else (0.0, 0.0)
-    if lo < -NEGATIVE_NOISE_N and hi <= -0.1 * lo:
+    if shown_negative(f, NEGATIVE_NOISE_N):
         if notes is not None:
-            notes.append(f"the {source} readings are negative (down to {lo:.4g} N), as a sensor that shows tension "
+            notes.append(f"the {source} readings are negative (down to {float(f.min()):.4g} N), as a sensor that shows tension "
                          "so reads a pull: force taken as -F")
         return -f
     return f
