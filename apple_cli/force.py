@@ -118,14 +118,16 @@ def ambient_problem(ambient_kpa: float) -> str | None:
     return problem
 
 
-def shown_negative(values: np.ndarray, noise: float) -> bool:
-    """Whether readings show their quantity as negative (a sensor's sign convention): some lie
-    below ``-noise``, and their positive part is at most a tenth of their negative one (noise
-    about the sensor's zero)."""
-    if not len(values):
-        return False
-    lo, hi = float(values.min()), float(values.max())
-    return lo < -noise and hi <= -0.1 * lo
+def _shown_positive(values: np.ndarray, noise: float, notes: list[str] | None, said: str) -> np.ndarray:
+    """``values``, negated where a sensor shows its quantity as negative (its sign convention),
+    and then ``said`` in ``notes``: some readings lie below ``-noise``, and their positive part
+    is at most a tenth of their negative one (noise about the sensor's zero)."""
+    lo, hi = (float(values.min()), float(values.max())) if len(values) else (0.0, 0.0)
+    if not (lo < -noise and hi <= -0.1 * lo):
+        return values
+    if notes is not None:
+        notes.append(said)
+    return -values
 
 
 def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float = 101.325,
@@ -171,12 +173,8 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
             raise ForceError(f"{source}: absolute pressures go down to {lo * 1e3:.4g} kPa, below a perfect vacuum: "
                              "they are gauge readings (leave out --absolute)")
         return ambient_kpa * 1e-3 - p
-    if shown_negative(p, NEGATIVE_NOISE_MPA):
-        if notes is not None:
-            notes.append(f"the gauge readings lie below the atmosphere (down to {lo * 1e3:.4g} kPa), as a vacuum "
-                         "sensor shows them: vacuum taken as -p")
-        return -p
-    return p
+    return _shown_positive(p, NEGATIVE_NOISE_MPA, notes, f"the gauge readings lie below the atmosphere (down to "
+                           f"{lo * 1e3:.4g} kPa), as a vacuum sensor shows them: vacuum taken as -p")
 
 
 def to_pull_force_n(values_n, source: str = "force", notes: list[str] | None = None) -> np.ndarray:
@@ -197,12 +195,9 @@ def to_pull_force_n(values_n, source: str = "force", notes: list[str] | None = N
         The pull force, N.
     """
     f = np.asarray(values_n, float)
-    if shown_negative(f, NEGATIVE_NOISE_N):
-        if notes is not None:
-            notes.append(f"the {source} readings are negative (down to {float(f.min()):.4g} N), as a sensor that shows tension "
-                         "so reads a pull: force taken as -F")
-        return -f
-    return f
+    lo = float(f.min()) if len(f) else 0.0
+    return _shown_positive(f, NEGATIVE_NOISE_N, notes, f"the {source} readings are negative (down to {lo:.4g} N), as "
+                           "a sensor that shows tension so reads a pull: force taken as -F")
 
 
 def read_force_table(path: str | Path, pressure_col: str | None = None, force_col: str | None = None,

@@ -443,15 +443,24 @@ def test_a_side_axis_of_the_wrench_is_flagged(tmp_path):
     assert pull_axis_note(forces, "y").startswith("the force was read on the wrench's y axis, whose readings span 0.4")
 
 
-def test_negative_gauge_readings_are_vacuum(tmp_path):
-    # vacuum sensors show gauge pressure below the atmosphere as negative (-20 to -85 kPa): read
-    # as vacuum, the force fell as the "vacuum" rose and the warning named --absolute, which fails
-    csv = tmp_path / "neg.csv"
-    csv.write_text("pressure_kpa,force_n\n" + "".join(f"{-k},{0.05 * k - 0.5:.3f}\n" for k in range(20, 90, 5)))
+def fit_line_of_table(tmp_path, header: str, rows) -> dict:
+    """fit-force on a table of ``(pressure, force)`` rows, which must fit quietly: its
+    force_fit.json, whose one line must be F = 50 p - 0.5 N."""
+    csv = tmp_path / "pull.csv"
+    csv.write_text(header + "\n" + "".join(f"{p},{f:.3f}\n" for p, f in rows))
     r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o")])
     assert r.exit_code == 0 and not r.stderr, r.output
     doc = json.loads((tmp_path / "o" / "force_fit.json").read_text())
-    assert doc["groups"][0]["slope_n_per_mpa"] == pytest.approx(50) and doc["groups"][0]["intercept_n"] == pytest.approx(-0.5)
+    g = doc["groups"][0]
+    assert g["slope_n_per_mpa"] == pytest.approx(50) and g["intercept_n"] == pytest.approx(-0.5)
+    return doc
+
+
+def test_negative_gauge_readings_are_vacuum(tmp_path):
+    # vacuum sensors show gauge pressure below the atmosphere as negative (-20 to -85 kPa): read
+    # as vacuum, the force fell as the "vacuum" rose and the warning named --absolute, which fails
+    doc = fit_line_of_table(tmp_path, "pressure_kpa,force_n", [(-k, 0.05 * k - 0.5) for k in range(20, 90, 5)])
+    csv = tmp_path / "pull.csv"
     assert doc["notes"] == ["the gauge readings lie below the atmosphere (down to -85 kPa), as a vacuum sensor shows "
                             "them: vacuum taken as -p"]
     # a positive reading up to a tenth of the most negative one is noise about zero: still negated;
@@ -499,13 +508,8 @@ def test_a_pull_read_as_negative_force_is_the_same_line(tmp_path):
     # the warning named --absolute, which gave F = 50 p - 4.6 N without a word
     from apple_cli.force import to_pull_force_n
 
-    csv = tmp_path / "tension.csv"
-    csv.write_text("vacuum_kpa,force_n\n" + "".join(f"{k},{0.5 - 0.05 * k:.3f}\n" for k in range(20, 90, 5)))
-    r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o")])
-    assert r.exit_code == 0 and not r.stderr, r.output
-    doc = json.loads((tmp_path / "o" / "force_fit.json").read_text())
-    g = doc["groups"][0]
-    assert g["slope_n_per_mpa"] == pytest.approx(50) and g["intercept_n"] == pytest.approx(-0.5)
+    doc = fit_line_of_table(tmp_path, "vacuum_kpa,force_n", [(k, 0.5 - 0.05 * k) for k in range(20, 90, 5)])
+    csv = tmp_path / "pull.csv"
     assert doc["notes"] == ["the 'force_n' readings are negative (down to -3.75 N), as a sensor that shows tension so "
                             "reads a pull: force taken as -F"]
     # now a pressure read the wrong way round is still said to be so
