@@ -305,21 +305,29 @@ def _recorded_base(docs: dict) -> tuple[set, np.ndarray | None]:
     Raises:
         ExportError: a ``camera_to_base`` that is not a rigid 4x4 (the file named).
     """
-    from apple_cli.camera import rigid_transform_problem
-
-    named, matrices = set(), set()  # None among the names: base poses whose calibration named no frame
-    for pick, doc in docs.items():
-        if "base" in doc:
-            named.add(doc.get("base_frame"))
-        if "camera_to_base" in doc:
-            problem = rigid_transform_problem(doc["camera_to_base"])
-            if problem:
-                raise ExportError(f"{pick}: camera_to_base: {problem}")
-            matrices.add(tuple(map(tuple, doc["camera_to_base"])))
-        else:
-            matrices.add(None)  # a pick made without a calibration: no transform they all share
+    named = {doc.get("base_frame") for doc in docs.values() if "base" in doc}  # None: an unnamed frame
+    # a pick made without a calibration (None) leaves no transform they all share
+    matrices = {None if m is None else tuple(map(tuple, m)) for m in _recorded_matrices(docs).values()}
     shared = next(iter(matrices)) if len(matrices) == 1 else None
     return named, None if shared is None else np.array(shared, dtype=float)
+
+
+def _recorded_matrices(docs: dict) -> dict:
+    """Each ``pick.json``'s recorded ``camera_to_base`` as a 4x4 array, None for a pick made
+    without a calibration, by path.
+
+    Raises:
+        ExportError: one that is not a rigid 4x4 (the file named).
+    """
+    from apple_cli.camera import rigid_transform_problem
+
+    out = {}
+    for pick, doc in docs.items():
+        if "camera_to_base" in doc:
+            if problem := rigid_transform_problem(doc["camera_to_base"]):
+                raise ExportError(f"{pick}: camera_to_base: {problem}")
+        out[pick] = np.asarray(doc["camera_to_base"], float) if "camera_to_base" in doc else None
+    return out
 
 
 def calibration_change_note(docs: dict, camera_to_base: np.ndarray) -> str | None:
@@ -338,16 +346,9 @@ def calibration_change_note(docs: dict, camera_to_base: np.ndarray) -> str | Non
     Raises:
         ExportError: a recorded ``camera_to_base`` that is not a rigid 4x4 (the file named).
     """
-    from apple_cli.camera import rigid_transform_problem
-
     given = np.asarray(camera_to_base, float)
     moved, turned, changed = 0.0, 0.0, 0
-    recorded = []
-    for pick, doc in docs.items():
-        if "camera_to_base" in doc:
-            if problem := rigid_transform_problem(doc["camera_to_base"]):
-                raise ExportError(f"{pick}: camera_to_base: {problem}")
-            recorded.append(np.asarray(doc["camera_to_base"], float))
+    recorded = [m for m in _recorded_matrices(docs).values() if m is not None]
     for m in recorded:
         shift = float(np.linalg.norm(m[:3, 3] - given[:3, 3]))
         cos = (np.trace(m[:3, :3].T @ given[:3, :3]) - 1.0) / 2.0

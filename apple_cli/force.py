@@ -527,6 +527,13 @@ def misplaced_force_settings(path: str | Path, **kwargs) -> list[str]:
     return [k for k in other if kwargs.get(k) not in (None, (), [])]
 
 
+def misplaced_problem(path: str | Path, names) -> str:
+    """The message for :func:`misplaced_force_settings`' settings, ``names`` as the caller
+    calls them (keyword arguments, or the CLI's flags)."""
+    kind, other = ("a table", "a recording") if is_force_table(path) else ("a recording", "a CSV table")
+    return f"{', '.join(names)}: for {other}, and {path} is {kind}"
+
+
 def read_force_data(path: str | Path, **kwargs) -> ForceData:
     """A CSV (by suffix ``.csv``/``.txt``) or a recording; keyword arguments as the readers.
 
@@ -538,8 +545,7 @@ def read_force_data(path: str | Path, **kwargs) -> ForceData:
     table = is_force_table(p)
     wrong = misplaced_force_settings(p, **kwargs)
     if wrong:
-        kind, other = ("a table", "a recording") if table else ("a recording", "a CSV table")
-        raise ForceError(f"{p}: {', '.join(wrong)} {'is' if len(wrong) == 1 else 'are'} for {other}, and this is {kind}")
+        raise ForceError(misplaced_problem(p, wrong))
     shared = ("pressure_unit", "absolute", "ambient_kpa", "force_unit")
     keys = TABLE_ONLY + shared if table else RECORDING_ONLY + shared
     reader = read_force_table if table else read_force_recording

@@ -252,15 +252,19 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
                 said += [f"- {name}: {text}" for text in (cam.get("note"), fuse_warning(cam)) if text]
         if said:
             lines += ["", f"Warnings ({det}):"] + said
+    labelled: dict[Path, tuple[float, float]] = {}  # the cup (rim, lip; mm) each regions folder labelled for
     for reg in outputs.regions:
         said = []
         for row in read_csv_rows(reg / "regions.csv", ReportError, required=("cloud",)):
             pick = reg / f"{cloud_stem(Path(row['cloud']))}.pick.json"
             if pick.is_file():
-                said += [f"- {row['cloud']}: {text}" for text in read_pick(pick, ReportError).get("warnings", [])]
+                doc = read_pick(pick, ReportError)
+                said += [f"- {row['cloud']}: {text}" for text in doc.get("warnings", [])]
+                if reg not in labelled:  # one run labels for one cup
+                    with content_errors(pick, ReportError):
+                        labelled[reg] = (float(doc["cup"]["diameter_mm"]), float(doc["cup"]["curvature_mm"]))
         if said:
             lines += ["", f"Warnings ({reg}):"] + said
-    labelled = _cups_labelled(outputs.regions)
     for cup in outputs.cup:
         path = cup / "cup_design.json"
         with content_errors(path, ReportError):
@@ -282,26 +286,6 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
         lines += [f"- {group}: F = {slope:.2f} p {intercept:+.3f} N, R^2 {r2:.4f}" for group, slope, intercept, r2 in groups]
         lines += hold
     return lines
-
-
-def _cups_labelled(regions_dirs) -> dict[Path, tuple[float, float]]:
-    """The cup (rim diameter, lip curvature radius; mm) each regions folder labelled for, from
-    its first ``pick.json`` (one run labels for one cup); folders without one are left out.
-
-    Raises:
-        ReportError: a ``pick.json`` without its cup.
-    """
-    from apple_cli.fileio import content_errors
-    from apple_cli.pipeline import read_pick
-
-    cups = {}
-    for reg in regions_dirs:
-        pick = next(iter(sorted(reg.glob("*.pick.json"))), None)
-        if pick is not None:
-            with content_errors(pick, ReportError):
-                cup = read_pick(pick, ReportError)["cup"]
-                cups[reg] = (float(cup["diameter_mm"]), float(cup["curvature_mm"]))
-    return cups
 
 
 def _markdown(rows, notes: list[str], figures, out: Path) -> str:

@@ -498,7 +498,7 @@ def test_flags_of_the_other_kind_of_input_are_refused(tmp_path):
     assert r.exit_code == 0 and not r.stderr and "F = 92.99 p -0.257 N" in r.stdout, r.output
     from apple_cli.force import read_force_data
 
-    with pytest.raises(ForceError, match=r"force_axis is for a recording, and this is a table$"):
+    with pytest.raises(ForceError, match=r"force_axis: for a recording, and .*pull_test\.csv is a table$"):
         read_force_data(csv, force_axis="z")
     assert read_force_data(csv, group_by=("object",), force_axis=None).group.tolist().count("object=apple") == 75
 

@@ -10,7 +10,7 @@ from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_o
 from apple_cli.cup import size_problem
 from apple_cli.fileio import write_json, write_text
 from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report,
-                             hold_summary, is_force_table, misplaced_force_settings, plot_force, read_force_data)
+                             hold_summary, misplaced_force_settings, misplaced_problem, plot_force, read_force_data)
 
 
 @click.command("fit-force")
@@ -51,10 +51,7 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
                 "pressure_topic": pressure_topic, "force_topic": force_topic, "force_axis": force_axis}
     wrong = misplaced_force_settings(data, **settings)
     if wrong:  # the flags of a table for a recording, or the other way round: they would do nothing
-        table = is_force_table(data)
-        raise click.UsageError(f"{', '.join('--' + k.replace('_', '-') for k in wrong)}: for "
-                               f"{'a recording' if table else 'a CSV table'}, and {data} is "
-                               f"{'a table' if table else 'a recording'}")
+        raise click.UsageError(misplaced_problem(data, ["--" + k.replace("_", "-") for k in wrong]))
     samples = read_force_data(data, **settings, pressure_unit=pressure_unit, absolute=absolute,
                               ambient_kpa=ambient_kpa, force_unit=force_unit)
     doc, fits = fit_force(samples, mass_g, accel, safety)
