@@ -10,18 +10,22 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.ply import PointCloud, read_ply
-
-CLOUD_SUFFIXES = (".ply", ".pcd")
+from apple_cli.inputkind import CLOUD_SUFFIXES, file_kind_note
+from apple_cli.ply import PlyError, PointCloud, read_ply
 
 
 def read_cloud(path: str | os.PathLike) -> PointCloud:
-    """A PLY or PCD cloud by its suffix (anything else is read as PLY, which says so).
+    """A PLY or PCD cloud by its suffix (anything else is read as PLY, which says so, unless
+    its suffix names another kind of input: a recording, an image, a table).
 
     Raises:
-        PlyError: an unreadable cloud (:class:`~apple_cli.pcd.PcdError` for a PCD).
+        PlyError: an unreadable cloud (:class:`~apple_cli.pcd.PcdError` for a PCD), or another
+            kind of input.
     """
-    if Path(path).suffix.lower() == ".pcd":
+    suffix = Path(path).suffix.lower()
+    if suffix not in CLOUD_SUFFIXES and (note := file_kind_note(path, "not a cloud")) is not None:
+        raise PlyError(f"{path}: {note}")
+    if suffix == ".pcd":
         from apple_cli.pcd import read_pcd
 
         return read_pcd(path)

@@ -17,6 +17,7 @@ from scipy.spatial import cKDTree
 from apple_cli.camera import backproject
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_image, unreadable
+from apple_cli.inputkind import is_truth_folder  # noqa: F401  (its home up to 0.2.9)
 from apple_cli.regions import (TOOL_LENGTH_MM, Regions, ToolCorridor, label_cloud, label_from_curvature,
                                 margin_request, pick_margin)
 
@@ -147,14 +148,6 @@ def scene_truth_dir(rec_path: Path) -> Path:
         rec_path = rec_path.parent
     name = rec_path.name[:-4] if rec_path.suffix == ".bag" else rec_path.name
     return rec_path.parent / f"{name}.truth"
-
-
-def is_truth_folder(path: str | Path) -> bool:
-    """Whether ``path`` is a folder of ground truth that ``synth`` wrote beside a recording
-    (``OUT/scene_0000.truth`` with its ``truth.json``): what ``OUT/*`` passes along with the
-    recordings."""
-    path = Path(path)
-    return path.name.endswith(".truth") and (path / "truth.json").is_file()
 
 
 def recording_truth(rec_path: str | Path) -> SceneTruth:

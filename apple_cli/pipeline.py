@@ -14,7 +14,8 @@ import numpy as np
 from apple_cli import __version__
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import read_json, to_jsonable, write_json, write_text
-from apple_cli.cloudfile import CLOUD_SUFFIXES, read_cloud
+from apple_cli.cloudfile import read_cloud
+from apple_cli.inputkind import CLOUD_SUFFIXES
 from apple_cli.ply import SOURCE_FIELDS, PlyError, PointCloud, read_ply_source, source_problem, write_ply
 from apple_cli.regions import TOOL_LENGTH_MM, ToolCorridor, label_cloud, margin_request, pick_margin
 
@@ -56,10 +57,10 @@ def cloud_inputs(inputs) -> list[Path]:
             found = sorted(x for x in folder.iterdir() if x.suffix.lower() in CLOUD_SUFFIXES and x.is_file()
                            and not x.name.endswith(".regions.ply"))
             if not found and not _lists_no_cloud(p):
-                from apple_cli.report import stage_folder_note
+                from apple_cli.inputkind import folder_kind_note
 
                 # a detect output is what regions reads: one without its clouds keeps the message below
-                said = None if (p / "detections.csv").is_file() else stage_folder_note(p, "no clouds to label")
+                said = None if (p / "detections.csv").is_file() else folder_kind_note(p, "no clouds to label")
                 raise PipelineError(f"{p}: {said}" if said else
                                     f"{p}: no .ply or .pcd clouds in this folder (nor a detect output that made none)")
             files += found

@@ -19,6 +19,7 @@ import numpy as np
 
 from apple_cli.errors import AppleSuctionError, one_line
 from apple_cli.imagecodec import read_image, unreadable
+from apple_cli.inputkind import STAGE_MARKERS, kind_note
 
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
                    "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_full_clearance",
@@ -27,27 +28,6 @@ SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diamete
 
 class ReportError(AppleSuctionError):
     """Nothing to report on."""
-
-
-# the file that marks each stage's output folder: (the StageOutputs field, the command that
-# writes the folder, the file), and the commands that read such a folder
-STAGE_MARKERS = (("detect", "detect", "detections.csv"), ("regions", "regions", "regions.csv"),
-                 ("cup", "design-cup", "cup_design.json"), ("force", "fit-force", "force_fit.json"))
-STAGE_READERS = {"detect": ("regions", "design-cup", "report", "export-mcap"), "regions": ("report", "export-mcap"),
-                 "cup": ("report",), "force": ("report",)}
-
-
-def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> str | None:
-    """What a stage output folder is and which commands read it, for one given where something
-    else is wanted (``instead`` says what it is not); None for a folder that holds no stage's
-    output."""
-    found = [(kind, command, marker) for kind, command, marker in STAGE_MARKERS if (Path(folder) / marker).is_file()]
-    if not found:
-        return None
-    readers = list(dict.fromkeys(r for kind, _, _ in found for r in STAGE_READERS[kind]))
-    said = f"{', '.join(readers[:-1])} and {readers[-1]} read it" if len(readers) > 1 else f"{readers[0]} reads it"
-    return (f"a {' and '.join(c for _, c, _ in found)} output folder ({', '.join(m for _, _, m in found)}), "
-            f"{instead}: {said}")
 
 
 @dataclass
@@ -81,15 +61,16 @@ def find_outputs(folders, error: type[Exception] = ReportError) -> StageOutputs:
 
     found = StageOutputs()
     for f in map(Path, folders):
-        if not f.is_dir():
-            raise error(f"{f}: not a folder of stage outputs")
+        if not f.is_dir():  # a recording or a cloud, say: named with the commands that read it
+            raise error(f"{f}: {kind_note(f, 'not a folder of stage outputs') or 'not a folder of stage outputs'}")
         hit = False
         for attr, _, marker in STAGE_MARKERS:
             if (f / marker).is_file():
                 getattr(found, attr).append(f)
                 hit = True
         if not hit:
-            raise error(f"{f}: holds no detections.csv, regions.csv, cup_design.json or force_fit.json")
+            markers = ", ".join(m for _, _, m in STAGE_MARKERS)
+            raise error(f"{f}: {kind_note(f, 'no stage output') or f'holds none of {markers}'}")
     found.recordings = {det: read_camera_recordings(det, error) for det in found.detect}
     found.detections = {det: read_detections(det, error) for det in found.detect}
     require_distinct(found, error)

@@ -976,6 +976,68 @@ def test_a_folder_of_recordings_and_a_recording_without_truth_are_named(tmp_path
         "recordings that apple-suction synth wrote can be scored"), r.output
 
 
+def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs, tmp_path):
+    """A recording, a cloud, an image or a table given to a command that reads another kind
+    says what it is and which commands read it. Before: regions on a .bag said "not a PLY
+    file", design-cup on one "not a readable CSV (Error tokenizing data ...)", fit-force on a
+    .pcd "Unrecognized storage format '.pcd'", regions on a rosbag2 folder "no .ply or .pcd
+    clouds in this folder"."""
+    from apple_cli.cloudfile import read_cloud
+    from apple_cli.force import ForceError, read_force_data
+    from apple_cli.ply import PlyError
+
+    sample = ROOT / "sample_data"
+    cloud = sorted((stage_outputs / "detect" / "clouds").glob("*.ply"))[0]
+    table = sample / "pull_test.csv"
+    image, pcd = tmp_path / "photo.png", tmp_path / "apple.pcd"
+    for f in (image, pcd):
+        f.write_bytes(b"")  # named by its suffix alone, before any reader opens it
+    recording = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
+    cup = "not a CSV file or a detect output (with detections.csv)"
+    cases = [
+        (["regions", SAMPLE_BAG], f"{SAMPLE_BAG}: a recording (.bag), not a cloud: {recording.format('it')}"),
+        (["regions", table], f"{table}: a table (.csv), not a cloud: fit-force (pull tests) and design-cup "
+                             "(apple sizes) read it"),
+        (["regions", sample / "scene_0001"],
+         f"{sample / 'scene_0001'}: a rosbag2 recording, no clouds to label: {recording.format('it')}"),
+        (["regions", sample], f"{sample}: a folder of 4 recording(s) (e.g. {sample / 'scene_0000'}), no clouds to "
+                              f"label: {recording.format('them')}"),
+        (["regions", sample / "scene_0000.truth"], f"{sample / 'scene_0000.truth'}: synth's ground truth, no clouds "
+                                                   "to label: evaluate-detect and evaluate-regions read it beside its "
+                                                   "recording"),
+        (["detect", cloud], f"{cloud}: a point cloud (.ply), not a recording: regions and info read it"),
+        (["info", table], f"{table}: a table (.csv), not a recording: fit-force (pull tests) and design-cup "
+                          "(apple sizes) read it"),
+        (["fit-force", pcd], f"{pcd}: a point cloud (.pcd), not a pull test: regions and info read it"),
+        (["design-cup", SAMPLE_BAG], f"{SAMPLE_BAG}: a recording (.bag), {cup}: {recording.format('it')}"),
+        (["design-cup", image], f"{image}: an image (.png), {cup}: detect reads it"),
+        (["design-cup", sample / "scene_0001"], f"{sample / 'scene_0001'}: a rosbag2 recording, {cup}: "
+                                                f"{recording.format('it')}"),
+        (["evaluate-detect", sample / "scene_0001"], f"{sample / 'scene_0001'}: a rosbag2 recording, not a detect "
+                                                     f"output: {recording.format('it')}"),
+    ]
+    for argv, message in cases:
+        out = [] if argv[0] in ("info", "evaluate-detect") else ["-o", str(tmp_path / "out")]
+        r = CliRunner().invoke(cli, [argv[0], str(argv[1]), *out])
+        assert r.exit_code == 1 and r.output.strip().splitlines()[-1] in (
+            f"Error: {message}", f"Error: 1 of 1 input(s) failed: {message}"), (argv, r.output)
+    assert not (tmp_path / "out").exists()
+    for command in ("report", "export-mcap"):
+        r = CliRunner().invoke(cli, [command, str(SAMPLE_BAG), "-o", str(tmp_path / "out.mcap")])
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {SAMPLE_BAG}: a recording (.bag), not a folder of stage outputs: {recording.format('it')}"), \
+            r.output  # before: not a folder of stage outputs
+        r = CliRunner().invoke(cli, [command, str(sample / "scene_0001"), "-o", str(tmp_path / "out.mcap")])
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {sample / 'scene_0001'}: a rosbag2 recording, no stage output: {recording.format('it')}"), \
+            r.output  # before: holds no detections.csv, regions.csv, cup_design.json or force_fit.json
+    # the library functions say the same
+    with pytest.raises(PlyError, match=r"a recording \(\.bag\), not a cloud"):
+        read_cloud(SAMPLE_BAG)
+    with pytest.raises(ForceError, match=r"a point cloud \(\.pcd\), not a pull test"):
+        read_force_data(pcd)
+
+
 def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
     """A stage's output folder given where a recording is wanted says what it is and which
     commands read it (before: a folder without metadata.yaml is not a rosbag2 recording); an
@@ -1210,6 +1272,57 @@ def test_supervisely_objects_without_a_class_or_points(tmp_path):
         r = CliRunner().invoke(cli, ["evaluate-detector", str(photo)])
         assert r.exit_code == 1 and r.output.strip() == (
             f"Error: {tmp_path / 'photo.json'}: object {i} has no classTitle or no exterior points"), r.output
+
+
+def test_a_photos_supervisely_annotation_is_found_where_supervisely_puts_it(tmp_path):
+    """evaluate-detector finds a photo's annotation under Supervisely's own name (IMAGE.png.json,
+    beside the photo or in the dataset's ann/ folder) as well as IMAGE.json, and names the three
+    when none is there (before: only IMAGE.json, `not a readable JSON file ([Errno 2] ...)`). An
+    annotation drawn on an image of another size (a photo resized since) is refused: its boxes
+    were scored where the apples are not, without a word. A recording or a Supervisely dataset
+    folder given is named."""
+    import shutil
+
+    import cv2
+
+    from apple_cli.detect.train import TrainError, supervisely_annotation, supervisely_boxes
+
+    src = FIXTURE.parent / "ecopom_fuji_orchard_1_0m_P1"
+    dataset = tmp_path / "orchard"
+    for folder in ("img", "ann"):
+        (dataset / folder).mkdir(parents=True)
+    photo = dataset / "img" / "P1.png"
+    shutil.copy(src.with_suffix(".png"), photo)
+    shutil.copy(src.with_suffix(".json"), dataset / "ann" / "P1.png.json")
+    assert supervisely_annotation(photo) == dataset / "ann" / "P1.png.json"
+    shutil.copy(src.with_suffix(".json"), dataset / "img" / "P1.json")
+    assert supervisely_annotation(photo) == dataset / "img" / "P1.json"  # beside the photo comes first
+    shutil.copy(src.with_suffix(".json"), dataset / "img" / "P1.png.json")
+    assert supervisely_annotation(photo) == dataset / "img" / "P1.png.json"
+    lone = tmp_path / "lone.png"
+    shutil.copy(src.with_suffix(".png"), lone)
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(lone)])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {lone}: no Supervisely annotation for it (none of {tmp_path / 'lone.png.json'}, "
+        f"{tmp_path / 'lone.json'}, {tmp_path.parent / 'ann' / 'lone.png.json'} exists)"), r.output
+    # the real annotation says it was drawn on the 1920x1080 photo
+    assert sum(t == "apple_manual_annot" for t, _ in supervisely_boxes(src.with_suffix(".json"), (1920, 1080))) == 7
+    with pytest.raises(TrainError, match="drawn on a 1920x1080 image, and the photo is 960x540"):
+        supervisely_boxes(src.with_suffix(".json"), (960, 540))
+    half = tmp_path / "half.png"
+    cv2.imwrite(str(half), cv2.resize(cv2.imread(str(src.with_suffix(".png"))), (960, 540)))
+    shutil.copy(src.with_suffix(".json"), tmp_path / "half.json")
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(half)])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {tmp_path / 'half.json'}: its boxes are drawn on a 1920x1080 image, and the photo is 960x540 "
+        "(resized since, or another photo's annotation?)"), r.output
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(dataset)])
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {dataset}: a Supervisely dataset (img/, ann/), not a YOLO dataset: evaluate-detector reads its "
+        f"photos ({dataset / 'img'}/*)"), r.output
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(SAMPLE_BAG)])
+    assert r.exit_code == 1 and r.output.strip().startswith(
+        f"Error: {SAMPLE_BAG}: a recording (.bag), not a photo: info, detect and fit-force read it"), r.output
 
 
 def test_damage_messages_are_one_short_line():

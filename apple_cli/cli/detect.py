@@ -20,7 +20,8 @@ def _unused_on_images(inputs) -> str | None:
     they did nothing."""
     from click.core import ParameterSource
 
-    from apple_cli.detect.stage import IMAGE_SUFFIXES, expand_photo_folders
+    from apple_cli.detect.stage import expand_photo_folders
+    from apple_cli.inputkind import IMAGE_SUFFIXES
 
     ctx = click.get_current_context()
     given = [f"--{p.replace('_', '-')}" for p in RECORDING_PARAMS

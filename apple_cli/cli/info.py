@@ -8,10 +8,11 @@ from pathlib import Path
 import click
 
 from apple_cli.cli.options import topic_options, topic_overrides
-from apple_cli.cloudfile import CLOUD_SUFFIXES, cloud_summary
+from apple_cli.cloudfile import cloud_summary
 from apple_cli.export import written_by_export
 from apple_cli.fileio import to_jsonable
 from apple_cli.handeye import CALIBRATION_SUFFIXES, hand_eye_summary
+from apple_cli.inputkind import CLOUD_SUFFIXES
 from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, has_camera_images, list_topics,
                                   open_recording)
 

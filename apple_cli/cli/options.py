@@ -170,7 +170,7 @@ def without_truth_folders(ctx, param, value):
     """Drop the ground-truth folders ``synth`` writes beside its recordings from a list of
     inputs, with a warning: ``synth OUT`` then ``detect OUT/*`` would read a truth folder's
     masks.png as a photo. Only such folders given is a usage error."""
-    from apple_cli.evaluate import is_truth_folder
+    from apple_cli.inputkind import is_truth_folder
 
     truth = [v for v in value if is_truth_folder(v)]
     kept = tuple(v for v in value if v not in truth)

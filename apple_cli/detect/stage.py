@@ -21,6 +21,7 @@ from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_sti
 from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_image, unreadable
+from apple_cli.inputkind import IMAGE_SUFFIXES
 
 if TYPE_CHECKING:
     from apple_cli.recordings.frame import Frame
@@ -28,7 +29,6 @@ if TYPE_CHECKING:
 # the contract's columns, then the recording's name (which input a row came from)
 DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "score", "n_points", "cloud",
                      "recording"]
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 MIN_CLOUD_POINTS = 30
 # what detect names its files: masks/<rec>_f<frame>.png and clouds/<rec>_f<frame>_a<apple>.ply
 _OUTPUT_NAME = re.compile(r"(?P<recording>.+)_f(?P<frame>\d{6,})(?P<apple>_a\d{2,}\.ply|\.png)")
@@ -548,8 +548,7 @@ def expand_photo_folders(inputs) -> list[str]:
     do a folder with no images, the truth folder ``synth`` writes beside a recording (its
     masks.png is no photo) and a stage's output folder (its figures are no photos), for the
     recording reader to refuse."""
-    from apple_cli.evaluate import is_truth_folder
-    from apple_cli.report import stage_folder_note
+    from apple_cli.inputkind import is_truth_folder, stage_folder_note
 
     expanded = []
     for p in map(Path, inputs):
@@ -716,9 +715,9 @@ def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectEr
 
     path = Path(folder) / "camera.json"
     if not path.exists() and not (Path(folder) / "detections.csv").exists():  # no detect output at all
-        from apple_cli.report import stage_folder_note
+        from apple_cli.inputkind import kind_note
 
-        said = stage_folder_note(folder, "not a detect output")
+        said = kind_note(folder, "not a detect output")
         raise error(f"{folder}: {said}" if said else f"{folder}: not a detect output (no camera.json or detections.csv)")
     recordings = read_json(path, error).get("recordings")
     if not (isinstance(recordings, dict)

@@ -14,11 +14,12 @@ import torch
 from torch import nn
 
 from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_cfg_text, read_darknet_weights
-from apple_cli.detect.stage import IMAGE_SUFFIXES, net_size_problem
+from apple_cli.detect.stage import net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
 from apple_cli.errors import one_line, require_number
 from apple_cli.imagecodec import read_image, unreadable
+from apple_cli.inputkind import IMAGE_SUFFIXES, kind_note
 
 MAX_SEED = 2 ** 64 - 1  # the most torch.manual_seed takes
 
@@ -115,7 +116,8 @@ def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None
             raise TrainError(f"{folder}: synth recordings have no label classes (their boxes are all apples)")
         return samples_from_synth(folder)
     if not img_dir.is_dir():
-        raise TrainError(f"{folder}: no images/ folder (expected images/ and labels/, or synth recordings)")
+        note = kind_note(folder, "not a YOLO dataset") if folder.is_dir() else None
+        raise TrainError(f"{folder}: {note or 'no images/ folder (expected images/ and labels/, or synth recordings)'}")
     samples = []
     counts: dict[int, int] = {}
     for img in sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
@@ -618,19 +620,32 @@ def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.
             "recall": rate(tp_at, n_truth), "precision": rate(tp_at, tp_at + fp_at), "conf": conf}
 
 
-def supervisely_boxes(path: str | Path) -> list[tuple[str, list[float]]]:
+def supervisely_boxes(path: str | Path, image_size: tuple[int, int] | None = None) -> list[tuple[str, list[float]]]:
     """The objects of a Supervisely image annotation as ``(classTitle, [x1, y1, x2, y2])``: a
     rectangle's corners, or the bounding box of another geometry's exterior points.
 
+    Args:
+        path: the annotation.
+        image_size: the photo's ``(width, height)``, checked against the annotation's ``size``
+            when it has one: boxes drawn on a photo since resized, or on another photo, would
+            be scored where they are not.
+
     Raises:
-        TrainError: unreadable, not a JSON object, no ``objects`` list, or an object without a class
-            title or with fewer than two finite exterior points.
+        TrainError: unreadable, not a JSON object, no ``objects`` list, an object without a class
+            title or with fewer than two finite exterior points, or a ``size`` other than
+            ``image_size``.
     """
     from apple_cli.fileio import read_json
 
-    objects = read_json(path, TrainError).get("objects")
+    doc = read_json(path, TrainError)
+    objects = doc.get("objects")
     if not isinstance(objects, list):
         raise TrainError(f"{path}: not a Supervisely annotation (no list of objects)")
+    size = doc.get("size") if isinstance(doc.get("size"), dict) else {}
+    drawn = (size.get("width"), size.get("height"))
+    if image_size is not None and all(isinstance(v, int) for v in drawn) and drawn != tuple(image_size):
+        raise TrainError(f"{path}: its boxes are drawn on a {drawn[0]}x{drawn[1]} image, and the photo is "
+                         f"{image_size[0]}x{image_size[1]} (resized since, or another photo's annotation?)")
     labelled = []
     for i, o in enumerate(objects):
         o = o if isinstance(o, dict) else {}
@@ -647,23 +662,43 @@ def supervisely_boxes(path: str | Path) -> list[tuple[str, list[float]]]:
     return labelled
 
 
+def supervisely_annotation(image: str | Path) -> Path:
+    """The Supervisely annotation of a photo: ``IMAGE.png.json`` beside it (Supervisely's own
+    name), ``IMAGE.json`` beside it, or ``../ann/IMAGE.png.json`` (a Supervisely dataset's
+    ``img/`` and ``ann/`` folders), the first that exists.
+
+    Raises:
+        TrainError: none of them exists (the message names the three).
+    """
+    image = Path(image)
+    tried = [image.parent / f"{image.name}.json", image.with_suffix(".json"),
+             image.parent.parent / "ann" / f"{image.name}.json"]
+    found = next((p for p in tried if p.is_file()), None)
+    if found is None:
+        raise TrainError(f"{image}: no Supervisely annotation for it (none of {', '.join(map(str, tried))} exists)")
+    return found
+
+
 def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_manual_annot",
                       distractor_prefix: str = "TB_manual") -> dict:
-    """Recall of hand-boxed apples in a photo with a Supervisely annotation (``IMAGE.json``
-    beside it, or ``<stem>.json``), and how many distractor boxes (e.g. tennis balls) a
+    """Recall of hand-boxed apples in a photo with a Supervisely annotation
+    (:func:`supervisely_annotation`), and how many distractor boxes (e.g. tennis balls) a
     detection covers at IoU >= 0.5.
 
     Raises:
-        TrainError: unreadable image or annotation.
+        TrainError: not a photo, unreadable image or annotation, or an annotation drawn on an
+            image of another size.
     """
     import cv2
 
     image = Path(image)
-    ann = image.with_suffix(".json")
-    labelled = supervisely_boxes(ann)
+    if image.suffix.lower() not in IMAGE_SUFFIXES and (note := kind_note(image, "not a photo")) is not None:
+        raise TrainError(f"{image}: {note}")
+    ann = supervisely_annotation(image)
     im, said = read_image(image, cv2.IMREAD_COLOR)
     if im is None:
         raise TrainError(unreadable(f"{image}: not a readable image", said))
+    labelled = supervisely_boxes(ann, (im.shape[1], im.shape[0]))
 
     def boxes(pred):
         return torch.tensor([box for title, box in labelled if pred(title)], dtype=torch.float64).reshape(-1, 4)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from apple_cli.inputkind import RECORDING_SUFFIXES, file_kind_note
 from apple_cli.recordings.base import (RecordingError, RosRecording, TopicOverrides, TopicPlan, duration_s,
                                        frame_from_messages, open_any_reader)
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary, TopicListing
@@ -18,7 +19,6 @@ __all__ = ["Frame", "RecordingError", "RecordingSummary", "StreamSummary", "Topi
            "TopicPlan", "frame_from_messages", "has_camera_images", "list_topics", "open_recording",
            "write_realsense_bag", "write_ros2_recording", "RECORDING_SUFFIXES"]
 
-RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
 IMAGE_TYPES = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage"})
 
 
@@ -33,7 +33,8 @@ def recording_format(path: Path, topics) -> str:
 
 def _require_recording_suffix(path: Path) -> None:
     if path.is_file() and path.suffix not in RECORDING_SUFFIXES:
-        raise RecordingError(f"{path}: not a recording (expected .bag, .mcap or a rosbag2 folder)")
+        note = file_kind_note(path, "not a recording")
+        raise RecordingError(f"{path}: {note or 'not a recording (expected .bag, .mcap or a rosbag2 folder)'}")
 
 
 def list_topics(path: str | Path) -> TopicListing:

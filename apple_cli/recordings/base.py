@@ -110,32 +110,13 @@ def duration_s(reader) -> float:
 def _folder_problem(path: Path) -> str:
     """Why a folder without ``metadata.yaml`` is no recording, naming the recordings it holds
     (a ``synth`` or capture folder given whole) and how to pass them."""
-    from apple_cli.cloudfile import CLOUD_SUFFIXES
-    from apple_cli.detect.stage import IMAGE_SUFFIXES
-    from apple_cli.evaluate import is_truth_folder
-    from apple_cli.report import stage_folder_note
+    from apple_cli.inputkind import folder_kind_note, recordings_in
 
-    held = sorted(p for p in path.iterdir()  # a .db3 is part of a rosbag2 folder, not a recording alone
-                  if (p.is_file() and p.suffix in (".bag", ".mcap")) or (p / "metadata.yaml").is_file())
+    held = recordings_in(path)
     if not held:
         # what else the toolkit writes or reads as folders, so the message names the command for it
-        if (note := stage_folder_note(path)) is not None:
-            return f"{path}: {note}"
-        if is_truth_folder(path):
-            return (f"{path}: synth's ground truth, not a recording: evaluate-detect and evaluate-regions read it "
-                    f"beside its recording")
-        if (path / "images").is_dir() and (path / "labels").is_dir():
-            return (f"{path}: a YOLO dataset (images/, labels/), not a recording: train-detector and "
-                    f"evaluate-detector read it, detect its images/")
-        files = [p for p in path.iterdir() if p.is_file()]
-        clouds = sorted(p for p in files if p.suffix.lower() in CLOUD_SUFFIXES)
-        if clouds:
-            return (f"{path}: a folder of {len(clouds)} cloud(s), not a recording: regions reads the folder, info "
-                    f"each cloud (e.g. {clouds[0]})")
-        images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
-        if images:
-            return f"{path}: a folder of {len(images)} image(s), not a recording: detect reads it"
-        return f"{path}: a folder without metadata.yaml is not a rosbag2 recording"
+        note = folder_kind_note(path, "not a recording")
+        return f"{path}: {note or 'a folder without metadata.yaml is not a rosbag2 recording'}"
     files = [p for p in held if p.is_file()]
     example = f"{path}/*{files[0].suffix}" if files else str(held[0])
     return (f"{path}: a folder holding {len(held)} recording(s), not a recording itself: pass them "

@@ -1,0 +1,119 @@
+"""What a path given to a command is, for the message that refuses it as the wrong kind of
+input: it names the kind and the commands that read it, so ``regions scene.bag`` says to run
+``detect`` first instead of "not a PLY file".
+
+A leaf module: the readers import it, it imports none of them at load time.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
+CLOUD_SUFFIXES = (".ply", ".pcd")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+
+# the file that marks each stage's output folder: (report's StageOutputs field, the command that
+# writes the folder, the file), and the commands that read such a folder
+STAGE_MARKERS = (("detect", "detect", "detections.csv"), ("regions", "regions", "regions.csv"),
+                 ("cup", "design-cup", "cup_design.json"), ("force", "fit-force", "force_fit.json"))
+STAGE_READERS = {"detect": ("regions", "design-cup", "report", "export-mcap"), "regions": ("report", "export-mcap"),
+                 "cup": ("report",), "force": ("report",)}
+
+# "{}": it, or them for several
+RECORDING_READERS = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
+# files by suffix: (suffixes, what such a file is, the commands that read it); a .txt may be a
+# table or anything else, so only .csv is named a table
+FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")),
+              (CLOUD_SUFFIXES, "a point cloud", "regions and info read it"),
+              (IMAGE_SUFFIXES, "an image", "detect reads it"),
+              ((".csv",), "a table", "fit-force (pull tests) and design-cup (apple sizes) read it"))
+
+
+def is_truth_folder(path: str | Path) -> bool:
+    """Whether ``path`` is a folder of ground truth that ``synth`` wrote beside a recording
+    (``OUT/scene_0000.truth`` with its ``truth.json``): what ``OUT/*`` passes along with the
+    recordings."""
+    path = Path(path)
+    return path.name.endswith(".truth") and (path / "truth.json").is_file()
+
+
+def recordings_in(folder: str | Path) -> list[Path]:
+    """The recordings a folder holds, sorted: ``.bag`` and ``.mcap`` files and rosbag2
+    folders (a ``.db3`` is part of a rosbag2 folder, not a recording alone)."""
+    return sorted(p for p in Path(folder).iterdir()
+                  if (p.is_file() and p.suffix in (".bag", ".mcap")) or (p / "metadata.yaml").is_file())
+
+
+def file_kind_note(path: str | Path, instead: str) -> str | None:
+    """What a file is by its suffix and which commands read it, for one given where something
+    else is wanted.
+
+    Args:
+        path: the file.
+        instead: what it is not, as the message says it (``"not a cloud"``).
+
+    Returns:
+        e.g. ``"a recording (.bag), not a cloud: info, detect and fit-force read it (...)"``;
+        None for a suffix no command reads.
+    """
+    suffix = Path(path).suffix.lower()
+    for suffixes, kind, readers in FILE_KINDS:
+        if suffix in suffixes:
+            return f"{kind} ({suffix}), {instead}: {readers}"
+    return None
+
+
+def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> str | None:
+    """What a stage output folder is and which commands read it, for one given where something
+    else is wanted (``instead`` says what it is not); None for a folder that holds no stage's
+    output."""
+    found = [(kind, command, marker) for kind, command, marker in STAGE_MARKERS if (Path(folder) / marker).is_file()]
+    if not found:
+        return None
+    readers = list(dict.fromkeys(r for kind, _, _ in found for r in STAGE_READERS[kind]))
+    said = f"{', '.join(readers[:-1])} and {readers[-1]} read it" if len(readers) > 1 else f"{readers[0]} reads it"
+    return (f"a {' and '.join(c for _, c, _ in found)} output folder ({', '.join(m for _, _, m in found)}), "
+            f"{instead}: {said}")
+
+
+def folder_kind_note(folder: str | Path, instead: str) -> str | None:
+    """What a folder is, of those the toolkit writes or reads, and which commands read it, for
+    one given where something else is wanted: a stage's output, synth's ground truth, a YOLO
+    or Supervisely dataset, a rosbag2 recording, a folder of recordings, of clouds or of images.
+
+    Args:
+        folder: the folder.
+        instead: what it is not, as the message says it (``"no clouds to label"``).
+
+    Returns:
+        The note, or None for a folder that is none of these.
+    """
+    folder = Path(folder)
+    if (note := stage_folder_note(folder, instead)) is not None:
+        return note
+    if is_truth_folder(folder):
+        return f"synth's ground truth, {instead}: evaluate-detect and evaluate-regions read it beside its recording"
+    if (folder / "images").is_dir() and (folder / "labels").is_dir():
+        return (f"a YOLO dataset (images/, labels/), {instead}: train-detector and evaluate-detector read it, "
+                f"detect its images/")
+    if (folder / "img").is_dir() and (folder / "ann").is_dir():
+        return f"a Supervisely dataset (img/, ann/), {instead}: evaluate-detector reads its photos ({folder / 'img'}/*)"
+    if (folder / "metadata.yaml").is_file():
+        return f"a rosbag2 recording, {instead}: {RECORDING_READERS.format('it')}"
+    if held := recordings_in(folder):
+        return f"a folder of {len(held)} recording(s) (e.g. {held[0]}), {instead}: {RECORDING_READERS.format('them')}"
+    files = sorted(p for p in folder.iterdir() if p.is_file())
+    clouds = [p for p in files if p.suffix.lower() in CLOUD_SUFFIXES]
+    if clouds:
+        return (f"a folder of {len(clouds)} cloud(s), {instead}: regions reads the folder, info each cloud "
+                f"(e.g. {clouds[0]})")
+    images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
+    if images:
+        return f"a folder of {len(images)} image(s), {instead}: detect reads it"
+    return None
+
+
+def kind_note(path: str | Path, instead: str) -> str | None:
+    """:func:`folder_kind_note` for a folder, :func:`file_kind_note` for anything else."""
+    return folder_kind_note(path, instead) if Path(path).is_dir() else file_kind_note(path, instead)
