@@ -1174,6 +1174,63 @@ def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
     assert not (tmp_path / "m.safetensors").exists()
 
 
+def test_yolo_labels_that_match_no_image_or_hold_corners_are_refused(tmp_path):
+    """Labels a detector would have been scored or trained against without a word: no labels/
+    folder (labels named label/), label files named for no image (IMAGE.png.txt), corners
+    'x1 y1 x2 y2' read as centre and size (recall 0.0 on boxes reaching past the image), or no
+    box at all (train-detector trained a model that finds no apple). Label files without an
+    image are noted."""
+    import shutil
+
+    from apple_cli.detect.train import BOX_OVERHANG, TrainError, label_row, load_dataset
+    from apple_cli.synth.scene import write_yolo_sample
+
+    data = tmp_path / "data"
+    for k in range(2):
+        write_yolo_sample(data, k, 3, 2, 4)
+    labels = sorted((data / "labels").glob("*.txt"))
+    texts = [p.read_text() for p in labels]
+    assert label_row(f"0 0.5 0.01 0.4 {0.02 + 2 * BOX_OVERHANG}")[1][3] == pytest.approx(0.02 + 2 * BOX_OVERHANG)
+    with pytest.raises(ValueError, match="reaches 0.03 of the image's size past its edge"):
+        label_row("0 0.5 0.01 0.4 0.08")
+
+    def refused(message):
+        for argv in (["train-detector", str(data), "-o", str(tmp_path / "m.safetensors"), "--epochs", "1",
+                      "--img", "64", "--init", "none"], ["evaluate-detector", str(data), "--img", "64"]):
+            r = CliRunner().invoke(cli, argv)
+            assert r.exit_code == 1 and r.output == f"Error: {message}\n", (argv, r.output)
+        assert not (tmp_path / "m.safetensors").exists()
+
+    shutil.move(data / "labels", data / "label")
+    refused(f"{data}: no labels/ folder beside images/ (an image without labels/STEM.txt is taken to hold no apple)")
+    shutil.move(data / "label", data / "labels")
+    for p in labels:
+        p.rename(p.with_name(p.stem + ".png.txt"))
+    refused(f"{data / 'labels'}: none of its 2 label file(s) is named for an image (scene_0000.png takes its boxes "
+            "from scene_0000.txt; the first label file here is scene_0000.png.txt)")
+    for p, text in zip(labels, texts):
+        p.with_name(p.stem + ".png.txt").unlink()
+        corners = [(float(cx) - float(w) / 2, float(cy) - float(h) / 2, float(cx) + float(w) / 2, float(cy) + float(h) / 2)
+                   for _, cx, cy, w, h in map(str.split, text.splitlines())]
+        p.write_text("".join(f"0 {x1:.6f} {y1:.6f} {x2:.6f} {y2:.6f}\n" for x1, y1, x2, y2 in corners))
+    with pytest.raises(TrainError, match="YOLO rows are 'class cx cy w h' \\(centre and size, normalised\\), not "
+                                         "corners"):
+        load_dataset(data)
+    for p in labels:
+        p.write_text("")
+    r = CliRunner().invoke(cli, ["train-detector", str(data), "-o", str(tmp_path / "m.safetensors"), "--epochs", "1",
+                                 "--img", "64", "--init", "none"])
+    assert r.exit_code == 1 and r.output == (
+        f"Error: {data}: no apple box in the 2 image(s) trained on: a detector trained so finds none\n"), r.output
+    for p, text in zip(labels, texts):
+        p.write_text(text)
+    (data / "labels" / "scene_0009.txt").write_text(texts[0])
+    said = []
+    assert [len(s.boxes) for s in load_dataset(data, notes=said)] == [len(t.splitlines()) for t in texts]
+    assert said == [f"{data / 'labels'}: 1 label file(s) name no image in images/ (e.g. scene_0009.txt): their boxes "
+                    "are not used"]
+
+
 def test_labels_of_several_classes_are_said_and_can_be_chosen(tmp_path):
     """A YOLO dataset of apples and something else (leaves as class 1, say) trained and scored
     every box as an apple without a word; --label-class keeps the apples."""

@@ -57,6 +57,11 @@ def label_box(line: str) -> tuple[float, float, float, float]:
     return label_row(line)[1]
 
 
+# how far past the image's edge a label's box may reach (a fraction of the image's size): tools
+# that do not clip leave rounding there, while corners read as centre and size reach far past
+BOX_OVERHANG = 0.02
+
+
 def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
     """The class and box of one row of a YOLO label file: ``class cx cy w h``, or a
     segmentation polygon ``class x1 y1 x2 y2 x3 y3 ...`` (what segmentation datasets and
@@ -68,7 +73,9 @@ def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
 
     Raises:
         ValueError: another number of values (a polygon's would have been read as a box), a
-            class that is not a whole number >= 0, or a value outside 0..1.
+            class that is not a whole number >= 0, a value outside 0..1, or a box reaching more
+            than :data:`BOX_OVERHANG` past the image's edge (corners ``x1 y1 x2 y2`` read as
+            centre and size).
     """
     parts = line.split()
     try:
@@ -83,6 +90,11 @@ def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
     if not all(0 <= v <= 1 for v in values):
         raise ValueError("values must be normalised to 0..1")
     if len(values) == 4:
+        cx, cy, w, h = values
+        reach = max(w / 2 - cx, cx + w / 2 - 1, h / 2 - cy, cy + h / 2 - 1)
+        if reach > BOX_OVERHANG:
+            raise ValueError(f"the box reaches {reach:.2f} of the image's size past its edge: YOLO rows are "
+                             "'class cx cy w h' (centre and size, normalised), not corners")
         return int(cls), tuple(values)
     xs, ys = values[0::2], values[1::2]
     return int(cls), ((min(xs) + max(xs)) / 2, (min(ys) + max(ys)) / 2, max(xs) - min(xs), max(ys) - min(ys))
@@ -102,9 +114,10 @@ def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None
             not said).
 
     Raises:
-        TrainError: no images, a label file that is not text or has bad rows, ``label_classes``
-            of which no box has one, or ``label_classes`` for synth recordings (whose boxes are
-            all apples).
+        TrainError: no images, a label file that is not text or has bad rows, no ``labels/``
+            folder or none of its files an image's (:func:`_require_label_files`),
+            ``label_classes`` of which no box has one, or ``label_classes`` for synth recordings
+            (whose boxes are all apples).
     """
     import cv2
 
@@ -118,9 +131,11 @@ def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None
     if not img_dir.is_dir():
         note = kind_note(folder, "not a YOLO dataset") if folder.is_dir() else None
         raise TrainError(f"{folder}: {note or 'no images/ folder (expected images/ and labels/, or synth recordings)'}")
+    images = sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    _require_label_files(images, lab_dir, notes)
     samples = []
     counts: dict[int, int] = {}
-    for img in sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
+    for img in images:
         lab = lab_dir / f"{img.stem}.txt"
         rows = []
         if lab.is_file():
@@ -153,6 +168,31 @@ def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None
         notes.append(f"{lab_dir}: the labels hold {len(counts)} classes, {present}, all taken as apples "
                      "(--label-class K keeps those of class K)")
     return samples
+
+
+def _require_label_files(images: list[Path], lab_dir: Path, notes: list[str] | None) -> None:
+    """Refuse a dataset whose images find no label file (``labels/STEM.txt``): an image without
+    one is taken for one without apples, so a missing or misnamed ``labels/`` scored a detector
+    against no apples and trained one to find none, without a word. Label files that match no
+    image are noted.
+
+    Raises:
+        TrainError: no ``labels/`` folder, or label files of which none is an image's.
+    """
+    if not images:
+        return
+    if not lab_dir.is_dir():
+        raise TrainError(f"{lab_dir.parent}: no labels/ folder beside images/ (an image without labels/STEM.txt "
+                         "is taken to hold no apple)")
+    stems = {img.stem for img in images}
+    texts = sorted(p for p in lab_dir.iterdir() if p.suffix == ".txt")
+    orphans = [p for p in texts if p.stem not in stems]
+    if texts and len(orphans) == len(texts):
+        raise TrainError(f"{lab_dir}: none of its {len(texts)} label file(s) is named for an image ({images[0].name} "
+                         f"takes its boxes from {images[0].stem}.txt; the first label file here is {texts[0].name})")
+    if orphans and notes is not None:
+        notes.append(f"{lab_dir}: {len(orphans)} label file(s) name no image in images/ (e.g. {orphans[0].name}): "
+                     "their boxes are not used")
 
 
 def samples_from_synth(folder: Path, min_pixels: int = 30) -> list[Sample]:
@@ -442,8 +482,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
         same bytes) and, under ``"seconds"``, the time the training took.
 
     Raises:
-        TrainError: bad data, a checkpoint that does not fit, a learning rate that is not a
-            positive finite number, an input size :func:`net_size_problem` refuses, a seed
+        TrainError: bad data (no apple box at all among it), a checkpoint that does not fit, a
+            learning rate that is not a positive finite number, an input size :func:`net_size_problem` refuses, a seed
             outside 0-``MAX_SEED``.
     """
     import time
@@ -474,6 +514,9 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
             log(f"Warning: {note}")
     if max_images:
         samples = samples[:max_images]
+    if not any(len(s.boxes) for s in samples):  # it would learn to find no apple, and say nothing
+        raise TrainError(f"{data}: no apple box in the {len(samples)} image(s) trained on: a detector trained so "
+                         "finds none")
     new_anchors = None
     if anchors == "auto":
         wh = np.concatenate([(s.boxes[:, 2:] - s.boxes[:, :2]) for s in samples])
