@@ -53,19 +53,40 @@ class AppleMeasurements:
 # sizes no apple has: a column outside these is in another unit (cm, kg) or holds a typo
 _PLAUSIBLE = {"weight_g": (5.0, 2000.0), "diameter_mm": (20.0, 200.0), "height_mm": (20.0, 200.0),
               "radius_mm": (10.0, 100.0)}
-_COLUMN_PATTERNS = {
-    "weight_g": r"^(weight|mass)(_g|\s*\(g\))?$",
-    "diameter_mm": r"^(diameter|diam|d)(_mm|\s*\(mm\))?$",
-    "height_mm": r"^(height|h)(_mm|\s*\(mm\))?$",
-    "radius_mm": r"^(radius|fitted_radius|r)(_mm|\s*\(mm\))?$",
-}
+_COLUMN_NAMES = {"weight_g": "weight|mass", "diameter_mm": "diameter|diam|d", "height_mm": "height|h",
+                 "radius_mm": "radius|fitted_radius|r"}
+# the units a size column may be named in (weight_kg, "Diameter (in)", "mass [lb]"), as factors
+# to the toolkit's g and mm; a name without a unit is in g or mm
+_COLUMN_UNITS = {"g": {"g": 1.0, "kg": 1000.0, "lb": 453.59237, "lbs": 453.59237, "oz": 28.349523125},
+                 "mm": {"mm": 1.0, "cm": 10.0, "m": 1000.0, "in": 25.4, "inch": 25.4, "inches": 25.4}}
+
+
+def size_column(name: str) -> tuple[str, str, float] | None:
+    """Which size a CSV column holds, by its name: ``weight``, ``weight_g``, ``Weight (kg)``,
+    ``diameter [in]``, ``mass lb``...
+
+    Returns:
+        ``(key, unit, factor)``: the key of :data:`_PLAUSIBLE` (``weight_g``...), the unit the
+        name gives (the key's own when it gives none) and the factor to the key's unit; None
+        for a column that is no size.
+    """
+    text = str(name).strip().lower()
+    for key, names in _COLUMN_NAMES.items():
+        units = _COLUMN_UNITS[key.rsplit("_", 1)[1]]
+        alts = "|".join(sorted(map(re.escape, units), key=len, reverse=True))
+        m = re.match(rf"^(?:{names})(?:[\s_]*[(\[]\s*({alts})\s*[)\]]|[\s_]+({alts}))?$", text)
+        if m:
+            unit = m.group(1) or m.group(2) or key.rsplit("_", 1)[1]
+            return key, unit, units[unit]
+    return None
 
 
 def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G_CM3) -> AppleMeasurements:
     """Read apple sizes from a CSV.
 
     Two layouts: the paper's Table 1 columns (any of ``weight_g, diameter_mm, height_mm,
-    radius_mm``, one row per apple), or a wide caliper table (``ID, plant`` then one diameter
+    radius_mm``, one row per apple; names in other units, ``weight_kg`` or ``Diameter (in)``,
+    are converted: :func:`size_column`), or a wide caliper table (``ID, plant`` then one diameter
     column per date; each apple's latest value is used). Missing weights are estimated from the
     diameter as a sphere of ``density_g_cm3``; a missing radius is half the diameter.
 
@@ -86,13 +107,12 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
     df = read_csv_table(path, CupError, "a CSV file or a detect output (with detections.csv)")
     if df.empty:
         raise CupError(f"{path}: no rows")
-    cols = {}
-    for key, pat in _COLUMN_PATTERNS.items():
-        for c in df.columns:
-            if re.match(pat, str(c).strip().lower()):
-                cols[key] = c
-                break
-    notes: list[str] = []
+    cols = {}  # key -> (column, unit, factor), the first column of each size
+    for c in df.columns:
+        if (found := size_column(c)) is not None and found[0] not in cols:
+            cols[found[0]] = (c, *found[1:])
+    notes: list[str] = [f"{c} read in {unit} ({factor:g} {key.rsplit('_', 1)[1]} each)"
+                        for key, (c, unit, factor) in cols.items() if factor != 1.0]
     if not cols:
         dates = [c for c in df.columns if _looks_like_date(str(c))]
         if not dates:
@@ -110,7 +130,10 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
         notes.append(f"caliper table: latest of {len(dates)} dated diameters per apple")
         data = {"diameter_mm": diam}
     else:
-        data = {k: numeric_columns(df[[c]], path, CupError).iloc[:, 0].to_numpy(float) for k, c in cols.items()}
+        data = {k: numeric_columns(df[[c]], path, CupError).iloc[:, 0].to_numpy(float) * factor
+                for k, (c, _, factor) in cols.items()}
+    # a column read in another unit is named as the table names it
+    said = {k: f"{c} (read in {unit})" for k, (c, unit, factor) in cols.items() if factor != 1.0}
     n = len(df)
     weight = data.get("weight_g", np.full(n, np.nan))
     diameter = data.get("diameter_mm", np.full(n, np.nan))
@@ -119,13 +142,14 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
                       ("height_mm", data.get("height_mm", np.full(n, np.nan)))):
         bad = np.flatnonzero(np.isfinite(arr) & (arr <= 0))
         if bad.size:
-            raise CupError(f"{path}: {name} must be positive (row {bad[0] + 2}: {arr[bad[0]]:g})")
+            raise CupError(f"{path}: {said.get(name, name)} must be positive (row {bad[0] + 2}: {arr[bad[0]]:g})")
         if np.isinf(arr).any():
-            raise CupError(f"{path}: {name} has an infinite value")
+            raise CupError(f"{path}: {said.get(name, name)} has an infinite value")
         lo, hi = _PLAUSIBLE[name]
         odd = np.flatnonzero(np.isfinite(arr) & ((arr < lo) | (arr > hi)))
         if odd.size:
-            raise CupError(f"{path}: {name} row {odd[0] + 2}: {size_problem(name, float(arr[odd[0]]))}")
+            raise CupError(f"{path}: {said.get(name, name)} row {odd[0] + 2}: "
+                           f"{size_problem(name, float(arr[odd[0]]))}")
     estimated = ~np.isfinite(weight) & np.isfinite(diameter)
     weight = np.where(estimated, weight_from_diameter(diameter, density_g_cm3), weight)
     radius = np.where(np.isfinite(radius), radius, diameter / 2.0)

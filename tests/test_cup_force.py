@@ -54,6 +54,31 @@ def test_contact_areas_by_hand():
     assert contact(4.0, 25.0, 10.0, 30.0).seal == "none"
 
 
+def test_size_columns_in_other_units_are_converted(tmp_path):
+    """The paper's Table 1 apples in kg and cm, in lb and inches, or under bracketed units give
+    the paper's sizes (before: a weight_kg column was passed over and the weights estimated
+    from the diameter; a diameter_cm table alone was refused)."""
+    from apple_cli.cup import size_column
+
+    grams, mm = [87.86, 319.90], [57.32, 94.48]
+    for header, wf, df in (("weight_kg,diameter_cm", 1000.0, 10.0), ("Weight (lb),Diameter (in)", 453.59237, 25.4),
+                           ("mass [oz],diam [m]", 28.349523125, 1000.0), ("Weight (g),d [mm]", 1.0, 1.0)):
+        csv = tmp_path / "t.csv"
+        csv.write_text(header + "\n" + "".join(f"{g / wf!r},{d / df!r}\n" for g, d in zip(grams, mm)))
+        m = read_measurements(csv)
+        np.testing.assert_allclose(m.weight_g, grams, rtol=1e-12)
+        np.testing.assert_allclose(m.diameter_mm, mm, rtol=1e-12)
+        assert not m.weight_estimated.any()
+        assert [n for n in m.notes if " read in " in n] == [
+            f"{c} read in {u} ({f:g} {base} each)" for c, (_, u, f), base in
+            zip(header.split(","), map(size_column, header.split(",")), ("g", "mm")) if f != 1.0]
+    assert size_column("dm") is None and size_column("height_ft") is None  # decimetres, feet: not read
+    assert size_column("fitted_radius_mm") == ("radius_mm", "mm", 1.0)
+    csv.write_text("weight_kg,diameter_mm\n150,70\n")  # grams under a kg name
+    with pytest.raises(CupError, match=r"weight_kg \(read in kg\) row 2: 150000 g is no apple's"):
+        read_measurements(csv)
+
+
 def test_real_caliper_table_uses_latest_diameter():
     m = read_measurements(real("ecopom_caliper_diameters.csv"))
     assert m.count == 24  # the two tennis-ball reference rows are left out
