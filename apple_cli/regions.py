@@ -862,6 +862,9 @@ MAX_MEDIAN_RANGE_M = 20.0  # a D435 sees to about 10 m: a cloud mostly farther i
 # a wide-angle depth camera's (120 x 120 deg) about 68: a cloud mostly farther off is in another
 # frame, whose z is not the camera's line of sight (a robot base's, z up, say)
 MAX_OFF_AXIS_DEG = 70.0
+# a cloud a ROS user moved into the driver's body frame by tf, as REP 103 frames are (x forward,
+# y left, z up), fails both checks: say which frame is the optical one
+ROS_FRAME_HINT = "realsense-ros's camera_*_optical_frame is that frame, its camera_link (x forward, z up) is not"
 MAX_APPLE_SPAN_M = 0.2  # the largest apples are about 110 mm across: a wider cloud holds more
 
 
@@ -908,13 +911,14 @@ def _require_camera_frame(points: np.ndarray) -> None:
         depth = float(np.median(finite[:, 2]))
         if depth <= 0:  # no pick could face a camera they are behind: the cloud is in another frame
             raise RegionsError(f"points lie a median {depth:.4g} m along the camera's z axis, not in front of it: "
-                               f"coordinates must be in the camera's optical frame (x right, y down, z forward)")
+                               f"coordinates must be in the camera's optical frame (x right, y down, z forward): "
+                               f"{ROS_FRAME_HINT}")
         off_axis = float(np.degrees(np.median(np.arctan2(np.hypot(finite[:, 0], finite[:, 1]), finite[:, 2]))))
         if off_axis > MAX_OFF_AXIS_DEG:  # a pick facing the origin would face whatever stands there, not the camera
             raise RegionsError(f"points lie a median {off_axis:.0f} deg off the camera's z axis, outside any depth "
                                f"camera's field of view (a D435 sees 48 deg off it at most): coordinates must be in "
                                f"the camera's optical frame with the camera at the origin (is it in a robot's base "
-                               f"frame?)")
+                               f"frame?); {ROS_FRAME_HINT}")
 
 
 def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float = 30.0,

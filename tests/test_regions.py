@@ -421,8 +421,16 @@ def test_a_cloud_outside_any_cameras_view_is_refused(tmp_path):
     pts = sphere_view(0.04, n=3000)
     base = np.stack([pts[:, 0] + 0.5, -pts[:, 1], 0.8 - pts[:, 2]], axis=1)
     with pytest.raises(RegionsError, match=r"median 8\d deg off the camera's z axis, outside any depth camera's "
-                                           r"field of view .* \(is it in a robot's base frame\?\)$"):
+                                           r"field of view .* \(is it in a robot's base frame\?\); realsense-ros's "
+                                           r"camera_\*_optical_frame is that frame, its camera_link \(x forward, z up\) "
+                                           r"is not$"):
         label_cloud(base)
+    # the apple moved by tf into realsense-ros's camera_link (x forward, y left, z up), 0.2 m
+    # above the camera or below it: both checks name the optical frame
+    link = np.stack([pts[:, 2], -pts[:, 0], -pts[:, 1]], axis=1)
+    for offset, said in ((0.2, r"median 7\d deg off"), (-0.2, r"median -0\.\d+ m along")):
+        with pytest.raises(RegionsError, match=said + r".*its camera_link \(x forward, z up\) is not$"):
+            label_cloud(link + [0.0, 0.0, offset])
     # the corner of a D435's depth view (48 deg off the axis) is still a camera's
     corner = sphere_view(0.04, centre=(0.6 * np.tan(np.radians(43.5)), 0.6 * np.tan(np.radians(29.0)), 0.6), n=3000)
     assert 47 < np.degrees(np.arctan2(np.hypot(*corner[:, :2].mean(0)), corner[:, 2].mean())) < 49
