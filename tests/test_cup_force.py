@@ -79,6 +79,30 @@ def test_size_columns_in_other_units_are_converted(tmp_path):
         read_measurements(csv)
 
 
+def test_a_density_that_does_nothing_is_warned_of(tmp_path):
+    """--density-g-cm3 only sets weights estimated from diameters: with every weight measured,
+    or no measurements at all, it did nothing and looked applied."""
+    import json
+
+    weighed = tmp_path / "t.csv"
+    weighed.write_text("weight_g,diameter_mm\n150,70\n200,78\n")
+    caliper = real("ecopom_caliper_diameters.csv")
+    said = {(weighed,): "every weight was measured", (): "without measurements the paper's weights are used",
+            (caliper,): None}
+    for given, why in said.items():
+        heaviest = []
+        for density in ((), ("--density-g-cm3", "0.85")):
+            out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+            r = CliRunner().invoke(cli, ["design-cup", *map(str, given), "-o", str(out), *density])
+            assert r.exit_code == 0, r.output
+            expected = f"Warning: --density-g-cm3 0.85 did nothing: {why}\n" if density and why else ""
+            assert r.stderr == expected, (given, density, r.stderr)
+            heaviest.append(json.loads((out / "cup_design.json").read_text())["apples"]["sizing_weight_g"]
+                            if given else None)
+        if given == (caliper,):  # estimated weights follow the density
+            assert heaviest[1] == pytest.approx(heaviest[0] * 0.85 / 0.80)
+
+
 def test_real_caliper_table_uses_latest_diameter():
     m = read_measurements(real("ecopom_caliper_diameters.csv"))
     assert m.count == 24  # the two tennis-ball reference rows are left out

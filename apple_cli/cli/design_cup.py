@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from apple_cli.cli.options import (FiniteFloatRange, list_option_command, motion_options, output_dir_option,
-                                  require_lip)
+                                  require_lip, warn)
 from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, density_problem, design_cup, design_report, plot_contact_areas,
                            read_measurements, size_problem, vacuum_problem)
 from apple_cli.fileio import write_json, write_text
@@ -28,8 +28,8 @@ from apple_cli.fileio import write_json, write_text
               help="Size for this weight instead of the heaviest measured apple.")
 @click.option("--min-radius-mm", type=FiniteFloatRange(min=0, min_open=True), default=None,
               help="Choose the curvature for this radius instead of the smallest measured one.")
-@click.option("--density-g-cm3", default=DEFAULT_DENSITY_G_CM3, show_default=True,
-              type=FiniteFloatRange(min=0, min_open=True), help="Density for weights estimated from diameters.")
+@click.option("--density-g-cm3", default=None, type=FiniteFloatRange(min=0, min_open=True),
+              help=f"Density for weights estimated from diameters.  [default: {DEFAULT_DENSITY_G_CM3:g}]")
 @click.option("--paper-equations", is_flag=True, help="Contact areas by the paper's literal Eq. 3.")
 def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
             min_radius_mm, density_g_cm3, paper_equations):
@@ -40,6 +40,8 @@ def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, cu
 
     Writes OUT/cup_design.json, OUT/cup_design.md and OUT/contact_area.png."""
     require_lip(curvature_mm, rim_diameter_mm, "--curvature-mm, --rim-diameter-mm")
+    given_density = density_g_cm3
+    density_g_cm3 = DEFAULT_DENSITY_G_CM3 if density_g_cm3 is None else density_g_cm3
     problems = [("--vacuum-mpa", vacuum_problem(vacuum_mpa)), ("--density-g-cm3", density_problem(density_g_cm3))]
     problems += [(flag, size_problem(name, value)) for flag, name, value in
                  (("--max-weight-g", "weight_g", max_weight_g), ("--min-radius-mm", "radius_mm", min_radius_mm))
@@ -48,6 +50,9 @@ def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, cu
         if problem:
             raise click.UsageError(f"{flag}: {problem}")
     apples = read_measurements(measurements, density_g_cm3) if measurements else None
+    if given_density is not None and (apples is None or not apples.weight_estimated.any()):
+        why = "every weight was measured" if apples is not None else "without measurements the paper's weights are used"
+        warn(f"--density-g-cm3 {given_density:g} did nothing: {why}")
     design = design_cup(apples, vacuum_mpa, safety, accel, rim_diameter_mm, curvature_mm, max_weight_g,
                         min_radius_mm, paper_equations)
     out = Path(output)
