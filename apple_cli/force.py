@@ -309,12 +309,14 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     """
     from apple_cli.recordings.base import RecordingError, damage_message, open_any_reader
 
-    from apple_cli.inputkind import RECORDING_SUFFIXES, file_kind_note
+    from apple_cli.inputkind import recording_suffix_problem
 
     path = Path(path)
     funit = force_unit_key(force_unit) if force_unit is not None else "n"
-    if path.is_file() and path.suffix not in RECORDING_SUFFIXES and (note := file_kind_note(path, "not a pull test")):
-        raise ForceError(f"{path}: {note}")  # rosbags would say: Unrecognized storage format
+    # rosbags would say: Unrecognized storage format
+    if (problem := recording_suffix_problem(path, "not a pull test", "neither a pull-test table (.csv, .txt) nor a "
+                                            "recording (.bag, .mcap or a rosbag2 folder)")) is not None:
+        raise ForceError(f"{path}: {problem}")
     try:
         reader = open_any_reader(path)
     except RecordingError as exc:

@@ -64,6 +64,29 @@ def file_kind_note(path: str | Path, instead: str) -> str | None:
     return None
 
 
+def recording_suffix_problem(path: str | Path, instead: str = "not a recording",
+                             otherwise: str = "not a recording (expected .bag, .mcap or a rosbag2 folder)") -> str | None:
+    """Why a file cannot be opened as a recording, by its suffix; None for a folder (the reader
+    judges it) and for ``.bag``, ``.mcap`` and ``.db3``.
+
+    Args:
+        path: the file.
+        instead: what another kind of input is not (:func:`file_kind_note`).
+        otherwise: the message for a suffix no command reads.
+
+    Returns:
+        The message: a recording suffix in capitals (rosbags knows them in lower case only),
+        another kind of input, or ``otherwise``.
+    """
+    path = Path(path)
+    if not path.is_file() or path.suffix in RECORDING_SUFFIXES:
+        return None
+    if path.suffix.lower() in RECORDING_SUFFIXES:
+        return (f"the recording readers know {path.suffix.lower()} in lower case only: rename it "
+                f"{path.with_suffix(path.suffix.lower()).name}")
+    return file_kind_note(path, instead) or otherwise
+
+
 def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> str | None:
     """What a stage output folder is and which commands read it, for one given where something
     else is wanted (``instead`` says what it is not); None for a folder that holds no stage's

@@ -1031,6 +1031,16 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
         assert r.exit_code == 1 and r.output.strip() == (
             f"Error: {sample / 'scene_0001'}: a rosbag2 recording, no stage output: {recording.format('it')}"), \
             r.output  # before: holds no detections.csv, regions.csv, cup_design.json or force_fit.json
+    # a recording's suffix in capitals is a recording all the same, which rosbags reads only by
+    # its lower-case suffix (before, fit-force said: Unrecognized storage format '.BAG')
+    shouted = tmp_path / "SCENE.BAG"
+    shouted.write_bytes(SAMPLE_BAG.read_bytes())
+    for argv in (["info", str(shouted)], ["fit-force", str(shouted), "-o", str(tmp_path / "out")]):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {shouted}: the recording readers know .bag in lower case only: rename it SCENE.bag"), r.output
+    r = CliRunner().invoke(cli, ["fit-force", str(tmp_path / "photo.png"), "-o", str(tmp_path / "out")])
+    assert r.exit_code == 1 and r.output.strip() == f"Error: {image}: an image (.png), not a pull test: detect reads it"
     # the library functions say the same
     with pytest.raises(PlyError, match=r"a recording \(\.bag\), not a cloud"):
         read_cloud(SAMPLE_BAG)

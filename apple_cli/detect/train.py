@@ -483,8 +483,8 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
 
     Raises:
         TrainError: bad data (no apple box at all among it), a checkpoint that does not fit, a
-            learning rate that is not a positive finite number, an input size :func:`net_size_problem` refuses, a seed
-            outside 0-``MAX_SEED``.
+            learning rate that is not a positive finite number, an input size
+            :func:`net_size_problem` refuses, a seed outside 0-``MAX_SEED``.
     """
     import time
 

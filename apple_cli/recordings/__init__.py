@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from apple_cli.inputkind import RECORDING_SUFFIXES, file_kind_note
+from apple_cli.inputkind import RECORDING_SUFFIXES, recording_suffix_problem
 from apple_cli.recordings.base import (RecordingError, RosRecording, TopicOverrides, TopicPlan, duration_s,
                                        frame_from_messages, open_any_reader)
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary, TopicListing
@@ -32,9 +32,8 @@ def recording_format(path: Path, topics) -> str:
 
 
 def _require_recording_suffix(path: Path) -> None:
-    if path.is_file() and path.suffix not in RECORDING_SUFFIXES:
-        note = file_kind_note(path, "not a recording")
-        raise RecordingError(f"{path}: {note or 'not a recording (expected .bag, .mcap or a rosbag2 folder)'}")
+    if (problem := recording_suffix_problem(path)) is not None:
+        raise RecordingError(f"{path}: {problem}")
 
 
 def list_topics(path: str | Path) -> TopicListing:
