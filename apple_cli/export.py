@@ -126,8 +126,14 @@ def _markers(ts, header, picks: list[dict], cup_diameter_m: float, in_base: bool
     return T["visualization_msgs/msg/MarkerArray"](markers=out)
 
 
-def collect_frames(folders) -> tuple[dict, dict]:
+def collect_frames(folders, log=None) -> tuple[dict, dict]:
     """Frames to export from detect and regions folders.
+
+    Args:
+        folders: detect and regions output folders.
+        log: called with a line for each regions folder whose labelled clouds match no cloud of
+            the detect folders given (a regions run over another detect output): they are left
+            out.
 
     Returns:
         ``(frames, cameras)``: ``frames[(recording, frame)] = {"stamp_ns", "clouds": [(regions.ply,
@@ -144,6 +150,7 @@ def collect_frames(folders) -> tuple[dict, dict]:
         raise ExportError("no detect output (detections.csv) among the inputs")
     frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": []})
     cameras = {}
+    used: set[Path] = set()
     for det in outputs.detect:
         cameras.update(outputs.recordings[det])
         for r in outputs.detections[det]:
@@ -157,7 +164,14 @@ def collect_frames(folders) -> tuple[dict, dict]:
             for reg in outputs.regions:
                 if (reg / f"{stem}.regions.ply").is_file():
                     frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
+                    used.add(reg / f"{stem}.regions.ply")
                     break
+    for reg in outputs.regions:
+        left = sorted(p for p in reg.glob("*.regions.ply") if p not in used)
+        if left and log is not None:
+            dets = ", ".join(map(str, outputs.detect))
+            log(f"{reg}: {len(left)} labelled cloud(s) match no cloud of the detect output(s) given ({dets}) and are "
+                f"left out (e.g. {left[0].name[:-len('.regions.ply')]}): give the detect folder they were cut from")
     return dict(sorted(frames.items())), cameras
 
 
@@ -180,8 +194,9 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             with ``camera_to_base``; without it, the ``base_frame`` the picks recorded (their
             calibration's), else ``base``.
         log: called with a line for each recording whose colour images cannot be read again
-            (moved since ``detect``): its frames go out without them; and with
-            :func:`calibration_change_note`'s, when it has one.
+            (moved since ``detect``): its frames go out without them; with
+            :func:`calibration_change_note`'s, when it has one; and with
+            :func:`collect_frames`' for labelled clouds of no detect folder given.
 
     Returns:
         Message counts per topic.
@@ -202,7 +217,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             require_frame_id(name, what, ExportError)
     ts = _typestore()
     T = ts.types
-    frames, cameras = collect_frames(folders)
+    frames, cameras = collect_frames(folders, log)
     picks_read = {pick: read_pick(pick, ExportError) for info in frames.values() for _, pick in info["clouds"]
                   if pick.is_file()}
     names, recorded_matrix = (set(), None) if camera_to_base is not None else _recorded_base(picks_read)

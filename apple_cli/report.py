@@ -234,16 +234,25 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
         if said:
             lines += ["", f"Warnings ({det}):"] + said
     labelled: dict[Path, tuple[float, float]] = {}  # the cup (rim, lip; mm) each regions folder labelled for
+    held = {name for det in outputs.detect for name in outputs.recordings[det]}
     for reg in outputs.regions:
         said = []
+        elsewhere: dict[str, int] = {}  # clouds detect cut from recordings no detect folder given holds
         for row in read_csv_rows(reg / "regions.csv", ReportError, required=("cloud",)):
             pick = reg / f"{cloud_stem(Path(row['cloud']))}.pick.json"
             if pick.is_file():
                 doc = read_pick(pick, ReportError)
                 said += [f"- {row['cloud']}: {text}" for text in doc.get("warnings", [])]
+                source = doc.get("source") if isinstance(doc.get("source"), dict) else {}
+                if outputs.detect and isinstance(source.get("recording"), str) and source["recording"] not in held:
+                    elsewhere[source["recording"]] = elsewhere.get(source["recording"], 0) + 1
                 if reg not in labelled:  # one run labels for one cup
                     with content_errors(pick, ReportError):
                         labelled[reg] = (float(doc["cup"]["diameter_mm"]), float(doc["cup"]["curvature_mm"]))
+        if elsewhere:
+            names = ", ".join(f"{name} ({n})" for name, n in sorted(elsewhere.items()))
+            said.append(f"- {sum(elsewhere.values())} cloud(s) cut by detect from recordings that no detect output "
+                        f"given holds, {names}: counted as regions only (give the detect folder they were cut from)")
         if said:
             lines += ["", f"Warnings ({reg}):"] + said
     for cup in outputs.cup:

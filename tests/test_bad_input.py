@@ -1048,6 +1048,36 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
         read_force_data(pcd)
 
 
+def test_regions_of_another_detect_output_are_said(stage_outputs, tmp_path):
+    """A regions folder given with the detect output of another recording: export-mcap left its
+    picks out without a word, and report counted them as labelled PLY files of their own."""
+    import json
+
+    other = tmp_path / "detect1"
+    r = CliRunner().invoke(cli, ["detect", str(ROOT / "sample_data" / "scene_0001.bag"), "-o", str(other),
+                                 "--detector", "color"])
+    assert r.exit_code == 0, r.output
+    regions = stage_outputs / "regions"
+    n = len(list(regions.glob("*.regions.ply")))
+    first = sorted(regions.glob("*.regions.ply"))[0].name[:-len(".regions.ply")]
+    r = CliRunner().invoke(cli, ["export-mcap", str(other), str(regions), "-o", str(tmp_path / "x.mcap")])
+    assert r.exit_code == 0 and r.stderr == (
+        f"Warning: {regions}: {n} labelled cloud(s) match no cloud of the detect output(s) given ({other}) and are "
+        f"left out (e.g. {first}): give the detect folder they were cut from\n"), r.output
+    r = CliRunner().invoke(cli, ["export-mcap", str(stage_outputs / "detect"), str(other), str(regions), "-o",
+                                 str(tmp_path / "y.mcap")])
+    assert r.exit_code == 0 and r.stderr == "" and f"/apple_suction/picks: {n}" in r.stdout, r.output
+    r = CliRunner().invoke(cli, ["report", str(other), str(regions), "-o", str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0 and "1 regions-only folder(s)" in r.stdout, r.output
+    recording = json.loads((regions / f"{first}.pick.json").read_text())["source"]["recording"]
+    assert (f"- {n} cloud(s) cut by detect from recordings that no detect output given holds, {recording} ({n}): "
+            "counted as regions only (give the detect folder they were cut from)") in \
+        (tmp_path / "rep" / "summary.md").read_text().splitlines()
+    r = CliRunner().invoke(cli, ["report", str(stage_outputs / "detect"), str(regions), "-o", str(tmp_path / "rep2"),
+                                 "--no-figures"])
+    assert r.exit_code == 0 and "cut by detect from recordings" not in (tmp_path / "rep2" / "summary.md").read_text()
+
+
 def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
     """A stage's output folder given where a recording is wanted says what it is and which
     commands read it (before: a folder without metadata.yaml is not a rosbag2 recording); an
