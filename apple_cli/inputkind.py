@@ -55,8 +55,10 @@ def file_kind_note(path: str | Path, instead: str) -> str | None:
 
     Returns:
         e.g. ``"a recording (.bag), not a cloud: info, detect and fit-force read it (...)"``;
-        None for a suffix no command reads.
+        None for a suffix no command reads, or a file that is not there (the reader says so).
     """
+    if not Path(path).is_file():
+        return None
     suffix = Path(path).suffix.lower()
     for suffixes, kind, readers in FILE_KINDS:
         if suffix in suffixes:

@@ -61,6 +61,8 @@ def find_outputs(folders, error: type[Exception] = ReportError) -> StageOutputs:
 
     found = StageOutputs()
     for f in map(Path, folders):
+        if not f.exists():
+            raise error(f"{f}: no such file or folder")
         if not f.is_dir():  # a recording or a cloud, say: named with the commands that read it
             raise error(f"{f}: {kind_note(f, 'not a folder of stage outputs') or 'not a folder of stage outputs'}")
         hit = False

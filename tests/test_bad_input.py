@@ -1041,6 +1041,13 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
             f"Error: {shouted}: the recording readers know .bag in lower case only: rename it SCENE.bag"), r.output
     r = CliRunner().invoke(cli, ["fit-force", str(tmp_path / "photo.png"), "-o", str(tmp_path / "out")])
     assert r.exit_code == 1 and r.output.strip() == f"Error: {image}: an image (.png), not a pull test: detect reads it"
+    # a file that is not there is no recording: the suffix names nothing
+    missing = tmp_path / "missing.bag"
+    for argv, said in ((["design-cup", str(missing), "-o", str(tmp_path / "out")], "no such file"),
+                       (["report", str(missing), "-o", str(tmp_path / "out")], "no such file or folder"),
+                       (["regions", str(missing), "-o", str(tmp_path / "out")], "no such file or folder")):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip() == f"Error: {missing}: {said}", (argv, r.output)
     # the library functions say the same
     with pytest.raises(PlyError, match=r"a recording \(\.bag\), not a cloud"):
         read_cloud(SAMPLE_BAG)
