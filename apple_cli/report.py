@@ -64,7 +64,8 @@ def find_outputs(folders, error: type[Exception] = ReportError) -> StageOutputs:
         if not f.exists():
             raise error(f"{f}: no such file or folder")
         if not f.is_dir():  # a recording or a cloud, say: named with the commands that read it
-            raise error(f"{f}: {kind_note(f, 'not a folder of stage outputs') or 'not a folder of stage outputs'}")
+            what = "not a folder of stage outputs"
+            raise error(f"{f}: {kind_note(f, what) or what}")
         hit = False
         for attr, _, marker in STAGE_MARKERS:
             if (f / marker).is_file():
