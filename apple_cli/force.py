@@ -738,6 +738,39 @@ def falling_force_notes(fits: list[LineFit], absolute: bool = False, pull_axis: 
     return out
 
 
+# the seals a suction cup for apples makes, as diameters (mm): a slope a (N/MPa) is the area
+# (mm^2) the vacuum pulls on, so one outside these is read in a wrong unit (a force in kgf or
+# kN taken as N, a pressure in kPa taken as Pa)
+SEAL_DIAMETER_MM = (2.0, 100.0)
+
+
+def seal_size_notes(fits: list[LineFit]) -> list[str]:
+    """One note per rising group whose slope no suction cup gives: F = a p pulls on an area of
+    a mm^2 (a in N/MPa), a seal ``2 sqrt(a / pi)`` mm across, outside
+    :data:`SEAL_DIAMETER_MM` (a force in kN read as N gives a seal 32 times too narrow, a
+    pressure in kPa read as Pa one 32 times too wide).
+
+    Returns:
+        The notes, in the order of ``fits``.
+    """
+    out = []
+    for f in fits:
+        if math.isfinite(f.r2) and f.slope > 0:
+            across = 2.0 * math.sqrt(f.slope / math.pi)
+            lo, hi = SEAL_DIAMETER_MM
+            if not lo <= across <= hi:
+                out.append(f"group {f.group}: the force rises {f.slope:.6g} N per MPa, the pull on a seal {across:.3g} "
+                           f"mm across, no suction cup's ({lo:g}-{hi:g} mm): is the force or the pressure in another "
+                           "unit (--force-unit, --pressure-unit)?")
+    return out
+
+
+def fit_notes(fits: list[LineFit], absolute: bool = False, pull_axis: str | None = None) -> list[str]:
+    """What the fits say of their readings: :func:`falling_force_notes` (the same arguments),
+    then :func:`seal_size_notes`."""
+    return falling_force_notes(fits, absolute, pull_axis) + seal_size_notes(fits)
+
+
 def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
               safety: float = 1.0) -> tuple[dict, list[LineFit]]:
     """Fit every group, compare them, and (with ``mass_g``) the vacuum that holds that apple.
@@ -766,7 +799,7 @@ def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
     doc = {"source": data.source, "pressure_unit_in": data.pressure_unit, "force_unit_in": data.force_unit,
            "model": "F = max(0, a p + b)",
            "groups": [f.as_dict() for f in fits], "comparisons": compare_fits(data, fits),
-           "notes": data.notes + data.warnings + falling_force_notes(fits, data.absolute, data.pull_axis)}
+           "notes": data.notes + data.warnings + fit_notes(fits, data.absolute, data.pull_axis)}
     if mass_g is not None:
         need = hold_force_needed(mass_g, accel, safety)
         measured = {f.group: data.pressure_mpa[data.group == g] for f, g in zip(fits, groups)}

@@ -468,6 +468,33 @@ def test_absolute_readings_taken_as_vacuum_are_flagged(tmp_path):
     assert any("needs --gauge" in n for n in notes) and not any("needs --absolute" in n for n in notes)
 
 
+def test_a_slope_no_suction_cup_gives_is_flagged(tmp_path):
+    """F = a p pulls on a mm^2 (a in N/MPa): the real rig's 92.99 N/MPa is a seal 10.9 mm across.
+    A force logged in kN and read as N, or a vacuum logged in kPa under a _pa name, fitted a seal
+    hundreds of mm across without a word (or a fraction of a mm)."""
+    from apple_cli.force import seal_size_notes
+
+    doc, fits = fit_force(read_force_recording(real("velasale_suction_vert_trial_0.bag"), pressure_unit="hPa",
+                                               absolute=True))
+    assert 2 * math.sqrt(fits[0].slope / math.pi) == pytest.approx(10.88, abs=0.01) and seal_size_notes(fits) == []
+    kpa = range(20, 80, 5)
+    for header, scale, unit, slope, across in (("vacuum_kpa,force_n", 1e-3, None, "0.05", "0.252"),
+                                               ("vacuum_pa,force_n", 1.0, None, "50000", "252"),
+                                               ("vacuum_kpa,force_n", 1e-3, "kn", None, None)):
+        csv = tmp_path / "pull.csv"
+        csv.write_text(header + "\n" + "".join(f"{k},{(0.05 * k - 0.5) * scale!r}\n" for k in kpa))
+        r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o"),
+                                     *(["--force-unit", unit] if unit else [])])
+        assert r.exit_code == 0, r.output
+        if slope is None:  # the unit given: F = 50 p - 0.5 N, quietly
+            assert r.stderr == "" and r.stdout.startswith("all: F = 50.00 p -0.500 N"), r.output
+            continue
+        said = (f"group all: the force rises {slope} N per MPa, the pull on a seal {across} mm across, no suction "
+                "cup's (2-100 mm): is the force or the pressure in another unit (--force-unit, --pressure-unit)?")
+        assert r.stderr == f"Warning: {said}\n", r.output
+        assert said in json.loads((tmp_path / "o" / "force_fit.json").read_text())["notes"]
+
+
 def test_a_side_axis_of_the_wrench_is_flagged(tmp_path):
     # the real rig pulls along z; read on x or y the line is noise (R^2 0.18, 0.10), without a word
     from apple_cli.force import pull_axis_note

@@ -9,7 +9,7 @@ import click
 from apple_cli.cli.options import FiniteFloatRange, motion_options, output_dir_option, warn
 from apple_cli.cup import size_problem
 from apple_cli.fileio import write_json, write_text
-from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, falling_force_notes, fit_force, force_report,
+from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, fit_force, fit_notes, force_report,
                              hold_summary, misplaced_force_settings, misplaced_problem, plot_force, read_force_data)
 
 
@@ -66,6 +66,6 @@ def command(data, output, group_by, pressure_col, force_col, pressure_topic, for
     unused = [] if ambient_kpa is None or samples.absolute else [
         f"--ambient-kpa {ambient_kpa:g} did nothing: the readings were taken as gauge vacuum (give --absolute if "
         "they are absolute pressures)"]
-    for note in unused + samples.warnings + falling_force_notes(fits, samples.absolute, samples.pull_axis):
+    for note in unused + samples.warnings + fit_notes(fits, samples.absolute, samples.pull_axis):
         warn(note)
 
