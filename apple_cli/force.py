@@ -739,8 +739,8 @@ def falling_force_notes(fits: list[LineFit], absolute: bool = False, pull_axis: 
 
 
 # the seals a suction cup for apples makes, as diameters (mm): a slope a (N/MPa) is the area
-# (mm^2) the vacuum pulls on, so one outside these is read in a wrong unit (a force in kgf or
-# kN taken as N, a pressure in kPa taken as Pa)
+# (mm^2) the vacuum pulls on, so one outside these is read in a wrong unit (a force in kN taken
+# as N, a pressure in kPa taken as Pa)
 SEAL_DIAMETER_MM = (2.0, 100.0)
 
 
@@ -753,11 +753,11 @@ def seal_size_notes(fits: list[LineFit]) -> list[str]:
     Returns:
         The notes, in the order of ``fits``.
     """
+    lo, hi = SEAL_DIAMETER_MM
     out = []
     for f in fits:
         if math.isfinite(f.r2) and f.slope > 0:
             across = 2.0 * math.sqrt(f.slope / math.pi)
-            lo, hi = SEAL_DIAMETER_MM
             if not lo <= across <= hi:
                 out.append(f"group {f.group}: the force rises {f.slope:.6g} N per MPa, the pull on a seal {across:.3g} "
                            f"mm across, no suction cup's ({lo:g}-{hi:g} mm): is the force or the pressure in another "
