@@ -22,10 +22,9 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
         PlyError: an unreadable cloud (:class:`~apple_cli.pcd.PcdError` for a PCD), or another
             kind of input.
     """
-    suffix = Path(path).suffix.lower()
-    if suffix not in CLOUD_SUFFIXES and (note := file_kind_note(path, "not a cloud")) is not None:
+    if (note := file_kind_note(path, "not a cloud", CLOUD_SUFFIXES)) is not None:
         raise PlyError(f"{path}: {note}")
-    if suffix == ".pcd":
+    if Path(path).suffix.lower() == ".pcd":
         from apple_cli.pcd import read_pcd
 
         return read_pcd(path)

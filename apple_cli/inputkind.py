@@ -45,29 +45,34 @@ def recordings_in(folder: str | Path) -> list[Path]:
                   if (p.is_file() and p.suffix in (".bag", ".mcap")) or (p / "metadata.yaml").is_file())
 
 
-def file_kind_note(path: str | Path, instead: str) -> str | None:
+def file_kind_note(path: str | Path, instead: str, expected=()) -> str | None:
     """What a file is by its suffix and which commands read it, for one given where something
     else is wanted.
 
     Args:
         path: the file.
         instead: what it is not, as the message says it (``"not a cloud"``).
+        expected: the suffixes the caller reads (lower case): a file with one is no other kind.
 
     Returns:
         e.g. ``"a recording (.bag), not a cloud: info, detect and fit-force read it (...)"``;
-        None for a suffix no command reads, or a file that is not there (the reader says so).
+        None for an expected suffix or one no command reads, or a file that is not there (the
+        reader says so).
     """
-    if not Path(path).is_file():
-        return None
     suffix = Path(path).suffix.lower()
+    if not Path(path).is_file() or suffix in expected:
+        return None
     for suffixes, kind, readers in FILE_KINDS:
         if suffix in suffixes:
             return f"{kind} ({suffix}), {instead}: {readers}"
     return None
 
 
+NOT_A_RECORDING = "not a recording (expected .bag, .mcap or a rosbag2 folder)"
+
+
 def recording_suffix_problem(path: str | Path, instead: str = "not a recording",
-                             otherwise: str = "not a recording (expected .bag, .mcap or a rosbag2 folder)") -> str | None:
+                             otherwise: str = NOT_A_RECORDING) -> str | None:
     """Why a file cannot be opened as a recording, by its suffix; None for a folder (the reader
     judges it) and for ``.bag``, ``.mcap`` and ``.db3``.
 
@@ -139,6 +144,7 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
     return None
 
 
-def kind_note(path: str | Path, instead: str) -> str | None:
-    """:func:`folder_kind_note` for a folder, :func:`file_kind_note` for anything else."""
-    return folder_kind_note(path, instead) if Path(path).is_dir() else file_kind_note(path, instead)
+def kind_note(path: str | Path, instead: str, expected=()) -> str | None:
+    """:func:`folder_kind_note` for a folder, :func:`file_kind_note` (with ``expected``) for
+    anything else."""
+    return folder_kind_note(path, instead) if Path(path).is_dir() else file_kind_note(path, instead, expected)

@@ -58,9 +58,8 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
     from apple_cli.inputkind import kind_note
 
     path = Path(path)
-    if path.is_dir() or path.suffix.lower() != ".csv":  # pandas would read a recording as text
-        if (note := kind_note(path, f"not {folder_hint}")) is not None:
-            raise error(f"{path}: {note}")
+    if (note := kind_note(path, f"not {folder_hint}", (".csv",))) is not None:  # pandas would read a bag as text
+        raise error(f"{path}: {note}")
     if path.is_dir():
         raise error(f"{path}: is a folder, expected {folder_hint}")
 

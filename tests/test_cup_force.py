@@ -89,10 +89,10 @@ def test_a_density_that_does_nothing_is_warned_of(tmp_path):
     caliper = real("ecopom_caliper_diameters.csv")
     said = {(weighed,): "every weight was measured", (): "without measurements the paper's weights are used",
             (caliper,): None}
-    for given, why in said.items():
+    for k, (given, why) in enumerate(said.items()):
         heaviest = []
         for density in ((), ("--density-g-cm3", "0.85")):
-            out = tmp_path / f"out{len(list(tmp_path.iterdir()))}"
+            out = tmp_path / f"out{k}{len(heaviest)}"
             r = CliRunner().invoke(cli, ["design-cup", *map(str, given), "-o", str(out), *density])
             assert r.exit_code == 0, r.output
             expected = f"Warning: --density-g-cm3 0.85 did nothing: {why}\n" if density and why else ""

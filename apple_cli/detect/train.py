@@ -19,7 +19,7 @@ from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, loa
                                    save_safetensors, xywh_to_xyxy)
 from apple_cli.errors import one_line, require_number
 from apple_cli.imagecodec import read_image, unreadable
-from apple_cli.inputkind import IMAGE_SUFFIXES, kind_note
+from apple_cli.inputkind import IMAGE_SUFFIXES, file_kind_note, kind_note
 
 MAX_SEED = 2 ** 64 - 1  # the most torch.manual_seed takes
 
@@ -129,7 +129,7 @@ def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None
             raise TrainError(f"{folder}: synth recordings have no label classes (their boxes are all apples)")
         return samples_from_synth(folder)
     if not img_dir.is_dir():
-        note = kind_note(folder, "not a YOLO dataset") if folder.is_dir() else None
+        note = kind_note(folder, "not a YOLO dataset")
         raise TrainError(f"{folder}: {note or 'no images/ folder (expected images/ and labels/, or synth recordings)'}")
     images = sorted(p for p in img_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     _require_label_files(images, lab_dir, notes)
@@ -735,7 +735,7 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
     import cv2
 
     image = Path(image)
-    if image.suffix.lower() not in IMAGE_SUFFIXES and (note := kind_note(image, "not a photo")) is not None:
+    if (note := file_kind_note(image, "not a photo", IMAGE_SUFFIXES)) is not None:
         raise TrainError(f"{image}: {note}")
     ann = supervisely_annotation(image)
     im, said = read_image(image, cv2.IMREAD_COLOR)
