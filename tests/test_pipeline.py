@@ -142,6 +142,33 @@ def test_make_rebuilds_only_the_touched_chain(two_scenes, tmp_path):
             assert after[name] == t, name  # the untouched recording's chain was not redone
         else:
             assert after[name] > t, name
+    # a changed flag or input list is no newer file: each stage's settings file stands for them
+    assert subprocess.run(cmd + ["-q", target]).returncode == 0
+    assert subprocess.run(cmd + ["-q", target, "REGIONS_FLAGS=--pick-margin-mm 8"]).returncode != 0
+    one = [a if not a.startswith("RECORDINGS=") else f"RECORDINGS={two_scenes}/scene_0001.bag" for a in cmd]
+    assert subprocess.run(one + ["-q", f"{tmp_path}/detect/detections.csv"]).returncode != 0
+
+
+def test_make_run_chains_the_users_recordings_without_the_samples(two_scenes, tmp_path):
+    # `make run` must not borrow the demo's calibration or pull test: base poses from the sample
+    # calibration would look right and put the cup somewhere else
+    cmd = ["make", "-C", str(ROOT), "-n", "run", f"REC={two_scenes}/*.bag", f"OUT={tmp_path}/run"]
+    out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+    lines = [line for line in out.splitlines() if line.startswith(".venv/bin/apple-suction ")]
+    assert [line.split()[1] for line in lines] == ["detect", "regions", "design-cup", "report", "export-mcap"], out
+    assert f"detect {two_scenes}/scene_0000.bag {two_scenes}/scene_0001.bag -o {tmp_path}/run/detect" in lines[0]
+    assert "sample_data" not in "\n".join(lines) and "--camera-to-base" not in "\n".join(lines)
+    (tmp_path / "cal.yaml").write_bytes((ROOT / "sample_data" / "hand_eye.yaml").read_bytes())
+    (tmp_path / "pull.csv").write_bytes((ROOT / "sample_data" / "pull_test.csv").read_bytes())
+    given = [f"CAMERA_TO_BASE={tmp_path}/cal.yaml", f"PULL_TEST={tmp_path}/pull.csv", "FORCE_FLAGS=--group-by object"]
+    both = subprocess.run(cmd + given, check=True, capture_output=True, text=True).stdout
+    assert f"regions {tmp_path}/run/detect -o {tmp_path}/run/regions --camera-to-base {tmp_path}/cal.yaml" in both
+    assert f"fit-force {tmp_path}/pull.csv -o {tmp_path}/run/force --group-by object" in both
+    assert f"{tmp_path}/run/cup {tmp_path}/run/force -o {tmp_path}/run/report" in both
+    for bad, said in ((["run"], "make run needs REC="), (["run", f"REC={tmp_path}/none/*.bag"], "no recording matches"),
+                      (["run", f"REC={two_scenes}/*.bag", "OUT=out/demo"], "OUT is the demo's folder")):
+        r = subprocess.run(["make", "-C", str(ROOT), "-n"] + bad, capture_output=True, text=True)
+        assert r.returncode == 2 and said in r.stderr, (bad, r.stderr)
 
 
 def test_mcap_round_trip(chain, tmp_path):
