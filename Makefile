@@ -69,18 +69,19 @@ demo: $(VENV)/.installed $(DEMO)/info/scene_0000.bag.json $(DEMO)/info/scene_000
       $(DEMO)/info/hand_eye.yaml.json $(DEMO)/report/summary.md $(DEMO)/results.mcap
 
 # your recordings: make run REC='rec/*.bag' [OUT=out/run] [CAMERA_TO_BASE=hand_eye.yaml]
-#   [PULL_TEST=pull.csv FORCE_FLAGS='--group-by cup'] [DETECT_FLAGS='--fuse 3'] [REGIONS_FLAGS=...]
+#   [PULL_TEST=pull.csv FORCE_FLAGS='--group-by cup_mm'] [DETECT_FLAGS='--fuse 3'] [REGIONS_FLAGS=...]
 #   [CUP_FLAGS=...]
 # (no recipe, as demo: `make -q run REC=...` is 0 once every output is up to date)
 OUT ?= out/run
 ifneq ($(filter run,$(MAKECMDGOALS)),)
 ifeq ($(strip $(REC)),)
 $(error make run needs REC='recordings' (e.g. REC='rec/*.bag'))
-else ifeq ($(wildcard $(REC)),)
-$(error make run: no recording matches REC='$(REC)')
 else ifeq ($(abspath $(OUT)),$(abspath $(DEMO)))
 $(error make run: OUT is the demo's folder; give another)
 endif
+# each word must match: a mistyped one would drop its recording without a word (make splits
+# names at spaces, so a path with one matches nothing either)
+$(foreach name,$(REC),$(if $(wildcard $(name)),,$(error make run: no recording matches '$(name)' (make splits REC at spaces))))
 $(eval $(call chain,$(OUT),$(wildcard $(REC)),$(CAMERA_TO_BASE),$(PULL_TEST),$(FORCE_FLAGS)))
 run: $(VENV)/.installed $(OUT)/report/summary.md $(OUT)/results.mcap
 endif

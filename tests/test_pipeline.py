@@ -166,6 +166,7 @@ def test_make_run_chains_the_users_recordings_without_the_samples(two_scenes, tm
     assert f"fit-force {tmp_path}/pull.csv -o {tmp_path}/run/force --group-by object" in both
     assert f"{tmp_path}/run/cup {tmp_path}/run/force -o {tmp_path}/run/report" in both
     for bad, said in ((["run"], "make run needs REC="), (["run", f"REC={tmp_path}/none/*.bag"], "no recording matches"),
+                      (["run", f"REC={two_scenes}/scene_0000.bag {two_scenes}/typo.bag"], "matches '" + f"{two_scenes}/typo.bag'"),
                       (["run", f"REC={two_scenes}/*.bag", "OUT=out/demo"], "OUT is the demo's folder")):
         r = subprocess.run(["make", "-C", str(ROOT), "-n"] + bad, capture_output=True, text=True)
         assert r.returncode == 2 and said in r.stderr, (bad, r.stderr)
