@@ -196,7 +196,9 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
         log: called with a line for each recording whose colour images cannot be read again
             (moved since ``detect``): its frames go out without them; with
             :func:`calibration_change_note`'s, when it has one; and with
-            :func:`collect_frames`' for labelled clouds of no detect folder given.
+            :func:`collect_frames`' for labelled clouds of no detect folder given; and when
+            ``camera_frame`` is, by realsense-ros's names, no colour optical frame
+            (:func:`~apple_cli.handeye.camera_frame_problem`).
 
     Returns:
         Message counts per topic.
@@ -204,12 +206,13 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     Raises:
         ExportError: see :func:`collect_frames`; a frame name that tf2 cannot take; picks whose
             base poses were recorded in differently named frames (without ``base_frame``); a
-            recorded ``camera_to_base`` that is not rigid.
+            base frame named as the camera frame; a recorded ``camera_to_base`` that is not rigid.
     """
     from mcap.writer import CompressionType, Writer
 
     from apple_cli.camera import pose_in_frame
     from apple_cli.fileio import atomic_output
+    from apple_cli.handeye import camera_frame_problem
     from apple_cli.pipeline import read_pick, read_regions_cloud
 
     for what, name in (("camera", camera_frame), ("base", base_frame)):
@@ -231,6 +234,13 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             raise ExportError(f"the picks' base poses are in differently named frames ({listed}): "
                               f"name one with --base-frame, or give --camera-to-base")
         base_frame = next(iter(names), None) or BASE_FRAME
+    if base_frame == camera_frame:  # tf2 drops a transform from a frame to itself
+        raise ExportError(f"the camera and base frames are both {camera_frame!r}: the base-frame picks would be "
+                          f"drawn in the camera's frame; name them apart (--camera-frame, --base-frame)")
+    if log is not None and (problem := camera_frame_problem(camera_frame)):
+        log(f"the camera frame {camera_frame!r} is, by realsense-ros's names, {problem}, not the colour camera's "
+            f"optical frame (x right, y down, z forward) that the clouds and picks are in: where tf holds a frame "
+            f"of that name, Foxglove draws them turned or shifted; name the optical one (e.g. {CAMERA_FRAME})")
     tf_matrix = camera_to_base if camera_to_base is not None else recorded_matrix
     counts: dict[str, int] = defaultdict(int)
     colour_frames = _colour_frames(frames, cameras, log) if images else {}

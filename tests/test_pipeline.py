@@ -331,6 +331,14 @@ def test_mcap_frame_names(chain, tmp_path):
                                 ("--base-frame", "base link", "holds spaces")):
         r = CliRunner().invoke(cli, args + [flag, name])
         assert r.exit_code == 2 and message in r.output, r.output
+    # a body frame's name: where tf holds that frame, Foxglove draws the clouds turned a quarter;
+    # one name for both frames: tf2 drops a transform from a frame to itself
+    r = CliRunner().invoke(cli, args + ["--camera-frame", "camera_link"])
+    assert r.exit_code == 0 and "'camera_link' is, by realsense-ros's names, a body frame" in r.output, r.output
+    same = args[:4] + [str(tmp_path / "same.mcap")] + args[5:] + ["--camera-frame", "world", "--base-frame", "world"]
+    r = CliRunner().invoke(cli, same)
+    assert r.exit_code == 1 and "the camera and base frames are both 'world'" in r.output, r.output
+    assert not (tmp_path / "same.mcap").exists()
 
 
 def test_an_export_with_another_calibration_than_regions_used_says_so(chain, tmp_path):
