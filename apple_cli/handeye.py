@@ -150,8 +150,9 @@ def read_hand_eye(path: str | Path) -> HandEye:
 
     Raises:
         HandEyeError: unreadable or none of the forms; eye-in-hand; a named camera frame that is
-            not the colour camera's optical frame; not a rigid transform (a mirror included); or a
-            translation beyond ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
+            not the colour camera's optical frame, or that is the base frame too; not a rigid
+            transform (a mirror included); or a translation beyond ``MAX_CAMERA_TO_BASE_M``
+            (millimetres, not metres).
     """
     from apple_cli.camera import rigid_transform_problem
 
@@ -185,6 +186,9 @@ def read_hand_eye(path: str | Path) -> HandEye:
         raise HandEyeError(f"{p}: the calibration is of the tf frame {calibration.camera_frame!r}, {frame_problem}, "
                            f"not the colour camera's optical frame (x right, y down, z forward) that the clouds "
                            f"are in: calibrate against camera_color_optical_frame, or chain tf to it")
+    if calibration.camera_frame is not None and calibration.camera_frame == calibration.base_frame:
+        raise HandEyeError(f"{p}: the calibration names {calibration.camera_frame!r} as both the base and the "
+                           f"camera frame: a transform from a frame to itself, which tf2 drops")
     problem = rigid_transform_problem(m)
     if problem is not None:
         raise HandEyeError(f"{p}: {problem}")

@@ -846,6 +846,8 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
         "link.yaml": (ros1_text.replace("/camera_color_optical_frame", "camera_link"),
                       "'camera_link', a body frame, not the colour camera's optical frame"),
         "depth.calib": (ros2_text.replace("cam_left_color", "cam_left_depth"), "the depth or infrared camera's"),
+        "self.yaml": (ros1_text.replace("/base_link", "/camera_color_optical_frame"),
+                      "names 'camera_color_optical_frame' as both the base and the camera frame"),
         "millimetres.yaml": (ros1_text.replace("x: 0.42", "x: 420.0"), "is it in millimetres?"),
         "duplicate.yaml": (ros1_text + "  x: 3.0\n", 'not YAML: found duplicate key "x"'),
         # the safe loader builds no objects from tags
