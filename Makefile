@@ -26,29 +26,40 @@ DETECT_FLAGS ?=
 REGIONS_FLAGS ?=
 CUP_FLAGS ?=
 
-# settings(FILE, TEXT): FILE, holding TEXT, as a prerequisite: rewritten (so newer than the
-# stage's outputs) only when TEXT changed, so a stage given other flags or another list of
-# inputs is redone, which a changed variable alone does not do, and `make -q` stays 0 otherwise
+# settings(FILE, TEXT): the rule of FILE, a stage's prerequisite that holds TEXT (its flags and
+# inputs). FILE is rewritten, so newer than the stage's outputs, only when TEXT changed: a stage
+# given other flags or another list of inputs is redone, which a changed variable alone does not
+# do, and `make -q` stays 0 otherwise. A missing FILE is made by the rule, so reading the
+# Makefile writes nothing where nothing was made yet, and `make clean demo` works.
 same = $(if $(subst x$(1),,x$(2))$(subst x$(2),,x$(1)),,yes)
-settings = $(shell mkdir -p $(dir $(1)))$(if $(and $(wildcard $(1)),$(call same,$(file <$(1)),$(strip $(2)))),,$(file >$(1),$(strip $(2))))$(1)
+define settings
+$(if $(wildcard $(1)),$(if $(call same,$(file <$(1)),$(strip $(2))),,$(file >$(1),$(strip $(2)))))
+$(1):
+	$$(shell mkdir -p $$(@D))$$(file >$$@,$(strip $(2)))
+endef
 
 # chain(OUT, RECORDINGS, CALIBRATION, FORCE DATA, FIT-FORCE FLAGS): detect -> regions and
 # design-cup (-> fit-force) -> report and export-mcap, under OUT
 define chain
-$(1)/detect/detections.csv: $(2) $$(MODEL) $$(VENV)/.installed $(call settings,$(1)/.make/detect,$(2) $(DETECT_FLAGS))
+$(call settings,$(1)/.make/detect,$(2) $(DETECT_FLAGS))
+$(1)/detect/detections.csv: $(2) $$(MODEL) $$(VENV)/.installed $(1)/.make/detect
 	$$(CLI) detect $(2) -o $$(@D) $$(DETECT_FLAGS)
 
-$(1)/regions/regions.csv: $(1)/detect/detections.csv $(3) $(call settings,$(1)/.make/regions,$(3) $(REGIONS_FLAGS))
+$(call settings,$(1)/.make/regions,$(3) $(REGIONS_FLAGS))
+$(1)/regions/regions.csv: $(1)/detect/detections.csv $(3) $(1)/.make/regions
 	$$(CLI) regions $(1)/detect -o $$(@D) $(if $(3),--camera-to-base $(3)) $$(REGIONS_FLAGS)
 
-$(1)/cup/cup_design.json: $(1)/detect/detections.csv $(call settings,$(1)/.make/cup,$(CUP_FLAGS))
+$(call settings,$(1)/.make/cup,$(CUP_FLAGS))
+$(1)/cup/cup_design.json: $(1)/detect/detections.csv $(1)/.make/cup
 	$$(CLI) design-cup $(1)/detect -o $$(@D) $$(CUP_FLAGS)
 
-$(if $(4),$(1)/force/force_fit.json: $(4) $$(VENV)/.installed $(call settings,$(1)/.make/force,$(4) $(5))
+$(if $(4),$(call settings,$(1)/.make/force,$(4) $(5))
+$(1)/force/force_fit.json: $(4) $$(VENV)/.installed $(1)/.make/force
 	$$(CLI) fit-force $(4) -o $$(@D) $(5))
 
+$(call settings,$(1)/.make/report,$(4))
 $(1)/report/summary.md: $(1)/detect/detections.csv $(1)/regions/regions.csv $(1)/cup/cup_design.json \
-                        $(if $(4),$(1)/force/force_fit.json) $(call settings,$(1)/.make/report,$(4))
+                        $(if $(4),$(1)/force/force_fit.json) $(1)/.make/report
 	$$(CLI) report $(1)/detect $(1)/regions $(1)/cup $(if $(4),$(1)/force) -o $$(@D)
 
 $(1)/results.mcap: $(1)/detect/detections.csv $(1)/regions/regions.csv

@@ -5,6 +5,7 @@ import csv
 import json
 import os
 import platform
+import shutil
 import socket
 import subprocess
 import sys
@@ -147,6 +148,11 @@ def test_make_rebuilds_only_the_touched_chain(two_scenes, tmp_path):
     assert subprocess.run(cmd + ["-q", target, "REGIONS_FLAGS=--pick-margin-mm 8"]).returncode != 0
     one = [a if not a.startswith("RECORDINGS=") else f"RECORDINGS={two_scenes}/scene_0001.bag" for a in cmd]
     assert subprocess.run(one + ["-q", f"{tmp_path}/detect/detections.csv"]).returncode != 0
+    # the settings files are made by their rules, so a chain whose settings were deleted (what
+    # `make clean demo` does after the Makefile is read) still builds
+    shutil.rmtree(tmp_path / ".make")
+    subprocess.run(cmd + [target], check=True, capture_output=True)
+    assert subprocess.run(cmd + ["-q", target]).returncode == 0
 
 
 def test_make_run_chains_the_users_recordings_without_the_samples(two_scenes, tmp_path):
@@ -487,8 +493,6 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
 
 def test_report_summarises_clouds_labelled_without_their_detect_output(chain, tmp_path):
     # the chain's clouds copied out and labelled on their own (as PLY files from elsewhere)
-    import shutil
-
     src = tmp_path / "mine"
     src.mkdir()
     for ply in sorted((chain / "detect" / "clouds").glob("*.ply"))[:3]:
