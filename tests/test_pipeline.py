@@ -178,6 +178,34 @@ def test_make_run_chains_the_users_recordings_without_the_samples(two_scenes, tm
         assert r.returncode == 2 and said in r.stderr, (bad, r.stderr)
 
 
+def test_later_stages_find_the_recordings_from_another_folder(two_scenes, tmp_path, monkeypatch):
+    # camera.json keeps each recording's path as detect was given it, relative to where it ran;
+    # report, export-mcap and evaluate-detect run from another folder, or on the tree copied
+    # elsewhere, lost the images (and evaluate-detect said "no synth truth beside it")
+    proj = tmp_path / "proj"
+    (proj / "rec").mkdir(parents=True)
+    shutil.copy(two_scenes / "scene_0000.bag", proj / "rec")
+    shutil.copytree(two_scenes / "scene_0000.truth", proj / "rec" / "scene_0000.truth")
+    monkeypatch.chdir(proj)
+    for args in (["detect", "rec/scene_0000.bag", "-o", "out/det", "--detector", "color"],
+                 ["regions", "out/det", "-o", "out/reg"]):
+        r = CliRunner().invoke(cli, args)
+        assert r.exit_code == 0, r.output
+    cam = json.loads((proj / "out" / "det" / "camera.json").read_text())["recordings"]["scene_0000"]
+    assert (cam["path"], cam["path_from_output"]) == ("rec/scene_0000.bag", "../../rec/scene_0000.bag")
+    moved = tmp_path / "moved"
+    proj.rename(moved)
+    monkeypatch.chdir(tmp_path)
+    r = CliRunner().invoke(cli, ["evaluate-detect", str(moved / "out" / "det")])
+    assert r.exit_code == 0, r.output
+    scores = json.loads(r.output.splitlines()[-1])
+    assert (scores["truth_apples"], scores["recall"]) == (2, 1.0), scores
+    r = CliRunner().invoke(cli, ["report", str(moved / "out" / "det"), str(moved / "out" / "reg"), "-o", "rep"])
+    assert r.exit_code == 0 and "no figure" not in r.output and (tmp_path / "rep" / "figures" / "scene_0000.png").is_file()
+    r = CliRunner().invoke(cli, ["export-mcap", str(moved / "out" / "det"), str(moved / "out" / "reg"), "-o", "x.mcap"])
+    assert r.exit_code == 0 and "/apple_suction/color/image: 1" in r.output and "Warning" not in r.output, r.output
+
+
 def test_mcap_round_trip(chain, tmp_path):
     from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_typestore

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -653,12 +654,22 @@ def write_detect_tables(out: str | Path, results: list[dict], opts: DetectOption
             w.writerow([r["frame"], r["stamp_ns"], r["apple"], *(f"{float(r[k]):.1f}" for k in ("x1", "y1", "x2", "y2")),
                         f"{float(r['score']):.4f}", r["n_points"], r["cloud"], r["recording"]])
     write_text(out / "detections.csv", buf.getvalue())
-    cameras = {res["name"]: res["camera"] for res in results}
+    cameras = {res["name"]: {**res["camera"], **_path_from_output(res["camera"]["path"], out)} for res in results}
     first = next(iter(cameras.values()), {})
     doc = {k: first.get(k) for k in ("color_intrinsics", "depth_units", "depth_to_color")}
     doc["detector"] = {"name": opts.detector, "cfg": opts.cfg, "weights": opts.weights, "conf": opts.conf}
     doc["recordings"] = cameras
     write_json(out / "camera.json", doc)
+
+
+def _path_from_output(path: str, out: Path) -> dict:
+    """``camera.json``'s ``path_from_output``: the recording's path from the detect output
+    folder, by which a later stage run from another folder, or a copy of the whole tree, still
+    finds it (``path`` stays as it was given, relative to the folder detect ran in)."""
+    try:
+        return {"path_from_output": os.path.relpath(os.path.abspath(path), os.path.abspath(out))}
+    except ValueError:  # no relative path between them (other drives on Windows)
+        return {}
 
 
 def read_detections(folder: str | Path, error: type[Exception] = DetectError) -> list[dict]:
@@ -702,6 +713,10 @@ def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectEr
     recording's ``path`` (and, for recordings, its ``color_intrinsics``, which must read as
     :class:`~apple_cli.camera.Intrinsics`).
 
+    ``path`` is as ``detect`` was given it, relative to the folder it ran in; where nothing is
+    there but the recording lies at ``path_from_output`` from ``folder`` (a stage run from
+    another folder, or the outputs and recordings copied elsewhere together), ``path`` is that.
+
     Args:
         folder: the detect output folder.
         error: the exception class to raise.
@@ -721,8 +736,13 @@ def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectEr
         raise error(f"{folder}: {said}" if said else f"{folder}: not a detect output (no camera.json or detections.csv)")
     recordings = read_json(path, error).get("recordings")
     if not (isinstance(recordings, dict)
-            and all(isinstance(c, dict) and isinstance(c.get("path"), str) for c in recordings.values())):
+            and all(isinstance(c, dict) and isinstance(c.get("path"), str)
+                    and isinstance(c.get("path_from_output", ""), str) for c in recordings.values())):
         raise error(f"{path}: recordings is not an object of recordings, each with its path")
+    for cam in recordings.values():
+        moved = Path(folder) / cam.get("path_from_output", "")
+        if "path_from_output" in cam and not os.path.exists(cam["path"]) and moved.exists():
+            cam["path"] = str(moved)
     with content_errors(path, error):
         for cam in recordings.values():
             if "color_intrinsics" in cam:
