@@ -740,9 +740,9 @@ def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectEr
                     and isinstance(c.get("path_from_output", ""), str) for c in recordings.values())):
         raise error(f"{path}: recordings is not an object of recordings, each with its path")
     for cam in recordings.values():
-        moved = Path(folder) / cam.get("path_from_output", "")
-        if "path_from_output" in cam and not os.path.exists(cam["path"]) and moved.exists():
-            cam["path"] = str(moved)
+        from_output = cam.get("path_from_output")
+        if from_output and not os.path.exists(cam["path"]) and (Path(folder) / from_output).exists():
+            cam["path"] = str(Path(folder) / from_output)
     with content_errors(path, error):
         for cam in recordings.values():
             if "color_intrinsics" in cam:
