@@ -11,7 +11,7 @@ import os
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
-from apple_cli.errors import AppleSuctionError
+from apple_cli.errors import AppleSuctionError, SetupError
 
 
 class BatchError(AppleSuctionError):
@@ -98,9 +98,12 @@ def _worker_threads(threads: int):
 
 
 def _call(fn: Callable, item: Any):
-    """Run ``fn(item)``, turning a toolkit error into a :class:`Failure` (picklable)."""
+    """Run ``fn(item)``, turning a toolkit error into a :class:`Failure` (picklable); a
+    :class:`~apple_cli.errors.SetupError` ends the batch."""
     try:
         return fn(item)
+    except SetupError:
+        raise
     except AppleSuctionError as exc:
         return Failure(str(getattr(item, "path", item)), str(exc))
 
@@ -203,7 +206,7 @@ def _process_pool(jobs: int):
         # this process could copy threads' locks; spawn imports everything again per worker).
         # Open3D is imported lazily by the toolkit but costs about a second: preload it too.
         ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(["apple_cli.detect.stage", "apple_cli.pipeline", "open3d"])
+        ctx.set_forkserver_preload(["apple_cli.detect.stage", "apple_cli.pipeline", "apple_cli.worker_imports"])
         with _worker_threads(threads):
             forkserver.ensure_running()  # the server, and so every worker, gets these variables
         pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_pool_worker_init,

@@ -12,6 +12,11 @@ class AppleSuctionError(Exception):
     """Bad input or an impossible request: reported to the user, not a bug."""
 
 
+class SetupError(AppleSuctionError):
+    """The machine lacks what the toolkit needs (a system library): no input can succeed, so a
+    batch stops at the first one instead of failing each in turn."""
+
+
 def one_line(exc: BaseException) -> str:
     """An exception's text on one line: the libraries' messages may span several (YAML quotes
     the file, torch lists missing keys one a line), and ours are one ``Error:`` line. Empty
@@ -41,3 +46,21 @@ def require_number(value, what: str, error: type[AppleSuctionError], minimum: fl
     if maximum is not None and number > maximum:
         raise error(f"{what} must be <= {maximum:g}, got {number:g}")
     return number
+
+
+def import_open3d():
+    """The ``open3d`` module, imported where it is needed (it takes a second to load).
+
+    Raises:
+        SetupError: open3d cannot load, most often because a system library it links is
+            missing (libusb-1.0-0, which ``make setup`` installs only when run as root); the
+            message names the library and, for libusb, the command that installs it. A bare
+            ``OSError`` said only ``libusb-1.0.so.0: cannot open shared object file``.
+    """
+    try:
+        import open3d
+    except (ImportError, OSError) as exc:
+        said = one_line(exc)
+        hint = ": install it with sudo apt-get install -y libusb-1.0-0" if "libusb" in said else ""
+        raise SetupError(f"open3d cannot load ({said}){hint}") from exc
+    return open3d

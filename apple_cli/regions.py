@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 
 from apple_cli.camera import rotation_to_quaternion
 from apple_cli.cup import lip_problem
-from apple_cli.errors import AppleSuctionError, require_number
+from apple_cli.errors import AppleSuctionError, import_open3d, require_number
 
 METHODS = ("robust", "paper")
 FLAT_RADIUS_M = 0.100     # |R| >= 100 mm counts as flat, whatever its sign
@@ -98,7 +98,7 @@ def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = N
         ``indices[splits[i]:splits[i + 1]]``; indices and splits are int32 (what scipy's
         sparse matrices take without a copy) unless the pairs could overflow it.
     """
-    import open3d as o3d
+    o3d = import_open3d()
 
     pts = np.ascontiguousarray(points, dtype=np.float64)
     q = pts if query is None else np.ascontiguousarray(query, dtype=np.float64)

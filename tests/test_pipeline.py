@@ -206,6 +206,35 @@ def test_later_stages_find_the_recordings_from_another_folder(two_scenes, tmp_pa
     assert r.exit_code == 0 and "/apple_suction/color/image: 1" in r.output and "Warning" not in r.output, r.output
 
 
+def test_a_machine_without_libusb_gets_one_line_that_says_what_to_install(two_scenes, chain, tmp_path):
+    # open3d links libusb-1.0-0, which `make setup` installs only as root; without it every
+    # cloud of a batch failed with a bare "libusb-1.0.so.0: cannot open shared object file",
+    # and any --jobs run, detect's too (which never needs open3d), ended in "Aborted!"
+    shim = tmp_path / "shim"
+    shim.mkdir()
+    (shim / "sitecustomize.py").write_text(
+        "import builtins\n_real = builtins.__import__\n"
+        "def _imp(name, *a, **k):\n"
+        "    if name.split('.')[0] == 'open3d':\n"
+        "        raise OSError('libusb-1.0.so.0: cannot open shared object file: No such file or directory')\n"
+        "    return _real(name, *a, **k)\n"
+        "builtins.__import__ = _imp\n")
+    env = {**os.environ, "PYTHONPATH": str(shim)}
+    exe = [sys.executable, "-m", "apple_cli"]
+    for jobs in ("1", "2"):
+        r = subprocess.run(exe + ["regions", str(chain / "detect"), "-o", str(tmp_path / f"reg{jobs}"), "--jobs", jobs],
+                           env=env, capture_output=True, text=True, timeout=300)
+        assert r.returncode == 1 and r.stderr.count("\n") == 1, r.stderr
+        assert r.stderr.startswith("Error: open3d cannot load (libusb-1.0.so.0: cannot open shared object file"), r.stderr
+        assert r.stderr.rstrip().endswith("install it with sudo apt-get install -y libusb-1.0-0"), r.stderr
+        assert not (tmp_path / f"reg{jobs}" / "regions.csv").exists()
+    r = subprocess.run(exe + ["detect", str(two_scenes / "scene_0000.bag"), str(two_scenes / "scene_0001.bag"),
+                              "-o", str(tmp_path / "det"), "--jobs", "2", "--detector", "color"],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "det" / "detections.csv").read_bytes() == (chain / "detect" / "detections.csv").read_bytes()
+
+
 def test_mcap_round_trip(chain, tmp_path):
     from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_typestore

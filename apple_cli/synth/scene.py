@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation
-from apple_cli.errors import AppleSuctionError, require_number
+from apple_cli.errors import AppleSuctionError, import_open3d, require_number
 from apple_cli.synth.apples import PALETTES, AppleShape, albedo
 
 COLOR_INTRINSICS = Intrinsics(640, 480, 613.2037, 613.4193, 319.9388, 239.1830, "Inverse Brown Conrady")
@@ -216,7 +216,7 @@ def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True, color_
         depth: also ray-cast the depth camera (else its arrays are empty).
         color_intr, depth_intr: the two cameras (see :func:`d435_intrinsics`).
     """
-    import open3d as o3d
+    o3d = import_open3d()
 
     scene = o3d.t.geometry.RaycastingScene()
     ids = {}
