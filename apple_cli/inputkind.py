@@ -101,16 +101,33 @@ def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> s
     found = [(kind, command, marker) for kind, command, marker in STAGE_MARKERS if (Path(folder) / marker).is_file()]
     if not found:
         return None
-    readers = list(dict.fromkeys(r for kind, _, _ in found for r in STAGE_READERS[kind]))
-    said = f"{', '.join(readers[:-1])} and {readers[-1]} read it" if len(readers) > 1 else f"{readers[0]} reads it"
     return (f"a {' and '.join(c for _, c, _ in found)} output folder ({', '.join(m for _, _, m in found)}), "
-            f"{instead}: {said}")
+            f"{instead}: {_stage_readers([kind for kind, _, _ in found], 'it')}")
+
+
+def _stage_readers(kinds, it: str) -> str:
+    """``"report and export-mcap read it"``: the commands that read the outputs of ``kinds``
+    (``STAGE_MARKERS``' first names); ``it``: it, or them for several folders."""
+    readers = list(dict.fromkeys(r for kind in kinds for r in STAGE_READERS[kind]))
+    if len(readers) == 1:
+        return f"{readers[0]} reads {it}"
+    return f"{', '.join(readers[:-1])} and {readers[-1]} read {it}"
+
+
+def stage_folders_in(folder: str | Path) -> list[tuple[str, Path]]:
+    """The stage output folders a folder holds, each with its stage (``STAGE_MARKERS``' first
+    name), in the chain's order: what ``make demo`` and ``make run`` write under ``OUT``,
+    beside ``results.mcap``."""
+    folder = Path(folder)
+    subfolders = sorted(p for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
+    return [(kind, p) for kind, _, marker in STAGE_MARKERS for p in subfolders if (p / marker).is_file()]
 
 
 def folder_kind_note(folder: str | Path, instead: str) -> str | None:
     """What a folder is, of those the toolkit writes or reads, and which commands read it, for
-    one given where something else is wanted: a stage's output, synth's ground truth, a YOLO
-    or Supervisely dataset, a rosbag2 recording, a folder of recordings, of clouds or of images.
+    one given where something else is wanted: a stage's output, a folder of them (a chain's
+    ``OUT``), synth's ground truth, a YOLO or Supervisely dataset, a rosbag2 recording, a folder
+    of recordings, of clouds or of images.
 
     Args:
         folder: the folder.
@@ -122,6 +139,9 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
     folder = Path(folder)
     if (note := stage_folder_note(folder, instead)) is not None:
         return note
+    if stages := stage_folders_in(folder):
+        return (f"a folder of stage outputs ({', '.join(p.name + '/' for _, p in stages)}), {instead}: "
+                f"{_stage_readers([kind for kind, _ in stages], 'them')}, each given on its own (e.g. {stages[0][1]})")
     if is_truth_folder(folder):
         return f"synth's ground truth, {instead}: evaluate-detect and evaluate-regions read it beside its recording"
     if (folder / "images").is_dir() and (folder / "labels").is_dir():

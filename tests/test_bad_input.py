@@ -1140,6 +1140,24 @@ def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
     assert json.loads(CliRunner().invoke(cli, ["info", "--json", str(mcap)]).output)["export_mcap"] is True
     r = CliRunner().invoke(cli, ["detect", str(mcap), "-o", str(tmp_path / "d")])  # still no camera recording
     assert r.exit_code == 1 and "no depth image topic" in r.output
+    # a chain's OUT (make demo, make run): its stage folders beside results.mcap; the folder was
+    # read as a recording holding one .mcap (detect: "no depth image topic"), and regions and
+    # report called it a folder of 1 recording that info, detect and fit-force read
+    import shutil
+
+    run = tmp_path / "run"
+    for stage in ("detect", "regions"):
+        shutil.copytree(out / stage, run / stage)
+    shutil.copy(mcap, run / "results.mcap")
+    for argv, instead in ((["detect", str(run), "-o", str(tmp_path / "d")], "not a recording"),
+                          (["info", str(run)], "not a recording"),
+                          (["regions", str(run), "-o", str(tmp_path / "r")], "no clouds to label"),
+                          (["report", str(run), "-o", str(tmp_path / "rep")], "no stage output")):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {run}: a folder of stage outputs (detect/, regions/), {instead}: regions, design-cup, report "
+            f"and export-mcap read them, each given on its own (e.g. {run / 'detect'})"), (argv, r.output)
+    assert not any((tmp_path / name).exists() for name in ("d", "r", "rep"))
 
 
 def test_a_cloud_cell_outside_clouds_is_refused(stage_outputs, tmp_path):

@@ -18,6 +18,7 @@ import numpy as np
 
 from apple_cli.camera import Extrinsic, Intrinsics, quaternion_to_rotation, rigid_transform_problem
 from apple_cli.errors import AppleSuctionError, one_line, require_number
+from apple_cli.inputkind import folder_kind_note, recordings_in, stage_folders_in
 from apple_cli.recordings.frame import Frame, RecordingSummary, StreamSummary
 from apple_cli.recordings.images import ImageDecodeError, decode_color, decode_depth
 
@@ -80,7 +81,7 @@ def open_any_reader(path: Path):
         raise RecordingError(f"{path}: not a file or folder")
     if path.is_dir() and not (path / "metadata.yaml").exists():
         mcaps = sorted(path.glob("*.mcap"))
-        if len(mcaps) != 1:
+        if len(mcaps) != 1 or stage_folders_in(path):  # a chain's OUT holds its results.mcap
             raise RecordingError(_folder_problem(path))
         path = mcaps[0]
     try:
@@ -110,10 +111,8 @@ def duration_s(reader) -> float:
 def _folder_problem(path: Path) -> str:
     """Why a folder without ``metadata.yaml`` is no recording, naming the recordings it holds
     (a ``synth`` or capture folder given whole) and how to pass them."""
-    from apple_cli.inputkind import folder_kind_note, recordings_in
-
     held = recordings_in(path)
-    if not held:
+    if not held or stage_folders_in(path):
         # what else the toolkit writes or reads as folders, so the message names the command for it
         note = folder_kind_note(path, "not a recording")
         return f"{path}: {note or 'a folder without metadata.yaml is not a rosbag2 recording'}"
