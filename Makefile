@@ -39,10 +39,11 @@ $(1):
 endef
 
 # chain(OUT, RECORDINGS, CALIBRATION, FORCE DATA, FIT-FORCE FLAGS): detect -> regions and
-# design-cup (-> fit-force) -> report and export-mcap, under OUT
+# design-cup (-> fit-force) -> report and export-mcap, under OUT (a rosbag2 folder's files are
+# prerequisites too: a file rewritten in place leaves the folder's own time as it was)
 define chain
 $(call settings,$(1)/.make/detect,$(2) $(DETECT_FLAGS))
-$(1)/detect/detections.csv: $(2) $$(MODEL) $$(VENV)/.installed $(1)/.make/detect
+$(1)/detect/detections.csv: $(2) $(wildcard $(addsuffix /*,$(2))) $$(MODEL) $$(VENV)/.installed $(1)/.make/detect
 	$$(CLI) detect $(2) -o $$(@D) $$(DETECT_FLAGS)
 
 $(call settings,$(1)/.make/regions,$(3) $(REGIONS_FLAGS))
