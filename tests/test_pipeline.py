@@ -235,6 +235,16 @@ def test_a_machine_without_libusb_gets_one_line_that_says_what_to_install(two_sc
     assert (tmp_path / "det" / "detections.csv").read_bytes() == (chain / "detect" / "detections.csv").read_bytes()
 
 
+def test_a_recording_named_twice_is_read_once(two_scenes, chain, tmp_path):
+    # a glob and a name for one file (`rec/*.bag rec/a.bag`) read it twice, as scene_0000 and
+    # scene_0000_bag: its apples counted twice in detections.csv and the report
+    again = two_scenes.parent / two_scenes.name / ".." / two_scenes.name / "scene_0000.bag"
+    r = CliRunner().invoke(cli, ["detect", str(two_scenes / "scene_0000.bag"), str(two_scenes / "scene_0001.bag"),
+                                 str(again), "-o", str(tmp_path / "det"), "--detector", "color"])
+    assert r.exit_code == 0 and "2 input(s)" in r.output, r.output
+    assert (tmp_path / "det" / "detections.csv").read_bytes() == (chain / "detect" / "detections.csv").read_bytes()
+
+
 def test_mcap_round_trip(chain, tmp_path):
     from mcap.reader import make_reader
     from rosbags.typesys import Stores, get_typestore

@@ -570,7 +570,8 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
 
     Args:
         inputs: recordings (``.bag``, ``.mcap``, rosbag2 folders), images, or folders of
-            images (see :func:`expand_photo_folders`).
+            images (see :func:`expand_photo_folders`); one named twice (by a glob and by name)
+            is read once, as its first.
 
     Returns:
         ``(results, failures)`` as :func:`apple_cli.batch.run_batch`, one result per recording
@@ -580,7 +581,10 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
 
     if opts.detector == "yolo":
         _detector(opts)  # a bad model fails once, here, not once per input (and is reused serially)
-    inputs = expand_photo_folders(inputs)
+    firsts: dict[str, str] = {}
+    for p in expand_photo_folders(inputs):
+        firsts.setdefault(os.path.realpath(p), p)
+    inputs = list(firsts.values())
     names = unique_names(inputs)
     jobs_list = [DetectJob(str(p), n, str(out), opts, overrides, force) for p, n in zip(inputs, names)]
     results, failures = run_batch(detect_input, jobs_list, jobs, dask, progress, "detect")
