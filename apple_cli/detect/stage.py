@@ -582,8 +582,8 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
     if opts.detector == "yolo":
         _detector(opts)  # a bad model fails once, here, not once per input (and is reused serially)
     firsts: dict[str, str] = {}
-    for p in expand_photo_folders(inputs):
-        firsts.setdefault(os.path.realpath(p), p)
+    for p in expand_photo_folders(inputs):  # by the path named, not its target: links named apart stay apart
+        firsts.setdefault(os.path.abspath(p), p)
     inputs = list(firsts.values())
     names = unique_names(inputs)
     jobs_list = [DetectJob(str(p), n, str(out), opts, overrides, force) for p, n in zip(inputs, names)]
