@@ -82,12 +82,16 @@ def recording_suffix_problem(path: str | Path, instead: str = "not a recording",
         otherwise: the message for a suffix no command reads.
 
     Returns:
-        The message: a recording suffix in capitals (rosbags knows them in lower case only),
-        another kind of input, or ``otherwise``.
+        The message: a ROS 1 bag that ``rosbag record`` did not close (``.bag.active``), a
+        recording suffix in capitals (rosbags knows them in lower case only), another kind of
+        input, or ``otherwise``.
     """
     path = Path(path)
     if not path.is_file() or path.suffix in RECORDING_SUFFIXES:
         return None
+    if path.name.endswith(".bag.active"):  # rosbag record renames it to .bag when it closes the file
+        return (f"a bag that rosbag record did not close (.bag.active: stopped before it finished, so it has no "
+                f"index): recover it with apple-suction reindex {path} -o {str(path)[:-len('.active')]}")
     if path.suffix.lower() in RECORDING_SUFFIXES:
         return (f"the recording readers know {path.suffix.lower()} in lower case only: rename it "
                 f"{path.with_suffix(path.suffix.lower()).name}")

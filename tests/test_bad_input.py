@@ -1039,6 +1039,18 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
         r = CliRunner().invoke(cli, argv)
         assert r.exit_code == 1 and r.output.strip() == (
             f"Error: {shouted}: the recording readers know .bag in lower case only: rename it SCENE.bag"), r.output
+    # what rosbag record leaves when it is stopped before it closes the bag (before: not a
+    # recording (expected .bag, .mcap or a rosbag2 folder)); reindex recovers it
+    active = tmp_path / "run.bag.active"
+    active.write_bytes(SAMPLE_BAG.read_bytes())
+    for argv in (["info", str(active)], ["detect", str(active), "-o", str(tmp_path / "d")],
+                 ["fit-force", str(active), "-o", str(tmp_path / "out")]):
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 1 and r.output.strip() == (
+            f"Error: {active}: a bag that rosbag record did not close (.bag.active: stopped before it finished, so "
+            f"it has no index): recover it with apple-suction reindex {active} -o {tmp_path / 'run.bag'}"), r.output
+    r = CliRunner().invoke(cli, ["reindex", str(active), "-o", str(tmp_path / "run.bag")])
+    assert r.exit_code == 0 and CliRunner().invoke(cli, ["info", str(tmp_path / "run.bag")]).exit_code == 0, r.output
     r = CliRunner().invoke(cli, ["fit-force", str(tmp_path / "photo.png"), "-o", str(tmp_path / "out")])
     assert r.exit_code == 1 and r.output.strip() == f"Error: {image}: an image (.png), not a pull test: detect reads it"
     # a file that is not there is no recording: the suffix names nothing
