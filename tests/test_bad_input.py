@@ -60,6 +60,17 @@ def reindex_and_read(p):
         fixed.unlink(missing_ok=True)
 
 
+def recover_mcap_and_read(p):
+    from apple_cli.recordings.mcap_recover import recover_mcap
+
+    fixed = p.with_name(p.stem + "_fixed.mcap")
+    try:
+        recover_mcap(p, fixed)
+        read_recording(fixed)  # what was recovered reads, or fails as any MCAP does
+    finally:
+        fixed.unlink(missing_ok=True)
+
+
 def read_cloud(p):
     from apple_cli.cloudfile import read_cloud as read_ply_or_pcd
     from apple_cli.regions import label_cloud
@@ -177,6 +188,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("png", s / "apple.png", detect_image, 12),
         ("easy_handeye yaml", DATA / "easy_handeye_eye_on_base.yaml", read_hand_eye, 16),
         ("easy_handeye2 calib", DATA / "easy_handeye2_eye_on_base.calib", read_hand_eye, 16),
+        ("recovered mcap", SAMPLE_MCAP, recover_mcap_and_read, 24),
     ]
     rng = random.Random(20261213)
     tried = handled = 0
@@ -200,7 +212,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
             p.unlink()
     print(f"mutation suite: {tried} inputs, {handled} refused with one-line toolkit errors, "
           f"{tried - handled - len(escaped)} still readable, {len(escaped)} escaped")
-    assert tried >= 380
+    assert tried >= 406
     assert not escaped, escaped[:5]
     assert handled > 100  # most mutations are caught, the rest still read
 

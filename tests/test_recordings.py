@@ -3,6 +3,7 @@
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -344,6 +345,61 @@ def test_cut_off_real_bag_gives_back_its_whole_chunks(tmp_path):
         res = CliRunner().invoke(cli, ["reindex", str(tmp_path / name), "-o", str(tmp_path / "out.bag")])
         assert res.exit_code == 1 and msg in res.output and res.output.startswith("Error: ")
         assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith((".out", "out"))) == []
+
+
+def _mcap_messages(path):
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as fh:
+        return [(ch.topic, sch.name if sch else None, m.log_time, m.data)
+                for sch, ch, m in make_reader(fh).iter_messages(log_time_order=False)]
+
+
+def test_an_mcap_its_recorder_did_not_close_is_recovered(tmp_path):
+    # ros2 bag record stopped by a crash or a full disk, or a copy cut short: the chunks are
+    # whole, the summary and footer at the end are not there, and rosbags said only "File end
+    # magic is invalid."
+    from apple_cli.recordings.mcap_recover import recover_mcap
+
+    src = Path(__file__).parents[1] / "sample_data" / "scene_0001" / "scene_0001.mcap"
+    data = src.read_bytes()
+    whole = _mcap_messages(src)
+    with open_recording(src) as rec:
+        frames = [(f.stamp_ns, f.color.copy(), f.depth.copy()) for f in rec.frames()]
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:-2000])  # the summary gone, the data section whole
+    res = CliRunner().invoke(cli, ["info", str(cut)])
+    assert res.exit_code == 1 and res.output.count("\n") == 1, res.output
+    assert f"File end magic is invalid. (an interrupted recording or a cut-off copy: apple-suction reindex {cut} " \
+           f"-o FIXED.mcap)" in res.output
+    fixed = tmp_path / "fixed.mcap"
+    res = CliRunner().invoke(cli, ["reindex", str(cut), "-o", str(fixed)])
+    assert res.exit_code == 0 and f"{cut} had no usable index: 9 messages on 5 channels from 2 whole chunk(s) " \
+                                  f"-> {fixed}" in res.output, res.output
+    assert _mcap_messages(fixed) == whole  # topics, schemas, stamps and bytes as they were
+    with open_recording(fixed) as rec:
+        for (stamp, color, depth), f in zip(frames, rec.frames(), strict=True):
+            assert f.stamp_ns == stamp and np.array_equal(f.color, color) and np.array_equal(f.depth, depth)
+    # cut inside the second chunk: the first chunk's messages and frame
+    cut.write_bytes(data[:len(data) // 2])
+    r = recover_mcap(cut, tmp_path / "half.mcap")
+    assert (r.messages, r.chunks, r.was_indexed) == (5, 1, False) and 0 < r.lost_bytes < len(data) // 2
+    assert _mcap_messages(tmp_path / "half.mcap") == whole[:5]
+    with open_recording(tmp_path / "half.mcap") as rec:
+        (f,) = rec.frames()
+        assert f.stamp_ns == frames[0][0] and np.array_equal(f.color, frames[0][1])
+    # a closed MCAP is copied whole; nothing whole, not an MCAP, or an output of the other
+    # kind: one line, and no output left behind
+    assert recover_mcap(src, tmp_path / "copy.mcap").was_indexed and _mcap_messages(tmp_path / "copy.mcap") == whole
+    for name, body, msg in (("short.mcap", data[:5000], "no whole message to recover"),
+                            ("ply.mcap", b"ply\n" * 100, "not an MCAP file (no MCAP magic at its start)")):
+        (tmp_path / name).write_bytes(body)
+        with pytest.raises(RecordingError, match=re.escape(msg)):
+            recover_mcap(tmp_path / name, tmp_path / "out.mcap")
+        assert not (tmp_path / "out.mcap").exists()
+    res = CliRunner().invoke(cli, ["reindex", str(cut), "-o", str(tmp_path / "fixed.bag")])
+    assert res.exit_code == 2 and "the recovery of an MCAP is an MCAP: name it fixed.mcap" in res.output
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith(".")) == []
 
 
 def test_bag_without_images_names_what_is_there(tmp_path):

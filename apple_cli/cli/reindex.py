@@ -1,4 +1,4 @@
-"""``apple-suction reindex BAG -o FIXED.bag``: recover an interrupted or cut-off ROS1 bag."""
+"""``apple-suction reindex REC -o FIXED``: recover an interrupted or cut-off ROS1 bag or MCAP."""
 
 from __future__ import annotations
 
@@ -7,21 +7,34 @@ from pathlib import Path
 import click
 
 from apple_cli.cli.options import progress
-from apple_cli.recordings.ros1_reindex import reindex_bag
 
 
 @click.command("reindex")
-@click.argument("bag", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .bag file to write.")
-def command(bag, output):
-    """Recover a ROS1 bag (a librealsense .bag included) whose recorder stopped before writing
-    the index, or a copy cut short: every complete message is written to a new, indexed bag
-    that info and detect read. The input is never changed."""
-    size = Path(bag).stat().st_size if Path(bag).is_file() else 0
+@click.argument("recording", metavar="REC", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="The file to write: a .bag for a bag, a .mcap for an MCAP.")
+def command(recording, output):
+    """Recover a recording whose recorder stopped before it closed the file, or a copy cut
+    short: a ROS1 bag (a librealsense .bag or the .bag.active of rosbag record included), whose
+    index is missing, or an MCAP (what ros2 bag record writes), whose summary is. Every message
+    that survived whole is written to a new file that info and detect read. The input is never
+    changed."""
+    is_mcap = Path(recording).suffix.lower() == ".mcap"
+    want = ".mcap" if is_mcap else ".bag"
+    if Path(output).suffix.lower() != want:
+        kind = "an MCAP" if is_mcap else "a bag"
+        raise click.BadParameter(f"the recovery of {kind} is {kind}: name it {Path(output).stem}{want}",
+                                 param_hint="-o")
+    if is_mcap:
+        from apple_cli.recordings.mcap_recover import recover_mcap as recover
+    else:
+        from apple_cli.recordings.ros1_reindex import reindex_bag as recover
+    size = Path(recording).stat().st_size if Path(recording).is_file() else 0
     with progress(None, "reindex", length=size) as bar:
-        r = reindex_bag(bag, output, on_chunk=lambda pos: bar.update(pos - bar.pos))
+        r = recover(recording, output, lambda pos: bar.update(pos - bar.pos))
     state = "was readable already" if r.was_indexed else "had no usable index"
     lost = f", {r.lost_bytes:,} bytes at the end lost" if r.lost_bytes else ""
     part = " and part of a cut-off one" if r.partial_chunk else ""
-    click.echo(f"{bag} {state}: {r.messages} messages on {r.connections} connections from {r.chunks} whole "
+    what = "channels" if is_mcap else "connections"
+    click.echo(f"{recording} {state}: {r.messages} messages on {r.connections} {what} from {r.chunks} whole "
                f"chunk(s){part}{lost} -> {output}")

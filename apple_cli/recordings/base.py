@@ -91,6 +91,10 @@ def open_any_reader(path: Path):
         msg = damage_message(exc)
         if path.suffix == ".bag" and ("not indexed" in msg or "index looks damaged" in msg):
             msg += f" (an interrupted recording or a cut-off copy: apple-suction reindex {path} -o FIXED.bag)"
+        # an MCAP's summary and footer come last, so a recorder stopped early, or a copy cut short, leaves neither
+        mcap = path if path.suffix == ".mcap" else min(path.glob("*.mcap"), default=None) if path.is_dir() else None
+        if mcap is not None and any(said in msg for said in ("end magic", "MCAP footer", "summary offset")):
+            msg += f" (an interrupted recording or a cut-off copy: apple-suction reindex {mcap} -o FIXED.mcap)"
         raise RecordingError(f"{path}: cannot open recording: {msg}") from exc
     # a rosbag2 metadata.yaml may say `name: 0`, which YAML reads as a number
     odd = next((c for c in reader.connections if not (isinstance(c.topic, str) and isinstance(c.msgtype, str))), None)
