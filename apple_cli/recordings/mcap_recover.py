@@ -71,10 +71,10 @@ def recover_mcap(src: str | Path, dst: str | Path, on_record: Callable[[int], No
     """
     from mcap.data_stream import ReadDataStream
     from mcap.exceptions import McapError
-    from zstandard import ZstdError
     from mcap.records import Channel, Chunk, Header, Message, Opcode, Schema
     from mcap.stream_reader import breakup_chunk
     from mcap.writer import CompressionType, Writer
+    from zstandard import ZstdError
 
     from apple_cli.fileio import atomic_output
 
