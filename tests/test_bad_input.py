@@ -49,24 +49,14 @@ def read_recording(p):
             f.depth_in_color
 
 
-def reindex_and_read(p):
+def recover_and_read(p):
+    from apple_cli.recordings.mcap_recover import recover_mcap
     from apple_cli.recordings.ros1_reindex import reindex_bag
 
-    fixed = p.with_name(p.stem + "_fixed.bag")
+    fixed = p.with_name(p.stem + "_fixed" + p.suffix)
     try:
-        reindex_bag(p, fixed)
-        read_recording(fixed)  # what was recovered reads, or fails as any bag does
-    finally:
-        fixed.unlink(missing_ok=True)
-
-
-def recover_mcap_and_read(p):
-    from apple_cli.recordings.mcap_recover import recover_mcap
-
-    fixed = p.with_name(p.stem + "_fixed.mcap")
-    try:
-        recover_mcap(p, fixed)
-        read_recording(fixed)  # what was recovered reads, or fails as any MCAP does
+        (recover_mcap if p.suffix == ".mcap" else reindex_bag)(p, fixed)
+        read_recording(fixed)  # what was recovered reads, or fails as any recording does
     finally:
         fixed.unlink(missing_ok=True)
 
@@ -173,7 +163,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("librealsense bag", FIXTURE, read_recording, 40),
         ("synth bag", SAMPLE_BAG, read_recording, 24),
         ("mcap", SAMPLE_MCAP, read_recording, 40),
-        ("reindexed bag", FIXTURE, reindex_and_read, 24),
+        ("reindexed bag", FIXTURE, recover_and_read, 24),
         ("compressed mcap", s / "compressed" / "compressed.mcap", read_recording, 24),
         ("rvl mcap", s / "rvl" / "rvl.mcap", read_recording, 24),
         ("binary ply", s / "cloud.ply", read_cloud, 30),
@@ -188,7 +178,7 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("png", s / "apple.png", detect_image, 12),
         ("easy_handeye yaml", DATA / "easy_handeye_eye_on_base.yaml", read_hand_eye, 16),
         ("easy_handeye2 calib", DATA / "easy_handeye2_eye_on_base.calib", read_hand_eye, 16),
-        ("recovered mcap", SAMPLE_MCAP, recover_mcap_and_read, 24),
+        ("recovered mcap", SAMPLE_MCAP, recover_and_read, 24),
     ]
     rng = random.Random(20261213)
     tried = handled = 0

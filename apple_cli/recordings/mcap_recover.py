@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import BinaryIO, Callable, Iterator
 
 from apple_cli.recordings.base import RecordingError
-from apple_cli.recordings.ros1_reindex import ReindexReport
+from apple_cli.recordings.ros1_reindex import ReindexReport, open_for_recovery, rosbags_reads
 
 MAGIC = b"\x89MCAP0\r\n"
 
@@ -41,16 +41,6 @@ def _top_records(fh: BinaryIO, size: int) -> Iterator[tuple[int, bytes, int]]:
         if len(body) < length:
             return
         yield opcode, body, fh.tell()
-
-
-def _is_readable(path: Path) -> bool:
-    from rosbags.highlevel import AnyReader
-
-    try:
-        with AnyReader([path]):
-            return True
-    except Exception:  # rosbags raises many types for broken files
-        return False
 
 
 def recover_mcap(src: str | Path, dst: str | Path, on_record: Callable[[int], None] | None = None) -> ReindexReport:
@@ -78,20 +68,14 @@ def recover_mcap(src: str | Path, dst: str | Path, on_record: Callable[[int], No
 
     from apple_cli.fileio import atomic_output
 
-    src, dst = Path(src), Path(dst)
-    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
-        raise RecordingError(f"{dst}: the output must not be the recording being recovered")
-    try:
-        fh = src.open("rb")
-    except OSError as exc:
-        raise RecordingError(f"{src}: cannot read ({exc.strerror})") from None
+    src, dst, fh = open_for_recovery(src, dst, "recording")
     parsers = {Opcode.HEADER: Header, Opcode.SCHEMA: Schema, Opcode.CHANNEL: Channel, Opcode.CHUNK: Chunk}
     with fh:
         if fh.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{src}: not an MCAP file (no MCAP magic at its start)")
         size = fh.seek(0, 2)
         fh.seek(len(MAGIC))
-        was_indexed = _is_readable(src)
+        was_indexed = rosbags_reads(src)
         schemas: dict[int, Schema] = {}
         channels: dict[int, Channel] = {}
         written_schemas: dict[int, int] = {0: 0}  # 0: a channel without a schema

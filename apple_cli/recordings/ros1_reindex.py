@@ -122,14 +122,31 @@ def _stamp_ns(raw: bytes) -> int:
     return sec * 1_000_000_000 + nsec
 
 
-def _is_readable(path: Path) -> bool:
-    from rosbags.rosbag1 import Reader
+def rosbags_reads(path: Path) -> bool:
+    """Whether rosbags opens the recording as it is (a recovery then only copies it)."""
+    from rosbags.highlevel import AnyReader
 
     try:
-        with Reader(path):
+        with AnyReader([path]):
             return True
     except Exception:  # rosbags raises many types for broken files
         return False
+
+
+def open_for_recovery(src: str | Path, dst: str | Path, what: str) -> tuple[Path, Path, BinaryIO]:
+    """``src`` and ``dst`` as paths and ``src`` open for reading, for a recovery that writes
+    ``dst`` (``what``: the kind of recording, as the message names it).
+
+    Raises:
+        RecordingError: ``dst`` is ``src``, or ``src`` cannot be read.
+    """
+    src, dst = Path(src), Path(dst)
+    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
+        raise RecordingError(f"{dst}: the output must not be the {what} being recovered")
+    try:
+        return src, dst, src.open("rb")
+    except OSError as exc:
+        raise RecordingError(f"{src}: cannot read ({exc.strerror})") from None
 
 
 def reindex_bag(src: str | Path, dst: str | Path, on_chunk: Callable[[int], None] | None = None) -> ReindexReport:
@@ -152,13 +169,7 @@ def reindex_bag(src: str | Path, dst: str | Path, on_chunk: Callable[[int], None
 
     from apple_cli.fileio import atomic_path
 
-    src, dst = Path(src), Path(dst)
-    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
-        raise RecordingError(f"{dst}: the output must not be the bag being recovered")
-    try:
-        fh = src.open("rb")
-    except OSError as exc:
-        raise RecordingError(f"{src}: cannot read ({exc.strerror})") from None
+    src, dst, fh = open_for_recovery(src, dst, "bag")
     with fh, atomic_path(dst) as tmp:
         if fh.read(len(MAGIC)) != MAGIC:
             raise RecordingError(f"{src}: not a ROS bag 2.0 (no '#ROSBAG V2.0' magic)")
@@ -170,7 +181,7 @@ def reindex_bag(src: str | Path, dst: str | Path, on_chunk: Callable[[int], None
             raise RecordingError(f"{src}: no readable bag header record after the magic")
         if first[0].get("encryptor"):
             raise RecordingError(f"{src}: encrypted bags are not supported")
-        was_indexed = _is_readable(src)
+        was_indexed = rosbags_reads(src)
         conns: dict[int, dict[str, str]] = {}
         written: dict[int, object] = {}
         by_fields: dict[tuple, object] = {}
