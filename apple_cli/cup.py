@@ -202,7 +202,15 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
                 rad.append(radius)
                 cut += _at_image_edge(r, cameras.get(r.get("recording", ""), {}))
     if not diam:
-        raise CupError(f"{folder}: no apple cloud to measure")
+        # say what detect found, and what still sizes a cup and shows its frames
+        recordings = len(cameras) or len({r.get("recording", "") for r in rows})
+        clouds = sum(bool(r["cloud"]) for r in rows)
+        found = (f"no apple in {recordings} recording(s)" if not rows else
+                 f"{len(rows)} detection(s) in {recordings} recording(s), "
+                 + (f"{clouds} with a cloud of too few points to size" if clouds else "none with a cloud"))
+        raise CupError(f"{folder}: no apple cloud to measure: detect found {found}; give design-cup a CSV of "
+                       f"sizes, or none for the paper's Table 1 apples (apple-suction report {folder} -o DIR "
+                       f"shows the frames)")
     diam, rad = np.array(diam), np.array(rad)
     est = np.ones(len(diam), bool)
     notes = [f"{len(diam)} apple(s) measured from their clouds (first frame of {len(first)} recording(s)); "

@@ -214,11 +214,31 @@ def test_real_fixture_has_no_apples(tmp_path):
     r = CliRunner().invoke(cli, ["info", str(tmp_path / "x.mcap")])
     assert r.exit_code == 0 and r.output.startswith(f"{tmp_path / 'x.mcap'}  (mcap, 0.000 s): no camera images"), \
         r.output
+    # design-cup has nothing to size from: it says what detect found and what still works
+    def cup_refusal(found):
+        r = CliRunner().invoke(cli, ["design-cup", str(tmp_path / "color"), "-o", str(tmp_path / "cup")])
+        assert r.exit_code == 1 and r.output == (
+            f"Error: {tmp_path / 'color'}: no apple cloud to measure: detect found {found}; give design-cup a CSV "
+            f"of sizes, or none for the paper's Table 1 apples (apple-suction report {tmp_path / 'color'} -o DIR "
+            f"shows the frames)\n"), r.output
+        assert not (tmp_path / "cup").exists()
+
+    cup_refusal("no apple in 1 recording(s)")
     # nor is an apple seen with too little depth for a cloud (a row without one)
     with open(tmp_path / "color" / "detections.csv", "a") as fh:
         fh.write("0,1,0,1,1,9,9,0.9,0,,rec\n")
     r = CliRunner().invoke(cli, ["regions", str(tmp_path / "color"), "-o", str(tmp_path / "reg1")])
     assert r.exit_code == 0 and "0 cloud(s)" in r.output, r.output
+    cup_refusal("1 detection(s) in 1 recording(s), none with a cloud")
+    from apple_cli.ply import PointCloud, write_ply
+
+    write_ply(tmp_path / "color" / "clouds" / "few.ply", PointCloud(np.full((5, 3), 0.5)))
+    with open(tmp_path / "color" / "detections.csv", "a") as fh:
+        fh.write("0,1,1,1,1,9,9,0.9,5,clouds/few.ply,rec\n")
+    cup_refusal("2 detection(s) in 1 recording(s), 1 with a cloud of too few points to size")
+    (tmp_path / "color" / "clouds" / "few.ply").unlink()
+    (tmp_path / "color" / "detections.csv").write_text(
+        "\n".join((tmp_path / "color" / "detections.csv").read_text().splitlines()[:-1]) + "\n")
     # but a detect output that lists clouds it no longer has, or a folder of nothing, is an error
     with open(tmp_path / "color" / "detections.csv", "a") as fh:
         fh.write("0,1,1,1,1,9,9,0.9,100,clouds/gone.ply,rec\n")
