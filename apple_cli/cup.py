@@ -104,7 +104,8 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
     path = Path(path)
     if path.is_dir() and (path / "detections.csv").is_file():
         return measurements_from_detect(path, density_g_cm3)
-    df = read_csv_table(path, CupError, "a CSV file or a detect output (with detections.csv)")
+    df = read_csv_table(path, CupError, "a CSV file or a detect output (with detections.csv)",
+                        instead="not apple sizes (design-cup measures them in a detect output folder)")
     if df.empty:
         raise CupError(f"{path}: no rows")
     cols = {}  # key -> (column, unit, factor), the first column of each size

@@ -228,7 +228,8 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
             pressure unit gives.
     """
     path = Path(path)
-    df = read_csv_table(path, ForceError, "a CSV file or a recording", text_columns=group_by)
+    df = read_csv_table(path, ForceError, "a CSV file or a recording", text_columns=group_by,
+                        instead="not a pull test")
     names = [str(c) for c in df.columns]
 
     def pick(given, prefixes, what):

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError, one_line
+from apple_cli.inputkind import stage_file_note
 
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
 MAX_FILE_BYTES = 1 << 20  # a calibration is a few hundred bytes; anything larger is not one
@@ -160,6 +161,8 @@ def read_hand_eye(path: str | Path) -> HandEye:
     if not p.is_file():  # a pipe or a device would be read until it ends, perhaps never
         raise HandEyeError(f"{p}: " + ("no such file" if not p.exists() else
                                        "a folder, not a calibration file" if p.is_dir() else "not a file or folder"))
+    if (note := stage_file_note(p, "not a calibration")) is not None:  # a pick.json holds a pose too
+        raise HandEyeError(f"{p}: {note}")
     try:
         size = p.stat().st_size
         if size > MAX_FILE_BYTES:

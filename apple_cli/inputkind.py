@@ -2,12 +2,15 @@
 input: it names the kind and the commands that read it, so ``regions scene.bag`` says to run
 ``detect`` first instead of "not a PLY file".
 
-A leaf module: the readers import it, it imports none of them at load time.
+A leaf module: the readers import it, it imports none of them at load time (only the stages'
+table columns, :mod:`apple_cli.stage_tables`, a leaf too).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+
+from apple_cli.stage_tables import DETECTION_COLUMNS, REGIONS_COLUMNS, SUMMARY_COLUMNS
 
 RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
 CLOUD_SUFFIXES = (".ply", ".pcd")
@@ -19,6 +22,14 @@ STAGE_MARKERS = (("detect", "detect", "detections.csv"), ("regions", "regions", 
                  ("cup", "design-cup", "cup_design.json"), ("force", "fit-force", "force_fit.json"))
 STAGE_READERS = {"detect": ("regions", "design-cup", "report", "export-mcap"), "regions": ("report", "export-mcap"),
                  "cup": ("report",), "force": ("report",)}
+# the tables the stages write, known by their first columns whatever their name: (the stage, as
+# in STAGE_MARKERS or "report", the command, what the table is, its columns); four columns tell
+# them from a user's table and from each other, and outputs of earlier versions had them too
+STAGE_TABLES = (("detect", "detect", "table of detections", DETECTION_COLUMNS),
+                ("regions", "regions", "table of picks", REGIONS_COLUMNS),
+                ("report", "report", "summary table", SUMMARY_COLUMNS))
+# other files a stage writes beside its marker: (the stage, the name's ending)
+STAGE_SIDE_FILES = (("detect", "camera.json"), ("regions", ".pick.json"), ("report", "summary.md"))
 
 # "{}": it, or them for several
 RECORDING_READERS = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
@@ -45,9 +56,96 @@ def recordings_in(folder: str | Path) -> list[Path]:
                   if (p.is_file() and p.suffix in (".bag", ".mcap")) or (p / "metadata.yaml").is_file())
 
 
+def stage_file_note(path: str | Path, instead: str) -> str | None:
+    """What a file one of the stages wrote is, and what reads it, for one given where something
+    else is wanted: a table a stage writes, by its columns (:func:`stage_table_note`: a renamed
+    copy too, and not a user's table that shares a name), ``cup_design.json`` or
+    ``force_fit.json``, or a file beside a stage's marker (``camera.json``, ``X.pick.json``,
+    ``summary.md``).
+
+    Args:
+        path: the file.
+        instead: what it is not, as the message says it (``"not a calibration"``).
+
+    Returns:
+        e.g. ``"regions' X.pick.json, not a calibration: report and export-mcap read its folder
+        (out/regions)"``; None for any other file.
+    """
+    path = Path(path)
+    if path.suffix.lower() == ".csv":
+        return stage_table_note(_header(path), path.parent, instead)
+    for kind, command, marker in STAGE_MARKERS + (("report", "report", "summary.csv"),):
+        beside = [ending for k, ending in STAGE_SIDE_FILES if k == kind]
+        if (path.name == marker and path.suffix == ".json") or (
+                any(path.name.endswith(e) for e in beside) and _holds_marker(path.parent, marker)):
+            return f"{_possessive(command)} {path.name}, {instead}: {_folder_readers(kind, path.parent)}"
+    return None
+
+
+def _header(path: Path) -> list[str]:
+    """A CSV's column names as a stage writes them (comma-separated); none when it cannot be
+    read (its reader says why)."""
+    try:
+        with open(path, "rb") as f:
+            return f.readline(4096).decode("utf-8-sig", errors="replace").split(",")
+    except OSError:
+        return []
+
+
+def _holds_marker(folder: Path, marker: str) -> bool:
+    """Whether ``folder`` holds a stage's ``marker`` file: a table by its columns, so that a
+    user's ``detections.csv`` makes no stage folder of its own."""
+    path = folder / marker
+    if not path.is_file():
+        return False
+    return path.suffix != ".csv" or _stage_table(_header(path)) is not None
+
+
+def stage_table_note(columns, folder: str | Path, instead: str) -> str | None:
+    """What a table is whose columns begin as one a stage writes (``STAGE_TABLES``), whatever
+    its name, for one given where another is wanted.
+
+    Args:
+        columns: the table's column names, in order.
+        folder: the folder the table is in.
+        instead: what it is not (``"not apple sizes"``).
+
+    Returns:
+        e.g. ``"regions' table of picks (cloud, status, n_points, suitable_fraction, ...), not
+        apple sizes: report and export-mcap read a regions output folder"``; None for another
+        table.
+    """
+    if (found := _stage_table(columns)) is None:
+        return None
+    kind, command, what, table = found
+    return (f"{_possessive(command)} {what} ({', '.join(table[:4])}, ...), {instead}: "
+            f"{_folder_readers(kind, Path(folder))}")
+
+
+def _stage_table(columns):
+    """The ``STAGE_TABLES`` entry whose first columns ``columns`` begins with, or None."""
+    names = [str(c).strip() for c in columns]
+    return next((entry for entry in STAGE_TABLES if names[:4] == entry[3][:4]), None)
+
+
+def _possessive(command: str) -> str:
+    """``"detect's"``, ``"regions'"``."""
+    return command + ("'" if command.endswith("s") else "'s")
+
+
+def _folder_readers(kind: str, folder: Path) -> str:
+    """Which commands read a ``kind`` stage's output folder, naming ``folder`` when it is one."""
+    if kind == "report":
+        return "the batch summary, which no command reads"
+    marker = next(m for k, _, m in STAGE_MARKERS if k == kind)
+    return _stage_readers([kind], f"its folder ({folder})" if _holds_marker(folder, marker) else
+                          f"a {kind} output folder")
+
+
 def file_kind_note(path: str | Path, instead: str, expected=()) -> str | None:
-    """What a file is by its suffix and which commands read it, for one given where something
-    else is wanted.
+    """What a file is and which commands read it, for one given where something else is
+    wanted: a file a stage wrote (:func:`stage_file_note`, whatever the caller expects), else by
+    its suffix.
 
     Args:
         path: the file.
@@ -56,11 +154,15 @@ def file_kind_note(path: str | Path, instead: str, expected=()) -> str | None:
 
     Returns:
         e.g. ``"a recording (.bag), not a cloud: info, detect and fit-force read it (...)"``;
-        None for an expected suffix or one no command reads, or a file that is not there (the
-        reader says so).
+        None for an expected suffix (other than a stage's file) or one no command reads, or a
+        file that is not there (the reader says so).
     """
     suffix = Path(path).suffix.lower()
-    if not Path(path).is_file() or suffix in expected:
+    if not Path(path).is_file():
+        return None
+    if (note := stage_file_note(path, instead)) is not None:  # a stage's .csv or .json, expected or not
+        return note
+    if suffix in expected:
         return None
     for suffixes, kind, readers in FILE_KINDS:
         if suffix in suffixes:

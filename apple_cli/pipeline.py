@@ -18,20 +18,7 @@ from apple_cli.cloudfile import read_cloud
 from apple_cli.inputkind import CLOUD_SUFFIXES
 from apple_cli.ply import SOURCE_FIELDS, PlyError, PointCloud, read_ply_source, source_problem, write_ply
 from apple_cli.regions import TOOL_LENGTH_MM, ToolCorridor, label_cloud, margin_request, pick_margin
-
-REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y", "z", "ux", "uy", "uz",
-                   "radius_mm", "margin_mm", "method", "noise_mm", "full_clearance",
-                   # the whole pose, for a planner that reads the table: the orientation, and the pose
-                   # in the robot base frame when regions had --camera-to-base (else empty)
-                   "qx", "qy", "qz", "qw", "base_x", "base_y", "base_z", "base_ux", "base_uy", "base_uz",
-                   "base_qx", "base_qy", "base_qz", "base_qw",
-                   # where the cloud came from (a detect cloud's source; else empty): the stamp is
-                   # what a tf lookup or a conveyor's travel since the picture needs
-                   "recording", "frame", "apple", "stamp_ns",
-                   # the tf name of the frame of the base_ columns, when the calibration gave one
-                   "base_frame",
-                   # 1/0: the tool's path is clear of the frame's other apples (empty: not checked)
-                   "corridor_clear"]
+from apple_cli.stage_tables import REGIONS_COLUMNS
 
 
 class PipelineError(AppleSuctionError):

@@ -20,10 +20,7 @@ import numpy as np
 from apple_cli.errors import AppleSuctionError, one_line
 from apple_cli.imagecodec import read_image, unreadable
 from apple_cli.inputkind import STAGE_MARKERS, kind_note
-
-SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
-                   "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_full_clearance",
-                   "picks_no_suitable_region", "picks_too_few_points", "noise_mm_median", "picks_corridor_blocked"]
+from apple_cli.stage_tables import SUMMARY_COLUMNS
 
 
 class ReportError(AppleSuctionError):

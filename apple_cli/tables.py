@@ -32,7 +32,7 @@ def csv_dialect(header: str) -> tuple[str, str]:
 
 
 def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = "a CSV file",
-                   text_columns=()):
+                   text_columns=(), instead: str | None = None):
     """A CSV as a pandas DataFrame: comma-separated, or semicolon-separated with decimal
     commas, or tab-separated (:func:`csv_dialect`).
 
@@ -46,6 +46,8 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
         folder_hint: what was expected, for the message when ``path`` is a folder.
         text_columns: columns kept as the text written (empty cells NaN), not read as numbers:
             labels such as a trial number, which one empty cell would turn from ``1`` to ``1.0``.
+        instead: what the table wanted is not, for another kind of file given (a recording, or
+            a table a stage wrote: ``"not apple sizes"``); ``"not " + folder_hint`` by default.
 
     Raises:
         error: a folder, a missing file, text pandas cannot parse, or a row with a value past
@@ -58,7 +60,8 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
     from apple_cli.inputkind import kind_note
 
     path = Path(path)
-    if (note := kind_note(path, f"not {folder_hint}", (".csv",))) is not None:  # pandas would read a bag as text
+    # pandas would read a bag as text, and a stage's table as the user's
+    if (note := kind_note(path, instead or f"not {folder_hint}", (".csv",))) is not None:
         raise error(f"{path}: {note}")
     if path.is_dir():
         raise error(f"{path}: is a folder, expected {folder_hint}")

@@ -995,7 +995,7 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
     for f in (image, pcd):
         f.write_bytes(b"")  # named by its suffix alone, before any reader opens it
     recording = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
-    cup = "not a CSV file or a detect output (with detections.csv)"
+    cup = "not apple sizes (design-cup measures them in a detect output folder)"
     cases = [
         (["regions", SAMPLE_BAG], f"{SAMPLE_BAG}: a recording (.bag), not a cloud: {recording.format('it')}"),
         (["regions", table], f"{table}: a table (.csv), not a cloud: fit-force (pull tests) and design-cup "
@@ -1067,6 +1067,61 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
         read_cloud(SAMPLE_BAG)
     with pytest.raises(ForceError, match=r"a point cloud \(\.pcd\), not a pull test"):
         read_force_data(pcd)
+
+
+def test_a_file_a_stage_wrote_names_its_folder(stage_outputs, tmp_path):
+    """A stage's table or JSON given where a recording, a cloud, apple sizes, a pull test or a
+    calibration is wanted says whose it is and which commands read its folder. Before,
+    design-cup --max-weight-g 300 read regions.csv's radius_mm (each pick's fitted surface
+    radius, not the apple's) as apple radii and chose a lip from them; a pick.json given as
+    --camera-to-base was "not a calibration: no 4x4 matrix ..."; regions on detections.csv
+    named it a table that fit-force and design-cup read."""
+    from apple_cli.cup import CupError, read_measurements
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    det, reg, cup, force = (stage_outputs / name for name in ("detect", "regions", "cup", "force"))
+    pick = sorted(reg.glob("*.pick.json"))[0]
+    detect_readers = f"regions, design-cup, report and export-mcap read its folder ({det})"
+    detections = "detect's table of detections (frame, stamp_ns, apple, x1, ...)"
+    sizes = "not apple sizes (design-cup measures them in a detect output folder)"
+    cases = [
+        (["regions", det / "detections.csv"],
+         f"{det / 'detections.csv'}: {detections}, not a cloud: {detect_readers}"),
+        (["regions", det / "camera.json"],
+         f"{det / 'camera.json'}: detect's camera.json, not a cloud: {detect_readers}"),
+        (["design-cup", det / "detections.csv"], f"{det / 'detections.csv'}: {detections}, {sizes}: {detect_readers}"),
+        (["design-cup", reg / "regions.csv", "--max-weight-g", "300"],
+         f"{reg / 'regions.csv'}: regions' table of picks (cloud, status, n_points, suitable_fraction, ...), {sizes}: "
+         f"report and export-mcap read its folder ({reg})"),
+        (["fit-force", det / "detections.csv"], f"{det / 'detections.csv'}: {detections}, not a pull test: "
+                                                f"{detect_readers}"),
+        (["report", cup / "cup_design.json"], f"{cup / 'cup_design.json'}: design-cup's cup_design.json, not a folder "
+                                              f"of stage outputs: report reads its folder ({cup})"),
+        (["info", force / "force_fit.json"], f"{force / 'force_fit.json'}: fit-force's force_fit.json, not a "
+                                             f"calibration: report reads its folder ({force})"),
+        (["regions", det, "--camera-to-base", pick], f"{pick}: regions' {pick.name}, not a calibration: report and "
+                                                     f"export-mcap read its folder ({reg})"),
+    ]
+    for argv, message in cases:
+        out = [] if argv[0] == "info" else ["-o", str(tmp_path / "out")]
+        r = CliRunner().invoke(cli, [*map(str, argv), *out])
+        assert r.exit_code == 1 and r.output == f"Error: {message}\n", (argv, r.output)
+    assert not (tmp_path / "out").exists()
+    # a renamed copy is known by its columns, and said to be read as a folder
+    copy = tmp_path / "picks.csv"
+    copy.write_bytes((reg / "regions.csv").read_bytes())
+    with pytest.raises(CupError, match=r"picks\.csv: regions' table of picks .*: report and export-mcap read a "
+                                       r"regions output folder$"):
+        read_measurements(copy)
+    # a user's table named as a stage's is read by its columns (a calibration by its contents)
+    mine = tmp_path / "detections.csv"
+    mine.write_text("weight_g,diameter_mm\n250,80\n")
+    assert read_measurements(mine).count == 1
+    named = tmp_path / "camera.json"
+    named.write_text('{"matrix": [[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}')
+    assert read_hand_eye(named).matrix[0, 0] == 1.0
+    with pytest.raises(HandEyeError, match="regions' .*pick.json, not a calibration"):
+        read_hand_eye(pick)
 
 
 def test_regions_of_another_detect_output_are_said(stage_outputs, tmp_path):

@@ -23,13 +23,11 @@ from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_image, unreadable
 from apple_cli.inputkind import IMAGE_SUFFIXES
+from apple_cli.stage_tables import DETECTION_COLUMNS
 
 if TYPE_CHECKING:
     from apple_cli.recordings.frame import Frame
 
-# the contract's columns, then the recording's name (which input a row came from)
-DETECTION_COLUMNS = ["frame", "stamp_ns", "apple", "x1", "y1", "x2", "y2", "score", "n_points", "cloud",
-                     "recording"]
 MIN_CLOUD_POINTS = 30
 # what detect names its files: masks/<rec>_f<frame>.png and clouds/<rec>_f<frame>_a<apple>.ply
 _OUTPUT_NAME = re.compile(r"(?P<recording>.+)_f(?P<frame>\d{6,})(?P<apple>_a\d{2,}\.ply|\.png)")
