@@ -220,12 +220,17 @@ def rigid_transform_problem(transform) -> str | None:
         m = np.asarray(transform, dtype=float)
     except (TypeError, ValueError) as exc:
         return f"not a matrix of numbers ({exc})"
+    if m.shape == (16,):  # which order the numbers are in is not for us to guess
+        return "expected a finite 4x4 matrix, got 16 numbers in one list: write them as 4 rows of 4"
     if m.shape != (4, 4):
         return f"expected a finite 4x4 matrix, got shape {m.shape}"
     if not np.isfinite(m).all():
         return "expected a finite 4x4 matrix, got NaN, infinite or null entries"
     r = m[:3, :3]
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or not np.allclose(m[3], [0, 0, 0, 1]):
+        if np.allclose(m[:, 3], [0, 0, 0, 1]) and np.allclose(r @ r.T, np.eye(3), atol=1e-4):
+            return ("the transpose of a rigid transform (the translation in the last row, 0 0 0 1 in the last "
+                    "column): written column by column, as Eigen and OpenGL keep it? write it row by row")
         return "not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)"
     if np.linalg.det(r) < 0:
         return "a mirror, not a rotation (its 3x3 block has determinant -1: an axis flipped?)"

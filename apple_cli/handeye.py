@@ -1,10 +1,10 @@
 """Eye-to-hand calibration files: the rigid transform from the colour camera's optical frame
 (where every cloud and pick lies) to the robot base.
 
-Read from what calibration tools write: a 4x4 matrix (JSON or ``.npy``), a ROS transform with
-a quaternion (JSON), or the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2). A file that
-names its frames is checked against the clouds' frame: a calibration of ``camera_link`` or of
-the depth camera put the cup 15 mm or a quarter turn off, so it is refused.
+Read from what calibration tools write: a 4x4 or 3x4 matrix (JSON or ``.npy``), a ROS transform
+with a quaternion (JSON), or the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2). A file
+that names its frames is checked against the clouds' frame: a calibration of ``camera_link`` or
+of the depth camera put the cup 15 mm or a quarter turn off, so it is refused.
 """
 
 from __future__ import annotations
@@ -142,9 +142,10 @@ def camera_frame_problem(name: str) -> str | None:
 
 
 def read_hand_eye(path: str | Path) -> HandEye:
-    """An eye-to-hand calibration from a file: ``.npy`` (a 4x4 array), ``.yaml``/``.yml``/
-    ``.calib`` (easy_handeye, easy_handeye2, or any of the JSON forms written as YAML), else JSON
-    (a nested list, ``{"matrix": ...}``, a transform, a TransformStamped, easy_handeye's dict).
+    """An eye-to-hand calibration from a file: ``.npy`` (a 4x4 or 3x4 ``[R|t]`` array),
+    ``.yaml``/``.yml``/``.calib`` (easy_handeye, easy_handeye2, or any of the JSON forms written
+    as YAML), else JSON (a nested list, 4x4 or 3x4, ``{"matrix": ...}``, a transform, a
+    TransformStamped, easy_handeye's dict).
 
     Returns:
         The calibration, with the tf names of its frames when the file gives them.
@@ -152,8 +153,8 @@ def read_hand_eye(path: str | Path) -> HandEye:
     Raises:
         HandEyeError: unreadable or none of the forms; eye-in-hand; a named camera frame that is
             not the colour camera's optical frame, or that is the base frame too; not a rigid
-            transform (a mirror included); or a translation beyond ``MAX_CAMERA_TO_BASE_M``
-            (millimetres, not metres).
+            transform (a mirror included, and a transposed one named as such); or a translation
+            beyond ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
     """
     from apple_cli.camera import rigid_transform_problem
 
@@ -177,6 +178,8 @@ def read_hand_eye(path: str | Path) -> HandEye:
         else:
             calibration = _parse(json.loads(p.read_text(encoding="utf-8-sig")))
         m = np.asarray(calibration.matrix, dtype=float)
+        if m.shape == (3, 4):  # [R|t], as OpenCV's calibrateHandEye gives it: the row 0 0 0 1 is implied
+            m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
     except HandEyeError as exc:
         raise HandEyeError(f"{p}: {exc}") from None
     except (OSError, ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:

@@ -832,6 +832,11 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
         assert res.exit_code == 0, res.output
         poses.append(json.loads((out / "apple.pick.json").read_text())["base"])
     assert poses[0]["position"] == pytest.approx(poses[1]["position"], abs=1e-12) == poses[2]["position"]
+    # a 3x4 [R|t] (what OpenCV's calibrateHandEye gives) is the same transform, its row 0 0 0 1 implied
+    (tmp_path / "rt.json").write_text(json.dumps(matrix[:3].tolist()))
+    np.save(tmp_path / "rt.npy", matrix[:3])
+    for name in ("rt.json", "rt.npy"):
+        assert np.array_equal(read_hand_eye(tmp_path / name).matrix, matrix), name
     # the base frame's name is part of the settings: the same transform under no name redoes the pick
     args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "out1"), "--camera-to-base"]
     assert json.loads((tmp_path / "out1" / "apple.pick.json").read_text())["base_frame"] == "base_link"
@@ -859,6 +864,10 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
                        "needs translation and rotation, or x, y, z, qx, qy, qz, qw: it has only x, y, z"),
         "no_z.yaml": (ros1_text.replace("  z:", "  w:"), "(no 'z')"),
         "huge.yaml": ("#" * (1 << 20) + "\n", "1048577 bytes, more than a calibration holds"),
+        # written column by column (Eigen, OpenGL): named, not "not a rigid transform"
+        "transposed.json": (json.dumps(matrix.T.tolist()), "the transpose of a rigid transform (the translation in "
+                            "the last row, 0 0 0 1 in the last column): written column by column"),
+        "flat.json": (json.dumps(matrix.ravel().tolist()), "got 16 numbers in one list: write them as 4 rows of 4"),
         # another JSON file of the toolkit's given by mistake
         "camera.json": (json.dumps({"color_intrinsics": {}, "recordings": {}}),
                         "not a calibration: no 4x4 matrix, translation with a quaternion or easy_handeye parameters, "
