@@ -220,7 +220,7 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
         ReportError: a ``camera.json``, ``pick.json``, ``cup_design.json`` or ``force_fit.json``
             without the fields used here.
     """
-    from apple_cli.detect.stage import fuse_warning
+    from apple_cli.detect.stage import fuse_warning, repeated_recordings
     from apple_cli.fileio import content_errors, read_csv_rows, read_json
     from apple_cli.force import hold_summary
     from apple_cli.pipeline import cloud_stem, read_pick
@@ -231,6 +231,7 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
         with content_errors(det / "camera.json", ReportError):
             for name, cam in outputs.recordings[det].items():
                 said += [f"- {name}: {text}" for text in (cam.get("note"), fuse_warning(cam)) if text]
+        said += [f"- {text}" for text in repeated_recordings(outputs.detections[det])]
         if said:
             lines += ["", f"Warnings ({det}):"] + said
     labelled: dict[Path, tuple[float, float]] = {}  # the cup (rim, lip; mm) each regions folder labelled for

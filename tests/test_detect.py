@@ -554,3 +554,21 @@ def test_library_call_per_frame(synth_noisy):
             for pts, cols in found.clouds:
                 assert len(pts) > 200 and cols.dtype == np.uint8 and len(cols) == len(pts)
             assert found.plane_color.d == pytest.approx(0.8, abs=0.05)  # the table 800 mm away
+
+
+def test_one_recording_in_two_containers_is_said(tmp_path):
+    """The same frames under two names (a bag beside its conversion, both globbed) count their
+    apples twice: detect and report say so. Before, without a word, the summary had twice the
+    apples."""
+    src = Path(__file__).resolve().parents[1] / "sample_data"
+    for name, data in (("a.bag", src / "scene_0000.bag"), ("b.bag", src / "scene_0000.bag"), ("c.bag", FIXTURE),
+                       ("d.bag", FIXTURE)):
+        (tmp_path / name).write_bytes(data.read_bytes())
+    said = ("a, b hold the same detections, frame by frame (one recording in 2 containers?): their apples are "
+            "counted twice")
+    r = CliRunner().invoke(cli, ["detect", *(str(tmp_path / f"{n}.bag") for n in "abcd"), str(src / "scene_0001.bag"),
+                                 "-o", str(tmp_path / "det"), "--detector", "color"])
+    # the real fixture's copies hold no apple: recordings without a detection are none
+    assert r.exit_code == 0 and f"Warning: {said}\n" in r.output and r.output.count("Warning") == 1, r.output
+    r = CliRunner().invoke(cli, ["report", str(tmp_path / "det"), "-o", str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0 and f"- {said}\n" in (tmp_path / "rep" / "summary.md").read_text(), r.output

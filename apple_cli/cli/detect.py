@@ -7,7 +7,7 @@ import click
 from apple_cli.cli.options import (FiniteFloatRange, batch_options, finish_batch, frame_range, model_options,
                                    output_dir_option, progress, topic_options, topic_overrides, warn,
                                    without_truth_folders)
-from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_warning
+from apple_cli.detect.stage import DetectOptions, detect_batch, fuse_warning, repeated_recordings
 
 MIN_CAMERA_RANGE_MM = 50.0  # a --max-depth-mm below this is metres given to a millimetre flag
 # what only a recording has: frames, depth and topics (an image has one frame and no depth)
@@ -69,6 +69,8 @@ def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, fr
         for said in (r["camera"].get("note"), fuse_warning(r["camera"])):
             if said:
                 warn(f"{r['camera']['path']}: {said}")
+    for said in repeated_recordings([row for r in done for row in r["rows"]]):
+        warn(said)
     if done:
         skipped = sum(r["skipped"] for r in done)
         click.echo(f"{len(done)} input(s) ({skipped} up to date), {sum(len(r['rows']) for r in done)} apple(s) "

@@ -183,6 +183,32 @@ def depth_shift_px(reference: np.ndarray, depth: np.ndarray) -> float:
     return 2.0 * float(np.hypot(dx, dy))
 
 
+def repeated_recordings(rows) -> list[str]:
+    """What ``detect`` says of recordings whose detections are the same, frame by frame: one
+    recording in two containers (a ROS 1 bag beside its rosbag2 conversion, both globbed), whose
+    apples the tables count twice. Time stamps are left out of the test: a conversion between
+    a librealsense bag and a driver's topics stamps the frames anew. Boxes to 0.1 px, scores to
+    1e-4 and the points of each cloud do not all repeat in two takes of a scene.
+
+    Args:
+        rows: ``detections.csv`` rows (dicts with ``recording``).
+
+    Returns:
+        One warning per group of two or more such recordings (recordings without a detection
+        are none).
+    """
+    seen: dict[str, list] = {}
+    for r in rows:
+        seen.setdefault(r["recording"], []).append(tuple(r[k] for k in DETECTION_COLUMNS
+                                                         if k not in ("stamp_ns", "cloud", "recording")))
+    groups: dict[tuple, list[str]] = {}
+    for name, found in seen.items():
+        groups.setdefault(tuple(found), []).append(name)
+    return [f"{', '.join(names)} hold the same detections, frame by frame (one recording in {len(names)} "
+            f"containers?): their apples are counted {'twice' if len(names) == 2 else f'{len(names)} times'}"
+            for names in groups.values() if len(names) > 1]
+
+
 def fuse_warning(camera: dict) -> str | None:
     """What ``detect`` says of a recording whose fused groups left frames out.
 
