@@ -200,11 +200,16 @@ def recording_suffix_problem(path: str | Path, instead: str = "not a recording",
     return file_kind_note(path, instead) or otherwise
 
 
+def stages_held(folder: str | Path) -> list[tuple[str, str, str]]:
+    """The ``STAGE_MARKERS`` entries (stage, command, marker) whose marker ``folder`` holds."""
+    return [entry for entry in STAGE_MARKERS if (Path(folder) / entry[2]).is_file()]
+
+
 def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> str | None:
     """What a stage output folder is and which commands read it, for one given where something
     else is wanted (``instead`` says what it is not); None for a folder that holds no stage's
     output."""
-    found = [(kind, command, marker) for kind, command, marker in STAGE_MARKERS if (Path(folder) / marker).is_file()]
+    found = stages_held(folder)
     if not found:
         return None
     return (f"a {' and '.join(c for _, c, _ in found)} output folder ({', '.join(m for _, _, m in found)}), "

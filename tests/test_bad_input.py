@@ -1124,6 +1124,37 @@ def test_a_file_a_stage_wrote_names_its_folder(stage_outputs, tmp_path):
         read_hand_eye(pick)
 
 
+def test_an_output_folder_of_another_stage_is_refused(stage_outputs, tmp_path):
+    """-o naming another stage's folder, or a chain's OUT, is a usage error and writes nothing.
+    Before, `regions out/detect -o out/detect` wrote its picks into the detect folder, which
+    every command after read as a detect and a regions output at once."""
+    import shutil
+
+    chain = tmp_path / "chain"
+    shutil.copytree(stage_outputs, chain)
+    before = sorted(p.relative_to(chain) for p in chain.rglob("*"))
+    det = str(chain / "detect")
+    cases = [(["regions", det, "-o", det], f"{det} is a detect output folder (detections.csv): regions writes"),
+             (["design-cup", det, "-o", det], f"{det} is a detect output folder (detections.csv): design-cup writes"),
+             (["detect", str(SAMPLE_BAG), "-o", str(chain / "regions"), "--detector", "color"],
+              f"{chain / 'regions'} is a regions output folder (regions.csv): detect writes"),
+             (["fit-force", str(ROOT / "sample_data" / "pull_test.csv"), "-o", str(chain / "cup")],
+              f"{chain / 'cup'} is a design-cup output folder (cup_design.json): fit-force writes"),
+             (["report", det, "-o", str(chain / "force")],
+              f"{chain / 'force'} is a fit-force output folder (force_fit.json): report writes"),
+             (["regions", det, "-o", str(chain)],
+              f"{chain} holds a chain's stage folders (detect/, regions/, cup/, force/): give regions a folder of its "
+              f"own")]
+    for argv, message in cases:
+        r = CliRunner().invoke(cli, argv)
+        assert r.exit_code == 2 and f"Invalid value for '-o' / '--output': {message}" in " ".join(r.output.split()), \
+            (argv, r.output)
+    assert sorted(p.relative_to(chain) for p in chain.rglob("*")) == before
+    # a stage's own folder is rewritten as before
+    r = CliRunner().invoke(cli, ["regions", det, "-o", str(chain / "regions")])
+    assert r.exit_code == 0, r.output
+
+
 def test_regions_of_another_detect_output_are_said(stage_outputs, tmp_path):
     """A regions folder given with the detect output of another recording: export-mcap left its
     picks out without a word, and report counted them as labelled PLY files of their own."""

@@ -38,10 +38,34 @@ def topic_overrides(kwargs: dict) -> TopicOverrides:
                           depth_info=kwargs.pop("depth_info_topic", None), camera=kwargs.pop("camera", None))
 
 
+# the stage output each command writes (inputkind.STAGE_MARKERS' first names; report's is none of them)
+WRITES_STAGE = {"detect": "detect", "regions": "regions", "design-cup": "cup", "fit-force": "force"}
+
+
+def own_output_folder(ctx, param, value):
+    """``-o``'s check: a folder that holds another stage's output, or a chain's stage folders,
+    is refused (a usage error). Written into, it would hold two stages' files, and every
+    command after it would read it as both (``regions out/detect -o out/detect`` made the detect
+    folder a regions folder too)."""
+    from apple_cli.inputkind import stage_folders_in, stages_held
+
+    if value is None:
+        return value
+    own = WRITES_STAGE.get(ctx.info_name)
+    for kind, command, marker in stages_held(value):
+        if kind != own:
+            raise click.BadParameter(f"{value} is a {command} output folder ({marker}): {ctx.info_name} writes a "
+                                     f"folder of its own; give another", ctx, param)
+    if stages := stage_folders_in(value):
+        raise click.BadParameter(f"{value} holds a chain's stage folders ({', '.join(p.name + '/' for _, p in stages)}"
+                                 f"): give {ctx.info_name} a folder of its own", ctx, param)
+    return value
+
+
 def output_dir_option(f):
-    """``-o/--output DIR``."""
+    """``-o/--output DIR`` (:func:`own_output_folder` checks it)."""
     return click.option("-o", "--output", "output", required=True, type=click.Path(file_okay=False),
-                        help="Output folder (created when missing).")(f)
+                        callback=own_output_folder, help="Output folder (created when missing).")(f)
 
 
 def require_lip(curvatures_mm, rim_diameter_mm: float, flags: str) -> None:

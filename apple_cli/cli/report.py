@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import warn
+from apple_cli.cli.options import own_output_folder, warn
 from apple_cli.report import write_report
 
 
 @click.command("report")
 @click.argument("outputs", nargs=-1, required=True, type=click.Path())
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False), help="Report folder.")
+@click.option("-o", "--output", required=True, type=click.Path(file_okay=False), callback=own_output_folder,
+              help="Report folder.")
 @click.option("--no-figures", is_flag=True, help="Only summary.md and summary.csv.")
 def command(outputs, output, no_figures):
     """Summarise detect, regions, design-cup and fit-force output folders: DIR/summary.md,
