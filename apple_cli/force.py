@@ -228,6 +228,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
             pressure unit gives.
     """
     path = Path(path)
+    group_by = tuple(dict.fromkeys(group_by))  # a column named twice groups once
     df = read_csv_table(path, ForceError, "a CSV file or a recording", text_columns=group_by,
                         instead="not a pull test")
     names = [str(c) for c in df.columns]
@@ -250,6 +251,16 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         if g not in names:
             raise ForceError(f"{path}: no grouping column {g!r} (columns: {', '.join(names)})")
     notes = []
+    # a flag that says another unit than the column's name: the flag wins, and is said
+    warnings = []
+    if force_unit is not None and _force_unit_of(fcol) not in (None, "", force_unit_key(force_unit)):
+        given = FORCE_UNIT_NAMES[force_unit_key(force_unit)]
+        warnings.append(f"--force-unit {given} read {fcol!r} in {given}, not the "
+                        f"{FORCE_UNIT_NAMES[_force_unit_of(fcol)]} its name gives")
+    if pressure_unit is not None and _unit_of(pcol) not in (None, pressure_unit.lower()):
+        given = UNIT_NAMES.get(pressure_unit.lower(), pressure_unit)
+        warnings.append(f"--pressure-unit {given} read {pcol!r} in {given}, not the {UNIT_NAMES[_unit_of(pcol)]} "
+                        f"its name gives")
     if force_unit is not None:
         funit = force_unit_key(force_unit)
     else:
@@ -287,7 +298,7 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         notes.append(f"force read in {FORCE_UNIT_NAMES[funit]} (x {FORCE_TO_N[funit]:g} N)")
     force = to_pull_force_n(values[fcol][keep] * FORCE_TO_N[funit], repr(fcol), notes)
     return ForceData(vacuum, force, group, str(path),
-                     UNIT_NAMES.get(unit.lower(), unit), notes, bool(absolute), FORCE_UNIT_NAMES[funit])
+                     UNIT_NAMES.get(unit.lower(), unit), notes, bool(absolute), FORCE_UNIT_NAMES[funit], warnings)
 
 
 def read_force_recording(path: str | Path, pressure_topic: str | None = None, force_topic: str | None = None,

@@ -361,6 +361,18 @@ def test_force_unit_flag(tmp_path):
     r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o"), "--force-unit", "kgf"])
     assert r.exit_code == 0, r.output
     assert json.loads((tmp_path / "o" / "force_fit.json").read_text())["force_unit_in"] == "kgf"
+    assert "Warning" not in r.output  # the name gives no unit: nothing to contradict
+    # a flag that says another unit than the name: the flag wins, and is said (it was not)
+    named = tmp_path / "named.csv"
+    named.write_text(csv.read_text().replace("force\n", "force_n\n", 1))
+    r = CliRunner().invoke(cli, ["fit-force", str(named), "-o", str(tmp_path / "n"), "--force-unit", "kgf",
+                                 "--pressure-unit", "kPa"])
+    assert r.exit_code == 0 and "Warning: --force-unit kgf read 'force_n' in kgf, not the N its name gives\n" in r.output \
+        and "Warning: --pressure-unit kPa read 'pressure_mpa' in kPa, not the MPa its name gives\n" in r.output, r.output
+    assert read_force_table(named, force_unit="n", pressure_unit="MPa").warnings == []
+    # a grouping column named twice groups once (it labelled "object=apple, object=apple")
+    twice = read_force_table(PULL_TEST, group_by=("object", "object"))
+    assert sorted(set(twice.group)) == ["object=apple", "object=ball"]
     r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "s"), "--force-unit", "stone"])
     assert r.exit_code == 2 and "Invalid value for '--force-unit'" in r.output
     with pytest.raises(ForceError, match=r"unknown force unit 'stone' \(use N, kN, mN, kgf, gf or lbf\)"):
@@ -486,8 +498,9 @@ def test_a_slope_no_suction_cup_gives_is_flagged(tmp_path):
         r = CliRunner().invoke(cli, ["fit-force", str(csv), "-o", str(tmp_path / "o"),
                                      *(["--force-unit", unit] if unit else [])])
         assert r.exit_code == 0, r.output
-        if slope is None:  # the unit given: F = 50 p - 0.5 N, quietly
-            assert r.stderr == "" and r.stdout.startswith("all: F = 50.00 p -0.500 N"), r.output
+        if slope is None:  # the unit given: F = 50 p - 0.5 N, the flag over the name said
+            assert r.stderr == "Warning: --force-unit kN read 'force_n' in kN, not the N its name gives\n" \
+                and r.stdout.startswith("all: F = 50.00 p -0.500 N"), r.output
             continue
         said = (f"group all: the force rises {slope} N per MPa, the pull on a seal {across} mm across, no suction "
                 "cup's (2-100 mm): is the force or the pressure in another unit (--force-unit, --pressure-unit)?")
