@@ -50,8 +50,9 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
             a table a stage wrote: ``"not apple sizes"``); ``"not " + folder_hint`` by default.
 
     Raises:
-        error: a folder, a missing file, text pandas cannot parse, or a row with a value past
-            the header's last name.
+        error: a folder, a missing file, another kind of input (a recording, or a table a stage
+            wrote: :func:`apple_cli.inputkind.stage_file_note`), text pandas cannot parse, or a
+            row with a value past the header's last name.
     """
     import warnings
 
