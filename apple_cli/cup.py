@@ -50,6 +50,20 @@ class AppleMeasurements:
         return len(self.weight_g)
 
 
+class NoAppleMeasured(CupError):
+    """A ``detect`` output without an apple cloud to measure: nothing to size from, unless the
+    weight and the radius to size for are given (``--max-weight-g``, ``--min-radius-mm``).
+
+    Attributes:
+        measurements: the folder's measurements, none, with a note of what detect found: what
+            :func:`design_cup` sizes from with both of those given.
+    """
+
+    def __init__(self, message: str, measurements: AppleMeasurements):
+        super().__init__(message)
+        self.measurements = measurements
+
+
 # sizes no apple has: a column outside these is in another unit (cm, kg) or holds a typo
 _PLAUSIBLE = {"weight_g": (5.0, 2000.0), "diameter_mm": (20.0, 200.0), "height_mm": (20.0, 200.0),
               "radius_mm": (10.0, 100.0)}
@@ -179,8 +193,9 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
     smallest apple the lip must seal on; a radius read small only chooses a more curved lip.
 
     Raises:
-        CupError: no readable detections.csv (see :func:`~apple_cli.detect.stage.read_detections`),
-            a ``camera.json`` that does not read, or no apple with a cloud.
+        CupError: no readable detections.csv (see :func:`~apple_cli.detect.stage.read_detections`)
+            or a ``camera.json`` that does not read.
+        NoAppleMeasured: no apple with a cloud to measure.
     """
     from apple_cli.clouds import apple_size
     from apple_cli.detect.stage import read_camera_recordings, read_detections
@@ -209,9 +224,12 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
         found = (f"no apple in {recordings} recording(s)" if not rows else
                  f"{len(rows)} detection(s) in {recordings} recording(s), "
                  + (f"{clouds} with a cloud of too few points to size" if clouds else "none with a cloud"))
-        raise CupError(f"{folder}: no apple cloud to measure: detect found {found}; give design-cup a CSV of "
-                       f"sizes, or none for the paper's Table 1 apples (apple-suction report {folder} -o DIR "
-                       f"shows the frames)")
+        said = f"no apple cloud to measure: detect found {found}"
+        none = np.array([])
+        raise NoAppleMeasured(f"{folder}: {said}; give design-cup a CSV of sizes, --max-weight-g and "
+                              f"--min-radius-mm, or no MEASUREMENTS for the paper's Table 1 apples (apple-suction "
+                              f"report {folder} -o DIR shows the frames)",
+                              AppleMeasurements(none, none, none, none.astype(bool), str(folder), [said]))
     diam, rad = np.array(diam), np.array(rad)
     est = np.ones(len(diam), bool)
     notes = [f"{len(diam)} apple(s) measured from their clouds (first frame of {len(first)} recording(s)); "
@@ -535,7 +553,7 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
                               "sectional_area_mm2": c.sectional_area_mm2, "cap_area_mm2": c.cap_area_mm2,
                               "hold_force_n": c.hold_force_n(p)})
     holds = []
-    if measurements is not None:
+    if measurements is not None and measurements.count:  # none measured: no table of 0 held of 0
         need = np.array([hold_force_needed(w, accel, safety) if np.isfinite(w) else np.nan
                          for w in measurements.weight_g])
         for rv in curvatures_mm:

@@ -219,11 +219,21 @@ def test_real_fixture_has_no_apples(tmp_path):
         r = CliRunner().invoke(cli, ["design-cup", str(tmp_path / "color"), "-o", str(tmp_path / "cup")])
         assert r.exit_code == 1 and r.output == (
             f"Error: {tmp_path / 'color'}: no apple cloud to measure: detect found {found}; give design-cup a CSV "
-            f"of sizes, or none for the paper's Table 1 apples (apple-suction report {tmp_path / 'color'} -o DIR "
-            f"shows the frames)\n"), r.output
+            f"of sizes, --max-weight-g and --min-radius-mm, or no MEASUREMENTS for the paper's Table 1 apples "
+            f"(apple-suction report {tmp_path / 'color'} -o DIR shows the frames)\n"), r.output
         assert not (tmp_path / "cup").exists()
 
     cup_refusal("no apple in 1 recording(s)")
+    # the weight and the radius given, it sizes for them alone (make run on recordings without apples)
+    r = CliRunner().invoke(cli, ["design-cup", str(tmp_path / "color"), "-o", str(tmp_path / "cup1"),
+                                 "--max-weight-g", "320", "--min-radius-mm", "30"])
+    assert r.exit_code == 0 and r.stderr == (f"Warning: {tmp_path / 'color'}: no apple cloud to measure: detect found "
+                                             "no apple in 1 recording(s): sized for --max-weight-g and "
+                                             "--min-radius-mm alone\n"), r.output
+    doc = json.loads((tmp_path / "cup1" / "cup_design.json").read_text())
+    assert (doc["apples"]["count"], doc["apples"]["sizing_weight_g"], doc["apples"]["sizing_radius_mm"],
+            doc["recommended"]["curvature_radius_mm"], doc["holds"]) == (0, 320.0, 30.0, 25.0, [])
+    assert doc["ports"][0]["diameter_mm"] == pytest.approx(9.99, abs=0.01)  # 320 g at 0.04 MPa
     # nor is an apple seen with too little depth for a cloud (a row without one)
     with open(tmp_path / "color" / "detections.csv", "a") as fh:
         fh.write("0,1,0,1,1,9,9,0.9,0,,rec\n")

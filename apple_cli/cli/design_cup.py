@@ -8,8 +8,8 @@ import click
 
 from apple_cli.cli.options import (FiniteFloatRange, list_option_command, motion_options, output_dir_option,
                                   require_lip, warn)
-from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, density_problem, design_cup, design_report, plot_contact_areas,
-                           read_measurements, size_problem, vacuum_problem)
+from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, NoAppleMeasured, density_problem, design_cup, design_report,
+                           plot_contact_areas, read_measurements, size_problem, vacuum_problem)
 from apple_cli.fileio import write_json, write_text
 
 
@@ -49,7 +49,13 @@ def command(measurements, output, vacuum_mpa, safety, accel, rim_diameter_mm, cu
     for flag, problem in problems:
         if problem:
             raise click.UsageError(f"{flag}: {problem}")
-    apples = read_measurements(measurements, density_g_cm3) if measurements else None
+    try:
+        apples = read_measurements(measurements, density_g_cm3) if measurements else None
+    except NoAppleMeasured as exc:  # the flags give all a cup is sized for (make run on recordings without apples)
+        if max_weight_g is None or min_radius_mm is None:
+            raise
+        apples = exc.measurements
+        warn(f"{measurements}: {apples.notes[0]}: sized for --max-weight-g and --min-radius-mm alone")
     if given_density is not None and (apples is None or not apples.weight_estimated.any()):
         why = "every weight was measured" if apples is not None else "without measurements the paper's weights are used"
         warn(f"--density-g-cm3 {given_density:g} did nothing: {why}")
