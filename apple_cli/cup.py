@@ -113,7 +113,8 @@ def read_measurements(path: str | Path, density_g_cm3: float = DEFAULT_DENSITY_G
 
     Raises:
         CupError: unreadable file, no usable column, text in number columns, zero or negative
-            sizes, sizes no apple has (``_PLAUSIBLE``: another unit, or a typo), or no apple left.
+            sizes, sizes no apple has (``_PLAUSIBLE``: another unit, or a typo), or no apple left;
+            :class:`NoAppleMeasured` for a ``detect`` output without an apple cloud.
     """
     path = Path(path)
     if path.is_dir() and (path / "detections.csv").is_file():
