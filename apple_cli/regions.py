@@ -392,7 +392,7 @@ class Regions:
         pick_margin_mm: the clearance from unsuitable points the pick was asked to keep
             (``Pick.full_clearance`` says whether it did).
         warnings: what looked wrong with the cloud while it was labelled
-            (:func:`not_one_apple`); empty when nothing did.
+            (:func:`not_one_apple`, :func:`not_one_view`); empty when nothing did.
     """
 
     radius: np.ndarray
@@ -889,6 +889,42 @@ def not_one_apple(points: np.ndarray) -> str | None:
             f"per apple (detect cuts them)")
 
 
+# one view of a depth camera holds one point per line of sight: a point this far behind the
+# nearest of its line of sight (a cell of HIDDEN_CELL_M at the cloud's depth) lies on a surface
+# the camera cannot see. Within one view the depth changes that fast only at the silhouette,
+# where a cell of 1.5 mm spans about sqrt(2 R 1.5 mm), 12 mm on an R = 50 mm apple.
+HIDDEN_GAP_M = 0.03
+HIDDEN_CELL_M = 0.0015
+MAX_HIDDEN_SHARE = 0.05  # more than this hidden: the cloud is no single view (a few are noise)
+
+
+def not_one_view(points: np.ndarray) -> str | None:
+    """Why ``points`` (metres, finite, in front of the camera) cannot be one view from the
+    origin, or None: a model fused from several views or a mesh (an apple all round) holds
+    surfaces hidden from the camera, which the labels read as the camera sees them, facing it:
+    the far side of a convex apple reads concave, so unsuitable."""
+    depth = float(np.median(points[:, 2]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sight = points[:, :2] / points[:, 2:3] * (depth / HIDDEN_CELL_M)  # lines of sight, in cells
+    ok = np.isfinite(sight).all(axis=1) & (np.abs(points[:, :2]) < 10.0 * points[:, 2:3]).all(axis=1)  # < 84 deg off
+    if ok.sum() < 2:
+        return None
+    cells, z = np.floor(sight[ok]).astype(np.int64), points[ok, 2]
+    cells -= cells.min(axis=0)
+    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]  # one number per cell
+    order = np.argsort(key, kind="stable")
+    starts = np.flatnonzero(np.r_[True, np.diff(key[order]) != 0])
+    nearest = np.minimum.reduceat(z[order], starts)  # per cell, in key order
+    cell_rank = np.cumsum(np.r_[True, np.diff(key[order]) != 0]) - 1
+    hidden = float(np.mean(z[order] - nearest[cell_rank] > HIDDEN_GAP_M))
+    if hidden <= MAX_HIDDEN_SHARE:
+        return None
+    return (f"{hidden:.0%} of the points lie {HIDDEN_GAP_M * 1000:.0f} mm or more behind others on their line of "
+            f"sight: not one view from the camera at the origin (a model fused from several views, or a mesh?); the "
+            f"labels read each surface as the camera would see it, so the side facing away reads concave and "
+            f"unsuitable")
+
+
 def usable_points(points: np.ndarray) -> np.ndarray:
     """Finite points within ``MAX_COORD_M`` of the camera (others are treated like NaN)."""
     with np.errstate(invalid="ignore"):
@@ -990,7 +1026,7 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     good = pts[finite]
     if len(good) < MIN_NEIGHBOURS:
         return empty
-    warnings = [said] if (said := not_one_apple(good)) else []
+    warnings = [said for said in (not_one_apple(good), not_one_view(good)) if said]
     r = cup_diameter_mm / 2000.0
     noise_m = None
     if method == "paper":

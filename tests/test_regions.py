@@ -437,6 +437,30 @@ def test_a_cloud_outside_any_cameras_view_is_refused(tmp_path):
     assert label_cloud(corner).pick.status == "ok"
 
 
+def test_a_cloud_of_more_than_one_view_is_labelled_with_a_warning(tmp_path):
+    """A model all round (fused from several views, or a mesh such as Open3D writes) holds the
+    side the camera cannot see, which reads concave from the camera: its labels there were 0
+    without a word (an R = 40 mm sphere read -40 mm on its far half)."""
+    import open3d as o3d
+
+    whole = sphere_view(0.04, n=20000, cap=-1.0)  # every direction: the near and the far half
+    reg = label_cloud(whole)
+    far = whole[:, 2] > 0.76  # beyond the silhouette's band, 10 mm behind the centre
+    assert np.nanmedian(reg.radius[far]) == pytest.approx(-0.04, rel=0.05) and not reg.label[far].any()
+    assert len(reg.warnings) == 1 and re.fullmatch(
+        r"[2-5]\d% of the points lie 30 mm or more behind others on their line of sight: not one view from the "
+        r"camera at the origin \(a model fused from several views, or a mesh\?\); the labels read each surface as "
+        r"the camera would see it, so the side facing away reads concave and unsuitable", reg.warnings[0])
+    # one view, its silhouette and D435 noise included, is none: one point per line of sight
+    for view in (sphere_view(0.05, n=6000, cap=0.0), sphere_view(0.04, n=6000, sigma=0.0013, cap=0.0)):
+        assert label_cloud(view).warnings == []
+    mesh = o3d.geometry.TriangleMesh.create_sphere(radius=0.04, resolution=40).translate([0.0, 0.0, 0.7])
+    o3d.io.write_triangle_mesh(str(tmp_path / "mesh.ply"), mesh)  # with its faces, which the reader skips
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "mesh.ply"), "-o", str(tmp_path / "out")])
+    assert res.exit_code == 0 and re.fullmatch(r"Warning: mesh\.ply: \d+% of the points lie 30 mm .*unsuitable\n",
+                                               res.stderr), res.output
+
+
 def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
     """A whole scene (the real D435 fixture's office, as the RealSense Viewer exports one) got a
     full-clearance pick on a wall without a word; it is still labelled, with a warning."""
