@@ -903,20 +903,20 @@ def not_one_view(points: np.ndarray) -> str | None:
     origin, or None: a model fused from several views or a mesh (an apple all round) holds
     surfaces hidden from the camera, which the labels read as the camera sees them, facing it:
     the far side of a convex apple reads concave, so unsuitable."""
-    depth = float(np.median(points[:, 2]))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sight = points[:, :2] / points[:, 2:3] * (depth / HIDDEN_CELL_M)  # lines of sight, in cells
-    ok = np.isfinite(sight).all(axis=1) & (np.abs(points[:, :2]) < 10.0 * points[:, 2:3]).all(axis=1)  # < 84 deg off
-    if ok.sum() < 2:
+    # column by column: numpy's reductions along a row of two are slow
+    near = np.maximum(np.abs(points[:, 0]), np.abs(points[:, 1])) < 10.0 * points[:, 2]  # in front, < 84 deg off
+    if near.sum() < 2:
         return None
-    cells, z = np.floor(sight[ok]).astype(np.int64), points[ok, 2]
-    cells -= cells.min(axis=0)
-    key = cells[:, 0] * (int(cells[:, 1].max()) + 1) + cells[:, 1]  # one number per cell
-    order = np.argsort(key, kind="stable")
-    starts = np.flatnonzero(np.r_[True, np.diff(key[order]) != 0])
-    nearest = np.minimum.reduceat(z[order], starts)  # per cell, in key order
-    cell_rank = np.cumsum(np.r_[True, np.diff(key[order]) != 0]) - 1
-    hidden = float(np.mean(z[order] - nearest[cell_rank] > HIDDEN_GAP_M))
+    z = points[near, 2]
+    per_cell = float(np.median(z)) / HIDDEN_CELL_M / z
+    u, v = (np.floor(points[near, k] * per_cell).astype(np.int64) for k in (0, 1))
+    u, v = u - u.min(), v - v.min()
+    key = u * (int(v.max()) + 1) + v  # one number per line of sight
+    order = np.argsort(key)
+    first = np.r_[True, np.diff(key[order]) != 0]  # each line of sight's first point, in key order
+    z = z[order]
+    nearest = np.minimum.reduceat(z, np.flatnonzero(first))
+    hidden = float(np.mean(z - nearest[np.cumsum(first) - 1] > HIDDEN_GAP_M))
     if hidden <= MAX_HIDDEN_SHARE:
         return None
     return (f"{hidden:.0%} of the points lie {HIDDEN_GAP_M * 1000:.0f} mm or more behind others on their line of "
