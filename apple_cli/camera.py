@@ -227,8 +227,9 @@ def rigid_transform_problem(transform) -> str | None:
     if not np.isfinite(m).all():
         return "expected a finite 4x4 matrix, got NaN, infinite or null entries"
     r = m[:3, :3]
-    if not np.allclose(r @ r.T, np.eye(3), atol=1e-4) or not np.allclose(m[3], [0, 0, 0, 1]):
-        if np.allclose(m[:, 3], [0, 0, 0, 1]) and np.allclose(r @ r.T, np.eye(3), atol=1e-4):
+    orthonormal = np.allclose(r @ r.T, np.eye(3), atol=1e-4)
+    if not orthonormal or not np.allclose(m[3], [0, 0, 0, 1]):
+        if orthonormal and np.allclose(m[:, 3], [0, 0, 0, 1]):
             return ("the transpose of a rigid transform (the translation in the last row, 0 0 0 1 in the last "
                     "column): written column by column, as Eigen and OpenGL keep it? write it row by row")
         return "not a rigid transform (rotation not orthonormal or last row not 0 0 0 1)"

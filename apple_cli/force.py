@@ -251,27 +251,27 @@ def read_force_table(path: str | Path, pressure_col: str | None = None, force_co
         if g not in names:
             raise ForceError(f"{path}: no grouping column {g!r} (columns: {', '.join(names)})")
     notes = []
-    # a flag that says another unit than the column's name: the flag wins, and is said
-    warnings = []
-    if force_unit is not None and _force_unit_of(fcol) not in (None, "", force_unit_key(force_unit)):
-        given = FORCE_UNIT_NAMES[force_unit_key(force_unit)]
-        warnings.append(f"--force-unit {given} read {fcol!r} in {given}, not the "
-                        f"{FORCE_UNIT_NAMES[_force_unit_of(fcol)]} its name gives")
-    if pressure_unit is not None and _unit_of(pcol) not in (None, pressure_unit.lower()):
-        given = UNIT_NAMES.get(pressure_unit.lower(), pressure_unit)
-        warnings.append(f"--pressure-unit {given} read {pcol!r} in {given}, not the {UNIT_NAMES[_unit_of(pcol)]} "
-                        f"its name gives")
+    named_force, named_pressure = _force_unit_of(fcol), _unit_of(pcol)  # the units the names give
     if force_unit is not None:
         funit = force_unit_key(force_unit)
     else:
-        funit = _force_unit_of(fcol)
+        funit = named_force
         if funit == "" and force_col is None:
             raise ForceError(f"{path}: force column {fcol!r} names no force unit (N, kN, mN, kgf, gf or lbf: a "
                              "suffix such as _n, or --force-unit)")
         if not funit:
             funit = "n"
             notes.append(f"force unit of {fcol!r} assumed N (its name gives none; use --force-unit)")
-    unit = pressure_unit or _unit_of(pcol)
+    unit = pressure_unit or named_pressure
+    # a flag that says another unit than the column's name: the flag wins, and is said
+    warnings = []
+    if force_unit is not None and named_force and named_force != funit:
+        warnings.append(f"--force-unit {FORCE_UNIT_NAMES[funit]} read {fcol!r} in {FORCE_UNIT_NAMES[funit]}, not "
+                        f"the {FORCE_UNIT_NAMES[named_force]} its name gives")
+    if pressure_unit is not None and named_pressure not in (None, pressure_unit.lower()):
+        given = UNIT_NAMES.get(pressure_unit.lower(), pressure_unit)
+        warnings.append(f"--pressure-unit {given} read {pcol!r} in {given}, not the {UNIT_NAMES[named_pressure]} "
+                        f"its name gives")
     if unit is None:
         unit = "mpa"
         notes.append(f"pressure unit of {pcol!r} assumed MPa (no unit suffix; use --pressure-unit)")
