@@ -28,6 +28,9 @@ STAGE_READERS = {"detect": ("regions", "design-cup", "report", "export-mcap"), "
 STAGE_TABLES = (("detect", "detect", "table of detections", DETECTION_COLUMNS),
                 ("regions", "regions", "table of picks", REGIONS_COLUMNS),
                 ("report", "report", "summary table", SUMMARY_COLUMNS))
+# report's folder is marked by its summary table, as the stages' are by theirs
+REPORT_MARKER = ("report", "report", "summary.csv")
+REPORT_READERS = "the batch summary, which info shows (no other command reads it)"
 # other files a stage writes beside its marker: (the stage, the name's ending)
 STAGE_SIDE_FILES = (("detect", "camera.json"), ("regions", ".pick.json"), ("report", "summary.md"))
 
@@ -74,11 +77,34 @@ def stage_file_note(path: str | Path, instead: str) -> str | None:
     path = Path(path)
     if path.suffix.lower() == ".csv":
         return stage_table_note(_header(path), path.parent, instead)
-    for kind, command, marker in STAGE_MARKERS + (("report", "report", "summary.csv"),):
-        beside = [ending for k, ending in STAGE_SIDE_FILES if k == kind]
-        if (path.name == marker and path.suffix == ".json") or (
-                any(path.name.endswith(e) for e in beside) and _holds_marker(path.parent, marker)):
+    for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,):
+        if (path.name == marker and path.suffix == ".json") or _beside_marker(path, kind, marker):
             return f"{_possessive(command)} {path.name}, {instead}: {_folder_readers(kind, path.parent)}"
+    return None
+
+
+def _beside_marker(path: Path, kind: str, marker: str) -> bool:
+    """Whether ``path`` is one of the files a ``kind`` stage writes beside its ``marker``
+    (``STAGE_SIDE_FILES``), in a folder that holds the marker."""
+    return (any(path.name.endswith(e) for k, e in STAGE_SIDE_FILES if k == kind)
+            and _holds_marker(path.parent, marker))
+
+
+def stage_of_file(path: str | Path) -> tuple[str, Path] | None:
+    """The stage output folder a file belongs to: the folder of a stage's marker (a table by its
+    columns) or of a file the stage writes beside it (``STAGE_SIDE_FILES``).
+
+    Args:
+        path: the file.
+
+    Returns:
+        ``(stage, folder)``, the stage as ``STAGE_MARKERS``' first names or ``"report"``; None
+        for any other file, a renamed copy of a stage's table too (it marks no folder).
+    """
+    path = Path(path)
+    for kind, _, marker in STAGE_MARKERS + (REPORT_MARKER,):
+        if (path.name == marker and _holds_marker(path.parent, marker)) or _beside_marker(path, kind, marker):
+            return kind, path.parent
     return None
 
 
@@ -136,7 +162,7 @@ def _possessive(command: str) -> str:
 def _folder_readers(kind: str, folder: Path) -> str:
     """Which commands read a ``kind`` stage's output folder, naming ``folder`` when it is one."""
     if kind == "report":
-        return "the batch summary, which no command reads"
+        return REPORT_READERS
     marker = next(m for k, _, m in STAGE_MARKERS if k == kind)
     return _stage_readers([kind], f"its folder ({folder})" if _holds_marker(folder, marker) else
                           f"a {kind} output folder")
@@ -205,6 +231,11 @@ def stages_held(folder: str | Path) -> list[tuple[str, str, str]]:
     return [entry for entry in STAGE_MARKERS if (Path(folder) / entry[2]).is_file()]
 
 
+def holds_report(folder: str | Path) -> bool:
+    """Whether ``folder`` is a report output: it holds report's ``summary.csv`` (by its columns)."""
+    return _holds_marker(Path(folder), REPORT_MARKER[2])
+
+
 def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> str | None:
     """What a stage output folder is and which commands read it, for one given where something
     else is wanted (``instead`` says what it is not); None for a folder that holds no stage's
@@ -250,6 +281,8 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
     folder = Path(folder)
     if (note := stage_folder_note(folder, instead)) is not None:
         return note
+    if holds_report(folder):
+        return f"a report output folder ({REPORT_MARKER[2]}), {instead}: {REPORT_READERS}"
     if stages := stage_folders_in(folder):
         return (f"a folder of stage outputs ({', '.join(p.name + '/' for _, p in stages)}), {instead}: "
                 f"{_stage_readers([kind for kind, _ in stages], 'them')}, each given on its own (e.g. {stages[0][1]})")

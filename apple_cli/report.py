@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli.errors import AppleSuctionError, one_line
+from apple_cli.fileio import read_csv_rows
 from apple_cli.imagecodec import read_image, unreadable
 from apple_cli.inputkind import STAGE_MARKERS, kind_note
 from apple_cli.stage_tables import SUMMARY_COLUMNS
@@ -101,8 +102,82 @@ def require_distinct(outputs: StageOutputs, error: type[Exception] = ReportError
                                   "separate runs")
 
 
+@dataclass
+class BatchSummary:
+    """What a report says of its stage folders, before anything is written: the folders, one
+    row per recording (``SUMMARY_COLUMNS``) and the lines on warnings, cup designs and force fits
+    (:func:`summarise_batch`)."""
+
+    outputs: StageOutputs
+    rows: list[dict]
+    notes: list[str]
+
+    def headline(self) -> str:
+        """``"2 recording(s), 14 detection(s), 14 cloud(s), 14 pick(s) ok."``: the recordings and
+        detections where a detect output was given, the picks where a regions output was; empty
+        without rows."""
+        if not self.rows:
+            return ""
+        recordings = [r for r in self.rows if r["apples"] is not None]
+        said = ([f"{len(recordings)} recording(s)", f"{sum(r['apples'] for r in recordings)} detection(s)"]
+                if self.outputs.detect else [])
+        said.append(f"{sum(r['clouds'] for r in self.rows)} cloud(s)")
+        if self.outputs.regions:
+            said.append(f"{sum(r['picks_ok'] or 0 for r in self.rows)} pick(s) ok")
+        return ", ".join(said) + "."
+
+    def as_dict(self) -> dict:
+        """Plain values, for JSON: ``stages`` (each kind's folders), ``rows`` and ``notes`` (the
+        note lines without the blank ones)."""
+        stages = {kind: [str(p) for p in getattr(self.outputs, kind)] for kind, _, _ in STAGE_MARKERS}
+        return {"stages": {k: v for k, v in stages.items() if v}, "rows": self.rows,
+                "notes": [line for line in self.notes if line]}
+
+
+def summarise_batch(folders) -> BatchSummary:
+    """Read a batch's stage folders as ``report`` does, writing nothing (``info`` on a stage
+    folder prints it).
+
+    Args:
+        folders: the stage output folders.
+
+    Returns:
+        The folders found, the rows and the notes.
+
+    Raises:
+        ReportError: see :func:`find_outputs`; a stage file that cannot be read (named).
+        PlyError: a detect cloud that cannot be read.
+    """
+    outputs = find_outputs(folders)
+    return BatchSummary(outputs, summarise(outputs), _stage_notes(outputs))
+
+
 def _optional_float(cell: str) -> float | None:
     return float(cell) if cell else None
+
+
+def _optional_int(cell: str) -> int | None:
+    return int(cell) if cell else None
+
+
+def read_summary(folder: str | Path) -> list[dict]:
+    """The rows of a report's ``summary.csv``, typed as :func:`summarise` gives them (an empty
+    cell is None).
+
+    Args:
+        folder: the report output folder.
+
+    Returns:
+        One dict per row (``SUMMARY_COLUMNS``).
+
+    Raises:
+        ReportError: the table is missing, cut short or has a cell that is not a number where
+            one belongs (named).
+    """
+    counts = {"frames", "apples", "clouds", "picks_ok", "picks_full_clearance", "picks_no_suitable_region",
+              "picks_too_few_points", "picks_corridor_blocked"}
+    parse = {c: _optional_int if c in counts else _optional_float for c in SUMMARY_COLUMNS[1:]}
+    return read_csv_rows(Path(folder) / "summary.csv", ReportError, required=tuple(SUMMARY_COLUMNS), parse=parse)
 
 
 def summarise(outputs: StageOutputs) -> list[dict]:
@@ -114,7 +189,6 @@ def summarise(outputs: StageOutputs) -> list[dict]:
     """
     from apple_cli.clouds import apple_size
     from apple_cli.detect.stage import mask_frames
-    from apple_cli.fileio import read_csv_rows
     from apple_cli.ply import read_ply
 
     picks: dict[str, dict] = {}
@@ -153,6 +227,8 @@ def summarise(outputs: StageOutputs) -> list[dict]:
 
 def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
     mine = [picks[c] for c in clouds if c in picks]
+    if not mine:  # no regions output given labels these clouds: no picks to count, rather than none made
+        return {"clouds": len(clouds), **{k: None for k in SUMMARY_COLUMNS[SUMMARY_COLUMNS.index("clouds") + 1:]}}
     fracs = [p["suitable_fraction"] for p in mine if p["suitable_fraction"] is not None]
     noise = [p["noise_mm"] for p in mine if p.get("noise_mm") is not None]   # robust only
     status = [p["status"] for p in mine]
@@ -184,9 +260,8 @@ def write_report(folders, out: str | Path, figures: bool = True, log=None) -> di
     from apple_cli.fileio import atomic_path
 
     out = Path(out)
-    outputs = find_outputs(folders)
-    rows = summarise(outputs)
-    notes = _stage_notes(outputs)
+    batch = summarise_batch(folders)
+    outputs = batch.outputs
     made = []
     # every file goes to a temporary name first and all are renamed at the end: a stage file
     # that fails halfway through the figures leaves none of this run's files behind
@@ -205,11 +280,11 @@ def write_report(folders, out: str | Path, figures: bool = True, log=None) -> di
         buf = io.StringIO()
         w = csv.DictWriter(buf, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
         w.writeheader()
-        for r in rows:
+        for r in batch.rows:
             w.writerow({k: "" if v is None else v for k, v in r.items()})
         put(out / "summary.csv", buf.getvalue().encode("utf-8"))
-        put(out / "summary.md", _markdown(rows, notes, made, out).encode("utf-8"))
-    return {"rows": rows, "figures": made}
+        put(out / "summary.md", _markdown(batch, made, out).encode("utf-8"))
+    return {"rows": batch.rows, "figures": made}
 
 
 def _stage_notes(outputs: StageOutputs) -> list[str]:
@@ -221,7 +296,7 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
             without the fields used here.
     """
     from apple_cli.detect.stage import fuse_warning, repeated_recordings
-    from apple_cli.fileio import content_errors, read_csv_rows, read_json
+    from apple_cli.fileio import content_errors, read_json
     from apple_cli.force import hold_summary
     from apple_cli.pipeline import cloud_stem, read_pick
 
@@ -279,17 +354,13 @@ def _stage_notes(outputs: StageOutputs) -> list[str]:
     return lines
 
 
-def _markdown(rows, notes: list[str], figures, out: Path) -> str:
+def _markdown(batch: BatchSummary, figures, out: Path) -> str:
     lines = ["# apple-suction batch summary", ""]
-    if rows:
-        recordings = [r for r in rows if r["apples"] is not None]
-        total = sum(r["apples"] for r in recordings)
-        ok = sum(r["picks_ok"] for r in rows)
-        clouds = sum(r["clouds"] for r in rows)
-        lines += [f"{len(recordings)} recording(s), {total} detection(s), {clouds} cloud(s), {ok} pick(s) ok.", "",
-                  "| " + " | ".join(SUMMARY_COLUMNS) + " |", "|" + "---|" * len(SUMMARY_COLUMNS)]
-        lines += ["| " + " | ".join("" if r[k] is None else str(r[k]) for k in SUMMARY_COLUMNS) + " |" for r in rows]
-    lines += notes
+    if batch.rows:
+        lines += [batch.headline(), "", "| " + " | ".join(SUMMARY_COLUMNS) + " |", "|" + "---|" * len(SUMMARY_COLUMNS)]
+        lines += ["| " + " | ".join("" if r[k] is None else str(r[k]) for k in SUMMARY_COLUMNS) + " |"
+                  for r in batch.rows]
+    lines += batch.notes
     if figures:
         lines += ["", "## Figures", ""] + [f"![{p.stem}]({p.relative_to(out)})" for p in figures]
     return "\n".join(lines) + "\n"

@@ -1097,14 +1097,14 @@ def test_a_file_a_stage_wrote_names_its_folder(stage_outputs, tmp_path):
                                                 f"{detect_readers}"),
         (["report", cup / "cup_design.json"], f"{cup / 'cup_design.json'}: design-cup's cup_design.json, not a folder "
                                               f"of stage outputs: report reads its folder ({cup})"),
-        (["info", force / "force_fit.json"], f"{force / 'force_fit.json'}: fit-force's force_fit.json, not a "
-                                             f"calibration: report reads its folder ({force})"),
+        (["regions", det, "--camera-to-base", force / "force_fit.json"],
+         f"{force / 'force_fit.json'}: fit-force's force_fit.json, not a calibration: report reads its folder "
+         f"({force})"),
         (["regions", det, "--camera-to-base", pick], f"{pick}: regions' {pick.name}, not a calibration: report and "
                                                      f"export-mcap read its folder ({reg})"),
     ]
     for argv, message in cases:
-        out = [] if argv[0] == "info" else ["-o", str(tmp_path / "out")]
-        r = CliRunner().invoke(cli, [*map(str, argv), *out])
+        r = CliRunner().invoke(cli, [*map(str, argv), "-o", str(tmp_path / "out")])
         assert r.exit_code == 1 and r.output == f"Error: {message}\n", (argv, r.output)
     assert not (tmp_path / "out").exists()
     # a renamed copy is known by its columns, and said to be read as a folder
@@ -1198,7 +1198,7 @@ def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
             "cup": "a design-cup output folder (cup_design.json), not a recording: report reads it",
             "force": "a fit-force output folder (force_fit.json), not a recording: report reads it"}
     for stage, message in said.items():
-        for argv in (["info", str(out / stage)], ["detect", str(out / stage), "-o", str(tmp_path / "d")],
+        for argv in (["detect", str(out / stage), "-o", str(tmp_path / "d")],
                      ["fit-force", str(out / stage), "-o", str(tmp_path / "f")]):
             r = CliRunner().invoke(cli, argv)
             assert r.exit_code == 1 and r.output.strip() == f"Error: {out / stage}: {message}", (argv, r.output)
@@ -1250,7 +1250,6 @@ def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
         shutil.copytree(out / stage, run / stage)
     shutil.copy(mcap, run / "results.mcap")
     for argv, instead in ((["detect", str(run), "-o", str(tmp_path / "d")], "not a recording"),
-                          (["info", str(run)], "not a recording"),
                           (["regions", str(run), "-o", str(tmp_path / "r")], "no clouds to label"),
                           (["report", str(run), "-o", str(tmp_path / "rep")], "no stage output")):
         r = CliRunner().invoke(cli, argv)

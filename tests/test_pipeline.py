@@ -583,6 +583,74 @@ def test_report_summarises_clouds_labelled_without_their_detect_output(chain, tm
                                          f"{sum(int(row['apples']) for row in recordings)} detection(s)")
 
 
+def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
+    """info on a stage folder, a stage's file, a chain's OUT or a report says what report would
+    (before: each was refused as "not a recording"), writing nothing; a pick.json gives its
+    pick. Where no regions output labels a recording's clouds, its pick columns are empty, not 0
+    picks made."""
+    det = list(csv.DictReader(open(chain / "detect" / "detections.csv")))
+    reg = list(csv.DictReader(open(chain / "regions" / "regions.csv")))
+    ok = sum(row["status"] == "ok" for row in reg)
+    before = sorted(p.relative_to(chain) for p in chain.rglob("*"))
+
+    def info(*args):
+        r = CliRunner().invoke(cli, ["info", *map(str, args)])
+        assert r.exit_code == 0, r.output
+        return r.output
+
+    out = info(chain).splitlines()
+    assert out[0] == f"{chain}  (stage outputs: detect {chain / 'detect'}, regions {chain / 'regions'}, cup {chain / 'cup'})"
+    assert out[1] == f"  2 recording(s), {len(det)} detection(s), {len(reg)} cloud(s), {ok} pick(s) ok."
+    for name in ("scene_0000", "scene_0001"):
+        mine = [d for d in det if d["recording"] == name]
+        picks = [r for r in reg if r["recording"] == name]
+        line = next(x for x in out if x.startswith(f"  {name}: "))
+        assert f": 1 frame(s), {len(mine)} apple(s), diameter " in line, line   # the scenes have one frame
+        assert f", {len(picks)} labelled: {sum(r['status'] == 'ok' for r in picks)} pick(s) ok (" in line, line
+    rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
+    assert any(x.startswith(f"  Cup recommendation ({chain / 'cup'}): port d_s {rec['port_diameter_mm']:g} mm") for x in out)
+    # a stage's file: its folder
+    assert info(chain / "detect" / "camera.json").splitlines()[1] == f"  2 recording(s), {len(det)} detection(s), " \
+        f"{len(reg)} cloud(s)."
+    assert info(chain / "regions" / "regions.csv").splitlines()[1:] == [
+        f"  {len(reg)} cloud(s), {ok} pick(s) ok.",
+        f"  {chain / 'regions'} (regions only): {len(reg)} cloud(s), {len(reg)} labelled: {ok} pick(s) ok "
+        f"({sum(r['full_clearance'] == '1' for r in reg)} with full clearance); suitable fraction "
+        f"{np.mean([float(r['suitable_fraction']) for r in reg]):.2f} (mean)"]
+    doc = json.loads(info("--json", chain / "detect"))
+    assert doc["stages"] == {"detect": [str(chain / "detect")]}
+    assert [row["apples"] for row in doc["rows"]] == [sum(d["recording"] == n for d in det)
+                                                      for n in ("scene_0000", "scene_0001")]
+    assert all(row["picks_ok"] is None and row["suitable_fraction_mean"] is None for row in doc["rows"])
+    first = next(r for r in reg if r["status"] == "ok")
+    pick = chain / "regions" / f"{Path(first['cloud']).stem}.pick.json"
+    lines = info(pick).splitlines()
+    assert lines[0] == f"{pick}  (a regions pick, robust, cup rim 30 mm, lip 25 mm)"
+    assert lines[1] == f"  from {first['recording']}, frame {first['frame']}, apple {first['apple']}"
+    xyz = ", ".join(f"{float(first[k]):.4f}" for k in "xyz")
+    assert lines[3].startswith(f"  camera optical frame: position [{xyz}] m, approach ["), lines[3]
+    assert json.loads(info("--json", pick))["position"] == json.loads(pick.read_text())["position"]
+    assert sorted(p.relative_to(chain) for p in chain.rglob("*")) == before   # info wrote nothing
+    # a report: its rows read back from summary.csv; a detect-only report leaves the picks empty
+    r = CliRunner().invoke(cli, ["report", str(chain / "detect"), "-o", str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0, r.output
+    rows = list(csv.DictReader(open(tmp_path / "rep" / "summary.csv")))
+    assert [row["picks_ok"] for row in rows] == ["", ""] and [row["clouds"] for row in rows] != ["", ""]
+    assert (tmp_path / "rep" / "summary.md").read_text().splitlines()[2] == \
+        f"2 recording(s), {len(det)} detection(s), {len(reg)} cloud(s)."
+    out = info(tmp_path / "rep").splitlines()
+    assert out[0] == f"{tmp_path / 'rep'}  (a report output: summary.md, summary.csv, 0 figure(s))"
+    assert out[1].startswith("  scene_0000: 1 frame(s), ") and "labelled" not in out[1], out[1]
+    assert json.loads(info("--json", tmp_path / "rep" / "summary.md"))["rows"][0]["apples"] == \
+        sum(d["recording"] == "scene_0000" for d in det)
+    # given to a stage, the report is named (before: a folder without metadata.yaml is not a
+    # rosbag2 recording)
+    r = CliRunner().invoke(cli, ["detect", str(tmp_path / "rep"), "-o", str(tmp_path / "d")])
+    assert r.exit_code == 1 and r.output == (f"Error: {tmp_path / 'rep'}: a report output folder (summary.csv), not a "
+                                             "recording: the batch summary, which info shows (no other command reads "
+                                             "it)\n"), r.output
+
+
 HEAP_CHURN = """
 import resource, sys
 import numpy as np

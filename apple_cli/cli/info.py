@@ -12,7 +12,7 @@ from apple_cli.cloudfile import cloud_summary
 from apple_cli.export import written_by_export
 from apple_cli.fileio import to_jsonable
 from apple_cli.handeye import CALIBRATION_SUFFIXES, hand_eye_summary
-from apple_cli.inputkind import CLOUD_SUFFIXES
+from apple_cli.inputkind import CLOUD_SUFFIXES, holds_report, stage_folders_in, stage_of_file, stages_held
 from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, has_camera_images, list_topics,
                                   open_recording)
 
@@ -24,8 +24,13 @@ from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, 
 def command(recording, as_json, **kwargs):
     """Summarise a recording: streams, intrinsics, depth units, depth-to-colour extrinsic (one
     without images, such as a pull test: its topics, and those fit-force reads); a PLY/PCD
-    cloud: points, usable points, extent, median range, properties; or a --camera-to-base
-    calibration (JSON, .npy, easy_handeye YAML): frames, where the camera sits and looks."""
+    cloud: points, usable points, extent, median range, properties; a --camera-to-base
+    calibration (JSON, .npy, easy_handeye YAML): frames, where the camera sits and looks; or
+    what the stages wrote (a stage's output folder or one of its files, a chain's OUT, a
+    report): per recording, apples, sizes and picks, with the stages' warnings, as report
+    summarises them; a pick.json: its pick."""
+    if _echo_stage_output(Path(recording), as_json):
+        return
     if Path(recording).suffix.lower() in CALIBRATION_SUFFIXES:
         _echo_calibration(hand_eye_summary(recording), as_json)
         return
@@ -124,3 +129,99 @@ def _echo_listing(listing: TopicListing, as_json: bool) -> None:
         missing = (f"no pressure topic ({', '.join(sorted(PRESSURE_TYPES))})" if force else
                    "no force topic (geometry_msgs WrenchStamped or Wrench)")
         click.echo(f"  not a whole pull test for fit-force: {missing}")
+
+
+def _echo_stage_output(path: Path, as_json: bool) -> bool:
+    """Describe what the stages wrote, when ``path`` is some of it: a ``pick.json``, a report
+    folder, or the stage folders of a stage's folder or file or of a chain's ``OUT`` (as
+    ``report`` reads them, writing nothing). Returns whether it was."""
+    from apple_cli.report import read_summary, summarise_batch
+
+    if path.is_file() and path.name.endswith(".pick.json"):
+        from apple_cli.pipeline import read_pick
+
+        _echo_pick(path, read_pick(path), as_json)
+        return True
+    stage = stage_of_file(path) if path.is_file() else None
+    folder = stage[1] if stage else path
+    if folder.is_dir() and holds_report(folder) and not stages_held(folder):
+        rows = read_summary(folder)
+        figures = sorted(p.name for p in (folder / "figures").glob("*.png"))
+        if as_json:
+            click.echo(json.dumps(to_jsonable({"path": str(path), "stages": {"report": [str(folder)]}, "rows": rows,
+                                               "figures": figures}), indent=2))
+            return True
+        click.echo(f"{path}  (a report output: summary.md, summary.csv, {len(figures)} figure(s))")
+        _echo_rows(rows)
+        click.echo(f"  the stages' warnings, the cup and the force fit: {folder / 'summary.md'}")
+        return True
+    folders = ([folder] if stages_held(folder) else [p for _, p in stage_folders_in(folder)]) if folder.is_dir() else []
+    if not folders:
+        return False
+    batch = summarise_batch(folders)
+    if as_json:
+        click.echo(json.dumps(to_jsonable({"path": str(path), **batch.as_dict()}), indent=2))
+        return True
+    kinds = ", ".join(f"{kind} {p}" if p != path else kind for kind, paths in batch.as_dict()["stages"].items()
+                      for p in map(Path, paths))
+    click.echo(f"{path}  (stage outputs: {kinds})")
+    if batch.headline():
+        click.echo(f"  {batch.headline()}")
+    _echo_rows(batch.rows)
+    for line in filter(None, batch.notes):
+        click.echo(f"  {line}")
+    return True
+
+
+def _echo_rows(rows: list[dict]) -> None:
+    """One line per summary row (``SUMMARY_COLUMNS``): frames, apples and sizes where a detect
+    output gave them, the clouds and their picks where a regions output labelled them."""
+    for r in rows:
+        said = []
+        if r["apples"] is not None:
+            said.append(f"{r['frames']} frame(s), {r['apples']} apple(s)")
+            if r["diameter_mm_mean"] is not None:
+                said.append(f"diameter {r['diameter_mm_mean']:.1f} mm ({r['diameter_mm_min']:.1f}-"
+                            f"{r['diameter_mm_max']:.1f})")
+        labelled = sum(r[k] or 0 for k in ("picks_ok", "picks_no_suitable_region", "picks_too_few_points"))
+        clouds = f"{r['clouds']} cloud(s)"
+        if labelled:
+            clouds += f", {labelled} labelled: {r['picks_ok']} pick(s) ok"
+            if r["picks_full_clearance"] is not None:
+                clouds += f" ({r['picks_full_clearance']} with full clearance)"
+            clouds += "".join(f", {r[k]} {what}" for k, what in (
+                ("picks_no_suitable_region", "without a suitable region"), ("picks_too_few_points", "too small"),
+                ("picks_corridor_blocked", "with the tool's path blocked")) if r[k])
+            if r["suitable_fraction_mean"] is not None:
+                clouds += f"; suitable fraction {r['suitable_fraction_mean']:.2f} (mean)"
+        said.append(clouds)
+        click.echo(f"  {r['recording']}: {', '.join(said)}")
+
+
+def _echo_pick(path: Path, doc: dict, as_json: bool) -> None:
+    """A ``pick.json``: its status, the pose in the camera frame (and the base frame), how far
+    it may be trusted, where its cloud came from and what regions warned of."""
+    if as_json:
+        click.echo(json.dumps(to_jsonable({"path": str(path), **doc}), indent=2))
+        return
+    cup = doc.get("cup") or {}
+    click.echo(f"{path}  (a regions pick, {doc.get('method', '?')}, cup rim {cup['diameter_mm']:g} mm"
+               + (f", lip {cup['curvature_mm']:g} mm)" if isinstance(cup.get("curvature_mm"), (int, float)) else ")"))
+    source = doc.get("source")
+    if isinstance(source, dict):
+        click.echo(f"  from {source.get('recording')}, frame {source.get('frame')}, apple {source.get('apple')}")
+    click.echo(f"  status {doc.get('status')}, {doc.get('n_points')} points, suitable fraction "
+               + (f"{doc['suitable_fraction']:.2f}" if isinstance(doc.get("suitable_fraction"), (int, float)) else "none"))
+    if doc.get("status") == "ok":
+        click.echo(f"  camera optical frame: position {_vector(doc['position'])} m, approach "
+                   f"{_vector(doc['approach'])}")
+        if isinstance(doc.get("base"), dict):
+            click.echo(f"  {doc.get('base_frame') or 'base frame'}: position {_vector(doc['base']['position'])} m, "
+                       f"approach {_vector(doc['base']['approach'])}")
+        trust = [f"surface radius {doc['radius_mm']:.1f} mm" if isinstance(doc.get("radius_mm"), (int, float)) else None,
+                 f"margin {doc['margin_mm']:.1f} mm" if isinstance(doc.get("margin_mm"), (int, float)) else None,
+                 {True: "full clearance", False: "relaxed clearance"}.get(doc.get("full_clearance")),
+                 {True: "tool path clear", False: "tool path blocked"}.get(doc.get("corridor_clear"))]
+        click.echo(f"  {', '.join(t for t in trust if t)}")
+    for text in doc.get("warnings", []):
+        click.echo(f"  warning: {text}")
