@@ -263,7 +263,7 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     def check(pose, where: str) -> None:
         for key, n in (("position", 3), ("approach", 3), ("orientation_xyzw", 4)):
             v = pose.get(key) if isinstance(pose, dict) else None
-            if not (isinstance(v, list) and len(v) == n and all(map(_is_finite_number, v))):
+            if not (isinstance(v, list) and len(v) == n and all(map(is_finite_number, v))):
                 raise error(f"{path}: {where}{key} is not {n} finite numbers")
         if abs(math.hypot(*pose["approach"]) - 1.0) > 1e-3:   # hypot: no overflow warning on huge entries
             raise error(f"{path}: {where}approach is not a unit vector")
@@ -289,7 +289,7 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
         except ValueError as exc:
             raise error(f"{path}: base_frame: {exc}") from None
     cup = doc.get("cup")
-    if not (isinstance(cup, dict) and _is_finite_number(cup.get("diameter_mm")) and cup["diameter_mm"] > 0):
+    if not (isinstance(cup, dict) and is_finite_number(cup.get("diameter_mm")) and cup["diameter_mm"] > 0):
         raise error(f"{path}: cup.diameter_mm is not a positive number")
     warnings = doc.get("warnings", [])
     if not (isinstance(warnings, list) and all(isinstance(w, str) for w in warnings)):
@@ -319,7 +319,8 @@ def read_regions_cloud(path: str | Path, error: type[Exception] = PipelineError)
     return cloud
 
 
-def _is_finite_number(x) -> bool:
+def is_finite_number(x) -> bool:
+    """Whether a JSON value is a finite number (not a boolean, which Python counts as one)."""
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 

@@ -728,6 +728,20 @@ def test_system_errors_are_one_line(monkeypatch, tmp_path, error, line):
     assert r.exception is error
 
 
+def test_output_to_a_closed_pipe_ends_quietly():
+    """``apple-suction info X | head -1``: once the reader has gone, the command stops with
+    141, as a tool killed by SIGPIPE does, and says nothing (before: "Error: Broken pipe", exit 1,
+    whenever head closed the pipe before the last line)."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # gone before the first line, so every run meets it
+    try:
+        r = subprocess.run([str(ROOT / ".venv" / "bin" / "apple-suction"), "info", str(SAMPLE_BAG)], stdout=write_end,
+                           stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(write_end)
+    assert (r.returncode, r.stderr) == (141, b""), r.stderr
+
+
 def test_outputs_where_none_can_be_written(stage_outputs, tmp_path):
     a_file = tmp_path / "a_file"
     a_file.write_text("")

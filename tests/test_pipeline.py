@@ -630,6 +630,14 @@ def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
     xyz = ", ".join(f"{float(first[k]):.4f}" for k in "xyz")
     assert lines[3].startswith(f"  camera optical frame: position [{xyz}] m, approach ["), lines[3]
     assert json.loads(info("--json", pick))["position"] == json.loads(pick.read_text())["position"]
+    # with --alternatives, each further seat too
+    cloud = chain / "detect" / "clouds" / Path(first["cloud"]).name
+    r = CliRunner().invoke(cli, ["regions", str(cloud), "-o", str(tmp_path / "alt"), "--alternatives", "1"])
+    assert r.exit_code == 0, r.output
+    seat = json.loads((tmp_path / "alt" / pick.name).read_text())["alternatives"][0]
+    xyz = ", ".join(f"{v:.4f}" for v in seat["position"])
+    assert any(x.startswith(f"  alternative 1: camera optical frame: position [{xyz}] m, approach [")
+               for x in info(tmp_path / "alt" / pick.name).splitlines())
     assert sorted(p.relative_to(chain) for p in chain.rglob("*")) == before   # info wrote nothing
     # a report: its rows read back from summary.csv; a detect-only report leaves the picks empty
     r = CliRunner().invoke(cli, ["report", str(chain / "detect"), "-o", str(tmp_path / "rep"), "--no-figures"])

@@ -4,6 +4,7 @@ line and exit status 1; ``--debug`` shows the traceback instead."""
 
 from __future__ import annotations
 
+import os
 import sys
 
 import click
@@ -20,7 +21,8 @@ COMMANDS = ("info", "synth", "detect", "evaluate-detect", "regions", "evaluate-r
 
 class _Group(click.Group):
     """Loads subcommands lazily; turns toolkit errors, running out of memory and system errors
-    into ``Error: ...`` and exit 1 (usage errors stay exit 2)."""
+    into ``Error: ...`` and exit 1 (usage errors stay exit 2); output whose reader has gone ends
+    quietly with 141."""
 
     def list_commands(self, ctx):
         return list(COMMANDS)
@@ -35,6 +37,13 @@ class _Group(click.Group):
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
+        except BrokenPipeError:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            # the reader of the output went away (`| head`): stop quietly, as a shell tool killed
+            # by SIGPIPE does, and keep the exit's flush of stdout from failing again
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            sys.exit(141)
         except (AppleSuctionError, MemoryError, OSError) as exc:
             if ctx.obj and ctx.obj.get("debug"):
                 raise

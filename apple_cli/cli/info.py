@@ -135,11 +135,10 @@ def _echo_stage_output(path: Path, as_json: bool) -> bool:
     """Describe what the stages wrote, when ``path`` is some of it: a ``pick.json``, a report
     folder, or the stage folders of a stage's folder or file or of a chain's ``OUT`` (as
     ``report`` reads them, writing nothing). Returns whether it was."""
+    from apple_cli.pipeline import read_pick
     from apple_cli.report import read_summary, summarise_batch
 
     if path.is_file() and path.name.endswith(".pick.json"):
-        from apple_cli.pipeline import read_pick
-
         _echo_pick(path, read_pick(path), as_json)
         return True
     stage = stage_of_file(path) if path.is_file() else None
@@ -201,27 +200,32 @@ def _echo_rows(rows: list[dict]) -> None:
 def _echo_pick(path: Path, doc: dict, as_json: bool) -> None:
     """A ``pick.json``: its status, the pose in the camera frame (and the base frame), how far
     it may be trusted, where its cloud came from and what regions warned of."""
+    from apple_cli.pipeline import is_finite_number
+
     if as_json:
         click.echo(json.dumps(to_jsonable({"path": str(path), **doc}), indent=2))
         return
-    cup = doc.get("cup") or {}
+    cup = doc["cup"]   # read_pick checked its diameter
     click.echo(f"{path}  (a regions pick, {doc.get('method', '?')}, cup rim {cup['diameter_mm']:g} mm"
-               + (f", lip {cup['curvature_mm']:g} mm)" if isinstance(cup.get("curvature_mm"), (int, float)) else ")"))
+               + (f", lip {cup['curvature_mm']:g} mm)" if is_finite_number(cup.get("curvature_mm")) else ")"))
     source = doc.get("source")
     if isinstance(source, dict):
         click.echo(f"  from {source.get('recording')}, frame {source.get('frame')}, apple {source.get('apple')}")
     click.echo(f"  status {doc.get('status')}, {doc.get('n_points')} points, suitable fraction "
-               + (f"{doc['suitable_fraction']:.2f}" if isinstance(doc.get("suitable_fraction"), (int, float)) else "none"))
+               + (f"{doc['suitable_fraction']:.2f}" if is_finite_number(doc.get("suitable_fraction")) else "none"))
     if doc.get("status") == "ok":
-        click.echo(f"  camera optical frame: position {_vector(doc['position'])} m, approach "
-                   f"{_vector(doc['approach'])}")
-        if isinstance(doc.get("base"), dict):
-            click.echo(f"  {doc.get('base_frame') or 'base frame'}: position {_vector(doc['base']['position'])} m, "
-                       f"approach {_vector(doc['base']['approach'])}")
-        trust = [f"surface radius {doc['radius_mm']:.1f} mm" if isinstance(doc.get("radius_mm"), (int, float)) else None,
-                 f"margin {doc['margin_mm']:.1f} mm" if isinstance(doc.get("margin_mm"), (int, float)) else None,
-                 {True: "full clearance", False: "relaxed clearance"}.get(doc.get("full_clearance")),
-                 {True: "tool path clear", False: "tool path blocked"}.get(doc.get("corridor_clear"))]
-        click.echo(f"  {', '.join(t for t in trust if t)}")
+        # read_pick checked the poses of the pick and of each alternative
+        for k, seat in enumerate([doc] + doc.get("alternatives", [])):
+            head = "  " if k == 0 else f"  alternative {k}: "
+            click.echo(f"{head}camera optical frame: position {_vector(seat['position'])} m, approach "
+                       f"{_vector(seat['approach'])}")
+            if isinstance(seat.get("base"), dict):
+                click.echo(f"    {doc.get('base_frame') or 'base frame'}: position {_vector(seat['base']['position'])} "
+                           f"m, approach {_vector(seat['base']['approach'])}")
+            trust = [f"surface radius {seat['radius_mm']:.1f} mm" if is_finite_number(seat.get("radius_mm")) else None,
+                     f"margin {seat['margin_mm']:.1f} mm" if is_finite_number(seat.get("margin_mm")) else None,
+                     {True: "full clearance", False: "relaxed clearance"}.get(seat.get("full_clearance")),
+                     {True: "tool path clear", False: "tool path blocked"}.get(seat.get("corridor_clear"))]
+            click.echo(f"    {', '.join(t for t in trust if t)}")
     for text in doc.get("warnings", []):
         click.echo(f"  warning: {text}")
