@@ -162,7 +162,7 @@ def _optional_int(cell: str) -> int | None:
 
 def read_summary(folder: str | Path) -> list[dict]:
     """The rows of a report's ``summary.csv``, typed as :func:`summarise` gives them (an empty
-    cell is None).
+    cell is None, and so is a column that a report of an earlier version did not write).
 
     Args:
         folder: the report output folder.
@@ -171,13 +171,14 @@ def read_summary(folder: str | Path) -> list[dict]:
         One dict per row (``SUMMARY_COLUMNS``).
 
     Raises:
-        ReportError: the table is missing, cut short or has a cell that is not a number where
-            one belongs (named).
+        ReportError: the table is missing, cut short, lacks the recording or clouds column, or
+            has a cell that is not a number where one belongs (named).
     """
     counts = {"frames", "apples", "clouds", "picks_ok", "picks_full_clearance", "picks_no_suitable_region",
               "picks_too_few_points", "picks_corridor_blocked"}
     parse = {c: _optional_int if c in counts else _optional_float for c in SUMMARY_COLUMNS[1:]}
-    return read_csv_rows(Path(folder) / "summary.csv", ReportError, required=tuple(SUMMARY_COLUMNS), parse=parse)
+    rows = read_csv_rows(Path(folder) / "summary.csv", ReportError, required=("recording", "clouds"), parse=parse)
+    return [{c: row.get(c) for c in SUMMARY_COLUMNS} for row in rows]
 
 
 def summarise(outputs: StageOutputs) -> list[dict]:

@@ -651,6 +651,12 @@ def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
     assert out[1].startswith("  scene_0000: 1 frame(s), ") and "labelled" not in out[1], out[1]
     assert json.loads(info("--json", tmp_path / "rep" / "summary.md"))["rows"][0]["apples"] == \
         sum(d["recording"] == "scene_0000" for d in det)
+    # a report of 0.2.8, before the picks_corridor_blocked column
+    old = tmp_path / "old"
+    old.mkdir()
+    lines = (tmp_path / "rep" / "summary.csv").read_text().splitlines()
+    (old / "summary.csv").write_text("".join(line.rsplit(",", 1)[0] + "\n" for line in lines))
+    assert info(old).splitlines()[1:-1] == out[1:-1]
     # given to a stage, the report is named (before: a folder without metadata.yaml is not a
     # rosbag2 recording)
     r = CliRunner().invoke(cli, ["detect", str(tmp_path / "rep"), "-o", str(tmp_path / "d")])
