@@ -351,6 +351,14 @@ def test_commands_load_only_their_modules():
             "cli.get_command(None, 'info'); print('torch' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
     assert out.strip() == "False"
+    # info on a calibration or a recording loads no stage's reader (regions' scipy and Open3D)
+    code = ("import sys; from click.testing import CliRunner; from apple_cli.cli import cli; "
+            f"r = CliRunner().invoke(cli, ['info', {str(ROOT / 'sample_data' / 'hand_eye.yaml')!r}]); "
+            f"r2 = CliRunner().invoke(cli, ['info', {str(SAMPLE_BAG)!r}]); "
+            "print(r.exit_code, r2.exit_code, sorted(m for m in ('apple_cli.regions', 'apple_cli.report', 'open3d') "
+            "if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True).stdout
+    assert out.strip() == "0 0 []", out
 
 
 def test_reruns_are_byte_identical(tmp_path):

@@ -135,15 +135,17 @@ def _echo_stage_output(path: Path, as_json: bool) -> bool:
     """Describe what the stages wrote, when ``path`` is some of it: a ``pick.json``, a report
     folder, or the stage folders of a stage's folder or file or of a chain's ``OUT`` (as
     ``report`` reads them, writing nothing). Returns whether it was."""
-    from apple_cli.pipeline import read_pick
-    from apple_cli.report import read_summary, summarise_batch
-
+    # the readers load only for such a path: info on a recording or a calibration stays quick
     if path.is_file() and path.name.endswith(".pick.json"):
+        from apple_cli.pipeline import read_pick
+
         _echo_pick(path, read_pick(path), as_json)
         return True
     stage = stage_of_file(path) if path.is_file() else None
     folder = stage[1] if stage else path
     if folder.is_dir() and holds_report(folder) and not stages_held(folder):
+        from apple_cli.report import read_summary
+
         rows = read_summary(folder)
         figures = sorted(p.name for p in (folder / "figures").glob("*.png"))
         if as_json:
@@ -157,6 +159,8 @@ def _echo_stage_output(path: Path, as_json: bool) -> bool:
     folders = ([folder] if stages_held(folder) else [p for _, p in stage_folders_in(folder)]) if folder.is_dir() else []
     if not folders:
         return False
+    from apple_cli.report import summarise_batch
+
     batch = summarise_batch(folders)
     if as_json:
         click.echo(json.dumps(to_jsonable({"path": str(path), **batch.as_dict()}), indent=2))
