@@ -18,7 +18,7 @@ from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, 
 
 
 @click.command("info")
-@click.argument("recording", type=click.Path())
+@click.argument("recording", type=click.Path(), metavar="PATH")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @topic_options
 def command(recording, as_json, **kwargs):
