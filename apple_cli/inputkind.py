@@ -34,8 +34,14 @@ REPORT_READERS = "the batch summary, which info shows (no other command reads it
 # other files a stage writes beside its marker: (the stage, the name's ending)
 STAGE_SIDE_FILES = (("detect", "camera.json"), ("regions", ".pick.json"), ("report", "summary.md"))
 
+# the images each stage writes, none of them a photo: what they are, and the subfolder of the
+# stage's folder they are in ("": the folder itself); regions writes none
+STAGE_IMAGES = {"detect": ("mask", "masks"), "report": ("figure", "figures"), "cup": ("plot", ""),
+                "force": ("plot", "")}
+
 # "{}": it, or them for several
 RECORDING_READERS = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
+TRUTH_READERS = "evaluate-detect and evaluate-regions read it beside its recording"
 # files by suffix: (suffixes, what such a file is, the commands that read it); a .txt may be a
 # table or anything else, so only .csv is named a table
 FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")),
@@ -80,6 +86,35 @@ def stage_file_note(path: str | Path, instead: str) -> str | None:
     for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,):
         if (path.name == marker and path.suffix == ".json") or _beside_marker(path, kind, marker):
             return f"{_possessive(command)} {path.name}, {instead}: {_folder_readers(kind, path.parent)}"
+    if path.suffix.lower() in IMAGE_SUFFIXES:
+        if is_truth_folder(path.parent):
+            return f"synth's ground truth ({path.name}), {instead}: {TRUTH_READERS}"
+        if (found := image_written_by(path)) is not None:
+            kind, command, folder = found
+            return f"{_possessive(command)} {STAGE_IMAGES[kind][0]} {path.name}, {instead}: {_folder_readers(kind, folder)}"
+    return None
+
+
+def image_written_by(path: str | Path) -> tuple[str, str, Path] | None:
+    """The stage that wrote an image, by where it is (``STAGE_IMAGES``): detect's ``masks/``,
+    report's ``figures/``, the plots in design-cup's and fit-force's folders. None of them is a
+    photo to detect apples in; a user's photos in another subfolder of a stage's folder are.
+
+    Args:
+        path: the image.
+
+    Returns:
+        ``(stage, command, stage folder)``, the stage as ``STAGE_MARKERS``' first names or
+        ``"report"``; None for an image no stage wrote.
+    """
+    path = Path(path)
+    for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,):
+        if kind not in STAGE_IMAGES:
+            continue
+        sub = STAGE_IMAGES[kind][1]
+        folder = path.parent if not sub else path.parent.parent if path.parent.name == sub else None
+        if folder is not None and _holds_marker(folder, marker):
+            return kind, command, folder
     return None
 
 
@@ -287,7 +322,7 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
         return (f"a folder of stage outputs ({', '.join(p.name + '/' for _, p in stages)}), {instead}: "
                 f"{_stage_readers([kind for kind, _ in stages], 'them')}, each given on its own (e.g. {stages[0][1]})")
     if is_truth_folder(folder):
-        return f"synth's ground truth, {instead}: evaluate-detect and evaluate-regions read it beside its recording"
+        return f"synth's ground truth, {instead}: {TRUTH_READERS}"
     if (folder / "images").is_dir() and (folder / "labels").is_dir():
         return (f"a YOLO dataset (images/, labels/), {instead}: train-detector and evaluate-detector read it, "
                 f"detect its images/")
@@ -303,6 +338,10 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
         return (f"a folder of {len(clouds)} cloud(s), {instead}: regions reads the folder, info each cloud "
                 f"(e.g. {clouds[0]})")
     images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
+    if images and (found := image_written_by(images[0])) is not None:
+        kind, command, above = found
+        return (f"a folder of {len(images)} {STAGE_IMAGES[kind][0]}(s) that {command} wrote, {instead}: "
+                f"{_folder_readers(kind, above)}")
     if images:
         return f"a folder of {len(images)} image(s), {instead}: detect reads it"
     return None

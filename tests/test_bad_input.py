@@ -1207,6 +1207,46 @@ def test_regions_of_another_detect_output_are_said(stage_outputs, tmp_path):
     assert r.exit_code == 0 and "cut by detect from recordings" not in (tmp_path / "rep2" / "summary.md").read_text()
 
 
+def test_the_stages_images_are_no_photos(stage_outputs, tmp_path):
+    """detect's masks, report's figures, the plots of design-cup and fit-force and synth's truth
+    masks, given to detect, are named and left alone. Before, detect read report's figures as
+    photos and found 12 apples in the demo's two, and a mask was "an image without colour"; a
+    user's photos in another subfolder of a stage's folder are still photos."""
+    import shutil
+
+    from conftest import real
+
+    det, cup, force = (stage_outputs / name for name in ("detect", "cup", "force"))
+    r = CliRunner().invoke(cli, ["report", str(det), str(cup), str(force), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 0, r.output
+    masks = sorted((det / "masks").glob("*.png"))
+    detect_readers = f"regions, design-cup, report and export-mcap read its folder ({det})"
+    report_readers = "the batch summary, which info shows (no other command reads it)"
+    figures = tmp_path / "rep" / "figures"
+    truth = ROOT / "sample_data" / "scene_0000.truth" / "masks.png"
+    for path, message in (
+            (det / "masks", f"a folder of {len(masks)} mask(s) that detect wrote, not a recording: {detect_readers}"),
+            (masks[0], f"detect's mask {masks[0].name}, not a photo: {detect_readers}"),
+            (figures, f"a folder of {len(list(figures.glob('*.png')))} figure(s) that report wrote, not a recording: "
+                      f"{report_readers}"),
+            (figures / "scene_0000.png", f"report's figure scene_0000.png, not a photo: {report_readers}"),
+            (cup / "contact_area.png", f"design-cup's plot contact_area.png, not a photo: report reads its folder "
+                                       f"({cup})"),
+            (force / "force_fit.png", f"fit-force's plot force_fit.png, not a photo: report reads its folder ({force})"),
+            (truth, "synth's ground truth (masks.png), not a photo: evaluate-detect and evaluate-regions read it "
+                    "beside its recording")):
+        r = CliRunner().invoke(cli, ["detect", str(path), "-o", str(tmp_path / "d"), "--detector", "color"])
+        assert r.exit_code == 1 and r.output == f"Error: {path}: {message}\n", (path, r.output)
+    assert not (tmp_path / "d" / "detections.csv").exists()
+    # photos of the user's own beside a detect output's masks/ are read
+    mine = tmp_path / "det"
+    shutil.copytree(det, mine)
+    (mine / "photos").mkdir()
+    shutil.copy(real("ecopom_fuji_orchard_1_0m_P1.png"), mine / "photos")
+    r = CliRunner().invoke(cli, ["detect", str(mine / "photos"), "-o", str(tmp_path / "d"), "--detector", "color"])
+    assert r.exit_code == 0 and "1 input(s)" in r.output and " 0 apple(s)" not in r.output, r.output
+
+
 def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
     """A stage's output folder given where a recording is wanted says what it is and which
     commands read it (before: a folder without metadata.yaml is not a rosbag2 recording); an

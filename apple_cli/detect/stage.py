@@ -22,7 +22,7 @@ from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_sti
 from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_image, unreadable
-from apple_cli.inputkind import IMAGE_SUFFIXES
+from apple_cli.inputkind import IMAGE_SUFFIXES, image_written_by, stage_file_note
 from apple_cli.stage_tables import DETECTION_COLUMNS
 
 if TYPE_CHECKING:
@@ -366,6 +366,8 @@ def detect_input(job: DetectJob) -> dict:
                 and _rows_and_camera(doc) and all((out / r["cloud"]).is_file() for r in doc["rows"] if r["cloud"])):
             return {**doc, "skipped": True}
     if path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES:
+        if (note := stage_file_note(path, "not a photo")) is not None:  # a mask or figure of ours
+            raise DetectError(f"{path}: {note}")
         rows, camera = _detect_image(path, job.name, out, job.opts)
     else:
         rows, camera = _detect_recording(path, job.name, out, job.opts, job.overrides)
@@ -571,8 +573,8 @@ def expand_photo_folders(inputs) -> list[str]:
     """The inputs, with each folder of photos replaced by its images (PNG, JPG, BMP) in name
     order. A folder with a ``metadata.yaml`` or an ``.mcap`` is a recording and stays whole; so
     do a folder with no images, the truth folder ``synth`` writes beside a recording (its
-    masks.png is no photo) and a stage's output folder (its figures are no photos), for the
-    recording reader to refuse."""
+    masks.png is no photo), a stage's output folder (its figures are no photos) and a folder of
+    a stage's images (detect's masks/, report's figures/), for the recording reader to refuse."""
     from apple_cli.inputkind import is_truth_folder, stage_folder_note
 
     expanded = []
@@ -580,7 +582,7 @@ def expand_photo_folders(inputs) -> list[str]:
         if (p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap"))
                 and not is_truth_folder(p) and stage_folder_note(p) is None):
             images = sorted(str(f) for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
-            if images:
+            if images and image_written_by(images[0]) is None:  # detect's masks/ or report's figures/: no photos
                 expanded.extend(images)
                 continue
         expanded.append(str(p))
