@@ -27,6 +27,10 @@ POINT_STEP = 24
 MAX_STAMP_NS = 2**31 * 10**9  # builtin_interfaces/Time holds the seconds in an int32
 
 
+# what such an output is, where one is given as something else (its colour image has no depth)
+EXPORT_KIND = "an export-mcap output (results, for Foxglove or RViz)"
+
+
 class ExportError(AppleSuctionError):
     """Stage outputs that cannot be exported."""
 

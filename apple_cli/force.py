@@ -339,6 +339,10 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
         ptopic, ftopic = pull_test_topics(conns, pressure_topic, force_topic)
         for kind, given, topic in (("pressure", pressure_topic, ptopic), ("force", force_topic, ftopic)):
             if topic is None:
+                from apple_cli.export import EXPORT_KIND, written_by_export
+
+                if written_by_export(conns):
+                    raise ForceError(f"{path}: {EXPORT_KIND}, not a pull test: info lists its topics")
                 types = ", ".join(sorted(PRESSURE_TYPES if kind == "pressure" else FORCE_TYPES))
                 what = f"topic {given} not found" if given else f"no {kind} topic ({types})"
                 raise ForceError(f"{path}: {what}; topics present: {present}")

@@ -1301,7 +1301,11 @@ def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):
                for line in r.output.splitlines()[1:]), r.output
     assert json.loads(CliRunner().invoke(cli, ["info", "--json", str(mcap)]).output)["export_mcap"] is True
     r = CliRunner().invoke(cli, ["detect", str(mcap), "-o", str(tmp_path / "d")])  # still no camera recording
-    assert r.exit_code == 1 and "no depth image topic" in r.output
+    assert r.exit_code == 1 and r.output == (f"Error: {mcap}: an export-mcap output (results, for Foxglove or RViz), "
+                                             "not a recording: info lists its topics\n"), r.output
+    r = CliRunner().invoke(cli, ["fit-force", str(mcap), "-o", str(tmp_path / "f")])  # before: no pressure topic ...
+    assert r.exit_code == 1 and r.output == (f"Error: {mcap}: an export-mcap output (results, for Foxglove or RViz), "
+                                             "not a pull test: info lists its topics\n"), r.output
     # a chain's OUT (make demo, make run): its stage folders beside results.mcap; the folder was
     # read as a recording holding one .mcap (detect: "no depth image topic"), and regions and
     # report called it a folder of 1 recording that info, detect and fit-force read

@@ -9,7 +9,7 @@ import click
 
 from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.cloudfile import cloud_summary
-from apple_cli.export import written_by_export
+from apple_cli.export import EXPORT_KIND, written_by_export
 from apple_cli.fileio import to_jsonable
 from apple_cli.handeye import CALIBRATION_SUFFIXES, hand_eye_summary
 from apple_cli.inputkind import CLOUD_SUFFIXES, holds_report, stage_folders_in, stage_of_file, stages_held
@@ -116,7 +116,7 @@ def _echo_listing(listing: TopicListing, as_json: bool) -> None:
         doc["export_mcap"] = export
         click.echo(json.dumps(to_jsonable(doc), indent=2))
         return
-    what = "an export-mcap output (results, for Foxglove or RViz)" if export else "no camera images"
+    what = EXPORT_KIND if export else "no camera images"
     click.echo(f"{listing.path}  ({listing.format}, {listing.duration_s:.3f} s): {what}, "
                f"{len(listing.types)} topic(s)")
     width = max((len(t) for t in listing.types), default=0)

@@ -96,6 +96,10 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     try:
         _require(topics, color, depth)
     except RecordingError as exc:
+        from apple_cli.export import EXPORT_KIND, written_by_export
+
+        if written_by_export(all_topics):  # its colour image has no depth beside it
+            raise RecordingError(f"{EXPORT_KIND}, not a recording: info lists its topics") from None
         if camera is None:
             raise
         raise RecordingError(f"camera {camera or '/'!r}: {exc}") from None
