@@ -31,13 +31,12 @@ STAGE_TABLES = (("detect", "detect", "table of detections", DETECTION_COLUMNS),
 # report's folder is marked by its summary table, as the stages' are by theirs
 REPORT_MARKER = ("report", "report", "summary.csv")
 REPORT_READERS = "the batch summary, which info shows (no other command reads it)"
-# other files a stage writes beside its marker: (the stage, the name's ending)
-STAGE_SIDE_FILES = (("detect", "camera.json"), ("regions", ".pick.json"), ("report", "summary.md"))
-
-# the images each stage writes, none of them a photo: what they are, and the subfolder of the
-# stage's folder they are in ("": the folder itself); regions writes none
-STAGE_IMAGES = {"detect": ("mask", "masks"), "report": ("figure", "figures"), "cup": ("plot", ""),
-                "force": ("plot", "")}
+# other files a stage writes, beside its marker or in a subfolder of its folder: (the stage, the
+# name's ending, after "sub/" for a subfolder); none is an input of another kind, where detect's
+# clouds/ are (regions reads them)
+STAGE_SIDE_FILES = (("detect", "camera.json"), ("detect", "masks/.png"), ("detect", "parts/.json"),
+                    ("regions", ".pick.json"), ("cup", "cup_design.md"), ("cup", ".png"), ("force", "force_fit.md"),
+                    ("force", ".png"), ("report", "summary.md"), ("report", "figures/.png"))
 
 # "{}": it, or them for several
 RECORDING_READERS = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
@@ -69,8 +68,9 @@ def stage_file_note(path: str | Path, instead: str) -> str | None:
     """What a file one of the stages wrote is, and what reads it, for one given where something
     else is wanted: a table a stage writes, by its columns (:func:`stage_table_note`: a renamed
     copy too, and not a user's table that shares a name), ``cup_design.json`` or
-    ``force_fit.json``, or a file beside a stage's marker (``camera.json``, ``X.pick.json``,
-    ``summary.md``).
+    ``force_fit.json``, a file beside a stage's marker or in a subfolder of its folder
+    (``STAGE_SIDE_FILES``: ``camera.json``, ``X.pick.json``, detect's masks, report's figures,
+    the plots), or a synth truth folder's ``masks.png``.
 
     Args:
         path: the file.
@@ -78,51 +78,51 @@ def stage_file_note(path: str | Path, instead: str) -> str | None:
 
     Returns:
         e.g. ``"regions' X.pick.json, not a calibration: report and export-mcap read its folder
-        (out/regions)"``; None for any other file.
+        (out/regions)"`` or ``"detect's masks/X_f000000.png, not a photo: ..."``; None for any
+        other file.
     """
     path = Path(path)
     if path.suffix.lower() == ".csv":
         return stage_table_note(_header(path), path.parent, instead)
     for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,):
-        if (path.name == marker and path.suffix == ".json") or _beside_marker(path, kind, marker):
+        if path.name == marker and path.suffix == ".json":
             return f"{_possessive(command)} {path.name}, {instead}: {_folder_readers(kind, path.parent)}"
-    if path.suffix.lower() in IMAGE_SUFFIXES:
-        if is_truth_folder(path.parent):
-            return f"synth's ground truth ({path.name}), {instead}: {TRUTH_READERS}"
-        if (found := image_written_by(path)) is not None:
-            kind, command, folder = found
-            return f"{_possessive(command)} {STAGE_IMAGES[kind][0]} {path.name}, {instead}: {_folder_readers(kind, folder)}"
+        if (folder := _side_file_folder(path, kind, marker)) is not None:
+            return (f"{_possessive(command)} {path.relative_to(folder).as_posix()}, {instead}: "
+                    f"{_folder_readers(kind, folder)}")
+    if path.suffix.lower() in IMAGE_SUFFIXES and is_truth_folder(path.parent):
+        return f"synth's ground truth ({path.name}), {instead}: {TRUTH_READERS}"
     return None
 
 
-def image_written_by(path: str | Path) -> tuple[str, str, Path] | None:
-    """The stage that wrote an image, by where it is (``STAGE_IMAGES``): detect's ``masks/``,
-    report's ``figures/``, the plots in design-cup's and fit-force's folders. None of them is a
-    photo to detect apples in; a user's photos in another subfolder of a stage's folder are.
+def _side_file_folder(path: Path, kind: str, marker: str) -> Path | None:
+    """The output folder of a ``kind`` stage that holds ``path`` as one of the files it writes
+    (``STAGE_SIDE_FILES``), beside its ``marker`` or in a subfolder; None for another file."""
+    for k, ending in STAGE_SIDE_FILES:
+        sub, _, end = ending.rpartition("/")
+        folder = path.parent if not sub else path.parent.parent if path.parent.name == sub else None
+        if k == kind and folder is not None and path.name.endswith(end) and _holds_marker(folder, marker):
+            return folder
+    return None
+
+
+def stage_subfolder(folder: str | Path) -> tuple[str, str, Path] | None:
+    """The stage that wrote a subfolder of its output folder (detect's ``masks/`` and
+    ``parts/``, report's ``figures/``: ``STAGE_SIDE_FILES``), whose images are no photos.
 
     Args:
-        path: the image.
+        folder: the folder.
 
     Returns:
-        ``(stage, command, stage folder)``, the stage as ``STAGE_MARKERS``' first names or
-        ``"report"``; None for an image no stage wrote.
+        ``(stage, command, the stage's folder)``, the stage as ``STAGE_MARKERS``' first names
+        or ``"report"``; None for another folder (detect's ``clouds/`` too: regions reads it).
     """
-    path = Path(path)
+    folder = Path(folder)
     for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,):
-        if kind not in STAGE_IMAGES:
-            continue
-        sub = STAGE_IMAGES[kind][1]
-        folder = path.parent if not sub else path.parent.parent if path.parent.name == sub else None
-        if folder is not None and _holds_marker(folder, marker):
-            return kind, command, folder
+        subs = {ending.rpartition("/")[0] for k, ending in STAGE_SIDE_FILES if k == kind} - {""}
+        if folder.name in subs and _holds_marker(folder.parent, marker):
+            return kind, command, folder.parent
     return None
-
-
-def _beside_marker(path: Path, kind: str, marker: str) -> bool:
-    """Whether ``path`` is one of the files a ``kind`` stage writes beside its ``marker``
-    (``STAGE_SIDE_FILES``), in a folder that holds the marker."""
-    return (any(path.name.endswith(e) for k, e in STAGE_SIDE_FILES if k == kind)
-            and _holds_marker(path.parent, marker))
 
 
 def stage_of_file(path: str | Path) -> tuple[str, Path] | None:
@@ -138,8 +138,10 @@ def stage_of_file(path: str | Path) -> tuple[str, Path] | None:
     """
     path = Path(path)
     for kind, _, marker in STAGE_MARKERS + (REPORT_MARKER,):
-        if (path.name == marker and _holds_marker(path.parent, marker)) or _beside_marker(path, kind, marker):
+        if path.name == marker and _holds_marker(path.parent, marker):
             return kind, path.parent
+        if (folder := _side_file_folder(path, kind, marker)) is not None:
+            return kind, folder
     return None
 
 
@@ -318,6 +320,9 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
         return note
     if holds_report(folder):
         return f"a report output folder ({REPORT_MARKER[2]}), {instead}: {REPORT_READERS}"
+    if (found := stage_subfolder(folder)) is not None:
+        kind, command, above = found
+        return f"{_possessive(command)} {folder.name}/, {instead}: {_folder_readers(kind, above)}"
     if stages := stage_folders_in(folder):
         return (f"a folder of stage outputs ({', '.join(p.name + '/' for _, p in stages)}), {instead}: "
                 f"{_stage_readers([kind for kind, _ in stages], 'them')}, each given on its own (e.g. {stages[0][1]})")
@@ -338,10 +343,6 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
         return (f"a folder of {len(clouds)} cloud(s), {instead}: regions reads the folder, info each cloud "
                 f"(e.g. {clouds[0]})")
     images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
-    if images and (found := image_written_by(images[0])) is not None:
-        kind, command, above = found
-        return (f"a folder of {len(images)} {STAGE_IMAGES[kind][0]}(s) that {command} wrote, {instead}: "
-                f"{_folder_readers(kind, above)}")
     if images:
         return f"a folder of {len(images)} image(s), {instead}: detect reads it"
     return None

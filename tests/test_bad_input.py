@@ -1208,8 +1208,8 @@ def test_regions_of_another_detect_output_are_said(stage_outputs, tmp_path):
 
 
 def test_the_stages_images_are_no_photos(stage_outputs, tmp_path):
-    """detect's masks, report's figures, the plots of design-cup and fit-force and synth's truth
-    masks, given to detect, are named and left alone. Before, detect read report's figures as
+    """detect's masks (and cache parts), report's figures, the plots of design-cup and fit-force
+    and synth's truth masks, given to detect, are named and left alone. Before, detect read report's figures as
     photos and found 12 apples in the demo's two, and a mask was "an image without colour"; a
     user's photos in another subfolder of a stage's folder are still photos."""
     import shutil
@@ -1225,19 +1225,27 @@ def test_the_stages_images_are_no_photos(stage_outputs, tmp_path):
     figures = tmp_path / "rep" / "figures"
     truth = ROOT / "sample_data" / "scene_0000.truth" / "masks.png"
     for path, message in (
-            (det / "masks", f"a folder of {len(masks)} mask(s) that detect wrote, not a recording: {detect_readers}"),
-            (masks[0], f"detect's mask {masks[0].name}, not a photo: {detect_readers}"),
-            (figures, f"a folder of {len(list(figures.glob('*.png')))} figure(s) that report wrote, not a recording: "
-                      f"{report_readers}"),
-            (figures / "scene_0000.png", f"report's figure scene_0000.png, not a photo: {report_readers}"),
-            (cup / "contact_area.png", f"design-cup's plot contact_area.png, not a photo: report reads its folder "
-                                       f"({cup})"),
-            (force / "force_fit.png", f"fit-force's plot force_fit.png, not a photo: report reads its folder ({force})"),
+            (det / "masks", f"detect's masks/, not a recording: {detect_readers}"),
+            (masks[0], f"detect's masks/{masks[0].name}, not a photo: {detect_readers}"),
+            (det / "parts", f"detect's parts/, not a recording: {detect_readers}"),
+            (figures, f"report's figures/, not a recording: {report_readers}"),
+            (figures / "scene_0000.png", f"report's figures/scene_0000.png, not a photo: {report_readers}"),
+            (cup / "contact_area.png", f"design-cup's contact_area.png, not a photo: report reads its folder ({cup})"),
+            (force / "force_fit.png", f"fit-force's force_fit.png, not a photo: report reads its folder ({force})"),
             (truth, "synth's ground truth (masks.png), not a photo: evaluate-detect and evaluate-regions read it "
                     "beside its recording")):
         r = CliRunner().invoke(cli, ["detect", str(path), "-o", str(tmp_path / "d"), "--detector", "color"])
         assert r.exit_code == 1 and r.output == f"Error: {path}: {message}\n", (path, r.output)
     assert not (tmp_path / "d" / "detections.csv").exists()
+    # the other files a stage writes, given as apple sizes: named (before: read as CSV, "no
+    # weight_g ... column (columns: {)" for a cache part, a tokenizing error for cup_design.md)
+    sizes = "not apple sizes (design-cup measures them in a detect output folder)"
+    for path, message in ((det / "parts" / "scene_0000.json", f"detect's parts/scene_0000.json, {sizes}: "
+                                                              f"{detect_readers}"),
+                          (cup / "cup_design.md", f"design-cup's cup_design.md, {sizes}: report reads its folder ({cup})"),
+                          (force / "force_fit.md", f"fit-force's force_fit.md, {sizes}: report reads its folder ({force})")):
+        r = CliRunner().invoke(cli, ["design-cup", str(path), "-o", str(tmp_path / "c")])
+        assert r.exit_code == 1 and r.output == f"Error: {path}: {message}\n", (path, r.output)
     # photos of the user's own beside a detect output's masks/ are read
     mine = tmp_path / "det"
     shutil.copytree(det, mine)

@@ -22,7 +22,7 @@ from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_sti
 from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_image, unreadable
-from apple_cli.inputkind import IMAGE_SUFFIXES, image_written_by, stage_file_note
+from apple_cli.inputkind import IMAGE_SUFFIXES, stage_file_note, stage_subfolder
 from apple_cli.stage_tables import DETECTION_COLUMNS
 
 if TYPE_CHECKING:
@@ -580,9 +580,9 @@ def expand_photo_folders(inputs) -> list[str]:
     expanded = []
     for p in map(Path, inputs):
         if (p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap"))
-                and not is_truth_folder(p) and stage_folder_note(p) is None):
+                and not is_truth_folder(p) and stage_folder_note(p) is None and stage_subfolder(p) is None):
             images = sorted(str(f) for f in p.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
-            if images and image_written_by(images[0]) is None:  # detect's masks/ or report's figures/: no photos
+            if images:
                 expanded.extend(images)
                 continue
         expanded.append(str(p))
