@@ -38,6 +38,9 @@ STAGE_SIDE_FILES = (("detect", "camera.json"), ("detect", "masks/.png"), ("detec
                     ("regions", ".pick.json"), ("cup", "cup_design.md"), ("cup", ".png"), ("force", "force_fit.md"),
                     ("force", ".png"), ("report", "summary.md"), ("report", "figures/.png"))
 
+# each stage's command and marker, report's too
+_MARKERS = {kind: (command, marker) for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,)}
+
 # "{}": it, or them for several
 RECORDING_READERS = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
 TRUTH_READERS = "evaluate-detect and evaluate-regions read it beside its recording"
@@ -84,25 +87,11 @@ def stage_file_note(path: str | Path, instead: str) -> str | None:
     path = Path(path)
     if path.suffix.lower() == ".csv":
         return stage_table_note(_header(path), path.parent, instead)
-    for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,):
-        if path.name == marker and path.suffix == ".json":
-            return f"{_possessive(command)} {path.name}, {instead}: {_folder_readers(kind, path.parent)}"
-        if (folder := _side_file_folder(path, kind, marker)) is not None:
-            return (f"{_possessive(command)} {path.relative_to(folder).as_posix()}, {instead}: "
-                    f"{_folder_readers(kind, folder)}")
+    if (found := stage_of_file(path)) is not None:
+        kind, command, folder = found
+        return f"{_possessive(command)} {path.relative_to(folder).as_posix()}, {instead}: {_folder_readers(kind, folder)}"
     if path.suffix.lower() in IMAGE_SUFFIXES and is_truth_folder(path.parent):
         return f"synth's ground truth ({path.name}), {instead}: {TRUTH_READERS}"
-    return None
-
-
-def _side_file_folder(path: Path, kind: str, marker: str) -> Path | None:
-    """The output folder of a ``kind`` stage that holds ``path`` as one of the files it writes
-    (``STAGE_SIDE_FILES``), beside its ``marker`` or in a subfolder; None for another file."""
-    for k, ending in STAGE_SIDE_FILES:
-        sub, _, end = ending.rpartition("/")
-        folder = path.parent if not sub else path.parent.parent if path.parent.name == sub else None
-        if k == kind and folder is not None and path.name.endswith(end) and _holds_marker(folder, marker):
-            return folder
     return None
 
 
@@ -118,30 +107,35 @@ def stage_subfolder(folder: str | Path) -> tuple[str, str, Path] | None:
         or ``"report"``; None for another folder (detect's ``clouds/`` too: regions reads it).
     """
     folder = Path(folder)
-    for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,):
-        subs = {ending.rpartition("/")[0] for k, ending in STAGE_SIDE_FILES if k == kind} - {""}
-        if folder.name in subs and _holds_marker(folder.parent, marker):
+    for kind, ending in STAGE_SIDE_FILES:
+        command, marker = _MARKERS[kind]
+        if "/" in ending and folder.name == ending.split("/")[0] and _holds_marker(folder.parent, marker):
             return kind, command, folder.parent
     return None
 
 
-def stage_of_file(path: str | Path) -> tuple[str, Path] | None:
+def stage_of_file(path: str | Path) -> tuple[str, str, Path] | None:
     """The stage output folder a file belongs to: the folder of a stage's marker (a table by its
-    columns) or of a file the stage writes beside it (``STAGE_SIDE_FILES``).
+    columns) or of a file the stage writes beside it or in a subfolder (``STAGE_SIDE_FILES``).
 
     Args:
         path: the file.
 
     Returns:
-        ``(stage, folder)``, the stage as ``STAGE_MARKERS``' first names or ``"report"``; None
-        for any other file, a renamed copy of a stage's table too (it marks no folder).
+        ``(stage, command, folder)``, the stage as ``STAGE_MARKERS``' first names or
+        ``"report"``; None for any other file, a renamed copy of a stage's table too (it marks
+        no folder).
     """
     path = Path(path)
-    for kind, _, marker in STAGE_MARKERS + (REPORT_MARKER,):
+    for kind, (command, marker) in _MARKERS.items():
         if path.name == marker and _holds_marker(path.parent, marker):
-            return kind, path.parent
-        if (folder := _side_file_folder(path, kind, marker)) is not None:
-            return kind, folder
+            return kind, command, path.parent
+    for kind, ending in STAGE_SIDE_FILES:
+        sub, _, end = ending.rpartition("/")
+        folder = path.parent if not sub else path.parent.parent if path.parent.name == sub else None
+        command, marker = _MARKERS[kind]
+        if folder is not None and path.name.endswith(end) and _holds_marker(folder, marker):
+            return kind, command, folder
     return None
 
 

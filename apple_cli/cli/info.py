@@ -142,7 +142,7 @@ def _echo_stage_output(path: Path, as_json: bool) -> bool:
         _echo_pick(path, read_pick(path), as_json)
         return True
     stage = stage_of_file(path) if path.is_file() else None
-    folder = stage[1] if stage else path
+    folder = stage[2] if stage else path
     if folder.is_dir() and holds_report(folder) and not stages_held(folder):
         from apple_cli.report import read_summary
 
