@@ -221,10 +221,14 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
     if not diam:
         # say what detect found, and what still sizes a cup and shows its frames
         recordings = len(cameras) or len({r.get("recording", "") for r in rows})
+        images = sum(bool(c.get("image")) for c in cameras.values())  # photos: boxes and masks, no depth
+        inputs = (f"{recordings} image(s)" if images and images == recordings else
+                  f"{recordings} recording(s)" + (f" ({images} of them images)" if images else ""))
         clouds = sum(bool(r["cloud"]) for r in rows)
-        found = (f"no apple in {recordings} recording(s)" if not rows else
-                 f"{len(rows)} detection(s) in {recordings} recording(s), "
-                 + (f"{clouds} with a cloud of too few points to size" if clouds else "none with a cloud"))
+        found = (f"no apple in {inputs}" if not rows else
+                 f"{len(rows)} detection(s) in {inputs}, "
+                 + (f"{clouds} with a cloud of too few points to size" if clouds else
+                    "none with a cloud" + (" (an image has no depth to cut one from)" if images else "")))
         said = f"no apple cloud to measure: detect found {found}"
         none = np.array([])
         raise NoAppleMeasured(f"{folder}: {said}; give design-cup a CSV of sizes, --max-weight-g and "

@@ -386,6 +386,11 @@ def test_plain_image_gives_boxes_and_masks(tmp_path):
     got = rows(out)
     assert all(r["cloud"] == "" and r["n_points"] == "0" for r in got)
     assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
+    # design-cup says why there is nothing to size (before: "none with a cloud" of "1 recording(s)")
+    r = CliRunner().invoke(cli, ["design-cup", str(out), "-o", str(tmp_path / "cup")])
+    assert r.exit_code == 1 and r.output.startswith(
+        f"Error: {out}: no apple cloud to measure: detect found {len(got)} detection(s) in 1 image(s), none with a "
+        "cloud (an image has no depth to cut one from); "), r.output
     # a recording's flags do nothing for an image: said (they looked applied), the same boxes
     r = CliRunner().invoke(cli, ["detect", str(photo), "-o", str(tmp_path / "f"), "--detector", "color", "--fuse",
                                  "3", "--min-depth-mm", "500", "--color-topic", "/c"])
