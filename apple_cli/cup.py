@@ -199,7 +199,7 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
         NoAppleMeasured: no apple with a cloud to measure.
     """
     from apple_cli.clouds import apple_size
-    from apple_cli.detect.stage import read_camera_recordings, read_detections
+    from apple_cli.detect.stage import cloudless_findings, read_camera_recordings, read_detections
     from apple_cli.ply import read_ply
 
     folder = Path(folder)
@@ -220,15 +220,7 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
                 cut += _at_image_edge(r, cameras.get(r.get("recording", ""), {}))
     if not diam:
         # say what detect found, and what still sizes a cup and shows its frames
-        recordings = len(cameras) or len({r.get("recording", "") for r in rows})
-        images = sum(bool(c.get("image")) for c in cameras.values())  # photos: boxes and masks, no depth
-        inputs = (f"{recordings} image(s)" if images and images == recordings else
-                  f"{recordings} recording(s)" + (f" ({images} of them images)" if images else ""))
-        clouds = sum(bool(r["cloud"]) for r in rows)
-        found = (f"no apple in {inputs}" if not rows else
-                 f"{len(rows)} detection(s) in {inputs}, "
-                 + (f"{clouds} with a cloud of too few points to size" if clouds else
-                    "none with a cloud" + (" (an image has no depth to cut one from)" if images else "")))
+        found = cloudless_findings(rows, cameras, unusable=sum(bool(r["cloud"]) for r in rows))
         said = f"no apple cloud to measure: detect found {found}"
         none = np.array([])
         raise NoAppleMeasured(f"{folder}: {said}; give design-cup a CSV of sizes, --max-weight-g and "

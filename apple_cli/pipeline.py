@@ -127,6 +127,31 @@ def remove_stale_regions(out: str | Path, labelled) -> list[Path]:
     return gone
 
 
+def cloudless_detect_notes(inputs) -> list[str]:
+    """A line for each detect output among ``inputs`` that holds no cloud to label, saying what
+    detect found there (no apple, or photos, which have no depth): regions writes an empty result
+    for it, so that a chain goes on, and warns with these.
+
+    Args:
+        inputs: what regions was given (:func:`cloud_inputs`).
+
+    Returns:
+        e.g. ``"out/detect: no cloud to label: detect found no apple in 2 recording(s)"``.
+    """
+    from apple_cli.detect.stage import cloudless_findings, read_camera_recordings, read_detections
+
+    notes = []
+    for p in map(Path, inputs):
+        if p.is_dir() and (p / "detections.csv").is_file() and _lists_no_cloud(p):
+            try:
+                cameras = read_camera_recordings(p, PipelineError)
+            except PipelineError:  # the rows alone still count the detections
+                cameras = {}
+            found = cloudless_findings(read_detections(p, PipelineError), cameras)
+            notes.append(f"{p}: no cloud to label: detect found {found}")
+    return notes
+
+
 def _lists_no_cloud(folder: Path) -> bool:
     """Whether ``folder`` is a detect output whose ``detections.csv`` lists no cloud (no apple,
     or none with enough depth for one)."""

@@ -197,9 +197,11 @@ def test_real_fixture_has_no_apples(tmp_path):
                                                               .coco_tiny_files()[1]]
         run_detect([FIXTURE, "-o", out, *args])
         assert rows(out) == []
-    # no apple is a result, not bad data: the next stages carry it on (a header-only table)
+    # no apple is a result, not bad data: the next stages carry it on (a header-only table), and
+    # regions says why it labelled nothing
     r = CliRunner().invoke(cli, ["regions", str(tmp_path / "color"), "-o", str(tmp_path / "reg")])
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == 0 and r.stderr == (f"Warning: {tmp_path / 'color'}: no cloud to label: detect found no "
+                                             "apple in 1 recording(s)\n"), r.output
     assert (tmp_path / "reg" / "regions.csv").read_text().splitlines() == [
         "cloud,status,n_points,suitable_fraction,x,y,z,ux,uy,uz,radius_mm,margin_mm,method,noise_mm,full_clearance,"
         "qx,qy,qz,qw,base_x,base_y,base_z,base_ux,base_uy,base_uz,base_qx,base_qy,base_qz,base_qw,"
@@ -386,7 +388,12 @@ def test_plain_image_gives_boxes_and_masks(tmp_path):
     got = rows(out)
     assert all(r["cloud"] == "" and r["n_points"] == "0" for r in got)
     assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
-    # design-cup says why there is nothing to size (before: "none with a cloud" of "1 recording(s)")
+    # regions labels nothing and says why; design-cup says why there is nothing to size (before:
+    # regions said nothing, design-cup "none with a cloud" of "1 recording(s)")
+    r = CliRunner().invoke(cli, ["regions", str(out), "-o", str(tmp_path / "reg")])
+    assert r.exit_code == 0 and r.stderr == (f"Warning: {out}: no cloud to label: detect found {len(got)} detection(s) "
+                                             "in 1 image(s), none with a cloud (an image has no depth to cut one "
+                                             "from)\n"), r.output
     r = CliRunner().invoke(cli, ["design-cup", str(out), "-o", str(tmp_path / "cup")])
     assert r.exit_code == 1 and r.output.startswith(
         f"Error: {out}: no apple cloud to measure: detect found {len(got)} detection(s) in 1 image(s), none with a "

@@ -11,8 +11,8 @@ from apple_cli.batch import run_batch
 from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_options, finish_batch, margin_options,
                                    output_dir_option, pick_margin_option, progress, tool_options, warn)
 from apple_cli.handeye import read_hand_eye
-from apple_cli.pipeline import (cloud_inputs, frame_neighbours, regions_for_file, remove_stale_regions,
-                                write_regions_table)
+from apple_cli.pipeline import (cloud_inputs, cloudless_detect_notes, frame_neighbours, regions_for_file,
+                                remove_stale_regions, write_regions_table)
 
 
 @click.command("regions")
@@ -36,6 +36,8 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
     Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv.
     Clouds of one frame (detect's) keep each pick's tool path clear of the other apples."""
     files = cloud_inputs(inputs)
+    for note in cloudless_detect_notes(inputs):
+        warn(note)
     neighbours = frame_neighbours(files)
     hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,

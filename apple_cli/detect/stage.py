@@ -738,6 +738,31 @@ def _finite_float(cell: str) -> float:
     return value
 
 
+def cloudless_findings(rows: list[dict], cameras: dict[str, dict], unusable: int = 0) -> str:
+    """What a detect output found, for a stage that finds no cloud in it to use: how many
+    detections in how many inputs (photos named as such: they have no depth), and why none gave
+    a cloud.
+
+    Args:
+        rows: its ``detections.csv`` rows (:func:`read_detections`).
+        cameras: its ``camera.json`` recordings (:func:`read_camera_recordings`; empty without).
+        unusable: clouds there that the caller cannot use (design-cup: too few points to size).
+
+    Returns:
+        e.g. ``"no apple in 2 recording(s)"`` or ``"3 detection(s) in 1 image(s), none with a
+        cloud (an image has no depth to cut one from)"``.
+    """
+    recordings = len(cameras) or len({r.get("recording", "") for r in rows})
+    images = sum(bool(c.get("image")) for c in cameras.values())  # photos: boxes and masks only
+    inputs = (f"{recordings} image(s)" if images and images == recordings else
+              f"{recordings} recording(s)" + (f" ({images} of them images)" if images else ""))
+    if not rows:
+        return f"no apple in {inputs}"
+    return f"{len(rows)} detection(s) in {inputs}, " + (
+        f"{unusable} with a cloud of too few points to size" if unusable else
+        "none with a cloud" + (" (an image has no depth to cut one from)" if images else ""))
+
+
 def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectError) -> dict[str, dict]:
     """``camera.json``'s recordings of a detect output, by name: each an object with the
     recording's ``path`` (and, for recordings, its ``color_intrinsics``, which must read as
