@@ -273,8 +273,7 @@ def write_report(folders, out: str | Path, figures: bool = True, log=None) -> di
         if figures:
             for det in outputs.detect:
                 for name, cam in outputs.recordings[det].items():
-                    png = None if cam.get("image") else recording_figure(det, name, outputs.regions, cam,
-                                                                         outputs.detections[det], log)
+                    png = recording_figure(det, name, outputs.regions, cam, outputs.detections[det], log)
                     if png is not None:
                         made.append(out / "figures" / f"{name}.png")
                         put(made[-1], png)
@@ -370,7 +369,8 @@ def _markdown(batch: BatchSummary, figures, out: Path) -> str:
 def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | None = None,
                      detections: list[dict] | None = None, log=None) -> bytes | None:
     """The first frame of a recording: colour image with masks and boxes, and its labelled
-    clouds seen from the camera (green suitable, red not) with the pick arrows.
+    clouds seen from the camera (green suitable, red not) with the pick arrows; for a photo,
+    its boxes and masks alone.
 
     Args:
         detect_dir: the detect output folder.
@@ -378,7 +378,8 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
         region_dirs: regions output folders to take the labelled clouds and picks from.
         camera, detections: the recording's ``camera.json`` entry and the folder's detections,
             when the caller has read them already (else they are read here).
-        log: called with a line when the recording cannot be read (moved since ``detect``).
+        log: called with a line when the recording or photo cannot be read (moved since
+            ``detect``).
 
     Returns:
         The figure as PNG bytes; None when the recording or its first frame cannot be read.
@@ -394,34 +395,45 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
 
     from apple_cli.camera import Intrinsics
     from apple_cli.detect.stage import mask_frames, read_camera_recordings, read_detections
-    from apple_cli.pipeline import read_pick, read_regions_cloud
     from apple_cli.recordings import RecordingError, open_recording
 
     camera = camera or read_camera_recordings(detect_dir, ReportError)[name]
     if detections is None:
         detections = read_detections(detect_dir, ReportError)
     masks = mask_frames(detect_dir, name)
-    if not masks or "color_intrinsics" not in camera:
+    if not masks or not (camera.get("image") or "color_intrinsics" in camera):
         return None
     index, mask = next(iter(masks.items()))
-    try:
-        with open_recording(camera["path"]) as rec:
-            frame = next(iter(rec.frames(index, index + 1)), None)
-    except (RecordingError, OSError) as exc:
-        if log:
-            log(f"no figure of {name}: {one_line(exc)}")
-        return None
-    if frame is None:
-        return None
+    if camera.get("image"):  # a photo: its boxes and masks alone (no depth, no clouds)
+        color, said = read_image(camera["path"], cv2.IMREAD_COLOR)
+        if color is None:  # moved or changed since detect, as a recording may be
+            if log:
+                log(f"no figure of {name}: " + unreadable(f"{camera['path']}: not a readable image", said))
+            return None
+        color = cv2.cvtColor(color, cv2.COLOR_BGR2RGB)
+    else:
+        try:
+            with open_recording(camera["path"]) as rec:
+                frame = next(iter(rec.frames(index, index + 1)), None)
+        except (RecordingError, OSError) as exc:
+            if log:
+                log(f"no figure of {name}: {one_line(exc)}")
+            return None
+        if frame is None:
+            return None
+        color = frame.color
     labels, said = read_image(mask, cv2.IMREAD_UNCHANGED)
-    if labels is None or labels.ndim != 2 or labels.shape != frame.color.shape[:2]:
-        raise ReportError(unreadable(f"{mask}: not a label image of the frame's size {frame.color.shape[1]}x"
-                                     f"{frame.color.shape[0]}", said))
+    if labels is None or labels.ndim != 2 or labels.shape != color.shape[:2]:
+        raise ReportError(unreadable(f"{mask}: not a label image of the frame's size {color.shape[1]}x"
+                                     f"{color.shape[0]}", said))
     rows = [r for r in detections if r.get("recording", name) == name and r["frame"] == index]
-    intr = Intrinsics.from_dict(camera["color_intrinsics"])   # read_camera_recordings checked it
     h, w = labels.shape
-    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=100)
-    overlay = frame.color.astype(float) / 255.0
+    if camera.get("image"):  # one panel, as wide as the two of a recording, in the photo's aspect
+        fig, a = plt.subplots(1, 1, figsize=(12, 12 * h / w + 0.6), dpi=100)
+        b = None
+    else:
+        fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.8), dpi=100)
+    overlay = color.astype(float) / 255.0
     tint = plt.cm.tab10(np.arange(10))[:, :3]
     for k in range(1, int(labels.max()) + 1):
         sel = labels == k
@@ -435,7 +447,25 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
         a.text(x1, y1 - 3, f"{r['apple']} {r['score']:.2f}", color="yellow", fontsize=7)
     a.set_title(f"{name} frame {index}: detections and masks")
     a.axis("off")
-    b.imshow(np.full_like(frame.color, 235))
+    if b is not None:
+        _regions_panel(b, rows, region_dirs, Intrinsics.from_dict(camera["color_intrinsics"]), color.shape)
+    fig.tight_layout()
+    png = io.BytesIO()
+    fig.savefig(png, format="png", metadata={"Software": None})
+    plt.close(fig)
+    return png.getvalue()
+
+
+def _regions_panel(b, rows: list[dict], region_dirs, intr, shape) -> None:
+    """The figure's right panel: the frame's labelled clouds seen from the camera (green suitable,
+    red not) and each pick's approach; ``intr`` (read_camera_recordings checked it) projects them.
+
+    Raises:
+        ReportError: a regions cloud or pick that cannot be read (named).
+    """
+    from apple_cli.pipeline import read_pick, read_regions_cloud
+
+    b.imshow(np.full(shape, 235, np.uint8))
     for r in rows:
         if not r["cloud"]:
             continue
@@ -457,8 +487,3 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
     b.set_ylim(intr.height, 0)
     b.set_title("suction regions (green suitable, red not), pick and approach (blue)")
     b.axis("off")
-    fig.tight_layout()
-    png = io.BytesIO()
-    fig.savefig(png, format="png", metadata={"Software": None})
-    plt.close(fig)
-    return png.getvalue()

@@ -382,12 +382,30 @@ def test_fusing_leaves_out_the_frames_a_belt_moved(tmp_path):
 
 
 def test_plain_image_gives_boxes_and_masks(tmp_path):
+    import shutil
+
+    import cv2
+
     photo = real("ecopom_fuji_orchard_1_0m_P1.png")
     out = tmp_path / "out"
     run_detect([photo, "-o", out, "--detector", "color"])
     got = rows(out)
     assert all(r["cloud"] == "" and r["n_points"] == "0" for r in got)
     assert (out / "masks" / "ecopom_fuji_orchard_1_0m_P1_f000000.png").is_file()
+    # report draws the photo's boxes and masks (before: no figure), or says it has moved
+    r = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "rep")])
+    assert r.exit_code == 0 and r.stdout == f"1 recording(s), 1 figure(s) -> {tmp_path / 'rep'}\n", r.output
+    figure = cv2.imread(str(tmp_path / "rep" / "figures" / "ecopom_fuji_orchard_1_0m_P1.png"))
+    assert figure.shape == (int(100 * (12 * 1080 / 1920 + 0.6)), 1200, 3)
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    shutil.copy(photo, moved / photo.name)
+    r = CliRunner().invoke(cli, ["detect", str(moved / photo.name), "-o", str(tmp_path / "det2"), "--detector", "color"])
+    assert r.exit_code == 0, r.output
+    (moved / photo.name).write_bytes(b"not a png")
+    r = CliRunner().invoke(cli, ["report", str(tmp_path / "det2"), "-o", str(tmp_path / "rep2")])
+    assert r.exit_code == 0 and r.stdout.endswith("0 figure(s) -> " + str(tmp_path / "rep2") + "\n") and \
+        r.stderr.startswith(f"Warning: no figure of {photo.stem}: {moved / photo.name}: not a readable image"), r.output
     # regions labels nothing and says why; design-cup says why there is nothing to size (before:
     # regions said nothing, design-cup "none with a cloud" of "1 recording(s)")
     r = CliRunner().invoke(cli, ["regions", str(out), "-o", str(tmp_path / "reg")])
