@@ -142,13 +142,19 @@ def cloudless_detect_notes(inputs) -> list[str]:
 
     notes = []
     for p in map(Path, inputs):
-        if p.is_dir() and (p / "detections.csv").is_file() and _lists_no_cloud(p):
-            try:
-                cameras = read_camera_recordings(p, PipelineError)
-            except PipelineError:  # the rows alone still count the detections
-                cameras = {}
-            found = cloudless_findings(read_detections(p, PipelineError), cameras)
-            notes.append(f"{p}: no cloud to label: detect found {found}")
+        if not (p.is_dir() and (p / "detections.csv").is_file()):
+            continue
+        try:
+            rows = read_detections(p, PipelineError)
+        except PipelineError:  # cloud_inputs says what is wrong with it
+            continue
+        if any(r["cloud"] for r in rows):
+            continue
+        try:
+            cameras = read_camera_recordings(p, PipelineError)
+        except PipelineError:  # the rows alone still count the detections
+            cameras = {}
+        notes.append(f"{p}: no cloud to label: detect found {cloudless_findings(rows, cameras)}")
     return notes
 
 

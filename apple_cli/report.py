@@ -401,10 +401,11 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
     if detections is None:
         detections = read_detections(detect_dir, ReportError)
     masks = mask_frames(detect_dir, name)
-    if not masks or not (camera.get("image") or "color_intrinsics" in camera):
+    photo = bool(camera.get("image"))  # its boxes and masks alone: no depth, no clouds
+    if not masks or not (photo or "color_intrinsics" in camera):
         return None
     index, mask = next(iter(masks.items()))
-    if camera.get("image"):  # a photo: its boxes and masks alone (no depth, no clouds)
+    if photo:
         color, said = read_image(camera["path"], cv2.IMREAD_COLOR)
         if color is None:  # moved or changed since detect, as a recording may be
             if log:
@@ -428,7 +429,7 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
                                      f"{color.shape[0]}", said))
     rows = [r for r in detections if r.get("recording", name) == name and r["frame"] == index]
     h, w = labels.shape
-    if camera.get("image"):  # one panel, as wide as the two of a recording, in the photo's aspect
+    if photo:  # one panel, as wide as the two of a recording, in the photo's aspect
         fig, a = plt.subplots(1, 1, figsize=(12, 12 * h / w + 0.6), dpi=100)
         b = None
     else:
