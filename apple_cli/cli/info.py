@@ -144,17 +144,7 @@ def _echo_stage_output(path: Path, as_json: bool) -> bool:
     stage = stage_of_file(path) if path.is_file() else None
     folder = stage[2] if stage else path
     if folder.is_dir() and holds_report(folder) and not stages_held(folder):
-        from apple_cli.report import read_summary
-
-        rows = read_summary(folder)
-        figures = sorted(p.name for p in (folder / "figures").glob("*.png"))
-        if as_json:
-            click.echo(json.dumps(to_jsonable({"path": str(path), "stages": {"report": [str(folder)]}, "rows": rows,
-                                               "figures": figures}), indent=2))
-            return True
-        click.echo(f"{path}  (a report output: summary.md, summary.csv, {len(figures)} figure(s))")
-        _echo_rows(rows)
-        click.echo(f"  the stages' warnings, the cup and the force fit: {folder / 'summary.md'}")
+        _echo_report(path, folder, as_json)
         return True
     folders = ([folder] if stages_held(folder) else [p for _, p in stage_folders_in(folder)]) if folder.is_dir() else []
     if not folders:
@@ -174,6 +164,22 @@ def _echo_stage_output(path: Path, as_json: bool) -> bool:
     for line in filter(None, batch.notes):
         click.echo(f"  {line}")
     return True
+
+
+def _echo_report(path: Path, folder: Path, as_json: bool) -> None:
+    """A report output (``folder``, given as ``path`` or a file in it): its summary rows, read
+    back from ``summary.csv``, and where the rest of the summary is."""
+    from apple_cli.report import read_summary
+
+    rows = read_summary(folder)
+    figures = sorted(p.name for p in (folder / "figures").glob("*.png"))
+    if as_json:
+        click.echo(json.dumps(to_jsonable({"path": str(path), "stages": {"report": [str(folder)]}, "rows": rows,
+                                           "figures": figures}), indent=2))
+        return
+    click.echo(f"{path}  (a report output: summary.md, summary.csv, {len(figures)} figure(s))")
+    _echo_rows(rows)
+    click.echo(f"  the stages' warnings, the cup and the force fit: {folder / 'summary.md'}")
 
 
 def _echo_rows(rows: list[dict]) -> None:
