@@ -194,8 +194,7 @@ def _folder_readers(kind: str, folder: Path) -> str:
     """Which commands read a ``kind`` stage's output folder, naming ``folder`` when it is one."""
     if kind == "report":
         return REPORT_READERS
-    marker = next(m for k, _, m in STAGE_MARKERS if k == kind)
-    return _stage_readers([kind], f"its folder ({folder})" if _holds_marker(folder, marker) else
+    return _stage_readers([kind], f"its folder ({folder})" if _holds_marker(folder, _MARKERS[kind][1]) else
                           f"a {kind} output folder")
 
 

@@ -1252,7 +1252,12 @@ def test_the_stages_images_are_no_photos(stage_outputs, tmp_path):
     (mine / "photos").mkdir()
     shutil.copy(real("ecopom_fuji_orchard_1_0m_P1.png"), mine / "photos")
     r = CliRunner().invoke(cli, ["detect", str(mine / "photos"), "-o", str(tmp_path / "d"), "--detector", "color"])
-    assert r.exit_code == 0 and "1 input(s)" in r.output and " 0 apple(s)" not in r.output, r.output
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["detect", str(real("ecopom_fuji_orchard_1_0m_P1.png")), "-o", str(tmp_path / "e"),
+                                 "--detector", "color"])  # the same photo where it lies: the same boxes
+    assert r.exit_code == 0, r.output
+    found = (tmp_path / "d" / "detections.csv").read_text().splitlines()
+    assert len(found) > 1 and found == (tmp_path / "e" / "detections.csv").read_text().splitlines()
 
 
 def test_a_stage_output_given_as_a_recording_is_named(stage_outputs, tmp_path):

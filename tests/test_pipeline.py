@@ -627,6 +627,7 @@ def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
     lines = info(pick).splitlines()
     assert lines[0] == f"{pick}  (a regions pick, robust, cup rim 30 mm, lip 25 mm)"
     assert lines[1] == f"  from {first['recording']}, frame {first['frame']}, apple {first['apple']}"
+    assert lines[2] == f"  status ok, {first['n_points']} points, suitable fraction {float(first['suitable_fraction']):.2f}"
     xyz = ", ".join(f"{float(first[k]):.4f}" for k in "xyz")
     assert lines[3].startswith(f"  camera optical frame: position [{xyz}] m, approach ["), lines[3]
     assert json.loads(info("--json", pick))["position"] == json.loads(pick.read_text())["position"]
@@ -643,7 +644,9 @@ def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
     r = CliRunner().invoke(cli, ["report", str(chain / "detect"), "-o", str(tmp_path / "rep"), "--no-figures"])
     assert r.exit_code == 0, r.output
     rows = list(csv.DictReader(open(tmp_path / "rep" / "summary.csv")))
-    assert [row["picks_ok"] for row in rows] == ["", ""] and [row["clouds"] for row in rows] != ["", ""]
+    assert [row["picks_ok"] for row in rows] == ["", ""]
+    assert [int(row["clouds"]) for row in rows] == [sum(bool(d["cloud"]) and d["recording"] == n for d in det)
+                                                    for n in ("scene_0000", "scene_0001")]
     assert (tmp_path / "rep" / "summary.md").read_text().splitlines()[2] == \
         f"2 recording(s), {len(det)} detection(s), {len(reg)} cloud(s)."
     out = info(tmp_path / "rep").splitlines()
