@@ -689,3 +689,56 @@ def test_keep_heap_warm_stops_the_page_fault_churn():
     faults = {mode: int(subprocess.run([sys.executable, "-c", HEAP_CHURN, mode], capture_output=True, text=True,
                                         check=True).stdout) for mode in ("default", "warm")}
     assert faults["warm"] * 20 < faults["default"], faults
+
+
+def _readme_python_blocks() -> list[str]:
+    """The indented code blocks of the README's "From Python" section, in order."""
+    text = (ROOT / "README.md").read_text()
+    section = text.split("\n## From Python", 1)[1].split("\n## ", 1)[0]
+    blocks, current = [], []
+    for line in section.splitlines():
+        if line.startswith("    ") or (current and not line.strip()):
+            current.append(line[4:])
+        elif current:
+            blocks.append("\n".join(current).strip() + "\n")
+            current = []
+    return blocks + (["\n".join(current).strip() + "\n"] if current else [])
+
+
+def test_the_readmes_python_example_gives_the_clis_picks(tmp_path, monkeypatch):
+    # a ROS node follows the README's code: run as written (the sample bag and calibration for
+    # its file names), it must pick where `detect` + `regions` pick, in both frames
+    import apple_cli.regions as regions
+
+    made = []
+
+    def recording_label_cloud(*args, **kwargs):
+        made.append(label_cloud(*args, **kwargs))
+        return made[-1]
+
+    label_cloud = regions.label_cloud
+    monkeypatch.setattr(regions, "label_cloud", recording_label_cloud)
+    bag, calibration = ROOT / "sample_data" / "scene_0000.bag", ROOT / "sample_data" / "hand_eye.yaml"
+    example, to_base = _readme_python_blocks()[:2]
+    assert '"scene.bag"' in example and '"hand_eye.yaml"' in to_base
+    scope: dict = {}
+    exec(example.replace('"scene.bag"', repr(str(bag))), scope)
+    exec(to_base.replace('"hand_eye.yaml"', repr(str(calibration))), scope)
+    monkeypatch.undo()
+
+    runner = CliRunner()
+    for args in (["detect", bag, "-o", tmp_path / "det"],
+                 ["regions", tmp_path / "det", "-o", tmp_path / "reg", "--camera-to-base", calibration]):
+        r = runner.invoke(cli, list(map(str, args)))
+        assert r.exit_code == 0, r.output
+    table = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    assert len(table) == len(made) == 8 and all(r["status"] == "ok" for r in table)
+    for row, result in zip(table, made):
+        pick = result.pick
+        assert pick.status == row["status"]
+        assert pick.position == pytest.approx([float(row[k]) for k in "xyz"], abs=2e-6)
+        assert pick.approach == pytest.approx([float(row[k]) for k in ("ux", "uy", "uz")], abs=2e-6)
+        assert (pick.full_clearance, pick.corridor_clear) == (row["full_clearance"] == "1", row["corridor_clear"] == "1")
+    in_base, last = scope["in_base"], table[-1]
+    assert in_base["position"] == pytest.approx([float(last[k]) for k in ("base_x", "base_y", "base_z")], abs=2e-6)
+    assert in_base["approach"] == pytest.approx([float(last[k]) for k in ("base_ux", "base_uy", "base_uz")], abs=2e-6)
