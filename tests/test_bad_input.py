@@ -361,6 +361,16 @@ def test_commands_load_only_their_modules():
     assert out.strip() == "0 0 []", out
 
 
+def test_the_command_list_describes_every_command_in_full():
+    # `apple-suction --help` is where a new user starts: each command's line says what it does,
+    # none cut off by click's 45-character limit
+    from apple_cli.cli import COMMANDS
+
+    listing = CliRunner().invoke(cli, ["--help"]).output.split("Commands:\n", 1)[1]
+    described = dict(line.split(None, 1) for line in listing.splitlines())
+    assert list(described) == list(COMMANDS)
+    assert all(not text.endswith("...") and text.endswith(".") for text in described.values()), described
+
 def test_reruns_are_byte_identical(tmp_path):
     import shutil
 

@@ -13,7 +13,8 @@ from apple_cli.cup import (DEFAULT_DENSITY_G_CM3, NoAppleMeasured, density_probl
 from apple_cli.fileio import write_json, write_text
 
 
-@list_option_command("design-cup", "--vacuum-mpa", "--curvature-mm")
+@list_option_command("design-cup", "--vacuum-mpa", "--curvature-mm",
+                     short_help="Size the cup's port and lip for a set of apples.")
 @click.argument("measurements", required=False, type=click.Path())
 @output_dir_option
 @click.option("--vacuum-mpa", multiple=True, type=FiniteFloatRange(min=0, min_open=True), default=(0.04, 0.06),

@@ -32,7 +32,7 @@ def _unused_on_images(inputs) -> str | None:
     return f"{', '.join(given)} did nothing: the inputs are images, which have one frame and no depth"
 
 
-@click.command("detect")
+@click.command("detect", short_help="Find apples; write boxes, masks, one cloud per apple.")
 @click.argument("inputs", nargs=-1, required=True, type=click.Path(), callback=without_truth_folders)
 @output_dir_option
 @click.option("--detector", default="yolo", show_default=True, type=click.Choice(["yolo", "color"]),

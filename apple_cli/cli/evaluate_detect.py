@@ -10,7 +10,7 @@ from apple_cli.cli.options import FiniteFloatRange
 from apple_cli.evaluate import evaluate_detections
 
 
-@click.command("evaluate-detect")
+@click.command("evaluate-detect", short_help="Score a detect output against synth truth.")
 @click.argument("outputs", nargs=-1, required=True, type=click.Path(exists=True, file_okay=False))
 @click.option("--iou", default=0.5, show_default=True, type=FiniteFloatRange(0, 1, min_open=True),
               help="Box IoU for a match.")

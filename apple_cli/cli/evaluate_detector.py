@@ -13,7 +13,7 @@ from apple_cli.detect.yolo import YoloDetector
 from apple_cli.fileio import to_jsonable
 
 
-@click.command("evaluate-detector")
+@click.command("evaluate-detector", short_help="Score a detector on a YOLO folder or a photo.")
 @click.argument("data", nargs=-1, required=True, type=click.Path(exists=True))
 @model_options
 @label_class_option

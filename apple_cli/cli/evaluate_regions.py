@@ -11,7 +11,7 @@ from apple_cli.evaluate import evaluate_regions, write_oracle_clouds
 from apple_cli.fileio import to_jsonable
 
 
-@click.command("evaluate-regions")
+@click.command("evaluate-regions", short_help="Score labels and picks against synth truth.")
 @click.argument("recordings", nargs=-1, required=True, type=click.Path(exists=True), callback=without_truth_folders)
 @cup_options
 @click.option("--method", "methods", multiple=True, default=("paper", "robust"), show_default=True,

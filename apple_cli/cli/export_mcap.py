@@ -15,7 +15,7 @@ def _frame_name(ctx, param, value):
     return None if value is None else require_frame_id(value, param.name.split("_")[0], click.BadParameter)
 
 
-@click.command("export-mcap")
+@click.command("export-mcap", short_help="Write the results as one MCAP for Foxglove.")
 @click.argument("outputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap file to write.")
 @camera_to_base_option

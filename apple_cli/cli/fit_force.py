@@ -13,7 +13,7 @@ from apple_cli.force import (FORCE_UNIT_NAMES, UNIT_NAMES, ambient_problem, fit_
                              hold_summary, misplaced_force_settings, misplaced_problem, plot_force, read_force_data)
 
 
-@click.command("fit-force")
+@click.command("fit-force", short_help="Fit suction force against vacuum from pull tests.")
 @click.argument("data", type=click.Path())
 @output_dir_option
 @click.option("--group-by", multiple=True, metavar="COL", help="CSV column(s) forming the groups (repeat).")

@@ -17,7 +17,7 @@ from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, 
                                   open_recording)
 
 
-@click.command("info")
+@click.command("info", short_help="Describe a recording, cloud, calibration or stage output.")
 @click.argument("recording", type=click.Path(), metavar="PATH")
 @click.option("--json", "as_json", is_flag=True, help="Machine-readable output.")
 @topic_options

@@ -264,10 +264,10 @@ def _is_number(text: str) -> bool:
     return True
 
 
-def list_option_command(name: str, *flags: str):
-    """``click.command`` with :class:`ListOptionCommand` for ``flags``."""
+def list_option_command(name: str, *flags: str, **settings):
+    """``click.command`` (with its ``settings``) with :class:`ListOptionCommand` for ``flags``."""
     cls = type("ListOptionCommand_", (ListOptionCommand,), {"list_options": flags})
-    return click.command(name, cls=cls)
+    return click.command(name, cls=cls, **settings)
 
 
 def frame_range(ctx, param, value):

@@ -15,7 +15,7 @@ from apple_cli.pipeline import (cloud_inputs, cloudless_detect_notes, frame_neig
                                 remove_stale_regions, write_regions_table)
 
 
-@click.command("regions")
+@click.command("regions", short_help="Label where the cup seals; choose each apple's pick.")
 @click.argument("inputs", nargs=-1, required=True, type=click.Path())
 @output_dir_option
 @cup_options

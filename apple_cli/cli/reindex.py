@@ -9,7 +9,7 @@ import click
 from apple_cli.cli.options import progress
 
 
-@click.command("reindex")
+@click.command("reindex", short_help="Recover an interrupted recording or a cut copy.")
 @click.argument("recording", metavar="REC", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="The file to write: a .bag for a bag, a .mcap for an MCAP.")

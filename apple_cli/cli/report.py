@@ -8,7 +8,7 @@ from apple_cli.cli.options import own_output_folder, warn
 from apple_cli.report import write_report
 
 
-@click.command("report")
+@click.command("report", short_help="Summarise the stages' outputs, with figures.")
 @click.argument("outputs", nargs=-1, required=True, type=click.Path())
 @click.option("-o", "--output", required=True, type=click.Path(file_okay=False), callback=own_output_folder,
               help="Report folder.")

@@ -21,7 +21,7 @@ def _apple_range(ctx, param, value):
     return lo, hi
 
 
-@click.command("synth")
+@click.command("synth", short_help="Render packing-table scenes with ground truth.")
 @click.argument("out", type=click.Path(file_okay=False))
 @click.option("--scenes", default=4, show_default=True, type=click.IntRange(min=1), help="Number of scenes.")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(min=0),

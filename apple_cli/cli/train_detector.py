@@ -8,7 +8,7 @@ from apple_cli.cli.options import FiniteFloatRange, label_class_option, net_size
 from apple_cli.detect.train import MAX_SEED, train_detector
 
 
-@click.command("train-detector")
+@click.command("train-detector", short_help="Fine-tune the apple YOLO on a YOLO-format folder.")
 @click.argument("data", type=click.Path(exists=True, file_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Model file to write (.safetensors, float16, or Darknet .weights); its .cfg, .names and a "
