@@ -945,11 +945,16 @@ def _require_camera_frame(points: np.ndarray) -> None:
             raise RegionsError(f"points lie a median {median:.4g} m from the camera, beyond any depth camera's "
                                f"range: coordinates must be metres (is it in millimetres or centimetres?)")
         depth = float(np.median(finite[:, 2]))
-        if depth <= 0:  # no pick could face a camera they are behind: the cloud is in another frame
-            raise RegionsError(f"points lie a median {depth:.4g} m along the camera's z axis, not in front of it: "
-                               f"coordinates must be in the camera's optical frame (x right, y down, z forward): "
-                               f"{ROS_FRAME_HINT}")
         off_axis = float(np.degrees(np.median(np.arctan2(np.hypot(finite[:, 0], finite[:, 1]), finite[:, 2]))))
+        if depth <= 0:  # no pick could face a camera they are behind: the cloud is in another frame
+            # a view whose points lie around -z is the camera's own view turned about x, what
+            # Open3D's tutorials do to every cloud for display
+            flipped = (f" (they lie around -z, as in a cloud turned for display, y up and z backward, with "
+                       f"Open3D's transform diag(1, -1, -1, 1): turn it back)" if 180 - off_axis <= MAX_OFF_AXIS_DEG
+                       else "")
+            raise RegionsError(f"points lie a median {depth:.4g} m along the camera's z axis, not in front of it"
+                               f"{flipped}: coordinates must be in the camera's optical frame (x right, y down, "
+                               f"z forward): {ROS_FRAME_HINT}")
         if off_axis > MAX_OFF_AXIS_DEG:  # a pick facing the origin would face whatever stands there, not the camera
             raise RegionsError(f"points lie a median {off_axis:.0f} deg off the camera's z axis, outside any depth "
                                f"camera's field of view (a D435 sees 48 deg off it at most): coordinates must be in "

@@ -412,6 +412,15 @@ def test_a_cloud_behind_the_camera_is_refused_with_a_hint(tmp_path):
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "base.ply"), "-o", str(tmp_path / "out")])
     assert res.exit_code == 1 and res.output.startswith(f"Error: {tmp_path / 'base.ply'}: points lie a median")
     assert len(res.output.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+    # Open3D's tutorials turn every cloud for display (y up, z backward): said as such
+    with pytest.raises(RegionsError, match=r"not in front of it \(they lie around -z, as in a cloud turned for "
+                                           r"display, y up and z backward, with Open3D's transform "
+                                           r"diag\(1, -1, -1, 1\): turn it back\)"):
+        label_cloud(sphere_view(0.04, n=3000) * [1.0, -1.0, -1.0])
+    # the apple in realsense-ros's camera_link, 0.2 m below the camera: 75 deg from -z, no such view
+    with pytest.raises(RegionsError, match=r"not in front of it: coordinates"):
+        pts = sphere_view(0.04, n=3000)
+        label_cloud(np.stack([pts[:, 2], -pts[:, 0], -pts[:, 1] - 0.2], axis=1))
 
 
 def test_a_cloud_outside_any_cameras_view_is_refused(tmp_path):
