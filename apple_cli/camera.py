@@ -410,5 +410,20 @@ def registration_for(depth_intr: Intrinsics, color_intr: Intrinsics, depth_to_co
 
 def register_depth_to_color(depth: np.ndarray, depth_intr: Intrinsics, color_intr: Intrinsics,
                             depth_to_color: Extrinsic, roi: np.ndarray | None = None) -> np.ndarray:
-    """Register a depth image to the colour camera: see :class:`DepthRegistration`."""
+    """Register a depth image to the colour camera, as librealsense's align does (see
+    :class:`DepthRegistration`, kept for the camera pair so the next frame reuses its rays).
+
+    Args:
+        depth: (H, W) metres in the depth camera, 0 = invalid.
+        depth_intr, color_intr: the two cameras' intrinsics (the output has the colour size).
+        depth_to_color: the extrinsic from depth to colour (``p_color = R p_depth + t``).
+        roi: optional part of the colour image to fill (a bool image or boxes x1 y1 x2 y2).
+
+    Returns:
+        (colour H, colour W) float32 depth in metres along the colour camera's z axis, 0 where
+        no depth lands.
+
+    Raises:
+        CameraError: the depth image does not have the depth camera's size.
+    """
     return registration_for(depth_intr, color_intr, depth_to_color)(depth, roi)

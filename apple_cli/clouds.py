@@ -42,6 +42,16 @@ class Plane:
 def fit_table_plane(depth: np.ndarray, intr: Intrinsics, step: int = 4, seed: int = 0) -> Plane:
     """The dominant plane of a depth image by RANSAC (every ``step``-th pixel).
 
+    Args:
+        depth: (H, W) metres, 0 = invalid (registered to ``intr``'s camera).
+        intr: the intrinsics of that image.
+        step: use every ``step``-th pixel in each direction.
+        seed: the RANSAC generator's seed (the same image and seed give the same plane).
+
+    Returns:
+        :class:`Plane`, its normal towards the camera, with the share of the sampled pixels
+        within ``PLANE_DISTANCE_M`` of it.
+
     Raises:
         CloudError: too few valid pixels.
     """
@@ -76,7 +86,16 @@ def fit_table_plane(depth: np.ndarray, intr: Intrinsics, step: int = 4, seed: in
 
 
 def plane_still_fits(plane: Plane, depth: np.ndarray, intr: Intrinsics, step: int = 8) -> bool:
-    """Whether a plane fitted earlier still holds as many pixels (the camera did not move)."""
+    """Whether a plane fitted earlier still holds as many pixels (the camera did not move).
+
+    Args:
+        plane: a :func:`fit_table_plane` of an earlier frame.
+        depth, intr: this frame's depth (metres, 0 = invalid) and its intrinsics.
+        step: use every ``step``-th pixel in each direction.
+
+    Returns:
+        True when at least 0.6 of the plane's inlier share still lies on it.
+    """
     sub = np.zeros_like(depth, bool)
     sub[::step, ::step] = True
     pts, _ = backproject(depth, intr, sub)
@@ -86,7 +105,15 @@ def plane_still_fits(plane: Plane, depth: np.ndarray, intr: Intrinsics, step: in
 
 
 def height_map(depth: np.ndarray, intr: Intrinsics, plane: Plane) -> np.ndarray:
-    """Height above the plane per pixel (NaN where depth is missing)."""
+    """Height above the plane per pixel (NaN where depth is missing).
+
+    Args:
+        depth, intr: a depth image (metres, 0 = invalid) and its intrinsics.
+        plane: the table plane in that camera's frame.
+
+    Returns:
+        (H, W) float32 metres, positive towards the camera.
+    """
     pts, (v, u) = backproject(depth, intr)
     out = np.full(depth.shape, np.nan, np.float32)
     out[v, u] = plane.height(pts)

@@ -303,6 +303,13 @@ def density_problem(density_g_cm3: float) -> str | None:
 def weight_from_diameter(diameter_mm, density_g_cm3: float = DEFAULT_DENSITY_G_CM3):
     """Weight (g) of a sphere of the given diameter (mm) and density (g/cm^3).
 
+    Args:
+        diameter_mm: one diameter or an array of them.
+        density_g_cm3: the fruit's density (apples: about 0.8).
+
+    Returns:
+        The weight in grams, shaped as ``diameter_mm``.
+
     Raises:
         CupError: a density no fruit has (:func:`density_problem`).
     """
@@ -316,6 +323,14 @@ def weight_from_diameter(diameter_mm, density_g_cm3: float = DEFAULT_DENSITY_G_C
 def hold_force_needed(weight_g: float, accel: float = 0.0, safety: float = 1.0) -> float:
     """Force (N) that holds ``weight_g`` against gravity plus ``accel`` (m/s^2), times ``safety``.
 
+    Args:
+        weight_g: the apple's weight (g).
+        accel: the arm's acceleration on top of gravity (m/s^2).
+        safety: the safety factor.
+
+    Returns:
+        The force in newtons.
+
     Raises:
         CupError: a weight or safety factor that is not a positive finite number, or a
             negative acceleration.
@@ -328,6 +343,13 @@ def hold_force_needed(weight_g: float, accel: float = 0.0, safety: float = 1.0) 
 
 def port_diameter_mm(weight_g: float, vacuum_mpa: float, accel: float = 0.0, safety: float = 1.0) -> float:
     """Port diameter d_s whose area holds the apple at this vacuum: F = P A (Eq. 1).
+
+    Args:
+        weight_g, accel, safety: as :func:`hold_force_needed`.
+        vacuum_mpa: the vacuum the pump draws (MPa below the atmosphere, at most 0.101325).
+
+    Returns:
+        The port diameter in millimetres.
 
     Raises:
         CupError: a vacuum, weight or safety factor that is not a positive finite number, a
@@ -437,7 +459,15 @@ def vacuum_problem(vacuum_mpa) -> str | None:
 
 def recommend_curvature(min_radius_mm: float, candidates) -> float:
     """The largest candidate R_vs below the smallest apple radius, so every apple is flatter
-    than the lip and seals on the rim; the whole millimetre below it when no candidate fits."""
+    than the lip and seals on the rim; the whole millimetre below it when no candidate fits.
+
+    Args:
+        min_radius_mm: the smallest apple's radius.
+        candidates: the lip curvature radii on offer (mm).
+
+    Returns:
+        The lip curvature radius R_vs in millimetres.
+    """
     below = [c for c in candidates if c < min_radius_mm]
     return float(max(below)) if below else float(math.floor(min_radius_mm - 1e-9))
 

@@ -348,7 +348,15 @@ def rate(hits: int, trials: int) -> float | None:
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> list[float]:
     """The Wilson score interval (95 % by default) of a rate of ``successes`` in ``trials``:
-    how far a valid-pick rate on some hundred apples may be from the rate it estimates."""
+    how far a valid-pick rate on some hundred apples may be from the rate it estimates.
+
+    Args:
+        successes, trials: the counts (``trials`` > 0).
+        z: the normal quantile of the interval (1.96: 95 %).
+
+    Returns:
+        ``[low, high]``, within 0-1.
+    """
     p, n = successes / trials, trials
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)
     half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)

@@ -315,6 +315,21 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     found by type and name when not given. The force is interpolated linearly at each pressure
     sample's time (receive time in the recording), inside the time span both cover.
 
+    Args:
+        path: a ``.bag``, ``.mcap`` or rosbag2 folder.
+        pressure_topic, force_topic: the topics to read (found by type and name when None).
+        pressure_unit: the pressure's unit (``Pa``, ``hPa``, ``kPa``, ``MPa``, ``bar``, ``psi``,
+            ...): required for a Float; a FluidPressure is Pa, as its message defines, unless a
+            unit is given (a driver that publishes hPa in it).
+        absolute: the pressures are absolute (vacuum = ambient - p) or gauge vacuum (False);
+            None: the message type decides, as above.
+        ambient_kpa: the atmosphere that absolute readings are taken from.
+        force_axis: the wrench axis that carries the pull (``x``, ``y``, ``z``) or ``norm``.
+        force_unit: the force's unit (:func:`force_unit_key`; None: N).
+
+    Returns:
+        :class:`ForceData`, one sample per pressure reading that a force spans, group ``all``.
+
     Raises:
         ForceError: unreadable recording, a missing topic (the message lists those present),
             no overlap in time, a Float pressure without a unit, readings only a wrong unit gives.
@@ -639,6 +654,15 @@ def fit_hinge(pressure_mpa, force_n, group: str = "all") -> LineFit:
     predicts positive, so the active set is iterated to a fixed point from a fit on the samples
     with a positive force.
 
+    Args:
+        pressure_mpa: vacuum readings (MPa), any shape (flattened).
+        force_n: the force (N) at each reading.
+        group: the group's name, for the fit and the messages.
+
+    Returns:
+        :class:`LineFit`: slope (N/MPa), intercept (N), their standard errors and covariance,
+        R^2 and residual SD over the linear part, and its sample count.
+
     Raises:
         ForceError: readings that are not finite numbers or not one force per pressure,
             fewer than 3 samples in the linear part, or no pressure spread.
@@ -680,6 +704,14 @@ def compare_fits(data: ForceData, fits: list[LineFit]) -> list[dict]:
     For each pair: Welch's t test of equal slopes (Welch-Satterthwaite degrees of freedom), and
     the extra-sum-of-squares F test of one common line against one line per group. With more
     than two groups the F test across all of them is added (``a = b = "all"``).
+
+    Args:
+        data: the samples the fits were made on (their ``group`` labels).
+        fits: one :func:`fit_hinge` per group.
+
+    Returns:
+        One dict per test: ``a``, ``b`` (the groups), ``test``, ``statistic``, ``p_value``, and
+        ``dof`` for the t test.
     """
     from scipy import stats
 
@@ -900,7 +932,13 @@ def force_report(doc: dict) -> str:
 
 def plot_force(data: ForceData, fits: list[LineFit], fit_path: str | Path, box_path: str | Path) -> None:
     """``force_fit.png`` (points, fitted lines with 95 % bands) and ``force_box.png`` (force at
-    each pressure level per group, like the paper's Fig. 7)."""
+    each pressure level per group, like the paper's Fig. 7).
+
+    Args:
+        data: the samples.
+        fits: one :func:`fit_hinge` per group of ``data``.
+        fit_path, box_path: where the two figures go (PNG, written atomically).
+    """
     import matplotlib
 
     matplotlib.use("Agg")

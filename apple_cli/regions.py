@@ -112,7 +112,16 @@ def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = N
 
 
 def neighbour_matrix(points: np.ndarray, radius: float, query: np.ndarray | None = None) -> sparse.csr_matrix:
-    """Sparse 0/1 matrix (queries x points) of pairs closer than ``radius``."""
+    """Sparse 0/1 matrix (queries x points) of pairs closer than ``radius``.
+
+    Args:
+        points: (M, 3) points (metres).
+        radius: the neighbourhood radius (metres).
+        query: (N, 3) points to find neighbours of (default: ``points``).
+
+    Returns:
+        (N, M) CSR matrix of ones, a row per query.
+    """
     idx, splits, dist2 = radius_pairs(points, radius, query)
     nq = len(splits) - 1
     # the distances' buffer becomes the ones: a fresh array of a million pairs costs more to
@@ -1287,7 +1296,15 @@ def _silhouette_distance(all_pts: np.ndarray, query: np.ndarray) -> np.ndarray:
 
 def approach_quaternion(approach: np.ndarray) -> list[float]:
     """Quaternion (x, y, z, w) of a frame whose z axis is ``approach`` and whose x axis is the
-    camera's x projected onto the plane (deterministic)."""
+    camera's x projected onto the plane (deterministic).
+
+    Args:
+        approach: (3,) direction, any length but zero (normalised here).
+
+    Returns:
+        ``[x, y, z, w]`` with w >= 0; the camera's y takes the place of its x for an approach
+        within 26 degrees of the x axis.
+    """
     z = np.asarray(approach, dtype=float)
     z = z / np.linalg.norm(z)
     ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])

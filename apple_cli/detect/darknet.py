@@ -305,7 +305,16 @@ class Darknet(nn.Module):
 
 
 def load_cfg(path: str | os.PathLike) -> Darknet:
-    """Build the network of a cfg file (random weights)."""
+    """Build the network of a cfg file (random weights).
+
+    Returns:
+        :class:`Darknet`, its layers as the cfg lists them.
+
+    Raises:
+        DarknetError: as :func:`parse_cfg`, a section the network cannot build (a missing or
+            bad setting, a route to a layer that does not exist), no [yolo] section, or [yolo]
+            sections that disagree on the classes.
+    """
     return Darknet(parse_cfg(path), str(path))
 
 
@@ -370,7 +379,14 @@ def read_darknet_weights(model: Darknet, path: str | os.PathLike) -> dict:
 def write_darknet_weights(model: Darknet, path: str | os.PathLike, seen: int = 0,
                           version: tuple[int, int, int] = (0, 2, 0)) -> None:
     """Write ``model`` as a Darknet ``.weights`` file (atomically): the inverse of
-    :func:`read_darknet_weights`, bit-exact."""
+    :func:`read_darknet_weights`, bit-exact.
+
+    Args:
+        model: the network (its convolutions in cfg order, batch-norm parameters first).
+        path: the file to write.
+        seen: the images-seen count of the header.
+        version: the header's (major, minor, revision); 0.2 and later store ``seen`` in 64 bits.
+    """
     from apple_cli.fileio import atomic_output
 
     major, minor, revision = version

@@ -62,7 +62,15 @@ def weights_for_cfg(cfg: str | os.PathLike) -> Path:
 
 def class_names(cfg: str | os.PathLike, num_classes: int) -> list[str] | None:
     """Names beside the cfg: ``<stem>.names``, else the one ``*.names`` there with as many lines
-    as classes."""
+    as classes.
+
+    Args:
+        cfg: the Darknet cfg.
+        num_classes: the classes its head predicts.
+
+    Returns:
+        One name per class, or None when no names file there has as many.
+    """
     cfg = Path(cfg)
     candidates = [cfg.with_suffix(".names")] + sorted(cfg.parent.glob("*.names"))
     for c in candidates:
@@ -75,6 +83,14 @@ def class_names(cfg: str | os.PathLike, num_classes: int) -> list[str] | None:
 
 def load_model(cfg: str | os.PathLike, weights: str | os.PathLike | None) -> Darknet:
     """A network from a cfg and a Darknet ``.weights`` or ``.safetensors`` file (None: random).
+
+    Args:
+        cfg: the Darknet cfg that builds the network.
+        weights: Darknet ``.weights`` (sizes checked against the cfg before a byte is used) or
+            ``.safetensors`` (what ``train-detector`` writes); None leaves the random start.
+
+    Returns:
+        :class:`Darknet`, in eval mode.
 
     Raises:
         DarknetError: a bad cfg, weights of another size or shape, unreadable files.
@@ -122,7 +138,15 @@ def load_safetensors(model: Darknet, path: Path) -> dict:
 
 def save_safetensors(model: Darknet, path: str | os.PathLike, metadata: dict | None = None,
                      half: bool = False) -> None:
-    """Write the state dict as safetensors (atomically); ``half`` stores float16."""
+    """Write the state dict as safetensors (atomically); ``half`` stores float16.
+
+    Args:
+        model: the network.
+        path: the file to write.
+        metadata: text entries of the file's header (values are turned into strings).
+        half: store floating-point tensors as float16 (half the size; a detector's boxes
+            barely move).
+    """
     from safetensors.torch import save
 
     from apple_cli.fileio import write_bytes
@@ -167,7 +191,14 @@ def letterbox(image: np.ndarray, size: int) -> tuple[torch.Tensor, Letterbox]:
 
 
 def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """IoU matrix of xyxy boxes (N, 4) x (M, 4)."""
+    """IoU matrix of xyxy boxes (N, 4) x (M, 4).
+
+    Args:
+        a, b: boxes as corners x1, y1, x2, y2 (an inverted box has no area).
+
+    Returns:
+        (N, M) intersection over union, 0 where boxes do not meet.
+    """
     area_a = (a[:, 2] - a[:, 0]).clamp(min=0) * (a[:, 3] - a[:, 1]).clamp(min=0)
     area_b = (b[:, 2] - b[:, 0]).clamp(min=0) * (b[:, 3] - b[:, 1]).clamp(min=0)
     lt = torch.maximum(a[:, None, :2], b[None, :, :2])
@@ -207,6 +238,17 @@ def postprocess(pred: torch.Tensor, conf: float = 0.25, iou: float = 0.45, class
 
     The score is objectness x class probability; with ``class_id`` only that class is kept,
     otherwise each box takes its best class and NMS runs per class.
+
+    Args:
+        pred: (N, 5 + C) boxes as centre x, y, width, height (input pixels), objectness and
+            C class probabilities, as :meth:`~apple_cli.detect.darknet.YoloLayer.decode` gives them.
+        conf: the lowest score kept.
+        iou: boxes overlapping a better one of their class by more than this are dropped.
+        class_id: keep only this class (COCO's 47 is apple); None: every class.
+        max_det: at most this many boxes, best first.
+
+    Returns:
+        (K, 6) float tensor: x1, y1, x2, y2, score, class, best score first.
     """
     obj, cls = pred[:, 4], pred[:, 5:]
     if class_id is not None:

@@ -323,7 +323,16 @@ def depth_noise_sigma(z_m: np.ndarray, fx: float = DEPTH_INTRINSICS.fx) -> np.nd
 
 
 def noisy_depth(rendered: RenderedScene, frame: int, noise_scale: float = 1.0) -> np.ndarray:
-    """One frame of D435-like depth in millimetres (uint16, 0 = hole)."""
+    """One frame of D435-like depth in millimetres (uint16, 0 = hole).
+
+    Args:
+        rendered: the scene's noise-free render.
+        frame: the frame's index (each has its own noise draw, the same for every run).
+        noise_scale: the noise's size against the model's (0: the render, quantised).
+
+    Returns:
+        (depth H, depth W) uint16 depth image.
+    """
     import cv2
 
     z = rendered.depth_clean.astype(np.float64)
