@@ -46,3 +46,36 @@ def synth_noisy(tmp_path_factory):
     out = tmp_path_factory.mktemp("synth1")
     summary = write_scene(out, 0, 5, 3, 4, 2, "both")
     return out, summary
+
+
+def humble_sqlite3_copy(src: Path, dst: Path, typestore=None) -> Path:
+    """``src`` (any recording rosbags reads) rewritten as ROS 2 Humble's ``ros2 bag record``
+    writes it by default: a rosbag2 folder with sqlite3 storage of schema 3 and metadata
+    version 5, which hold no message definitions. ``typestore`` converts ROS1 messages to CDR
+    (the ROS 2 types of the same names); without it the raw bytes are copied."""
+    import sqlite3
+
+    import yaml
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    with AnyReader([src]) as reader, Writer(dst, version=8, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        store = typestore or reader.typestore
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=store) for c in reader.connections}
+        for c, t, raw in reader.messages():
+            data = raw if typestore is None else typestore.serialize_cdr(reader.deserialize(raw, c.msgtype),
+                                                                          conns[c.id].msgtype)
+            writer.write(conns[c.id], t, data)
+    db = next(dst.glob("*.db3"))
+    with sqlite3.connect(db) as con:
+        con.execute("DROP TABLE message_definitions")
+        con.execute("UPDATE schema SET schema_version = 3, ros_distro = 'humble'")
+    meta = yaml.safe_load((dst / "metadata.yaml").read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["version"] = 5
+    for key in ("custom_data", "ros_distro"):
+        info.pop(key, None)
+    for topic in info["topics_with_message_count"]:
+        topic["topic_metadata"].pop("type_description_hash", None)
+    (dst / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    return dst

@@ -426,6 +426,25 @@ def test_real_pull_test_bag(tmp_path):
     assert 0 < doc["hold"]["pressure_mpa"]["all"] < 0.06
 
 
+def test_the_real_pull_test_recorded_by_ros2_humble_reads_as_the_bag(tmp_path):
+    # Humble's `ros2 bag record` writes sqlite3 storage without message definitions: rosbags
+    # refused it ("Bag contains no type definitions") and so did fit-force
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    from conftest import humble_sqlite3_copy
+
+    bag = real("velasale_suction_vert_trial_0.bag")
+    copy = humble_sqlite3_copy(bag, tmp_path / "trial_0", get_typestore(Stores.ROS2_HUMBLE))
+    with pytest.raises(Exception, match="no type definitions"):
+        AnyReader([copy]).open()
+    fits = [fit_force(read_force_recording(rec, pressure_unit="hPa", absolute=True))[0]["groups"][0]
+            for rec in (bag, copy)]
+    assert fits[1]["n"] == fits[0]["n"] == 304
+    assert fits[1]["slope_n_per_mpa"] == pytest.approx(fits[0]["slope_n_per_mpa"], rel=1e-9)
+    assert fits[1]["r2"] == pytest.approx(fits[0]["r2"], rel=1e-9)
+
+
 def test_real_bag_without_pressure_names_what_is_there(tmp_path):
     r = CliRunner().invoke(cli, ["fit-force", str(real("velasale_suction_trial_8.bag")), "-o", str(tmp_path / "o")])
     assert r.exit_code == 1

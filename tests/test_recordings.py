@@ -539,3 +539,31 @@ def test_two_cameras_in_one_recording(tmp_path):
         assert said == (not args)  # the report repeats the warning of the run it sums up
     res = CliRunner().invoke(cli, ["info", str(FIXTURE), "--camera", "/camera"])
     assert res.exit_code == 1 and "a librealsense .bag holds one camera" in res.output
+
+
+def test_a_ros2_humble_recording_reads_as_the_same_mcap(tmp_path):
+    # sqlite3 storage without message definitions is what `ros2 bag record` writes on Humble
+    # (and Foxy, Galactic), the most used realsense-ros setups: `info` and `detect` refused it
+    # with rosbags' "Bag contains no type definitions"
+    from rosbags.highlevel import AnyReader
+
+    from conftest import humble_sqlite3_copy
+    from apple_cli.ply import read_ply
+
+    mcap = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0001"
+    copy = humble_sqlite3_copy(mcap, tmp_path / "scene_0001")
+    assert not list(copy.glob("*.mcap"))
+    with pytest.raises(Exception, match="no type definitions"):
+        AnyReader([copy]).open()
+    infos = [json.loads(CliRunner().invoke(cli, ["info", "--json", str(rec)]).output) for rec in (mcap, copy)]
+    assert infos[1]["format"] == "rosbag2" and len(infos[1]["streams"]) == 2
+    for key in ("streams", "depth_to_color", "depth_units_m"):
+        assert infos[1][key] == infos[0][key]
+    for rec, out in ((mcap, tmp_path / "from_mcap"), (copy, tmp_path / "from_db3")):
+        res = CliRunner().invoke(cli, ["detect", str(rec), "-o", str(out), "--detector", "color"])
+        assert res.exit_code == 0, res.output
+    rows = [(out / "detections.csv").read_text().splitlines() for out in (tmp_path / "from_mcap", tmp_path / "from_db3")]
+    assert len(rows[0]) == 7 and rows[1] == rows[0]
+    for name in sorted(p.name for p in (tmp_path / "from_mcap" / "clouds").iterdir()):
+        clouds = [read_ply(tmp_path / out / "clouds" / name) for out in ("from_mcap", "from_db3")]
+        assert np.array_equal(clouds[1].points, clouds[0].points) and np.array_equal(clouds[1].colors, clouds[0].colors)

@@ -59,6 +59,19 @@ class TopicPlan:
     note: str | None = None             # for the user: which of several cameras was read unasked
 
 
+def _typestore_without_definitions():
+    """The message types for a recording that stores none: ROS 2 Humble's (and Foxy's and
+    Galactic's) ``ros2 bag record`` writes sqlite3 storage without them, and that is most
+    realsense-ros recordings. The driver's own Extrinsics is added."""
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    from apple_cli.recordings.ros_driver import EXTRINSICS_MSG
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg(EXTRINSICS_MSG, "realsense2_camera_msgs/msg/Extrinsics"))
+    return store
+
+
 def open_any_reader(path: Path):
     """Open ``path`` with rosbags.
 
@@ -86,7 +99,14 @@ def open_any_reader(path: Path):
         path = mcaps[0]
     try:
         reader = AnyReader([path])  # it already refuses a storage format it does not know
-        reader.open()
+        try:
+            reader.open()
+        except Exception as exc:
+            if "no type definitions" not in str(exc):
+                raise
+            # the types' store costs a tenth of a second to load: only for the recordings that need it
+            reader = AnyReader([path], default_typestore=_typestore_without_definitions())
+            reader.open()
     except Exception as exc:  # rosbags raises many types for broken files
         msg = damage_message(exc)
         if path.suffix == ".bag" and ("not indexed" in msg or "index looks damaged" in msg):
