@@ -1,9 +1,10 @@
 """Results as ROS 2 messages in one MCAP file (``apple-suction export-mcap``), for Foxglove
 Studio and ROS tools: per frame the colour image, the labelled apple clouds
 (sensor_msgs/PointCloud2 with x y z rgb radius label), the pick poses
-(geometry_msgs/PoseStamped) and markers (visualization_msgs/MarkerArray: approach arrows and cup
-discs), in the colour camera's optical frame and, with a camera-to-base transform, the base
-frame too. Messages are CDR with their ``ros2msg`` schemas.
+(geometry_msgs/PoseStamped), markers (visualization_msgs/MarkerArray: approach arrows and cup
+discs) and the boxes and picks drawn on the image (foxglove_msgs/ImageAnnotations), in the colour
+camera's optical frame and, with a camera-to-base transform, the base frame too. Messages are
+CDR with their ``ros2msg`` schemas.
 """
 
 from __future__ import annotations
@@ -17,7 +18,8 @@ from apple_cli.errors import AppleSuctionError, one_line
 
 CAMERA_FRAME = "camera_color_optical_frame"
 BASE_FRAME = "base"
-TOPICS = {"image": "/apple_suction/color/image", "cloud": "/apple_suction/apples/cloud",
+TOPICS = {"image": "/apple_suction/color/image", "annotations": "/apple_suction/color/annotations",
+          "cloud": "/apple_suction/apples/cloud",
           "pick": "/apple_suction/picks", "markers": "/apple_suction/markers",
           "base_pick": "/apple_suction/base/picks", "base_markers": "/apple_suction/base/markers",
           "alternatives": "/apple_suction/pick_alternatives",
@@ -43,10 +45,49 @@ def written_by_export(topics) -> bool:
     return any(t in ours for t in topics)
 
 
-def _typestore():
-    from rosbags.typesys import Stores, get_typestore
+# Foxglove's image annotations (the foxglove_msgs ROS 2 package, which no ROS distribution's
+# type store holds): its Image panel draws them over the image of the same stamp
+ANNOTATION_TYPES = {
+    "foxglove_msgs/msg/Color": "float64 r\nfloat64 g\nfloat64 b\nfloat64 a\n",
+    "foxglove_msgs/msg/Point2": "float64 x\nfloat64 y\n",
+    "foxglove_msgs/msg/CircleAnnotation": (
+        "builtin_interfaces/Time timestamp\nfoxglove_msgs/Point2 position\nfloat64 diameter\nfloat64 thickness\n"
+        "foxglove_msgs/Color fill_color\nfoxglove_msgs/Color outline_color\n"),
+    "foxglove_msgs/msg/PointsAnnotation": (
+        "uint8 UNKNOWN=0\nuint8 POINTS=1\nuint8 LINE_LOOP=2\nuint8 LINE_STRIP=3\nuint8 LINE_LIST=4\n"
+        "builtin_interfaces/Time timestamp\nuint8 type\nfoxglove_msgs/Point2[] points\n"
+        "foxglove_msgs/Color outline_color\nfoxglove_msgs/Color[] outline_colors\nfoxglove_msgs/Color fill_color\n"
+        "float64 thickness\n"),
+    "foxglove_msgs/msg/TextAnnotation": (
+        "builtin_interfaces/Time timestamp\nfoxglove_msgs/Point2 position\nstring text\nfloat64 font_size\n"
+        "foxglove_msgs/Color text_color\nfoxglove_msgs/Color background_color\n"),
+    "foxglove_msgs/msg/ImageAnnotations": (
+        "foxglove_msgs/CircleAnnotation[] circles\nfoxglove_msgs/PointsAnnotation[] points\n"
+        "foxglove_msgs/TextAnnotation[] texts\n"),
+}
+# the cup markers' colours: amber for a pick with its full clearance and a clear tool path,
+# red for one to confirm; grey-blue for an apple without a pick (no cloud or no seat)
+PICK_COLOURS = {"ok": (1.0, 0.8, 0.1), "relaxed": (1.0, 0.2, 0.1), "none": (0.55, 0.65, 0.8)}
 
-    return get_typestore(Stores.ROS2_HUMBLE)
+
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    types = {}
+    for name, text in ANNOTATION_TYPES.items():
+        types.update(get_types_from_msg(text, name))
+    ts.register(types)
+    return ts
+
+
+def pick_colour(doc: dict | None) -> tuple[float, float, float]:
+    """The colour a pick is drawn in (:data:`PICK_COLOURS`): ``doc`` is its ``pick.json`` (a
+    pose alone counts as a pick), None for an apple that has none."""
+    if doc is None or doc.get("status", "ok") != "ok":
+        return PICK_COLOURS["none"]
+    relaxed = doc.get("full_clearance") is False or doc.get("corridor_clear") is False
+    return PICK_COLOURS["relaxed" if relaxed else "ok"]
 
 
 def pack_cloud(points: np.ndarray, colors: np.ndarray, radius: np.ndarray, label: np.ndarray) -> bytes:
@@ -119,15 +160,53 @@ def _markers(ts, header, picks: list[dict], cup_diameter_m: float, in_base: bool
             **{**common, "ns": "approach", "points": ends}, id=i, type=0, pose=_pose(ts, [0, 0, 0], [0, 0, 0, 1]),
             scale=T["geometry_msgs/msg/Vector3"](x=0.004, y=0.008, z=0.01),
             color=colour(r=0.1, g=0.3, b=1.0, a=1.0))
-        # amber: the pick kept its whole clearance and a clear tool path; red: it was relaxed, or
-        # its path runs into another apple (a pick to confirm)
-        relaxed = doc.get("full_clearance") is False or doc.get("corridor_clear") is False
+        r, g, b = pick_colour(doc)
         disc = T["visualization_msgs/msg/Marker"](
             **{**common, "ns": "cup"}, id=i, type=3, pose=_pose(ts, p, side["orientation_xyzw"]),
             scale=T["geometry_msgs/msg/Vector3"](x=cup_diameter_m, y=cup_diameter_m, z=0.002),
-            color=colour(r=1.0, g=0.2 if relaxed else 0.8, b=0.1, a=0.6))
+            color=colour(r=r, g=g, b=b, a=0.6))
         out += [arrow, disc]
     return T["visualization_msgs/msg/MarkerArray"](markers=out)
+
+
+def _annotations(ts, stamp_ns: int, boxes: list, picks: dict, intrinsics):
+    """The frame's boxes (outlined in their pick's colour, :func:`pick_colour`, with the apple's
+    number and score, and the pick's status where it has no seat) and each pick's seat, a circle
+    where the colour camera sees it (``intrinsics``: its :class:`~apple_cli.camera.Intrinsics`,
+    None for a photo)."""
+    T = ts.types
+    time = T["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9))
+
+    def colour(rgb, a=1.0):
+        return T["foxglove_msgs/msg/Color"](r=rgb[0], g=rgb[1], b=rgb[2], a=a)
+
+    def point(x, y):
+        return T["foxglove_msgs/msg/Point2"](x=float(x), y=float(y))
+
+    outlines, texts, circles = [], [], []
+    for row, pick in boxes:
+        doc = picks.get(pick) if pick is not None else None
+        rgb = pick_colour(doc)
+        x1, y1, x2, y2 = (row[k] for k in ("x1", "y1", "x2", "y2"))
+        outlines.append(T["foxglove_msgs/msg/PointsAnnotation"](
+            timestamp=time, type=2, points=[point(x1, y1), point(x2, y1), point(x2, y2), point(x1, y2)],
+            outline_color=colour(rgb), outline_colors=[], fill_color=colour(rgb, 0.0), thickness=2.0))
+        said = f"apple {row['apple']}: {row['score']:.2f}"
+        if not row["cloud"]:
+            said += ", no cloud"
+        elif doc is None:
+            said += ", not labelled"  # no regions output given for it
+        elif doc.get("status") != "ok":
+            said += f", {doc.get('status')}"
+        texts.append(T["foxglove_msgs/msg/TextAnnotation"](
+            timestamp=time, position=point(x1, max(y1 - 4.0, 12.0)), text=said, font_size=12.0,
+            text_color=colour((1.0, 1.0, 1.0)), background_color=colour((0.0, 0.0, 0.0), 0.6)))
+        if doc is not None and doc.get("status") == "ok" and intrinsics is not None and doc["position"][2] > 0:
+            (u, v), = intrinsics.project(np.asarray([doc["position"]], float))
+            circles.append(T["foxglove_msgs/msg/CircleAnnotation"](
+                timestamp=time, position=point(u, v), diameter=10.0, thickness=2.0, fill_color=colour(rgb, 0.5),
+                outline_color=colour(rgb)))
+    return T["foxglove_msgs/msg/ImageAnnotations"](circles=circles, points=outlines, texts=texts)
 
 
 def collect_frames(folders, log=None) -> tuple[dict, dict]:
@@ -141,7 +220,8 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
 
     Returns:
         ``(frames, cameras)``: ``frames[(recording, frame)] = {"stamp_ns", "clouds": [(regions.ply,
-        pick.json)]}`` and the detect ``camera.json`` recordings by name.
+        pick.json)], "boxes": [(detections.csv row, its pick.json or None)]}`` and the detect
+        ``camera.json`` recordings by name.
 
     Raises:
         ExportError: no detect folder among the inputs, or a stage file that cannot be read
@@ -152,7 +232,7 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
     outputs = find_outputs(folders, ExportError)
     if not outputs.detect:
         raise ExportError("no detect output (detections.csv) among the inputs")
-    frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": []})
+    frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": [], "boxes": []})
     cameras = {}
     used: set[Path] = set()
     for det in outputs.detect:
@@ -162,14 +242,12 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
             frames[key]["stamp_ns"] = stamp = r.get("stamp_ns", 0)
             if not 0 <= stamp < MAX_STAMP_NS:
                 raise ExportError(f"{det / 'detections.csv'}: stamp_ns {stamp} is outside ROS time (0 to 2^31 s)")
-            if not r["cloud"]:
-                continue
-            stem = Path(r["cloud"]).name[:-4]
-            for reg in outputs.regions:
-                if (reg / f"{stem}.regions.ply").is_file():
-                    frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
-                    used.add(reg / f"{stem}.regions.ply")
-                    break
+            stem = Path(r["cloud"]).name[:-4] if r["cloud"] else None
+            reg = next((reg for reg in outputs.regions if stem and (reg / f"{stem}.regions.ply").is_file()), None)
+            frames[key]["boxes"].append((r, reg / f"{stem}.pick.json" if reg else None))
+            if reg is not None:
+                frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
+                used.add(reg / f"{stem}.regions.ply")
     for reg in outputs.regions:
         left = sorted(p for p in reg.glob("*.regions.ply") if p not in used)
         if left and log is not None:
@@ -248,6 +326,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
     tf_matrix = camera_to_base if camera_to_base is not None else recorded_matrix
     counts: dict[str, int] = defaultdict(int)
     colour_frames = _colour_frames(frames, cameras, log) if images else {}
+    colour_cameras = _colour_cameras(cameras)
     with atomic_output(path, "wb") as fh:
         w = Writer(fh, compression=CompressionType.ZSTD)
         w.start(profile="ros2", library="apple-suction")
@@ -279,6 +358,9 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                 put("image", "sensor_msgs/msg/Image", T["sensor_msgs/msg/Image"](
                     header=header, height=h, width=wd, encoding="rgb8", is_bigendian=0, step=wd * 3,
                     data=np.ascontiguousarray(img).ravel()), stamp)
+            if info["boxes"]:
+                put("annotations", "foxglove_msgs/msg/ImageAnnotations",
+                    _annotations(ts, stamp, info["boxes"], picks_read, colour_cameras.get(rec)), stamp)
             chunks, picks = [], []
             for ply, pick in info["clouds"]:
                 c = read_regions_cloud(ply, ExportError)
@@ -321,6 +403,15 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                     stamp)
         w.finish()
     return {TOPICS[k]: v for k, v in counts.items()}
+
+
+def _colour_cameras(cameras: dict) -> dict:
+    """Each recording's colour :class:`~apple_cli.camera.Intrinsics` from detect's
+    ``camera.json`` (photos have none)."""
+    from apple_cli.camera import Intrinsics
+
+    return {name: Intrinsics.from_dict(cam["color_intrinsics"]) for name, cam in cameras.items()
+            if isinstance(cam, dict) and isinstance(cam.get("color_intrinsics"), dict)}
 
 
 def _recorded_base(docs: dict) -> tuple[set, np.ndarray | None]:
@@ -407,8 +498,9 @@ def _transform_stamped(ts, stamp_ns: int, parent: str, child: str, matrix: np.nd
 
 
 def _colour_frames(frames: dict, cameras: dict, log=None) -> dict:
-    """The colour image of every exported frame, reading each recording once; ``log`` hears of
-    a recording that cannot be read."""
+    """The colour image of every exported frame, reading each recording (or photo) once; ``log``
+    hears of one that cannot be read."""
+    from apple_cli.imagecodec import read_photo, unreadable
     from apple_cli.recordings import RecordingError, open_recording
 
     wanted: dict[str, set] = defaultdict(set)
@@ -417,7 +509,14 @@ def _colour_frames(frames: dict, cameras: dict, log=None) -> dict:
     out = {}
     for rec, indices in wanted.items():
         cam = cameras.get(rec, {})
-        if not cam or cam.get("image"):
+        if not cam:
+            continue
+        if cam.get("image"):  # a photo: its one frame
+            img, said = read_photo(cam["path"])
+            if img is not None:
+                out[(rec, 0)] = img
+            elif log:  # moved or changed since detect
+                log(f"{rec}: exported without its image: " + unreadable(f"{cam['path']}: not a readable image", said))
             continue
         try:
             with open_recording(cam["path"]) as r:

@@ -90,6 +90,15 @@ def read_image(path: str | Path, flags: int) -> tuple[np.ndarray | None, str]:
     return quietly(cv2.imread, str(path), flags)
 
 
+def read_photo(path: str | Path) -> tuple[np.ndarray | None, str]:
+    """A photo as RGB uint8 (H, W, 3), without the codecs' stderr: ``(image or None, what they
+    said)`` (grey and palette images come as three equal channels, as OpenCV reads them)."""
+    import cv2
+
+    img, said = read_image(path, cv2.IMREAD_COLOR)
+    return (None if img is None else cv2.cvtColor(img, cv2.COLOR_BGR2RGB)), said
+
+
 def decode_image(data: bytes, flags: int) -> tuple[np.ndarray | None, str]:
     """``cv2.imdecode`` of encoded bytes without the codecs' stderr: ``(image or None, what
     they said)``; None for no bytes."""

@@ -19,7 +19,7 @@ import numpy as np
 
 from apple_cli.errors import AppleSuctionError, one_line
 from apple_cli.fileio import read_csv_rows
-from apple_cli.imagecodec import read_image, unreadable
+from apple_cli.imagecodec import read_image, read_photo, unreadable
 from apple_cli.inputkind import STAGE_MARKERS, kind_note
 from apple_cli.stage_tables import SUMMARY_COLUMNS
 
@@ -406,12 +406,11 @@ def recording_figure(detect_dir: Path, name: str, region_dirs, camera: dict | No
         return None
     index, mask = next(iter(masks.items()))
     if photo:
-        color, said = read_image(camera["path"], cv2.IMREAD_COLOR)
+        color, said = read_photo(camera["path"])
         if color is None:  # moved or changed since detect, as a recording may be
             if log:
                 log(f"no figure of {name}: " + unreadable(f"{camera['path']}: not a readable image", said))
             return None
-        color = cv2.cvtColor(color, cv2.COLOR_BGR2RGB)
     else:
         try:
             with open_recording(camera["path"]) as rec:

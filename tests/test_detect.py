@@ -397,6 +397,20 @@ def test_plain_image_gives_boxes_and_masks(tmp_path):
     assert r.exit_code == 0 and r.stdout == f"1 recording(s), 1 figure(s) -> {tmp_path / 'rep'}\n", r.output
     figure = cv2.imread(str(tmp_path / "rep" / "figures" / "ecopom_fuji_orchard_1_0m_P1.png"))
     assert figure.shape == (int(100 * (12 * 1080 / 1920 + 0.6)), 1200, 3)
+    # export-mcap gives the photo with its boxes drawn over it (before: an empty cloud alone)
+    from rosbags.highlevel import AnyReader
+
+    r = CliRunner().invoke(cli, ["export-mcap", str(out), "-o", str(tmp_path / "photo.mcap")])
+    assert r.exit_code == 0, r.output
+    with AnyReader([tmp_path / "photo.mcap"]) as reader:
+        got_msgs = {c.topic: reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages()}
+    image = got_msgs["/apple_suction/color/image"]
+    assert (image.width, image.height, image.encoding) == (1920, 1080, "rgb8")
+    assert np.array_equal(image.data.reshape(1080, 1920, 3), cv2.imread(str(photo))[:, :, ::-1])
+    drawn = got_msgs["/apple_suction/color/annotations"]
+    assert [[(p.x, p.y) for p in box.points][::2] for box in drawn.points] == \
+        [[(float(g["x1"]), float(g["y1"])), (float(g["x2"]), float(g["y2"]))] for g in got]
+    assert all(t.text.endswith(", no cloud") for t in drawn.texts) and not drawn.circles
     moved = tmp_path / "moved"
     moved.mkdir()
     shutil.copy(photo, moved / photo.name)

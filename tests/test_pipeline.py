@@ -262,6 +262,7 @@ def test_mcap_round_trip(chain, tmp_path):
         summary = reader.get_summary()
         topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
         assert topics == {"/apple_suction/color/image": "sensor_msgs/msg/Image",
+                          "/apple_suction/color/annotations": "foxglove_msgs/msg/ImageAnnotations",
                           "/apple_suction/apples/cloud": "sensor_msgs/msg/PointCloud2",
                           "/apple_suction/picks": "geometry_msgs/msg/PoseStamped",
                           "/apple_suction/markers": "visualization_msgs/msg/MarkerArray",
@@ -269,7 +270,8 @@ def test_mcap_round_trip(chain, tmp_path):
                           "/apple_suction/base/markers": "visualization_msgs/msg/MarkerArray",
                           "/tf_static": "tf2_msgs/msg/TFMessage"}
         assert all(s.encoding == "ros2msg" for s in summary.schemas.values())
-        msgs = [(ch.topic, ts.deserialize_cdr(m.data, sch.name)) for sch, ch, m in reader.iter_messages()]
+        msgs = [(ch.topic, ts.deserialize_cdr(m.data, sch.name)) for sch, ch, m in reader.iter_messages()
+                if not sch.name.startswith("foxglove_msgs/")]
     clouds = [m for t, m in msgs if t == "/apple_suction/apples/cloud"]
     first = clouds[0]
     assert [f.name for f in first.fields] == ["x", "y", "z", "rgb", "radius", "label"]
@@ -302,6 +304,31 @@ def test_mcap_round_trip(chain, tmp_path):
             for r in rows if r["cloud"]]
     full = [d["full_clearance"] for d in docs if d["status"] == "ok"]
     assert [mk.color.g for mk in markers if mk.type == 3] == pytest.approx([0.8 if f else 0.2 for f in full])
+    # Foxglove's Image panel draws each frame's boxes, in its pick's colour, and the seats where
+    # the colour camera sees them; read with the types the file's own schemas define
+    from rosbags.highlevel import AnyReader
+
+    from apple_cli.camera import Intrinsics
+    from apple_cli.export import pick_colour
+
+    with AnyReader([tmp_path / "r.mcap"]) as reader:
+        conn = [c for c in reader.connections if c.topic == "/apple_suction/color/annotations"]
+        drawn = [reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conn)]
+    camera = json.loads((chain / "detect" / "camera.json").read_text())["recordings"]["scene_0000"]
+    frame0 = [r for r in rows if r["frame"] == "0"]
+    first = drawn[0]
+    assert len(drawn) == 2 and len(first.points) == len(first.texts) == len(frame0)
+    for box, text, row in zip(first.points, first.texts, frame0):
+        x1, y1, x2, y2 = (float(row[k]) for k in ("x1", "y1", "x2", "y2"))
+        assert box.type == 2 and [(p.x, p.y) for p in box.points] == [(x1, y1), (x2, y1), (x2, y2), (x1, y2)]
+        doc = json.loads((chain / "regions" / (Path(row["cloud"]).name[:-4] + ".pick.json")).read_text())
+        c = box.outline_color
+        assert (c.r, c.g, c.b) == pick_colour(doc) and text.text.startswith(f"apple {row['apple']}: ")
+    seats = [json.loads((chain / "regions" / (Path(r["cloud"]).name[:-4] + ".pick.json")).read_text())
+             for r in frame0]
+    seats = [d["position"] for d in seats if d["status"] == "ok"]
+    want = Intrinsics.from_dict(camera["color_intrinsics"]).project(np.asarray(seats))
+    assert np.allclose([(c.position.x, c.position.y) for c in first.circles], want)
 
 
 def test_picks_carry_the_stamp_of_their_frame(chain):
@@ -357,7 +384,7 @@ def test_mcap_carries_the_alternative_picks(chain, tmp_path):
     ts = get_typestore(Stores.ROS2_HUMBLE)
     with open(tmp_path / "r.mcap", "rb") as fh:
         msgs = [(ch.topic, m.log_time, ts.deserialize_cdr(m.data, sch.name))
-                for sch, ch, m in make_reader(fh).iter_messages()]
+                for sch, ch, m in make_reader(fh).iter_messages() if not sch.name.startswith("foxglove_msgs/")]
     arrays = [m for t, _, m in msgs if t == "/apple_suction/pick_alternatives"]
     in_base = [m for t, _, m in msgs if t == "/apple_suction/base/pick_alternatives"]
     rows = [r for r in csv.DictReader(open(chain / "detect" / "detections.csv")) if r["cloud"]]
@@ -390,6 +417,8 @@ def test_mcap_frame_names(chain, tmp_path):
     with open(tmp_path / "r.mcap", "rb") as fh:
         frames = {}
         for sch, ch, m in make_reader(fh).iter_messages():
+            if sch.name.startswith("foxglove_msgs/"):  # image annotations have no frame: they go with the image
+                continue
             msg = ts.deserialize_cdr(m.data, sch.name)
             headers = ([mk.header for mk in msg.markers] if hasattr(msg, "markers") else
                        [t.header for t in msg.transforms] if hasattr(msg, "transforms") else [msg.header])

@@ -21,7 +21,7 @@ from apple_cli.camera import register_depth_to_color
 from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_still_fits
 from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
-from apple_cli.imagecodec import read_image, unreadable
+from apple_cli.imagecodec import read_photo, unreadable
 from apple_cli.inputkind import IMAGE_SUFFIXES, stage_file_note, stage_subfolder
 from apple_cli.stage_tables import DETECTION_COLUMNS
 
@@ -539,14 +539,11 @@ def _row(frame, stamp, k, b, n_points, cloud, name) -> dict:
 
 def _detect_image(path: Path, name: str, out: Path, o: DetectOptions) -> tuple[list, dict]:
     """Boxes and masks of a plain colour image (no depth: no clouds)."""
-    import cv2
-
     from apple_cli.fileio import write_bytes
 
-    img, said = read_image(path, cv2.IMREAD_COLOR)
+    img, said = read_photo(path)
     if img is None:
         raise DetectError(unreadable(f"{path}: not a readable image", said))
-    img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     boxes, labels = verified_masks(img, _detector(o)(img))
     write_bytes(out / "masks" / f"{name}_f000000.png", _png(labels))
     rows = [_row(0, 0, k, b, 0, "", name) for k, b in enumerate(boxes)]
