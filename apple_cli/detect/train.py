@@ -18,7 +18,7 @@ from apple_cli.detect.stage import net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
 from apple_cli.errors import one_line, require_number
-from apple_cli.imagecodec import read_image, unreadable
+from apple_cli.imagecodec import read_image, read_photo, unreadable
 from apple_cli.inputkind import IMAGE_SUFFIXES, file_kind_note, kind_note
 
 MAX_SEED = 2 ** 64 - 1  # the most torch.manual_seed takes
@@ -42,14 +42,12 @@ class Sample:
         Raises:
             TrainError: an unreadable image file.
         """
-        import cv2
-
         if isinstance(self.image, np.ndarray):
             return self.image
-        im, said = read_image(self.image, cv2.IMREAD_COLOR)
+        im, said = read_photo(self.image)
         if im is None:
             raise TrainError(unreadable(f"{self.image}: not a readable image", said))
-        return cv2.cvtColor(im, cv2.COLOR_BGR2RGB)
+        return im
 
 
 def label_box(line: str) -> tuple[float, float, float, float]:
@@ -624,6 +622,14 @@ def evaluate_detector(detector, samples: list[Sample], iou_threshold: float = 0.
     The detector runs once at a low confidence; recall and precision count the detections at
     or above its own ``conf``. Without truth boxes AP50 and recall are None (undefined, not
     0), and without detections at ``conf`` so is precision.
+
+    Args:
+        detector: a :class:`~apple_cli.detect.yolo.YoloDetector` (its ``conf`` is restored).
+        samples: the images with their truth boxes.
+        iou_threshold: the overlap at which a detection finds a truth box.
+
+    Returns:
+        ``{"images", "apples", "ap50", "recall", "precision", "conf"}``.
     """
     from apple_cli.evaluate import rate
 
@@ -728,17 +734,25 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
     (:func:`supervisely_annotation`), and how many distractor boxes (e.g. tennis balls) a
     detection covers at IoU >= 0.5.
 
+    Args:
+        detector: a :class:`~apple_cli.detect.yolo.YoloDetector`.
+        image: the photo; its annotation lies beside it or in its dataset's ``ann/``.
+        truth_class: the class title of the hand-drawn apple boxes.
+        distractor_prefix: the start of the distractors' class titles.
+
+    Returns:
+        ``{"image", "apples", "apples_found", "distractors", "distractors_called_apple",
+        "detections", "img", "conf"}``.
+
     Raises:
         TrainError: not a photo, unreadable image or annotation, or an annotation drawn on an
             image of another size.
     """
-    import cv2
-
     image = Path(image)
     if (note := file_kind_note(image, "not a photo", IMAGE_SUFFIXES)) is not None:
         raise TrainError(f"{image}: {note}")
     ann = supervisely_annotation(image)
-    im, said = read_image(image, cv2.IMREAD_COLOR)
+    im, said = read_photo(image)
     if im is None:
         raise TrainError(unreadable(f"{image}: not a readable image", said))
     labelled = supervisely_boxes(ann, (im.shape[1], im.shape[0]))
@@ -747,7 +761,7 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
         return torch.tensor([box for title, box in labelled if pred(title)], dtype=torch.float64).reshape(-1, 4)
 
     apples, distractors = boxes(lambda c: c == truth_class), boxes(lambda c: c.startswith(distractor_prefix))
-    det = detector.detect([cv2.cvtColor(im, cv2.COLOR_BGR2RGB)])[0]
+    det = detector.detect([im])[0]
     found = torch.from_numpy(det[:, :4]).double()
 
     def covered(t):

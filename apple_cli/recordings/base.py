@@ -222,6 +222,18 @@ def decoded_frame(index: int, stamps: tuple[int, int], color_msg, depth_msg, dep
                   aligned: bool) -> Frame:
     """A :class:`Frame` from a colour and a depth message whose cameras are known.
 
+    Args:
+        index: the frame's number in the recording.
+        stamps: ``(colour, depth)`` stamps in ns.
+        color_msg, depth_msg: sensor_msgs Image or CompressedImage messages.
+        depth_units_m: metres per unit of a 16-bit depth image.
+        color_intrinsics, depth_intrinsics: the two cameras.
+        depth_to_color: the extrinsic from depth to colour (unused when ``aligned``).
+        aligned: the depth is already registered to the colour camera.
+
+    Returns:
+        :class:`Frame`, its depth decoded to metres but not registered.
+
     Raises:
         RecordingError: ``frame <index>: ...`` for an undecodable image or one whose size is
             not its camera_info's, or depth units that are not a positive number.
