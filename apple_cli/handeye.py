@@ -2,9 +2,11 @@
 (where every cloud and pick lies) to the robot base.
 
 Read from what calibration tools write: a 4x4 or 3x4 matrix (JSON or ``.npy``), a ROS transform
-with a quaternion (JSON), or the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2). A file
-that names its frames is checked against the clouds' frame: a calibration of ``camera_link`` or
-of the depth camera put the cup 15 mm or a quarter turn off, so it is refused.
+with a quaternion (JSON), the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2), or what
+``ros2 topic echo /tf_static`` (``rostopic echo``) prints, whose chain of transforms is composed
+up to the colour optical frame. A file that names its frames is checked against the clouds'
+frame: a calibration of ``camera_link`` or of the depth camera put the cup 15 mm or a quarter
+turn off, so it is refused.
 """
 
 from __future__ import annotations
@@ -38,7 +40,8 @@ class HandEye:
         camera_frame: the camera frame's tf name, when the file gives one (always an optical
             frame of the colour camera: others are refused).
         form: which of the forms the file held: ``"matrix"``, ``"transform"`` (a translation
-            and a quaternion) or ``"easy_handeye"`` (a file of easy_handeye or easy_handeye2).
+            and a quaternion), ``"easy_handeye"`` (a file of easy_handeye or easy_handeye2) or
+            ``"tf"`` (tf messages, their chain composed).
     """
 
     matrix: np.ndarray
@@ -90,6 +93,40 @@ def _frame_name(value, what: str) -> str | None:
     return require_frame_id(value.lstrip("/") if isinstance(value, str) else value, what, HandEyeError)
 
 
+def _tf_chain(messages: list) -> HandEye:
+    """The transform from the colour optical frame up to the root of the tf tree that
+    ``messages`` (tf2_msgs/TFMessage documents, as ``ros2 topic echo /tf_static`` prints them,
+    one per publisher: the robot's ``base_link -> camera_link`` and the camera driver's
+    ``camera_link -> ... -> camera_color_optical_frame``) hold, composed.
+
+    Raises:
+        HandEyeError: no colour optical frame among them, or several; a frame with two parents;
+            a chain that loops.
+        ValueError, KeyError, TypeError: a transform with missing or malformed values.
+    """
+    parents: dict[str, tuple[str, np.ndarray]] = {}
+    for message in messages:
+        for stamped in message["transforms"]:
+            parent = _frame_name(stamped["header"]["frame_id"], "parent")
+            child = _frame_name(stamped["child_frame_id"], "child")
+            if child in parents and parents[child][0] != parent:
+                raise HandEyeError(f"the tf frame {child!r} has two parents, {parents[child][0]!r} and {parent!r}")
+            parents[child] = (parent, _translation_and_quaternion(stamped["transform"]))
+    cameras = sorted(c for c in parents if camera_frame_problem(c) is None)
+    if len(cameras) != 1:
+        listed = ", ".join(sorted(parents)) or "none"
+        raise HandEyeError(f"tf messages with {'several colour optical frames' if cameras else 'no colour optical frame'}"
+                           f" (child frames: {listed}): the clouds are in one camera's; keep its transforms only")
+    frame, matrix, seen = cameras[0], np.eye(4), set()
+    while frame in parents:
+        if frame in seen:
+            raise HandEyeError(f"the tf transforms loop through {frame!r}")
+        seen.add(frame)
+        frame, step = parents[frame]
+        matrix = step @ matrix
+    return HandEye(matrix, frame, cameras[0], "tf")
+
+
 def _parse(data) -> HandEye:
     """A :class:`HandEye` from a parsed file (see the module's docstring for the forms).
 
@@ -100,6 +137,13 @@ def _parse(data) -> HandEye:
     """
     if data is None:
         raise ValueError("the file holds nothing")
+    if isinstance(data, list) and data and all(isinstance(d, dict) and "transforms" in d for d in data):
+        return _tf_chain(data)  # several YAML documents, one per tf publisher
+    if isinstance(data, dict) and isinstance(data.get("transforms"), list):
+        return _tf_chain([data])
+    if isinstance(data, list) and any(isinstance(d, dict) for d in data):
+        raise HandEyeError(f"{len(data)} YAML documents, not one calibration (only tf messages, as "
+                           f"`ros2 topic echo /tf_static` prints them, may come several to a file)")
     if not isinstance(data, dict):
         return HandEye(np.asarray(data, dtype=float))
     if "matrix" in data:
@@ -232,12 +276,15 @@ def hand_eye_summary(path: str | Path) -> dict:
 
 
 def _read_yaml(path: Path):
-    """A YAML document through ruamel's safe loader (plain data only: no tags that build objects)."""
+    """A YAML document through ruamel's safe loader (plain data only: no tags that build objects);
+    a stream of several, as ``ros2 topic echo`` prints its messages (each ended by ``---``), is
+    the list of its documents."""
     from ruamel.yaml import YAML
     from ruamel.yaml.error import YAMLError
 
     try:
-        return YAML(typ="safe", pure=True).load(path.read_text(encoding="utf-8"))
+        docs = [d for d in YAML(typ="safe", pure=True).load_all(path.read_text(encoding="utf-8")) if d is not None]
+        return docs[0] if len(docs) == 1 else docs or None
     except YAMLError as exc:  # its text quotes the file over several lines: the problem and its line
         mark = getattr(exc, "problem_mark", None)
         where = f" (line {mark.line + 1})" if mark is not None else ""

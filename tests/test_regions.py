@@ -917,6 +917,79 @@ def test_camera_to_base_from_easy_handeye_files(tmp_path):
     assert res.exit_code == 1 and res.output.count("\n") == 1 and not (tmp_path / "never").exists()
 
 
+
+def _tf_yaml(transforms, ros1=False) -> str:
+    """One TFMessage as `ros2 topic echo` (or ROS 1's `rostopic echo`, with its seq, secs and
+    quoted names) prints it, ``---`` after."""
+    lines = ["transforms: "]
+    for parent, child, t, q in transforms:
+        if ros1:
+            head = ["  - ", "    header: ", "      seq: 0", "      stamp: ", "        secs: 0", "        nsecs: 0",
+                    f'      frame_id: "{parent}"', f'    child_frame_id: "{child}"', "    transform: "]
+        else:
+            head = ["- header:", "    stamp:", "      sec: 0", "      nanosec: 0", f"    frame_id: {parent}",
+                    f"  child_frame_id: {child}", "  transform:"]
+        pad = "      " if ros1 else "    "
+        lines += head + [pad + "translation: "] + [f"{pad}  {k}: {v!r}" for k, v in zip("xyz", t)]
+        lines += [pad + "rotation: "] + [f"{pad}  {k}: {v!r}" for k, v in zip("xyzw", q)]
+    return "\n".join(lines) + "\n---\n"
+
+
+def test_camera_to_base_from_echoed_tf_static(tmp_path):
+    # `ros2 topic echo /tf_static > tf.yaml` prints one message per publisher: the robot's
+    # base_link -> camera_link and realsense-ros's camera_link -> ... -> optical frames. The
+    # chain up to the colour optical frame is composed (before: "not YAML: but found another
+    # document")
+    from apple_cli.camera import quaternion_to_rotation
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    def matrix(t, q):
+        m = np.eye(4)
+        m[:3, :3], m[:3, 3] = quaternion_to_rotation(q), t
+        return m
+
+    h = float(np.sqrt(0.5))
+    robot = [("base_link", "camera_link", [0.45, 0.0, 0.8], [0.0, h, 0.0, h])]  # x forward turned down
+    driver = [("camera_link", "camera_color_frame", [-0.00025, 0.0148, 0.00021], [0.0, 0.0, 0.0, 1.0]),
+              ("camera_color_frame", "camera_color_optical_frame", [0.0, 0.0, 0.0], [-0.5, 0.5, -0.5, 0.5]),
+              ("camera_link", "camera_depth_frame", [0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 1.0]),
+              ("camera_depth_frame", "camera_depth_optical_frame", [0.0, 0.0, 0.0], [-0.5, 0.5, -0.5, 0.5])]
+    want = matrix(*robot[0][2:]) @ matrix(*driver[0][2:]) @ matrix(*driver[1][2:])
+    assert np.allclose(want[:3, 2], [0, 0, -1]) and np.allclose(want[:3, 3], [0.45021, 0.0148, 0.80025])
+    for ros1 in (False, True):
+        echoed = tmp_path / f"tf_static_{ros1}.yaml"
+        echoed.write_text(_tf_yaml(robot, ros1) + _tf_yaml(driver, ros1))
+        calibration = read_hand_eye(echoed)
+        assert np.allclose(calibration.matrix, want, atol=1e-12)
+        assert (calibration.base_frame, calibration.camera_frame, calibration.form) == \
+            ("base_link", "camera_color_optical_frame", "tf")
+    # one message with one transform, as `ros2 topic echo --once` gives it
+    (tmp_path / "one.yaml").write_text(_tf_yaml([("base", "camera_color_optical_frame", [0.42, -0.1, 0.95],
+                                                   [1.0, 0.0, 0.0, 0.0])]))
+    assert np.allclose(read_hand_eye(tmp_path / "one.yaml").matrix, matrix([0.42, -0.1, 0.95], [1, 0, 0, 0]))
+    # regions gets the same base pose as from the composed matrix
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1500)))
+    (tmp_path / "m.json").write_text(json.dumps(want.tolist()))
+    poses = []
+    for k, calibration in enumerate((tmp_path / "m.json", tmp_path / "tf_static_False.yaml")):
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / f"o{k}"),
+                                       "--camera-to-base", str(calibration)])
+        assert res.exit_code == 0, res.output
+        poses.append(json.loads((tmp_path / f"o{k}" / "apple.pick.json").read_text())["base"])
+    assert poses[1]["position"] == pytest.approx(poses[0]["position"], abs=1e-12)
+    # what cannot say where the colour camera is, is refused in one line
+    bad = {"driver_only_body.yaml": (_tf_yaml(robot), "no colour optical frame (child frames: camera_link)"),
+           "two_cameras.yaml": (_tf_yaml(driver + [("camera_link", "cam2_color_optical_frame", [0, 0, 0],
+                                                    [0, 0, 0, 1])]), "several colour optical frames"),
+           "two_parents.yaml": (_tf_yaml(robot + [("world", "camera_link", [0, 0, 0], [0, 0, 0, 1])]) + _tf_yaml(driver),
+                                "'camera_link' has two parents, 'base_link' and 'world'"),
+           "loop.yaml": (_tf_yaml(driver + [("camera_color_optical_frame", "camera_link", [0, 0, 0], [0, 0, 0, 1])]),
+                         "loop through")}
+    for name, (text, said) in bad.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(HandEyeError, match=re.escape(said)):
+            read_hand_eye(tmp_path / name)
+
 def test_info_checks_a_calibration_by_where_the_camera_looks(tmp_path):
     from conftest import DATA
 

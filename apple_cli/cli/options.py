@@ -117,8 +117,9 @@ def camera_to_base_option(f):
     read by the command itself so that a bad file is bad data (exit 1), not a usage error."""
     return click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None, metavar="FILE",
                         help="Eye-to-hand calibration, camera optical frame to robot base: a 4x4 or 3x4 [R|t] "
-                             "(JSON or .npy), a ROS transform (JSON) or an easy_handeye/easy_handeye2 file (YAML); "
-                             "adds the poses in the base frame.")(f)
+                             "(JSON or .npy), a ROS transform (JSON), an easy_handeye/easy_handeye2 file (YAML) "
+                             "or what `ros2 topic echo /tf_static` prints (its chain composed); adds the poses in "
+                             "the base frame.")(f)
 
 
 def pick_margin_option(f):
