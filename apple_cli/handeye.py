@@ -185,10 +185,55 @@ def camera_frame_problem(name: str) -> str | None:
     return None
 
 
+def _is_recording(path: Path) -> bool:
+    """Whether ``path`` is a recording (``.bag``, ``.mcap``, a rosbag2 folder or a folder of
+    one ``.mcap``), whose ``/tf_static`` may hold the camera's pose."""
+    if path.suffix.lower() in (".bag", ".mcap"):
+        return path.is_file()
+    return path.is_dir() and ((path / "metadata.yaml").is_file() or len(list(path.glob("*.mcap"))) == 1)
+
+
+def _recorded_tf(path: Path) -> list[dict]:
+    """The tf messages of a recording's ``/tf_static`` topics (``/tf_static`` or a namespace's),
+    as the YAML forms :func:`_tf_chain` takes.
+
+    Raises:
+        HandEyeError: an unreadable recording, or one without such a topic.
+    """
+    from apple_cli.recordings.base import RecordingError, open_any_reader
+
+    try:
+        reader = open_any_reader(path)
+    except RecordingError as exc:
+        raise HandEyeError(str(exc)) from None
+    try:
+        conns = [c for c in reader.connections
+                 if c.topic.rsplit("/", 1)[-1] == "tf_static" and c.msgtype == "tf2_msgs/msg/TFMessage"]
+        if not conns:
+            raise HandEyeError(f"{path}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's "
+                               f"pose from: record it with the robot's tf (e.g. ros2 bag record -a)")
+        messages = []
+        for conn, _, raw in reader.messages(connections=conns):
+            msg = reader.deserialize(raw, conn.msgtype)
+            messages.append({"transforms": [
+                {"header": {"frame_id": t.header.frame_id}, "child_frame_id": t.child_frame_id,
+                 "transform": {"translation": {k: getattr(t.transform.translation, k) for k in "xyz"},
+                               "rotation": {k: getattr(t.transform.rotation, k) for k in "xyzw"}}}
+                for t in msg.transforms]})
+        return messages
+    except HandEyeError:
+        raise
+    except Exception as exc:  # rosbags raises many types for broken files
+        raise HandEyeError(f"{path}: cannot read its /tf_static ({one_line(exc) or type(exc).__name__})") from None
+    finally:
+        reader.close()
+
+
 def read_hand_eye(path: str | Path) -> HandEye:
     """An eye-to-hand calibration from a file: ``.npy`` (a 4x4 or 3x4 ``[R|t]`` array),
-    ``.yaml``/``.yml``/``.calib`` (easy_handeye, easy_handeye2, or any of the JSON forms written
-    as YAML), else JSON (a nested list, 4x4 or 3x4, ``{"matrix": ...}``, a transform, a
+    ``.yaml``/``.yml``/``.calib`` (easy_handeye, easy_handeye2, any of the JSON forms written
+    as YAML, or echoed tf messages), a recording (its ``/tf_static``, the chain composed as for
+    echoed tf), else JSON (a nested list, 4x4 or 3x4, ``{"matrix": ...}``, a transform, a
     TransformStamped, easy_handeye's dict).
 
     Returns:
@@ -200,9 +245,13 @@ def read_hand_eye(path: str | Path) -> HandEye:
             transform (a mirror included, and a transposed one named as such); or a translation
             beyond ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
     """
-    from apple_cli.camera import rigid_transform_problem
-
     p = Path(path)
+    if _is_recording(p):
+        try:
+            return _checked(p, _tf_chain(_recorded_tf(p)))
+        except HandEyeError as exc:
+            said = str(exc)
+            raise HandEyeError(said if said.startswith(f"{p}: ") else f"{p}: {said}") from None
     if not p.is_file():  # a pipe or a device would be read until it ends, perhaps never
         raise HandEyeError(f"{p}: " + ("no such file" if not p.exists() else
                                        "a folder, not a calibration file" if p.is_dir() else "not a file or folder"))
@@ -231,6 +280,18 @@ def read_hand_eye(path: str | Path) -> HandEye:
         why = f"no {exc.args[0]!r}" if isinstance(exc, KeyError) and exc.args else one_line(exc)
         raise HandEyeError(f"{p}: cannot read a 4x4 matrix or a translation + quaternion "
                            f"({why or type(exc).__name__})") from exc
+    return _checked(p, HandEye(m, calibration.base_frame, calibration.camera_frame, calibration.form))
+
+
+def _checked(p: Path, calibration: HandEye) -> HandEye:
+    """``calibration`` when it is the eye-to-hand transform the clouds need.
+
+    Raises:
+        HandEyeError: see :func:`read_hand_eye`.
+    """
+    from apple_cli.camera import rigid_transform_problem
+
+    m = calibration.matrix
     frame_problem = calibration.camera_frame and camera_frame_problem(calibration.camera_frame)
     if frame_problem:
         raise HandEyeError(f"{p}: the calibration is of the tf frame {calibration.camera_frame!r}, {frame_problem}, "
@@ -246,7 +307,7 @@ def read_hand_eye(path: str | Path) -> HandEye:
     if shift > MAX_CAMERA_TO_BASE_M:
         raise HandEyeError(f"{p}: the camera lies {shift:.4g} m from the robot base; the translation must be "
                            f"metres (is it in millimetres?)")
-    return HandEye(m, calibration.base_frame, calibration.camera_frame, calibration.form)
+    return calibration
 
 
 def hand_eye_summary(path: str | Path) -> dict:

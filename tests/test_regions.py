@@ -990,6 +990,64 @@ def test_camera_to_base_from_echoed_tf_static(tmp_path):
         with pytest.raises(HandEyeError, match=re.escape(said)):
             read_hand_eye(tmp_path / name)
 
+
+def test_camera_to_base_from_a_recordings_tf_static(tmp_path):
+    # `ros2 bag record -a` on a cell whose calibration is published as tf keeps /tf_static: the
+    # recording itself then says where its camera is
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from pathlib import Path
+
+    from rosbags.typesys import Stores, get_typestore
+
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    h = float(np.sqrt(0.5))
+    robot = ("base_link", "camera_link", [0.45, 0.0, 0.8], [0.0, h, 0.0, h])
+    driver = [("camera_link", "camera_color_frame", [-0.00025, 0.0148, 0.00021], [0.0, 0.0, 0.0, 1.0]),
+              ("camera_color_frame", "camera_color_optical_frame", [0.0, 0.0, 0.0], [-0.5, 0.5, -0.5, 0.5])]
+    (tmp_path / "tf.yaml").write_text(_tf_yaml([robot]) + _tf_yaml(driver))
+    want = read_hand_eye(tmp_path / "tf.yaml")
+    sample = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0001"
+    rec = tmp_path / "cell"
+    with AnyReader([sample]) as reader, Writer(rec, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        ts = reader.typestore
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=ts) for c in reader.connections}
+        for c, t, raw in reader.messages():
+            writer.write(conns[c.id], t, raw)
+        ros2 = get_typestore(Stores.ROS2_HUMBLE)
+        T = ros2.types
+        tf = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ros2)
+        for group in ([robot], driver):  # one message per publisher
+            msg = T["tf2_msgs/msg/TFMessage"](transforms=[T["geometry_msgs/msg/TransformStamped"](
+                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
+                                                frame_id=parent), child_frame_id=child,
+                transform=T["geometry_msgs/msg/Transform"](
+                    translation=T["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
+                    rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
+                for parent, child, t, q in group])
+            writer.write(tf, 1, ros2.serialize_cdr(msg, "tf2_msgs/msg/TFMessage"))
+    got = read_hand_eye(rec)
+    assert np.allclose(got.matrix, want.matrix, atol=1e-12) and got.base_frame == "base_link"
+    res = CliRunner().invoke(cli, ["detect", str(rec), "-o", str(tmp_path / "det"), "--detector", "color"])
+    assert res.exit_code == 0, res.output
+    for k, calibration in enumerate((tmp_path / "tf.yaml", rec)):
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / f"reg{k}"),
+                                       "--camera-to-base", str(calibration)])
+        assert res.exit_code == 0, res.output
+    assert (tmp_path / "reg0" / "regions.csv").read_bytes() == (tmp_path / "reg1" / "regions.csv").read_bytes()
+    # a recording without /tf_static says so, in one line
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "reg2"),
+                                   "--camera-to-base", str(sample)])
+    assert res.exit_code == 1 and res.output.strip() == (
+        f"Error: {sample}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's pose from: "
+        "record it with the robot's tf (e.g. ros2 bag record -a)")
+    with pytest.raises(HandEyeError, match=r"cell2: cannot open recording"):
+        (tmp_path / "cell2").mkdir()
+        (tmp_path / "cell2" / "metadata.yaml").write_text("not: rosbag2\n")
+        read_hand_eye(tmp_path / "cell2")
+
 def test_info_checks_a_calibration_by_where_the_camera_looks(tmp_path):
     from conftest import DATA
 

@@ -115,11 +115,11 @@ def margin_options(f):
 def camera_to_base_option(f):
     """``--camera-to-base FILE``: an eye-to-hand calibration (:func:`apple_cli.handeye.read_hand_eye`),
     read by the command itself so that a bad file is bad data (exit 1), not a usage error."""
-    return click.option("--camera-to-base", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+    return click.option("--camera-to-base", type=click.Path(), default=None, metavar="FILE",
                         help="Eye-to-hand calibration, camera optical frame to robot base: a 4x4 or 3x4 [R|t] "
-                             "(JSON or .npy), a ROS transform (JSON), an easy_handeye/easy_handeye2 file (YAML) "
-                             "or what `ros2 topic echo /tf_static` prints (its chain composed); adds the poses in "
-                             "the base frame.")(f)
+                             "(JSON or .npy), a ROS transform (JSON), an easy_handeye/easy_handeye2 file (YAML), "
+                             "what `ros2 topic echo /tf_static` prints, or a recording of /tf_static (the chain "
+                             "composed); adds the poses in the base frame.")(f)
 
 
 def pick_margin_option(f):
