@@ -42,21 +42,82 @@ class HandEye:
         form: which of the forms the file held: ``"matrix"``, ``"transform"`` (a translation
             and a quaternion), ``"easy_handeye"`` (a file of easy_handeye or easy_handeye2) or
             ``"tf"`` (tf messages, their chain composed).
+        moving: for a recording whose tf moves the camera (on the arm): its pose at each
+            stamp, and ``matrix`` is None.
     """
 
-    matrix: np.ndarray
+    matrix: np.ndarray | None
     base_frame: str | None = None
     camera_frame: str | None = None
     form: str = "matrix"
+    moving: "MovingCamera | None" = None
+
+
+@dataclass(frozen=True)
+class MovingCamera:
+    """The camera's pose in the base frame over a recording whose tf moves it (the camera on the
+    arm: ``/tf`` carries the arm's links, ``/tf_static`` the camera's mount).
+
+    Attributes:
+        recording: the recording's name, as its clouds' ``source`` gives it.
+        chain: from the camera frame up to the base, each transform as ``(parent, child,
+            samples)``: ``samples`` is a 4x4 for a fixed one, else ``(stamps_ns (K,),
+            translations (K, 3), quaternions xyzw (K, 4))`` in time order.
+    """
+
+    recording: str
+    chain: tuple
+
+    def matrix_at(self, stamp_ns: int) -> np.ndarray:
+        """The 4x4 camera-to-base transform at ``stamp_ns``, each moving transform interpolated
+        between the samples around it (linear translation, spherical rotation), as tf2 does.
+
+        Raises:
+            HandEyeError: a moving transform recorded only before or only after ``stamp_ns``.
+        """
+        matrix = np.eye(4)
+        for parent, child, samples in self.chain:
+            if isinstance(samples, np.ndarray):
+                step = samples
+            else:
+                stamps, ts, qs = samples
+                if not stamps[0] <= stamp_ns <= stamps[-1]:
+                    gap = (stamps[0] - stamp_ns if stamp_ns < stamps[0] else stamp_ns - stamps[-1]) / 1e6
+                    raise HandEyeError(f"{self.recording}: no tf from {parent!r} to {child!r} at {stamp_ns} ns, "
+                                       f"{gap:.1f} ms {'before' if stamp_ns < stamps[0] else 'after'} what was "
+                                       f"recorded ({stamps[0]} to {stamps[-1]} ns)")
+                i = min(int(np.searchsorted(stamps, stamp_ns, side="right")) - 1, len(stamps) - 2)
+                f = 0.0 if len(stamps) == 1 else (stamp_ns - stamps[i]) / float(stamps[i + 1] - stamps[i])
+                t = ts[i] if len(stamps) == 1 else (1 - f) * ts[i] + f * ts[i + 1]
+                q = qs[i] if len(stamps) == 1 else _slerp(qs[i], qs[i + 1], f)
+                step = _matrix(t, q)
+            matrix = step @ matrix
+        return matrix
+
+
+def _slerp(q0: np.ndarray, q1: np.ndarray, f: float) -> np.ndarray:
+    """The unit quaternion a fraction ``f`` of the way from ``q0`` to ``q1``, the short way."""
+    dot = float(q0 @ q1)
+    if dot < 0:
+        q1, dot = -q1, -dot
+    if dot > 0.9995:  # nearly equal: the chord is the arc
+        q = (1 - f) * q0 + f * q1
+    else:
+        theta = np.arccos(dot)
+        q = (np.sin((1 - f) * theta) * q0 + np.sin(f * theta) * q1) / np.sin(theta)
+    return q / np.linalg.norm(q)
 
 
 def _translation_and_quaternion(data: dict) -> np.ndarray:
-    """A 4x4 from a translation and a quaternion x, y, z, w, in the forms tools write: ROS style
-    (``{"translation": {"x", "y", "z"}, "rotation": {"x", "y", "z", "w"}}``), as lists
-    (``"translation": [x, y, z], "rotation_xyzw": [...]``) or flat, as easy_handeye stores it
-    (``{"x", "y", "z", "qx", "qy", "qz", "qw"}``)."""
-    from apple_cli.camera import quaternion_to_rotation
+    """A 4x4 from a translation and a quaternion (:func:`_vector_and_quaternion`)."""
+    return _matrix(*_vector_and_quaternion(data))
 
+
+def _vector_and_quaternion(data: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The translation (3,) and unit quaternion x, y, z, w (4,) of a transform in the forms tools
+    write: ROS style (``{"translation": {"x", "y", "z"}, "rotation": {"x", "y", "z", "w"}}``), as
+    lists (``"translation": [x, y, z], "rotation_xyzw": [...]``) or flat, as easy_handeye stores
+    it (``{"x", "y", "z", "qx", "qy", "qz", "qw"}``)."""
     def vector(value, keys):
         return [value[k] for k in keys] if isinstance(value, dict) else list(value)
 
@@ -74,9 +135,7 @@ def _translation_and_quaternion(data: dict) -> np.ndarray:
     t, q = np.asarray(t, dtype=float), np.asarray(q, dtype=float)
     if t.shape != (3,) or q.shape != (4,) or not np.isfinite(q).all() or not 0.99 < np.linalg.norm(q) < 1.01:
         raise ValueError("the translation needs 3 values and the rotation a unit quaternion x, y, z, w")
-    m = np.eye(4)
-    m[:3, :3], m[:3, 3] = quaternion_to_rotation(q / np.linalg.norm(q)), t
-    return m
+    return t, q / np.linalg.norm(q)
 
 
 def _frame_name(value, what: str) -> str | None:
@@ -93,38 +152,78 @@ def _frame_name(value, what: str) -> str | None:
     return require_frame_id(value.lstrip("/") if isinstance(value, str) else value, what, HandEyeError)
 
 
-def _tf_chain(messages: list) -> HandEye:
+def _tf_chain(messages: list, moving: list = (), recording: str = "") -> HandEye:
     """The transform from the colour optical frame up to the root of the tf tree that
     ``messages`` (tf2_msgs/TFMessage documents, as ``ros2 topic echo /tf_static`` prints them,
     one per publisher: the robot's ``base_link -> camera_link`` and the camera driver's
     ``camera_link -> ... -> camera_color_optical_frame``) hold, composed.
+
+    Args:
+        messages: the fixed transforms (``/tf_static``).
+        moving: transforms with their stamps (``/tf``, the arm's links), as the same documents.
+        recording: the name of the recording they come from (for a moving camera).
+
+    Returns:
+        :class:`HandEye` of form ``tf``, its base the tree's root; with a :class:`MovingCamera`
+        when a transform of ``moving`` lies on the chain.
 
     Raises:
         HandEyeError: no colour optical frame among them, or several; a frame with two parents;
             a chain that loops.
         ValueError, KeyError, TypeError: a transform with missing or malformed values.
     """
-    parents: dict[str, tuple[str, np.ndarray]] = {}
-    for message in messages:
-        for stamped in message["transforms"]:
-            parent = _frame_name(stamped["header"]["frame_id"], "parent")
-            child = _frame_name(stamped["child_frame_id"], "child")
-            if child in parents and parents[child][0] != parent:
-                raise HandEyeError(f"the tf frame {child!r} has two parents, {parents[child][0]!r} and {parent!r}")
-            parents[child] = (parent, _translation_and_quaternion(stamped["transform"]))
-    cameras = sorted(c for c in parents if camera_frame_problem(c) is None)
+    edges: dict[str, tuple[str, list]] = {}  # child -> (parent, [(stamp_ns or None, t, q)])
+    for stamped_ones, group in ((False, messages), (True, moving)):
+        for message in group:
+            for stamped in message["transforms"]:
+                parent = _frame_name(stamped["header"]["frame_id"], "parent")
+                child = _frame_name(stamped["child_frame_id"], "child")
+                if child in edges and edges[child][0] != parent:
+                    raise HandEyeError(f"the tf frame {child!r} has two parents, {edges[child][0]!r} and {parent!r}")
+                stamp = _stamp_ns(stamped["header"]["stamp"]) if stamped_ones else None
+                edges.setdefault(child, (parent, []))[1].append((stamp, *_vector_and_quaternion(stamped["transform"])))
+    cameras = sorted(c for c in edges if camera_frame_problem(c) is None)
     if len(cameras) != 1:
-        listed = ", ".join(sorted(parents)) or "none"
+        listed = ", ".join(sorted(edges)) or "none"
         raise HandEyeError(f"tf messages with {'several colour optical frames' if cameras else 'no colour optical frame'}"
                            f" (child frames: {listed}): the clouds are in one camera's; keep its transforms only")
-    frame, matrix, seen = cameras[0], np.eye(4), set()
-    while frame in parents:
+    frame, chain, seen = cameras[0], [], set()
+    while frame in edges:
         if frame in seen:
             raise HandEyeError(f"the tf transforms loop through {frame!r}")
         seen.add(frame)
-        frame, step = parents[frame]
-        matrix = step @ matrix
-    return HandEye(matrix, frame, cameras[0], "tf")
+        parent, samples = edges[frame]
+        fixed = [s for s in samples if s[0] is None]  # /tf_static is the word on a fixed transform
+        if fixed:
+            chain.append((parent, frame, _matrix(*fixed[-1][1:])))
+        else:
+            by_stamp = dict((s[0], s) for s in sorted(samples, key=lambda s: s[0]))  # one sample a stamp
+            stamps = np.array(sorted(by_stamp), dtype=np.int64)
+            chain.append((parent, frame, (stamps, np.array([by_stamp[k][1] for k in stamps]),
+                                          np.array([by_stamp[k][2] for k in stamps]))))
+        frame = parent
+    if all(isinstance(samples, np.ndarray) for _, _, samples in chain):
+        matrix = np.eye(4)
+        for _, _, step in chain:
+            matrix = step @ matrix
+        return HandEye(matrix, frame, cameras[0], "tf")
+    return HandEye(None, frame, cameras[0], "tf", MovingCamera(recording, tuple(chain)))
+
+
+def _matrix(t: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """The 4x4 of a translation and a unit quaternion x, y, z, w."""
+    from apple_cli.camera import quaternion_to_rotation
+
+    m = np.eye(4)
+    m[:3, :3], m[:3, 3] = quaternion_to_rotation(q), t
+    return m
+
+
+def _stamp_ns(stamp) -> int:
+    """A header stamp in ns (ROS 2's ``sec``/``nanosec`` or ROS 1's ``secs``/``nsecs``)."""
+    sec = stamp["sec"] if "sec" in stamp else stamp["secs"]
+    nsec = stamp["nanosec"] if "nanosec" in stamp else stamp["nsecs"]
+    return int(sec) * 1_000_000_000 + int(nsec)
 
 
 def _parse(data) -> HandEye:
@@ -193,12 +292,15 @@ def _is_recording(path: Path) -> bool:
     return path.is_dir() and ((path / "metadata.yaml").is_file() or len(list(path.glob("*.mcap"))) == 1)
 
 
-def _recorded_tf(path: Path) -> list[dict]:
-    """The tf messages of a recording's ``/tf_static`` topics (``/tf_static`` or a namespace's),
-    as the YAML forms :func:`_tf_chain` takes.
+def _recorded_tf(path: Path) -> tuple[list[dict], list[dict]]:
+    """The tf messages of a recording's ``/tf_static`` and ``/tf`` topics (or a namespace's), as
+    the YAML forms :func:`_tf_chain` takes.
+
+    Returns:
+        ``(fixed, moving)``: the ``/tf_static`` messages and the ``/tf`` ones.
 
     Raises:
-        HandEyeError: an unreadable recording, or one without such a topic.
+        HandEyeError: an unreadable recording, or one without ``/tf_static``.
     """
     from apple_cli.recordings.base import RecordingError, open_any_reader
 
@@ -208,25 +310,31 @@ def _recorded_tf(path: Path) -> list[dict]:
         raise HandEyeError(str(exc)) from None
     try:
         conns = [c for c in reader.connections
-                 if c.topic.rsplit("/", 1)[-1] == "tf_static" and c.msgtype == "tf2_msgs/msg/TFMessage"]
-        if not conns:
+                 if c.topic.rsplit("/", 1)[-1] in ("tf_static", "tf") and c.msgtype == "tf2_msgs/msg/TFMessage"]
+        if not any(c.topic.endswith("tf_static") for c in conns):
             raise HandEyeError(f"{path}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's "
                                f"pose from: record it with the robot's tf (e.g. ros2 bag record -a)")
-        messages = []
+        fixed, moving = [], []
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
-            messages.append({"transforms": [
-                {"header": {"frame_id": t.header.frame_id}, "child_frame_id": t.child_frame_id,
+            (fixed if conn.topic.endswith("tf_static") else moving).append({"transforms": [
+                {"header": {"frame_id": t.header.frame_id, "stamp": _header_stamp(t.header)},
+                 "child_frame_id": t.child_frame_id,
                  "transform": {"translation": {k: getattr(t.transform.translation, k) for k in "xyz"},
                                "rotation": {k: getattr(t.transform.rotation, k) for k in "xyzw"}}}
                 for t in msg.transforms]})
-        return messages
+        return fixed, moving
     except HandEyeError:
         raise
     except Exception as exc:  # rosbags raises many types for broken files
         raise HandEyeError(f"{path}: cannot read its /tf_static ({one_line(exc) or type(exc).__name__})") from None
     finally:
         reader.close()
+
+
+def _header_stamp(header) -> dict:
+    """A deserialised header's stamp as the YAML form (ROS 2's names; rosbags gives ROS 1's so)."""
+    return {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec}
 
 
 def read_hand_eye(path: str | Path) -> HandEye:
@@ -247,8 +355,10 @@ def read_hand_eye(path: str | Path) -> HandEye:
     """
     p = Path(path)
     if _is_recording(p):
+        from apple_cli.inputkind import recording_name
+
         try:
-            return _checked(p, _tf_chain(_recorded_tf(p)))
+            return _checked(p, _tf_chain(*_recorded_tf(p), recording=recording_name(p)))
         except HandEyeError as exc:
             said = str(exc)
             raise HandEyeError(said if said.startswith(f"{p}: ") else f"{p}: {said}") from None
@@ -291,7 +401,6 @@ def _checked(p: Path, calibration: HandEye) -> HandEye:
     """
     from apple_cli.camera import rigid_transform_problem
 
-    m = calibration.matrix
     frame_problem = calibration.camera_frame and camera_frame_problem(calibration.camera_frame)
     if frame_problem:
         raise HandEyeError(f"{p}: the calibration is of the tf frame {calibration.camera_frame!r}, {frame_problem}, "
@@ -300,6 +409,9 @@ def _checked(p: Path, calibration: HandEye) -> HandEye:
     if calibration.camera_frame is not None and calibration.camera_frame == calibration.base_frame:
         raise HandEyeError(f"{p}: the calibration names {calibration.camera_frame!r} as both the base and the "
                            f"camera frame: a transform from a frame to itself, which tf2 drops")
+    if calibration.moving is not None:  # unit quaternions and translations: rigid at every stamp
+        return calibration
+    m = calibration.matrix
     problem = rigid_transform_problem(m)
     if problem is not None:
         raise HandEyeError(f"{p}: {problem}")
@@ -327,6 +439,8 @@ def hand_eye_summary(path: str | Path) -> dict:
     from apple_cli.camera import rotation_to_quaternion
 
     calibration = read_hand_eye(path)
+    if calibration.moving is not None:
+        raise HandEyeError(f"{path}: its tf moves the camera: it has no one pose to describe")
     m = calibration.matrix
     axis = m[:3, 2]
     return {"path": str(path), "form": calibration.form, "base_frame": calibration.base_frame,

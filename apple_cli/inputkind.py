@@ -52,6 +52,12 @@ FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")
               ((".csv",), "a table", "fit-force (pull tests) and design-cup (apple sizes) read it"))
 
 
+def recording_name(path: Path) -> str:
+    """The name a recording's outputs and clouds go by: ``scene_0000.bag`` -> ``scene_0000``; a
+    folder keeps its name."""
+    return path.name if path.is_dir() else path.stem
+
+
 def is_truth_folder(path: str | Path) -> bool:
     """Whether ``path`` is a folder of ground truth that ``synth`` wrote beside a recording
     (``OUT/scene_0000.truth`` with its ``truth.json``): what ``OUT/*`` passes along with the

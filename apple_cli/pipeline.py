@@ -174,10 +174,13 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
                      confidence: float | None = None, alternatives: int = 0, noise_floor: float | None = None,
                      pick_margin_mm: float | None = None, base_frame: str | None = None,
                      neighbours: list[Path] = (), tool_diameter_mm: float | None = None,
-                     tool_length_mm: float = TOOL_LENGTH_MM) -> dict:
+                     tool_length_mm: float = TOOL_LENGTH_MM, moving_camera=None) -> dict:
     """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
+        camera_to_base: the 4x4 camera-to-base transform of the base poses (None: none).
+        moving_camera: instead, a :class:`~apple_cli.handeye.MovingCamera`: the transform is
+            its pose when the camera saw X (:func:`camera_pose_of_cloud`).
         confidence, noise_floor: as :func:`~apple_cli.regions.label_cloud`; ``pick.json``
             records the values used and ``margins`` (``auto`` when both follow the noise gauge,
             ``fixed``; null for ``paper``).
@@ -202,10 +205,13 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
 
     Raises:
         PlyError: an unreadable cloud.
+        PipelineError, HandEyeError: with ``moving_camera``, as :func:`camera_pose_of_cloud`.
     """
     from apple_cli.camera import pose_in_frame
 
     path, out = Path(path), Path(out)
+    if moving_camera is not None:
+        camera_to_base = camera_pose_of_cloud(path, moving_camera)
     stem = cloud_stem(path)
     cup = {"curvature_mm": cup_curvature_mm, "diameter_mm": cup_diameter_mm}
     request = margin_request(method, confidence, noise_floor)
@@ -268,6 +274,32 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
                                for a in reg.alternatives]
     write_json(pick_file, doc)
     return regions_row(json.loads(json.dumps(to_jsonable(doc))))
+
+
+def camera_pose_of_cloud(path: str | Path, moving_camera) -> np.ndarray:
+    """Where a moving camera (:class:`~apple_cli.handeye.MovingCamera`) was when it saw the
+    cloud ``path``: its pose at the stamp of the colour image the cloud was cut from.
+
+    Returns:
+        The 4x4 camera-to-base transform.
+
+    Raises:
+        PipelineError: a cloud that does not say which recording and stamp it comes from (one
+            ``detect`` did not cut), or one from another recording than the camera's tf.
+        HandEyeError: no tf at its stamp (:meth:`~apple_cli.handeye.MovingCamera.matrix_at`).
+    """
+    path = Path(path)
+    try:
+        source = read_ply_source(path) if path.suffix.lower() == ".ply" else None
+    except (PlyError, OSError) as exc:
+        raise PipelineError(f"{path}: {exc}") from None
+    if source is None:
+        raise PipelineError(f"{path}: no recording and stamp in its header, to look up where the moving camera "
+                            f"was: give the clouds detect cut from {moving_camera.recording}")
+    if source["recording"] != moving_camera.recording:
+        raise PipelineError(f"{path}: cut from {source['recording']}, but the camera's tf is "
+                            f"{moving_camera.recording}'s: give each recording's clouds with their own")
+    return moving_camera.matrix_at(source["stamp_ns"])
 
 
 def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:

@@ -6,6 +6,7 @@ import re
 import struct
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -991,45 +992,58 @@ def test_camera_to_base_from_echoed_tf_static(tmp_path):
             read_hand_eye(tmp_path / name)
 
 
+SAMPLE_MCAP = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0001"
+H = float(np.sqrt(0.5))
+ROBOT_MOUNT = ("base_link", "camera_link", [0.45, 0.0, 0.8], [0.0, H, 0.0, H])  # x forward turned down
+DRIVER_TF = [("camera_link", "camera_color_frame", [-0.00025, 0.0148, 0.00021], [0.0, 0.0, 0.0, 1.0]),
+             ("camera_color_frame", "camera_color_optical_frame", [0.0, 0.0, 0.0], [-0.5, 0.5, -0.5, 0.5])]
+
+
+def _recording_with_tf(out: Path, fixed: list, moving: list = ()) -> Path:
+    """The sample MCAP's frames with /tf_static (one message per group of ``fixed`` transforms, as
+    one per publisher) and /tf (``moving``: ``(stamp_ns, parent, child, t, q)``), recorded as
+    ``ros2 bag record -a`` would."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ros2 = get_typestore(Stores.ROS2_HUMBLE)
+    T = ros2.types
+
+    def message(transforms):
+        return ros2.serialize_cdr(T["tf2_msgs/msg/TFMessage"](transforms=[T["geometry_msgs/msg/TransformStamped"](
+            header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](
+                sec=stamp // 10**9, nanosec=stamp % 10**9), frame_id=parent), child_frame_id=child,
+            transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
+            for stamp, parent, child, t, q in transforms]), "tf2_msgs/msg/TFMessage")
+
+    with AnyReader([SAMPLE_MCAP]) as reader, Writer(out, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=reader.typestore)
+                 for c in reader.connections}
+        for c, t, raw in reader.messages():
+            writer.write(conns[c.id], t, raw)
+        static = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ros2)
+        for group in fixed:
+            writer.write(static, 1, message([(0, *tf) for tf in group]))
+        if moving:
+            dynamic = writer.add_connection("/tf", "tf2_msgs/msg/TFMessage", typestore=ros2)
+            for sample in moving:
+                writer.write(dynamic, sample[0], message([sample]))
+    return out
+
+
 def test_camera_to_base_from_a_recordings_tf_static(tmp_path):
     # `ros2 bag record -a` on a cell whose calibration is published as tf keeps /tf_static: the
     # recording itself then says where its camera is
-    from rosbags.highlevel import AnyReader
-    from rosbags.rosbag2 import StoragePlugin, Writer
-
-    from pathlib import Path
-
-    from rosbags.typesys import Stores, get_typestore
-
     from apple_cli.handeye import HandEyeError, read_hand_eye
 
-    h = float(np.sqrt(0.5))
-    robot = ("base_link", "camera_link", [0.45, 0.0, 0.8], [0.0, h, 0.0, h])
-    driver = [("camera_link", "camera_color_frame", [-0.00025, 0.0148, 0.00021], [0.0, 0.0, 0.0, 1.0]),
-              ("camera_color_frame", "camera_color_optical_frame", [0.0, 0.0, 0.0], [-0.5, 0.5, -0.5, 0.5])]
-    (tmp_path / "tf.yaml").write_text(_tf_yaml([robot]) + _tf_yaml(driver))
+    (tmp_path / "tf.yaml").write_text(_tf_yaml([ROBOT_MOUNT]) + _tf_yaml(DRIVER_TF))
     want = read_hand_eye(tmp_path / "tf.yaml")
-    sample = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0001"
-    rec = tmp_path / "cell"
-    with AnyReader([sample]) as reader, Writer(rec, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        ts = reader.typestore
-        conns = {c.id: writer.add_connection(c.topic, c.msgtype, typestore=ts) for c in reader.connections}
-        for c, t, raw in reader.messages():
-            writer.write(conns[c.id], t, raw)
-        ros2 = get_typestore(Stores.ROS2_HUMBLE)
-        T = ros2.types
-        tf = writer.add_connection("/tf_static", "tf2_msgs/msg/TFMessage", typestore=ros2)
-        for group in ([robot], driver):  # one message per publisher
-            msg = T["tf2_msgs/msg/TFMessage"](transforms=[T["geometry_msgs/msg/TransformStamped"](
-                header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=0, nanosec=0),
-                                                frame_id=parent), child_frame_id=child,
-                transform=T["geometry_msgs/msg/Transform"](
-                    translation=T["geometry_msgs/msg/Vector3"](x=t[0], y=t[1], z=t[2]),
-                    rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3])))
-                for parent, child, t, q in group])
-            writer.write(tf, 1, ros2.serialize_cdr(msg, "tf2_msgs/msg/TFMessage"))
+    rec = _recording_with_tf(tmp_path / "cell", [[ROBOT_MOUNT], DRIVER_TF])
     got = read_hand_eye(rec)
-    assert np.allclose(got.matrix, want.matrix, atol=1e-12) and got.base_frame == "base_link"
+    assert np.allclose(got.matrix, want.matrix, atol=1e-12) and got.base_frame == "base_link" and got.moving is None
     res = CliRunner().invoke(cli, ["detect", str(rec), "-o", str(tmp_path / "det"), "--detector", "color"])
     assert res.exit_code == 0, res.output
     for k, calibration in enumerate((tmp_path / "tf.yaml", rec)):
@@ -1039,14 +1053,81 @@ def test_camera_to_base_from_a_recordings_tf_static(tmp_path):
     assert (tmp_path / "reg0" / "regions.csv").read_bytes() == (tmp_path / "reg1" / "regions.csv").read_bytes()
     # a recording without /tf_static says so, in one line
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "reg2"),
-                                   "--camera-to-base", str(sample)])
+                                   "--camera-to-base", str(SAMPLE_MCAP)])
     assert res.exit_code == 1 and res.output.strip() == (
-        f"Error: {sample}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's pose from: "
-        "record it with the robot's tf (e.g. ros2 bag record -a)")
+        f"Error: {SAMPLE_MCAP}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's pose "
+        "from: record it with the robot's tf (e.g. ros2 bag record -a)")
     with pytest.raises(HandEyeError, match=r"cell2: cannot open recording"):
         (tmp_path / "cell2").mkdir()
         (tmp_path / "cell2" / "metadata.yaml").write_text("not: rosbag2\n")
         read_hand_eye(tmp_path / "cell2")
+
+
+def test_a_camera_on_the_arm_gets_its_pose_at_each_clouds_stamp(tmp_path):
+    # the camera rides on the arm: /tf moves base_link -> tool0 (the arm), /tf_static holds the
+    # mount tool0 -> camera_link and the driver's frames. Each pick goes to the base through the
+    # camera's pose when its colour image was taken, interpolated as tf2 does (before: only a
+    # fixed transform, and the README said to look it up by hand)
+    from scipy.spatial.transform import Rotation, Slerp
+
+    from apple_cli.camera import pose_in_frame
+    from apple_cli.handeye import read_hand_eye
+
+    t0 = 1_700_000_000_000_000_000  # the sample's first colour frame; its second is 33.3 ms later
+    arm = [(t0 - 10**7, [0.40, 0.0, 0.8], [0.0, 0.0, 0.0, 1.0]), (t0 + 2 * 10**7, [0.43, 0.01, 0.8],
+                                                                   Rotation.from_euler("z", 10, degrees=True).as_quat()),
+           (t0 + 5 * 10**7, [0.46, 0.0, 0.79], Rotation.from_euler("z", 20, degrees=True).as_quat())]
+    mount = ("tool0", "camera_link", [0.0, 0.0, 0.05], [0.0, H, 0.0, H])
+    rec = _recording_with_tf(tmp_path / "arm", [[mount], DRIVER_TF],
+                             [(s, "base_link", "tool0", t, list(q)) for s, t, q in arm])
+    calibration = read_hand_eye(rec)
+    assert calibration.matrix is None and (calibration.base_frame, calibration.camera_frame) == \
+        ("base_link", "camera_color_optical_frame")
+    (tmp_path / "fixed.yaml").write_text(_tf_yaml([mount]) + _tf_yaml(DRIVER_TF))
+    tool_to_camera = read_hand_eye(tmp_path / "fixed.yaml").matrix  # tool0 is that chain's root
+
+    def expected(stamp):
+        stamps = [s - t0 for s, _, _ in arm]  # from t0: a float64 of 1.7e18 ns is 256 ns coarse
+        arm_pose = np.eye(4)
+        arm_pose[:3, :3] = Slerp(stamps, Rotation.from_quat([q for _, _, q in arm]))(stamp - t0).as_matrix()
+        arm_pose[:3, 3] = [np.interp(stamp - t0, stamps, [t[k] for _, t, _ in arm]) for k in range(3)]
+        return arm_pose @ tool_to_camera
+
+    for stamp in (t0, t0 + 33_333_333, arm[0][0], arm[-1][0]):
+        assert np.allclose(calibration.moving.matrix_at(stamp), expected(stamp), rtol=0, atol=1e-12)
+    res = CliRunner().invoke(cli, ["detect", str(rec), "-o", str(tmp_path / "det"), "--detector", "color"])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "reg"),
+                                   "--camera-to-base", str(rec)])
+    assert res.exit_code == 0, res.output
+    docs = [json.loads(p.read_text()) for p in sorted((tmp_path / "reg").glob("*.pick.json"))]
+    assert len(docs) == 6 and {d["source"]["stamp_ns"] for d in docs} == {t0, t0 + 33_333_333}
+    for doc in docs:
+        in_base = pose_in_frame(expected(doc["source"]["stamp_ns"]), doc["position"], doc["approach"],
+                                doc["orientation_xyzw"])
+        assert doc["base"]["position"] == pytest.approx(list(in_base["position"]), abs=1e-9)
+        assert doc["base_frame"] == "base_link"
+    # the arm's tf starting after the first frame: that frame's clouds fail, by name, the rest go on
+    late = _recording_with_tf(tmp_path / "late", [[mount], DRIVER_TF],
+                              [(s, "base_link", "tool0", t, list(q)) for s, t, q in arm[1:]])
+    res = CliRunner().invoke(cli, ["detect", str(late), "-o", str(tmp_path / "det_late"), "--detector", "color"])
+    assert res.exit_code == 0, res.output
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det_late"), "-o", str(tmp_path / "reg_late"),
+                                   "--camera-to-base", str(late)])
+    assert res.exit_code == 1 and "no tf from 'base_link' to 'tool0' at 1700000000000000000 ns" in res.output
+    assert [r["frame"] for r in csv.DictReader(open(tmp_path / "reg_late" / "regions.csv"))] == ["1", "1", "1"]
+    # the clouds of another recording than the tf's are refused, not put where that arm was
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "det"), "-o", str(tmp_path / "reg_other"),
+                                   "--camera-to-base", str(late)])
+    assert res.exit_code == 1 and "cut from arm, but the camera's tf is late's" in res.output
+    # export-mcap cannot carry every pick by one transform: it takes the base poses regions wrote
+    res = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "det"), str(tmp_path / "reg"), "-o",
+                                   str(tmp_path / "r.mcap"), "--camera-to-base", str(rec)])
+    assert res.exit_code == 1 and "its tf moves the camera" in res.output and not (tmp_path / "r.mcap").exists()
+    res = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "det"), str(tmp_path / "reg"), "-o",
+                                   str(tmp_path / "r.mcap")])
+    assert res.exit_code == 0 and "/apple_suction/base/picks: 6" in res.output, res.output
+
 
 def test_info_checks_a_calibration_by_where_the_camera_looks(tmp_path):
     from conftest import DATA

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from apple_cli.cli.options import camera_to_base_option, warn
-from apple_cli.export import BASE_FRAME, CAMERA_FRAME, export_mcap, require_frame_id
+from apple_cli.export import BASE_FRAME, CAMERA_FRAME, ExportError, export_mcap, require_frame_id
 from apple_cli.handeye import read_hand_eye
 
 
@@ -34,6 +34,9 @@ def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame
     with --camera-to-base or for picks that regions put in it (with one /tf_static between the
     two frames when the transform is known)."""
     hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
+    if hand_eye is not None and hand_eye.moving is not None:
+        raise ExportError(f"{camera_to_base}: its tf moves the camera, so no one transform carries every pick: "
+                          f"give it to regions, and export the base poses regions writes (without --camera-to-base)")
     if hand_eye is not None:  # its names, unless the flags say otherwise (without: the picks' own)
         camera_frame = camera_frame or hand_eye.camera_frame
         base_frame = base_frame or hand_eye.base_frame

@@ -43,6 +43,7 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,
                    cup_diameter_mm=cup_diameter_mm, method=method, force=force,
                    camera_to_base=hand_eye.matrix if hand_eye else None,
+                   moving_camera=hand_eye.moving if hand_eye else None,
                    base_frame=hand_eye.base_frame if hand_eye else None,
                    confidence=confidence, alternatives=alternatives, noise_floor=noise_floor,
                    pick_margin_mm=pick_margin_mm, tool_diameter_mm=tool_diameter_mm, tool_length_mm=tool_length_mm)

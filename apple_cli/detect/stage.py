@@ -22,7 +22,7 @@ from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_sti
 from apple_cli.detect.mask import box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_photo, unreadable
-from apple_cli.inputkind import IMAGE_SUFFIXES, stage_file_note, stage_subfolder
+from apple_cli.inputkind import IMAGE_SUFFIXES, recording_name, stage_file_note, stage_subfolder
 from apple_cli.stage_tables import DETECTION_COLUMNS
 
 if TYPE_CHECKING:
@@ -102,11 +102,6 @@ def make_detector(opts: DetectOptions):
         yolo = YoloDetector(opts.cfg, opts.weights, opts.class_id, opts.img_size, opts.conf)
         return lambda img: yolo.detect([img])[0]
     raise DetectError(f"unknown detector {opts.detector!r} (yolo or color)")
-
-
-def recording_name(path: Path) -> str:
-    """``scene_0000.bag`` -> ``scene_0000``; a folder keeps its name."""
-    return path.name if path.is_dir() else path.stem
 
 
 @dataclass(frozen=True)
