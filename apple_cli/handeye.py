@@ -24,10 +24,15 @@ MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's
 MAX_FILE_BYTES = 1 << 20  # a calibration is a few hundred bytes; anything larger is not one
 YAML_SUFFIXES = (".yaml", ".yml", ".calib")  # .calib: easy_handeye2's saved calibrations
 CALIBRATION_SUFFIXES = (".json", ".npy") + YAML_SUFFIXES
+TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 
 
 class HandEyeError(AppleSuctionError):
     """A calibration file that cannot be read, or not the eye-to-hand transform the clouds need."""
+
+
+class NoRecordedTf(HandEyeError):
+    """A recording without ``/tf_static``: it says nothing of where its camera is."""
 
 
 @dataclass(frozen=True)
@@ -67,6 +72,11 @@ class MovingCamera:
 
     recording: str
     chain: tuple
+
+    def span_ns(self) -> tuple[int, int]:
+        """From when to when every moving transform of the chain was recorded."""
+        moving = [samples[0] for _, _, samples in self.chain if not isinstance(samples, np.ndarray)]
+        return int(max(s[0] for s in moving)), int(min(s[-1] for s in moving))
 
     def matrix_at(self, stamp_ns: int) -> np.ndarray:
         """The 4x4 camera-to-base transform at ``stamp_ns``, each moving transform interpolated
@@ -309,10 +319,10 @@ def _recorded_tf(path: Path) -> tuple[list[dict], list[dict]]:
     except RecordingError as exc:
         raise HandEyeError(str(exc)) from None
     try:
-        conns = [c for c in reader.connections
-                 if c.topic.rsplit("/", 1)[-1] in ("tf_static", "tf") and c.msgtype == "tf2_msgs/msg/TFMessage"]
+        conns = [c for c in reader.connections  # tf/tfMessage: what ROS 1 recorded before tf2
+                 if c.topic.rsplit("/", 1)[-1] in ("tf_static", "tf") and c.msgtype in TF_TYPES]
         if not any(c.topic.endswith("tf_static") for c in conns):
-            raise HandEyeError(f"{path}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's "
+            raise NoRecordedTf(f"{path}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's "
                                f"pose from: record it with the robot's tf (e.g. ros2 bag record -a)")
         fixed, moving = [], []
         for conn, _, raw in reader.messages(connections=conns):
@@ -327,7 +337,7 @@ def _recorded_tf(path: Path) -> tuple[list[dict], list[dict]]:
     except HandEyeError:
         raise
     except Exception as exc:  # rosbags raises many types for broken files
-        raise HandEyeError(f"{path}: cannot read its /tf_static ({one_line(exc) or type(exc).__name__})") from None
+        raise HandEyeError(f"{path}: cannot read its tf ({one_line(exc) or type(exc).__name__})") from None
     finally:
         reader.close()
 
@@ -361,7 +371,7 @@ def read_hand_eye(path: str | Path) -> HandEye:
             return _checked(p, _tf_chain(*_recorded_tf(p), recording=recording_name(p)))
         except HandEyeError as exc:
             said = str(exc)
-            raise HandEyeError(said if said.startswith(f"{p}: ") else f"{p}: {said}") from None
+            raise type(exc)(said if said.startswith(f"{p}: ") else f"{p}: {said}") from None
     if not p.is_file():  # a pipe or a device would be read until it ends, perhaps never
         raise HandEyeError(f"{p}: " + ("no such file" if not p.exists() else
                                        "a folder, not a calibration file" if p.is_dir() else "not a file or folder"))
@@ -448,6 +458,32 @@ def hand_eye_summary(path: str | Path) -> dict:
             "distance_m": float(np.linalg.norm(m[:3, 3])), "rotation_xyzw": rotation_to_quaternion(m[:3, :3]),
             "optical_axis": axis, "down_angle_deg": float(np.degrees(np.arccos(np.clip(-axis[2], -1.0, 1.0)))),
             "matrix": m}
+
+
+def recorded_camera_pose(path: str | Path) -> dict | None:
+    """What ``info`` says of where a recording's tf puts its camera, which ``--camera-to-base``
+    takes from it.
+
+    Returns:
+        None for a recording without ``/tf_static``; else ``base_frame``, ``camera_frame`` and
+        ``moving``, with ``camera_position_m`` and ``optical_axis`` (in the base frame) for a
+        fixed camera, ``moving_transforms`` (``parent -> child`` on ``/tf``) and ``span_ns``
+        for a moving one, or ``problem`` for tf that cannot give the pose (no colour optical
+        frame, several, ...).
+    """
+    try:
+        calibration = read_hand_eye(path)
+    except NoRecordedTf:
+        return None
+    except HandEyeError as exc:
+        return {"problem": str(exc)}
+    doc = {"base_frame": calibration.base_frame, "camera_frame": calibration.camera_frame,
+           "moving": calibration.moving is not None}
+    if calibration.moving is None:
+        return {**doc, "camera_position_m": calibration.matrix[:3, 3], "optical_axis": calibration.matrix[:3, 2]}
+    moving = [f"{parent} -> {child}" for parent, child, samples in calibration.moving.chain
+              if not isinstance(samples, np.ndarray)]
+    return {**doc, "moving_transforms": moving, "span_ns": list(calibration.moving.span_ns())}
 
 
 def _read_yaml(path: Path):

@@ -1044,6 +1044,9 @@ def test_camera_to_base_from_a_recordings_tf_static(tmp_path):
     rec = _recording_with_tf(tmp_path / "cell", [[ROBOT_MOUNT], DRIVER_TF])
     got = read_hand_eye(rec)
     assert np.allclose(got.matrix, want.matrix, atol=1e-12) and got.base_frame == "base_link" and got.moving is None
+    said = CliRunner().invoke(cli, ["info", str(rec)]).output.splitlines()[-1]
+    assert said == ("  tf: camera_color_optical_frame at [0.4502, 0.0148, 0.8003] m in base_link, looking along "
+                    "[-0.0000, 0.0000, -1.0000] (what --camera-to-base takes from it)")
     res = CliRunner().invoke(cli, ["detect", str(rec), "-o", str(tmp_path / "det"), "--detector", "color"])
     assert res.exit_code == 0, res.output
     for k, calibration in enumerate((tmp_path / "tf.yaml", rec)):
@@ -1083,6 +1086,9 @@ def test_a_camera_on_the_arm_gets_its_pose_at_each_clouds_stamp(tmp_path):
     calibration = read_hand_eye(rec)
     assert calibration.matrix is None and (calibration.base_frame, calibration.camera_frame) == \
         ("base_link", "camera_color_optical_frame")
+    said = CliRunner().invoke(cli, ["info", str(rec)]).output.splitlines()[-1]
+    assert said == (f"  tf: camera_color_optical_frame moves in base_link (on /tf: base_link -> tool0; {arm[0][0]} to "
+                    f"{arm[-1][0]} ns): --camera-to-base takes its pose at each cloud's stamp")
     (tmp_path / "fixed.yaml").write_text(_tf_yaml([mount]) + _tf_yaml(DRIVER_TF))
     tool_to_camera = read_hand_eye(tmp_path / "fixed.yaml").matrix  # tool0 is that chain's root
 

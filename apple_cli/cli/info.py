@@ -11,7 +11,7 @@ from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.cloudfile import cloud_summary
 from apple_cli.export import EXPORT_KIND, written_by_export
 from apple_cli.fileio import to_jsonable
-from apple_cli.handeye import CALIBRATION_SUFFIXES, hand_eye_summary
+from apple_cli.handeye import CALIBRATION_SUFFIXES, hand_eye_summary, recorded_camera_pose
 from apple_cli.inputkind import CLOUD_SUFFIXES, holds_report, stage_folders_in, stage_of_file, stages_held
 from apple_cli.recordings import (RecordingError, TopicListing, TopicOverrides, has_camera_images, list_topics,
                                   open_recording)
@@ -62,6 +62,7 @@ def command(recording, as_json, **kwargs):
             raise
         _echo_listing(listing, as_json)
         return
+    summary["camera_to_base"] = recorded_camera_pose(recording)
     if as_json:
         click.echo(json.dumps(to_jsonable(summary), indent=2))
         return
@@ -79,6 +80,23 @@ def command(recording, as_json, **kwargs):
     if ext:
         click.echo(f"  depth->colour: t = {_vector(ext['translation'], 5)} m, "
                    f"q(xyzw) = {_vector(ext['rotation_xyzw'], 5)}")
+    _echo_recorded_pose(summary["camera_to_base"])
+
+
+def _echo_recorded_pose(pose: dict | None) -> None:
+    """Where the recording's tf puts the camera (what --camera-to-base takes from it)."""
+    if pose is None:
+        return
+    if "problem" in pose:
+        click.echo(f"  tf: no camera pose for --camera-to-base: {pose['problem']}")
+    elif pose["moving"]:
+        first, last = pose["span_ns"]
+        click.echo(f"  tf: {pose['camera_frame']} moves in {pose['base_frame']} (on /tf: "
+                   f"{', '.join(pose['moving_transforms'])}; {first} to {last} ns): --camera-to-base takes its "
+                   f"pose at each cloud's stamp")
+    else:
+        click.echo(f"  tf: {pose['camera_frame']} at {_vector(pose['camera_position_m'])} m in {pose['base_frame']}, "
+                   f"looking along {_vector(pose['optical_axis'])} (what --camera-to-base takes from it)")
 
 
 def _vector(values, digits: int = 4) -> str:
