@@ -372,6 +372,8 @@ def read_hand_eye(path: str | Path) -> HandEye:
         except HandEyeError as exc:
             said = str(exc)
             raise type(exc)(said if said.startswith(f"{p}: ") else f"{p}: {said}") from None
+        except (ValueError, KeyError, TypeError) as exc:  # a transform the recorder got wrong
+            raise HandEyeError(f"{p}: its tf holds a transform that is not one ({one_line(exc)})") from None
     if not p.is_file():  # a pipe or a device would be read until it ends, perhaps never
         raise HandEyeError(f"{p}: " + ("no such file" if not p.exists() else
                                        "a folder, not a calibration file" if p.is_dir() else "not a file or folder"))

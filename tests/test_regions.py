@@ -1060,6 +1060,11 @@ def test_camera_to_base_from_a_recordings_tf_static(tmp_path):
     assert res.exit_code == 1 and res.output.strip() == (
         f"Error: {SAMPLE_MCAP}: the recording has no /tf_static (tf2_msgs/TFMessage) to take the camera's pose "
         "from: record it with the robot's tf (e.g. ros2 bag record -a)")
+    # a transform no recorder should write (a zero quaternion) is one line too
+    broken = _recording_with_tf(tmp_path / "broken", [[ROBOT_MOUNT[:3] + ([0.0, 0.0, 0.0, 0.0],)], DRIVER_TF])
+    with pytest.raises(HandEyeError, match=r"broken: its tf holds a transform that is not one \(the translation "
+                                           r"needs 3 values and the rotation a unit quaternion"):
+        read_hand_eye(broken)
     with pytest.raises(HandEyeError, match=r"cell2: cannot open recording"):
         (tmp_path / "cell2").mkdir()
         (tmp_path / "cell2" / "metadata.yaml").write_text("not: rosbag2\n")
