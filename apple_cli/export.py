@@ -23,7 +23,7 @@ TOPICS = {"image": "/apple_suction/color/image", "annotations": "/apple_suction/
           "pick": "/apple_suction/picks", "markers": "/apple_suction/markers",
           "base_pick": "/apple_suction/base/picks", "base_markers": "/apple_suction/base/markers",
           "alternatives": "/apple_suction/pick_alternatives",
-          "base_alternatives": "/apple_suction/base/pick_alternatives", "tf_static": "/tf_static"}
+          "base_alternatives": "/apple_suction/base/pick_alternatives", "tf_static": "/tf_static", "tf": "/tf"}
 POINT_FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7), ("radius", 16, 7), ("label", 20, 2)]
 POINT_STEP = 24
 MAX_STAMP_NS = 2**31 * 10**9  # builtin_interfaces/Time holds the seconds in an int32
@@ -39,9 +39,9 @@ class ExportError(AppleSuctionError):
 
 def written_by_export(topics) -> bool:
     """Whether a recording with these topics is an ``export-mcap`` output (a topic of
-    :data:`TOPICS` besides ``/tf_static``): its colour image has no depth beside it, so it is
+    :data:`TOPICS` besides tf's): its colour image has no depth beside it, so it is
     described by its topics, not read as a camera recording."""
-    ours = set(TOPICS.values()) - {TOPICS["tf_static"]}
+    ours = set(TOPICS.values()) - {TOPICS["tf_static"], TOPICS["tf"]}
     return any(t in ours for t in topics)
 
 
@@ -349,9 +349,14 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             stamp = min(info["stamp_ns"] for info in frames.values())
             put("tf_static", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=[
                 _transform_stamped(ts, stamp, base_frame, camera_frame, tf_matrix)]), stamp)
+        # a camera on the arm: where regions put it at each frame, on /tf
+        moving = _moving_camera_poses(frames, picks_read) if tf_matrix is None and camera_to_base is None else {}
         for (rec, index), info in frames.items():
             stamp = info["stamp_ns"]
             header = _header(ts, stamp, camera_frame)
+            if (rec, index) in moving:
+                put("tf", "tf2_msgs/msg/TFMessage", T["tf2_msgs/msg/TFMessage"](transforms=[
+                    _transform_stamped(ts, stamp, base_frame, camera_frame, moving[(rec, index)])]), stamp)
             img = colour_frames.get((rec, index))
             if img is not None:
                 h, wd = img.shape[:2]
@@ -430,6 +435,26 @@ def _recorded_base(docs: dict) -> tuple[set, np.ndarray | None]:
     matrices = {None if m is None else tuple(map(tuple, m)) for m in _recorded_matrices(docs).values()}
     shared = next(iter(matrices)) if len(matrices) == 1 else None
     return named, None if shared is None else np.array(shared, dtype=float)
+
+
+def _moving_camera_poses(frames: dict, docs: dict) -> dict:
+    """For picks that ``regions`` carried to the base through a moving camera (a recording's
+    tf), the camera's pose at each frame: ``{(recording, frame): 4x4}`` when the picks of every
+    frame agree on theirs (one pose a frame), else empty.
+
+    Raises:
+        ExportError: a recorded ``camera_to_base`` that is not a rigid 4x4.
+    """
+    matrices = _recorded_matrices(docs)
+    poses = {}
+    for key, info in frames.items():
+        mine = {None if matrices.get(pick) is None else tuple(map(tuple, matrices[pick]))
+                for _, pick in info["clouds"] if pick in matrices}
+        if len(mine) > 1 or None in mine:
+            return {}
+        if mine:
+            poses[key] = np.array(next(iter(mine)), dtype=float)
+    return poses if len({tuple(m.ravel()) for m in poses.values()}) > 1 else {}
 
 
 def _recorded_matrices(docs: dict) -> dict:

@@ -1138,6 +1138,23 @@ def test_a_camera_on_the_arm_gets_its_pose_at_each_clouds_stamp(tmp_path):
     res = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "det"), str(tmp_path / "reg"), "-o",
                                    str(tmp_path / "r.mcap")])
     assert res.exit_code == 0 and "/apple_suction/base/picks: 6" in res.output, res.output
+    # and the camera's pose at each frame goes on /tf, so a viewer draws the camera's clouds where
+    # the arm held it
+    from rosbags.highlevel import AnyReader
+
+    from apple_cli.camera import quaternion_to_rotation
+
+    with AnyReader([tmp_path / "r.mcap"]) as reader:
+        conns = [c for c in reader.connections if c.topic == "/tf"]
+        sent = [(t, reader.deserialize(raw, c.msgtype)) for c, t, raw in reader.messages(connections=conns)]
+    assert [t for t, _ in sent] == [t0, t0 + 33_333_333]
+    for stamp, msg in sent:
+        (link,) = msg.transforms
+        assert (link.header.frame_id, link.child_frame_id) == ("base_link", "camera_color_optical_frame")
+        v, q = link.transform.translation, link.transform.rotation
+        pose = np.eye(4)
+        pose[:3, :3], pose[:3, 3] = quaternion_to_rotation([q.x, q.y, q.z, q.w]), [v.x, v.y, v.z]
+        assert np.allclose(pose, expected(stamp), rtol=0, atol=1e-9)
 
 
 def test_info_checks_a_calibration_by_where_the_camera_looks(tmp_path):
