@@ -162,7 +162,7 @@ def _frame_name(value, what: str) -> str | None:
     return require_frame_id(value.lstrip("/") if isinstance(value, str) else value, what, HandEyeError)
 
 
-def _tf_chain(messages: list, moving: list = (), recording: str = "") -> HandEye:
+def _tf_chain(messages: list, moving: list = (), recording: str = "", base_frame: str | None = None) -> HandEye:
     """The transform from the colour optical frame up to the root of the tf tree that
     ``messages`` (tf2_msgs/TFMessage documents, as ``ros2 topic echo /tf_static`` prints them,
     one per publisher: the robot's ``base_link -> camera_link`` and the camera driver's
@@ -172,14 +172,15 @@ def _tf_chain(messages: list, moving: list = (), recording: str = "") -> HandEye
         messages: the fixed transforms (``/tf_static``).
         moving: transforms with their stamps (``/tf``, the arm's links), as the same documents.
         recording: the name of the recording they come from (for a moving camera).
+        base_frame: compose up to this frame of the chain (None: the tree's root).
 
     Returns:
-        :class:`HandEye` of form ``tf``, its base the tree's root; with a :class:`MovingCamera`
-        when a transform of ``moving`` lies on the chain.
+        :class:`HandEye` of form ``tf``; with a :class:`MovingCamera` when a transform of
+        ``moving`` lies on the chain.
 
     Raises:
         HandEyeError: no colour optical frame among them, or several; a frame with two parents;
-            a chain that loops.
+            a chain that loops; a ``base_frame`` that is not on the chain.
         ValueError, KeyError, TypeError: a transform with missing or malformed values.
     """
     edges: dict[str, tuple[str, list]] = {}  # child -> (parent, [(stamp_ns or None, t, q)])
@@ -198,7 +199,7 @@ def _tf_chain(messages: list, moving: list = (), recording: str = "") -> HandEye
         raise HandEyeError(f"tf messages with {'several colour optical frames' if cameras else 'no colour optical frame'}"
                            f" (child frames: {listed}): the clouds are in one camera's; keep its transforms only")
     frame, chain, seen = cameras[0], [], set()
-    while frame in edges:
+    while frame in edges and frame != base_frame:
         if frame in seen:
             raise HandEyeError(f"the tf transforms loop through {frame!r}")
         seen.add(frame)
@@ -212,6 +213,9 @@ def _tf_chain(messages: list, moving: list = (), recording: str = "") -> HandEye
             chain.append((parent, frame, (stamps, np.array([by_stamp[k][1] for k in stamps]),
                                           np.array([by_stamp[k][2] for k in stamps]))))
         frame = parent
+    if base_frame is not None and frame != base_frame:
+        path = " -> ".join([cameras[0]] + [parent for parent, _, _ in chain])
+        raise HandEyeError(f"the base frame {base_frame!r} is not on the tf chain from the camera ({path})")
     if all(isinstance(samples, np.ndarray) for _, _, samples in chain):
         matrix = np.eye(4)
         for _, _, step in chain:
@@ -236,7 +240,7 @@ def _stamp_ns(stamp) -> int:
     return int(sec) * 1_000_000_000 + int(nsec)
 
 
-def _parse(data) -> HandEye:
+def _parse(data, base_frame: str | None = None) -> HandEye:
     """A :class:`HandEye` from a parsed file (see the module's docstring for the forms).
 
     Raises:
@@ -247,9 +251,9 @@ def _parse(data) -> HandEye:
     if data is None:
         raise ValueError("the file holds nothing")
     if isinstance(data, list) and data and all(isinstance(d, dict) and "transforms" in d for d in data):
-        return _tf_chain(data)  # several YAML documents, one per tf publisher
+        return _tf_chain(data, base_frame=base_frame)  # several YAML documents, one per tf publisher
     if isinstance(data, dict) and isinstance(data.get("transforms"), list):
-        return _tf_chain([data])
+        return _tf_chain([data], base_frame=base_frame)
     if isinstance(data, list) and any(isinstance(d, dict) for d in data):
         raise HandEyeError(f"{len(data)} YAML documents, not one calibration (only tf messages, as "
                            f"`ros2 topic echo /tf_static` prints them, may come several to a file)")
@@ -347,12 +351,18 @@ def _header_stamp(header) -> dict:
     return {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec}
 
 
-def read_hand_eye(path: str | Path) -> HandEye:
+def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
     """An eye-to-hand calibration from a file: ``.npy`` (a 4x4 or 3x4 ``[R|t]`` array),
     ``.yaml``/``.yml``/``.calib`` (easy_handeye, easy_handeye2, any of the JSON forms written
     as YAML, or echoed tf messages), a recording (its ``/tf_static``, the chain composed as for
     echoed tf), else JSON (a nested list, 4x4 or 3x4, ``{"matrix": ...}``, a transform, a
     TransformStamped, easy_handeye's dict).
+
+    Args:
+        path: the file or recording.
+        base_frame: for tf (echoed or recorded), the frame to compose the chain up to, instead
+            of the tree's root (``base_link`` where the tree goes on to ``odom`` and ``map``);
+            other forms are read as they are.
 
     Returns:
         The calibration, with the tf names of its frames when the file gives them.
@@ -368,7 +378,7 @@ def read_hand_eye(path: str | Path) -> HandEye:
         from apple_cli.inputkind import recording_name
 
         try:
-            return _checked(p, _tf_chain(*_recorded_tf(p), recording=recording_name(p)))
+            return _checked(p, _tf_chain(*_recorded_tf(p), recording=recording_name(p), base_frame=base_frame))
         except HandEyeError as exc:
             said = str(exc)
             raise type(exc)(said if said.startswith(f"{p}: ") else f"{p}: {said}") from None
@@ -389,9 +399,9 @@ def read_hand_eye(path: str | Path) -> HandEye:
                 raise ValueError(f"the array holds {m.dtype} values, not real numbers")
             calibration = HandEye(m)
         elif p.suffix.lower() in YAML_SUFFIXES:
-            calibration = _parse(_read_yaml(p))
+            calibration = _parse(_read_yaml(p), base_frame)
         else:
-            calibration = _parse(json.loads(p.read_text(encoding="utf-8-sig")))
+            calibration = _parse(json.loads(p.read_text(encoding="utf-8-sig")), base_frame)
         m = np.asarray(calibration.matrix, dtype=float)
         if m.shape == (3, 4):  # [R|t], as OpenCV's calibrateHandEye gives it: the row 0 0 0 1 is implied
             m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])
@@ -432,6 +442,19 @@ def _checked(p: Path, calibration: HandEye) -> HandEye:
         raise HandEyeError(f"{p}: the camera lies {shift:.4g} m from the robot base; the translation must be "
                            f"metres (is it in millimetres?)")
     return calibration
+
+
+def name_base_frame(calibration: HandEye, base_frame: str, path: str | Path) -> HandEye:
+    """``calibration`` with its base frame named ``base_frame``, for a file that names none.
+
+    Raises:
+        HandEyeError: the file (``path``) names another base frame.
+    """
+    import dataclasses
+
+    if calibration.base_frame not in (None, base_frame):
+        raise HandEyeError(f"{path}: the calibration is to {calibration.base_frame!r}, not {base_frame!r}")
+    return dataclasses.replace(calibration, base_frame=base_frame)
 
 
 def hand_eye_summary(path: str | Path) -> dict:

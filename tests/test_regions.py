@@ -978,6 +978,33 @@ def test_camera_to_base_from_echoed_tf_static(tmp_path):
         assert res.exit_code == 0, res.output
         poses.append(json.loads((tmp_path / f"o{k}" / "apple.pick.json").read_text())["base"])
     assert poses[1]["position"] == pytest.approx(poses[0]["position"], abs=1e-12)
+    # a mobile base: the tree goes on to odom and map; --base-frame stops the chain at the arm's base
+    world = [("map", "odom", [5.0, 2.0, 0.0], [0.0, 0.0, 0.0, 1.0]), ("odom", "base_link", [1.0, 0.0, 0.0],
+                                                                       [0.0, 0.0, h, h])]
+    (tmp_path / "mobile.yaml").write_text(_tf_yaml(world) + _tf_yaml(robot) + _tf_yaml(driver))
+    assert read_hand_eye(tmp_path / "mobile.yaml").base_frame == "map"
+    at_arm = read_hand_eye(tmp_path / "mobile.yaml", base_frame="base_link")
+    assert at_arm.base_frame == "base_link" and np.allclose(at_arm.matrix, want, atol=1e-12)
+    with pytest.raises(HandEyeError, match=r"the base frame 'world' is not on the tf chain from the camera "
+                                           r"\(camera_color_optical_frame -> camera_color_frame -> camera_link -> "
+                                           r"base_link -> odom -> map\)"):
+        read_hand_eye(tmp_path / "mobile.yaml", base_frame="world")
+    args = ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "o2"), "--camera-to-base"]
+    res = CliRunner().invoke(cli, args + [str(tmp_path / "mobile.yaml"), "--base-frame", "base_link"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "o2" / "apple.pick.json").read_text())
+    assert doc["base_frame"] == "base_link" and doc["base"]["position"] == pytest.approx(poses[0]["position"], abs=1e-12)
+    # a matrix names no frame: --base-frame names it; a file that names another is refused
+    assert CliRunner().invoke(cli, args + [str(tmp_path / "m.json"), "--base-frame", "base_link"]).exit_code == 0
+    assert json.loads((tmp_path / "o2" / "apple.pick.json").read_text())["base_frame"] == "base_link"
+    res = CliRunner().invoke(cli, args + [str(tmp_path / "one.yaml"), "--base-frame", "base_link"])
+    assert res.exit_code == 1 and "the base frame 'base_link' is not on the tf chain" in res.output
+    from conftest import DATA
+
+    res = CliRunner().invoke(cli, args + [str(DATA / "easy_handeye2_eye_on_base.calib"), "--base-frame", "base_link"])
+    assert res.exit_code == 1 and "the calibration is to 'panda_link0', not 'base_link'" in res.output
+    res = CliRunner().invoke(cli, args[:-1] + ["--base-frame", "base_link"])
+    assert res.exit_code == 2 and "give --camera-to-base" in res.output
     # what cannot say where the colour camera is, is refused in one line
     bad = {"driver_only_body.yaml": (_tf_yaml(robot), "no colour optical frame (child frames: camera_link)"),
            "two_cameras.yaml": (_tf_yaml(driver + [("camera_link", "cam2_color_optical_frame", [0, 0, 0],

@@ -4,15 +4,9 @@ from __future__ import annotations
 
 import click
 
-from apple_cli.cli.options import camera_to_base_option, warn
-from apple_cli.export import BASE_FRAME, CAMERA_FRAME, ExportError, export_mcap, require_frame_id
+from apple_cli.cli.options import camera_to_base_option, frame_name, warn
+from apple_cli.export import BASE_FRAME, CAMERA_FRAME, ExportError, export_mcap
 from apple_cli.handeye import read_hand_eye
-
-
-def _frame_name(ctx, param, value):
-    """A tf frame name (:func:`~apple_cli.export.require_frame_id`), else a usage error; None
-    when not given (the calibration's name, else the default, is used)."""
-    return None if value is None else require_frame_id(value, param.name.split("_")[0], click.BadParameter)
 
 
 @click.command("export-mcap", short_help="Write the results as one MCAP for Foxglove.")
@@ -20,20 +14,20 @@ def _frame_name(ctx, param, value):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="The .mcap file to write.")
 @camera_to_base_option
 @click.option("--no-images", is_flag=True, help="Leave the colour images out (smaller file).")
-@click.option("--camera-frame", default=None, metavar="FRAME", callback=_frame_name,
+@click.option("--camera-frame", default=None, metavar="FRAME", callback=frame_name,
               help=f"frame_id of the camera-frame messages (the colour optical frame's tf name) [default: the "
                    f"calibration's camera frame when it names one, else {CAMERA_FRAME}]")
-@click.option("--base-frame", default=None, metavar="FRAME", callback=_frame_name,
-              help=f"frame_id of the base-frame messages (e.g. base_link, world) [default: the calibration's "
-                   f"base frame when it names one, else (without --camera-to-base) the one the picks recorded, "
-                   f"else {BASE_FRAME}]")
+@click.option("--base-frame", default=None, metavar="FRAME", callback=frame_name,
+              help=f"frame_id of the base-frame messages (e.g. base_link, world); with tf as --camera-to-base, "
+                   f"the frame its chain is composed up to [default: the calibration's base frame when it names "
+                   f"one, else (without --camera-to-base) the one the picks recorded, else {BASE_FRAME}]")
 def command(outputs, output, camera_to_base, no_images, camera_frame, base_frame):
     """Write detect and regions output folders as one MCAP of ROS 2 CDR messages: colour image,
     labelled clouds (PointCloud2: x y z rgb radius label), pick poses (PoseStamped) and markers
     (MarkerArray: approach arrows, cup discs) per frame, in the camera's frame, and in the base's
     with --camera-to-base or for picks that regions put in it (with one /tf_static between the
     two frames when the transform is known)."""
-    hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
+    hand_eye = read_hand_eye(camera_to_base, base_frame) if camera_to_base else None
     if hand_eye is not None and hand_eye.moving is not None:
         raise ExportError(f"{camera_to_base}: its tf moves the camera, so no one transform carries every pick: "
                           f"give it to regions, and export the base poses regions writes (without --camera-to-base)")

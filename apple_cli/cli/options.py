@@ -112,6 +112,14 @@ def margin_options(f):
                              f"{NOISE_FLOOR:g}.")(f)
 
 
+def frame_name(ctx, param, value):
+    """A tf frame name option (:func:`~apple_cli.export.require_frame_id`), else a usage error;
+    None when not given."""
+    from apple_cli.export import require_frame_id
+
+    return None if value is None else require_frame_id(value, param.name.split("_")[0], click.BadParameter)
+
+
 def camera_to_base_option(f):
     """``--camera-to-base FILE``: an eye-to-hand calibration (:func:`apple_cli.handeye.read_hand_eye`),
     read by the command itself so that a bad file is bad data (exit 1), not a usage error."""

@@ -8,9 +8,10 @@ from pathlib import Path
 import click
 
 from apple_cli.batch import run_batch
-from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_options, finish_batch, margin_options,
-                                   output_dir_option, pick_margin_option, progress, tool_options, warn)
-from apple_cli.handeye import read_hand_eye
+from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_options, finish_batch, frame_name,
+                                   margin_options, output_dir_option, pick_margin_option, progress, tool_options,
+                                   warn)
+from apple_cli.handeye import name_base_frame, read_hand_eye
 from apple_cli.pipeline import (cloud_inputs, cloudless_detect_notes, frame_neighbours, regions_for_file,
                                 remove_stale_regions, write_regions_table)
 
@@ -24,13 +25,17 @@ from apple_cli.pipeline import (cloud_inputs, cloudless_detect_notes, frame_neig
 @margin_options
 @pick_margin_option
 @camera_to_base_option
+@click.option("--base-frame", default=None, metavar="FRAME", callback=frame_name,
+              help="The robot base frame: with tf as --camera-to-base (echoed, or a recording's), the frame to "
+                   "compose its chain up to, e.g. base_link where the tree goes on to odom and map [default: the "
+                   "tree's root]; else the name of a calibration's base frame that it does not name itself.")
 @click.option("--alternatives", default=0, show_default=True, type=click.IntRange(min=0), metavar="N",
               help="Also offer up to N further picks (each a cup radius from the picks before it), "
                    "for a planner that finds the first unreachable.")
 @tool_options
 @batch_options
 def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidence, noise_floor, pick_margin_mm,
-            camera_to_base, alternatives, tool_diameter_mm, tool_length_mm, jobs, dask, force):
+            camera_to_base, base_frame, alternatives, tool_diameter_mm, tool_length_mm, jobs, dask, force):
     """Label every point of each PLY or PCD cloud (or detect folder) and choose a pick pose.
 
     Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv.
@@ -39,7 +44,11 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
     for note in cloudless_detect_notes(inputs):
         warn(note)
     neighbours = frame_neighbours(files)
-    hand_eye = read_hand_eye(camera_to_base) if camera_to_base else None
+    if base_frame is not None and not camera_to_base:
+        raise click.UsageError("--base-frame names a frame of --camera-to-base's tf: give --camera-to-base")
+    hand_eye = read_hand_eye(camera_to_base, base_frame) if camera_to_base else None
+    if hand_eye is not None and base_frame is not None and hand_eye.form != "tf":
+        hand_eye = name_base_frame(hand_eye, base_frame, camera_to_base)
     work = partial(regions_for_file, out=Path(output), cup_curvature_mm=cup_curvature_mm,
                    cup_diameter_mm=cup_diameter_mm, method=method, force=force,
                    camera_to_base=hand_eye.matrix if hand_eye else None,
