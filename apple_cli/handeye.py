@@ -299,9 +299,11 @@ def camera_frame_problem(name: str) -> str | None:
 
 
 def _is_recording(path: Path) -> bool:
-    """Whether ``path`` is a recording (``.bag``, ``.mcap``, a rosbag2 folder or a folder of
-    one ``.mcap``), whose ``/tf_static`` may hold the camera's pose."""
-    if path.suffix.lower() in (".bag", ".mcap"):
+    """Whether ``path`` is a recording (``.bag``, ``.mcap``, a rosbag2 folder or its ``.db3``, or
+    a folder of one ``.mcap``), whose ``/tf_static`` may hold the camera's pose."""
+    from apple_cli.inputkind import RECORDING_SUFFIXES
+
+    if path.suffix.lower() in RECORDING_SUFFIXES:
         return path.is_file()
     return path.is_dir() and ((path / "metadata.yaml").is_file() or len(list(path.glob("*.mcap"))) == 1)
 

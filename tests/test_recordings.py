@@ -567,3 +567,14 @@ def test_a_ros2_humble_recording_reads_as_the_same_mcap(tmp_path):
     for name in sorted(p.name for p in (tmp_path / "from_mcap" / "clouds").iterdir()):
         clouds = [read_ply(tmp_path / out / "clouds" / name) for out in ("from_mcap", "from_db3")]
         assert np.array_equal(clouds[1].points, clouds[0].points) and np.array_equal(clouds[1].colors, clouds[0].colors)
+    # `ros2 bag record` killed before it wrote metadata.yaml: the folder says to pass its database,
+    # which reads as the whole recording did
+    (copy / "metadata.yaml").unlink()
+    res = CliRunner().invoke(cli, ["info", str(copy)])
+    assert res.exit_code == 1 and res.output.strip() == (
+        f"Error: {copy}: a rosbag2 folder without metadata.yaml (its recorder stopped before writing it): pass its "
+        f"database, {copy / 'scene_0001.db3'}, which reads without it")
+    res = CliRunner().invoke(cli, ["detect", str(copy / "scene_0001.db3"), "-o", str(tmp_path / "from_file"),
+                                   "--detector", "color"])
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "from_file" / "detections.csv").read_text().splitlines() == rows[0]  # named by its stem

@@ -136,6 +136,10 @@ def _folder_problem(path: Path) -> str:
     """Why a folder without ``metadata.yaml`` is no recording, naming the recordings it holds
     (a ``synth`` or capture folder given whole) and how to pass them."""
     held = recordings_in(path)
+    db3 = sorted(path.glob("*.db3"))
+    if len(db3) == 1 and not held:  # ros2 bag record killed before it wrote metadata.yaml
+        return (f"{path}: a rosbag2 folder without metadata.yaml (its recorder stopped before writing it): pass "
+                f"its database, {db3[0]}, which reads without it")
     if not held or stage_folders_in(path):
         # what else the toolkit writes or reads as folders, so the message names the command for it
         note = folder_kind_note(path, "not a recording")
