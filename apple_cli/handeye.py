@@ -85,6 +85,8 @@ class MovingCamera:
         Raises:
             HandEyeError: a moving transform recorded only before or only after ``stamp_ns``.
         """
+        from scipy.spatial.transform import Rotation, Slerp
+
         matrix = np.eye(4)
         for parent, child, samples in self.chain:
             if isinstance(samples, np.ndarray):
@@ -96,26 +98,15 @@ class MovingCamera:
                     raise HandEyeError(f"{self.recording}: no tf from {parent!r} to {child!r} at {stamp_ns} ns, "
                                        f"{gap:.1f} ms {'before' if stamp_ns < stamps[0] else 'after'} what was "
                                        f"recorded ({stamps[0]} to {stamps[-1]} ns)")
-                i = min(int(np.searchsorted(stamps, stamp_ns, side="right")) - 1, len(stamps) - 2)
-                f = 0.0 if len(stamps) == 1 else (stamp_ns - stamps[i]) / float(stamps[i + 1] - stamps[i])
-                t = ts[i] if len(stamps) == 1 else (1 - f) * ts[i] + f * ts[i + 1]
-                q = qs[i] if len(stamps) == 1 else _slerp(qs[i], qs[i + 1], f)
-                step = _matrix(t, q)
+                if len(stamps) == 1:
+                    step = _matrix(ts[0], qs[0])
+                else:
+                    i = min(int(np.searchsorted(stamps, stamp_ns, side="right")) - 1, len(stamps) - 2)
+                    f = (stamp_ns - stamps[i]) / float(stamps[i + 1] - stamps[i])
+                    q = Slerp([0.0, 1.0], Rotation.from_quat(qs[i:i + 2]))(f).as_quat()
+                    step = _matrix((1 - f) * ts[i] + f * ts[i + 1], q)
             matrix = step @ matrix
         return matrix
-
-
-def _slerp(q0: np.ndarray, q1: np.ndarray, f: float) -> np.ndarray:
-    """The unit quaternion a fraction ``f`` of the way from ``q0`` to ``q1``, the short way."""
-    dot = float(q0 @ q1)
-    if dot < 0:
-        q1, dot = -q1, -dot
-    if dot > 0.9995:  # nearly equal: the chord is the arc
-        q = (1 - f) * q0 + f * q1
-    else:
-        theta = np.arccos(dot)
-        q = (np.sin((1 - f) * theta) * q0 + np.sin(f * theta) * q1) / np.sin(theta)
-    return q / np.linalg.norm(q)
 
 
 def _translation_and_quaternion(data: dict) -> np.ndarray:
@@ -170,7 +161,8 @@ def _tf_chain(messages: list, moving: list = (), recording: str = "", base_frame
 
     Args:
         messages: the fixed transforms (``/tf_static``).
-        moving: transforms with their stamps (``/tf``, the arm's links), as the same documents.
+        moving: transforms with their stamps (``/tf``, the arm's links), as the same documents
+            with each header's ``stamp_ns``.
         recording: the name of the recording they come from (for a moving camera).
         base_frame: compose up to this frame of the chain (None: the tree's root).
 
@@ -191,7 +183,7 @@ def _tf_chain(messages: list, moving: list = (), recording: str = "", base_frame
                 child = _frame_name(stamped["child_frame_id"], "child")
                 if child in edges and edges[child][0] != parent:
                     raise HandEyeError(f"the tf frame {child!r} has two parents, {edges[child][0]!r} and {parent!r}")
-                stamp = _stamp_ns(stamped["header"]["stamp"]) if stamped_ones else None
+                stamp = int(stamped["header"]["stamp_ns"]) if stamped_ones else None
                 edges.setdefault(child, (parent, []))[1].append((stamp, *_vector_and_quaternion(stamped["transform"])))
     cameras = sorted(c for c in edges if camera_frame_problem(c) is None)
     if len(cameras) != 1:
@@ -231,13 +223,6 @@ def _matrix(t: np.ndarray, q: np.ndarray) -> np.ndarray:
     m = np.eye(4)
     m[:3, :3], m[:3, 3] = quaternion_to_rotation(q), t
     return m
-
-
-def _stamp_ns(stamp) -> int:
-    """A header stamp in ns (ROS 2's ``sec``/``nanosec`` or ROS 1's ``secs``/``nsecs``)."""
-    sec = stamp["sec"] if "sec" in stamp else stamp["secs"]
-    nsec = stamp["nanosec"] if "nanosec" in stamp else stamp["nsecs"]
-    return int(sec) * 1_000_000_000 + int(nsec)
 
 
 def _parse(data, base_frame: str | None = None) -> HandEye:
@@ -334,7 +319,8 @@ def _recorded_tf(path: Path) -> tuple[list[dict], list[dict]]:
         for conn, _, raw in reader.messages(connections=conns):
             msg = reader.deserialize(raw, conn.msgtype)
             (fixed if conn.topic.endswith("tf_static") else moving).append({"transforms": [
-                {"header": {"frame_id": t.header.frame_id, "stamp": _header_stamp(t.header)},
+                {"header": {"frame_id": t.header.frame_id,  # rosbags gives ROS 1 stamps ROS 2's names
+                            "stamp_ns": t.header.stamp.sec * 1_000_000_000 + t.header.stamp.nanosec},
                  "child_frame_id": t.child_frame_id,
                  "transform": {"translation": {k: getattr(t.transform.translation, k) for k in "xyz"},
                                "rotation": {k: getattr(t.transform.rotation, k) for k in "xyzw"}}}
@@ -346,11 +332,6 @@ def _recorded_tf(path: Path) -> tuple[list[dict], list[dict]]:
         raise HandEyeError(f"{path}: cannot read its tf ({one_line(exc) or type(exc).__name__})") from None
     finally:
         reader.close()
-
-
-def _header_stamp(header) -> dict:
-    """A deserialised header's stamp as the YAML form (ROS 2's names; rosbags gives ROS 1's so)."""
-    return {"sec": header.stamp.sec, "nanosec": header.stamp.nanosec}
 
 
 def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
