@@ -105,11 +105,12 @@ def pack_cloud(points: np.ndarray, colors: np.ndarray, radius: np.ndarray, label
     return buf.tobytes()
 
 
+def _time(ts, stamp_ns: int):
+    return ts.types["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9))
+
+
 def _header(ts, stamp_ns: int, frame_id: str):
-    T = ts.types
-    return T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 10**9),
-                                                                          nanosec=int(stamp_ns % 10**9)),
-                                    frame_id=frame_id)
+    return ts.types["std_msgs/msg/Header"](stamp=_time(ts, stamp_ns), frame_id=frame_id)
 
 
 def require_frame_id(name, what: str, error: type[Exception]) -> str:
@@ -175,7 +176,7 @@ def _annotations(ts, stamp_ns: int, boxes: list, picks: dict, intrinsics):
     where the colour camera sees it (``intrinsics``: its :class:`~apple_cli.camera.Intrinsics`,
     None for a photo)."""
     T = ts.types
-    time = T["builtin_interfaces/msg/Time"](sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9))
+    time = _time(ts, stamp_ns)
 
     def colour(rgb, a=1.0):
         return T["foxglove_msgs/msg/Color"](r=rgb[0], g=rgb[1], b=rgb[2], a=a)
@@ -416,7 +417,7 @@ def _colour_cameras(cameras: dict) -> dict:
     from apple_cli.camera import Intrinsics
 
     return {name: Intrinsics.from_dict(cam["color_intrinsics"]) for name, cam in cameras.items()
-            if isinstance(cam, dict) and isinstance(cam.get("color_intrinsics"), dict)}
+            if "color_intrinsics" in cam}  # read_camera_recordings checked them
 
 
 def _recorded_base(docs: dict) -> tuple[set, np.ndarray | None]:

@@ -208,12 +208,10 @@ def _tf_chain(messages: list, moving: list = (), recording: str = "", base_frame
     if base_frame is not None and frame != base_frame:
         path = " -> ".join([cameras[0]] + [parent for parent, _, _ in chain])
         raise HandEyeError(f"the base frame {base_frame!r} is not on the tf chain from the camera ({path})")
-    if all(isinstance(samples, np.ndarray) for _, _, samples in chain):
-        matrix = np.eye(4)
-        for _, _, step in chain:
-            matrix = step @ matrix
-        return HandEye(matrix, frame, cameras[0], "tf")
-    return HandEye(None, frame, cameras[0], "tf", MovingCamera(recording, tuple(chain)))
+    camera = MovingCamera(recording, tuple(chain))
+    if all(isinstance(samples, np.ndarray) for _, _, samples in chain):  # fixed: its pose at any stamp
+        return HandEye(camera.matrix_at(0), frame, cameras[0], "tf")
+    return HandEye(None, frame, cameras[0], "tf", camera)
 
 
 def _matrix(t: np.ndarray, q: np.ndarray) -> np.ndarray:
