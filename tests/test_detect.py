@@ -280,6 +280,40 @@ def test_depth_holes_inside_an_apple_keep_its_mask(synth_noisy):
     assert ((labels == 1) & want).sum() / ((labels == 1) | want).sum() > 0.9
 
 
+def pale_apple_among_leaves():
+    """A 240x320 photo: a pale, hardly saturated apple (radius 40 px at 160, 120) among
+    saturated green leaves, as in orchard photos; and the apple's pixels."""
+    import cv2
+
+    rng = np.random.default_rng(3)
+    hsv = np.stack([rng.integers(35, 55, (240, 320)), rng.integers(120, 230, (240, 320)),
+                    rng.integers(60, 200, (240, 320))], -1).astype(np.uint8)
+    hsv = cv2.GaussianBlur(hsv, (5, 5), 0)
+    yy, xx = np.mgrid[:240, :320]
+    apple = (xx - 160) ** 2 + (yy - 120) ** 2 <= 40 ** 2
+    n = int(apple.sum())
+    hsv[apple] = np.stack([rng.integers(15, 25, n), rng.integers(40, 70, n), rng.integers(200, 240, n)], 1)
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2RGB), apple
+
+
+def test_a_pale_apple_among_leaves_is_cut_by_colour_and_a_part_box_dropped():
+    import cv2
+
+    from apple_cli.detect.mask import verified_masks
+
+    photo, apple = pale_apple_among_leaves()
+    whole = [120, 80, 200, 160, 0.9]
+    part = [125, 90, 160, 150, 0.8]  # the left half of the same apple, as orchard detections give
+    # the box border is more saturated than the apple: before, the threshold kept neither box
+    boxes, labels = verified_masks(photo, np.array([whole, part], np.float32))
+    assert boxes.tolist() == [pytest.approx(whole)]
+    mask = labels == 1
+    assert (mask & apple).sum() / (mask | apple).sum() > 0.98
+    cv2.setRNGSeed(12345)  # GrabCut's k-means draws from OpenCV's generator: the masks must not
+    cv2.randu(np.zeros((50, 50)), 0, 1)  # depend on what drew from it before
+    assert np.array_equal(verified_masks(photo, np.array([whole, part], np.float32))[1], labels)
+
+
 def test_fusing_frames_lowers_depth_noise(tmp_path):
     from apple_cli.recordings import open_recording
     from apple_cli.synth import write_scene

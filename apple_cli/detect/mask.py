@@ -9,6 +9,7 @@ from apple_cli.detect.color import MIN_SATURATION
 
 MIN_HEIGHT_M = 0.006  # above the table plane: below this is table (noise is ~2 mm)
 MAX_HEIGHT_M = 0.20
+MIN_FILL = 0.35  # an apple's mask fills about pi/4 of its box; a box straddling two apples much less
 
 
 BOX_PAD_FRACTION = 0.06  # of the box size, on each side
@@ -36,8 +37,10 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     Inside each box: with ``height`` (metres above the table per colour pixel, NaN unknown),
     pixels ``MIN_HEIGHT_M``..``MAX_HEIGHT_M`` above the table; where depth is unknown (or for
     plain images) a saturation threshold above the box border's (the paper's threshold
-    segmentation). Pixels claimed by several boxes go to the box whose watershed on the colour
-    image, from its centre, reaches them (else the nearest centre). Each mask keeps its largest contour, opened (stems, thin
+    segmentation). In a plain image, a box that threshold leaves under ``MIN_FILL`` (pale apples
+    among saturated leaves) is cut by :func:`grabcut_foreground` instead. Pixels claimed by
+    several boxes go to the box whose watershed on the colour image, from its centre, reaches
+    them (else the nearest centre). Each mask keeps its largest contour, opened (stems, thin
     leaves) and hole-filled.
 
     Args:
@@ -48,24 +51,46 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     Returns:
         (H, W) uint8 labels, 0 background, k + 1 = box k (at most 254 boxes).
     """
+    return _labels(color, np.asarray(boxes, float)[:254], box_foregrounds(color, boxes, height))
+
+
+def box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None) -> list:
+    """Each box's foreground before boxes share pixels out (see :func:`masks_in_boxes`).
+
+    Returns:
+        Per box (at most 254), ``((x1, y1, x2, y2), fg)``: its :func:`mask_window` and a bool
+        mask of it, or None where the window is under 2 pixels wide or high.
+    """
+    import cv2
+
+    H, W = color.shape[:2]
+    out = []
+    for b in np.asarray(boxes, float)[:254]:
+        x1, y1, x2, y2 = window = mask_window(b, W, H)
+        fg = None
+        if x2 - x1 >= 2 and y2 - y1 >= 2:
+            sat = cv2.cvtColor(np.ascontiguousarray(color[y1:y2, x1:x2]), cv2.COLOR_RGB2HSV)[..., 1]
+            fg = _foreground(sat, None if height is None else height[y1:y2, x1:x2])
+            if height is None and _box_fill(fg, b, x1, y1) < MIN_FILL:
+                fg = grabcut_foreground(color, b, window)
+        out.append((window, fg))
+    return out
+
+
+def _labels(color: np.ndarray, boxes: np.ndarray, foregrounds: list) -> np.ndarray:
+    """The label image of :func:`masks_in_boxes` from the boxes' :func:`box_foregrounds`."""
     import cv2
 
     H, W = color.shape[:2]
     labels = np.zeros((H, W), np.uint8)
     if len(boxes) == 0:
         return labels
-    boxes = np.asarray(boxes, float)[:254]
     markers = np.zeros((H, W), np.int32)
     fg_all = np.zeros((H, W), bool)
     claims = np.zeros((H, W), np.int32)  # how many boxes hold a pixel
-    boxes_i = []
-    for k, b in enumerate(boxes):
-        x1, y1, x2, y2 = mask_window(b, W, H)
-        boxes_i.append((x1, y1, x2, y2))
-        if x2 - x1 < 2 or y2 - y1 < 2:
+    for k, ((x1, y1, x2, y2), fg) in enumerate(foregrounds):
+        if fg is None:
             continue
-        sat = cv2.cvtColor(np.ascontiguousarray(color[y1:y2, x1:x2]), cv2.COLOR_RGB2HSV)[..., 1]
-        fg = _foreground(sat, None if height is None else height[y1:y2, x1:x2])
         fg_all[y1:y2, x1:x2] |= fg
         claims[y1:y2, x1:x2] += 1
         # the marker: the middle of the box (a third of its size), where it is foreground
@@ -81,8 +106,8 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
         cv2.watershed(np.ascontiguousarray(color[..., ::-1]), ws)
         owner = np.where((ws >= 1) & (ws <= len(boxes)), ws, 0)
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))
-    for k, (x1, y1, x2, y2) in enumerate(boxes_i):
-        if x2 - x1 < 2 or y2 - y1 < 2:
+    for k, ((x1, y1, x2, y2), fg) in enumerate(foregrounds):
+        if fg is None:
             continue
         o, c = owner[y1:y2, x1:x2], claims[y1:y2, x1:x2]
         mine = (c == 1) | (o == k + 1)
@@ -113,6 +138,66 @@ def _foreground(sat: np.ndarray, height: np.ndarray | None) -> np.ndarray:
     return fg
 
 
+def _box_fill(fg: np.ndarray, box, x1: int, y1: int) -> float:
+    """The share of ``box`` (image pixels) that ``fg``, a mask of the pixels from ``x1, y1`` on,
+    covers."""
+    bx1, by1 = max(0, int(np.floor(box[0])) - x1), max(0, int(np.floor(box[1])) - y1)
+    inside = fg[by1:max(by1, int(np.ceil(box[3])) - y1), bx1:max(bx1, int(np.ceil(box[2])) - x1)]
+    return np.count_nonzero(inside) / max((box[2] - box[0]) * (box[3] - box[1]), 1.0)
+
+
+GRABCUT_CONTEXT = 0.5  # of the box size on each side: the background the colour models learn
+GRABCUT_SIDE_PX = 96  # the box's longer side is cut at this size (the masks' detail is not needed)
+GRABCUT_ITERATIONS = 5
+
+
+def grabcut_foreground(color: np.ndarray, box, window: tuple[int, int, int, int]) -> np.ndarray:
+    """The object in a box by colour alone: OpenCV's GrabCut started from the box (inside
+    probably object, around it background), on the box and ``GRABCUT_CONTEXT`` of its size
+    around it, cut down to ``GRABCUT_SIDE_PX``.
+
+    For plain images whose apples are no more saturated than what surrounds them (pale fruit
+    among leaves). A box that holds only part of an apple, or sits between two apples, finds the
+    same colours inside and around it and comes back (nearly) empty, so the mask check drops
+    it. OpenCV's random generator is seeded on every call: the masks do not depend on what ran
+    before.
+
+    Args:
+        color: (H, W, 3) uint8 RGB.
+        box: x1, y1, x2, y2 in pixels.
+        window: the pixels ``x1, y1, x2, y2`` the mask covers (:func:`mask_window`).
+
+    Returns:
+        (y2 - y1, x2 - x1) bool mask of the window.
+    """
+    import cv2
+
+    H, W = color.shape[:2]
+    wx1, wy1, wx2, wy2 = window
+    bw, bh = box[2] - box[0], box[3] - box[1]
+    cx1, cy1 = max(0, int(np.floor(box[0] - GRABCUT_CONTEXT * bw))), max(0, int(np.floor(box[1] - GRABCUT_CONTEXT * bh)))
+    cx2, cy2 = min(W, int(np.ceil(box[2] + GRABCUT_CONTEXT * bw))), min(H, int(np.ceil(box[3] + GRABCUT_CONTEXT * bh)))
+    cx1, cy1, cx2, cy2 = min(cx1, wx1), min(cy1, wy1), max(cx2, wx2), max(cy2, wy2)
+    scale = min(1.0, GRABCUT_SIDE_PX / max(bw, bh, 1.0))
+    crop = np.ascontiguousarray(color[cy1:cy2, cx1:cx2])  # its colour models care not for channel order
+    size = (max(1, round((cx2 - cx1) * scale)), max(1, round((cy2 - cy1) * scale)))
+    small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA) if scale < 1 else crop
+    x1, y1 = int((box[0] - cx1) * scale), int((box[1] - cy1) * scale)
+    x2, y2 = int(np.ceil((box[2] - cx1) * scale)), int(np.ceil((box[3] - cy1) * scale))
+    x1, y1, x2, y2 = max(0, x1), max(0, y1), min(small.shape[1], x2), min(small.shape[0], y2)
+    window_mask = np.zeros((wy2 - wy1, wx2 - wx1), bool)
+    if x2 - x1 < 2 or y2 - y1 < 2 or (x1 == 0 and y1 == 0 and x2 == small.shape[1] and y2 == small.shape[0]):
+        return window_mask  # no background around the box to learn from
+    mask = np.zeros(small.shape[:2], np.uint8)
+    cv2.setRNGSeed(0)
+    cv2.grabCut(small, mask, (x1, y1, x2 - x1, y2 - y1), np.zeros((1, 65)), np.zeros((1, 65)),
+                GRABCUT_ITERATIONS, cv2.GC_INIT_WITH_RECT)
+    fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
+    if scale < 1:
+        fg = cv2.resize(fg, (cx2 - cx1, cy2 - cy1), interpolation=cv2.INTER_NEAREST)
+    return fg[wy1 - cy1:wy2 - cy1, wx1 - cx1:wx2 - cx1].astype(bool)
+
+
 def _nearest(boxes: np.ndarray, k: int, x1: int, y1: int, x2: int, y2: int) -> np.ndarray:
     """Pixels of box k's window whose nearest box centre (in box-size units) is box k's."""
     yy, xx = np.mgrid[y1:y2, x1:x2]
@@ -122,8 +207,6 @@ def _nearest(boxes: np.ndarray, k: int, x1: int, y1: int, x2: int, y2: int) -> n
     return d.argmin(-1) == k
 
 
-MIN_FILL = 0.35  # an apple's mask fills about pi/4 of its box; a box straddling two apples much less
-
 
 def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None):
     """:func:`masks_in_boxes`, then boxes whose mask fills less than ``MIN_FILL`` of them
@@ -132,16 +215,14 @@ def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     Returns:
         ``(boxes kept, labels)``.
     """
-    boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)
-    labels = masks_in_boxes(color, boxes, height)
+    boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)[:254]
+    foregrounds = box_foregrounds(color, boxes, height)
+    labels = _labels(color, boxes.astype(float), foregrounds)
     if not len(boxes):
         return boxes, labels
-    area = np.maximum((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]), 1.0)
-    inside = np.zeros(len(boxes))
-    for k, b in enumerate(boxes):  # the mask's share of the box itself (masks may grow past it)
-        x1, y1 = max(0, int(np.floor(b[0]))), max(0, int(np.floor(b[1])))
-        inside[k] = np.count_nonzero(labels[y1:max(y1, int(np.ceil(b[3]))), x1:max(x1, int(np.ceil(b[2])))] == k + 1)
-    keep = inside / area >= MIN_FILL
+    # the mask's share of the box itself (masks may grow past it)
+    keep = np.array([_box_fill(labels == k + 1, b, 0, 0) >= MIN_FILL for k, b in enumerate(boxes)])
     if keep.all():
         return boxes, labels
-    return boxes[keep], masks_in_boxes(color, boxes[keep], height)
+    kept = [f for f, k in zip(foregrounds, keep) if k]
+    return boxes[keep], _labels(color, boxes[keep].astype(float), kept)

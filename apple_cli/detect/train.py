@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_cfg_text, read_darknet_weights
+from apple_cli.detect.mask import verified_masks
 from apple_cli.detect.stage import net_size_problem
 from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
                                    save_safetensors, xywh_to_xyxy)
@@ -732,7 +733,8 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
                       distractor_prefix: str = "TB_manual") -> dict:
     """Recall of hand-boxed apples in a photo with a Supervisely annotation
     (:func:`supervisely_annotation`), and how many distractor boxes (e.g. tennis balls) a
-    detection covers at IoU >= 0.5.
+    detection covers at IoU >= 0.5: of the detector's boxes, and of those ``detect`` keeps
+    (whose mask fills them, :func:`~apple_cli.detect.mask.verified_masks`).
 
     Args:
         detector: a :class:`~apple_cli.detect.yolo.YoloDetector`.
@@ -741,8 +743,9 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
         distractor_prefix: the start of the distractors' class titles.
 
     Returns:
-        ``{"image", "apples", "apples_found", "distractors", "distractors_called_apple",
-        "detections", "img", "conf"}``.
+        ``{"image", "apples", "apples_found", "apples_kept", "distractors",
+        "distractors_called_apple", "distractors_kept", "detections", "detections_kept", "img",
+        "conf"}``.
 
     Raises:
         TrainError: not a photo, unreadable image or annotation, or an annotation drawn on an
@@ -762,13 +765,14 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
 
     apples, distractors = boxes(lambda c: c == truth_class), boxes(lambda c: c.startswith(distractor_prefix))
     det = detector.detect([im])[0]
-    found = torch.from_numpy(det[:, :4]).double()
+    kept, _ = verified_masks(im, det)
 
-    def covered(t):
-        if not len(t) or not len(found):
+    def covered(t, boxes):
+        if not len(t) or not len(boxes):
             return 0
-        return int((box_iou(t, found).max(1).values >= 0.5).sum())
+        return int((box_iou(t, torch.from_numpy(boxes[:, :4]).double()).max(1).values >= 0.5).sum())
 
-    return {"image": str(image), "apples": len(apples), "apples_found": covered(apples),
-            "distractors": len(distractors), "distractors_called_apple": covered(distractors),
-            "detections": len(det), "img": detector.img_size, "conf": detector.conf}
+    return {"image": str(image), "apples": len(apples), "apples_found": covered(apples, det),
+            "apples_kept": covered(apples, kept), "distractors": len(distractors),
+            "distractors_called_apple": covered(distractors, det), "distractors_kept": covered(distractors, kept),
+            "detections": len(det), "detections_kept": len(kept), "img": detector.img_size, "conf": detector.conf}
