@@ -299,8 +299,11 @@ def pale_apple_among_leaves():
 def test_a_pale_apple_among_leaves_is_cut_by_colour_and_a_part_box_dropped():
     import cv2
 
-    from apple_cli.detect.mask import verified_masks
+    from apple_cli.detect.mask import part_boxes, verified_masks
 
+    # a box inside a larger one is a part of its apple; overlapping boxes of touching apples are not
+    assert part_boxes(np.array([[0, 0, 10, 10], [8, 0, 18, 10], [2, 2, 6, 6], [1, 0, 10.5, 10]])).tolist() == \
+        [False, False, True, True]
     photo, apple = pale_apple_among_leaves()
     whole = [120, 80, 200, 160, 0.9]
     part = [125, 90, 160, 150, 0.8]  # the left half of the same apple, as orchard detections give

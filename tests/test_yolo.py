@@ -339,9 +339,10 @@ def test_real_orchard_photo_as_in_the_model_card():
     assert (coco["apples_found"], coco["distractors_called_apple"]) == (4, 0)
     coco = evaluate_on_photo(YoloDetector(*coco_tiny_files(), img_size=1280), photo)
     assert (coco["apples_found"], coco["distractors_called_apple"]) == (6, 1)
-    # detect keeps 4 of those apples and drops the tennis ball and the boxes on parts of apples
-    # (before, its masks by saturation, made for a belt, kept no box among the leaves)
-    assert (coco["apples_kept"], coco["distractors_kept"], coco["detections"], coco["detections_kept"]) == (4, 0, 18, 5)
+    # detect keeps all 6 of those apples and drops the tennis ball and the boxes on parts of
+    # apples (before, its masks by saturation, made for a belt, kept no box among the leaves;
+    # GrabCut alone, without the second try beside other boxes, kept 4)
+    assert (coco["apples_kept"], coco["distractors_kept"], coco["detections"], coco["detections_kept"]) == (6, 0, 18, 7)
 
 
 def test_training_reads_synth_recordings(tmp_path):

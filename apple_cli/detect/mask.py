@@ -65,7 +65,8 @@ def box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | N
 
     H, W = color.shape[:2]
     out = []
-    for b in np.asarray(boxes, float)[:254]:
+    boxes = np.asarray(boxes, float)[:254]
+    for k, b in enumerate(boxes):
         x1, y1, x2, y2 = window = mask_window(b, W, H)
         fg = None
         if x2 - x1 >= 2 and y2 - y1 >= 2:
@@ -73,6 +74,8 @@ def box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | N
             fg = _foreground(sat, None if height is None else height[y1:y2, x1:x2])
             if height is None and _box_fill(fg, b, x1, y1) < MIN_FILL:
                 fg = grabcut_foreground(color, b, window)
+                if _box_fill(fg, b, x1, y1) < MIN_FILL and len(boxes) > 1:
+                    fg = grabcut_foreground(color, b, window, np.delete(boxes, k, 0))
         out.append((window, fg))
     return out
 
@@ -151,21 +154,25 @@ GRABCUT_SIDE_PX = 96  # the box's longer side is cut at this size (the masks' de
 GRABCUT_ITERATIONS = 5
 
 
-def grabcut_foreground(color: np.ndarray, box, window: tuple[int, int, int, int]) -> np.ndarray:
+def grabcut_foreground(color: np.ndarray, box, window: tuple[int, int, int, int], others=()) -> np.ndarray:
     """The object in a box by colour alone: OpenCV's GrabCut started from the box (inside
     probably object, around it background), on the box and ``GRABCUT_CONTEXT`` of its size
     around it, cut down to ``GRABCUT_SIDE_PX``.
 
     For plain images whose apples are no more saturated than what surrounds them (pale fruit
-    among leaves). A box that holds only part of an apple, or sits between two apples, finds the
-    same colours inside and around it and comes back (nearly) empty, so the mask check drops
-    it. OpenCV's random generator is seeded on every call: the masks do not depend on what ran
-    before.
+    among leaves). Without ``others``, a box that holds only part of an apple, or sits between
+    two apples, finds the same colours inside and around it and comes back (nearly) empty, so
+    the mask check drops it; so does a whole apple beside another one, which ``others`` then
+    rescues. OpenCV's random generator is seeded on every call: the masks do not depend on what
+    ran before.
 
     Args:
         color: (H, W, 3) uint8 RGB.
         box: x1, y1, x2, y2 in pixels.
         window: the pixels ``x1, y1, x2, y2`` the mask covers (:func:`mask_window`).
+        others: boxes (x1, y1, x2, y2, ...) whose pixels around this one start as probably
+            object too, not background (a neighbouring apple's colours would otherwise teach
+            the background model the apple's).
 
     Returns:
         (y2 - y1, x2 - x1) bool mask of the window.
@@ -182,16 +189,22 @@ def grabcut_foreground(color: np.ndarray, box, window: tuple[int, int, int, int]
     crop = np.ascontiguousarray(color[cy1:cy2, cx1:cx2])  # its colour models care not for channel order
     size = (max(1, round((cx2 - cx1) * scale)), max(1, round((cy2 - cy1) * scale)))
     small = cv2.resize(crop, size, interpolation=cv2.INTER_AREA) if scale < 1 else crop
-    x1, y1 = int((box[0] - cx1) * scale), int((box[1] - cy1) * scale)
-    x2, y2 = int(np.ceil((box[2] - cx1) * scale)), int(np.ceil((box[3] - cy1) * scale))
-    x1, y1, x2, y2 = max(0, x1), max(0, y1), min(small.shape[1], x2), min(small.shape[0], y2)
-    window_mask = np.zeros((wy2 - wy1, wx2 - wx1), bool)
-    if x2 - x1 < 2 or y2 - y1 < 2 or (x1 == 0 and y1 == 0 and x2 == small.shape[1] and y2 == small.shape[0]):
-        return window_mask  # no background around the box to learn from
-    mask = np.zeros(small.shape[:2], np.uint8)
+
+    def cut(b):  # a box in the small crop's pixels, clipped to it
+        return (max(0, int((b[0] - cx1) * scale)), max(0, int((b[1] - cy1) * scale)),
+                min(small.shape[1], int(np.ceil((b[2] - cx1) * scale))),
+                min(small.shape[0], int(np.ceil((b[3] - cy1) * scale))))
+
+    mask = np.full(small.shape[:2], cv2.GC_BGD, np.uint8)
+    for other in others:
+        ox1, oy1, ox2, oy2 = cut(other)
+        mask[oy1:oy2, ox1:ox2] = cv2.GC_PR_FGD
+    x1, y1, x2, y2 = cut(box)
+    mask[y1:y2, x1:x2] = cv2.GC_PR_FGD
+    if x2 - x1 < 2 or y2 - y1 < 2 or not (mask == cv2.GC_BGD).any():
+        return np.zeros((wy2 - wy1, wx2 - wx1), bool)  # no background around the box to learn from
     cv2.setRNGSeed(0)
-    cv2.grabCut(small, mask, (x1, y1, x2 - x1, y2 - y1), np.zeros((1, 65)), np.zeros((1, 65)),
-                GRABCUT_ITERATIONS, cv2.GC_INIT_WITH_RECT)
+    cv2.grabCut(small, mask, None, np.zeros((1, 65)), np.zeros((1, 65)), GRABCUT_ITERATIONS, cv2.GC_INIT_WITH_MASK)
     fg = ((mask == cv2.GC_FGD) | (mask == cv2.GC_PR_FGD)).astype(np.uint8)
     if scale < 1:
         fg = cv2.resize(fg, (cx2 - cx1, cy2 - cy1), interpolation=cv2.INTER_NEAREST)
@@ -207,15 +220,38 @@ def _nearest(boxes: np.ndarray, k: int, x1: int, y1: int, x2: int, y2: int) -> n
     return d.argmin(-1) == k
 
 
+PART_SHARE = 0.9  # of a box inside a larger one: a box on part of an apple another box holds
+
+
+def part_boxes(boxes: np.ndarray) -> np.ndarray:
+    """Which boxes lie (``PART_SHARE`` of their area or more) inside a larger box: detectors box
+    part of an apple beside the whole of it, and NMS keeps both when the part is small. Apples
+    of a batch are of a size, so a whole apple never fits inside another's box.
+
+    Args:
+        boxes: (K, >= 4) x1 y1 x2 y2.
+
+    Returns:
+        (K,) bool.
+    """
+    b = np.asarray(boxes, float)[:, :4]
+    area = (b[:, 2] - b[:, 0]) * (b[:, 3] - b[:, 1])
+    iw = np.clip(np.minimum(b[:, None, 2], b[None, :, 2]) - np.maximum(b[:, None, 0], b[None, :, 0]), 0, None)
+    ih = np.clip(np.minimum(b[:, None, 3], b[None, :, 3]) - np.maximum(b[:, None, 1], b[None, :, 1]), 0, None)
+    inside = iw * ih >= PART_SHARE * np.maximum(area[:, None], 1e-9)  # [i, j]: box i inside box j
+    return (inside & (area[None, :] > area[:, None])).any(1)
+
 
 def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None):
-    """:func:`masks_in_boxes`, then boxes whose mask fills less than ``MIN_FILL`` of them
-    (spurious boxes between touching apples, shadows) dropped and the masks redone without them.
+    """:func:`masks_in_boxes` of the boxes that are not :func:`part_boxes`, then boxes whose
+    mask fills less than ``MIN_FILL`` of them (spurious boxes between touching apples, shadows)
+    dropped and the masks redone without them.
 
     Returns:
         ``(boxes kept, labels)``.
     """
-    boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)[:254]
+    boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)
+    boxes = boxes[~part_boxes(boxes)][:254] if len(boxes) else boxes
     foregrounds = box_foregrounds(color, boxes, height)
     labels = _labels(color, boxes.astype(float), foregrounds)
     if not len(boxes):
