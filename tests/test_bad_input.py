@@ -370,6 +370,15 @@ def test_the_command_list_describes_every_command_in_full():
     described = dict(line.split(None, 1) for line in listing.splitlines())
     assert list(described) == list(COMMANDS)
     assert all(not text.endswith("...") and text.endswith(".") for text in described.values()), described
+    # and each command's --help says what every option does (before: detect's depth limits and
+    # train-detector's --epochs, --batch and --lr showed a default alone)
+    import click
+
+    ctx = click.Context(cli)
+    bare = [(name, p.opts[0]) for name in COMMANDS for p in cli.get_command(ctx, name).params
+            if isinstance(p, click.Option) and not p.help]
+    assert bare == []
+
 
 def test_reruns_are_byte_identical(tmp_path):
     import shutil

@@ -44,8 +44,10 @@ def _unused_on_images(inputs) -> str | None:
 @click.option("--fuse", default=1, show_default=True, type=click.IntRange(min=1),
               help="Static scenes: fuse N consecutive frames (per-pixel median depth); a frame in which the "
                    "scene moved against the group's first is left out, with a warning.")
-@click.option("--min-depth-mm", default=100.0, show_default=True, type=FiniteFloatRange(min=0))
-@click.option("--max-depth-mm", default=3000.0, show_default=True, type=FiniteFloatRange(min=0))
+@click.option("--min-depth-mm", default=100.0, show_default=True, type=FiniteFloatRange(min=0),
+              help="Cloud points with a depth (z) under this are dropped.")
+@click.option("--max-depth-mm", default=3000.0, show_default=True, type=FiniteFloatRange(min=0),
+              help="Cloud points with a depth (z) over this are dropped.")
 @topic_options
 @batch_options
 def command(inputs, output, detector, cfg, weights, conf, class_id, img_size, frames, every, fuse, min_depth_mm,

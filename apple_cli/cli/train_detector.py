@@ -17,11 +17,13 @@ from apple_cli.detect.train import MAX_SEED, train_detector
               help="Darknet cfg of the architecture (default weights/yolov3-tiny.cfg), made one-class.")
 @click.option("--init", default="coco-tiny", show_default=True,
               help="coco-tiny (official COCO weights), none (random) or a model file.")
-@click.option("--epochs", default=12, show_default=True, type=click.IntRange(min=1))
+@click.option("--epochs", default=12, show_default=True, type=click.IntRange(min=1),
+              help="Passes over the training images.")
 @click.option("--img", default=320, show_default=True, type=click.IntRange(min=32), callback=net_size,
               help="Net input size (x32).")
-@click.option("--batch", default=16, show_default=True, type=click.IntRange(min=1))
-@click.option("--lr", default=1e-3, show_default=True, type=FiniteFloatRange(min=0, min_open=True))
+@click.option("--batch", default=16, show_default=True, type=click.IntRange(min=1), help="Images per step.")
+@click.option("--lr", default=1e-3, show_default=True, type=FiniteFloatRange(min=0, min_open=True),
+              help="Peak learning rate (Adam; one epoch of warm-up, then cosine decay).")
 @click.option("--anchors", default="auto", show_default=True, type=click.Choice(["auto", "cfg"]),
               help="auto: k-means (1 - IoU) on the training boxes; cfg: keep the cfg's.")
 @click.option("--freeze", default=None, type=click.IntRange(min=0),
