@@ -215,12 +215,23 @@ def summarise(outputs: StageOutputs) -> list[dict]:
                          "diameter_mm_min": round(float(np.min(sizes)), 2) if sizes else None,
                          "diameter_mm_max": round(float(np.max(sizes)), 2) if sizes else None,
                          **_pick_columns(clouds, picks)})
-    # clouds labelled from files of their own (PLY/PCD, no detect output given): one row per
-    # regions folder, with what the regions stage knows
+    # clouds labelled without their detect output: one row per recording the clouds name (their
+    # PLY's source), with what the regions stage knows, and one per regions folder for clouds
+    # that name none (PLY/PCD files from elsewhere)
+    alone: dict[tuple[Path, str], list[str]] = {}
+    for cloud, reg in source.items():
+        if cloud not in seen:
+            alone.setdefault((reg, picks[cloud].get("recording") or ""), []).append(cloud)
+    folders_of: dict[str, int] = {}
+    for _, name in alone:
+        folders_of[name] = folders_of.get(name, 0) + 1
     for reg in outputs.regions:
-        clouds = [c for c, r in source.items() if r == reg and c not in seen]
-        if clouds:
-            rows.append({"recording": f"{reg} (regions only)", "frames": None, "apples": None,
+        named = [(name, clouds) for (r, name), clouds in alone.items() if r == reg]
+        for name, clouds in sorted(named, key=lambda item: item[0] == ""):  # in their first cloud's order
+            label = f"{name} (regions only)" if name else f"{reg} (regions only)"
+            if name and folders_of[name] > 1:
+                label = f"{name} (regions only, {reg})"
+            rows.append({"recording": label, "frames": None, "apples": None,
                          "apples_per_frame": None, "diameter_mm_mean": None, "diameter_mm_min": None,
                          "diameter_mm_max": None, **_pick_columns(clouds, picks)})
     return rows

@@ -1216,7 +1216,7 @@ def test_regions_of_another_detect_output_are_said(stage_outputs, tmp_path):
                                  str(tmp_path / "y.mcap")])
     assert r.exit_code == 0 and r.stderr == "" and f"/apple_suction/picks: {n}" in r.stdout, r.output
     r = CliRunner().invoke(cli, ["report", str(other), str(regions), "-o", str(tmp_path / "rep"), "--no-figures"])
-    assert r.exit_code == 0 and "1 regions-only folder(s)" in r.stdout, r.output
+    assert r.exit_code == 0 and "1 regions-only row(s)" in r.stdout, r.output
     recording = json.loads((regions / f"{first}.pick.json").read_text())["source"]["recording"]
     assert (f"- {n} cloud(s) cut by detect from recordings that no detect output given holds, {recording} ({n}): "
             "counted as regions only (give the detect folder they were cut from)") in \

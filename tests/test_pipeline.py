@@ -588,28 +588,50 @@ def test_report_numbers_match_the_stages(chain, tmp_path):
 
 
 def test_report_summarises_clouds_labelled_without_their_detect_output(chain, tmp_path):
-    # the chain's clouds copied out and labelled on their own (as PLY files from elsewhere)
+    # the chain's clouds copied out and labelled on their own, and a PLY from elsewhere (no source)
+    from apple_cli.ply import PointCloud, read_ply, write_ply
+
     src = tmp_path / "mine"
     src.mkdir()
     for ply in sorted((chain / "detect" / "clouds").glob("*.ply"))[:3]:
         shutil.copy(ply, src / ply.name.replace("_f", "_own_f"))
+    write_ply(src / "from_elsewhere.ply", PointCloud(read_ply(ply).points))
     r = CliRunner().invoke(cli, ["regions", str(src), "-o", str(tmp_path / "reg")])
     assert r.exit_code == 0, r.output
+    mine = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    names = list(dict.fromkeys(m["recording"] for m in mine if m["recording"]))
+    assert len(names) == 2  # the copies come from both sample scenes
     r = CliRunner().invoke(cli, ["report", str(chain / "detect"), str(chain / "regions"), str(tmp_path / "reg"),
                                  "-o", str(tmp_path / "rep"), "--no-figures"])
-    assert r.exit_code == 0 and "recording(s), 1 regions-only folder(s)" in r.output, r.output
+    assert r.exit_code == 0 and "recording(s), 3 regions-only row(s)" in r.output, r.output
     rows = list(csv.DictReader(open(tmp_path / "rep" / "summary.csv")))
     alone = [row for row in rows if row["recording"].endswith("(regions only)")]
-    mine = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
-    assert len(alone) == 1 and alone[0]["recording"] == f"{tmp_path / 'reg'} (regions only)"
-    assert alone[0]["apples"] == "" and int(alone[0]["clouds"]) == 3
-    assert int(alone[0]["picks_ok"]) == sum(m["status"] == "ok" for m in mine)
-    assert float(alone[0]["suitable_fraction_mean"]) == pytest.approx(
-        np.mean([float(m["suitable_fraction"]) for m in mine]), abs=1e-4)
+    # one row per recording the clouds came from (before: one per regions folder), and the
+    # folder's for the cloud that names none
+    assert [row["recording"] for row in alone] == [f"{n} (regions only)" for n in names] + \
+        [f"{tmp_path / 'reg'} (regions only)"]
+    for row, name in zip(alone, names + [""]):
+        clouds = [m for m in mine if m["recording"] == name]
+        assert row["apples"] == "" and int(row["clouds"]) == len(clouds)
+        assert int(row["picks_ok"]) == sum(m["status"] == "ok" for m in clouds)
+        assert float(row["suitable_fraction_mean"]) == pytest.approx(
+            np.mean([float(m["suitable_fraction"]) for m in clouds]), abs=1e-4)
     md = (tmp_path / "rep" / "summary.md").read_text()
     recordings = [row for row in rows if row not in alone]
     assert md.splitlines()[2].startswith(f"{len(recordings)} recording(s), "
                                          f"{sum(int(row['apples']) for row in recordings)} detection(s)")
+    # one recording's clouds in two regions folders: each row says which folder it counts
+    for ply in src.glob("*_own_*.ply"):
+        ply.rename(ply.with_name(ply.name.replace("_own_", "_again_")))
+    (src / "from_elsewhere.ply").unlink()
+    r = CliRunner().invoke(cli, ["regions", str(src), "-o", str(tmp_path / "reg2")])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["report", str(tmp_path / "reg"), str(tmp_path / "reg2"), "-o", str(tmp_path / "rep2"),
+                                 "--no-figures"])
+    assert r.exit_code == 0, r.output
+    assert [row["recording"] for row in csv.DictReader(open(tmp_path / "rep2" / "summary.csv"))] == \
+        [f"{n} (regions only, {tmp_path / 'reg'})" for n in names] + [f"{tmp_path / 'reg'} (regions only)"] + \
+        [f"{n} (regions only, {tmp_path / 'reg2'})" for n in names]
 
 
 def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
@@ -641,11 +663,15 @@ def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
     # a stage's file: its folder
     assert info(chain / "detect" / "camera.json").splitlines()[1] == f"  2 recording(s), {len(det)} detection(s), " \
         f"{len(reg)} cloud(s)."
+    def alone(name):
+        mine = [r for r in reg if r["recording"] == name]
+        return (f"  {name} (regions only): {len(mine)} cloud(s), {len(mine)} labelled: "
+                f"{sum(r['status'] == 'ok' for r in mine)} pick(s) ok "
+                f"({sum(r['full_clearance'] == '1' for r in mine)} with full clearance); suitable fraction "
+                f"{np.mean([float(r['suitable_fraction']) for r in mine]):.2f} (mean)")
+
     assert info(chain / "regions" / "regions.csv").splitlines()[1:] == [
-        f"  {len(reg)} cloud(s), {ok} pick(s) ok.",
-        f"  {chain / 'regions'} (regions only): {len(reg)} cloud(s), {len(reg)} labelled: {ok} pick(s) ok "
-        f"({sum(r['full_clearance'] == '1' for r in reg)} with full clearance); suitable fraction "
-        f"{np.mean([float(r['suitable_fraction']) for r in reg]):.2f} (mean)"]
+        f"  {len(reg)} cloud(s), {ok} pick(s) ok.", alone("scene_0000"), alone("scene_0001")]
     doc = json.loads(info("--json", chain / "detect"))
     assert doc["stages"] == {"detect": [str(chain / "detect")]}
     assert [row["apples"] for row in doc["rows"]] == [sum(d["recording"] == n for d in det)

@@ -20,5 +20,5 @@ def command(outputs, output, no_figures):
     res = write_report(outputs, output, figures=not no_figures, log=warn)
     recordings = sum(r["apples"] is not None for r in res["rows"])
     alone = len(res["rows"]) - recordings
-    click.echo(f"{recordings} recording(s){f', {alone} regions-only folder(s)' if alone else ''}, "
+    click.echo(f"{recordings} recording(s){f', {alone} regions-only row(s)' if alone else ''}, "
                f"{len(res['figures'])} figure(s) -> {output}")
