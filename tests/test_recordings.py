@@ -578,3 +578,67 @@ def test_a_ros2_humble_recording_reads_as_the_same_mcap(tmp_path):
                                    "--detector", "color"])
     assert res.exit_code == 0, res.output
     assert (tmp_path / "from_file" / "detections.csv").read_text().splitlines() == rows[0]  # named by its stem
+
+
+def _with_imu_streams(src: Path, dst: Path, rate_hz: int = 200) -> Path:
+    """A copy of a librealsense bag with a D435i's motion streams added, as realsense-viewer
+    records them: sensor_2's Accel_0 and Gyro_0, each a StreamInfo, an ImuIntrinsic (a
+    realsense_msgs type whose definition the bag stores) and sensor_msgs/Imu at ``rate_hz``
+    interleaved with the images."""
+    from rosbags.rosbag1 import Reader, Writer
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    from apple_cli.recordings.realsense_bag import STREAM_INFO_MSG, header_msg
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    ts.register(get_types_from_msg(STREAM_INFO_MSG, "realsense_msgs/msg/StreamInfo"))
+    ts.register(get_types_from_msg("float32[12] data\nfloat32[3] noise_variances\nfloat32[3] bias_variances\n",
+                                   "realsense_msgs/msg/ImuIntrinsic"))
+    T = ts.types
+    with Reader(src) as r:
+        out = [(t, c.topic, c.msgtype, raw) for c, t, raw in r.messages()]
+    end = max(t for t, *_ in out)
+    vec = T["geometry_msgs/msg/Vector3"]
+    for stream in ("Accel_0", "Gyro_0"):
+        base = f"/device_0/sensor_2/{stream}"
+        info = T["realsense_msgs/msg/StreamInfo"](fps=rate_hz, encoding="MOTION_XYZ32F", is_recommended=True)
+        intrinsic = T["realsense_msgs/msg/ImuIntrinsic"](data=np.zeros(12, np.float32), noise_variances=np.zeros(3, np.float32),
+                                                         bias_variances=np.zeros(3, np.float32))
+        out += [(1, f"{base}/info", "realsense_msgs/msg/StreamInfo", ts.serialize_ros1(info, info.__msgtype__)),
+                (1, f"{base}/imu_intrinsic", "realsense_msgs/msg/ImuIntrinsic",
+                 ts.serialize_ros1(intrinsic, intrinsic.__msgtype__))]
+        for seq, t in enumerate(range(1, end + 1, 1_000_000_000 // rate_hz)):
+            imu = T["sensor_msgs/msg/Imu"](
+                header=header_msg(ts, t, "0", False, seq), orientation=T["geometry_msgs/msg/Quaternion"](x=0, y=0, z=0, w=1),
+                orientation_covariance=np.zeros(9), angular_velocity=vec(x=0, y=0, z=0),
+                angular_velocity_covariance=np.zeros(9), linear_acceleration=vec(x=0, y=-9.8, z=0),
+                linear_acceleration_covariance=np.zeros(9))
+            out.append((t, f"{base}/imu/data", "sensor_msgs/msg/Imu", ts.serialize_ros1(imu, imu.__msgtype__)))
+    writer = Writer(dst)
+    writer.set_compression(Writer.CompressionFormat.LZ4)
+    with writer:
+        conns = {}
+        for t, topic, msgtype, raw in sorted(out, key=lambda m: m[0]):
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=ts)
+            writer.write(conns[topic], t, raw)
+    return dst
+
+
+def test_a_d435i_recording_reads_as_its_d435_streams_and_says_what_else_it_holds(tmp_path):
+    # a D435i recorded with realsense-viewer holds the IMU's Accel and Gyro streams beside the
+    # images: they are left alone, and info names them (before: not a word of them)
+    src = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0000.bag"
+    imu = _with_imu_streams(src, tmp_path / "scene_0000.bag")
+    out = CliRunner().invoke(cli, ["info", str(imu)]).output.splitlines()
+    assert out[-1] == ("  also recorded, not read: /device_0/sensor_2/Accel_0/imu/data (Imu, 7), "
+                       "/device_0/sensor_2/Gyro_0/imu/data (Imu, 7)"), out  # the sample's 33 ms at 200 Hz
+    docs = [json.loads(CliRunner().invoke(cli, ["info", "--json", str(p)]).output) for p in (src, imu)]
+    assert docs[0]["other_sensors"] == [] and [o["type"] for o in docs[1]["other_sensors"]] == ["sensor_msgs/msg/Imu"] * 2
+    for key in ("streams", "depth_to_color", "depth_units_m", "duration_s"):
+        assert docs[1][key] == docs[0][key]
+    for rec, name in ((src, "d435"), (imu, "d435i")):
+        r = CliRunner().invoke(cli, ["detect", str(rec), "-o", str(tmp_path / name), "--detector", "color"])
+        assert r.exit_code == 0, r.output
+    for rel in ("detections.csv", "masks/scene_0000_f000000.png", "clouds/scene_0000_f000001_a00.ply"):
+        assert (tmp_path / "d435i" / rel).read_bytes() == (tmp_path / "d435" / rel).read_bytes()

@@ -80,6 +80,9 @@ def command(recording, as_json, **kwargs):
     if ext:
         click.echo(f"  depth->colour: t = {_vector(ext['translation'], 5)} m, "
                    f"q(xyzw) = {_vector(ext['rotation_xyzw'], 5)}")
+    if others := summary["other_sensors"]:
+        shown = ", ".join(f"{o['topic']} ({o['type'].rsplit('/', 1)[-1]}, {o['messages']})" for o in others[:6])
+        click.echo(f"  also recorded, not read: {shown}" + (f" and {len(others) - 6} more" if len(others) > 6 else ""))
     _echo_recorded_pose(summary["camera_to_base"])
 
 

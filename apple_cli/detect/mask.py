@@ -51,10 +51,10 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     Returns:
         (H, W) uint8 labels, 0 background, k + 1 = box k (at most 254 boxes).
     """
-    return _labels(color, np.asarray(boxes, float)[:254], box_foregrounds(color, boxes, height))
+    return _labels(color, np.asarray(boxes, float)[:254], _box_foregrounds(color, boxes, height))
 
 
-def box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None) -> list:
+def _box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None) -> list:
     """Each box's foreground before boxes share pixels out (see :func:`masks_in_boxes`).
 
     Returns:
@@ -81,7 +81,7 @@ def box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | N
 
 
 def _labels(color: np.ndarray, boxes: np.ndarray, foregrounds: list) -> np.ndarray:
-    """The label image of :func:`masks_in_boxes` from the boxes' :func:`box_foregrounds`."""
+    """The label image of :func:`masks_in_boxes` from the boxes' :func:`_box_foregrounds`."""
     import cv2
 
     H, W = color.shape[:2]
@@ -252,7 +252,7 @@ def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     """
     boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)
     boxes = boxes[~part_boxes(boxes)][:254] if len(boxes) else boxes
-    foregrounds = box_foregrounds(color, boxes, height)
+    foregrounds = _box_foregrounds(color, boxes, height)
     labels = _labels(color, boxes.astype(float), foregrounds)
     if not len(boxes):
         return boxes, labels

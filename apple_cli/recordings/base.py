@@ -301,6 +301,11 @@ def frame_from_messages(color_msg, depth_msg, color_info, depth_info=None, depth
     return decoded_frame(index, stamps, color_msg, depth_msg, depth_units_m, ci, di, extr, aligned)
 
 
+# what info lists as recorded beside the two streams read
+SENSOR_TYPES = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage", "sensor_msgs/msg/Imu",
+                          "sensor_msgs/msg/PointCloud2"})
+
+
 class RosRecording:
     """A recording read through rosbags with a :class:`TopicPlan`.
 
@@ -424,7 +429,10 @@ class RosRecording:
             depth_units_m=float(str(np.float32(units))) if units else None, streams=streams,
             depth_to_color=extr, depth_aligned=self.plan.depth_aligned,
             file_version=state.get("file_version"), topics=sorted(self._by_topic), cameras=self.plan.cameras,
-            camera=self.plan.camera)
+            camera=self.plan.camera,
+            other_sensors=[{"topic": t, "type": c.msgtype, "messages": c.msgcount}
+                           for t, c in sorted(self._by_topic.items())
+                           if c.msgtype in SENSOR_TYPES and t not in (self.plan.color, self.plan.depth)])
 
     def frames(self, start: int = 0, stop: int | None = None, every: int = 1) -> Iterator[Frame]:
         """Colour images paired with the nearest depth image (within half a frame period).

@@ -86,6 +86,9 @@ class RecordingSummary:
     topics: list[str] = field(default_factory=list)
     cameras: list[str] = field(default_factory=list)  # realsense-ros namespaces with a colour image
     camera: str | None = None                          # the one read, when there are several
+    # sensor topics recorded beside the two read (infrared, IMU, other images, point clouds):
+    # {"topic", "type", "messages"}
+    other_sensors: list[dict] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         """The ``info --json`` shape (more keys than the contract asks for)."""
@@ -99,6 +102,7 @@ class RecordingSummary:
             "topics": self.topics,
             "cameras": self.cameras,
             "camera": self.camera,
+            "other_sensors": self.other_sensors,
         }
 
 
