@@ -318,8 +318,10 @@ def test_regions_keeps_each_pick_clear_of_the_other_clouds_of_its_frame(tmp_path
     assert doc["status"] == "ok" and doc["corridor_clear"] is False and doc["position"] == alone["position"]
     res = CliRunner().invoke(cli, ["report", str(shut), "-o", str(tmp_path / "report"), "--no-figures"])
     assert res.exit_code == 0, res.output
-    (row,) = csv.DictReader(open(tmp_path / "report" / "summary.csv"))  # a regions folder alone: one row
-    assert (row["picks_ok"], row["picks_corridor_blocked"]) == ("3", "1"), row
+    # a regions folder alone: a row for the recording its clouds name, and the folder's for the loose cloud
+    rows = {r["recording"]: r for r in csv.DictReader(open(tmp_path / "report" / "summary.csv"))}
+    assert {name: (r["picks_ok"], r["picks_corridor_blocked"]) for name, r in rows.items()} == {
+        "rec (regions only)": ("2", "1"), f"{shut} (regions only)": ("1", "0")}, rows
 
 
 def test_alternative_picks_are_other_seats_with_the_same_margin(tmp_path):
