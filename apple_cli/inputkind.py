@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from apple_cli.stage_tables import DETECTION_COLUMNS, REGIONS_COLUMNS, SUMMARY_COLUMNS
+from apple_cli.stage_tables import APPLES_COLUMNS, DETECTION_COLUMNS, REGIONS_COLUMNS, SUMMARY_COLUMNS
 
 RECORDING_SUFFIXES = (".bag", ".mcap", ".db3")
 CLOUD_SUFFIXES = (".ply", ".pcd")
@@ -27,6 +27,7 @@ STAGE_READERS = {"detect": ("regions", "design-cup", "report", "export-mcap"), "
 # them from a user's table and from each other, and outputs of earlier versions had them too
 STAGE_TABLES = (("detect", "detect", "table of detections", DETECTION_COLUMNS),
                 ("regions", "regions", "table of picks", REGIONS_COLUMNS),
+                ("regions", "regions", "table of one pick per apple", APPLES_COLUMNS),
                 ("report", "report", "summary table", SUMMARY_COLUMNS))
 # report's folder is marked by its summary table, as the stages' are by theirs
 REPORT_MARKER = ("report", "report", "summary.csv")
@@ -35,8 +36,8 @@ REPORT_READERS = "the batch summary, which info shows (no other command reads it
 # name's ending, after "sub/" for a subfolder); none is an input of another kind, where detect's
 # clouds/ are (regions reads them)
 STAGE_SIDE_FILES = (("detect", "camera.json"), ("detect", "masks/.png"), ("detect", "parts/.json"),
-                    ("regions", ".pick.json"), ("cup", "cup_design.md"), ("cup", ".png"), ("force", "force_fit.md"),
-                    ("force", ".png"), ("report", "summary.md"), ("report", "figures/.png"))
+                    ("regions", ".pick.json"), ("regions", "apples.csv"), ("cup", "cup_design.md"), ("cup", ".png"),
+                    ("force", "force_fit.md"), ("force", ".png"), ("report", "summary.md"), ("report", "figures/.png"))
 
 # each stage's command and marker, report's too
 _MARKERS = {kind: (command, marker) for kind, command, marker in STAGE_MARKERS + (REPORT_MARKER,)}

@@ -253,7 +253,8 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
            "clearance_required_mm": clearance,
            "margins": request["margins"], "confidence": reg.confidence, "noise_floor": reg.noise_floor,
            "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
-           "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup}
+           "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup,
+           "centroid": cloud_centroid(cloud.points)}
     if corridor is not None:
         doc["corridor"] = {**tool, "obstacle_clouds": obstacle_names}
     if reg.warnings:
@@ -382,6 +383,14 @@ def read_regions_cloud(path: str | Path, error: type[Exception] = PipelineError)
     return cloud
 
 
+def cloud_centroid(points: np.ndarray) -> list[float] | None:
+    """The median of a cloud's finite points (camera frame, metres), where ``apples.csv``
+    follows its apple from; None without any."""
+    pts = np.asarray(points, float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)]
+    return None if not len(pts) else [float(v) for v in np.median(pts, axis=0)]
+
+
 def is_finite_number(x) -> bool:
     """Whether a JSON value is a finite number (not a boolean, which Python counts as one)."""
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
@@ -405,16 +414,19 @@ def regions_row(doc: dict) -> dict:
             **pose(doc.get("base"), "base_"), **(doc.get("source") or dict.fromkeys(SOURCE_FIELDS)),
             "base_frame": doc.get("base_frame"),
             "corridor_clear": None if doc.get("corridor_clear") is None else int(doc["corridor_clear"]),
-            "warnings": doc.get("warnings", [])}
+            # not columns: what regions warned of, and what apples.csv follows the apples by
+            "warnings": doc.get("warnings", []), "centroid": doc.get("centroid"),
+            "camera_to_base": doc.get("camera_to_base")}
 
 
-def write_regions_table(path: Path, rows: list[dict]) -> None:
+def write_regions_table(path: Path, rows: list[dict], columns: list[str] = REGIONS_COLUMNS) -> None:
     """``regions.csv``: one row per cloud, its ``REGIONS_COLUMNS`` (the row's ``warnings`` are not
-    one), floats to 6 decimals."""
+    one), floats to 6 decimals; or, with ``columns`` ``APPLES_COLUMNS``, ``apples.csv``
+    (:func:`~apple_cli.tracks.apple_picks`)."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=REGIONS_COLUMNS, lineterminator="\n")
+    w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     w.writeheader()
     for row in rows:
         w.writerow({k: (f"{v:.6f}" if isinstance(v, (float, np.floating)) else ("" if v is None else v))
-                    for k, v in ((k, row.get(k)) for k in REGIONS_COLUMNS)})
+                    for k, v in ((k, row.get(k)) for k in columns)})
     write_text(path, buf.getvalue())

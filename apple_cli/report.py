@@ -175,7 +175,7 @@ def read_summary(folder: str | Path) -> list[dict]:
             has a cell that is not a number where one belongs (named).
     """
     counts = {"frames", "apples", "clouds", "picks_ok", "picks_full_clearance", "picks_no_suitable_region",
-              "picks_too_few_points", "picks_corridor_blocked"}
+              "picks_too_few_points", "picks_corridor_blocked", "apples_tracked"}
     parse = {c: _optional_int if c in counts else _optional_float for c in SUMMARY_COLUMNS[1:]}
     rows = read_csv_rows(Path(folder) / "summary.csv", ReportError, required=("recording", "clouds"), parse=parse)
     return [{c: row.get(c) for c in SUMMARY_COLUMNS} for row in rows]
@@ -254,7 +254,11 @@ def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
             "noise_mm_median": round(float(np.median(noise)), 4) if noise else None,
             # picks whose tool path runs into another apple of the frame (before 0.2.9: no column)
             "picks_corridor_blocked": (sum(p["corridor_clear"] == "0" for p in mine)
-                                       if all("corridor_clear" in p for p in mine) else None)}
+                                       if all("corridor_clear" in p for p in mine) else None),
+            # apples.csv's rows: the apples followed over the frames, and each cloud without a
+            # number an apple of its own (before 0.2.13: no column)
+            "apples_tracked": (len({(p["recording"], p["track"]) for p in mine if p["track"]})
+                               + sum(not p["track"] for p in mine) if all("track" in p for p in mine) else None)}
 
 
 def write_report(folders, out: str | Path, figures: bool = True, log=None) -> dict:

@@ -1,7 +1,7 @@
 """The columns of the tables the stages write, in order: a contract, since other tools read
-them (``detect``'s ``detections.csv``, ``regions``' ``regions.csv``, ``report``'s
-``summary.csv``). A leaf module, so that :mod:`apple_cli.inputkind` knows such a table given
-where another is wanted.
+them (``detect``'s ``detections.csv``, ``regions``' ``regions.csv`` and ``apples.csv``,
+``report``'s ``summary.csv``). A leaf module, so that :mod:`apple_cli.inputkind` knows such a
+table given where another is wanted.
 """
 
 from __future__ import annotations
@@ -23,9 +23,19 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
                    # the tf name of the frame of the base_ columns, when the calibration gave one
                    "base_frame",
                    # 1/0: the tool's path is clear of the frame's other apples (empty: not checked)
-                   "corridor_clear"]
+                   "corridor_clear",
+                   # which apple of its recording the cloud shows, the same in every frame
+                   # (apples.csv's; empty for a cloud without a recording)
+                   "track"]
+
+# apples.csv: one row per apple followed over its recording's frames (apple_cli.tracks), then
+# the regions.csv columns of the pick chosen for it
+APPLES_COLUMNS = ["recording", "track", "frames_seen", "first_frame", "last_frame", "pick_spread_mm",
+                  *(c for c in REGIONS_COLUMNS if c not in ("recording", "track"))]
 
 # summary.csv: one row per recording
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",
                    "diameter_mm_max", "clouds", "suitable_fraction_mean", "picks_ok", "picks_full_clearance",
-                   "picks_no_suitable_region", "picks_too_few_points", "noise_mm_median", "picks_corridor_blocked"]
+                   "picks_no_suitable_region", "picks_too_few_points", "noise_mm_median", "picks_corridor_blocked",
+                   # the apples the clouds show, each followed over its frames (apples.csv's rows)
+                   "apples_tracked"]

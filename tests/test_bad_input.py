@@ -562,7 +562,7 @@ def test_a_regions_rerun_leaves_no_labels_of_the_last_one(stage_outputs, tmp_pat
     r = CliRunner().invoke(cli, ["regions", str(clouds[0]), "-o", str(reg)])
     assert r.exit_code == 0, r.output
     assert sorted(p.name for p in reg.iterdir()) == sorted(
-        [f"{clouds[0].stem}.pick.json", f"{clouds[0].stem}.regions.ply", "notes.json", "regions.csv"])
+        [f"{clouds[0].stem}.pick.json", f"{clouds[0].stem}.regions.ply", "apples.csv", "notes.json", "regions.csv"])
     r = CliRunner().invoke(cli, ["export-mcap", str(stage_outputs / "detect"), str(reg), "-o", str(tmp_path / "x.mcap"),
                                  "--no-images"])
     assert r.exit_code == 0 and "/apple_suction/picks: 1," in r.output, r.output

@@ -656,7 +656,7 @@ def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
         mine = [d for d in det if d["recording"] == name]
         picks = [r for r in reg if r["recording"] == name]
         line = next(x for x in out if x.startswith(f"  {name}: "))
-        assert f": 1 frame(s), {len(mine)} apple(s), diameter " in line, line   # the scenes have one frame
+        assert f": 1 frame(s), {len(mine)} detection(s), diameter " in line, line   # the scenes have one frame
         assert f", {len(picks)} labelled: {sum(r['status'] == 'ok' for r in picks)} pick(s) ok (" in line, line
     rec = json.loads((chain / "cup" / "cup_design.json").read_text())["recommended"]
     assert any(x.startswith(f"  Cup recommendation ({chain / 'cup'}): port d_s {rec['port_diameter_mm']:g} mm") for x in out)
@@ -668,7 +668,8 @@ def test_info_summarises_what_the_stages_wrote(chain, tmp_path):
         return (f"  {name} (regions only): {len(mine)} cloud(s), {len(mine)} labelled: "
                 f"{sum(r['status'] == 'ok' for r in mine)} pick(s) ok "
                 f"({sum(r['full_clearance'] == '1' for r in mine)} with full clearance); suitable fraction "
-                f"{np.mean([float(r['suitable_fraction']) for r in mine]):.2f} (mean)")
+                f"{np.mean([float(r['suitable_fraction']) for r in mine]):.2f} (mean); "
+                f"{len({r['track'] for r in mine})} apple(s) over the frames")
 
     assert info(chain / "regions" / "regions.csv").splitlines()[1:] == [
         f"  {len(reg)} cloud(s), {ok} pick(s) ok.", alone("scene_0000"), alone("scene_0001")]

@@ -499,7 +499,7 @@ def test_a_cloud_wider_than_an_apple_is_labelled_with_a_warning(tmp_path):
     res = CliRunner().invoke(cli, ["report", str(out), "-o", str(tmp_path / "report")])
     assert res.exit_code == 0, res.output
     assert f"Warnings ({out}):\n- office.ply: {doc['warnings'][0]}" in (tmp_path / "report" / "summary.md").read_text()
-    assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame,corridor_clear")  # no column for the warnings
+    assert (out / "regions.csv").read_text().splitlines()[0].endswith(",base_frame,corridor_clear,track")  # no column for the warnings
     doc["warnings"] = "wide"  # a spoilt record of it: the cache is made again
     (out / "office.pick.json").write_text(json.dumps(doc))
     res = CliRunner().invoke(cli, ["regions", str(tmp_path / "office.ply"), "-o", str(out)])

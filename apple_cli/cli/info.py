@@ -209,7 +209,7 @@ def _echo_rows(rows: list[dict]) -> None:
     for r in rows:
         said = []
         if r["apples"] is not None:
-            said.append(f"{r['frames']} frame(s), {r['apples']} apple(s)")
+            said.append(f"{r['frames']} frame(s), {r['apples']} detection(s)")
             if r["diameter_mm_mean"] is not None:
                 said.append(f"diameter {r['diameter_mm_mean']:.1f} mm ({r['diameter_mm_min']:.1f}-"
                             f"{r['diameter_mm_max']:.1f})")
@@ -224,6 +224,8 @@ def _echo_rows(rows: list[dict]) -> None:
                 ("picks_corridor_blocked", "with the tool's path blocked")) if r[k])
             if r["suitable_fraction_mean"] is not None:
                 clouds += f"; suitable fraction {r['suitable_fraction_mean']:.2f} (mean)"
+            if r["apples_tracked"] is not None:
+                clouds += f"; {r['apples_tracked']} apple(s) over the frames"
         said.append(clouds)
         click.echo(f"  {r['recording']}: {', '.join(said)}")
 

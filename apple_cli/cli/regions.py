@@ -14,6 +14,8 @@ from apple_cli.cli.options import (batch_options, camera_to_base_option, cup_opt
 from apple_cli.handeye import name_base_frame, read_hand_eye
 from apple_cli.pipeline import (cloud_inputs, cloudless_detect_notes, frame_neighbours, regions_for_file,
                                 remove_stale_regions, write_regions_table)
+from apple_cli.stage_tables import APPLES_COLUMNS
+from apple_cli.tracks import apple_picks, track_apples
 
 
 @click.command("regions", short_help="Label where the cup seals; choose each apple's pick.")
@@ -38,7 +40,8 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
             camera_to_base, base_frame, alternatives, tool_diameter_mm, tool_length_mm, jobs, dask, force):
     """Label every point of each PLY or PCD cloud (or detect folder) and choose a pick pose.
 
-    Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd and OUT/regions.csv.
+    Writes OUT/X.regions.ply, OUT/X.pick.json for each X.ply or X.pcd, OUT/regions.csv and
+    OUT/apples.csv (one pick per apple, each followed over its recording's frames).
     Clouds of one frame (detect's) keep each pick's tool path clear of the other apples."""
     files = cloud_inputs(inputs)
     for note in cloudless_detect_notes(inputs):
@@ -63,11 +66,16 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
         for said in r["warnings"]:
             warn(f"{r['cloud']}: {said}")
     if rows or not failures:  # nothing written when every input failed
+        for row, track in zip(rows, track_apples(rows)):
+            row["track"] = track
+        apples = apple_picks(rows, [r["track"] for r in rows])
         write_regions_table(Path(output) / "regions.csv", rows)
+        write_regions_table(Path(output) / "apples.csv", apples, APPLES_COLUMNS)
         remove_stale_regions(output, [r["cloud"] for r in rows])
         ok = sum(r["status"] == "ok" for r in rows)
         full = sum(r["full_clearance"] == 1 for r in rows)
-        click.echo(f"{len(rows)} cloud(s), {ok} with a pick ({full} with full clearance) -> {output}")
+        click.echo(f"{len(rows)} cloud(s), {ok} with a pick ({full} with full clearance); "
+                   f"{len(apples)} apple(s) over the frames (apples.csv) -> {output}")
     finish_batch(failures, len(files))
 
 

@@ -1,0 +1,115 @@
+"""apples.csv: each apple followed over its recording's frames, and one pick per apple."""
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from apple_cli.cli import cli
+from apple_cli.stage_tables import APPLES_COLUMNS
+from apple_cli.tracks import apple_picks, track_apples
+
+
+def row(recording, frame, apple, centroid, status="ok", full=1, pick=None, camera_to_base=None):
+    """A regions row as track_apples reads it; the pick 10 mm in front of the centroid."""
+    x, y, z = pick if pick is not None else np.asarray(centroid) - [0, 0, 0.01]
+    return {"cloud": f"{recording}_f{frame:06d}_a{apple:02d}.ply", "recording": recording, "frame": frame,
+            "apple": apple, "centroid": list(map(float, centroid)), "status": status, "full_clearance": full,
+            "corridor_clear": None, "x": x, "y": y, "z": z, "camera_to_base": camera_to_base}
+
+
+def test_apples_on_a_moving_belt_keep_their_numbers():
+    # four apples 80 mm apart ride a belt 20 mm a frame in x (0.6 m/s at 30 frames/s), their
+    # centroids 2 mm off at random; detect numbers them by score, differently in each frame; the
+    # last is picked off after frame 2, and a new one comes into view 80 mm behind it at frame 3
+    rng = np.random.default_rng(1)
+    rows, truth = [], []
+    for frame in range(6):
+        here = [(k, [-0.12 + 0.08 * k + 0.02 * frame, 0.0, 0.75]) for k in range(4) if not (k == 0 and frame > 2)]
+        if frame >= 3:
+            here.append((4, [-0.20 + 0.02 * frame, 0.0, 0.75]))
+        for index, (k, c) in enumerate(sorted(here, key=lambda _: rng.random())):
+            rows.append(row("belt", frame, index, np.add(c, rng.normal(0, 0.002, 3))))
+            truth.append(k)
+    tracks = track_apples(rows)
+    # the same apple keeps one number, and no number is given to two apples
+    pairs = set(zip(truth, tracks))
+    assert len(pairs) == 5 == len({t for _, t in pairs})
+    apples = apple_picks(rows, tracks)
+    assert [a["track"] for a in apples] == [0, 1, 2, 3, 4]
+    assert [a["frames_seen"] for a in apples] == [truth.count(k) for k, _ in sorted(pairs, key=lambda p: p[1])]
+    # each apple's pick is from the latest frame it was seen in (the belt has moved it since)
+    assert all(a["frame"] == a["last_frame"] for a in apples)
+
+
+def test_an_apple_is_not_followed_past_the_gate_or_a_long_gap():
+    rows = [row("r", 0, 0, [0, 0, 0.7]), row("r", 1, 0, [0.031, 0, 0.7]),  # moved 31 mm: another apple
+            row("r", 2, 0, [0.031, 0, 0.7]), row("r", 6, 0, [0.031, 0, 0.7])]  # frames of the recording
+    assert track_apples(rows) == [0, 1, 1, 1]  # frame 6 is the recording's next frame with clouds
+    rows += [row("r", 7, 0, [0.5, 0, 0.7])] + [row("r", f, 1, [0.2, 0, 0.7]) for f in (8, 9, 10)]
+    rows += [row("r", 11, 0, [0.031, 0, 0.7])]  # unseen in 4 of the recording's frames: a new apple
+    assert track_apples(rows)[4:] == [2, 3, 3, 3, 4]
+    # clouds of other recordings, or without a source or points, are not followed
+    other = [row("s", 0, 0, [0, 0, 0.7]), {**row("", 0, 0, [0, 0, 0.7]), "recording": None},
+             {**row("r", 12, 0, [0, 0, 0.7]), "centroid": None}]
+    assert track_apples(other) == [0, None, None]
+
+
+def test_a_camera_on_the_arm_follows_apples_in_the_base_frame():
+    # the camera moves 50 mm a frame in x over still apples: in its own frame they move the other
+    # way, beyond the gate; in the base frame they stand still
+    rows = []
+    for frame in range(4):
+        pose = np.eye(4)
+        pose[0, 3] = 0.05 * frame
+        for k in range(3):
+            rows.append(row("arm", frame, k, [0.09 * k - 0.05 * frame, 0, 0.7], camera_to_base=pose.tolist()))
+    assert track_apples(rows) == [0, 1, 2] * 4
+    assert track_apples([{**r, "camera_to_base": None} for r in rows]) != [0, 1, 2] * 4
+
+
+def test_each_apple_takes_its_best_pick():
+    c = [0, 0, 0.7]
+    rows = [row("r", 0, 0, c, full=1), row("r", 1, 0, c, full=0), row("r", 2, 0, c, status="no-suitable-region",
+                                                                           full=None)]
+    (a,) = apple_picks(rows, track_apples(rows))
+    # a pick before none, and one with its full clearance before a later relaxed one
+    assert (a["cloud"], a["frames_seen"], a["first_frame"], a["last_frame"]) == ("r_f000000_a00.ply", 3, 0, 2)
+    assert a["pick_spread_mm"] == pytest.approx(0.0)
+    rows[1]["x"] += 0.02
+    (a,) = apple_picks(rows, track_apples(rows))
+    assert a["pick_spread_mm"] == pytest.approx(20.0)
+    (a,) = apple_picks(rows[2:], track_apples(rows[2:]))
+    assert a["status"] == "no-suitable-region" and a["pick_spread_mm"] is None
+
+
+def test_regions_writes_one_row_per_apple_of_the_sample_recordings(tmp_path):
+    src = Path(__file__).resolve().parents[1] / "sample_data"
+    det, reg = tmp_path / "det", tmp_path / "reg"
+    r = CliRunner().invoke(cli, ["detect", str(src / "scene_0000.bag"), str(src / "scene_0001.bag"), "-o", str(det),
+                                 "--detector", "color"])
+    assert r.exit_code == 0, r.output
+    r = CliRunner().invoke(cli, ["regions", str(det), "-o", str(reg), "--camera-to-base", str(src / "hand_eye.yaml")])
+    assert r.exit_code == 0, r.output
+    clouds = list(csv.DictReader(open(reg / "regions.csv")))
+    apples = list(csv.DictReader(open(reg / "apples.csv")))
+    assert r.output.endswith(f"; {len(apples)} apple(s) over the frames (apples.csv) -> {reg}\n")
+    assert list(apples[0]) == APPLES_COLUMNS
+    # the sample scenes are still, two frames each: every apple is seen in both, with its number
+    # in every frame's row of regions.csv
+    assert len(apples) * 2 == len(clouds) and all(a["frames_seen"] == "2" for a in apples)
+    for a in apples:
+        mine = [c for c in clouds if (c["recording"], c["track"]) == (a["recording"], a["track"])]
+        assert sorted(c["frame"] for c in mine) == ["0", "1"]
+        chosen = next(c for c in mine if c["cloud"] == a["cloud"])
+        assert all(a[k] == chosen[k] for k in APPLES_COLUMNS if k in chosen)
+        assert a["base_frame"] == "base_link" and a["base_x"] != ""
+    # report counts them per recording (before: only detections, one per apple and frame)
+    r = CliRunner().invoke(cli, ["report", str(det), str(reg), "-o", str(tmp_path / "rep"), "--no-figures"])
+    assert r.exit_code == 0, r.output
+    summary = list(csv.DictReader(open(tmp_path / "rep" / "summary.csv")))
+    assert [(s["recording"], int(s["apples_tracked"]), int(s["apples"])) for s in summary] == [
+        (name, sum(a["recording"] == name for a in apples), 2 * sum(a["recording"] == name for a in apples))
+        for name in ("scene_0000", "scene_0001")]
