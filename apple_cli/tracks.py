@@ -115,7 +115,7 @@ def apple_picks(rows: list[dict], tracks: list[int | None]) -> list[dict]:
     """
     apples: dict[tuple, list[int]] = {}
     for i, (row, track) in enumerate(zip(rows, tracks)):
-        key = (row.get("recording") or "", track) if track is not None else ("", None, i)
+        key = (row.get("recording") or "", track) if track is not None else (row.get("recording") or "", None, i)
         apples.setdefault(key, []).append(i)
     order = {name: k for k, name in enumerate(dict.fromkeys(row.get("recording") or "" for row in rows))}
     out = []

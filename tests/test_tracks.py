@@ -55,6 +55,10 @@ def test_an_apple_is_not_followed_past_the_gate_or_a_long_gap():
     other = [row("s", 0, 0, [0, 0, 0.7]), {**row("", 0, 0, [0, 0, 0.7]), "recording": None},
              {**row("r", 12, 0, [0, 0, 0.7]), "centroid": None}]
     assert track_apples(other) == [0, None, None]
+    # each of those is an apple of its own, in its recording's place (the rows' order)
+    apples = apple_picks(other, track_apples(other))
+    assert [(a["recording"], a["track"], a["frames_seen"]) for a in apples] == [("s", 0, 1), (None, None, 1),
+                                                                                ("r", None, 1)]
 
 
 def test_a_camera_on_the_arm_follows_apples_in_the_base_frame():
