@@ -12,6 +12,7 @@ import contextlib
 import csv
 import io
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -222,9 +223,7 @@ def summarise(outputs: StageOutputs) -> list[dict]:
     for cloud, reg in source.items():
         if cloud not in seen:
             alone.setdefault((reg, picks[cloud].get("recording") or ""), []).append(cloud)
-    folders_of: dict[str, int] = {}
-    for _, name in alone:
-        folders_of[name] = folders_of.get(name, 0) + 1
+    folders_of = Counter(name for _, name in alone)
     for reg in outputs.regions:
         named = [(name, clouds) for (r, name), clouds in alone.items() if r == reg]
         for name, clouds in sorted(named, key=lambda item: item[0] == ""):  # in their first cloud's order

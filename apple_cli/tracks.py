@@ -59,9 +59,10 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
     from scipy.optimize import linear_sum_assignment
 
     tracks: list[int | None] = [None] * len(rows)
+    where = [_where(row) for row in rows]
     by_recording: dict[str, dict[int, list[int]]] = {}
     for i, row in enumerate(rows):
-        if row.get("recording") and row.get("frame") is not None and _where(row) is not None:
+        if row.get("recording") and row.get("frame") is not None and where[i] is not None:
             by_recording.setdefault(row["recording"], {}).setdefault(int(row["frame"]), []).append(i)
     for frames in by_recording.values():
         # per apple: its last centroid, the rank of that frame, and its velocity per frame (an
@@ -73,12 +74,12 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
             matched: dict[int, int] = {}
             if alive:
                 expected = np.array([last[a][0] + (rank - last[a][1]) * last[a][2] for a in alive])
-                cost = np.linalg.norm(np.array([_where(rows[i]) for i in here])[:, None] - expected[None], axis=2)
+                cost = np.linalg.norm(np.array([where[i] for i in here])[:, None] - expected[None], axis=2)
                 for r, c in zip(*linear_sum_assignment(cost)):
                     if cost[r, c] <= gate_m:
                         matched[here[r]] = alive[c]
             for i in here:
-                at, apple = _where(rows[i]), matched.get(i)
+                at, apple = where[i], matched.get(i)
                 if apple is None:  # a new apple
                     apple, velocity = len(last), np.zeros(3)
                     last.append(None)

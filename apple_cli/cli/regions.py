@@ -66,9 +66,10 @@ def command(inputs, output, cup_curvature_mm, cup_diameter_mm, method, confidenc
         for said in r["warnings"]:
             warn(f"{r['cloud']}: {said}")
     if rows or not failures:  # nothing written when every input failed
-        for row, track in zip(rows, track_apples(rows)):
+        tracks = track_apples(rows)
+        for row, track in zip(rows, tracks):
             row["track"] = track
-        apples = apple_picks(rows, [r["track"] for r in rows])
+        apples = apple_picks(rows, tracks)
         write_regions_table(Path(output) / "regions.csv", rows)
         write_regions_table(Path(output) / "apples.csv", apples, APPLES_COLUMNS)
         remove_stale_regions(output, [r["cloud"] for r in rows])
