@@ -114,13 +114,15 @@ def apple_picks(rows: list[dict], tracks: list[int | None]) -> list[dict]:
         apples were followed in; None with fewer than two picks): how far the seat moved
         between frames.
     """
-    apples: dict[tuple, list[int]] = {}
-    for i, (row, track) in enumerate(zip(rows, tracks)):
-        key = (row.get("recording") or "", track) if track is not None else (row.get("recording") or "", None, i)
-        apples.setdefault(key, []).append(i)
     order = {name: k for k, name in enumerate(dict.fromkeys(row.get("recording") or "" for row in rows))}
+    # (the recording's place, 0 and the apple's number) or, for a cloud not followed, (its
+    # recording's place, 1 and its row): the order the apples are listed in
+    apples: dict[tuple[int, int, int], list[int]] = {}
+    for i, (row, track) in enumerate(zip(rows, tracks)):
+        place = order[row.get("recording") or ""]
+        apples.setdefault((place, 0, track) if track is not None else (place, 1, i), []).append(i)
     out = []
-    for key in sorted(apples, key=lambda k: (order[k[0]], k[1] is None, k[1] if k[1] is not None else k[2])):
+    for key in sorted(apples):
         members = [rows[i] for i in apples[key]]
         best = max(members, key=_preference)
         spread = None
@@ -130,7 +132,7 @@ def apple_picks(rows: list[dict], tracks: list[int | None]) -> list[dict]:
             spread = float(np.median([np.linalg.norm(_pick_where(m) - at) for m in picks])) * 1000.0
         frames = [m.get("frame") for m in members if m.get("frame") is not None]
         out.append({**{c: best.get(c) for c in REGIONS_COLUMNS}, "recording": best.get("recording"),
-                    "track": key[1], "frames_seen": len(members),
+                    "track": key[2] if key[1] == 0 else None, "frames_seen": len(members),
                     "first_frame": min(frames) if frames else None, "last_frame": max(frames) if frames else None,
                     "pick_spread_mm": spread})
     return out

@@ -141,12 +141,13 @@ def _foreground(sat: np.ndarray, height: np.ndarray | None) -> np.ndarray:
     return fg
 
 
-def _box_fill(fg: np.ndarray, box, x1: int, y1: int) -> float:
+def _box_fill(fg: np.ndarray, box, x1: int, y1: int, label: int | None = None) -> float:
     """The share of ``box`` (image pixels) that ``fg``, a mask of the pixels from ``x1, y1`` on,
-    covers."""
+    covers; with ``label``, ``fg`` is a label image and its pixels of that label count."""
     bx1, by1 = max(0, int(np.floor(box[0])) - x1), max(0, int(np.floor(box[1])) - y1)
     inside = fg[by1:max(by1, int(np.ceil(box[3])) - y1), bx1:max(bx1, int(np.ceil(box[2])) - x1)]
-    return np.count_nonzero(inside) / max((box[2] - box[0]) * (box[3] - box[1]), 1.0)
+    covered = np.count_nonzero(inside if label is None else inside == label)
+    return covered / max((box[2] - box[0]) * (box[3] - box[1]), 1.0)
 
 
 GRABCUT_CONTEXT = 0.5  # of the box size on each side: the background the colour models learn
@@ -257,7 +258,7 @@ def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     if not len(boxes):
         return boxes, labels
     # the mask's share of the box itself (masks may grow past it)
-    keep = np.array([_box_fill(labels == k + 1, b, 0, 0) >= MIN_FILL for k, b in enumerate(boxes)])
+    keep = np.array([_box_fill(labels, b, 0, 0, k + 1) >= MIN_FILL for k, b in enumerate(boxes)])
     if keep.all():
         return boxes, labels
     kept = [f for f, k in zip(foregrounds, keep) if k]
