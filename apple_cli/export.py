@@ -140,21 +140,30 @@ def _pose(ts, position, q_xyzw):
                                            w=float(q_xyzw[3])))
 
 
-def _markers(ts, header, picks: list[dict], cup_diameter_m: float, in_base: bool):
+def _markers(ts, header, picks: list[dict], cup_diameter_m: float, in_base: bool, ids: list | None = None):
+    """A frame's approach arrows and cup discs, after a marker that deletes the frame before's
+    (RViz and Foxglove keep a marker until it is replaced or deleted: a frame with fewer picks
+    would otherwise still show the last frame's). ``ids``: each pick's marker id, its apple's
+    track, so that one apple keeps its markers' ids over the frames; None (or any unknown):
+    the picks' order."""
     T = ts.types
-    out = []
-    for i, doc in enumerate(picks):
+    if ids is None or any(i is None for i in ids):
+        ids = list(range(len(picks)))
+    colour = T["std_msgs/msg/ColorRGBA"]
+    common = dict(header=header, ns="", action=0, frame_locked=False, text="", mesh_resource="",
+                  mesh_use_embedded_materials=False, colors=[], points=[],
+                  lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0))
+    if "texture" in dict(ts.fielddefs["visualization_msgs/msg/Marker"][1]):  # the newer Marker layout
+        common.update(texture_resource="", uv_coordinates=[],
+                      texture=T["sensor_msgs/msg/CompressedImage"](header=header, format="",
+                                                                   data=np.zeros(0, np.uint8)),
+                      mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)))
+    out = [T["visualization_msgs/msg/Marker"](  # action 3: DELETEALL
+        **{**common, "action": 3}, id=0, type=0, pose=_pose(ts, [0, 0, 0], [0, 0, 0, 1]),
+        scale=T["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0), color=colour(r=0.0, g=0.0, b=0.0, a=0.0))]
+    for i, doc in zip(ids, picks):
         side = doc["base"] if in_base else doc
         p, a = np.asarray(side["position"]), np.asarray(side["approach"])
-        colour = T["std_msgs/msg/ColorRGBA"]
-        common = dict(header=header, ns="", action=0, frame_locked=False, text="", mesh_resource="",
-                      mesh_use_embedded_materials=False, colors=[], points=[],
-                      lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=0))
-        if "texture" in dict(ts.fielddefs["visualization_msgs/msg/Marker"][1]):  # the newer Marker layout
-            common.update(texture_resource="", uv_coordinates=[],
-                          texture=T["sensor_msgs/msg/CompressedImage"](header=header, format="",
-                                                                       data=np.zeros(0, np.uint8)),
-                          mesh_file=T["visualization_msgs/msg/MeshFile"](filename="", data=np.zeros(0, np.uint8)))
         start = p - 0.06 * a
         ends = [T["geometry_msgs/msg/Point"](x=float(v[0]), y=float(v[1]), z=float(v[2])) for v in (start, p)]
         arrow = T["visualization_msgs/msg/Marker"](
@@ -170,9 +179,10 @@ def _markers(ts, header, picks: list[dict], cup_diameter_m: float, in_base: bool
     return T["visualization_msgs/msg/MarkerArray"](markers=out)
 
 
-def _annotations(ts, stamp_ns: int, boxes: list, picks: dict, intrinsics):
+def _annotations(ts, stamp_ns: int, boxes: list, picks: dict, intrinsics, tracks: dict | None = None):
     """The frame's boxes (outlined in their pick's colour, :func:`pick_colour`, with the apple's
-    number and score, and the pick's status where it has no seat) and each pick's seat, a circle
+    number in the frame and its track over the recording (``tracks``: by pick.json, where
+    known), its score, and the pick's status where it has no seat) and each pick's seat, a circle
     where the colour camera sees it (``intrinsics``: its :class:`~apple_cli.camera.Intrinsics`,
     None for a photo)."""
     T = ts.types
@@ -192,7 +202,8 @@ def _annotations(ts, stamp_ns: int, boxes: list, picks: dict, intrinsics):
         outlines.append(T["foxglove_msgs/msg/PointsAnnotation"](
             timestamp=time, type=2, points=[point(x1, y1), point(x2, y1), point(x2, y2), point(x1, y2)],
             outline_color=colour(rgb), outline_colors=[], fill_color=colour(rgb, 0.0), thickness=2.0))
-        said = f"apple {row['apple']}: {row['score']:.2f}"
+        track = (tracks or {}).get(pick)
+        said = f"apple {row['apple']}{'' if track is None else f', track {track}'}: {row['score']:.2f}"
         if not row["cloud"]:
             said += ", no cloud"
         elif doc is None:
@@ -221,8 +232,9 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
 
     Returns:
         ``(frames, cameras)``: ``frames[(recording, frame)] = {"stamp_ns", "clouds": [(regions.ply,
-        pick.json)], "boxes": [(detections.csv row, its pick.json or None)]}`` and the detect
-        ``camera.json`` recordings by name.
+        pick.json)], "boxes": [(detections.csv row, its pick.json or None)], "tracks": {pick.json:
+        its apple's number over the recording (``regions.csv``'s ``track``)}}`` and the detect
+        ``camera.json`` recordings by name. A regions output from before 0.2.13 has no tracks.
 
     Raises:
         ExportError: no detect folder among the inputs, or a stage file that cannot be read
@@ -233,9 +245,10 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
     outputs = find_outputs(folders, ExportError)
     if not outputs.detect:
         raise ExportError("no detect output (detections.csv) among the inputs")
-    frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": [], "boxes": []})
+    frames: dict = defaultdict(lambda: {"stamp_ns": 0, "clouds": [], "boxes": [], "tracks": {}})
     cameras = {}
     used: set[Path] = set()
+    tracks = _recorded_tracks(outputs.regions)
     for det in outputs.detect:
         cameras.update(outputs.recordings[det])
         for r in outputs.detections[det]:
@@ -248,6 +261,8 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
             frames[key]["boxes"].append((r, reg / f"{stem}.pick.json" if reg else None))
             if reg is not None:
                 frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
+                if (track := tracks.get(reg / f"{stem}.pick.json")) is not None:
+                    frames[key]["tracks"][reg / f"{stem}.pick.json"] = track
                 used.add(reg / f"{stem}.regions.ply")
     for reg in outputs.regions:
         left = sorted(p for p in reg.glob("*.regions.ply") if p not in used)
@@ -256,6 +271,31 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
             log(f"{reg}: {len(left)} labelled cloud(s) match no cloud of the detect output(s) given ({dets}) and are "
                 f"left out (e.g. {left[0].name[:-len('.regions.ply')]}): give the detect folder they were cut from")
     return dict(sorted(frames.items())), cameras
+
+
+def _recorded_tracks(regions_folders) -> dict[Path, int]:
+    """Each labelled cloud's apple number over its recording (``regions.csv``'s ``track``), by
+    its ``pick.json``; clouds without one (a PLY from elsewhere, a regions output from before
+    0.2.13) are left out.
+
+    Raises:
+        ExportError: a ``regions.csv`` that does not read, or a track that is not a whole number
+            (the file and line named).
+    """
+    from apple_cli.fileio import read_csv_rows
+    from apple_cli.pipeline import cloud_stem
+
+    out = {}
+    for reg in regions_folders:
+        rows = read_csv_rows(reg / "regions.csv", ExportError, required=("cloud",))
+        for line, row in enumerate(rows, start=2):
+            cell = row.get("track") or ""
+            if not cell:
+                continue
+            if not cell.isdigit():
+                raise ExportError(f"{reg / 'regions.csv'}: line {line}: track {cell!r} is not a whole number")
+            out[reg / f"{cloud_stem(Path(row['cloud']))}.pick.json"] = int(cell)
+    return out
 
 
 def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = None,
@@ -366,8 +406,9 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                     data=np.ascontiguousarray(img).ravel()), stamp)
             if info["boxes"]:
                 put("annotations", "foxglove_msgs/msg/ImageAnnotations",
-                    _annotations(ts, stamp, info["boxes"], picks_read, colour_cameras.get(rec)), stamp)
-            chunks, picks = [], []
+                    _annotations(ts, stamp, info["boxes"], picks_read, colour_cameras.get(rec), info["tracks"]),
+                    stamp)
+            chunks, picks, ids = [], [], []
             for ply, pick in info["clouds"]:
                 c = read_regions_cloud(ply, ExportError)
                 chunks.append(pack_cloud(c.points, c.colors, c.extra["radius"], c.extra["label"]))
@@ -378,6 +419,7 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                             d["base"] = pose_in_frame(camera_to_base, d["position"], d["approach"],
                                                       d["orientation_xyzw"])
                     picks.append(doc)
+                    ids.append(info["tracks"].get(pick))
             data = b"".join(chunks)
             n = len(data) // POINT_STEP
             fields = [T["sensor_msgs/msg/PointField"](name=nm, offset=off, datatype=dt, count=1)
@@ -393,8 +435,9 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
             if others:
                 put("alternatives", "geometry_msgs/msg/PoseArray", T["geometry_msgs/msg/PoseArray"](
                     header=header, poses=[_pose(ts, a["position"], a["orientation_xyzw"]) for a in others]), stamp)
-            put("markers", "visualization_msgs/msg/MarkerArray", _markers(ts, header, picks, cup_d, False), stamp)
+            put("markers", "visualization_msgs/msg/MarkerArray", _markers(ts, header, picks, cup_d, False, ids), stamp)
             base_picks = [d for d in picks if "base" in d]
+            base_ids = [i for d, i in zip(picks, ids) if "base" in d]
             if camera_to_base is not None or base_picks:
                 bh = _header(ts, stamp, base_frame)
                 for doc in base_picks:
@@ -405,8 +448,8 @@ def export_mcap(folders, path: str | Path, camera_to_base: np.ndarray | None = N
                     put("base_alternatives", "geometry_msgs/msg/PoseArray", T["geometry_msgs/msg/PoseArray"](
                         header=bh, poses=[_pose(ts, a["position"], a["orientation_xyzw"]) for a in base_others]),
                         stamp)
-                put("base_markers", "visualization_msgs/msg/MarkerArray", _markers(ts, bh, base_picks, cup_d, True),
-                    stamp)
+                put("base_markers", "visualization_msgs/msg/MarkerArray",
+                    _markers(ts, bh, base_picks, cup_d, True, base_ids), stamp)
         w.finish()
     return {TOPICS[k]: v for k, v in counts.items()}
 

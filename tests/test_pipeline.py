@@ -298,7 +298,7 @@ def test_mcap_round_trip(chain, tmp_path):
     v, q = link.transform.translation, link.transform.rotation
     assert [v.x, v.y, v.z, q.x, q.y, q.z, q.w] == [0.5, 0.0, 1.0, 1.0, 0.0, 0.0, 0.0]  # a half turn about x
     markers = [m for t, m in msgs if t == "/apple_suction/markers"][0].markers
-    assert {mk.type for mk in markers} == {0, 3}  # arrows and cylinders
+    assert markers[0].action == 3 and {mk.type for mk in markers[1:]} == {0, 3}  # DELETEALL; arrows, cylinders
     # the cup discs are amber where the pick kept its whole clearance, red where it was relaxed
     docs = [json.loads((chain / "regions" / (Path(r["cloud"]).name[:-4] + ".pick.json")).read_text())
             for r in rows if r["cloud"]]
@@ -323,12 +323,67 @@ def test_mcap_round_trip(chain, tmp_path):
         assert box.type == 2 and [(p.x, p.y) for p in box.points] == [(x1, y1), (x2, y1), (x2, y2), (x1, y2)]
         doc = json.loads((chain / "regions" / (Path(row["cloud"]).name[:-4] + ".pick.json")).read_text())
         c = box.outline_color
-        assert (c.r, c.g, c.b) == pick_colour(doc) and text.text.startswith(f"apple {row['apple']}: ")
+        assert (c.r, c.g, c.b) == pick_colour(doc) and text.text.startswith(f"apple {row['apple']}, track ")
     seats = [json.loads((chain / "regions" / (Path(r["cloud"]).name[:-4] + ".pick.json")).read_text())
              for r in frame0]
     seats = [d["position"] for d in seats if d["status"] == "ok"]
     want = Intrinsics.from_dict(camera["color_intrinsics"]).project(np.asarray(seats))
     assert np.allclose([(c.position.x, c.position.y) for c in first.circles], want)
+
+
+def test_mcap_markers_follow_each_apple_and_clear_the_frame_before(chain, tmp_path):
+    # RViz and Foxglove keep a marker until its id is reused or it is deleted: each frame's
+    # MarkerArray starts with a DELETEALL, and an apple's markers keep their id (its track in
+    # regions.csv) from frame to frame, as its box's text says
+    from rosbags.highlevel import AnyReader
+
+    regions = tmp_path / "regions"
+    shutil.copytree(chain / "regions", regions)
+    with open(regions / "regions.csv", newline="") as fh:
+        table = list(csv.DictReader(fh))
+    for row in table:  # tracks that are not detect's apple numbers, as on a belt
+        row["track"] = str(40 + 2 * int(row["apple"]) + int(row["frame"]))
+    with open(regions / "regions.csv", "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=list(table[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(table)
+    r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(regions), "-o", str(tmp_path / "r.mcap")])
+    assert r.exit_code == 0, r.output
+    with AnyReader([tmp_path / "r.mcap"]) as reader:
+        conns = [c for c in reader.connections if c.topic in ("/apple_suction/markers",
+                                                              "/apple_suction/color/annotations")]
+        msgs = [(c.topic, reader.deserialize(raw, c.msgtype)) for c, _, raw in reader.messages(connections=conns)]
+    marker_arrays = [m.markers for t, m in msgs if t == "/apple_suction/markers"]
+    texts = [[x.text for x in m.texts] for t, m in msgs if t == "/apple_suction/color/annotations"]
+    frames = sorted({(row["recording"], int(row["frame"])) for row in table})
+    assert len(marker_arrays) == len(texts) == len(frames)
+    for (rec, frame), markers, said in zip(frames, marker_arrays, texts):
+        assert markers[0].action == 3 and all(mk.action == 0 for mk in markers[1:])
+        rows = [row for row in table if (row["recording"], int(row["frame"])) == (rec, frame)]
+        want = [int(row["track"]) for row in rows if row["status"] == "ok"]
+        assert [mk.id for mk in markers[1:] if mk.ns == "cup"] == want
+        assert [mk.id for mk in markers[1:] if mk.ns == "approach"] == want
+        assert [t.split(":")[0] for t in said] == [f"apple {row['apple']}, track {row['track']}" for row in rows]
+    # a track edited by hand into something else is named; a regions output from before 0.2.13
+    # has no tracks: the ids are the picks' order
+    for track, want in (("1.5", "line 2: track '1.5' is not a whole number"), (None, None)):
+        table[0]["track"] = track
+        with open(regions / "regions.csv", "w", newline="") as fh:
+            columns = [k for k in table[0] if k != "track" or track]
+            writer = csv.DictWriter(fh, fieldnames=columns, lineterminator="\n")
+            writer.writeheader()
+            writer.writerows([{k: row[k] for k in columns} for row in table])
+        if want:
+            r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(regions), "-o",
+                                         str(tmp_path / "bad.mcap")])
+            assert r.exit_code == 1 and want in r.output and not (tmp_path / "bad.mcap").exists(), r.output
+    r = CliRunner().invoke(cli, ["export-mcap", str(chain / "detect"), str(regions), "-o", str(tmp_path / "old.mcap")])
+    assert r.exit_code == 0, r.output
+    with AnyReader([tmp_path / "old.mcap"]) as reader:
+        conn = [c for c in reader.connections if c.topic == "/apple_suction/markers"]
+        first = next(reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages(connections=conn))
+    discs = [mk.id for mk in first.markers if mk.ns == "cup"]
+    assert first.markers[0].action == 3 and discs == list(range(len(discs)))
 
 
 def test_picks_carry_the_stamp_of_their_frame(chain):
