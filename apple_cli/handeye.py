@@ -2,16 +2,18 @@
 (where every cloud and pick lies) to the robot base.
 
 Read from what calibration tools write: a 4x4 or 3x4 matrix (JSON or ``.npy``), a ROS transform
-with a quaternion (JSON), the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2), or what
+with a quaternion (JSON), the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2), what
 ``ros2 topic echo /tf_static`` (``rostopic echo``) prints, whose chain of transforms is composed
-up to the colour optical frame. A file that names its frames is checked against the clouds'
-frame: a calibration of ``camera_link`` or of the depth camera put the cup 15 mm or a quarter
-turn off, so it is refused.
+up to the colour optical frame, or what ``tf2_echo BASE CAMERA`` (ROS 1: ``tf_echo``) prints.
+A file that names its frames is checked against the clouds' frame: a calibration of
+``camera_link`` or of the depth camera put the cup 15 mm or a quarter turn off, so it is
+refused.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +25,16 @@ from apple_cli.inputkind import stage_file_note
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
 MAX_FILE_BYTES = 1 << 20  # a calibration is a few hundred bytes; anything larger is not one
 YAML_SUFFIXES = (".yaml", ".yml", ".calib")  # .calib: easy_handeye2's saved calibrations
-CALIBRATION_SUFFIXES = (".json", ".npy") + YAML_SUFFIXES
+CALIBRATION_SUFFIXES = (".json", ".npy", ".txt") + YAML_SUFFIXES  # .txt: tf2_echo's printout, saved
+# what tf2_echo (ROS 2) and tf_echo (ROS 1) print each time they look the transform up; newer
+# tf2_echo versions add "(xyzw)" after "Quaternion", RPY lines and the matrix
+TF_ECHO_TRANSLATION = re.compile(r"Translation:\s*\[([^\]]*)\]")
+TF_ECHO_QUATERNION = re.compile(r"in Quaternion[^\[\n]*\[([^\]]*)\]")
+# the frames, where the printout keeps them: the command line, or tf2_echo's "Waiting for
+# transform BASE ->  CAMERA: ..." while the tree was not yet complete
+TF_ECHO_FRAMES = (re.compile(r"\btf2?_echo\s+([^\s\-][^\s]*)\s+([^\s\-][^\s]*)"),
+                  re.compile(r"Waiting for transform\s+(\S+)\s+->\s+([^\s:]+)"))
+TF_ECHO_STEADY_M = 0.001  # an eye-to-hand camera stays put: lookups that differ more moved it
 TF_TYPES = ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage")
 
 
@@ -45,8 +56,8 @@ class HandEye:
         camera_frame: the camera frame's tf name, when the file gives one (always an optical
             frame of the colour camera: others are refused).
         form: which of the forms the file held: ``"matrix"``, ``"transform"`` (a translation
-            and a quaternion), ``"easy_handeye"`` (a file of easy_handeye or easy_handeye2) or
-            ``"tf"`` (tf messages, their chain composed).
+            and a quaternion), ``"easy_handeye"`` (a file of easy_handeye or easy_handeye2),
+            ``"tf"`` (tf messages, their chain composed) or ``"tf_echo"`` (what tf2_echo prints).
         moving: for a recording whose tf moves the camera (on the arm): its pose at each
             stamp, and ``matrix`` is None.
     """
@@ -265,6 +276,54 @@ def _parse(data, base_frame: str | None = None) -> HandEye:
                    "transform")
 
 
+def is_tf_echo(text: str) -> bool:
+    """Whether ``text`` is what ``tf2_echo`` or ``tf_echo`` prints (a translation and a quaternion
+    after ``At time``, or its ``Failure at`` ... ``Exception thrown`` where lookups failed)."""
+    looked_up = "At time" in text and bool(TF_ECHO_TRANSLATION.search(text) and TF_ECHO_QUATERNION.search(text))
+    return looked_up or ("Failure at" in text and "Exception thrown" in text)
+
+
+def _parse_tf_echo(text: str) -> HandEye:
+    """A :class:`HandEye` from what ``tf2_echo BASE CAMERA`` prints: the pose of ``CAMERA`` in
+    ``BASE``, looked up once a second; the last lookup is taken. Its frames are named where the
+    printout keeps them (the command line copied with it, or a ``Waiting for transform`` line).
+
+    Raises:
+        HandEyeError: no lookup that succeeded (what tf said of the first that failed); lookups
+            that differ by more than ``TF_ECHO_STEADY_M`` or a tenth of a degree (the camera
+            moved: an eye-in-hand camera, or a calibration being redone).
+        ValueError: a lookup whose translation or quaternion does not read as numbers.
+    """
+    samples = []
+    for block in text.split("At time")[1:]:
+        t, q = TF_ECHO_TRANSLATION.search(block), TF_ECHO_QUATERNION.search(block)
+        if t is None or q is None:  # "Failure at ...": the lookup failed this time
+            continue
+        try:
+            samples.append(([float(v) for v in t.group(1).split(",")], [float(v) for v in q.group(1).split(",")]))
+        except ValueError:
+            raise ValueError(f"a tf echo lookup that does not read as numbers: [{t.group(1)}], "
+                             f"[{q.group(1)}]") from None
+    if not samples:
+        said = re.search(r"Exception thrown:\s*([^\n]*)", text)
+        raise HandEyeError("a tf echo printout without one complete lookup (a translation and a quaternion)"
+                           + (f"; tf said: {said.group(1).strip()}" if said else ""))
+    poses = [_matrix(*_vector_and_quaternion({"translation": t, "rotation_xyzw": q})) for t, q in samples]
+    shift = max(float(np.linalg.norm(m[:3, 3] - poses[-1][:3, 3])) for m in poses)
+    turn = max(float(np.degrees(np.arccos(np.clip((np.trace(m[:3, :3].T @ poses[-1][:3, :3]) - 1) / 2, -1, 1))))
+               for m in poses)
+    if shift > TF_ECHO_STEADY_M or turn > 0.1:
+        raise HandEyeError(f"its {len(poses)} tf echo lookups differ by up to {shift * 1000:.1f} mm and "
+                           f"{turn:.2f} deg: the camera moved while it was echoed (an eye-to-hand camera stays "
+                           f"put; for a camera on the arm, give the recording with its tf)")
+    base = camera = None
+    for pattern in TF_ECHO_FRAMES:
+        if (m := pattern.search(text)) is not None:
+            base, camera = (_frame_name(name, what) for name, what in zip(m.groups(), ("base", "camera")))
+            break
+    return HandEye(poses[-1], base, camera, "tf_echo")
+
+
 def camera_frame_problem(name: str) -> str | None:
     """What the tf frame ``name`` is when it is not an optical frame of the colour camera, or
     None when it is one.
@@ -333,7 +392,8 @@ def _recorded_tf(path: Path) -> tuple[list[dict], list[dict]]:
 
 
 def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
-    """An eye-to-hand calibration from a file: ``.npy`` (a 4x4 or 3x4 ``[R|t]`` array),
+    """An eye-to-hand calibration from a file: what ``tf2_echo`` prints (:func:`_parse_tf_echo`,
+    whatever the suffix), ``.npy`` (a 4x4 or 3x4 ``[R|t]`` array),
     ``.yaml``/``.yml``/``.calib`` (easy_handeye, easy_handeye2, any of the JSON forms written
     as YAML, or echoed tf messages), a recording (its ``/tf_static``, the chain composed as for
     echoed tf), else JSON (a nested list, 4x4 or 3x4, ``{"matrix": ...}``, a transform, a
@@ -349,7 +409,8 @@ def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
         The calibration, with the tf names of its frames when the file gives them.
 
     Raises:
-        HandEyeError: unreadable or none of the forms; eye-in-hand; a named camera frame that is
+        HandEyeError: unreadable or none of the forms; a tf2_echo printout whose lookups all
+            failed or disagree; eye-in-hand; a named camera frame that is
             not the colour camera's optical frame, or that is the base frame too; not a rigid
             transform (a mirror included, and a transposed one named as such); or a translation
             beyond ``MAX_CAMERA_TO_BASE_M`` (millimetres, not metres).
@@ -379,10 +440,12 @@ def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
             if m.dtype.kind not in "iuf":  # strings, complex, records: casting would hide what is wrong
                 raise ValueError(f"the array holds {m.dtype} values, not real numbers")
             calibration = HandEye(m)
+        elif is_tf_echo(text := p.read_text(encoding="utf-8-sig")):
+            calibration = _parse_tf_echo(text)
         elif p.suffix.lower() in YAML_SUFFIXES:
             calibration = _parse(_read_yaml(p), base_frame)
         else:
-            calibration = _parse(json.loads(p.read_text(encoding="utf-8-sig")), base_frame)
+            calibration = _parse(json.loads(text), base_frame)
         m = np.asarray(calibration.matrix, dtype=float)
         if m.shape == (3, 4):  # [R|t], as OpenCV's calibrateHandEye gives it: the row 0 0 0 1 is implied
             m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])

@@ -1021,6 +1021,83 @@ def test_camera_to_base_from_echoed_tf_static(tmp_path):
             read_hand_eye(tmp_path / name)
 
 
+def _tf_echo_text(t, q, ros1=False, lookups=2) -> str:
+    """What `tf2_echo` (ROS 2, a recent one: RPY lines and the matrix) or `tf_echo` (ROS 1)
+    prints for a transform: 3 decimals, one lookup a second."""
+    def v(values):
+        return "[" + ", ".join(f"{x:.3f}" for x in values) + "]"
+
+    if ros1:
+        block = (f"At time 1766561000.809\n- Translation: {v(t)}\n- Rotation: in Quaternion {v(q)}\n"
+                 f"            in RPY (radian) [0.000, -0.000, 0.000]\n"
+                 f"            in RPY (degree) [0.000, -0.000, 0.000]\n")
+    else:
+        block = (f"At time 0.0\n- Translation: {v(t)}\n- Rotation: in Quaternion {v(q)}\n"
+                 f"- Rotation: in RPY (radian) [0.000, -0.000, 0.000]\n- Rotation: in RPY (degree) "
+                 f"[0.000, -0.000, 0.000]\n- Matrix:\n" + "  0.000  0.000  0.000  0.000\n" * 4)
+    return block * lookups
+
+
+def test_camera_to_base_from_what_tf2_echo_prints(tmp_path):
+    # `tf2_echo base_link camera_color_optical_frame > cam.txt` is what the README tells a user to
+    # run where the calibration is of another frame: its printout is read as it is (before: "not
+    # JSON"), the last lookup taken, the frames named where the command line or tf2_echo's
+    # "Waiting for transform" line was kept with it
+    from apple_cli.camera import quaternion_to_rotation
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    t = [0.45021, 0.0148, 0.80025]
+    q = list(np.array([0.6912, -0.7203, 0.0481, 0.0297]) / np.linalg.norm([0.6912, -0.7203, 0.0481, 0.0297]))
+    want = np.eye(4)
+    want[:3, :3], want[:3, 3] = quaternion_to_rotation(q), t
+    waiting = ("[INFO] [1766561000.108455426] [tf2_echo]: Waiting for transform base_link ->  "
+               "camera_color_optical_frame: Invalid frame ID \"base_link\" passed to canTransform argument "
+               "target_frame - frame does not exist\n")
+    printouts = {"ros2.txt": (waiting + _tf_echo_text(t, q), "base_link"),
+                 "ros1.txt": ("$ rosrun tf tf_echo /base /camera_color_optical_frame\n" + _tf_echo_text(t, q, True),
+                              "base"),
+                 "bare.yaml": (_tf_echo_text(t, q, lookups=1), None)}
+    for name, (text, base) in printouts.items():
+        (tmp_path / name).write_text(text)
+        calibration = read_hand_eye(tmp_path / name)
+        # 3 decimals: the camera within half a millimetre and a tenth of a degree of the truth
+        assert np.abs(calibration.matrix[:3, 3] - want[:3, 3]).max() <= 0.0005
+        cos_turn = (np.trace(calibration.matrix[:3, :3].T @ want[:3, :3]) - 1) / 2
+        assert np.degrees(np.arccos(min(cos_turn, 1.0))) < 0.1
+        assert (calibration.form, calibration.base_frame) == ("tf_echo", base)
+        assert calibration.camera_frame == (base and "camera_color_optical_frame")
+    res = CliRunner().invoke(cli, ["info", str(tmp_path / "ros2.txt")])
+    assert res.exit_code == 0 and "(tf_echo calibration, base_link <- camera_color_optical_frame)" in res.output
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1500)))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "o"), "--camera-to-base",
+                                   str(tmp_path / "ros2.txt")])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "o" / "apple.pick.json").read_text())
+    assert doc["base_frame"] == "base_link"
+    assert doc["base"]["position"] == pytest.approx((read_hand_eye(tmp_path / "ros2.txt").matrix
+                                                     @ [*doc["position"], 1.0])[:3], abs=1e-9)
+    # the frames the wrong way round (the base's pose in the camera), a camera that moved while
+    # it was echoed, and a printout of failed lookups only are refused in one line
+    bad = {"reversed.txt": ("$ ros2 run tf2_ros tf2_echo camera_color_optical_frame base_link\n"
+                            + _tf_echo_text(t, q), "the calibration is of the tf frame 'base_link', a body frame"),
+           "moved.txt": (_tf_echo_text(t, q, lookups=1) + _tf_echo_text([0.46, 0.0148, 0.80025], q, lookups=1),
+                         "its 2 tf echo lookups differ by up to 10.0 mm"),
+           "failed.txt": ("Failure at 1766561000.1\nException thrown:Could not find a connection\n" * 2 +
+                          "At time 0.0\n- Translation: [0.1, 0.2]\n- Rotation: in Quaternion [0.0, 0.0, 0.0, 1.0]\n",
+                          "the translation needs 3 values"),
+           "no_tree.txt": ("Failure at 1766561000.1\nException thrown:Could not find a connection between "
+                           "'base_link' and 'camera_color_optical_frame'\nThe current list of frames is:\n\n",
+                           "a tf echo printout without one complete lookup (a translation and a quaternion); tf "
+                           "said: Could not find a connection between 'base_link' and 'camera_color_optical_frame'")}
+    for name, (text, said) in bad.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(HandEyeError, match=re.escape(said)):
+            read_hand_eye(tmp_path / name)
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "bad"),
+                                       "--camera-to-base", str(tmp_path / name)])
+        assert res.exit_code == 1 and said in res.output and "Traceback" not in res.output, res.output
+
+
 SAMPLE_MCAP = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0001"
 H = float(np.sqrt(0.5))
 ROBOT_MOUNT = ("base_link", "camera_link", [0.45, 0.0, 0.8], [0.0, H, 0.0, H])  # x forward turned down
