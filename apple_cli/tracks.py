@@ -13,11 +13,13 @@ import numpy as np
 from apple_cli.stage_tables import REGIONS_COLUMNS
 
 # an apple is followed to a cloud within this distance of where it is expected: half the width
-# of the smallest apples (60 mm), so that touching neighbours do not swap. Its first step is
-# expected nowhere but where it was, so a belt may move it at most this far between the first
-# two frames read (0.9 m/s at 30 frames/s); later steps keep its velocity
+# of the smallest apples (60 mm), so that touching neighbours do not swap. Where it is expected:
+# moved on at its velocity, and where most apples are not there, by the scene's common shift
 TRACK_GATE_M = 0.03
 TRACK_MAX_GAP = 2  # frames of its recording an apple may go unseen and still be followed
+# a scene that moves as one (a belt, a cart) is looked for this far from where it was expected,
+# per frame: 4.5 m/s at 30 frames/s, 0.9 m/s at 6; it takes two apples or more to say so
+SCENE_SHIFT_MAX_M = 0.15
 
 
 
@@ -42,6 +44,11 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
     distance between the clouds' centroids and where the apples are expected (their last
     centroid, moved on at the velocity of their last two sightings: an apple on a belt keeps
     moving), within ``gate_m`` (Hungarian assignment); a cloud left over starts a new apple.
+    Where the whole scene moved on from where it was expected (the first frames of a belt, or
+    a belt faster than ``gate_m`` a frame), by up to ``SCENE_SHIFT_MAX_M`` a frame, the common
+    shift that matches the most apples, at least two and more than none does, is applied to
+    every apple first (:func:`_scene_shift`); a new apple starts at the median velocity of
+    those matched in its frame.
     Apples are numbered from 0 in the order they are first seen (by frame, then by detect's
     apple index).
 
@@ -49,15 +56,13 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
         rows: ``regions`` rows (:func:`~apple_cli.pipeline.regions_row`) with ``centroid`` (the
             cloud's, camera frame, metres; None for an empty cloud) and ``camera_to_base``
             (a 4x4 or None).
-        gate_m: the farthest an apple is followed between two of its frames.
+        gate_m: the farthest an apple is followed from where it is expected.
         max_gap: frames an apple may be missed in and still be followed.
 
     Returns:
         Per row, its apple's number in its recording; None for a cloud without a source
         recording or frame (a PLY from elsewhere) or without points.
     """
-    from scipy.optimize import linear_sum_assignment
-
     tracks: list[int | None] = [None] * len(rows)
     where = [_where(row) for row in rows]
     by_recording: dict[str, dict[int, list[int]]] = {}
@@ -65,30 +70,84 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
         if row.get("recording") and row.get("frame") is not None and where[i] is not None:
             by_recording.setdefault(row["recording"], {}).setdefault(int(row["frame"]), []).append(i)
     for frames in by_recording.values():
-        # per apple: its last centroid, the rank of that frame, and its velocity per frame (an
-        # apple on a belt is looked for where it will have moved to)
-        last: list[tuple[np.ndarray, int, np.ndarray]] = []
+        # per apple: its last centroid, the rank of that frame, its velocity per frame (an apple
+        # on a belt is looked for where it will have moved to), and whether that velocity was
+        # measured (two sightings) or is its frames' (the median of the apples matched there)
+        last: list[tuple[np.ndarray, int, np.ndarray, bool]] = []
         for rank, frame in enumerate(sorted(frames)):
             here = sorted(frames[frame], key=lambda i: (rows[i].get("apple") or 0, i))
-            alive = [a for a, (_, seen, _) in enumerate(last) if rank - seen <= max_gap + 1]
+            alive = [a for a, (_, seen, _, _) in enumerate(last) if rank - seen <= max_gap + 1]
             matched: dict[int, int] = {}
             if alive:
+                steps = np.array([rank - last[a][1] for a in alive], float)
                 expected = np.array([last[a][0] + (rank - last[a][1]) * last[a][2] for a in alive])
-                cost = np.linalg.norm(np.array([where[i] for i in here])[:, None] - expected[None], axis=2)
-                for r, c in zip(*linear_sum_assignment(cost)):
-                    if cost[r, c] <= gate_m:
-                        matched[here[r]] = alive[c]
+                pairs = _scene_shift(np.array([where[i] for i in here]), expected, steps, gate_m)
+                matched = {here[r]: alive[c] for r, c in pairs}
+            for i, apple in matched.items():
+                before, seen, _, _ = last[apple]
+                last[apple] = (where[i], rank, (where[i] - before) / (rank - seen), True)
+            moving = [last[a][2] for a in matched.values()]
+            common = np.median(moving, axis=0) if moving else None
+            if common is not None:  # apples seen once, here or before, move as the matched ones do
+                for a in alive:
+                    if not last[a][3] and a not in matched.values():
+                        last[a] = (last[a][0], last[a][1], common, False)
             for i in here:
-                at, apple = where[i], matched.get(i)
-                if apple is None:  # a new apple
-                    apple, velocity = len(last), np.zeros(3)
-                    last.append(None)
-                else:
-                    before, seen, _ = last[apple]
-                    velocity = (at - before) / (rank - seen)
-                last[apple] = (at, rank, velocity)
-                tracks[i] = apple
+                if i not in matched:  # a new apple
+                    matched[i] = len(last)
+                    last.append((where[i], rank, np.zeros(3) if common is None else common, False))
+                tracks[i] = matched[i]
     return tracks
+
+
+def _matches(at: np.ndarray, expected: np.ndarray, gate_m: float) -> tuple[list[tuple[int, int]], float]:
+    """The clouds ``at`` (N, 3) matched to the apples ``expected`` (M, 3) within ``gate_m``: as
+    many pairs as can be, then the least total distance (Hungarian), and that total.
+
+    A pair beyond the gate costs more than any set of pairs within it: left at its distance, it
+    entered the sum, and a cloud new to the frame could push a row of still apples along by one
+    (the new one at the end of the row pairs with its neighbour, and so on, for about the same
+    total as pairing it with an apple gone)."""
+    from scipy.optimize import linear_sum_assignment
+
+    cost = np.linalg.norm(at[:, None] - expected[None], axis=2)
+    within = cost <= gate_m
+    rows, cols = linear_sum_assignment(np.where(within, cost, gate_m * (min(cost.shape) + 1)))
+    pairs = [(int(r), int(c)) for r, c in zip(rows, cols) if within[r, c]]
+    return pairs, float(sum(cost[r, c] for r, c in pairs))
+
+
+def _scene_shift(at: np.ndarray, expected: np.ndarray, steps: np.ndarray, gate_m: float) -> list[tuple[int, int]]:
+    """The matches of clouds to apples (:func:`_matches`) where the scene may have moved as one.
+
+    Each pairing of a cloud with an apple proposes a common velocity (the cloud's offset from
+    where the apple was expected, over the frames since it was seen); the proposal that
+    matches the most clouds wins, then the least total distance. It is taken only where it
+    matches two or more, and more than expecting the apples where they were (so it is looked
+    for only where that left a cloud and an apple unmatched); otherwise the apples are looked
+    for where they were expected (one apple alone cannot tell a belt from another apple).
+
+    Args:
+        at: the frame's cloud centroids (N, 3).
+        expected: where the alive apples are expected (M, 3).
+        steps: the frames since each apple was seen (M,).
+        gate_m: as for :func:`track_apples`.
+
+    Returns:
+        (cloud, apple) index pairs.
+    """
+    pairs, _ = _matches(at, expected, gate_m)
+    if 2 * len(pairs) > min(len(at), len(expected)):  # most apples are where they were expected
+        return pairs
+    best = None
+    offsets = (at[:, None] - expected[None]) / steps[None, :, None]
+    for r, c in zip(*np.nonzero(np.linalg.norm(offsets, axis=2) <= SCENE_SHIFT_MAX_M)):
+        shifted, total = _matches(at, expected + steps[:, None] * offsets[r, c], gate_m)
+        if best is None or (len(shifted), -total) > best[:2]:
+            best = (len(shifted), -total, shifted)
+    if best is None or best[0] < 2 or best[0] <= len(pairs):
+        return pairs
+    return best[2]
 
 
 def _preference(row: dict) -> tuple:

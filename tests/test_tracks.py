@@ -44,6 +44,46 @@ def test_apples_on_a_moving_belt_keep_their_numbers():
     assert all(a["frame"] == a["last_frame"] for a in apples)
 
 
+def test_a_still_row_keeps_its_numbers_when_one_apple_goes_and_one_comes():
+    # five still apples 90 mm apart; after frame 2 the first is picked off and a new one is put
+    # down 90 mm behind the last. Before, a pair beyond the gate counted in the assignment at its
+    # distance, and pairing each apple with its neighbour cost about as much as pairing the new
+    # one with the apple gone: the row's numbers shifted by one
+    rng = np.random.default_rng(3)
+    rows, truth = [], []
+    for frame in range(6):
+        here = [(k, [0.09 * k - 0.18, 0.0, 0.75]) for k in range(5) if not (k == 4 and frame > 2)]
+        if frame > 2:
+            here.append((5, [-0.27, 0.0, 0.75]))
+        for index, (k, c) in enumerate(here):
+            rows.append(row("row", frame, index, np.add(c, rng.normal(0, 0.002, 3))))
+            truth.append(k)
+    pairs = set(zip(truth, track_apples(rows)))
+    assert len(pairs) == 6 == len({t for _, t in pairs})
+
+
+def test_a_belt_faster_than_the_gate_is_followed_from_its_first_frames():
+    # four apples 80-100 mm apart ride a belt 50 mm a frame (1.5 m/s at 30 frames/s, or 0.3 m/s
+    # at 6), beyond the 30 mm an apple alone is followed; one apple is missed in frame 1, before
+    # its velocity was measured, and one comes into view at frame 2. The scene moved as one: the
+    # common shift matches them (before: every cloud was an apple of its own)
+    rng = np.random.default_rng(5)
+    start = [-0.14, -0.05, 0.05, 0.13]
+    rows, truth = [], []
+    for frame in range(6):
+        here = [(k, [x + 0.05 * frame, 0.01 * k, 0.75]) for k, x in enumerate(start) if (k, frame) != (2, 1)]
+        if frame >= 2:
+            here.append((4, [-0.23 + 0.05 * frame, 0.0, 0.75]))
+        for index, (k, c) in enumerate(sorted(here, key=lambda _: rng.random())):
+            rows.append(row("belt", frame, index, np.add(c, rng.normal(0, 0.002, 3))))
+            truth.append(k)
+    pairs = set(zip(truth, track_apples(rows)))
+    assert len(pairs) == 5 == len({t for _, t in pairs})
+    # one apple alone moving as far is another apple: nothing says the scene moved
+    alone = [row("one", frame, 0, [0.05 * frame, 0, 0.75]) for frame in range(3)]
+    assert track_apples(alone) == [0, 1, 2]
+
+
 def test_an_apple_is_not_followed_past_the_gate_or_a_long_gap():
     rows = [row("r", 0, 0, [0, 0, 0.7]), row("r", 1, 0, [0.031, 0, 0.7]),  # moved 31 mm: another apple
             row("r", 2, 0, [0.031, 0, 0.7]), row("r", 6, 0, [0.031, 0, 0.7])]  # frames of the recording
@@ -62,14 +102,15 @@ def test_an_apple_is_not_followed_past_the_gate_or_a_long_gap():
 
 
 def test_a_camera_on_the_arm_follows_apples_in_the_base_frame():
-    # the camera moves 50 mm a frame in x over still apples: in its own frame they move the other
-    # way, beyond the gate; in the base frame they stand still
+    # the camera moves 200 mm a frame in x over still apples (the arm goes from view to view): in
+    # its own frame they move the other way, farther than a belt would take them; in the base
+    # frame they stand still
     rows = []
     for frame in range(4):
         pose = np.eye(4)
-        pose[0, 3] = 0.05 * frame
+        pose[0, 3] = 0.2 * frame
         for k in range(3):
-            rows.append(row("arm", frame, k, [0.09 * k - 0.05 * frame, 0, 0.7], camera_to_base=pose.tolist()))
+            rows.append(row("arm", frame, k, [0.09 * k - 0.2 * frame, 0, 0.7], camera_to_base=pose.tolist()))
     assert track_apples(rows) == [0, 1, 2] * 4
     assert track_apples([{**r, "camera_to_base": None} for r in rows]) != [0, 1, 2] * 4
 

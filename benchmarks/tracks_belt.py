@@ -1,0 +1,77 @@
+"""How often apples.csv follows the apples of a simulated belt right: per belt speed, the draws in
+which an apple is split over two track numbers or two apples share one.
+
+Each draw: 3-6 apples in a row 75-110 mm apart (up to 20 mm off the row's line), riding the belt
+along x for 8 frames, their centroids 2 mm off at random, numbered by detect in a random order
+each frame; one apple is picked off after a random frame, and a new one comes into view 90 mm
+behind the row. ``--miss`` drops that fraction of the detections.
+
+    .venv/bin/python benchmarks/tracks_belt.py [--draws 1000] [--miss 0.05] [--tracks OLD/tracks.py]
+
+``--tracks`` scores the ``track_apples`` of another ``tracks.py`` (e.g. one from ``git show``)
+beside the shipped one.
+"""
+
+import argparse
+import importlib.util
+
+import numpy as np
+
+from apple_cli.tracks import track_apples
+
+SPEEDS_M = (0.0, 0.02, 0.035, 0.05, 0.07, 0.1, 0.14)  # per frame read
+
+
+def belt_draw(rng, speed_m: float, miss: float):
+    """One simulated recording: regions rows as track_apples reads them, and each row's apple."""
+    n = int(rng.integers(3, 7))
+    xs = np.cumsum(rng.uniform(0.075, 0.11, n))
+    xs -= xs.mean()
+    ys = rng.uniform(-0.02, 0.02, n)
+    picked, picked_after, arrives = rng.integers(n), rng.integers(2, 6), rng.integers(1, 6)
+    rows, truth = [], []
+    for frame in range(8):
+        here = [(k, [xs[k] + speed_m * frame, ys[k], 0.75]) for k in range(n)
+                if not (k == picked and frame > picked_after)]
+        if frame >= arrives:
+            here.append((n, [xs[0] - 0.09 + speed_m * frame, 0.0, 0.75]))
+        here = [h for h in here if rng.random() >= miss]
+        for index, j in enumerate(rng.permutation(len(here))):
+            k, centroid = here[j]
+            rows.append({"recording": "belt", "frame": frame, "apple": index, "camera_to_base": None,
+                         "centroid": list(np.add(centroid, rng.normal(0, 0.002, 3)))})
+            truth.append(k)
+    return rows, truth
+
+
+def followed(tracks, truth) -> bool:
+    """Whether every apple kept one number and no number went to two apples."""
+    pairs = set(zip(truth, tracks))
+    return len(pairs) == len(set(truth)) == len({t for _, t in pairs})
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--draws", type=int, default=1000)
+    parser.add_argument("--miss", type=float, default=0.0)
+    parser.add_argument("--tracks", default=None, help="another tracks.py to score beside the shipped one")
+    args = parser.parse_args()
+    trackers = {"shipped": track_apples}
+    if args.tracks:
+        spec = importlib.util.spec_from_file_location("other_tracks", args.tracks)
+        other = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(other)
+        trackers[args.tracks] = other.track_apples
+    for speed in SPEEDS_M:
+        rng = np.random.default_rng(7)
+        failed = dict.fromkeys(trackers, 0)
+        for _ in range(args.draws):
+            rows, truth = belt_draw(rng, speed, args.miss)
+            for name, track in trackers.items():
+                failed[name] += not followed(track(rows), truth)
+        said = ", ".join(f"{name} {n}" for name, n in failed.items())
+        print(f"belt {speed * 1000:5.0f} mm a frame, {args.miss:.0%} missed: draws failed of {args.draws}: {said}")
+
+
+if __name__ == "__main__":
+    main()
