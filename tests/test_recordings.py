@@ -492,6 +492,15 @@ def test_plan_keeps_each_cameras_topics_together():
     with pytest.raises(RecordingError, match="camera '/cam_b/camera': no depth image topic"):
         plan_driver_topics(cam("/cam_a/camera") | {"/cam_b/camera/color/image_raw"},
                            TopicOverrides(camera="/cam_b/camera"))
+    # the driver's point cloud recorded instead of depth images (pointcloud.enable:=true) is named,
+    # with the topic to record (before: only "no depth image topic")
+    with pytest.raises(RecordingError, match=re.escape(
+            "no depth image topic; image topics present: /camera/camera/color/image_raw; /camera/camera/depth/"
+            "color/points holds the driver's point cloud (PointCloud2), which detect does not read: record the "
+            "depth image too, best aligned to the colour camera (align_depth.enable:=true, "
+            "/camera/camera/aligned_depth_to_color/image_raw)")):
+        plan_driver_topics({"/camera/camera/color/image_raw", "/camera/camera/color/camera_info",
+                            "/camera/camera/depth/color/points"}, TopicOverrides())
 
 
 def test_two_cameras_in_one_recording(tmp_path):

@@ -38,6 +38,7 @@ def _sibling_info(image_topic: str) -> str:
 
 
 _COLOR_IMAGE = re.compile(r"^(.*)/color/image\w*(/compressed)?$")
+_POINTS = re.compile(r"^(.*)/depth/color/points$")  # realsense-ros's PointCloud2 (pointcloud.enable)
 _DEPTH_IMAGE = re.compile(r"^(.*)/(?:depth|aligned_depth_to_color)/image\w*(/compressed|/compressedDepth)?$")
 
 
@@ -100,6 +101,12 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
 
         if written_by_export(all_topics):  # its colour image has no depth beside it
             raise RecordingError(f"{EXPORT_KIND}, not a recording: info lists its topics") from None
+        points = sorted(t for t in topics if _POINTS.match(t))
+        if color is not None and depth is None and points:  # pointcloud.enable:=true recorded instead
+            raise RecordingError(f"{exc}; {points[0]} holds the driver's point cloud (PointCloud2), which detect "
+                                 f"does not read: record the depth image too, best aligned to the colour camera "
+                                 f"(align_depth.enable:=true, {points[0].split('/depth/')[0]}/aligned_depth_to_color/"
+                                 f"image_raw)") from None
         if camera is None:
             raise
         raise RecordingError(f"camera {camera or '/'!r}: {exc}") from None
