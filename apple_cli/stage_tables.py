@@ -31,7 +31,11 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
 # apples.csv: one row per apple followed over its recording's frames (apple_cli.tracks), then
 # the regions.csv columns of the pick chosen for it
 APPLES_COLUMNS = ["recording", "track", "frames_seen", "first_frame", "last_frame", "pick_spread_mm",
-                  *(c for c in REGIONS_COLUMNS if c not in ("recording", "track"))]
+                  *(c for c in REGIONS_COLUMNS if c not in ("recording", "track")),
+                  # how fast the apple moved over its frames (m/s, its centroid against the frames'
+                  # stamps), in the camera frame and, with --camera-to-base, the base frame: where a
+                  # belt will have taken the pick by the time the robot gets there
+                  "vx", "vy", "vz", "base_vx", "base_vy", "base_vz"]
 
 # summary.csv: one row per recording
 SUMMARY_COLUMNS = ["recording", "frames", "apples", "apples_per_frame", "diameter_mm_mean", "diameter_mm_min",

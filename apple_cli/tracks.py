@@ -171,7 +171,8 @@ def apple_picks(rows: list[dict], tracks: list[int | None]) -> list[dict]:
         without an apple number is an apple of its own (``track`` None). ``pick_spread_mm`` is
         the median distance from the chosen pick to the apple's other picks (in the frame the
         apples were followed in; None with fewer than two picks): how far the seat moved
-        between frames.
+        between frames. ``vx, vy, vz`` and ``base_vx, base_vy, base_vz`` are the apple's
+        velocity (:func:`apple_velocity`) in the camera and the base frame.
     """
     order = {name: k for k, name in enumerate(dict.fromkeys(row.get("recording") or "" for row in rows))}
     # (the recording's place, 0 and the apple's number) or, for a cloud not followed, (its
@@ -190,11 +191,41 @@ def apple_picks(rows: list[dict], tracks: list[int | None]) -> list[dict]:
             at = _pick_where(best)
             spread = float(np.median([np.linalg.norm(_pick_where(m) - at) for m in picks])) * 1000.0
         frames = [m.get("frame") for m in members if m.get("frame") is not None]
+        velocity = apple_velocity(members)
         out.append({**{c: best.get(c) for c in REGIONS_COLUMNS}, "recording": best.get("recording"),
                     "track": key[2] if key[1] == 0 else None, "frames_seen": len(members),
                     "first_frame": min(frames) if frames else None, "last_frame": max(frames) if frames else None,
-                    "pick_spread_mm": spread})
+                    "pick_spread_mm": spread, **dict(zip(("vx", "vy", "vz"), velocity["camera"])),
+                    **dict(zip(("base_vx", "base_vy", "base_vz"), velocity["base"]))})
     return out
+
+
+def apple_velocity(members: list[dict]) -> dict[str, list]:
+    """An apple's velocity over its clouds: the least-squares line of its centroid against the
+    frames' ``stamp_ns``, in metres a second.
+
+    Args:
+        members: the apple's ``regions`` rows, with ``centroid``, ``stamp_ns`` and
+            ``camera_to_base``.
+
+    Returns:
+        ``{"camera": [vx, vy, vz], "base": [vx, vy, vz]}``: in the camera frame, and in the
+        base frame where every cloud has a camera-to-base transform; ``[None] * 3`` where it
+        cannot be said (fewer than two clouds with a centroid at distinct stamps).
+    """
+    unknown = [None] * 3
+    seen = [m for m in members if m.get("centroid") is not None and m.get("stamp_ns") is not None]
+    stamps = np.array([m["stamp_ns"] for m in seen], float) * 1e-9
+    if len(seen) < 2 or np.ptp(stamps) <= 0:
+        return {"camera": unknown, "base": unknown}
+    t = stamps - stamps.mean()
+
+    def slope(where: np.ndarray) -> list:
+        return [float(v) for v in t @ (where - where.mean(axis=0)) / float(t @ t)]
+
+    camera = slope(np.array([m["centroid"] for m in seen], float))
+    in_base = all(m.get("camera_to_base") is not None for m in seen)
+    return {"camera": camera, "base": slope(np.array([_where(m) for m in seen])) if in_base else unknown}
 
 
 def _pick_where(row: dict) -> np.ndarray:

@@ -12,12 +12,16 @@ from apple_cli.stage_tables import APPLES_COLUMNS
 from apple_cli.tracks import apple_picks, track_apples
 
 
+FRAME_NS = 33_333_333  # 30 frames/s
+
+
 def row(recording, frame, apple, centroid, status="ok", full=1, pick=None, camera_to_base=None):
     """A regions row as track_apples reads it; the pick 10 mm in front of the centroid."""
     x, y, z = pick if pick is not None else np.asarray(centroid) - [0, 0, 0.01]
     return {"cloud": f"{recording}_f{frame:06d}_a{apple:02d}.ply", "recording": recording, "frame": frame,
             "apple": apple, "centroid": list(map(float, centroid)), "status": status, "full_clearance": full,
-            "corridor_clear": None, "x": x, "y": y, "z": z, "camera_to_base": camera_to_base}
+            "corridor_clear": None, "x": x, "y": y, "z": z, "camera_to_base": camera_to_base,
+            "stamp_ns": 1000 + frame * FRAME_NS}
 
 
 def test_apples_on_a_moving_belt_keep_their_numbers():
@@ -42,6 +46,14 @@ def test_apples_on_a_moving_belt_keep_their_numbers():
     assert [a["frames_seen"] for a in apples] == [truth.count(k) for k, _ in sorted(pairs, key=lambda p: p[1])]
     # each apple's pick is from the latest frame it was seen in (the belt has moved it since)
     assert all(a["frame"] == a["last_frame"] for a in apples)
+    # and each says how fast the belt takes it: 0.6 m/s along x, to within the centroids' noise
+    # (2 mm over 3-6 frames 33 ms apart: a standard error of 14-42 mm/s)
+    for a in apples:
+        assert a["vx"] == pytest.approx(0.6, abs=0.15) and abs(a["vy"]) < 0.15 and abs(a["vz"]) < 0.15, a
+        assert a["base_vx"] is None  # no camera-to-base transform
+    # without stamps (or one frame) it cannot be said
+    (a,) = apple_picks([{**r, "stamp_ns": None} for r in rows[:1]], [0])
+    assert (a["vx"], a["vy"], a["vz"]) == (None, None, None)
 
 
 def test_a_still_row_keeps_its_numbers_when_one_apple_goes_and_one_comes():
@@ -113,6 +125,10 @@ def test_a_camera_on_the_arm_follows_apples_in_the_base_frame():
             rows.append(row("arm", frame, k, [0.09 * k - 0.2 * frame, 0, 0.7], camera_to_base=pose.tolist()))
     assert track_apples(rows) == [0, 1, 2] * 4
     assert track_apples([{**r, "camera_to_base": None} for r in rows]) != [0, 1, 2] * 4
+    # still in the base frame, at 6 m/s the other way in the camera's
+    for a in apple_picks(rows, track_apples(rows)):
+        assert [a["base_vx"], a["base_vy"], a["base_vz"]] == pytest.approx([0, 0, 0], abs=1e-9)
+        assert [a["vx"], a["vy"], a["vz"]] == pytest.approx([-0.2 / (FRAME_NS * 1e-9), 0, 0], rel=1e-9)
 
 
 def test_each_apple_takes_its_best_pick():
@@ -151,6 +167,12 @@ def test_regions_writes_one_row_per_apple_of_the_sample_recordings(tmp_path):
         chosen = next(c for c in mine if c["cloud"] == a["cloud"])
         assert all(a[k] == chosen[k] for k in APPLES_COLUMNS if k in chosen)
         assert a["base_frame"] == "base_link" and a["base_x"] != ""
+        # the scenes are still: their velocity is the centroids' noise over two frames 33 ms
+        # apart (about 1 mm), tens of mm/s, in either frame
+        v = [float(a[k]) for k in ("vx", "vy", "vz")]
+        assert 0 < np.linalg.norm(v) < 0.05
+        assert np.linalg.norm([float(a[k]) for k in ("base_vx", "base_vy", "base_vz")]) == pytest.approx(
+            np.linalg.norm(v), abs=2e-6)
     # report counts them per recording (before: only detections, one per apple and frame)
     r = CliRunner().invoke(cli, ["report", str(det), str(reg), "-o", str(tmp_path / "rep"), "--no-figures"])
     assert r.exit_code == 0, r.output
