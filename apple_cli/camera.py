@@ -238,6 +238,14 @@ def rigid_transform_problem(transform) -> str | None:
     return None
 
 
+def transform_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """How far apart two rigid 4x4 transforms are: their translations (metres) and the angle of
+    the rotation from one to the other (degrees)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
+    return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
 def pose_in_frame(transform: np.ndarray, position, approach, orientation_xyzw) -> dict:
     """A pick pose carried by a 4x4 rigid transform (e.g. camera to robot base).
 

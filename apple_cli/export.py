@@ -260,9 +260,10 @@ def collect_frames(folders, log=None) -> tuple[dict, dict]:
             reg = next((reg for reg in outputs.regions if stem and (reg / f"{stem}.regions.ply").is_file()), None)
             frames[key]["boxes"].append((r, reg / f"{stem}.pick.json" if reg else None))
             if reg is not None:
-                frames[key]["clouds"].append((reg / f"{stem}.regions.ply", reg / f"{stem}.pick.json"))
-                if (track := tracks.get(reg / f"{stem}.pick.json")) is not None:
-                    frames[key]["tracks"][reg / f"{stem}.pick.json"] = track
+                pick = reg / f"{stem}.pick.json"
+                frames[key]["clouds"].append((reg / f"{stem}.regions.ply", pick))
+                if pick in tracks:
+                    frames[key]["tracks"][pick] = tracks[pick]
                 used.add(reg / f"{stem}.regions.ply")
     for reg in outputs.regions:
         left = sorted(p for p in reg.glob("*.regions.ply") if p not in used)
@@ -535,13 +536,12 @@ def calibration_change_note(docs: dict, camera_to_base: np.ndarray) -> str | Non
     Raises:
         ExportError: a recorded ``camera_to_base`` that is not a rigid 4x4 (the file named).
     """
-    given = np.asarray(camera_to_base, float)
+    from apple_cli.camera import transform_difference
+
     moved, turned, changed = 0.0, 0.0, 0
     recorded = [m for m in _recorded_matrices(docs).values() if m is not None]
     for m in recorded:
-        shift = float(np.linalg.norm(m[:3, 3] - given[:3, 3]))
-        cos = (np.trace(m[:3, :3].T @ given[:3, :3]) - 1.0) / 2.0
-        angle = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+        shift, angle = transform_difference(m, camera_to_base)
         if shift > 1e-4 or angle > 0.01:
             changed += 1
             moved, turned = max(moved, shift), max(turned, angle)

@@ -308,10 +308,10 @@ def _parse_tf_echo(text: str) -> HandEye:
         said = re.search(r"Exception thrown:\s*([^\n]*)", text)
         raise HandEyeError("a tf echo printout without one complete lookup (a translation and a quaternion)"
                            + (f"; tf said: {said.group(1).strip()}" if said else ""))
+    from apple_cli.camera import transform_difference
+
     poses = [_matrix(*_vector_and_quaternion({"translation": t, "rotation_xyzw": q})) for t, q in samples]
-    shift = max(float(np.linalg.norm(m[:3, 3] - poses[-1][:3, 3])) for m in poses)
-    turn = max(float(np.degrees(np.arccos(np.clip((np.trace(m[:3, :3].T @ poses[-1][:3, :3]) - 1) / 2, -1, 1))))
-               for m in poses)
+    shift, turn = np.max([transform_difference(m, poses[-1]) for m in poses], axis=0)
     if shift > TF_ECHO_STEADY_M or turn > 0.1:
         raise HandEyeError(f"its {len(poses)} tf echo lookups differ by up to {shift * 1000:.1f} mm and "
                            f"{turn:.2f} deg: the camera moved while it was echoed (an eye-to-hand camera stays "

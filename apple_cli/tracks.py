@@ -43,12 +43,12 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
     the last ``max_gap + 1`` frames of the recording that held clouds, by the least total
     distance between the clouds' centroids and where the apples are expected (their last
     centroid, moved on at the velocity of their last two sightings: an apple on a belt keeps
-    moving), within ``gate_m`` (Hungarian assignment); a cloud left over starts a new apple.
-    Where the whole scene moved on from where it was expected (the first frames of a belt, or
-    a belt faster than ``gate_m`` a frame), by up to ``SCENE_SHIFT_MAX_M`` a frame, the common
-    shift that matches the most apples, at least two and more than none does, is applied to
-    every apple first (:func:`_scene_shift`); a new apple starts at the median velocity of
-    those matched in its frame.
+    moving), within ``gate_m`` (Hungarian assignment, as many pairs as can be, then the least
+    distance); a cloud left over starts a new apple. Where most apples are not where they were
+    expected (the first frames of a belt faster than ``gate_m`` a frame), the common shift, up
+    to ``SCENE_SHIFT_MAX_M`` a frame, that matches the most clouds, at least two and more than
+    none does, is applied to every apple first (:func:`_matches_allowing_scene_shift`). An
+    apple seen once, or new, moves at the median velocity of the apples matched in its frame.
     Apples are numbered from 0 in the order they are first seen (by frame, then by detect's
     apple index).
 
@@ -80,17 +80,18 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
             matched: dict[int, int] = {}
             if alive:
                 steps = np.array([rank - last[a][1] for a in alive], float)
-                expected = np.array([last[a][0] + (rank - last[a][1]) * last[a][2] for a in alive])
-                pairs = _scene_shift(np.array([where[i] for i in here]), expected, steps, gate_m)
+                expected = (np.array([last[a][0] for a in alive])
+                            + steps[:, None] * np.array([last[a][2] for a in alive]))
+                pairs = _matches_allowing_scene_shift(np.array([where[i] for i in here]), expected, steps, gate_m)
                 matched = {here[r]: alive[c] for r, c in pairs}
             for i, apple in matched.items():
                 before, seen, _, _ = last[apple]
                 last[apple] = (where[i], rank, (where[i] - before) / (rank - seen), True)
-            moving = [last[a][2] for a in matched.values()]
-            common = np.median(moving, axis=0) if moving else None
+            taken = set(matched.values())
+            common = np.median([last[a][2] for a in taken], axis=0) if taken else None
             if common is not None:  # apples seen once, here or before, move as the matched ones do
                 for a in alive:
-                    if not last[a][3] and a not in matched.values():
+                    if not last[a][3] and a not in taken:
                         last[a] = (last[a][0], last[a][1], common, False)
             for i in here:
                 if i not in matched:  # a new apple
@@ -117,7 +118,8 @@ def _matches(at: np.ndarray, expected: np.ndarray, gate_m: float) -> tuple[list[
     return pairs, float(sum(cost[r, c] for r, c in pairs))
 
 
-def _scene_shift(at: np.ndarray, expected: np.ndarray, steps: np.ndarray, gate_m: float) -> list[tuple[int, int]]:
+def _matches_allowing_scene_shift(at: np.ndarray, expected: np.ndarray, steps: np.ndarray,
+                                  gate_m: float) -> list[tuple[int, int]]:
     """The matches of clouds to apples (:func:`_matches`) where the scene may have moved as one.
 
     Each pairing of a cloud with an apple proposes a common velocity (the cloud's offset from
