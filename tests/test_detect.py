@@ -209,7 +209,8 @@ def test_real_fixture_has_no_apples(tmp_path):
     assert (tmp_path / "reg" / "apples.csv").read_text().splitlines() == [
         "recording,track,frames_seen,first_frame,last_frame,pick_spread_mm,cloud,status,n_points,suitable_fraction,"
         "x,y,z,ux,uy,uz,radius_mm,margin_mm,method,noise_mm,full_clearance,qx,qy,qz,qw,base_x,base_y,base_z,base_ux,"
-        "base_uy,base_uz,base_qx,base_qy,base_qz,base_qw,frame,apple,stamp_ns,base_frame,corridor_clear"]
+        "base_uy,base_uz,base_qx,base_qy,base_qz,base_qw,frame,apple,stamp_ns,base_frame,corridor_clear,"
+        "vx,vy,vz,base_vx,base_vy,base_vz"]
     r = CliRunner().invoke(cli, ["export-mcap", str(tmp_path / "color"), str(tmp_path / "reg"), "-o",
                                  str(tmp_path / "x.mcap")])
     assert r.exit_code == 0 and "no messages" in r.output, r.output
