@@ -445,7 +445,11 @@ def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
         elif p.suffix.lower() in YAML_SUFFIXES:
             calibration = _parse(_read_yaml(p), base_frame)
         else:
-            calibration = _parse(json.loads(text), base_frame)
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as exc:  # its own words are about characters, not the file
+                raise ValueError(f"neither JSON ({exc.msg}, line {exc.lineno}) nor what tf2_echo prints") from None
+            calibration = _parse(data, base_frame)
         m = np.asarray(calibration.matrix, dtype=float)
         if m.shape == (3, 4):  # [R|t], as OpenCV's calibrateHandEye gives it: the row 0 0 0 1 is implied
             m = np.vstack([m, [0.0, 0.0, 0.0, 1.0]])

@@ -767,7 +767,7 @@ def test_organised_pcd_keeps_its_nan_pixels_in_place(tmp_path):
     # orthonormal, but y flipped: it passed and gave left-handed base poses
     ([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, 1, 1], [0, 0, 0, 1]], r"a mirror, not a rotation .*determinant -1"),
     ([[1, 0, 0], [0, 1, 0], [0, 0, 1]], "expected a finite 4x4 matrix, got shape"),
-    ("not json", "cannot read a 4x4 matrix"),
+    ("not json", r"cannot read a 4x4 matrix .*\(neither JSON \(Expecting value, line 1\) nor what tf2_echo prints\)"),
 ])
 def test_bad_camera_to_base_is_refused_before_any_output(tmp_path, matrix, message):
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1000)))
