@@ -191,20 +191,23 @@ def depth_outliers(depth: np.ndarray, mask: np.ndarray, radius: int = 2) -> np.n
     return ok & (dev > max(OUTLIER_MIN_M, OUTLIER_SIGMAS * sigma))
 
 
+MIN_SIZE_POINTS = 20  # fewer points say nothing of an apple's size or centre
+
+
 def apple_size(points: np.ndarray) -> tuple[float, float]:
     """Size of an apple from its (camera-facing) cloud.
 
     Returns:
         ``(diameter_mm, radius_mm)``: the diameter of the smallest circle holding the points
         seen along the camera's line of sight through their centroid, and the radius of a
-        least-squares sphere through them (the paper's "fitted radius"); NaN with fewer than
-        20 points.
+        least-squares sphere through them (the paper's "fitted radius", :func:`fit_sphere`); NaN
+        with fewer than ``MIN_SIZE_POINTS`` points.
     """
     import cv2
 
     pts = np.asarray(points, float)
     pts = pts[np.isfinite(pts).all(1)]
-    if len(pts) < 20:
+    if len(pts) < MIN_SIZE_POINTS:
         return float("nan"), float("nan")
     c = pts.mean(0)
     view = c / np.linalg.norm(c)
@@ -213,7 +216,24 @@ def apple_size(points: np.ndarray) -> tuple[float, float]:
     e2 = np.cross(view, e1)
     flat = np.column_stack([(pts - c) @ e1, (pts - c) @ e2]) * 1000.0
     _, r_circle = cv2.minEnclosingCircle(flat.astype(np.float32))
+    return 2.0 * float(r_circle), fit_sphere(pts)[1] * 1000.0
+
+
+def fit_sphere(points: np.ndarray) -> tuple[np.ndarray | None, float]:
+    """The least-squares (algebraic) sphere through a cloud's finite points.
+
+    Its centre moves with the apple, where the visible points' centroid lags it: that lies
+    between the centre and the camera, and which part of the apple is seen turns as it moves
+    across the view (on a simulated belt the centroid read 3.5 % slow, the centre 0.5 %).
+
+    Returns:
+        ``(centre (3,), radius)`` in metres; ``(None, nan)`` with fewer than
+        ``MIN_SIZE_POINTS`` finite points.
+    """
+    pts = np.asarray(points, float).reshape(-1, 3)
+    pts = pts[np.isfinite(pts).all(1)]
+    if len(pts) < MIN_SIZE_POINTS:
+        return None, float("nan")
     A = np.column_stack([2 * pts, np.ones(len(pts))])
     sol = np.linalg.lstsq(A, (pts ** 2).sum(1), rcond=None)[0]
-    radius = float(np.sqrt(max(sol[3] + sol[:3] @ sol[:3], 0.0))) * 1000.0
-    return 2.0 * float(r_circle), radius
+    return sol[:3], float(np.sqrt(max(sol[3] + sol[:3] @ sol[:3], 0.0)))

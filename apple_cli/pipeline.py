@@ -254,7 +254,7 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
            "margins": request["margins"], "confidence": reg.confidence, "noise_floor": reg.noise_floor,
            "noise_mm": None if reg.noise_m is None else reg.noise_m * 1000.0, "version": __version__,
            "frame": "camera optical frame (x right, y down, z forward), metres", "cup": cup,
-           "centroid": cloud_centroid(cloud.points)}
+           "centroid": cloud_centroid(cloud.points), "centre": cloud_centre(cloud.points)}
     if corridor is not None:
         doc["corridor"] = {**tool, "obstacle_clouds": obstacle_names}
     if reg.warnings:
@@ -391,6 +391,16 @@ def cloud_centroid(points: np.ndarray) -> list[float] | None:
     return None if not len(pts) else [float(v) for v in np.median(pts, axis=0)]
 
 
+def cloud_centre(points: np.ndarray) -> list[float] | None:
+    """The centre of the least-squares sphere through a cloud's points (camera frame, metres;
+    :func:`~apple_cli.clouds.fit_sphere`), what ``apples.csv`` measures its apple's velocity
+    by; None with too few points."""
+    from apple_cli.clouds import fit_sphere
+
+    centre, _ = fit_sphere(points)
+    return None if centre is None or not np.isfinite(centre).all() else [float(v) for v in centre]
+
+
 def is_finite_number(x) -> bool:
     """Whether a JSON value is a finite number (not a boolean, which Python counts as one)."""
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
@@ -415,7 +425,7 @@ def regions_row(doc: dict) -> dict:
             "base_frame": doc.get("base_frame"),
             "corridor_clear": None if doc.get("corridor_clear") is None else int(doc["corridor_clear"]),
             # not columns: what regions warned of, and what apples.csv follows the apples by
-            "warnings": doc.get("warnings", []), "centroid": doc.get("centroid"),
+            "warnings": doc.get("warnings", []), "centroid": doc.get("centroid"), "centre": doc.get("centre"),
             "camera_to_base": doc.get("camera_to_base")}
 
 

@@ -23,13 +23,14 @@ SCENE_SHIFT_MAX_M = 0.15
 
 
 
-def _where(row: dict) -> np.ndarray | None:
-    """Where a cloud's apple lies, for following it: its centroid in the base frame when the
-    row has a camera-to-base transform (a camera on the arm moves), else in the camera's."""
-    centroid = row.get("centroid")
-    if centroid is None:
+def _where(row: dict, key: str = "centroid") -> np.ndarray | None:
+    """Where a cloud's apple lies, for following it: its centroid (or ``key``: ``"centre"``,
+    the sphere's) in the base frame when the row has a camera-to-base transform (a camera on
+    the arm moves), else in the camera's."""
+    point = row.get(key)
+    if point is None:
         return None
-    c = np.asarray(centroid, float)
+    c = np.asarray(point, float)
     if row.get("camera_to_base") is not None:
         m = np.asarray(row["camera_to_base"], float)
         c = m[:3, :3] @ c + m[:3, 3]
@@ -203,20 +204,22 @@ def apple_picks(rows: list[dict], tracks: list[int | None]) -> list[dict]:
 
 
 def apple_velocity(members: list[dict]) -> dict[str, list]:
-    """An apple's velocity over its clouds: the least-squares line of its centroid against the
-    frames' ``stamp_ns``, in metres a second.
+    """An apple's velocity over its clouds: the least-squares line of its centre (``centre``,
+    the sphere through each cloud's points, which moves with the apple; ``centroid`` for a
+    ``pick.json`` from before 0.2.14) against the frames' ``stamp_ns``, in metres a second.
 
     Args:
-        members: the apple's ``regions`` rows, with ``centroid``, ``stamp_ns`` and
-            ``camera_to_base``.
+        members: the apple's ``regions`` rows, with ``centre`` (or ``centroid``), ``stamp_ns``
+            and ``camera_to_base``.
 
     Returns:
         ``{"camera": [vx, vy, vz], "base": [vx, vy, vz]}``: in the camera frame, and in the
         base frame where every cloud has a camera-to-base transform; ``[None] * 3`` where it
-        cannot be said (fewer than two clouds with a centroid at distinct stamps).
+        cannot be said (fewer than two clouds with a centre at distinct stamps).
     """
     unknown = [None] * 3
-    seen = [m for m in members if m.get("centroid") is not None and m.get("stamp_ns") is not None]
+    key = "centre" if all(m.get("centre") is not None for m in members) else "centroid"
+    seen = [m for m in members if m.get(key) is not None and m.get("stamp_ns") is not None]
     stamps = np.array([m["stamp_ns"] for m in seen], float) * 1e-9
     if len(seen) < 2 or np.ptp(stamps) <= 0:
         return {"camera": unknown, "base": unknown}
@@ -225,9 +228,9 @@ def apple_velocity(members: list[dict]) -> dict[str, list]:
     def slope(where: np.ndarray) -> list:
         return [float(v) for v in t @ (where - where.mean(axis=0)) / float(t @ t)]
 
-    camera = slope(np.array([m["centroid"] for m in seen], float))
+    camera = slope(np.array([m[key] for m in seen], float))
     in_base = all(m.get("camera_to_base") is not None for m in seen)
-    return {"camera": camera, "base": slope(np.array([_where(m) for m in seen])) if in_base else unknown}
+    return {"camera": camera, "base": slope(np.array([_where(m, key) for m in seen])) if in_base else unknown}
 
 
 def _pick_where(row: dict) -> np.ndarray:

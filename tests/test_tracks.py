@@ -56,6 +56,34 @@ def test_apples_on_a_moving_belt_keep_their_numbers():
     assert (a["vx"], a["vy"], a["vz"]) == (None, None, None)
 
 
+def test_the_velocity_is_the_apple_centres_not_the_seen_sides():
+    # the visible points' centroid lies between an apple's centre and the camera, and turns with
+    # the line of sight as the apple crosses the view: on a belt it moves slower than the apple.
+    # The sphere through the points keeps to the centre (a cap seen from the camera, noise-free)
+    from apple_cli.clouds import fit_sphere
+    from apple_cli.pipeline import cloud_centre, cloud_centroid
+
+    rng = np.random.default_rng(0)
+    rows = []
+    for frame in range(5):
+        centre = np.array([-0.1 + 0.02 * frame, 0.01, 0.75])  # 0.6 m/s across the view
+        d = rng.normal(size=(6000, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        cap = centre + 0.035 * d[np.einsum("ij,ij->i", d, centre + 0.035 * d) < 0]  # what the camera sees
+        found, radius = fit_sphere(cap)
+        assert np.allclose(found, centre, atol=1e-9) and radius == pytest.approx(0.035, rel=1e-9)
+        rows.append({**row("belt", frame, 0, cloud_centroid(cap)), "centre": cloud_centre(cap)})
+    tracks = track_apples(rows)
+    assert tracks == [0] * 5
+    (a,) = apple_picks(rows, tracks)
+    assert [a["vx"], a["vy"], a["vz"]] == pytest.approx([0.02 / (FRAME_NS * 1e-9), 0, 0], abs=1e-6)
+    # by the centroids alone (a pick.json from before 0.2.14) it reads slow
+    (old,) = apple_picks([{**r, "centre": None} for r in rows], tracks)
+    assert old["vx"] < 0.98 * a["vx"]
+    # too few points say nothing
+    assert fit_sphere(cap[:19]) == (None, pytest.approx(float("nan"), nan_ok=True)) and cloud_centre(cap[:19]) is None
+
+
 def test_a_still_row_keeps_its_numbers_when_one_apple_goes_and_one_comes():
     # five still apples 90 mm apart; after frame 2 the first is picked off and a new one is put
     # down 90 mm behind the last. Before, a pair beyond the gate counted in the assignment at its
@@ -167,10 +195,10 @@ def test_regions_writes_one_row_per_apple_of_the_sample_recordings(tmp_path):
         chosen = next(c for c in mine if c["cloud"] == a["cloud"])
         assert all(a[k] == chosen[k] for k in APPLES_COLUMNS if k in chosen)
         assert a["base_frame"] == "base_link" and a["base_x"] != ""
-        # the scenes are still: their velocity is the centroids' noise over two frames 33 ms
-        # apart (about 1 mm), tens of mm/s, in either frame
+        # the scenes are still: their velocity is the noise of the clouds' centres over two frames
+        # 33 ms apart (a few mm along the line of sight), tens of mm/s, in either frame
         v = [float(a[k]) for k in ("vx", "vy", "vz")]
-        assert 0 < np.linalg.norm(v) < 0.05
+        assert 0 < np.linalg.norm(v) < 0.15
         assert np.linalg.norm([float(a[k]) for k in ("base_vx", "base_vy", "base_vz")]) == pytest.approx(
             np.linalg.norm(v), abs=2e-6)
     # report counts them per recording (before: only detections, one per apple and frame)
