@@ -208,3 +208,25 @@ def test_regions_writes_one_row_per_apple_of_the_sample_recordings(tmp_path):
     assert [(s["recording"], int(s["apples_tracked"]), int(s["apples"])) for s in summary] == [
         (name, sum(a["recording"] == name for a in apples), 2 * sum(a["recording"] == name for a in apples))
         for name in ("scene_0000", "scene_0001")]
+
+
+def test_apples_on_a_rendered_belt_are_followed_at_its_speed(tmp_path):
+    # a synth scene rendered frame by frame on a belt at 1.5 m/s (50 mm a frame, farther than an
+    # apple alone is followed), through detect and regions: each apple is one row of apples.csv
+    # (before 0.2.14: nearly every cloud its own), at the belt's speed within 2.5 % (by the
+    # centroid it read 3.5 % slow)
+    from apple_cli.synth.scene import write_belt_recording
+
+    velocity, count = write_belt_recording(tmp_path / "belt", 16, 1.5, frames=6)
+    assert np.linalg.norm(velocity) == pytest.approx(1.5)
+    for args in (["detect", tmp_path / "belt", "-o", tmp_path / "det", "--detector", "color"],
+                 ["regions", tmp_path / "det", "-o", tmp_path / "reg"]):
+        r = CliRunner().invoke(cli, list(map(str, args)))
+        assert r.exit_code == 0, r.output
+    clouds = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    apples = list(csv.DictReader(open(tmp_path / "reg" / "apples.csv")))
+    assert len(clouds) > 3 * count and len(apples) == count == 6
+    for a in apples:
+        v = np.array([float(a[k]) for k in ("vx", "vy", "vz")])
+        assert v @ velocity / (velocity @ velocity) == pytest.approx(1.0, abs=0.025), a
+        assert np.linalg.norm(v - velocity) < 0.06

@@ -474,3 +474,35 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
         np.savez_compressed(fh, color_depth=rendered.color_depth, **rendered.truth_points)
     write_json(truth_dir / "truth.json", summary)
     return summary
+
+
+def write_belt_recording(out: Path, seed: int, speed_m_s: float, frames: int = 8,
+                         noise_scale: float = 1.0) -> tuple[np.ndarray, int]:
+    """Scene ``seed`` (index 0) riding a belt: every apple moved along the table, across the
+    camera's x, by ``speed_m_s`` at 30 frames/s, rendered anew each frame and written as a
+    realsense2_camera rosbag2 (``out``), to measure how apples are followed and how fast they
+    read (``benchmarks/belt_chain.py``). No truth is written: the scene's truth is of still
+    apples.
+
+    Returns:
+        ``(velocity, apples)``: the belt's velocity in the colour camera's frame (m/s), and the
+        number of apples on it.
+    """
+    import dataclasses
+
+    from apple_cli.recordings import write_ros2_recording
+
+    period_ns = 33_333_333
+    spec = make_scene(seed, index=0)
+    n = spec.table_normal
+    along = np.array([1.0, 0.0, 0.0]) - n * n[0]  # the camera's x, laid on the table
+    step = along / np.linalg.norm(along) * speed_m_s * period_ns * 1e-9
+    images = []
+    for f in range(frames):
+        moved = dataclasses.replace(spec, apples=[dataclasses.replace(a, centre=a.centre + f * step)
+                                                  for a in spec.apples])
+        rendered = render_scene(moved, truth=False)
+        images.append((1_700_000_000_000_000_000 + f * period_ns, rendered.color,
+                       noisy_depth(rendered, f, noise_scale)))
+    write_ros2_recording(out, iter(images), COLOR_INTRINSICS, DEPTH_INTRINSICS, DEPTH_TO_COLOR)
+    return np.asarray(DEPTH_TO_COLOR.rotation) @ step / (period_ns * 1e-9), len(spec.apples)

@@ -1,0 +1,69 @@
+"""Apples riding a belt through the whole chain: synth scenes rendered frame by frame with every
+apple moved along the table, then ``detect --detector color`` and ``regions``; printed per belt
+speed: how many rows apples.csv has against the apples rendered, how many frames each was seen
+in, and its velocity against the belt's (along the belt, as a ratio; and the error, mm/s), by
+each cloud's centre (what apples.csv gives) and by its centroid.
+
+    .venv/bin/python benchmarks/belt_chain.py /tmp/belt [--speeds-mm-s 300,900,1500] [--seeds 11,12,13,14,15,16]
+
+Each recording: :func:`apple_cli.synth.scene.write_belt_recording`, 8 frames at 30 frames/s with
+the D435 noise of ``synth``, as a realsense2_camera rosbag2 (``OUT/SPEED/belt_SEED``).
+"""
+
+import argparse
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from apple_cli.pipeline import cloud_centroid
+from apple_cli.ply import read_ply
+from apple_cli.synth.scene import write_belt_recording
+from apple_cli.tracks import apple_velocity
+
+
+def cli(*args):
+    subprocess.run([sys.executable, "-m", "apple_cli", *map(str, args)], check=True, capture_output=True)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("out", type=Path)
+    parser.add_argument("--speeds-mm-s", default="300,900,1500")
+    parser.add_argument("--seeds", default="11,12,13,14,15,16")
+    args = parser.parse_args()
+    seeds = [int(s) for s in args.seeds.split(",")]
+    for speed in (float(s) for s in args.speeds_mm_s.split(",")):
+        d = args.out / f"{speed:g}"
+        truth = {f"belt_{s}": write_belt_recording(d / f"belt_{s}", s, speed / 1000.0) for s in seeds}
+        cli("detect", *sorted(d.glob("belt_*")), "-o", d / "det", "--detector", "color")
+        cli("regions", d / "det", "-o", d / "reg")
+        clouds = list(csv.DictReader(open(d / "reg" / "regions.csv")))
+        apples = list(csv.DictReader(open(d / "reg" / "apples.csv")))
+        scores = {"centre": [], "centroid": []}
+        for a in apples:
+            v_true, _ = truth[a["recording"]]
+            members = []
+            for c in clouds:
+                if (c["recording"], c["track"]) == (a["recording"], a["track"]):
+                    p = read_ply(d / "det" / "clouds" / c["cloud"]).points
+                    members.append({"stamp_ns": int(c["stamp_ns"]), "camera_to_base": None,
+                                    "centroid": cloud_centroid(p), "centre": None})
+            by = {"centre": np.array([float(a[k]) for k in ("vx", "vy", "vz")]),
+                  "centroid": np.array(apple_velocity(members)["camera"], float)}
+            for name, v in by.items():
+                scores[name].append((v @ v_true / (v_true @ v_true), np.linalg.norm(v - v_true) * 1000.0))
+        rendered = sum(n for _, n in truth.values())
+        seen = sorted(int(a["frames_seen"]) for a in apples)
+        print(f"belt {speed:g} mm/s: {len(apples)} apples in apples.csv of {rendered} rendered, seen in "
+              f"{seen[0]}-{seen[-1]} frames (median {np.median(seen):g})")
+        for name, s in scores.items():
+            s = np.array(s)
+            print(f"  by the {name}: {np.median(s[:, 0]):.3f} of the belt's speed ({s[:, 0].min():.3f} to "
+                  f"{s[:, 0].max():.3f}), off by {np.median(s[:, 1]):.0f} mm/s (median; {s[:, 1].max():.0f} at most)")
+
+
+if __name__ == "__main__":
+    main()
