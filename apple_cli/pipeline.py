@@ -309,8 +309,9 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
     numbers and an ``orientation_xyzw`` of 4, in the camera frame and, when present, in
     ``base``; ``cup`` holds a positive ``diameter_mm``; a ``source`` is one
     :func:`~apple_cli.ply.source_problem` accepts; a ``base_frame`` is a tf name; ``warnings``,
-    when present, is a list of text; ``corridor_clear`` is true, false or null, and a
-    ``corridor`` names its ``obstacle_clouds`` in a list.
+    when present, is a list of text; ``corridor_clear`` is true, false or null, a
+    ``corridor`` names its ``obstacle_clouds`` in a list, and ``centroid`` and ``centre`` are
+    3 finite numbers or null.
 
     Args:
         path: the file.
@@ -360,6 +361,10 @@ def read_pick(path: str | Path, error: type[Exception] = PipelineError) -> dict:
         raise error(f"{path}: warnings is not a list of text")
     if doc.get("corridor_clear") not in (None, True, False):
         raise error(f"{path}: corridor_clear is not true, false or null")
+    for key in ("centroid", "centre"):  # what apples.csv follows and times the apple by
+        v = doc.get(key)
+        if v is not None and not (isinstance(v, list) and len(v) == 3 and all(map(is_finite_number, v))):
+            raise error(f"{path}: {key} is not 3 finite numbers or null")
     corridor = doc.get("corridor", {})
     names = corridor.get("obstacle_clouds", []) if isinstance(corridor, dict) else None
     if not (isinstance(names, list) and all(isinstance(n, str) for n in names)):

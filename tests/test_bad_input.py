@@ -635,7 +635,10 @@ def test_a_corrupt_cache_is_redone(stage_outputs, tmp_path, cache):
     argv = {"detect": ["detect", str(SAMPLE_BAG), "-o", str(work / "detect"), "--detector", "color"],
             "regions": ["regions", str(work / "detect"), "-o", str(work / "regions")]}[cache.split("/")[0]]
     rows_key = "rows" if "rows" in doc else "position"
-    for blob in (b"", good[:len(good) // 2], b"[1, 2]", json.dumps({**doc, rows_key: "x"}).encode()):
+    blobs = [b"", good[:len(good) // 2], b"[1, 2]", json.dumps({**doc, rows_key: "x"}).encode()]
+    if "centroid" in doc:  # what apples.csv follows and times the apple by (a traceback before)
+        blobs += [json.dumps({**doc, "centroid": [1, "y", 0]}).encode(), json.dumps({**doc, "centre": "x"}).encode()]
+    for blob in blobs:
         (work / cache).write_bytes(blob)
         r = CliRunner().invoke(cli, argv)
         assert r.exit_code == 0, (blob[:40], r.output)
