@@ -27,6 +27,7 @@ TOPICS = {"image": "/apple_suction/color/image", "annotations": "/apple_suction/
 POINT_FIELDS = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("rgb", 12, 7), ("radius", 16, 7), ("label", 20, 2)]
 POINT_STEP = 24
 MAX_STAMP_NS = 2**31 * 10**9  # builtin_interfaces/Time holds the seconds in an int32
+MAX_MARKER_ID = 2**31  # visualization_msgs/Marker's id is an int32
 
 
 # what such an output is, where one is given as something else (its colour image has no depth)
@@ -281,7 +282,7 @@ def _recorded_tracks(regions_folders) -> dict[Path, int]:
 
     Raises:
         ExportError: a ``regions.csv`` that does not read, or a track that is not a whole number
-            (the file and line named).
+            a marker id can hold (the file and line named).
     """
     from apple_cli.fileio import read_csv_rows
     from apple_cli.pipeline import cloud_stem
@@ -293,8 +294,9 @@ def _recorded_tracks(regions_folders) -> dict[Path, int]:
             cell = row.get("track") or ""
             if not cell:
                 continue
-            if not cell.isdigit():
-                raise ExportError(f"{reg / 'regions.csv'}: line {line}: track {cell!r} is not a whole number")
+            if not (cell.isascii() and cell.isdigit() and int(cell) < MAX_MARKER_ID):  # a marker's id is an int32
+                raise ExportError(f"{reg / 'regions.csv'}: line {line}: track {cell!r} is not a whole number "
+                                  f"from 0 to {MAX_MARKER_ID - 1}")
             out[reg / f"{cloud_stem(Path(row['cloud']))}.pick.json"] = int(cell)
     return out
 

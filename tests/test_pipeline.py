@@ -366,7 +366,9 @@ def test_mcap_markers_follow_each_apple_and_clear_the_frame_before(chain, tmp_pa
         assert [t.split(":")[0] for t in said] == [f"apple {row['apple']}, track {row['track']}" for row in rows]
     # a track edited by hand into something else is named; a regions output from before 0.2.13
     # has no tracks: the ids are the picks' order
-    for track, want in (("1.5", "line 2: track '1.5' is not a whole number"), (None, None)):
+    for track, want in (("1.5", "line 2: track '1.5' is not a whole number"),
+                        ("2147483648", "track '2147483648' is not a whole number from 0 to 2147483647"),  # int32
+                        (None, None)):
         table[0]["track"] = track
         with open(regions / "regions.csv", "w", newline="") as fh:
             columns = [k for k in table[0] if k != "track" or track]
