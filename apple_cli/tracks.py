@@ -37,11 +37,11 @@ def _where(row: dict, key: str = "centroid") -> np.ndarray | None:
     return c
 
 
-def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = TRACK_MAX_GAP) -> list[int | None]:
-    """Which apple of its recording each cloud shows.
+class AppleTracker:
+    """Apples followed frame by frame over one recording (or one camera's live frames, for a ROS
+    node): :meth:`update` with each frame's cloud centroids gives their apples' numbers.
 
-    Per recording, frame by frame (in frame order), each cloud is matched to an apple seen in
-    the last ``max_gap + 1`` frames of the recording that held clouds, by the least total
+    Each cloud is matched to an apple seen in the last ``max_gap + 1`` frames by the least total
     distance between the clouds' centroids and where the apples are expected (their last
     centroid, moved on at the velocity of their last two sightings: an apple on a belt keeps
     moving), within ``gate_m`` (Hungarian assignment, as many pairs as can be, then the least
@@ -50,15 +50,66 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
     to ``SCENE_SHIFT_MAX_M`` a frame, that matches the most clouds, at least two and more than
     none does, is applied to every apple first (:func:`_matches_allowing_scene_shift`). An
     apple seen once, or new, moves at the median velocity of the apples matched in its frame.
-    Apples are numbered from 0 in the order they are first seen (by frame, then by detect's
-    apple index).
+    Apples are numbered from 0 in the order they are first seen.
+
+    Args:
+        gate_m: the farthest an apple is followed from where it is expected.
+        max_gap: frames an apple may be missed in and still be followed.
+    """
+
+    def __init__(self, gate_m: float = TRACK_GATE_M, max_gap: int = TRACK_MAX_GAP):
+        self.gate_m, self.max_gap = gate_m, max_gap
+        self.frames = 0  # frames given so far
+        # per apple: its last centroid, the frame it was seen in, its velocity per frame, and
+        # whether that velocity was measured (two sightings) or is its frames' (the median of
+        # the apples matched there)
+        self._last: list[tuple[np.ndarray, int, np.ndarray, bool]] = []
+
+    def update(self, centroids) -> list[int]:
+        """The apples of one frame's clouds.
+
+        Args:
+            centroids: (N, 3) the clouds' centroids, metres, in a frame the apples keep still
+                in or move steadily in (the base frame for a camera on the arm); N may be 0.
+
+        Returns:
+            Each cloud's apple number, in the order given (new apples numbered in that order).
+        """
+        rank, last = self.frames, self._last
+        self.frames += 1
+        at = np.asarray(centroids, float).reshape(-1, 3)
+        alive = [a for a, (_, seen, _, _) in enumerate(last) if rank - seen <= self.max_gap + 1]
+        matched: dict[int, int] = {}
+        if alive and len(at):
+            steps = np.array([rank - last[a][1] for a in alive], float)
+            expected = np.array([last[a][0] for a in alive]) + steps[:, None] * np.array([last[a][2] for a in alive])
+            matched = {r: alive[c] for r, c in _matches_allowing_scene_shift(at, expected, steps, self.gate_m)}
+        for i, apple in matched.items():
+            before, seen, _, _ = last[apple]
+            last[apple] = (at[i], rank, (at[i] - before) / (rank - seen), True)
+        taken = set(matched.values())
+        common = np.median([last[a][2] for a in taken], axis=0) if taken else None
+        if common is not None:  # apples seen once, here or before, move as the matched ones do
+            for a in alive:
+                if not last[a][3] and a not in taken:
+                    last[a] = (last[a][0], last[a][1], common, False)
+        for i in range(len(at)):
+            if i not in matched:  # a new apple
+                matched[i] = len(last)
+                last.append((at[i], rank, np.zeros(3) if common is None else common, False))
+        return [matched[i] for i in range(len(at))]
+
+
+def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = TRACK_MAX_GAP) -> list[int | None]:
+    """Which apple of its recording each cloud shows: per recording, an :class:`AppleTracker`
+    given its frames that hold clouds in frame order, each frame's clouds by detect's apple
+    index.
 
     Args:
         rows: ``regions`` rows (:func:`~apple_cli.pipeline.regions_row`) with ``centroid`` (the
             cloud's, camera frame, metres; None for an empty cloud) and ``camera_to_base``
-            (a 4x4 or None).
-        gate_m: the farthest an apple is followed from where it is expected.
-        max_gap: frames an apple may be missed in and still be followed.
+            (a 4x4 or None: the centroids are followed in the base frame where it is given).
+        gate_m, max_gap: as for :class:`AppleTracker`.
 
     Returns:
         Per row, its apple's number in its recording; None for a cloud without a source
@@ -71,34 +122,11 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
         if row.get("recording") and row.get("frame") is not None and where[i] is not None:
             by_recording.setdefault(row["recording"], {}).setdefault(int(row["frame"]), []).append(i)
     for frames in by_recording.values():
-        # per apple: its last centroid, the rank of that frame, its velocity per frame (an apple
-        # on a belt is looked for where it will have moved to), and whether that velocity was
-        # measured (two sightings) or is its frames' (the median of the apples matched there)
-        last: list[tuple[np.ndarray, int, np.ndarray, bool]] = []
-        for rank, frame in enumerate(sorted(frames)):
+        tracker = AppleTracker(gate_m, max_gap)
+        for frame in sorted(frames):
             here = sorted(frames[frame], key=lambda i: (rows[i].get("apple") or 0, i))
-            alive = [a for a, (_, seen, _, _) in enumerate(last) if rank - seen <= max_gap + 1]
-            matched: dict[int, int] = {}
-            if alive:
-                steps = np.array([rank - last[a][1] for a in alive], float)
-                expected = (np.array([last[a][0] for a in alive])
-                            + steps[:, None] * np.array([last[a][2] for a in alive]))
-                pairs = _matches_allowing_scene_shift(np.array([where[i] for i in here]), expected, steps, gate_m)
-                matched = {here[r]: alive[c] for r, c in pairs}
-            for i, apple in matched.items():
-                before, seen, _, _ = last[apple]
-                last[apple] = (where[i], rank, (where[i] - before) / (rank - seen), True)
-            taken = set(matched.values())
-            common = np.median([last[a][2] for a in taken], axis=0) if taken else None
-            if common is not None:  # apples seen once, here or before, move as the matched ones do
-                for a in alive:
-                    if not last[a][3] and a not in taken:
-                        last[a] = (last[a][0], last[a][1], common, False)
-            for i in here:
-                if i not in matched:  # a new apple
-                    matched[i] = len(last)
-                    last.append((where[i], rank, np.zeros(3) if common is None else common, False))
-                tracks[i] = matched[i]
+            for i, apple in zip(here, tracker.update([where[i] for i in here])):
+                tracks[i] = apple
     return tracks
 
 

@@ -54,6 +54,16 @@ def test_apples_on_a_moving_belt_keep_their_numbers():
     # without stamps (or one frame) it cannot be said
     (a,) = apple_picks([{**r, "stamp_ns": None} for r in rows[:1]], [0])
     assert (a["vx"], a["vy"], a["vz"]) == (None, None, None)
+    # a ROS node follows them live, frame by frame, to the same numbers
+    from apple_cli.tracks import AppleTracker
+
+    tracker, live = AppleTracker(), []
+    for frame in range(6):
+        here = sorted((r for r in rows if r["frame"] == frame), key=lambda r: r["apple"])
+        numbers = tracker.update([r["centroid"] for r in here])
+        live += [n for _, n in sorted(zip([r["apple"] for r in here], numbers))]
+    by_frame = [t for _, t in sorted(zip([(r["frame"], r["apple"]) for r in rows], tracks))]
+    assert live == by_frame and tracker.update([]) == []
 
 
 def test_the_velocity_is_the_apple_centres_not_the_seen_sides():
