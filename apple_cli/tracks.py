@@ -2,8 +2,9 @@
 
 ``detect`` numbers a frame's apples by score, so ``apple`` 0 of one frame need not be ``apple``
 0 of the next. :func:`track_apples` links each cloud to the clouds of the same apple in the
-recording's other frames by where the apples lie; :func:`apple_picks` then gives one row per
-apple, the pick a robot should take: ``regions`` writes them as ``apples.csv``.
+recording's other frames by where the apples lie (:class:`AppleTracker`, frame by frame);
+:func:`apple_picks` then gives one row per apple, the pick a robot should take and how fast the
+apple moves (:func:`apple_velocity`): ``regions`` writes them as ``apples.csv``.
 """
 
 from __future__ import annotations
