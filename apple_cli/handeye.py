@@ -443,7 +443,7 @@ def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
         elif is_tf_echo(text := p.read_text(encoding="utf-8-sig")):
             calibration = _parse_tf_echo(text)
         elif p.suffix.lower() in YAML_SUFFIXES:
-            calibration = _parse(_read_yaml(p), base_frame)
+            calibration = _parse(_read_yaml(text), base_frame)
         else:
             try:
                 data = json.loads(text)
@@ -559,15 +559,15 @@ def recorded_camera_pose(path: str | Path) -> dict | None:
     return {**doc, "moving_transforms": moving, "span_ns": list(calibration.moving.span_ns())}
 
 
-def _read_yaml(path: Path):
-    """A YAML document through ruamel's safe loader (plain data only: no tags that build objects);
-    a stream of several, as ``ros2 topic echo`` prints its messages (each ended by ``---``), is
-    the list of its documents."""
+def _read_yaml(text: str):
+    """A YAML document (a file's text) through ruamel's safe loader (plain data only: no tags that
+    build objects); a stream of several, as ``ros2 topic echo`` prints its messages (each ended by
+    ``---``), is the list of its documents."""
     from ruamel.yaml import YAML
     from ruamel.yaml.error import YAMLError
 
     try:
-        docs = [d for d in YAML(typ="safe", pure=True).load_all(path.read_text(encoding="utf-8")) if d is not None]
+        docs = [d for d in YAML(typ="safe", pure=True).load_all(text) if d is not None]
         return docs[0] if len(docs) == 1 else docs or None
     except YAMLError as exc:  # its text quotes the file over several lines: the problem and its line
         mark = getattr(exc, "problem_mark", None)
