@@ -18,8 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from apple_cli.pipeline import cloud_centroid
-from apple_cli.ply import read_ply
+from apple_cli.pipeline import cloud_stem, read_pick, regions_row
 from apple_cli.synth.scene import write_belt_recording
 from apple_cli.tracks import apple_velocity
 
@@ -40,19 +39,17 @@ def main():
         truth = {f"belt_{s}": write_belt_recording(d / f"belt_{s}", s, speed / 1000.0) for s in seeds}
         cli("detect", *sorted(d.glob("belt_*")), "-o", d / "det", "--detector", "color")
         cli("regions", d / "det", "-o", d / "reg")
-        clouds = list(csv.DictReader(open(d / "reg" / "regions.csv")))
         apples = list(csv.DictReader(open(d / "reg" / "apples.csv")))
+        # each apple's clouds as regions saw them (pick.json keeps the centroid beside the centre)
+        members: dict[tuple[str, str], list[dict]] = {}
+        for c in csv.DictReader(open(d / "reg" / "regions.csv")):
+            row = regions_row(read_pick(d / "reg" / f"{cloud_stem(Path(c['cloud']))}.pick.json"))
+            members.setdefault((c["recording"], c["track"]), []).append({**row, "centre": None})
         scores = {"centre": [], "centroid": []}
         for a in apples:
             v_true, _ = truth[a["recording"]]
-            members = []
-            for c in clouds:
-                if (c["recording"], c["track"]) == (a["recording"], a["track"]):
-                    p = read_ply(d / "det" / "clouds" / c["cloud"]).points
-                    members.append({"stamp_ns": int(c["stamp_ns"]), "camera_to_base": None,
-                                    "centroid": cloud_centroid(p), "centre": None})
             by = {"centre": np.array([float(a[k]) for k in ("vx", "vy", "vz")]),
-                  "centroid": np.array(apple_velocity(members)["camera"], float)}
+                  "centroid": np.array(apple_velocity(members[a["recording"], a["track"]])["camera"], float)}
             for name, v in by.items():
                 scores[name].append((v @ v_true / (v_true @ v_true), np.linalg.norm(v - v_true) * 1000.0))
         rendered = sum(n for _, n in truth.values())
