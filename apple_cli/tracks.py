@@ -49,9 +49,14 @@ class AppleTracker:
     distance); a cloud left over starts a new apple. Where most apples are not where they were
     expected (the first frames of a belt faster than ``gate_m`` a frame), the common shift, up
     to ``SCENE_SHIFT_MAX_M`` a frame, that matches the most clouds, at least two and more than
-    none does, is applied to every apple first (:func:`_matches_allowing_scene_shift`). An
-    apple seen once, or new, moves at the median velocity of the apples matched in its frame.
-    Apples are numbered from 0 in the order they are first seen.
+    none does, is applied to every apple first (:func:`_matches_allowing_scene_shift`). Where
+    two or more are matched, every apple is looked for again moved on by their median departure
+    from where they were expected, kept if that matches more, or as many at less distance (a
+    belt that stops or starts departs from the expected by its whole step at once). An apple
+    seen once, or new, moves at the median velocity of the apples matched in its frame, and so
+    does one missed in a frame where two or more were matched (it stops with the belt).
+    Apples are numbered from 0 in the order they are first seen; a frame skipped or without
+    clouds still counts (``update(..., step)``, or ``update([])`` for it).
 
     Args:
         gate_m: the farthest an apple is followed from where it is expected.
@@ -66,18 +71,26 @@ class AppleTracker:
         # the apples matched there)
         self._last: list[tuple[np.ndarray, int, np.ndarray, bool]] = []
 
-    def update(self, centroids) -> list[int]:
+    def update(self, centroids, step: int = 1) -> list[int]:
         """The apples of one frame's clouds.
 
         Args:
             centroids: (N, 3) the clouds' centroids, metres, in a frame the apples keep still
                 in or move steadily in (the base frame for a camera on the arm); N may be 0.
+            step: frames since the last update (more than 1 where frames were skipped or
+                dropped: the apples have moved on that many steps). Calling with no centroids
+                for each such frame is the same.
 
         Returns:
             Each cloud's apple number, in the order given (new apples numbered in that order).
+
+        Raises:
+            ValueError: ``step`` below 1.
         """
-        rank, last = self.frames, self._last
-        self.frames += 1
+        if int(step) != step or step < 1:
+            raise ValueError(f"step must be a whole number of frames, at least 1, got {step!r}")
+        rank, last = self.frames + int(step) - 1, self._last
+        self.frames = rank + 1
         at = np.asarray(centroids, float).reshape(-1, 3)
         alive = [a for a, (_, seen, _, _) in enumerate(last) if rank - seen <= self.max_gap + 1]
         matched: dict[int, int] = {}
@@ -90,10 +103,11 @@ class AppleTracker:
             last[apple] = (at[i], rank, (at[i] - before) / (rank - seen), True)
         taken = set(matched.values())
         common = np.median([last[a][2] for a in taken], axis=0) if taken else None
-        if common is not None:  # apples seen once, here or before, move as the matched ones do
-            for a in alive:
-                if not last[a][3] and a not in taken:
-                    last[a] = (last[a][0], last[a][1], common, False)
+        # the apples missed here move on as the matched ones do (a belt that stops or starts
+        # carries them too); those seen once, here or before, as soon as one apple is matched
+        for a in alive:
+            if a not in taken and common is not None and (len(taken) >= 2 or not last[a][3]):
+                last[a] = (last[a][0], last[a][1], common, False)
         for i in range(len(at)):
             if i not in matched:  # a new apple
                 matched[i] = len(last)
@@ -104,7 +118,10 @@ class AppleTracker:
 def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = TRACK_MAX_GAP) -> list[int | None]:
     """Which apple of its recording each cloud shows: per recording, an :class:`AppleTracker`
     given its frames that hold clouds in frame order, each frame's clouds by detect's apple
-    index.
+    index. The recording's frame step is the least difference between two of those frames'
+    numbers (``detect --every N`` or ``--fuse N`` number them N apart); a frame without clouds
+    (nothing detected, or a belt between batches) still counts as a step, so the apples are
+    expected to have moved on through it.
 
     Args:
         rows: ``regions`` rows (:func:`~apple_cli.pipeline.regions_row`) with ``centroid`` (the
@@ -124,9 +141,12 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
             by_recording.setdefault(row["recording"], {}).setdefault(int(row["frame"]), []).append(i)
     for frames in by_recording.values():
         tracker = AppleTracker(gate_m, max_gap)
-        for frame in sorted(frames):
+        numbers = sorted(frames)
+        unit = min(np.diff(numbers), default=1)
+        for before, frame in zip([numbers[0]] + numbers, numbers):
             here = sorted(frames[frame], key=lambda i: (rows[i].get("apple") or 0, i))
-            for i, apple in zip(here, tracker.update([where[i] for i in here])):
+            step = max(1, round((frame - before) / unit))
+            for i, apple in zip(here, tracker.update([where[i] for i in here], step)):
                 tracks[i] = apple
     return tracks
 
@@ -156,8 +176,10 @@ def _matches_allowing_scene_shift(at: np.ndarray, expected: np.ndarray, steps: n
     where the apple was expected, over the frames since it was seen); the proposal that
     matches the most clouds wins, then the least total distance. It is taken only where it
     matches two or more, and more than expecting the apples where they were (so it is looked
-    for only where that left a cloud and an apple unmatched); otherwise the apples are looked
+    for only where that matched at most half of them); otherwise the apples are looked
     for where they were expected (one apple alone cannot tell a belt from another apple).
+    Either way the matches are then refined by the matched apples' median departure
+    (:func:`_matches_refined`).
 
     Args:
         at: the frame's cloud centroids (N, 3).
@@ -168,18 +190,36 @@ def _matches_allowing_scene_shift(at: np.ndarray, expected: np.ndarray, steps: n
     Returns:
         (cloud, apple) index pairs.
     """
-    pairs, _ = _matches(at, expected, gate_m)
+    pairs, total = _matches(at, expected, gate_m)
     if 2 * len(pairs) > min(len(at), len(expected)):  # most apples are where they were expected
-        return pairs
+        return _matches_refined(at, expected, steps, gate_m, pairs, total)[0]
     best = None
     offsets = (at[:, None] - expected[None]) / steps[None, :, None]
     for r, c in zip(*np.nonzero(np.linalg.norm(offsets, axis=2) <= SCENE_SHIFT_MAX_M)):
-        shifted, total = _matches(at, expected + steps[:, None] * offsets[r, c], gate_m)
-        if best is None or (len(shifted), -total) > best[:2]:
-            best = (len(shifted), -total, shifted)
-    if best is None or best[0] < 2 or best[0] <= len(pairs):
+        moved = expected + steps[:, None] * offsets[r, c]
+        shifted, shifted_total = _matches(at, moved, gate_m)
+        if best is None or (len(shifted), -shifted_total) > (len(best[1]), -best[2]):
+            best = (moved, shifted, shifted_total)
+    if best is None or len(best[1]) < 2 or len(best[1]) <= len(pairs):
         return pairs
-    return best[2]
+    moved, shifted, shifted_total = best
+    return _matches_refined(at, moved, steps, gate_m, shifted, shifted_total)[0]
+
+
+def _matches_refined(at: np.ndarray, expected: np.ndarray, steps: np.ndarray, gate_m: float,
+                     pairs: list[tuple[int, int]], total: float) -> tuple[list[tuple[int, int]], float]:
+    """``pairs`` (with their ``total`` distance), or the matches once every apple is expected
+    to have moved as the matched ones did (the median of their departures from where they were
+    expected, per frame), where those match more clouds, or as many at less distance. A belt
+    that stops or starts departs by its whole step at once, more than the noise of one apple's
+    velocity leaves room for within the gate; two matched apples at least say so."""
+    if len(pairs) < 2:
+        return pairs, total
+    shift = np.median([(at[r] - expected[c]) / steps[c] for r, c in pairs], axis=0)
+    moved, moved_total = _matches(at, expected + steps[:, None] * shift, gate_m)
+    if (len(moved), -moved_total) > (len(pairs), -total):
+        return moved, moved_total
+    return pairs, total
 
 
 def _preference(row: dict) -> tuple:

@@ -136,11 +136,55 @@ def test_a_belt_faster_than_the_gate_is_followed_from_its_first_frames():
 
 def test_an_apple_is_not_followed_past_the_gate_or_a_long_gap():
     rows = [row("r", 0, 0, [0, 0, 0.7]), row("r", 1, 0, [0.031, 0, 0.7]),  # moved 31 mm: another apple
-            row("r", 2, 0, [0.031, 0, 0.7]), row("r", 6, 0, [0.031, 0, 0.7])]  # frames of the recording
-    assert track_apples(rows) == [0, 1, 1, 1]  # frame 6 is the recording's next frame with clouds
-    rows += [row("r", 7, 0, [0.5, 0, 0.7])] + [row("r", f, 1, [0.2, 0, 0.7]) for f in (8, 9, 10)]
-    rows += [row("r", 11, 0, [0.031, 0, 0.7])]  # unseen in 4 of the recording's frames: a new apple
-    assert track_apples(rows)[4:] == [2, 3, 3, 3, 4]
+            row("r", 2, 0, [0.031, 0, 0.7]), row("r", 5, 0, [0.031, 0, 0.7])]  # nothing seen in 3-4
+    assert track_apples(rows) == [0, 1, 1, 1]  # unseen in two frames, max_gap: still followed
+    # frames without clouds count (before 0.2.15 frame 9 was the next frame after 5, and followed)
+    rows += [row("r", 9, 0, [0.031, 0, 0.7])]
+    assert track_apples(rows)[4:] == [2]
+    rows += [row("r", 10, 0, [0.5, 0, 0.7])] + [row("r", f, 1, [0.2, 0, 0.7]) for f in (11, 12, 13)]
+    rows += [row("r", 14, 0, [0.031, 0, 0.7])]  # unseen in frames 10-13, each with clouds: a new apple
+    assert track_apples(rows)[5:] == [3, 4, 4, 4, 5]
+    # detect --every 3 (or --fuse 3) numbers the frames 3 apart, the recording's step: an apple
+    # moving 20 mm a step, unseen in two steps, is looked for 60 mm on (before 0.2.15: 20 mm on)
+    every = [row("e", 3 * f, 0, [0.02 * f, 0, 0.7]) for f in (0, 1, 2, 5)]
+    assert track_apples(every) == [0] * 4
+
+
+def test_a_belt_that_stops_or_starts_keeps_its_apples_numbers():
+    # an indexing conveyor: four apples 85 mm apart move 25 mm a frame, then stand still from
+    # frame 4; apple 1 is missed in frame 4. It moves on as the others do (it stops with them),
+    # not at its own last velocity (before 0.2.15 it was looked for 50 mm on in frame 5, and was
+    # a new apple)
+    xs = [-0.13, -0.045, 0.04, 0.125]
+    rows, truth = [], []
+    for frame in range(7):
+        for k, x in enumerate(xs):
+            if (k, frame) != (1, 4):
+                rows.append(row("stops", frame, k, [x + 0.025 * min(frame, 3), 0, 0.75]))
+                truth.append(k)
+    assert track_apples(rows) == truth
+    # the same apples stand still until frame 3, then move 25 mm a frame; apple 2 reads 6 mm on
+    # at frame 3, 31 mm from where it was: the other three say the scene moved 25 mm, so it is
+    # looked for there (before 0.2.15 it was a new apple)
+    rows = [row("starts", frame, k, [x + 0.025 * max(0, frame - 2) + 0.006 * ((k, frame) == (2, 3)), 0, 0.75])
+            for frame in range(6) for k, x in enumerate(xs)]
+    assert track_apples(rows) == [0, 1, 2, 3] * 6
+
+
+def test_a_live_tracker_counts_the_frames_it_was_not_given():
+    from apple_cli.tracks import AppleTracker
+
+    # update(..., step=3) is two frames without clouds and this one
+    skipped, empty = AppleTracker(), AppleTracker()
+    for tracker in (skipped, empty):
+        tracker.update([[0, 0, 0.7], [0.1, 0, 0.7]])
+        tracker.update([[0.02, 0, 0.7], [0.12, 0, 0.7]])
+    empty.update([]), empty.update([])
+    assert skipped.update([[0.08, 0, 0.7], [0.18, 0, 0.7]], step=3) == empty.update([[0.08, 0, 0.7], [0.18, 0, 0.7]])
+    assert skipped.update([[0.1, 0, 0.7]]) == [0]
+    for bad in (0, -1, 1.5):
+        with pytest.raises(ValueError, match="step must be"):
+            AppleTracker().update([], step=bad)
     # clouds of other recordings, or without a source or points, are not followed
     other = [row("s", 0, 0, [0, 0, 0.7]), {**row("", 0, 0, [0, 0, 0.7]), "recording": None},
              {**row("r", 12, 0, [0, 0, 0.7]), "centroid": None}]
