@@ -118,10 +118,10 @@ class AppleTracker:
 def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = TRACK_MAX_GAP) -> list[int | None]:
     """Which apple of its recording each cloud shows: per recording, an :class:`AppleTracker`
     given its frames that hold clouds in frame order, each frame's clouds by detect's apple
-    index. The recording's frame step is the least difference between two of those frames'
-    numbers (``detect --every N`` or ``--fuse N`` number them N apart); a frame without clouds
-    (nothing detected, or a belt between batches) still counts as a step, so the apples are
-    expected to have moved on through it.
+    index. Frames are counted in the recording's steps (:func:`frame_steps` of the frames'
+    ``stamp_ns``, or of their numbers where a stamp is missing or the stamps do not increase):
+    a frame the camera dropped, or one without clouds (nothing detected, a belt between batches),
+    still counts, so the apples are expected to have moved on through it.
 
     Args:
         rows: ``regions`` rows (:func:`~apple_cli.pipeline.regions_row`) with ``centroid`` (the
@@ -142,13 +142,35 @@ def track_apples(rows: list[dict], gate_m: float = TRACK_GATE_M, max_gap: int = 
     for frames in by_recording.values():
         tracker = AppleTracker(gate_m, max_gap)
         numbers = sorted(frames)
-        unit = min(np.diff(numbers), default=1)
-        for before, frame in zip([numbers[0]] + numbers, numbers):
+        stamps = [min((rows[i]["stamp_ns"] for i in frames[f] if rows[i].get("stamp_ns") is not None), default=None)
+                  for f in numbers]
+        when = stamps if None not in stamps and all(np.diff(stamps) > 0) else numbers
+        for frame, step in zip(numbers, frame_steps(when)):
             here = sorted(frames[frame], key=lambda i: (rows[i].get("apple") or 0, i))
-            step = max(1, round((frame - before) / unit))
             for i, apple in zip(here, tracker.update([where[i] for i in here], step)):
                 tracks[i] = apple
     return tracks
+
+
+def frame_steps(when) -> list[int]:
+    """How many of a recording's steps each of its frames with clouds comes after the one before.
+
+    The step is the least difference between consecutive frames (of those at least half the
+    median difference, so two frames stamped close together by accident do not shrink it):
+    ``detect --every N`` or ``--fuse N`` recordings step by N frames, and a frame the camera
+    dropped, or one in which nothing was detected, leaves a difference of two steps.
+
+    Args:
+        when: the frames' stamps (or their numbers), increasing.
+
+    Returns:
+        Per frame, its step count from the frame before (1 for the first, at least 1 for all).
+    """
+    gaps = np.diff(np.asarray(when, float))
+    if not len(gaps):
+        return [1] * len(when)
+    unit = gaps[gaps >= 0.5 * np.median(gaps)].min()
+    return [1] + [max(1, round(gap / unit)) for gap in gaps]
 
 
 def _matches(at: np.ndarray, expected: np.ndarray, gate_m: float) -> tuple[list[tuple[int, int]], float]:

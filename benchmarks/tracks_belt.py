@@ -7,10 +7,12 @@ each frame; one apple is picked off after a random frame, and a new one comes in
 behind the row. ``--miss`` drops that fraction of the detections, ``--empty-frames K`` every
 detection of K of frames 1-6 (chosen at random: a frame in which nothing was detected).
 ``--belt stops`` stands the belt still after frame 4, ``--belt starts`` holds it still until
-frame 4 (an indexing conveyor), instead of a steady belt.
+frame 4 (an indexing conveyor), instead of a steady belt. ``--renumber`` numbers the frames
+that hold detections one after another, so the empty frames show only in ``stamp_ns`` (30
+frames/s), as frames the camera dropped do in a recording.
 
     .venv/bin/python benchmarks/tracks_belt.py [--draws 1000] [--miss 0.05] [--empty-frames 1]
-        [--belt steady|stops|starts] [--tracks OLD/tracks.py]
+        [--renumber] [--belt steady|stops|starts] [--tracks OLD/tracks.py]
 
 ``--tracks`` scores the ``track_apples`` of another ``tracks.py`` (e.g. one from ``git show``)
 beside the shipped one.
@@ -25,6 +27,7 @@ from apple_cli.tracks import track_apples
 
 SPEEDS_M = (0.0, 0.02, 0.035, 0.05, 0.07, 0.1, 0.14)  # per frame read
 STOP_START_FRAME = 4
+FRAME_NS = 33_333_333
 TRAVEL = {  # how many steps of the belt a frame is from frame 0
     "steady": lambda frame: frame,
     "stops": lambda frame: min(frame, STOP_START_FRAME),
@@ -51,6 +54,7 @@ def belt_draw(rng, speed_m: float, miss: float, empty_frames: int = 0, belt: str
         for index, j in enumerate(rng.permutation(len(here))):
             k, centroid = here[j]
             rows.append({"recording": "belt", "frame": frame, "apple": index, "camera_to_base": None,
+                         "stamp_ns": 1000 + frame * FRAME_NS,
                          "centroid": list(np.add(centroid, rng.normal(0, 0.002, 3)))})
             truth.append(k)
     return rows, truth
@@ -68,6 +72,8 @@ def main():
     parser.add_argument("--miss", type=float, default=0.0)
     parser.add_argument("--empty-frames", type=int, default=0, choices=range(7),
                         help="frames of 1-6 in which nothing is detected, per draw")
+    parser.add_argument("--renumber", action="store_true",
+                        help="number the frames with detections one after another (gaps in the stamps alone)")
     parser.add_argument("--belt", choices=sorted(TRAVEL), default="steady",
                         help=f"a steady belt, or one that stops after (starts at) frame {STOP_START_FRAME}")
     parser.add_argument("--tracks", default=None, help="another tracks.py to score beside the shipped one")
@@ -83,10 +89,14 @@ def main():
         failed = dict.fromkeys(trackers, 0)
         for _ in range(args.draws):
             rows, truth = belt_draw(rng, speed, args.miss, args.empty_frames, args.belt)
+            if args.renumber:
+                number = {frame: k for k, frame in enumerate(sorted({r["frame"] for r in rows}))}
+                rows = [{**r, "frame": number[r["frame"]]} for r in rows]
             for name, track in trackers.items():
                 failed[name] += not followed(track(rows), truth)
         said = ", ".join(f"{name} {n}" for name, n in failed.items())
         empty = f", {args.empty_frames} frame(s) empty" if args.empty_frames else ""
+        empty += " (renumbered)" if args.renumber else ""
         belt = "" if args.belt == "steady" else f" ({args.belt} at frame {STOP_START_FRAME})"
         print(f"belt {speed * 1000:5.0f} mm a frame{belt}, {args.miss:.0%} missed{empty}: draws failed of "
               f"{args.draws}: {said}")

@@ -148,6 +148,17 @@ def test_an_apple_is_not_followed_past_the_gate_or_a_long_gap():
     # moving 20 mm a step, unseen in two steps, is looked for 60 mm on (before 0.2.15: 20 mm on)
     every = [row("e", 3 * f, 0, [0.02 * f, 0, 0.7]) for f in (0, 1, 2, 5)]
     assert track_apples(every) == [0] * 4
+    # frames the camera dropped leave no gap in detect's numbers, only in the stamps
+    dropped = [{**row("d", k, 0, [0.02 * f, 0, 0.7]), "stamp_ns": 1000 + f * FRAME_NS} for k, f in enumerate((0, 1, 2, 5))]
+    assert track_apples(dropped) == [0] * 4
+    # stamps that say nothing (missing, or not increasing) leave the frame numbers to count by
+    assert track_apples([{**r, "stamp_ns": None} for r in dropped]) == [0, 0, 0, 1]
+    assert track_apples([{**r, "stamp_ns": 1000} for r in every]) == [0] * 4
+    # two frames stamped close together by accident do not make every other gap look long
+    from apple_cli.tracks import frame_steps
+
+    assert frame_steps([0, 33, 34, 66, 100, 166]) == [1, 1, 1, 1, 1, 2]
+    assert frame_steps([5]) == [1] and frame_steps([]) == []
 
 
 def test_a_belt_that_stops_or_starts_keeps_its_apples_numbers():
