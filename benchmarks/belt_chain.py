@@ -5,9 +5,11 @@ in, and its velocity against the belt's (along the belt, as a ratio; and the err
 each cloud's centre (what apples.csv gives) and by its centroid.
 
     .venv/bin/python benchmarks/belt_chain.py /tmp/belt [--speeds-mm-s 300,900,1500] [--seeds 11,12,13,14,15,16]
+        [--dropped 3]
 
 Each recording: :func:`apple_cli.synth.scene.write_belt_recording`, 8 frames at 30 frames/s with
-the D435 noise of ``synth``, as a realsense2_camera rosbag2 (``OUT/SPEED/belt_SEED``).
+the D435 noise of ``synth``, as a realsense2_camera rosbag2 (``OUT/SPEED/belt_SEED``);
+``--dropped`` leaves those frames out (comma-separated), as a camera that drops them.
 """
 
 import argparse
@@ -32,11 +34,13 @@ def main():
     parser.add_argument("out", type=Path)
     parser.add_argument("--speeds-mm-s", default="300,900,1500")
     parser.add_argument("--seeds", default="11,12,13,14,15,16")
+    parser.add_argument("--dropped", default="", help="frames the camera drops, e.g. 3")
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
+    dropped = tuple(int(f) for f in args.dropped.split(",") if f)
     for speed in (float(s) for s in args.speeds_mm_s.split(",")):
         d = args.out / f"{speed:g}"
-        truth = {f"belt_{s}": write_belt_recording(d / f"belt_{s}", s, speed / 1000.0) for s in seeds}
+        truth = {f"belt_{s}": write_belt_recording(d / f"belt_{s}", s, speed / 1000.0, dropped=dropped) for s in seeds}
         cli("detect", *sorted(d.glob("belt_*")), "-o", d / "det", "--detector", "color")
         cli("regions", d / "det", "-o", d / "reg")
         apples = list(csv.DictReader(open(d / "reg" / "apples.csv")))

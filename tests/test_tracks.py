@@ -295,3 +295,20 @@ def test_apples_on_a_rendered_belt_are_followed_at_its_speed(tmp_path):
         v = np.array([float(a[k]) for k in ("vx", "vy", "vz")])
         assert v @ velocity / (velocity @ velocity) == pytest.approx(1.0, abs=0.025), a
         assert np.linalg.norm(v - velocity) < 0.06
+
+
+def test_a_frame_the_camera_dropped_does_not_split_the_apples_of_a_rendered_belt(tmp_path):
+    # the same belt at 1.5 m/s, seed 14 (three apples, some leaving the view), frame 2 never
+    # recorded: detect numbers the frames 0-4, and only the stamps show the gap, over which the
+    # apples moved 100 mm (before 0.2.15: six apples of the three)
+    from apple_cli.synth.scene import write_belt_recording
+
+    _, count = write_belt_recording(tmp_path / "belt", 14, 1.5, frames=6, dropped=(2,))
+    for args in (["detect", tmp_path / "belt", "-o", tmp_path / "det", "--detector", "color"],
+                 ["regions", tmp_path / "det", "-o", tmp_path / "reg"]):
+        r = CliRunner().invoke(cli, list(map(str, args)))
+        assert r.exit_code == 0, r.output
+    clouds = list(csv.DictReader(open(tmp_path / "reg" / "regions.csv")))
+    assert sorted({int(c["frame"]) for c in clouds}) == [0, 1, 2, 3, 4] and len(clouds) > 2 * count
+    apples = list(csv.DictReader(open(tmp_path / "reg" / "apples.csv")))
+    assert len(apples) == count == 3

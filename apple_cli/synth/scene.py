@@ -477,12 +477,13 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
 
 
 def write_belt_recording(out: Path, seed: int, speed_m_s: float, frames: int = 8,
-                         noise_scale: float = 1.0) -> tuple[np.ndarray, int]:
+                         noise_scale: float = 1.0, dropped: tuple[int, ...] = ()) -> tuple[np.ndarray, int]:
     """Scene ``seed`` (index 0) riding a belt: every apple moved along the table, across the
     camera's x, by ``speed_m_s`` at 30 frames/s, rendered anew each frame and written as a
     realsense2_camera rosbag2 (``out``), to measure how apples are followed and how fast they
     read (``benchmarks/belt_chain.py``). No truth is written: the scene's truth is of still
-    apples.
+    apples. The frames in ``dropped`` are left out, as a camera drops frames: the belt moves on
+    through them, and only the stamps show the gap.
 
     Returns:
         ``(velocity, apples)``: the belt's velocity in the colour camera's frame (m/s), and the
@@ -498,7 +499,7 @@ def write_belt_recording(out: Path, seed: int, speed_m_s: float, frames: int = 8
     along = np.array([1.0, 0.0, 0.0]) - n * n[0]  # the camera's x, laid on the table
     step = along / np.linalg.norm(along) * speed_m_s * period_ns * 1e-9
     images = []
-    for f in range(frames):
+    for f in (f for f in range(frames) if f not in dropped):
         moved = dataclasses.replace(spec, apples=[dataclasses.replace(a, centre=a.centre + f * step)
                                                   for a in spec.apples])
         rendered = render_scene(moved, truth=False)
