@@ -67,7 +67,8 @@ def cloud_source(recording: str, frame: int, apple: int, stamp_ns: int) -> dict:
 def source_problem(source) -> str | None:
     """What is wrong with a cloud's ``source`` (see :class:`PointCloud`), or None when it is
     None or a dict of exactly a ``recording`` string, non-negative integer ``frame`` and
-    ``apple`` and an integer ``stamp_ns`` (as the recording stamped the frame)."""
+    ``apple`` and an integer ``stamp_ns`` (as the recording stamped the frame), each integer
+    within 64 bits (a ROS stamp's range; a larger one cannot be timed)."""
     if source is None:
         return None
     if not isinstance(source, dict) or set(source) != set(SOURCE_FIELDS):
@@ -78,6 +79,8 @@ def source_problem(source) -> str | None:
             return f"source {key} must be {'a string' if kind is str else 'an integer'}, got {value!r}"
         if key in ("frame", "apple") and value < 0:
             return f"source {key} must not be negative, got {value}"
+        if kind is int and not -2**63 <= value < 2**63:
+            return f"source {key} must fit in 64 bits (signed), got a number of {value.bit_length()} bits"
     return None
 
 

@@ -600,6 +600,8 @@ def test_a_damaged_pick_source_is_named(stage_outputs, tmp_path):
     doc = json.loads(pick.read_text())
     assert doc["source"] == {"recording": "scene_0000", "frame": 0, "apple": 0, "stamp_ns": doc["source"]["stamp_ns"]}
     for bad, why in (({**doc["source"], "stamp_ns": "soon"}, "stamp_ns must be an integer"),
+                     # an OverflowError in apples.csv's velocity, before 0.2.15
+                     ({**doc["source"], "stamp_ns": 10 ** 400}, "stamp_ns must fit in 64 bits (signed), got a number of 1329 bits"),
                      ({**doc["source"], "apple": -2}, "apple must not be negative"), ([1], "must hold exactly")):
         pick.write_text(json.dumps({**doc, "source": bad}))
         r = CliRunner().invoke(cli, ["report", str(work / "detect"), str(work / "regions"), "-o", str(work / "rep")])
