@@ -65,7 +65,7 @@ class AppleTracker:
 
     def __init__(self, gate_m: float = TRACK_GATE_M, max_gap: int = TRACK_MAX_GAP):
         self.gate_m, self.max_gap = gate_m, max_gap
-        self.frames = 0  # frames given so far
+        self.frames = 0  # frames counted so far: those given, and those stepped over (``step``)
         # per apple: its last centroid, the frame it was seen in, its velocity per frame, and
         # whether that velocity was measured (two sightings) or is its frames' (the median of
         # the apples matched there)
@@ -85,7 +85,7 @@ class AppleTracker:
             Each cloud's apple number, in the order given (new apples numbered in that order).
 
         Raises:
-            ValueError: ``step`` below 1.
+            ValueError: ``step`` not a whole number of at least 1.
         """
         if int(step) != step or step < 1:
             raise ValueError(f"step must be a whole number of frames, at least 1, got {step!r}")

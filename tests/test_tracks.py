@@ -144,6 +144,17 @@ def test_an_apple_is_not_followed_past_the_gate_or_a_long_gap():
     rows += [row("r", 10, 0, [0.5, 0, 0.7])] + [row("r", f, 1, [0.2, 0, 0.7]) for f in (11, 12, 13)]
     rows += [row("r", 14, 0, [0.031, 0, 0.7])]  # unseen in frames 10-13, each with clouds: a new apple
     assert track_apples(rows)[5:] == [3, 4, 4, 4, 5]
+    # clouds of other recordings, or without a source or points, are not followed
+    other = [row("s", 0, 0, [0, 0, 0.7]), {**row("", 0, 0, [0, 0, 0.7]), "recording": None},
+             {**row("r", 12, 0, [0, 0, 0.7]), "centroid": None}]
+    assert track_apples(other) == [0, None, None]
+    # each of those is an apple of its own, in its recording's place (the rows' order)
+    apples = apple_picks(other, track_apples(other))
+    assert [(a["recording"], a["track"], a["frames_seen"]) for a in apples] == [("s", 0, 1), (None, None, 1),
+                                                                                ("r", None, 1)]
+
+
+def test_frames_are_counted_in_the_recordings_steps():
     # detect --every 3 (or --fuse 3) numbers the frames 3 apart, the recording's step: an apple
     # moving 20 mm a step, unseen in two steps, is looked for 60 mm on (before 0.2.15: 20 mm on)
     every = [row("e", 3 * f, 0, [0.02 * f, 0, 0.7]) for f in (0, 1, 2, 5)]
@@ -196,14 +207,6 @@ def test_a_live_tracker_counts_the_frames_it_was_not_given():
     for bad in (0, -1, 1.5):
         with pytest.raises(ValueError, match="step must be"):
             AppleTracker().update([], step=bad)
-    # clouds of other recordings, or without a source or points, are not followed
-    other = [row("s", 0, 0, [0, 0, 0.7]), {**row("", 0, 0, [0, 0, 0.7]), "recording": None},
-             {**row("r", 12, 0, [0, 0, 0.7]), "centroid": None}]
-    assert track_apples(other) == [0, None, None]
-    # each of those is an apple of its own, in its recording's place (the rows' order)
-    apples = apple_picks(other, track_apples(other))
-    assert [(a["recording"], a["track"], a["frames_seen"]) for a in apples] == [("s", 0, 1), (None, None, 1),
-                                                                                ("r", None, 1)]
 
 
 def test_a_camera_on_the_arm_follows_apples_in_the_base_frame():
