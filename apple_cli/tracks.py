@@ -21,6 +21,10 @@ TRACK_MAX_GAP = 2  # frames of its recording an apple may go unseen and still be
 # a scene that moves as one (a belt, a cart) is looked for this far from where it was expected,
 # per frame: 4.5 m/s at 30 frames/s, 0.9 m/s at 6; it takes two apples or more to say so
 SCENE_SHIFT_MAX_M = 0.15
+# an apple's velocity is measured over its latest sightings that lie this close to one line: the
+# centres of the rendered belts' apples (benchmarks/belt_chain.py, 0.3-1.5 m/s) lie within 3.95
+# mm of theirs; a belt of 0.3 m/s that stops halfway through 8 frames leaves some off by more
+VELOCITY_LINE_TOLERANCE_M = 0.004
 
 
 
@@ -297,7 +301,9 @@ def apple_picks(rows: list[dict], tracks: list[int | None]) -> list[dict]:
 def apple_velocity(members: list[dict]) -> dict[str, list]:
     """An apple's velocity over its clouds: the least-squares line of its centre (``centre``,
     the sphere through each cloud's points, which moves with the apple; ``centroid`` for a
-    ``pick.json`` from before 0.2.14) against the frames' ``stamp_ns``, in metres a second.
+    ``pick.json`` from before 0.2.14) against the frames' ``stamp_ns``, in metres a second,
+    over its latest sightings that lie on one line (:func:`steady_since`: after a belt stopped
+    or started, its speed since).
 
     Args:
         members: the apple's ``regions`` rows, with ``centre`` (or ``centroid``), ``stamp_ns``
@@ -310,10 +316,13 @@ def apple_velocity(members: list[dict]) -> dict[str, list]:
     """
     unknown = [None] * 3
     key = "centre" if all(m.get("centre") is not None for m in members) else "centroid"
-    seen = [m for m in members if m.get(key) is not None and m.get("stamp_ns") is not None]
+    seen = sorted((m for m in members if m.get(key) is not None and m.get("stamp_ns") is not None),
+                  key=lambda m: m["stamp_ns"])
     stamps = np.array([m["stamp_ns"] for m in seen], float) * 1e-9
     if len(seen) < 2 or np.ptp(stamps) <= 0:
         return {"camera": unknown, "base": unknown}
+    first = steady_since(stamps, np.array([_where(m, key) for m in seen]))
+    seen, stamps = seen[first:], stamps[first:]
     t = stamps - stamps.mean()
 
     def slope(where: np.ndarray) -> list:
@@ -322,6 +331,29 @@ def apple_velocity(members: list[dict]) -> dict[str, list]:
     camera = slope(np.array([m[key] for m in seen], float))
     in_base = all(m.get("camera_to_base") is not None for m in seen)
     return {"camera": camera, "base": slope(np.array([_where(m, key) for m in seen])) if in_base else unknown}
+
+
+def steady_since(stamps: np.ndarray, where: np.ndarray, tolerance_m: float = VELOCITY_LINE_TOLERANCE_M) -> int:
+    """Where the latest run of an apple's sightings that moved at one velocity begins: the
+    earliest sighting from which a least-squares line through the positions against the stamps
+    misses none of them by more than ``tolerance_m`` (a belt that stopped or started in the
+    recording moves at its latest speed since then).
+
+    Args:
+        stamps: the sightings' times (s), increasing.
+        where: their positions (N, 3), metres.
+        tolerance_m: the farthest a sighting may lie from the line.
+
+    Returns:
+        The index of that sighting (at most N - 2: two sightings always lie on a line).
+    """
+    for first in range(len(stamps) - 2):
+        t = stamps[first:] - stamps[first:].mean()
+        at = where[first:] - where[first:].mean(axis=0)
+        line = np.outer(t, t @ at / float(t @ t))
+        if np.linalg.norm(at - line, axis=1).max() <= tolerance_m:
+            return first
+    return max(0, len(stamps) - 2)
 
 
 def _pick_where(row: dict) -> np.ndarray:

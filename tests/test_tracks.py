@@ -94,6 +94,24 @@ def test_the_velocity_is_the_apple_centres_not_the_seen_sides():
     assert fit_sphere(cap[:19]) == (None, pytest.approx(float("nan"), nan_ok=True)) and cloud_centre(cap[:19]) is None
 
 
+def test_the_velocity_is_the_belts_latest():
+    # an indexing conveyor moves an apple 20 mm a frame (0.6 m/s) for frames 0-4, then stops it:
+    # the robot will find it still (the line over all 9 frames read 0.30 m/s before 0.2.15); one
+    # that starts at frame 4 moves at 0.6 m/s from then
+    from apple_cli.tracks import apple_velocity, steady_since
+
+    rng = np.random.default_rng(3)
+    for profile, speed in ((lambda f: min(f, 4), 0.0), (lambda f: max(0, f - 4), 0.6)):
+        rows = [{**row("b", f, 0, [0, 0, 0.7]), "centre": [0.02 * profile(f) + rng.normal(0, 0.0005), 0, 0.72]}
+                for f in range(9)]
+        v = apple_velocity(rows)["camera"]
+        assert v == pytest.approx([speed, 0, 0], abs=0.03), v
+    # a steady apple keeps every sighting, and two always lie on a line
+    t = np.arange(6) / 30.0
+    assert steady_since(t, np.outer(t, [0.6, 0, 0]) + rng.normal(0, 0.001, (6, 3))) == 0
+    assert steady_since(t[:2], np.zeros((2, 3))) == 0 and steady_since(t, np.c_[np.minimum(t, t[2]), 0 * t, 0 * t]) == 2
+
+
 def test_a_still_row_keeps_its_numbers_when_one_apple_goes_and_one_comes():
     # five still apples 90 mm apart; after frame 2 the first is picked off and a new one is put
     # down 90 mm behind the last. Before, a pair beyond the gate counted in the assignment at its
