@@ -337,7 +337,10 @@ def steady_since(stamps: np.ndarray, where: np.ndarray, tolerance_m: float = VEL
     """Where the latest run of an apple's sightings that moved at one velocity begins: the
     earliest sighting from which a least-squares line through the positions against the stamps
     misses none of them by more than ``tolerance_m`` (a belt that stopped or started in the
-    recording moves at its latest speed since then).
+    recording moves at its latest speed since then). The run takes three sightings at least
+    (two always lie on a line); where none does, every sighting counts, so that one stray
+    position in the latest frame (a cloud cut short by a neighbour) is averaged with the rest
+    rather than taken for a change of speed.
 
     Args:
         stamps: the sightings' times (s), increasing.
@@ -345,7 +348,7 @@ def steady_since(stamps: np.ndarray, where: np.ndarray, tolerance_m: float = VEL
         tolerance_m: the farthest a sighting may lie from the line.
 
     Returns:
-        The index of that sighting (at most N - 2: two sightings always lie on a line).
+        The index of that sighting; 0 where no such run of three or more holds.
     """
     for first in range(len(stamps) - 2):
         t = stamps[first:] - stamps[first:].mean()
@@ -353,7 +356,7 @@ def steady_since(stamps: np.ndarray, where: np.ndarray, tolerance_m: float = VEL
         line = np.outer(t, t @ at / float(t @ t))
         if np.linalg.norm(at - line, axis=1).max() <= tolerance_m:
             return first
-    return max(0, len(stamps) - 2)
+    return 0
 
 
 def _pick_where(row: dict) -> np.ndarray:

@@ -106,10 +106,15 @@ def test_the_velocity_is_the_belts_latest():
                 for f in range(9)]
         v = apple_velocity(rows)["camera"]
         assert v == pytest.approx([speed, 0, 0], abs=0.03), v
-    # a steady apple keeps every sighting, and two always lie on a line
+    # a steady apple keeps every sighting; a stop needs three sightings since to be told; one
+    # stray position in the last frame (15 mm off) leaves every sighting to the line
     t = np.arange(6) / 30.0
-    assert steady_since(t, np.outer(t, [0.6, 0, 0]) + rng.normal(0, 0.001, (6, 3))) == 0
-    assert steady_since(t[:2], np.zeros((2, 3))) == 0 and steady_since(t, np.c_[np.minimum(t, t[2]), 0 * t, 0 * t]) == 2
+    steady = np.outer(t, [0.6, 0, 0])
+    assert steady_since(t, steady + rng.normal(0, 0.001, (6, 3))) == 0
+    assert steady_since(t, np.c_[np.minimum(t, t[2]), 0 * t, 0 * t]) == 2
+    assert steady_since(t, np.c_[np.minimum(t, t[4]), 0 * t, 0 * t]) == 0
+    assert steady_since(t, steady + np.array([[0, 0, 0]] * 5 + [[0, 0, 0.015]])) == 0
+    assert steady_since(t[:2], np.zeros((2, 3))) == 0
 
 
 def test_a_still_row_keeps_its_numbers_when_one_apple_goes_and_one_comes():
