@@ -19,11 +19,11 @@ beside the shipped one.
 """
 
 import argparse
-import importlib.util
 
 import numpy as np
 
 from apple_cli.tracks import track_apples
+from other_tracks import shipped_and_other
 
 SPEEDS_M = (0.0, 0.02, 0.035, 0.05, 0.07, 0.1, 0.14)  # per frame read
 STOP_START_FRAME = 4
@@ -78,12 +78,7 @@ def main():
                         help=f"a steady belt, or one that stops after (starts at) frame {STOP_START_FRAME}")
     parser.add_argument("--tracks", default=None, help="another tracks.py to score beside the shipped one")
     args = parser.parse_args()
-    trackers = {"shipped": track_apples}
-    if args.tracks:
-        spec = importlib.util.spec_from_file_location("other_tracks", args.tracks)
-        other = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(other)
-        trackers[args.tracks] = other.track_apples
+    trackers = shipped_and_other("track_apples", track_apples, args.tracks)
     for speed in SPEEDS_M:
         rng = np.random.default_rng(7)
         failed = dict.fromkeys(trackers, 0)

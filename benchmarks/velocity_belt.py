@@ -13,11 +13,11 @@ centres of ``synth``'s still 9-frame scenes scatter by 0.3-0.8 mm).
 """
 
 import argparse
-import importlib.util
 
 import numpy as np
 
 from apple_cli.tracks import apple_velocity
+from other_tracks import shipped_and_other
 
 PERIOD_S = 1 / 30
 PROFILES = {  # how many frames of travel the apple has behind it at each frame
@@ -31,12 +31,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--tracks", default=None, help="another tracks.py to score beside the shipped one")
     args = parser.parse_args()
-    velocities = {"shipped": apple_velocity}
-    if args.tracks:
-        spec = importlib.util.spec_from_file_location("other_tracks", args.tracks)
-        other = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(other)
-        velocities[args.tracks] = other.apple_velocity
+    velocities = shipped_and_other("apple_velocity", apple_velocity, args.tracks)
     for name, travel in PROFILES.items():
         for speed in (0.1, 0.3, 0.9, 1.5):
             rng = np.random.default_rng(0)
