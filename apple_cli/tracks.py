@@ -321,16 +321,19 @@ def apple_velocity(members: list[dict]) -> dict[str, list]:
     stamps = np.array([m["stamp_ns"] for m in seen], float) * 1e-9
     if len(seen) < 2 or np.ptp(stamps) <= 0:
         return {"camera": unknown, "base": unknown}
-    first = steady_since(stamps, np.array([_where(m, key) for m in seen]))
-    seen, stamps = seen[first:], stamps[first:]
-    t = stamps - stamps.mean()
-
-    def slope(where: np.ndarray) -> list:
-        return [float(v) for v in t @ (where - where.mean(axis=0)) / float(t @ t)]
-
-    camera = slope(np.array([m[key] for m in seen], float))
+    followed = np.array([_where(m, key) for m in seen])  # in the base frame where a row has one
+    first = steady_since(stamps, followed)
+    camera = _slope(stamps[first:], np.array([m[key] for m in seen[first:]], float))
     in_base = all(m.get("camera_to_base") is not None for m in seen)
-    return {"camera": camera, "base": slope(np.array([_where(m, key) for m in seen])) if in_base else unknown}
+    return {"camera": [float(v) for v in camera],
+            "base": [float(v) for v in _slope(stamps[first:], followed[first:])] if in_base else unknown}
+
+
+def _slope(stamps: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """The least-squares velocity (3,) of positions ``where`` (N, 3) against ``stamps`` (N,),
+    which are not all equal."""
+    t = stamps - stamps.mean()
+    return t @ (where - where.mean(axis=0)) / float(t @ t)
 
 
 def steady_since(stamps: np.ndarray, where: np.ndarray, tolerance_m: float = VELOCITY_LINE_TOLERANCE_M) -> int:
@@ -351,9 +354,8 @@ def steady_since(stamps: np.ndarray, where: np.ndarray, tolerance_m: float = VEL
         The index of that sighting; 0 where no such run of three or more holds.
     """
     for first in range(len(stamps) - 2):
-        t = stamps[first:] - stamps[first:].mean()
-        at = where[first:] - where[first:].mean(axis=0)
-        line = np.outer(t, t @ at / float(t @ t))
+        t, at = stamps[first:], where[first:]
+        line = at.mean(axis=0) + np.outer(t - t.mean(), _slope(t, at))
         if np.linalg.norm(at - line, axis=1).max() <= tolerance_m:
             return first
     return 0
