@@ -22,17 +22,12 @@ import argparse
 
 import numpy as np
 
+from apple_cli.synth.scene import BELT_CHANGE_FRAME, BELT_TRAVEL
 from apple_cli.tracks import track_apples
 from other_tracks import shipped_and_other
 
 SPEEDS_M = (0.0, 0.02, 0.035, 0.05, 0.07, 0.1, 0.14)  # per frame read
-STOP_START_FRAME = 4
 FRAME_NS = 33_333_333
-TRAVEL = {  # how many steps of the belt a frame is from frame 0
-    "steady": lambda frame: frame,
-    "stops": lambda frame: min(frame, STOP_START_FRAME),
-    "starts": lambda frame: max(0, frame - STOP_START_FRAME),
-}
 
 
 def belt_draw(rng, speed_m: float, miss: float, empty_frames: int = 0, belt: str = "steady"):
@@ -45,7 +40,7 @@ def belt_draw(rng, speed_m: float, miss: float, empty_frames: int = 0, belt: str
     rows, truth = [], []
     empty = set(rng.choice(np.arange(1, 7), empty_frames, replace=False)) if empty_frames else set()
     for frame in range(8):
-        travel = speed_m * TRAVEL[belt](frame)
+        travel = speed_m * BELT_TRAVEL[belt](frame)
         here = [(k, [xs[k] + travel, ys[k], 0.75]) for k in range(n)
                 if not (k == picked and frame > picked_after)]
         if frame >= arrives:
@@ -74,8 +69,8 @@ def main():
                         help="frames of 1-6 in which nothing is detected, per draw")
     parser.add_argument("--renumber", action="store_true",
                         help="number the frames with detections one after another (gaps in the stamps alone)")
-    parser.add_argument("--belt", choices=sorted(TRAVEL), default="steady",
-                        help=f"a steady belt, or one that stops after (starts at) frame {STOP_START_FRAME}")
+    parser.add_argument("--belt", choices=sorted(BELT_TRAVEL), default="steady",
+                        help=f"a steady belt, or one that stops after (starts at) frame {BELT_CHANGE_FRAME}")
     parser.add_argument("--tracks", default=None, help="another tracks.py to score beside the shipped one")
     args = parser.parse_args()
     trackers = shipped_and_other("track_apples", track_apples, args.tracks)
@@ -92,7 +87,7 @@ def main():
         said = ", ".join(f"{name} {n}" for name, n in failed.items())
         empty = f", {args.empty_frames} frame(s) empty" if args.empty_frames else ""
         empty += " (renumbered)" if args.renumber else ""
-        belt = "" if args.belt == "steady" else f" ({args.belt} at frame {STOP_START_FRAME})"
+        belt = "" if args.belt == "steady" else f" ({args.belt} at frame {BELT_CHANGE_FRAME})"
         print(f"belt {speed * 1000:5.0f} mm a frame{belt}, {args.miss:.0%} missed{empty}: draws failed of "
               f"{args.draws}: {said}")
 

@@ -16,15 +16,11 @@ import argparse
 
 import numpy as np
 
+from apple_cli.synth.scene import BELT_TRAVEL
 from apple_cli.tracks import apple_velocity
 from other_tracks import shipped_and_other
 
 PERIOD_S = 1 / 30
-PROFILES = {  # how many frames of travel the apple has behind it at each frame
-    "steady": lambda frame: frame,
-    "stops": lambda frame: min(frame, 4),
-    "starts": lambda frame: max(0, frame - 4),
-}
 
 
 def main():
@@ -32,7 +28,7 @@ def main():
     parser.add_argument("--tracks", default=None, help="another tracks.py to score beside the shipped one")
     args = parser.parse_args()
     velocities = shipped_and_other("apple_velocity", apple_velocity, args.tracks)
-    for name, travel in PROFILES.items():
+    for name, travel in BELT_TRAVEL.items():
         for speed in (0.1, 0.3, 0.9, 1.5):
             rng = np.random.default_rng(0)
             errors = {k: [] for k in velocities}

@@ -476,19 +476,35 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
     return summary
 
 
+BELT_CHANGE_FRAME = 4
+BELT_TRAVEL = {  # how many of the belt's steps lie behind each frame
+    "steady": lambda frame: frame,
+    "stops": lambda frame: min(frame, BELT_CHANGE_FRAME),  # stands still from this frame on
+    "starts": lambda frame: max(0, frame - BELT_CHANGE_FRAME),  # still until this frame
+}
+
+
 def write_belt_recording(out: Path, seed: int, speed_m_s: float, frames: int = 8,
-                         noise_scale: float = 1.0, dropped: tuple[int, ...] = ()) -> tuple[np.ndarray, int]:
+                         noise_scale: float = 1.0, dropped: tuple[int, ...] = (),
+                         belt: str = "steady") -> tuple[np.ndarray, int]:
     """Scene ``seed`` (index 0) riding a belt: every apple moved along the table, across the
     camera's x, by ``speed_m_s`` at 30 frames/s, rendered anew each frame and written as a
     realsense2_camera rosbag2 (``out``), to measure how apples are followed and how fast they
     read (``benchmarks/belt_chain.py``). No truth is written: the scene's truth is of still
     apples. The frames in ``dropped`` are left out, as a camera drops frames: the belt moves on
-    through them, and only the stamps show the gap.
+    through them, and only the stamps show the gap. ``belt`` is ``"steady"``, or ``"stops"``
+    (still from frame ``BELT_CHANGE_FRAME`` on) or ``"starts"`` (still until then), as an
+    indexing conveyor moves (``BELT_TRAVEL``).
 
     Returns:
-        ``(velocity, apples)``: the belt's velocity in the colour camera's frame (m/s), and the
-        number of apples on it.
+        ``(velocity, apples)``: the belt's velocity in the colour camera's frame (m/s) while it
+        moves, and the number of apples on it.
+
+    Raises:
+        ValueError: a ``belt`` not in ``BELT_TRAVEL``.
     """
+    if belt not in BELT_TRAVEL:
+        raise ValueError(f"belt must be one of {', '.join(BELT_TRAVEL)}, got {belt!r}")
     import dataclasses
 
     from apple_cli.recordings import write_ros2_recording
@@ -500,7 +516,7 @@ def write_belt_recording(out: Path, seed: int, speed_m_s: float, frames: int = 8
     step = along / np.linalg.norm(along) * speed_m_s * period_ns * 1e-9
     images = []
     for f in (f for f in range(frames) if f not in dropped):
-        moved = dataclasses.replace(spec, apples=[dataclasses.replace(a, centre=a.centre + f * step)
+        moved = dataclasses.replace(spec, apples=[dataclasses.replace(a, centre=a.centre + BELT_TRAVEL[belt](f) * step)
                                                   for a in spec.apples])
         rendered = render_scene(moved, truth=False)
         images.append((1_700_000_000_000_000_000 + f * period_ns, rendered.color,
