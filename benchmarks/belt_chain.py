@@ -42,11 +42,11 @@ def main():
     args = parser.parse_args()
     seeds = [int(s) for s in args.seeds.split(",")]
     dropped = tuple(int(f) for f in args.dropped.split(",") if f)
+    travel = BELT_TRAVEL[args.belt]
     for speed in (float(s) for s in args.speeds_mm_s.split(",")):
         d = args.out / f"{speed:g}"
         truth = {f"belt_{s}": write_belt_recording(d / f"belt_{s}", s, speed / 1000.0, dropped=dropped, belt=args.belt)
                  for s in seeds}
-        travel = BELT_TRAVEL[args.belt]
         cli("detect", *sorted(d.glob("belt_*")), "-o", d / "det", "--detector", "color")
         cli("regions", d / "det", "-o", d / "reg")
         apples = list(csv.DictReader(open(d / "reg" / "apples.csv")))
