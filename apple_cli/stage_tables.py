@@ -32,9 +32,10 @@ REGIONS_COLUMNS = ["cloud", "status", "n_points", "suitable_fraction", "x", "y",
 # the regions.csv columns of the pick chosen for it
 APPLES_COLUMNS = ["recording", "track", "frames_seen", "first_frame", "last_frame", "pick_spread_mm",
                   *(c for c in REGIONS_COLUMNS if c not in ("recording", "track")),
-                  # how fast the apple moved over its frames (m/s, its centroid against the frames'
-                  # stamps), in the camera frame and, with --camera-to-base, the base frame: where a
-                  # belt will have taken the pick by the time the robot gets there
+                  # how fast the apple moves (m/s: its sphere centre against the frames' stamps, over
+                  # its latest sightings on one line, apple_cli.tracks.apple_velocity), in the camera
+                  # frame and, with --camera-to-base, the base frame: where a belt will have taken the
+                  # pick by the time the robot gets there
                   "vx", "vy", "vz", "base_vx", "base_vy", "base_vz"]
 
 # summary.csv: one row per recording
