@@ -11,6 +11,9 @@ from apple_cli.camera import Intrinsics, backproject
 from apple_cli.errors import AppleSuctionError
 
 PLANE_DISTANCE_M = 0.005
+TABLE_NOISE_WINDOW_M = 0.03  # the table's heights within this of the plane measure its noise
+TABLE_NOISE_SIGMAS = 2.5  # the table band: at least this many of its standard deviations
+TABLE_BAND_MAX_M = 0.025  # a surface the plane does not fit (a tray) reads as noise: cut no more
 RANSAC_HYPOTHESES = 300
 FLYING_RANGE_M = 0.02
 OUTLIER_SIGMAS = 4.0
@@ -23,11 +26,20 @@ class CloudError(AppleSuctionError):
 
 @dataclass(frozen=True)
 class Plane:
-    """``n . p + d = 0`` with ``n`` pointing towards the camera (``d > 0``)."""
+    """``n . p + d = 0`` with ``n`` pointing towards the camera (``d > 0``); ``noise_m`` is the
+    robust standard deviation of the table's heights about it (0 where not measured)."""
 
     normal: np.ndarray
     d: float
     inlier_fraction: float
+    noise_m: float = 0.0
+
+    def table_band(self, floor_m: float) -> float:
+        """How far above the plane the table still reaches: ``floor_m``, or
+        ``TABLE_NOISE_SIGMAS`` of its measured noise where that is more (the depth noise grows
+        as z^2: 2.6 mm at 0.8 m on the synth scenes, 9 mm at 1.5 m, where a fixed band let the
+        table into the apples' masks and clouds), but no more than ``TABLE_BAND_MAX_M``."""
+        return max(float(floor_m), min(TABLE_NOISE_SIGMAS * self.noise_m, TABLE_BAND_MAX_M))
 
     def height(self, points: np.ndarray) -> np.ndarray:
         """Signed distance of points above the plane (towards the camera), metres."""
@@ -36,7 +48,7 @@ class Plane:
     def transformed(self, extrinsic) -> "Plane":
         """The same plane in another camera's frame (``p' = R p + t``)."""
         n = np.asarray(extrinsic.rotation) @ self.normal
-        return Plane(n, float(self.d - n @ np.asarray(extrinsic.translation)), self.inlier_fraction)
+        return Plane(n, float(self.d - n @ np.asarray(extrinsic.translation)), self.inlier_fraction, self.noise_m)
 
 
 def fit_table_plane(depth: np.ndarray, intr: Intrinsics, step: int = 4, seed: int = 0) -> Plane:
@@ -50,7 +62,8 @@ def fit_table_plane(depth: np.ndarray, intr: Intrinsics, step: int = 4, seed: in
 
     Returns:
         :class:`Plane`, its normal towards the camera, with the share of the sampled pixels
-        within ``PLANE_DISTANCE_M`` of it.
+        within ``PLANE_DISTANCE_M`` of it and the spread (1.4826 median absolute deviations) of
+        the heights of those within ``TABLE_NOISE_WINDOW_M``.
 
     Raises:
         CloudError: too few valid pixels.
@@ -82,7 +95,10 @@ def fit_table_plane(depth: np.ndarray, intr: Intrinsics, step: int = 4, seed: in
         n, d = n_new, float(-n_new @ centre)
     if d < 0:
         n, d = -n, -d
-    return Plane(n, float(d), float(inl.mean()))
+    h = pts @ n + d
+    h = h[np.abs(h) < TABLE_NOISE_WINDOW_M]  # the table, wider than the inliers where it is noisy
+    noise = 1.4826 * float(np.median(np.abs(h - np.median(h))))
+    return Plane(n, float(d), float(inl.mean()), noise)
 
 
 def plane_still_fits(plane: Plane, depth: np.ndarray, intr: Intrinsics, step: int = 8) -> bool:
@@ -140,7 +156,7 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
     Back-projects the masked pixels of the registered depth with the colour intrinsics, drops
     depth edges (flying pixels, :func:`depth_edges`), statistical outliers
     (:func:`depth_outliers`), points outside ``min_depth..max_depth`` and points within the
-    table band (``PLANE_DISTANCE_M`` of the plane or below it).
+    table band (:meth:`Plane.table_band` of ``PLANE_DISTANCE_M`` above the plane, or below it).
 
     ``window`` (x1, y1, x2, y2 pixels), when given, holds the whole mask: only it is read
     (``mask`` may then be the window's crop or the full image).
@@ -165,7 +181,7 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
     pts, (v, u) = backproject(depth, intr, m)
     keep = (pts[:, 2] >= min_depth) & (pts[:, 2] <= max_depth)
     if plane is not None:
-        keep &= plane.height(pts) > PLANE_DISTANCE_M
+        keep &= plane.height(pts) > plane.table_band(PLANE_DISTANCE_M)
     return pts[keep], color[v[keep], u[keep]]
 
 

@@ -285,6 +285,55 @@ def test_depth_holes_inside_an_apple_keep_its_mask(synth_noisy):
     assert ((labels == 1) & want).sum() / ((labels == 1) | want).sum() > 0.9
 
 
+def test_the_table_band_follows_the_tables_noise():
+    from apple_cli.camera import Intrinsics
+    from apple_cli.clouds import PLANE_DISTANCE_M, TABLE_BAND_MAX_M, TABLE_NOISE_SIGMAS
+
+    intr = Intrinsics(640, 480, 613.2, 613.4, 319.9, 239.2)
+    v, u = np.mgrid[:480, :640]
+    apples = ((u - 200) ** 2 + (v - 240) ** 2 < 60 ** 2) | ((u - 450) ** 2 + (v - 200) ** 2 < 50 ** 2)
+    rng = np.random.default_rng(5)
+    for sigma in (0.001, 0.004, 0.008, 0.012):  # along the rays, as a D435's from 0.6 to 1.5 m
+        depth = np.where(apples, 1.15, 1.2) + rng.normal(0.0, sigma, (480, 640))
+        plane = fit_table_plane(depth, intr)
+        # nearly straight down, the table's height noise is the depth's
+        assert plane.noise_m == pytest.approx(sigma, rel=0.06 if sigma < 0.012 else 0.1)
+        band = plane.table_band(PLANE_DISTANCE_M)
+        assert band == pytest.approx(min(max(PLANE_DISTANCE_M, TABLE_NOISE_SIGMAS * plane.noise_m), TABLE_BAND_MAX_M))
+    assert band == TABLE_BAND_MAX_M  # a table this rough is more likely one the plane does not fit
+    assert fit_table_plane(np.full((480, 640), 1.2), intr).table_band(PLANE_DISTANCE_M) == PLANE_DISTANCE_M
+
+
+def test_a_camera_further_from_the_table_finds_and_sizes_every_apple(tmp_path):
+    """1.5 m over the table: the depth noise about 3.5 times that at 0.8 m, the apples half as many
+    pixels across. 0.2.15 found 2 of this scene's 4 apples and sized them 17 and 25 mm too large,
+    14 % of a cloud being table (the fixed 5-6 mm band under a table noise of 9 mm)."""
+    import torch
+
+    from apple_cli.clouds import apple_size
+    from apple_cli.detect.yolo import box_iou
+    from apple_cli.evaluate import recording_truth
+    from apple_cli.synth import write_scene
+
+    write_scene(tmp_path / "rec", 0, 40, 3, 6, 1, "bag", table_distance_m=1.5)
+    out = tmp_path / "det"
+    run_detect([tmp_path / "rec" / "scene_0000.bag", "-o", out])
+    score = evaluate_detections(out)
+    assert score["recall"] == 1.0 and score["precision"] == 1.0 and score["true_positives"] == 4
+    assert score["table_share_max"] < 0.02
+    cam = json.loads((out / "camera.json").read_text())["recordings"]["scene_0000"]
+    assert cam["yolo_input"] == [608]  # 320 at 0.8 m, scaled to the view
+    assert cam["table_plane"]["noise_mm"] == pytest.approx(9.0, abs=1.0)
+    assert cam["table_plane"]["band_mm"] == pytest.approx(2.5 * cam["table_plane"]["noise_mm"], abs=0.01)
+    apples = recording_truth(tmp_path / "rec" / "scene_0000.bag").summary["apples"]
+    truth = torch.tensor([a["box"] or [0, 0, 0, 0] for a in apples], dtype=torch.float64)
+    for r in rows(out):
+        j = int(box_iou(torch.tensor([[float(r[k]) for k in ("x1", "y1", "x2", "y2")]], dtype=torch.float64),
+                        truth)[0].argmax())
+        diameter = apple_size(read_ply(out / r["cloud"]).points)[0]
+        assert diameter == pytest.approx(apples[j]["diameter_mm"], abs=6.0)
+
+
 def pale_apple_among_leaves():
     """A 240x320 photo: a pale, hardly saturated apple (radius 40 px at 160, 120) among
     saturated green leaves, as in orchard photos; and the apple's pixels."""

@@ -172,7 +172,8 @@ def model_options(f):
                                help="Class to keep (default: 'apple' from a names file, 47 for 80-class COCO, "
                                     "else 0).")),
         (("--img", "img_size"), dict(type=click.IntRange(min=32), default=None, callback=net_size,
-                                     help="YOLO input size, a multiple of 32 (default: the cfg's).")),
+                                     help="YOLO input size, a multiple of 32 (default: the cfg's; detect scales the "
+                                          "shipped model's to each recording's view).")),
     ]):
         f = click.option(*args, **kwargs)(f)
     return f

@@ -7,7 +7,7 @@ import numpy as np
 
 from apple_cli.detect.color import MIN_SATURATION
 
-MIN_HEIGHT_M = 0.006  # above the table plane: below this is table (noise is ~2 mm)
+MIN_HEIGHT_M = 0.006  # above the table plane: below this is table (at least; see masks_in_boxes)
 MAX_HEIGHT_M = 0.20
 MIN_FILL = 0.35  # an apple's mask fills about pi/4 of its box; a box straddling two apples much less
 
@@ -31,11 +31,12 @@ def mask_window(box, width: int, height: int) -> tuple[int, int, int, int]:
             min(width, int(np.ceil(box[2] + px))), min(height, int(np.ceil(box[3] + py))))
 
 
-def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None) -> np.ndarray:
+def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None,
+                   min_height: float = MIN_HEIGHT_M) -> np.ndarray:
     """One mask per box as a label image.
 
     Inside each box: with ``height`` (metres above the table per colour pixel, NaN unknown),
-    pixels ``MIN_HEIGHT_M``..``MAX_HEIGHT_M`` above the table; where depth is unknown (or for
+    pixels ``min_height``..``MAX_HEIGHT_M`` above the table; where depth is unknown (or for
     plain images) a saturation threshold above the box border's (the paper's threshold
     segmentation). In a plain image, a box that threshold leaves under ``MIN_FILL`` (pale apples
     among saturated leaves) is cut by :func:`grabcut_foreground` instead. Pixels claimed by
@@ -47,14 +48,17 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
         color: (H, W, 3) uint8 RGB.
         boxes: (K, >= 4) x1 y1 x2 y2 in pixels.
         height: optional (H, W) float height above the table.
+        min_height: metres; below it is table (``Plane.table_band(MIN_HEIGHT_M)`` follows the
+            table's noise, which grows with the distance).
 
     Returns:
         (H, W) uint8 labels, 0 background, k + 1 = box k (at most 254 boxes).
     """
-    return _labels(color, np.asarray(boxes, float)[:254], _box_foregrounds(color, boxes, height))
+    return _labels(color, np.asarray(boxes, float)[:254], _box_foregrounds(color, boxes, height, min_height))
 
 
-def _box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None) -> list:
+def _box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None,
+                     min_height: float = MIN_HEIGHT_M) -> list:
     """Each box's foreground before boxes share pixels out (see :func:`masks_in_boxes`).
 
     Returns:
@@ -71,7 +75,7 @@ def _box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | 
         fg = None
         if x2 - x1 >= 2 and y2 - y1 >= 2:
             sat = cv2.cvtColor(np.ascontiguousarray(color[y1:y2, x1:x2]), cv2.COLOR_RGB2HSV)[..., 1]
-            fg = _foreground(sat, None if height is None else height[y1:y2, x1:x2])
+            fg = _foreground(sat, None if height is None else height[y1:y2, x1:x2], min_height)
             if height is None and _box_fill(fg, b, x1, y1) < MIN_FILL:
                 fg = grabcut_foreground(color, b, window)
                 if _box_fill(fg, b, x1, y1) < MIN_FILL and len(boxes) > 1:
@@ -130,14 +134,14 @@ def _labels(color: np.ndarray, boxes: np.ndarray, foregrounds: list) -> np.ndarr
     return labels
 
 
-def _foreground(sat: np.ndarray, height: np.ndarray | None) -> np.ndarray:
+def _foreground(sat: np.ndarray, height: np.ndarray | None, min_height: float = MIN_HEIGHT_M) -> np.ndarray:
     """Apple pixels of one box: by height above the table where depth is known, else by
     saturation (above the box border's, which is mostly background, and ``MIN_SATURATION``)."""
     border = np.concatenate([sat[0], sat[-1], sat[:, 0], sat[:, -1]])
     fg = sat >= max(MIN_SATURATION, float(np.percentile(border, 50)) + 25)
     if height is not None:
         known = np.isfinite(height)
-        fg = np.where(known, (height >= MIN_HEIGHT_M) & (height <= MAX_HEIGHT_M), fg)
+        fg = np.where(known, (height >= min_height) & (height <= MAX_HEIGHT_M), fg)
     return fg
 
 
@@ -243,7 +247,8 @@ def part_boxes(boxes: np.ndarray) -> np.ndarray:
     return (inside & (area[None, :] > area[:, None])).any(1)
 
 
-def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None):
+def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None,
+                   min_height: float = MIN_HEIGHT_M):
     """:func:`masks_in_boxes` of the boxes that are not :func:`part_boxes`, then boxes whose
     mask fills less than ``MIN_FILL`` of them (spurious boxes between touching apples, shadows)
     dropped and the masks redone without them.
@@ -253,7 +258,7 @@ def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     """
     boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)
     boxes = boxes[~part_boxes(boxes)][:254] if len(boxes) else boxes
-    foregrounds = _box_foregrounds(color, boxes, height)
+    foregrounds = _box_foregrounds(color, boxes, height, min_height)
     labels = _labels(color, boxes.astype(float), foregrounds)
     if not len(boxes):
         return boxes, labels

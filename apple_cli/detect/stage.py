@@ -18,8 +18,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from apple_cli.camera import register_depth_to_color
-from apple_cli.clouds import apple_cloud, fit_table_plane, height_map, plane_still_fits
-from apple_cli.detect.mask import box_padding, mask_window, verified_masks
+from apple_cli.clouds import PLANE_DISTANCE_M, apple_cloud, fit_table_plane, height_map, plane_still_fits
+from apple_cli.detect.mask import MIN_HEIGHT_M, box_padding, mask_window, verified_masks
 from apple_cli.errors import AppleSuctionError, require_number
 from apple_cli.imagecodec import read_photo, unreadable
 from apple_cli.inputkind import IMAGE_SUFFIXES, recording_name, stage_file_note, stage_subfolder
@@ -86,8 +86,35 @@ class DetectOptions:
             raise DetectError(f"every and fuse must be at least 1, got {self.every} and {self.fuse}")
 
 
-def make_detector(opts: DetectOptions):
-    """A callable RGB image -> (K, 5) boxes (x1 y1 x2 y2 score), best first.
+@dataclass(frozen=True)
+class Detector:
+    """What :func:`make_detector` builds: ``detector(rgb)`` gives (K, 5) boxes (x1 y1 x2 y2
+    score), best first.
+
+    ``detector(rgb, view=(colour_intrinsics, table_distance_m))`` lets the shipped YOLO model,
+    when no input size was asked for, scale its network input to the view
+    (:func:`apple_cli.detect.yolo.shipped_input_size`); other detectors ignore the view.
+    :meth:`input_size` says which input a view gets (None: not a network, or its fixed one).
+    """
+
+    find: object  # (rgb, input size or None) -> boxes
+    scales_to_view: bool = False
+    base_size: int | None = None
+
+    def input_size(self, view=None) -> int | None:
+        if not (self.scales_to_view and view is not None):
+            return self.base_size
+        from apple_cli.detect.yolo import shipped_input_size
+
+        intr, distance = view
+        return shipped_input_size(intr.fx, max(intr.width, intr.height), distance, self.base_size)
+
+    def __call__(self, rgb: np.ndarray, view=None) -> np.ndarray:
+        return self.find(rgb, self.input_size(view))
+
+
+def make_detector(opts: DetectOptions) -> Detector:
+    """The detector of these options (a :class:`Detector`).
 
     Raises:
         DetectError / DarknetError: unknown detector, bad model files.
@@ -95,12 +122,13 @@ def make_detector(opts: DetectOptions):
     if opts.detector == "color":
         from apple_cli.detect.color import detect_color
 
-        return lambda img: detect_color(img)[0]
+        return Detector(lambda img, _size: detect_color(img)[0])
     if opts.detector == "yolo":
         from apple_cli.detect.yolo import YoloDetector
 
         yolo = YoloDetector(opts.cfg, opts.weights, opts.class_id, opts.img_size, opts.conf)
-        return lambda img: yolo.detect([img])[0]
+        shipped = opts.cfg is None and opts.weights is None and opts.img_size is None
+        return Detector(lambda img, size: yolo.detect([img], size)[0], shipped, yolo.img_size)
     raise DetectError(f"unknown detector {opts.detector!r} (yolo or color)")
 
 
@@ -411,6 +439,7 @@ class FrameApples:
         clouds: per apple ``(points (N, 3) metres in the colour optical frame, colours (N, 3))``.
         plane: the table plane in the depth camera (pass it to the next frame), or None.
         plane_color: the same in the colour camera.
+        input_size: the YOLO network input the frame was seen at (None: another detector).
     """
 
     boxes: np.ndarray
@@ -418,6 +447,7 @@ class FrameApples:
     clouds: list
     plane: object
     plane_color: object
+    input_size: int | None = None
 
 
 def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 0.1,
@@ -427,7 +457,9 @@ def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 
 
     Args:
         frame: a :class:`apple_cli.recordings.frame.Frame`.
-        detector: an RGB image -> (K, 5) boxes callable (:func:`make_detector`).
+        detector: a :func:`make_detector` (the shipped model sees the frame at the input its
+            view needs, from the colour intrinsics and the table's distance), or any RGB image
+            -> (K, 5) boxes callable.
         depth: the depth to use in the frame's depth camera (e.g. fused); default ``frame.depth``.
         plane: the table plane of an earlier frame of a still camera (refitted when it no
             longer holds).
@@ -445,20 +477,31 @@ def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 
         except AppleSuctionError:
             plane = None
     plane_c = None if plane is None else (plane if frame.aligned else plane.transformed(frame.depth_to_color))
-    boxes = detector(frame.color)
+    size = None
+    if isinstance(detector, Detector):
+        view = None
+        if detector.scales_to_view:  # without a table, the trained view's distance
+            from apple_cli.detect.yolo import APPLE_VIEW_TABLE_M
+
+            view = (intr, APPLE_VIEW_TABLE_M if plane_c is None else plane_c.d)
+        size = detector.input_size(view)
+        boxes = detector(frame.color, view)
+    else:
+        boxes = detector(frame.color)
     if frame.aligned:
         registered = raw
     else:  # only the boxes' pixels are registered to the colour camera
         registered = register_depth_to_color(raw, frame.depth_intrinsics, intr, frame.depth_to_color,
                                              grown_boxes(boxes))
     height = height_map(registered, intr, plane_c) if plane_c is not None else None
-    boxes, labels = verified_masks(frame.color, boxes, height)
+    boxes, labels = verified_masks(frame.color, boxes, height,
+                                   MIN_HEIGHT_M if plane_c is None else plane_c.table_band(MIN_HEIGHT_M))
     clouds = []
     for k, b in enumerate(boxes):
         x1, y1, x2, y2 = mask_window(b, intr.width, intr.height)
         clouds.append(apple_cloud(registered, frame.color, intr, labels[y1:y2, x1:x2] == k + 1, plane_c,
                                   min_depth, max_depth, window=(x1, y1, x2, y2)))
-    return FrameApples(boxes, labels, clouds, plane, plane_c)
+    return FrameApples(boxes, labels, clouds, plane, plane_c, size)
 
 
 def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overrides) -> tuple[list, dict]:
@@ -474,6 +517,7 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
     with open_recording(path, overrides) as rec:
         groups, moved, largest = 0, [], 0
         cloudless, cloudless_depth = 0, None  # apples without a cloud, and the first frame's depth with one
+        input_sizes: set[int] = set()
         for fused in fused_frames(rec.frames(o.start, o.stop, o.every), o.fuse):
             frame, raw = fused.frame, fused.depth
             groups, largest = groups + 1, max(largest, fused.size)
@@ -489,6 +533,8 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                     camera["note"] = note
             found = apples_in_frame(frame, detector, raw, plane, o.min_depth, o.max_depth)
             plane, plane_c = found.plane, found.plane_color
+            if found.input_size is not None:
+                input_sizes.add(found.input_size)
             mask = out / "masks" / f"{name}_f{frame.index:06d}.png"
             write_bytes(mask, _png(found.labels))
             written.add(mask)
@@ -522,7 +568,11 @@ def _detect_recording(path: Path, name: str, out: Path, o: DetectOptions, overri
                                 "frames_left_out": sum(map(len, moved)),
                                 "largest_shift_px": max(shift for group in moved for _, shift in group)}
     if plane_c is not None:
-        camera["table_plane"] = {"normal": plane_c.normal, "d": plane_c.d, "frame": "colour optical"}
+        camera["table_plane"] = {"normal": plane_c.normal, "d": plane_c.d, "frame": "colour optical",
+                                 "noise_mm": round(plane_c.noise_m * 1000.0, 2),
+                                 "band_mm": round(plane_c.table_band(PLANE_DISTANCE_M) * 1000.0, 2)}
+    if input_sizes:
+        camera["yolo_input"] = sorted(input_sizes)
     return rows, camera
 
 

@@ -4,6 +4,7 @@ files (Darknet cfg + .weights or safetensors) and where the shipped ones live.""
 from __future__ import annotations
 
 import importlib.util
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +20,37 @@ APPLE_CFG = WEIGHTS_DIR / "apple-yolov3-tiny.cfg"
 APPLE_WEIGHTS = WEIGHTS_DIR / "apple-yolov3-tiny.safetensors"
 COCO_APPLE = 47
 LETTERBOX_GREY = 0.5
+# the view the shipped model learnt (synth's default scenes): a D435's 640x480 colour, its table 0.8 m away
+APPLE_VIEW_FX_PX = 613.2037
+APPLE_VIEW_LONG_SIDE_PX = 640
+APPLE_VIEW_TABLE_M = 0.8
+APPLE_VIEW_MAX_SIZE = 1280  # a cap: a plane fitted far off (a wall) must not make every frame slow
+
+
+def shipped_input_size(fx: float, long_side: int, table_distance_m: float, base: int = 320) -> int:
+    """The shipped model's network input for another view: the size at which the apples on a
+    table ``table_distance_m`` away, seen with focal length ``fx`` in an image whose longer side
+    is ``long_side`` pixels, come out as many network pixels across as in the scenes it was
+    trained on (the letterbox shrinks the image by ``size / long_side``), rounded to a multiple
+    of 32 (up from 0.4 of the way, so that the usual views do not sit on a boundary, where the
+    plane fitted to each frame would flip the size), no less than ``base`` (the cfg's) and no
+    more than ``APPLE_VIEW_MAX_SIZE``: 848x480, 1280x720 or 1920x1080 colour at 0.8 m gets 416,
+    640x480 at 1.0 m 416, at 1.2 m 480 and at 1.5 m 608.
+
+    Raises:
+        ValueError: a focal length, side or distance that is not a positive finite number.
+    """
+    try:
+        values = tuple(float(v) for v in (fx, long_side, table_distance_m))
+    except (TypeError, ValueError):
+        values = ()
+    if len(values) != 3 or not all(np.isfinite(v) and v > 0 for v in values):
+        raise ValueError(f"focal length, image side and table distance must be positive numbers, got "
+                         f"{(fx, long_side, table_distance_m)}")
+    fx, long_side, distance = values
+    scale = (distance / APPLE_VIEW_TABLE_M) * (APPLE_VIEW_FX_PX / fx) * (long_side / APPLE_VIEW_LONG_SIDE_PX)
+    size = 32 * math.ceil(base * scale / 32 - 0.4)
+    return int(min(max(size, base), max(base, APPLE_VIEW_MAX_SIZE)))
 
 
 def coco_tiny_files() -> tuple[Path, Path]:
@@ -306,11 +338,17 @@ class YoloDetector:
         self.conf, self.iou = conf, iou
 
     @torch.no_grad()
-    def detect(self, images: list[np.ndarray]) -> list[np.ndarray]:
-        """Boxes per RGB uint8 image: (K, 5) float32 x1, y1, x2, y2 (pixels), score; best first."""
+    def detect(self, images: list[np.ndarray], img_size: int | None = None) -> list[np.ndarray]:
+        """Boxes per RGB uint8 image: (K, 5) float32 x1, y1, x2, y2 (pixels), score; best first.
+
+        ``img_size``: the network input for this call (a multiple of 32); default ``self.img_size``.
+        """
         if not images:
             return []
-        batch, boxes = zip(*(letterbox(im, self.img_size) for im in images))
+        size = self.img_size if img_size is None else img_size
+        if problem := net_size_problem(size):
+            raise DarknetError(problem)
+        batch, boxes = zip(*(letterbox(im, size) for im in images))
         pred = self.model.detections(torch.stack(batch))
         out = []
         for p, lb, im in zip(pred, boxes, images):
