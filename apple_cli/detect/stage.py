@@ -102,6 +102,7 @@ class Detector:
     base_size: int | None = None
 
     def input_size(self, view=None) -> int | None:
+        """The network input for ``view`` (``(intrinsics, table_distance_m)`` or None)."""
         if not (self.scales_to_view and view is not None):
             return self.base_size
         from apple_cli.detect.yolo import shipped_input_size
@@ -110,6 +111,7 @@ class Detector:
         return shipped_input_size(intr.fx, max(intr.width, intr.height), distance, self.base_size)
 
     def __call__(self, rgb: np.ndarray, view=None) -> np.ndarray:
+        """(K, 5) boxes of one RGB uint8 image, seen at :meth:`input_size` of ``view``."""
         return self.find(rgb, self.input_size(view))
 
 
@@ -485,7 +487,7 @@ def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 
 
             view = (intr, APPLE_VIEW_TABLE_M if plane_c is None else plane_c.d)
         size = detector.input_size(view)
-        boxes = detector(frame.color, view)
+        boxes = detector.find(frame.color, size)
     else:
         boxes = detector(frame.color)
     if frame.aligned:
