@@ -93,7 +93,8 @@ class Detector:
 
     ``detector(rgb, view=(colour_intrinsics, table_distance_m))`` lets the shipped YOLO model,
     when no input size was asked for, scale its network input to the view
-    (:func:`apple_cli.detect.yolo.shipped_input_size`); other detectors ignore the view.
+    (:func:`apple_cli.detect.yolo.shipped_input_size`; a distance of None, no table found, is
+    taken as the trained view's); other detectors ignore the view.
     :meth:`input_size` says which input a view gets (None: not a network, or its fixed one).
     """
 
@@ -105,10 +106,11 @@ class Detector:
         """The network input for ``view`` (``(intrinsics, table_distance_m)`` or None)."""
         if not (self.scales_to_view and view is not None):
             return self.base_size
-        from apple_cli.detect.yolo import shipped_input_size
+        from apple_cli.detect.yolo import APPLE_VIEW_TABLE_M, shipped_input_size
 
         intr, distance = view
-        return shipped_input_size(intr.fx, max(intr.width, intr.height), distance, self.base_size)
+        return shipped_input_size(intr.fx, max(intr.width, intr.height),
+                                  APPLE_VIEW_TABLE_M if distance is None else distance, self.base_size)
 
     def __call__(self, rgb: np.ndarray, view=None) -> np.ndarray:
         """(K, 5) boxes of one RGB uint8 image, seen at :meth:`input_size` of ``view``."""
@@ -481,12 +483,7 @@ def apples_in_frame(frame, detector, depth=None, plane=None, min_depth: float = 
     plane_c = None if plane is None else (plane if frame.aligned else plane.transformed(frame.depth_to_color))
     size = None
     if isinstance(detector, Detector):
-        view = None
-        if detector.scales_to_view:  # without a table, the trained view's distance
-            from apple_cli.detect.yolo import APPLE_VIEW_TABLE_M
-
-            view = (intr, APPLE_VIEW_TABLE_M if plane_c is None else plane_c.d)
-        size = detector.input_size(view)
+        size = detector.input_size((intr, None if plane_c is None else plane_c.d))
         boxes = detector.find(frame.color, size)
     else:
         boxes = detector(frame.color)
