@@ -26,39 +26,41 @@ DETECT_FLAGS ?=
 REGIONS_FLAGS ?=
 CUP_FLAGS ?=
 
-# settings(FILE, TEXT): the rule of FILE, a stage's prerequisite that holds TEXT (its flags and
-# inputs). FILE is rewritten, so newer than the stage's outputs, only when TEXT changed: a stage
-# given other flags or another list of inputs is redone, which a changed variable alone does not
-# do, and `make -q` stays 0 otherwise. A missing FILE is made by the rule, so reading the
-# Makefile writes nothing where nothing was made yet, and `make clean demo` works.
+# settings(FILE, TEXT, WANTED): the rule of FILE, a stage's prerequisite that holds TEXT (its
+# flags and inputs). FILE is rewritten, so newer than the stage's outputs, only when TEXT changed
+# and the chain is WANTED (non-empty: among the goals): a stage given other flags or another list
+# of inputs is redone, which a changed variable alone does not do, and `make -q` stays 0
+# otherwise; a `make run` with its own flags leaves the demo's settings alone. A missing FILE is
+# made by the rule, so reading the Makefile writes nothing where nothing was made yet, and
+# `make clean demo` works.
 same = $(if $(subst x$(1),,x$(2))$(subst x$(2),,x$(1)),,yes)
 define settings
-$(if $(wildcard $(1)),$(if $(call same,$(file <$(1)),$(strip $(2))),,$(file >$(1),$(strip $(2)))))
+$(if $(3),$(if $(wildcard $(1)),$(if $(call same,$(file <$(1)),$(strip $(2))),,$(file >$(1),$(strip $(2))))))
 $(1):
 	$$(shell mkdir -p $$(@D))$$(file >$$@,$(strip $(2)))
 endef
 
-# chain(OUT, RECORDINGS, CALIBRATION, FORCE DATA, FIT-FORCE FLAGS): detect -> regions and
+# chain(OUT, RECORDINGS, CALIBRATION, FORCE DATA, FIT-FORCE FLAGS, WANTED): detect -> regions and
 # design-cup (-> fit-force) -> report and export-mcap, under OUT (a rosbag2 folder's files are
 # prerequisites too: a file rewritten in place leaves the folder's own time as it was)
 define chain
-$(call settings,$(1)/.make/detect,$(2) $(DETECT_FLAGS))
+$(call settings,$(1)/.make/detect,$(2) $(DETECT_FLAGS),$(6))
 $(1)/detect/detections.csv: $(2) $(wildcard $(addsuffix /*,$(2))) $$(MODEL) $$(VENV)/.installed $(1)/.make/detect
 	$$(CLI) detect $(2) -o $$(@D) $$(DETECT_FLAGS)
 
-$(call settings,$(1)/.make/regions,$(3) $(REGIONS_FLAGS))
+$(call settings,$(1)/.make/regions,$(3) $(REGIONS_FLAGS),$(6))
 $(1)/regions/regions.csv: $(1)/detect/detections.csv $(3) $(1)/.make/regions
 	$$(CLI) regions $(1)/detect -o $$(@D) $(if $(3),--camera-to-base $(3)) $$(REGIONS_FLAGS)
 
-$(call settings,$(1)/.make/cup,$(CUP_FLAGS))
+$(call settings,$(1)/.make/cup,$(CUP_FLAGS),$(6))
 $(1)/cup/cup_design.json: $(1)/detect/detections.csv $(1)/.make/cup
 	$$(CLI) design-cup $(1)/detect -o $$(@D) $$(CUP_FLAGS)
 
-$(if $(4),$(call settings,$(1)/.make/force,$(4) $(5))
+$(if $(4),$(call settings,$(1)/.make/force,$(4) $(5),$(6))
 $(1)/force/force_fit.json: $(4) $$(VENV)/.installed $(1)/.make/force
 	$$(CLI) fit-force $(4) -o $$(@D) $(5))
 
-$(call settings,$(1)/.make/report,$(4))
+$(call settings,$(1)/.make/report,$(4),$(6))
 $(1)/report/summary.md: $(1)/detect/detections.csv $(1)/regions/regions.csv $(1)/cup/cup_design.json \
                         $(if $(4),$(1)/force/force_fit.json) $(1)/.make/report
 	$$(CLI) report $(1)/detect $(1)/regions $(1)/cup $(if $(4),$(1)/force) -o $$(@D)
@@ -70,7 +72,9 @@ endef
 # the demo: the sample recordings, the sample eye-on-base calibration, the sample pull test
 RECORDINGS := sample_data/scene_0000.bag sample_data/scene_0001/scene_0001.mcap
 CALIBRATION ?= sample_data/hand_eye.yaml
-$(eval $(call chain,$(DEMO),$(RECORDINGS),$(CALIBRATION),sample_data/pull_test.csv,--group-by object --mass-g 319.9))
+# the demo's settings are kept up to date only when it, or a file of it, is a goal
+DEMO_WANTED := $(filter demo $(DEMO)/%,$(MAKECMDGOALS))
+$(eval $(call chain,$(DEMO),$(RECORDINGS),$(CALIBRATION),sample_data/pull_test.csv,--group-by object --mass-g 319.9,$(DEMO_WANTED)))
 
 $(DEMO)/info/%.json: sample_data/% $(VENV)/.installed
 	@mkdir -p $(@D)
@@ -94,7 +98,7 @@ endif
 # each word must match: a mistyped one would drop its recording without a word (make splits
 # names at spaces, so a path with one matches nothing either)
 $(foreach name,$(REC),$(if $(wildcard $(name)),,$(error make run: no recording matches '$(name)' (make splits REC at spaces))))
-$(eval $(call chain,$(OUT),$(wildcard $(REC)),$(CAMERA_TO_BASE),$(PULL_TEST),$(FORCE_FLAGS)))
+$(eval $(call chain,$(OUT),$(wildcard $(REC)),$(CAMERA_TO_BASE),$(PULL_TEST),$(FORCE_FLAGS),yes))
 run: $(VENV)/.installed $(OUT)/report/summary.md $(OUT)/results.mcap
 endif
 

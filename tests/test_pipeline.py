@@ -153,6 +153,12 @@ def test_make_rebuilds_only_the_touched_chain(two_scenes, tmp_path):
     shutil.rmtree(tmp_path / ".make")
     subprocess.run(cmd + [target], check=True, capture_output=True)
     assert subprocess.run(cmd + ["-q", target]).returncode == 0
+    # a `make run` with its own flags leaves the demo's settings alone (it rewrote them, and the
+    # next `make demo` redid the stages those flags reach)
+    run = cmd + ["-n", "run", f"REC={two_scenes}/scene_0000.bag", f"OUT={tmp_path}/run",
+                 "REGIONS_FLAGS=--pick-margin-mm 8", "CUP_FLAGS=--safety 3"]
+    subprocess.run(run, check=True, capture_output=True)
+    assert subprocess.run(cmd + ["-q", target]).returncode == 0
 
 
 def test_make_run_chains_the_users_recordings_without_the_samples(two_scenes, tmp_path):
