@@ -55,11 +55,14 @@ NOISE_FLOOR = 0.0         # robust: each fit's standard error is at least this m
 # between rows and constant beyond the ends. At the synth default's noise (gauge 1.44 mm)
 # CONFIDENCE alone scored best; on quieter clouds (0.83-0.95 mm: the table 0.6 m away, noise
 # x0.6) the white-noise errors undercount the scatter more and a floor with a lower confidence
-# did; on noisier ones (2.1-2.3 mm: noise x1.5, the table 1.0 m away) 2.5 errors left too little
-# surface, and a lower confidence kept more seats with the whole clearance (all chosen on the
-# training scenes)
-GAUGE_MARGINS = ((1.1e-3, 1.5, 0.7), (1.4e-3, CONFIDENCE, NOISE_FLOOR), (1.8e-3, CONFIDENCE, NOISE_FLOOR),
-                 (2.2e-3, 1.5, 0.0))
+# did; quieter still (0.43-0.61 mm: the table 0.4-0.5 m away) the best floor rose as the gauge
+# fell, so that the floor times the gauge stays near 0.77 mm: 3.4 1/m over (D_s/2)^2, 5.1 1/m at
+# c = 1.5, about the bias the patch's smoothing leaves near narrow unsuitable bands (3.6-7.7 1/m,
+# regions-notes "Why not 0.90"), which does not fall with the noise; on noisier ones (2.1-2.3 mm:
+# noise x1.5, the table 1.0 m away) 2.5 errors left too little surface, and a lower confidence
+# kept more seats with the whole clearance (all chosen on the training scenes)
+GAUGE_MARGINS = ((0.45e-3, 1.5, 1.71), (0.6e-3, 1.5, 1.28), (0.8e-3, 1.5, 0.96), (1.1e-3, 1.5, 0.7),
+                 (1.4e-3, CONFIDENCE, NOISE_FLOOR), (1.8e-3, CONFIDENCE, NOISE_FLOOR), (2.2e-3, 1.5, 0.0))
 PICK_CLEARANCE_WEIGHT = 1.0  # clearance up to twice the margin weighs as much as facing the camera
 TOOL_LENGTH_MM = 100.0       # how far back from the seat the tool's corridor is kept clear
 CORRIDOR_SPARE_M = 0.005     # seats are chosen with this much more room: the refit normal and the

@@ -1,7 +1,7 @@
 """detect (the shipped YOLO model) on other views than the one it was trained on: the table
-further away, other D435 colour and depth modes. Renders the same seeded scenes for each view,
-runs `detect` and scores it against the synth truth: the apples found and the false boxes, the
-largest share of a cloud's points that lie on the table in truth (`evaluate-detect`'s
+nearer or further away, other D435 colour and depth modes. Renders the same seeded scenes for
+each view, runs `detect` and scores it against the synth truth: the apples found and the false
+boxes, the largest share of a cloud's points that lie on the table in truth (`evaluate-detect`'s
 `table_share_max`), and the error of each cloud's diameter (`clouds.apple_size`, what
 `design-cup` sizes the cup from) against the apple's true one.
 
@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 
 VIEWS = (  # (table distance m, colour mode, depth mode)
+    (0.4, "640x480", "640x480"),
+    (0.5, "640x480", "640x480"),
     (0.6, "640x480", "640x480"),
     (0.8, "640x480", "640x480"),
     (1.0, "640x480", "640x480"),

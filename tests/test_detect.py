@@ -304,10 +304,13 @@ def test_the_table_band_follows_the_tables_noise():
     assert fit_table_plane(np.full((480, 640), 1.2), intr).table_band(PLANE_DISTANCE_M) == PLANE_DISTANCE_M
 
 
-def test_a_camera_further_from_the_table_finds_and_sizes_every_apple(tmp_path):
+@pytest.mark.parametrize("table_m, scene, network_input, noise_mm", [(1.5, 0, 608, 9.0), (0.4, 2, 192, 0.7)])
+def test_a_camera_nearer_or_further_finds_and_sizes_every_apple(tmp_path, table_m, scene, network_input, noise_mm):
     """1.5 m over the table: the depth noise about 3.5 times that at 0.8 m, the apples half as many
     pixels across. 0.2.15 found 2 of this scene's 4 apples and sized them 17 and 25 mm too large,
-    14 % of a cloud being table (the fixed 5-6 mm band under a table noise of 9 mm)."""
+    14 % of a cloud being table (the fixed 5-6 mm band under a table noise of 9 mm). 0.4 m: the
+    apples twice as many pixels across; 0.2.16, at the trained 320, found 3 of these 6 and boxed
+    5 false ones."""
     import torch
 
     from apple_cli.clouds import apple_size
@@ -315,17 +318,18 @@ def test_a_camera_further_from_the_table_finds_and_sizes_every_apple(tmp_path):
     from apple_cli.evaluate import recording_truth
     from apple_cli.synth import write_scene
 
-    write_scene(tmp_path / "rec", 0, 40, 3, 6, 1, "bag", table_distance_m=1.5)
-    out = tmp_path / "det"
-    run_detect([tmp_path / "rec" / "scene_0000.bag", "-o", out])
+    write_scene(tmp_path / "rec", scene, 40, 3, 6, 1, "bag", table_distance_m=table_m)
+    out, name = tmp_path / "det", f"scene_{scene:04d}"
+    run_detect([tmp_path / "rec" / f"{name}.bag", "-o", out])
     score = evaluate_detections(out)
-    assert score["recall"] == 1.0 and score["precision"] == 1.0 and score["true_positives"] == 4
+    assert score["recall"] == 1.0 and score["precision"] == 1.0
+    assert score["true_positives"] == len(recording_truth(tmp_path / "rec" / f"{name}.bag").summary["apples"])
     assert score["table_share_max"] < 0.02
-    cam = json.loads((out / "camera.json").read_text())["recordings"]["scene_0000"]
-    assert cam["yolo_input"] == [608]  # 320 at 0.8 m, scaled to the view
-    assert cam["table_plane"]["noise_mm"] == pytest.approx(9.0, abs=1.0)
-    assert cam["table_plane"]["band_mm"] == pytest.approx(2.5 * cam["table_plane"]["noise_mm"], abs=0.01)
-    apples = recording_truth(tmp_path / "rec" / "scene_0000.bag").summary["apples"]
+    cam = json.loads((out / "camera.json").read_text())["recordings"][name]
+    assert cam["yolo_input"] == [network_input]  # 320 at 0.8 m, scaled to the view
+    assert cam["table_plane"]["noise_mm"] == pytest.approx(noise_mm, abs=0.1 * noise_mm + 0.1)
+    assert cam["table_plane"]["band_mm"] == pytest.approx(max(5.0, 2.5 * cam["table_plane"]["noise_mm"]), abs=0.01)
+    apples = recording_truth(tmp_path / "rec" / f"{name}.bag").summary["apples"]
     truth = torch.tensor([a["box"] or [0, 0, 0, 0] for a in apples], dtype=torch.float64)
     for r in rows(out):
         j = int(box_iou(torch.tensor([[float(r[k]) for k in ("x1", "y1", "x2", "y2")]], dtype=torch.float64),

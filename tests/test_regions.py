@@ -94,9 +94,10 @@ def test_real_d435_walls_are_flat_for_robust_not_for_paper(centre_px, radius_px)
     assert robust.pick.status == "ok" and robust.pick.approach @ normal > np.cos(np.radians(10))
     # the noise gauge reads the sub-millimetre noise across these oblique walls (0.59-0.78 mm)
     assert 0.45e-3 < robust.noise_m < 0.95e-3 and paper.noise_m is None
-    # sub-millimetre noise: the default takes the quiet clouds' margins, and the walls stay flat
-    # and suitable (0.2.2's fixed margins: 0.68-0.75 of the points)
-    assert (robust.confidence, robust.noise_floor) == (1.5, 0.7) and robust.label.mean() > 0.7
+    # sub-millimetre noise: the default takes the quiet clouds' margins (a floor of 0.99-1.31 here),
+    # and the walls stay flat and mostly suitable (0.63-0.73 of the points; 0.2.2's fixed margins:
+    # 0.68-0.75, 0.2.16's floor of 0.7: 0.72-0.77)
+    assert robust.confidence == 1.5 and 0.95 < robust.noise_floor < 1.35 and robust.label.mean() > 0.6
     assert label_cloud(pts, confidence=2.5).label.mean() > 0.6
 
 
@@ -1444,18 +1445,23 @@ def test_default_margins_follow_the_noise_gauge():
     from apple_cli.regions import margins_for_noise
 
     assert margins_for_noise(1.4e-3) == (2.5, 0.0) == margins_for_noise(1.8e-3)
-    assert margins_for_noise(1.1e-3) == pytest.approx((1.5, 0.7)) and margins_for_noise(0.2e-3) == (1.5, 0.7)
+    assert margins_for_noise(1.1e-3) == pytest.approx((1.5, 0.7)) and margins_for_noise(0.2e-3) == (1.5, 1.71)
+    # quieter, the floor times the gauge stays near 0.77 mm
+    for gauge in (0.45e-3, 0.5e-3, 0.6e-3, 0.7e-3, 0.8e-3, 0.95e-3, 1.1e-3):
+        confidence, floor = margins_for_noise(gauge)
+        assert confidence == 1.5 and floor * gauge == pytest.approx(0.77e-3, rel=0.07)
     assert margins_for_noise(1.25e-3) == pytest.approx((2.0, 0.35))
     assert margins_for_noise(2.0e-3) == pytest.approx((2.0, 0.0)) and margins_for_noise(3e-3) == (1.5, 0.0)
     assert margins_for_noise(None) == (2.5, 0.0) and margins_for_noise(float("nan")) == (2.5, 0.0)
     # a quiet cloud (0.8 mm of depth noise; gauge 0.54 mm), one at the synth default's noise
     # (2.3 mm; 1.63 mm) and a loud one (3.5 mm; 2.46 mm): the default takes the gauge's margins
     # and labels and picks as if they had been given
-    for sigma, expected in ((0.0008, (1.5, 0.7)), (0.0023, (2.5, 0.0)), (0.0035, (1.5, 0.0))):
+    for sigma, expected in ((0.0008, (1.5, pytest.approx(1.45, abs=0.02))), (0.0023, (2.5, 0.0)),
+                            (0.0035, (1.5, 0.0))):
         pts = sphere_view(0.03, sigma=sigma, n=4000, seed=2)
         auto = label_cloud(pts)
         assert (auto.confidence, auto.noise_floor) == margins_for_noise(auto.noise_m) == expected
-        given = label_cloud(pts, confidence=expected[0], noise_floor=expected[1])
+        given = label_cloud(pts, confidence=auto.confidence, noise_floor=auto.noise_floor)
         assert (given.label == auto.label).all() and given.pick.index == auto.pick.index
         assert np.array_equal(given.curvature_se, auto.curvature_se, equal_nan=True)
     # the quiet cloud's floor is applied, not only recorded: it more than doubles the errors

@@ -173,14 +173,17 @@ def test_the_shipped_model_sees_other_views_at_the_size_it_learnt():
     fx = APPLE_VIEW_FX_PX
     assert shipped_input_size(fx, 640, APPLE_VIEW_TABLE_M) == 320  # the view it was trained on
     assert shipped_input_size(fx, 640, 0.8003) == 320  # a plane fitted a hair further keeps it
-    assert shipped_input_size(fx, 640, 0.6) == 320  # never under the cfg's input
+    # nearer, the cfg's input holds while the apples look no larger than training's jitter made them
+    assert [shipped_input_size(fx, 640, z) for z in (0.7, 0.62, 0.6, 0.5, 0.4, 0.3)] == [320, 320, 256, 224, 160, 160]
+    assert shipped_input_size(fx, 848, 0.5) == 320 and shipped_input_size(fx, 640, 0.2, base=128) == 128
     assert [shipped_input_size(fx, 640, z) for z in (0.995, 1.0, 1.005, 1.2, 1.5)] == [416, 416, 416, 480, 608]
     assert [shipped_input_size(f, side, z) for f, side in ((fx, 848), (919.8, 1280), (1379.7, 1920))
             for z in (0.798, 0.802)] == [416] * 6  # the D435's other colour modes at 0.8 m
     assert shipped_input_size(fx, 640, 5.0) == 1280
     # an apple of diameter D on the table: D fx / z image pixels, size / long_side of them in the net
     trained = 0.075 * fx / APPLE_VIEW_TABLE_M * 320 / 640
-    for f, side, z in ((fx, 848, 0.8), (919.8, 1280, 0.8), (1379.7, 1920, 0.8), (fx, 848, 1.2), (fx, 640, 1.37)):
+    for f, side, z in ((fx, 848, 0.8), (919.8, 1280, 0.8), (1379.7, 1920, 0.8), (fx, 848, 1.2), (fx, 640, 1.37),
+                       (fx, 640, 0.55), (fx, 640, 0.45)):
         size = shipped_input_size(f, side, z)
         seen = 0.075 * f / z * size / side
         assert size % 32 == 0 and 1 - 13 / size <= seen / trained < 1 + 20 / (size - 20), (f, side, z, size)

@@ -16,8 +16,8 @@ from torch import nn
 from apple_cli.detect.darknet import Darknet, DarknetError, parse_cfg_text, read_cfg_text, read_darknet_weights
 from apple_cli.detect.mask import verified_masks
 from apple_cli.detect.stage import net_size_problem
-from apple_cli.detect.yolo import (LETTERBOX_GREY, box_iou, coco_tiny_files, load_cfg, load_safetensors,
-                                   save_safetensors, xywh_to_xyxy)
+from apple_cli.detect.yolo import (LETTERBOX_GREY, TRAIN_SCALE_JITTER, box_iou, coco_tiny_files, load_cfg,
+                                   load_safetensors, save_safetensors, xywh_to_xyxy)
 from apple_cli.errors import one_line, require_number
 from apple_cli.imagecodec import read_image, read_photo, unreadable
 from apple_cli.inputkind import IMAGE_SUFFIXES, file_kind_note, kind_note
@@ -292,7 +292,7 @@ def augment(image: np.ndarray, boxes: np.ndarray, size: int, rng: np.random.Gene
     h, w = image.shape[:2]
     s = min(size / w, size / h)
     if train:
-        s *= rng.uniform(0.7, 1.3)
+        s *= rng.uniform(*TRAIN_SCALE_JITTER)
         tx = (size - w * s) / 2 + rng.uniform(-0.15, 0.15) * size
         ty = (size - h * s) / 2 + rng.uniform(-0.15, 0.15) * size
     else:

@@ -25,17 +25,25 @@ APPLE_VIEW_FX_PX = 613.2037
 APPLE_VIEW_LONG_SIDE_PX = 640
 APPLE_VIEW_TABLE_M = 0.8
 APPLE_VIEW_MAX_SIZE = 1280  # a cap: a plane fitted far off (a wall) must not make every frame slow
+APPLE_VIEW_MIN_SIZE = 160  # a floor: a plane fitted very near (a hand, a wall) must not blind it
+# train-detector's random letterbox scale: the apple sizes a model has seen around its view's
+TRAIN_SCALE_JITTER = (0.7, 1.3)
 
 
 def shipped_input_size(fx: float, long_side: int, table_distance_m: float, base: int = 320) -> int:
     """The shipped model's network input for another view: the size at which the apples on a
     table ``table_distance_m`` away, seen with focal length ``fx`` in an image whose longer side
     is ``long_side`` pixels, come out as many network pixels across as in the scenes it was
-    trained on (the letterbox shrinks the image by ``size / long_side``), rounded to a multiple
-    of 32 (up from 0.4 of the way, so that the usual views do not sit on a boundary, where the
-    plane fitted to each frame would flip the size), no less than ``base`` (the cfg's) and no
-    more than ``APPLE_VIEW_MAX_SIZE``: 848x480, 1280x720 or 1920x1080 colour at 0.8 m gets 416,
-    640x480 at 1.0 m 416, at 1.2 m 480 and at 1.5 m 608.
+    trained on (the letterbox shrinks the image by ``size / long_side``), as a multiple of 32.
+
+    Larger than ``base`` (the cfg's), it is rounded up from 0.4 of the way, so that the usual
+    views do not sit on a boundary, where the plane fitted to each frame would flip the size, and
+    capped at ``APPLE_VIEW_MAX_SIZE``: 848x480, 1280x720 or 1920x1080 colour at 0.8 m gets 416,
+    640x480 at 1.0 m 416, at 1.2 m 480 and at 1.5 m 608. Smaller, ``base`` is kept while the
+    apples would come out no larger than the largest of ``TRAIN_SCALE_JITTER`` times the learnt
+    size (a 640x480 table from 0.62 m); nearer, the size is the multiple of 32 at or above the
+    matching one (the least shrink), no less than ``APPLE_VIEW_MIN_SIZE``: 256 at 0.6 m, 224
+    at 0.5 m, 160 at 0.4 m.
 
     Raises:
         ValueError: a focal length, side or distance that is not a positive finite number.
@@ -49,6 +57,8 @@ def shipped_input_size(fx: float, long_side: int, table_distance_m: float, base:
                          f"{(fx, long_side, table_distance_m)}")
     fx, long_side, distance = values
     scale = (distance / APPLE_VIEW_TABLE_M) * (APPLE_VIEW_FX_PX / fx) * (long_side / APPLE_VIEW_LONG_SIDE_PX)
+    if scale * TRAIN_SCALE_JITTER[1] < 1:  # the apples would look larger than any it learnt
+        return int(max(32 * math.ceil(base * scale / 32 - 1e-9), min(base, APPLE_VIEW_MIN_SIZE)))
     size = 32 * math.ceil(base * scale / 32 - 0.4)
     return int(min(max(size, base), max(base, APPLE_VIEW_MAX_SIZE)))
 
