@@ -61,7 +61,8 @@ NOISE_FLOOR = 0.0         # robust: each fit's standard error is at least this m
 # regions-notes "Why not 0.90"), which does not fall with the noise; on noisier ones (2.1-2.3 mm:
 # noise x1.5, the table 1.0 m away) 2.5 errors left too little surface, and a lower confidence
 # kept more seats with the whole clearance (all chosen on the training scenes)
-GAUGE_MARGINS = ((0.45e-3, 1.5, 1.71), (0.6e-3, 1.5, 1.28), (0.8e-3, 1.5, 0.96), (1.1e-3, 1.5, 0.7),
+QUIET_FLOOR_TIMES_GAUGE_M = 0.77e-3  # at 1.1 mm and under: the floor F with F x gauge this
+GAUGE_MARGINS = (*((g, 1.5, round(QUIET_FLOOR_TIMES_GAUGE_M / g, 2)) for g in (0.45e-3, 0.6e-3, 0.8e-3, 1.1e-3)),
                  (1.4e-3, CONFIDENCE, NOISE_FLOOR), (1.8e-3, CONFIDENCE, NOISE_FLOOR), (2.2e-3, 1.5, 0.0))
 PICK_CLEARANCE_WEIGHT = 1.0  # clearance up to twice the margin weighs as much as facing the camera
 TOOL_LENGTH_MM = 100.0       # how far back from the seat the tool's corridor is kept clear

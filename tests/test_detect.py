@@ -313,7 +313,7 @@ def test_a_camera_nearer_or_further_finds_and_sizes_every_apple(tmp_path, table_
     5 false ones."""
     import torch
 
-    from apple_cli.clouds import apple_size
+    from apple_cli.clouds import PLANE_DISTANCE_M, TABLE_NOISE_SIGMAS, apple_size
     from apple_cli.detect.yolo import box_iou
     from apple_cli.evaluate import recording_truth
     from apple_cli.synth import write_scene
@@ -328,7 +328,8 @@ def test_a_camera_nearer_or_further_finds_and_sizes_every_apple(tmp_path, table_
     cam = json.loads((out / "camera.json").read_text())["recordings"][name]
     assert cam["yolo_input"] == [network_input]  # 320 at 0.8 m, scaled to the view
     assert cam["table_plane"]["noise_mm"] == pytest.approx(noise_mm, abs=0.1 * noise_mm + 0.1)
-    assert cam["table_plane"]["band_mm"] == pytest.approx(max(5.0, 2.5 * cam["table_plane"]["noise_mm"]), abs=0.01)
+    band = max(1e3 * PLANE_DISTANCE_M, TABLE_NOISE_SIGMAS * cam["table_plane"]["noise_mm"])
+    assert cam["table_plane"]["band_mm"] == pytest.approx(band, abs=0.01)
     apples = recording_truth(tmp_path / "rec" / f"{name}.bag").summary["apples"]
     truth = torch.tensor([a["box"] or [0, 0, 0, 0] for a in apples], dtype=torch.float64)
     for r in rows(out):

@@ -1442,14 +1442,14 @@ def test_regions_cli_records_the_confidence(tmp_path):
 
 
 def test_default_margins_follow_the_noise_gauge():
-    from apple_cli.regions import margins_for_noise
+    from apple_cli.regions import QUIET_FLOOR_TIMES_GAUGE_M, margins_for_noise
 
     assert margins_for_noise(1.4e-3) == (2.5, 0.0) == margins_for_noise(1.8e-3)
     assert margins_for_noise(1.1e-3) == pytest.approx((1.5, 0.7)) and margins_for_noise(0.2e-3) == (1.5, 1.71)
-    # quieter, the floor times the gauge stays near 0.77 mm
+    # quieter, the floor times the gauge stays near 0.77 mm (what the floor adds to each error)
     for gauge in (0.45e-3, 0.5e-3, 0.6e-3, 0.7e-3, 0.8e-3, 0.95e-3, 1.1e-3):
         confidence, floor = margins_for_noise(gauge)
-        assert confidence == 1.5 and floor * gauge == pytest.approx(0.77e-3, rel=0.07)
+        assert confidence == 1.5 and floor * gauge == pytest.approx(QUIET_FLOOR_TIMES_GAUGE_M, rel=0.07)
     assert margins_for_noise(1.25e-3) == pytest.approx((2.0, 0.35))
     assert margins_for_noise(2.0e-3) == pytest.approx((2.0, 0.0)) and margins_for_noise(3e-3) == (1.5, 0.0)
     assert margins_for_noise(None) == (2.5, 0.0) and margins_for_noise(float("nan")) == (2.5, 0.0)
