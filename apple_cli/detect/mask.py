@@ -57,8 +57,7 @@ def masks_in_boxes(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     return _labels(color, np.asarray(boxes, float)[:254], _box_foregrounds(color, boxes, height, min_height))
 
 
-def _box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None = None,
-                     min_height: float = MIN_HEIGHT_M) -> list:
+def _box_foregrounds(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | None, min_height: float) -> list:
     """Each box's foreground before boxes share pixels out (see :func:`masks_in_boxes`).
 
     Returns:
@@ -134,7 +133,7 @@ def _labels(color: np.ndarray, boxes: np.ndarray, foregrounds: list) -> np.ndarr
     return labels
 
 
-def _foreground(sat: np.ndarray, height: np.ndarray | None, min_height: float = MIN_HEIGHT_M) -> np.ndarray:
+def _foreground(sat: np.ndarray, height: np.ndarray | None, min_height: float) -> np.ndarray:
     """Apple pixels of one box: by height above the table where depth is known, else by
     saturation (above the box border's, which is mostly background, and ``MIN_SATURATION``)."""
     border = np.concatenate([sat[0], sat[-1], sat[:, 0], sat[:, -1]])
