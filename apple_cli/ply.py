@@ -102,14 +102,15 @@ def _parse_header(raw: bytes, path: Path):
     nl = raw.find(b"\n", end)
     if nl < 0:
         raise PlyError(f"{path}: header ends without a newline")
-    try:
-        lines = raw[:end].decode("ascii").splitlines()
-    except UnicodeDecodeError as exc:
-        raise PlyError(f"{path}: header is not ASCII") from exc
+    # latin-1 maps every byte to one character: a comment may hold any (a path with an accent,
+    # as other tools write one), the lines that describe the data must be ASCII
+    lines = raw[:end].decode("latin-1").splitlines()
     fmt = source = None
     elements: list[list] = []  # [name, count, [(prop, dtype) or (prop, list types)]]
-    for line in lines[1:]:
+    for number, line in enumerate(lines[1:], start=2):
         words = line.split()
+        if words and words[0] not in ("comment", "obj_info") and not line.isascii():
+            raise PlyError(f"{path}: header line {number} is not ASCII")
         if not words or words[0] in ("comment", "obj_info"):
             text = line.split(None, 1)[1] if len(words) > 1 else ""
             if words and words[0] == "comment" and text.startswith(SOURCE_COMMENT):
@@ -231,7 +232,8 @@ def _read_binary(raw: bytes, offset: int, elements, fmt: str, path: Path) -> dic
         if any(isinstance(t, tuple) for _, t in props):
             if name == "vertex":
                 raise PlyError(f"{path}: list properties in vertices are not supported")
-            break  # a list element after the vertices: its size is unknown, and not needed
+            offset = _skip_list_element(raw, offset, name, count, props, order, path)
+            continue
         dtype = np.dtype([(p, order + t) for p, t in props])
         need = dtype.itemsize * count
         if offset + need > len(raw):
@@ -244,13 +246,31 @@ def _read_binary(raw: bytes, offset: int, elements, fmt: str, path: Path) -> dic
     raise PlyError(f"{path}: vertex element could not be located")
 
 
+def _skip_list_element(raw: bytes, offset: int, name: str, count: int, props, order: str, path: Path) -> int:
+    """Where the rows of an element with list properties (a mesh's faces, written before its
+    vertices) end: each row's lists are as long as their counts say, so they are walked."""
+    for _ in range(count):
+        for _, kind in props:
+            if not isinstance(kind, tuple):
+                offset += np.dtype(kind).itemsize
+                continue
+            length = np.dtype(order + kind[1])
+            if offset + length.itemsize > len(raw):
+                raise PlyError(f"{path}: truncated inside the {name!r} elements before the vertices")
+            n = int(np.frombuffer(raw, dtype=length, count=1, offset=offset)[0])
+            if n < 0:
+                raise PlyError(f"{path}: a list of {n} items in the {name!r} elements")
+            offset += length.itemsize + n * np.dtype(kind[2]).itemsize
+    if offset > len(raw):
+        raise PlyError(f"{path}: truncated inside the {name!r} elements before the vertices")
+    return offset
+
+
 def _read_ascii(text: bytes, elements, path: Path) -> dict:
     lines = text.split(b"\n")
     pos = 0
     for name, count, props in elements:
-        if name != "vertex":
-            if any(isinstance(t, tuple) for _, t in props):
-                raise PlyError(f"{path}: list element {name!r} before the vertices")
+        if name != "vertex":  # one line a row, lists or not
             pos += count
             continue
         rows = [ln for ln in lines[pos:pos + count]]
