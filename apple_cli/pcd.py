@@ -75,13 +75,12 @@ def _parse_header(raw: bytes, path: Path) -> tuple[dict[str, list[str]], int]:
         nl = raw.find(b"\n", pos)
         if nl < 0:
             raise PcdError(f"{path}: not a PCD file (no DATA line in the header)")
-        try:
-            line = raw[pos:nl].decode("ascii").strip()
-        except UnicodeDecodeError:
-            raise PcdError(f"{path}: not a PCD file (the header is not ASCII)") from None
+        line = raw[pos:nl].decode("latin-1").strip()  # every byte one character: comments may hold any
         pos = nl + 1
         if not line or line.startswith("#"):
             continue
+        if not line.isascii():
+            raise PcdError(f"{path}: not a PCD file (the header line {line[:60]!r} is not ASCII)")
         key, *values = line.split()
         if key not in _HEADER_KEYS:
             raise PcdError(f"{path}: not a PCD file (unexpected header line {line[:60]!r})")

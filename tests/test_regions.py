@@ -696,7 +696,7 @@ def test_ply_with_faces_first_and_an_accented_comment_reads_as_open3d_reads_it(t
 def test_pcd_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
     import open3d as o3d
 
-    from apple_cli.pcd import read_pcd
+    from apple_cli.pcd import PcdError, read_pcd
 
     pc = open3d_apple()
     pts = np.asarray(pc.points)
@@ -714,6 +714,14 @@ def test_pcd_from_open3d_reads_as_open3d_reads_it(tmp_path, kind):
     pick = json.loads((tmp_path / "out" / f"apple_{kind}.pick.json").read_text())
     assert pick["cloud"] == path.name and pick["status"] == "ok" and pick["n_points"] == len(pts)
     assert len(read_ply(tmp_path / "out" / f"apple_{kind}.regions.ply")) == len(pts)
+    # a comment may hold any text; the header's other lines stay ASCII
+    raw = path.read_bytes()
+    commented = tmp_path / "commented.pcd"
+    commented.write_bytes("# recorded by J\u00f6rg\n".encode("utf-8") + raw)
+    assert np.array_equal(read_pcd(commented).points, back.points)
+    commented.write_bytes(raw.replace(b"FIELDS x", "FIELDS \u00e4 x".encode("utf-8"), 1))
+    with pytest.raises(PcdError, match="is not ASCII"):
+        read_pcd(commented)
 
 
 def test_info_on_clouds(tmp_path):
