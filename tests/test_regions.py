@@ -669,7 +669,8 @@ def test_ply_with_faces_first_and_an_accented_comment_reads_as_open3d_reads_it(t
     # a face element of lists before the vertices, and comments in UTF-8, as some tools write
     header = ("ply\nformat {} 1.0\ncomment scanned by J\u00f6rg\nobj_info C:\\D\u00e9p\u00f4t\n"
               "element face 2\nproperty uchar flag\nproperty list uchar int vertex_indices\n"
-              "element vertex {}\nproperty double x\nproperty double y\nproperty double z\nend_header\n")
+              "element vertex {}\nproperty double x\nproperty double y\nproperty double z\nend_header\n"
+              ).format(encoding, len(pts))
     if encoding == "ascii":
         body = ("1 3 0 1 2\n0 4 0 1 2 3\n" + "".join(" ".join(map(repr, p)) + "\n" for p in pts.tolist())).encode()
     else:
@@ -677,17 +678,16 @@ def test_ply_with_faces_first_and_an_accented_comment_reads_as_open3d_reads_it(t
                 + np.array([0, 4], ">u1").tobytes() + np.array([0, 1, 2, 3], ">i4").tobytes()
                 + pts.astype(">f8").tobytes())
     path = tmp_path / "scan.ply"
-    path.write_bytes(header.format(encoding, len(pts)).encode("utf-8") + body)
+    path.write_bytes(header.encode("utf-8") + body)
     back = read_ply(path)
     assert np.array_equal(back.points, pts)
     assert np.array_equal(back.points, np.asarray(o3d.io.read_point_cloud(str(path)).points))
     if encoding != "ascii":  # a list that runs past the file's end
-        (tmp_path / "cut.ply").write_bytes(path.read_bytes()[:len(header.format(encoding, len(pts)).encode()) + 3])
+        (tmp_path / "cut.ply").write_bytes(path.read_bytes()[:len(header.encode("utf-8")) + 3])
         with pytest.raises(PlyError, match="truncated inside the 'face' elements"):
             read_ply(tmp_path / "cut.ply")
     # outside comments the header stays ASCII
-    (tmp_path / "bad.ply").write_bytes(header.format(encoding, len(pts)).replace("element face", "element f\u00e4ce")
-                                       .encode("utf-8") + body)
+    (tmp_path / "bad.ply").write_bytes(header.replace("element face", "element f\u00e4ce").encode("utf-8") + body)
     with pytest.raises(PlyError, match="header line 5 is not ASCII"):
         read_ply(tmp_path / "bad.ply")
 
