@@ -1779,3 +1779,21 @@ def test_pose_in_frame_refuses_what_is_not_rigid():
                          (np.diag([1.0, 1.0, np.nan, 1.0]), "NaN"), (np.diag([2.0, 1.0, 1.0, 1.0]), "not a rigid")):
         with pytest.raises(CameraError, match=re.escape(message)):
             pose_in_frame(bad, [0, 0, 1.0], [0, 0, 1.0], [0, 0, 0, 1.0])
+
+
+def test_pick_orientation_is_the_approach_with_the_cameras_x_laid_across_it():
+    from apple_cli.camera import quaternion_to_rotation
+    from apple_cli.regions import approach_quaternion
+
+    rng = np.random.default_rng(7)
+    approaches = np.vstack([rng.normal(size=(200, 3)), [[0, 0, 1], [1, 0, 0], [-0.95, 0.1, 0.3]]])
+    for a in approaches:
+        q = approach_quaternion(3.0 * a)  # any length
+        r = quaternion_to_rotation(q)
+        z = a / np.linalg.norm(a)
+        ref = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+        x = ref - z * (ref @ z)
+        assert q[3] >= 0 and np.allclose(r.T @ r, np.eye(3), atol=1e-12) and np.linalg.det(r) > 0
+        assert np.allclose(r[:, 2], z, atol=1e-12) and np.allclose(r[:, 0], x / np.linalg.norm(x), atol=1e-12)
+    # straight into the image: the tool's axes are the camera's
+    assert np.allclose(approach_quaternion(np.array([0.0, 0.0, 1.0])), [0, 0, 0, 1], atol=1e-12)
