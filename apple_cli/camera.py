@@ -263,6 +263,16 @@ def pose_in_frame(transform: np.ndarray, position, approach, orientation_xyzw) -
             "orientation_xyzw": rotation_to_quaternion(r @ quaternion_to_rotation(orientation_xyzw))}
 
 
+MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point near a camera
+
+
+def usable_points(points: np.ndarray) -> np.ndarray:
+    """Which of ``points`` (N, 3) are finite and within ``MAX_COORD_M`` of the camera on every
+    axis: the rest are corrupt values, treated like NaN (their squares would overflow a fit)."""
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(points).all(axis=1) & (np.abs(points) < MAX_COORD_M).all(axis=1)
+
+
 def backproject(depth: np.ndarray, intr: Intrinsics, mask: np.ndarray | None = None):
     """Camera-frame points of the valid pixels of a depth image.
 

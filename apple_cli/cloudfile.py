@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
+from apple_cli.camera import usable_points
 from apple_cli.inputkind import CLOUD_SUFFIXES, file_kind_note
 from apple_cli.ply import PlyError, PointCloud, read_ply
 
@@ -32,19 +33,22 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
 
 
 def cloud_summary(path: str | os.PathLike) -> dict:
-    """What ``info`` says of a PLY or PCD cloud: its points, how many are usable, their extent
-    and median range (metres in the camera frame), colours, other per-point properties and,
-    for a cloud ``detect`` cut, its ``source`` (recording, frame, apple, stamp_ns; else None).
+    """What ``info`` says of a PLY or PCD cloud: its points, how many are finite and how many
+    of those usable (within ``MAX_COORD_M``: :func:`~apple_cli.camera.usable_points`), the
+    usable ones' extent and median range (metres in the camera frame), colours, other per-point
+    properties and, for a cloud ``detect`` cut, its ``source`` (recording, frame, apple,
+    stamp_ns; else None).
 
     Raises:
         PlyError: an unreadable cloud.
     """
     cloud = read_cloud(path)
     pts = cloud.points
-    good = np.isfinite(pts).all(axis=1)
-    finite = pts[good]
+    usable = usable_points(pts)
+    finite = pts[usable]
     return {"path": str(path), "format": Path(path).suffix.lower().lstrip("."), "points": len(pts),
-            "finite_points": int(good.sum()), "colors": cloud.colors is not None,
+            "finite_points": int(np.isfinite(pts).all(axis=1).sum()), "usable_points": int(usable.sum()),
+            "colors": cloud.colors is not None,
             "properties": sorted(cloud.extra or {}),
             "min_m": finite.min(axis=0) if len(finite) else None, "max_m": finite.max(axis=0) if len(finite) else None,
             "median_range_m": float(np.median(np.linalg.norm(finite, axis=1))) if len(finite) else None,

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from apple_cli.camera import Intrinsics, backproject
+from apple_cli.camera import Intrinsics, backproject, usable_points
 from apple_cli.errors import AppleSuctionError
 
 PLANE_DISTANCE_M = 0.005
@@ -217,12 +217,12 @@ def apple_size(points: np.ndarray) -> tuple[float, float]:
         ``(diameter_mm, radius_mm)``: the diameter of the smallest circle holding the points
         seen along the camera's line of sight through their centroid, and the radius of a
         least-squares sphere through them (the paper's "fitted radius", :func:`fit_sphere`); NaN
-        with fewer than ``MIN_SIZE_POINTS`` points.
+        with fewer than ``MIN_SIZE_POINTS`` usable points (:func:`~apple_cli.camera.usable_points`).
     """
     import cv2
 
-    pts = np.asarray(points, float)
-    pts = pts[np.isfinite(pts).all(1)]
+    pts = np.asarray(points, float).reshape(-1, 3)
+    pts = pts[usable_points(pts)]
     if len(pts) < MIN_SIZE_POINTS:
         return float("nan"), float("nan")
     c = pts.mean(0)
@@ -236,7 +236,8 @@ def apple_size(points: np.ndarray) -> tuple[float, float]:
 
 
 def fit_sphere(points: np.ndarray) -> tuple[np.ndarray | None, float]:
-    """The least-squares (algebraic) sphere through a cloud's finite points.
+    """The least-squares (algebraic) sphere through a cloud's usable points
+    (:func:`~apple_cli.camera.usable_points`).
 
     Its centre moves with the apple, where the visible points' centroid lags it: that lies
     between the centre and the camera, and which part of the apple is seen turns as it moves
@@ -244,10 +245,10 @@ def fit_sphere(points: np.ndarray) -> tuple[np.ndarray | None, float]:
 
     Returns:
         ``(centre (3,), radius)`` in metres; ``(None, nan)`` with fewer than
-        ``MIN_SIZE_POINTS`` finite points.
+        ``MIN_SIZE_POINTS`` usable points.
     """
     pts = np.asarray(points, float).reshape(-1, 3)
-    pts = pts[np.isfinite(pts).all(1)]
+    pts = pts[usable_points(pts)]
     if len(pts) < MIN_SIZE_POINTS:
         return None, float("nan")
     A = np.column_stack([2 * pts, np.ones(len(pts))])

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from apple_cli import __version__
+from apple_cli.camera import usable_points
 from apple_cli.errors import AppleSuctionError
 from apple_cli.fileio import read_json, to_jsonable, write_json, write_text
 from apple_cli.cloudfile import read_cloud
@@ -389,10 +390,11 @@ def read_regions_cloud(path: str | Path, error: type[Exception] = PipelineError)
 
 
 def cloud_centroid(points: np.ndarray) -> list[float] | None:
-    """The median of a cloud's finite points (camera frame, metres), where ``apples.csv``
-    follows its apple from; None without any."""
+    """The median of a cloud's usable points (camera frame, metres;
+    :func:`~apple_cli.camera.usable_points`), where ``apples.csv`` follows its apple from; None
+    without any."""
     pts = np.asarray(points, float).reshape(-1, 3)
-    pts = pts[np.isfinite(pts).all(1)]
+    pts = pts[usable_points(pts)]
     return None if not len(pts) else [float(v) for v in np.median(pts, axis=0)]
 
 

@@ -296,7 +296,9 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, point_dtype: str = "f4
     Args:
         path: output file.
         cloud: the cloud.
-        point_dtype: ``"f4"`` (float) or ``"f8"`` (double) for x, y, z.
+        point_dtype: ``"f4"`` (float) or ``"f8"`` (double) for x, y, z; double whatever it
+            says when a finite coordinate is beyond float's range (a corrupt value kept in
+            place), which float would write as infinite and no reader would take back.
 
     Raises:
         PlyError: a ``source`` that :func:`source_problem` refuses.
@@ -305,6 +307,9 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, point_dtype: str = "f4
     if problem:
         raise PlyError(f"{path}: {problem}")
     n = len(cloud.points)
+    pts = np.asarray(cloud.points)
+    if point_dtype == "f4" and n and float(np.nanmax(np.abs(pts), initial=0.0)) > float(np.finfo(np.float32).max):
+        point_dtype = "f8"
     fields = [(c, "<" + point_dtype) for c in "xyz"]
     if cloud.colors is not None:
         fields += [(c, "u1") for c in ("red", "green", "blue")]
@@ -312,7 +317,6 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, point_dtype: str = "f4
     for name, values in extra.items():
         fields.append((name, np.asarray(values).dtype.newbyteorder("<").str))
     arr = np.empty(n, dtype=np.dtype(fields))
-    pts = np.asarray(cloud.points)
     for i, c in enumerate("xyz"):
         arr[c] = pts[:, i]
     if cloud.colors is not None:

@@ -34,7 +34,7 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from apple_cli.camera import rotation_to_quaternion
+from apple_cli.camera import rotation_to_quaternion, usable_points
 from apple_cli.cup import lip_problem
 from apple_cli.errors import AppleSuctionError, import_open3d, require_number
 
@@ -869,7 +869,6 @@ def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standar
                 & (k - margin >= -1.0 / FLAT_RADIUS_M))
 
 
-MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point near a camera
 MAX_MEDIAN_RANGE_M = 20.0  # a D435 sees to about 10 m: a cloud mostly farther is not in metres
 # a D435's depth field of view (87 x 58 deg) reaches 48 deg off its optical axis in the corners,
 # a wide-angle depth camera's (120 x 120 deg) about 68: a cloud mostly farther off is in another
@@ -936,12 +935,6 @@ def not_one_view(points: np.ndarray) -> str | None:
             f"sight: not one view from the camera at the origin (a model fused from several views, or a mesh?); the "
             f"labels read each surface as the camera would see it, so the side facing away reads concave and "
             f"unsuitable")
-
-
-def usable_points(points: np.ndarray) -> np.ndarray:
-    """Finite points within ``MAX_COORD_M`` of the camera (others are treated like NaN)."""
-    with np.errstate(invalid="ignore"):
-        return np.isfinite(points).all(axis=1) & (np.abs(points) < MAX_COORD_M).all(axis=1)
 
 
 def _require_camera_frame(points: np.ndarray) -> None:

@@ -523,6 +523,21 @@ def test_a_cloud_not_in_metres_is_refused_with_a_hint(tmp_path, scale):
         warnings.simplefilter("error")
         reg = label_cloud(odd)
     assert np.isnan(reg.radius[:10]).all() and reg.label[10:].mean() > 0.95
+    # and so by the regions stage: its centroid and centre, the PLY it writes (double where float
+    # would overflow) and info (a LinAlgError from the centre's sphere fit at 1.2e308 before)
+    odd[9] = 1.2e308
+    write_ply(tmp_path / "odd" / "odd.ply", PointCloud(odd), point_dtype="f8")
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "odd" / "odd.ply"), "-o", str(tmp_path / "odd_out")])
+    assert res.exit_code == 0 and "Warning" not in res.output, res.output
+    doc = json.loads((tmp_path / "odd_out" / "odd.pick.json").read_text())
+    assert np.allclose(doc["centroid"], np.median(pts[10:], axis=0))
+    from apple_cli.clouds import fit_sphere
+
+    assert np.allclose(doc["centre"], fit_sphere(pts[10:])[0])
+    assert np.array_equal(read_ply(tmp_path / "odd_out" / "odd.regions.ply").points, odd)
+    res = CliRunner().invoke(cli, ["info", str(tmp_path / "odd_out" / "odd.regions.ply")])
+    assert f"{len(odd)} with finite coordinates (10 of them 100 m or more away: corrupt, left out)" in res.output
+    assert "median range 0.7" in res.output
     # in a batch the other clouds are still written, and the bad one is named
     write_ply(tmp_path / "in" / "apple.ply", PointCloud(pts))
     write_ply(tmp_path / "in" / "apple_mm.ply", PointCloud(pts * scale))

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from apple_cli.camera import MAX_COORD_M
 from apple_cli.cli.options import topic_options, topic_overrides
 from apple_cli.cloudfile import cloud_summary
 from apple_cli.export import EXPORT_KIND, written_by_export
@@ -42,8 +43,11 @@ def command(recording, as_json, **kwargs):
         box = (" to ".join(_vector(cloud[k]) for k in ("min_m", "max_m"))
                if cloud["min_m"] is not None else "none")
         rng = f"{cloud['median_range_m']:.4f} m" if cloud["median_range_m"] is not None else "none"
+        corrupt = cloud["finite_points"] - cloud["usable_points"]
+        beyond = f" ({corrupt} of them {MAX_COORD_M:g} m or more away: corrupt, left out)" if corrupt else ""
         click.echo(f"{cloud['path']}  ({cloud['format']} cloud)\n  {cloud['points']} points, "
-                   f"{cloud['finite_points']} with finite coordinates; colours: {'yes' if cloud['colors'] else 'no'}; "
+                   f"{cloud['finite_points']} with finite coordinates{beyond}; "
+                   f"colours: {'yes' if cloud['colors'] else 'no'}; "
                    f"properties: {', '.join(cloud['properties']) or 'none'}\n  extent (m): {box}; median range {rng}")
         if cloud["source"]:
             src = cloud["source"]
