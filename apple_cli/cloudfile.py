@@ -45,11 +45,11 @@ def cloud_summary(path: str | os.PathLike) -> dict:
     cloud = read_cloud(path)
     pts = cloud.points
     usable = usable_points(pts)
-    finite = pts[usable]
+    kept = pts[usable]
     return {"path": str(path), "format": Path(path).suffix.lower().lstrip("."), "points": len(pts),
             "finite_points": int(np.isfinite(pts).all(axis=1).sum()), "usable_points": int(usable.sum()),
             "colors": cloud.colors is not None,
             "properties": sorted(cloud.extra or {}),
-            "min_m": finite.min(axis=0) if len(finite) else None, "max_m": finite.max(axis=0) if len(finite) else None,
-            "median_range_m": float(np.median(np.linalg.norm(finite, axis=1))) if len(finite) else None,
+            "min_m": kept.min(axis=0) if len(kept) else None, "max_m": kept.max(axis=0) if len(kept) else None,
+            "median_range_m": float(np.median(np.linalg.norm(kept, axis=1))) if len(kept) else None,
             "source": cloud.source}
