@@ -245,12 +245,15 @@ def fit_sphere(points: np.ndarray) -> tuple[np.ndarray | None, float]:
 
     Returns:
         ``(centre (3,), radius)`` in metres; ``(None, nan)`` with fewer than
-        ``MIN_SIZE_POINTS`` usable points.
+        ``MIN_SIZE_POINTS`` usable points, or points on one plane, line or spot, through
+        which no one sphere passes (lstsq's least-norm answer there is no sphere of theirs).
     """
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[usable_points(pts)]
     if len(pts) < MIN_SIZE_POINTS:
         return None, float("nan")
     A = np.column_stack([2 * pts, np.ones(len(pts))])
-    sol = np.linalg.lstsq(A, (pts ** 2).sum(1), rcond=None)[0]
+    sol, _, rank, _ = np.linalg.lstsq(A, (pts ** 2).sum(1), rcond=None)
+    if rank < 4:
+        return None, float("nan")
     return sol[:3], float(np.sqrt(max(sol[3] + sol[:3] @ sol[:3], 0.0)))

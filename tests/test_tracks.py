@@ -92,6 +92,11 @@ def test_the_velocity_is_the_apple_centres_not_the_seen_sides():
     assert old["vx"] < 0.98 * a["vx"]
     # too few points say nothing
     assert fit_sphere(cap[:19]) == (None, pytest.approx(float("nan"), nan_ok=True)) and cloud_centre(cap[:19]) is None
+    # nor do points that fix no sphere: one spot (a radius of 468 mm before), a line, a plane
+    grid = np.stack(np.meshgrid(np.linspace(-0.02, 0.02, 6), np.linspace(-0.02, 0.02, 6)), -1).reshape(-1, 2)
+    for flat in (np.tile([0.0, 0.0, 0.7], (50, 1)), np.c_[np.linspace(-0.03, 0.03, 50), np.zeros(50), np.full(50, 0.7)],
+                 np.c_[grid, 0.7 + 0.3 * grid[:, 0]]):
+        assert fit_sphere(flat)[0] is None and np.isnan(fit_sphere(flat)[1]) and cloud_centre(flat) is None
 
 
 def test_the_velocity_is_the_belts_latest():
