@@ -308,7 +308,8 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, point_dtype: str = "f4
         raise PlyError(f"{path}: {problem}")
     n = len(cloud.points)
     pts = np.asarray(cloud.points)
-    if point_dtype == "f4" and n and float(np.nanmax(np.abs(pts), initial=0.0)) > float(np.finfo(np.float32).max):
+    finite = pts[np.isfinite(pts)]  # NaN and infinity read back as they are in float
+    if point_dtype == "f4" and float(np.max(np.abs(finite), initial=0.0)) > float(np.finfo(np.float32).max):
         point_dtype = "f8"
     fields = [(c, "<" + point_dtype) for c in "xyz"]
     if cloud.colors is not None:
