@@ -249,6 +249,12 @@ def transform_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
 def pose_in_frame(transform: np.ndarray, position, approach, orientation_xyzw) -> dict:
     """A pick pose carried by a 4x4 rigid transform (e.g. camera to robot base).
 
+    Args:
+        transform: (4, 4) from the pose's frame to the target frame (a hand-eye ``matrix``).
+        position: (3,) metres.
+        approach: (3,) unit vector (turned, not moved).
+        orientation_xyzw: the pose's quaternion.
+
     Returns:
         ``{"position", "approach", "orientation_xyzw"}`` in the transform's target frame.
 
@@ -267,8 +273,15 @@ MAX_COORD_M = 100.0  # beyond this a coordinate is a corrupt value, not a point 
 
 
 def usable_points(points: np.ndarray) -> np.ndarray:
-    """Which of ``points`` (N, 3) are finite and within ``MAX_COORD_M`` of the camera on every
-    axis: the rest are corrupt values, treated like NaN (their squares would overflow a fit)."""
+    """Which points are finite and within ``MAX_COORD_M`` of the camera on every axis: the rest
+    are corrupt values, treated like NaN (their squares would overflow a fit).
+
+    Args:
+        points: (N, 3) metres.
+
+    Returns:
+        (N,) bool.
+    """
     with np.errstate(invalid="ignore"):
         return np.isfinite(points).all(axis=1) & (np.abs(points) < MAX_COORD_M).all(axis=1)
 

@@ -19,6 +19,13 @@ def read_cloud(path: str | os.PathLike) -> PointCloud:
     """A PLY or PCD cloud by its suffix (anything else is read as PLY, which says so, unless
     its suffix names another kind of input: a recording, an image, a table).
 
+    Args:
+        path: the file.
+
+    Returns:
+        :class:`~apple_cli.ply.PointCloud`: points in metres as written, colours and other
+        per-point properties where the file has them.
+
     Raises:
         PlyError: an unreadable cloud (:class:`~apple_cli.pcd.PcdError` for a PCD), or another
             kind of input.

@@ -161,6 +161,15 @@ def apple_cloud(depth: np.ndarray, color: np.ndarray, intr: Intrinsics, mask: np
     ``window`` (x1, y1, x2, y2 pixels), when given, holds the whole mask: only it is read
     (``mask`` may then be the window's crop or the full image).
 
+    Args:
+        depth: (H, W) metres registered to the colour image, 0 = invalid.
+        color: (H, W, 3) RGB uint8.
+        intr: the colour intrinsics.
+        mask: (H, W) bool, or the window's crop of it.
+        plane: the table (None: no table band is dropped).
+        min_depth, max_depth: the depth range kept (m, along z).
+        window: the pixels read, ``(x1, y1, x2, y2)``; None: the whole image.
+
     Returns:
         ``(points (N, 3) float64 metres, colours (N, 3) uint8)``, in raster order.
     """
@@ -213,6 +222,9 @@ MIN_SIZE_POINTS = 20  # fewer points say nothing of an apple's size or centre
 def apple_size(points: np.ndarray) -> tuple[float, float]:
     """Size of an apple from its (camera-facing) cloud.
 
+    Args:
+        points: (N, 3) metres, camera frame (camera at the origin).
+
     Returns:
         ``(diameter_mm, radius_mm)``: the diameter of the smallest circle holding the points
         seen along the camera's line of sight through their centroid, and the radius of a
@@ -242,6 +254,9 @@ def fit_sphere(points: np.ndarray) -> tuple[np.ndarray | None, float]:
     Its centre moves with the apple, where the visible points' centroid lags it: that lies
     between the centre and the camera, and which part of the apple is seen turns as it moves
     across the view (on a simulated belt the centroid read 3.5 % slow, the centre 0.5 %).
+
+    Args:
+        points: (N, 3) metres.
 
     Returns:
         ``(centre (3,), radius)`` in metres; ``(None, nan)`` with fewer than

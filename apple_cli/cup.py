@@ -32,9 +32,15 @@ class CupError(AppleSuctionError):
 
 @dataclass
 class AppleMeasurements:
-    """Per-apple sizes: weight (g) and local radius (mm); NaN where unknown.
+    """Per-apple sizes; NaN where unknown.
 
-    ``weight_estimated`` marks weights computed from the diameter.
+    Attributes:
+        weight_g: (N,) weight, g.
+        radius_mm: (N,) local (fitted sphere) radius, mm: what the lip must seal on.
+        diameter_mm: (N,) diameter, mm.
+        weight_estimated: (N,) bool, True where the weight was computed from the diameter.
+        source: the file or folder read.
+        notes: what reading them found (apples cut off by the image's border, rows left out).
     """
 
     weight_g: np.ndarray
@@ -192,6 +198,13 @@ def measurements_from_detect(folder: str | Path, density_g_cm3: float = DEFAULT_
     image sizes) are measured too, and a note counts them: the image cuts them off, so they read
     small (a synth apple of R = 29 mm half out of view: 26.8 mm). Leaving them out would lose the
     smallest apple the lip must seal on; a radius read small only chooses a more curved lip.
+
+    Args:
+        folder: the ``detect`` output (its ``detections.csv``, ``camera.json`` and clouds).
+        density_g_cm3: the flesh density the weights are estimated with.
+
+    Returns:
+        :class:`AppleMeasurements`, one entry per apple, with ``weight_estimated`` set.
 
     Raises:
         CupError: no readable detections.csv (see :func:`~apple_cli.detect.stage.read_detections`)

@@ -39,18 +39,31 @@ class ForceError(AppleSuctionError):
 
 @dataclass
 class ForceData:
-    """Aligned samples: vacuum (MPa), force (N) and one label per sample."""
+    """Aligned pull-test samples.
+
+    Attributes:
+        pressure_mpa: (N,) vacuum, MPa (below ambient, whatever the input's unit).
+        force_n: (N,) force, newtons.
+        group: (N,) str labels of the tests (cup, trial); ``"all"`` without grouping.
+        source: the file read.
+        pressure_unit: the unit the vacuum was read in.
+        notes: what the reader chose or found (units, columns, topics, samples left out).
+        absolute: the readings were absolute pressures (vacuum = ambient - p).
+        force_unit: the unit the force was read in.
+        warnings: notes the CLI also says on stderr.
+        pull_axis: the wrench axis that carries the pull, where ``--force-axis`` is not it.
+    """
 
     pressure_mpa: np.ndarray
     force_n: np.ndarray
-    group: np.ndarray  # str labels, "all" without grouping
+    group: np.ndarray
     source: str
     pressure_unit: str
     notes: list[str]
-    absolute: bool = False  # the readings were absolute pressures (vacuum = ambient - p)
-    force_unit: str = "N"  # the unit the force was read in (force_n is in newtons)
-    warnings: list[str] = field(default_factory=list)  # notes the CLI also says on stderr
-    pull_axis: str | None = None  # the wrench axis that carries the pull, where --force-axis is not it
+    absolute: bool = False
+    force_unit: str = "N"
+    warnings: list[str] = field(default_factory=list)
+    pull_axis: str | None = None
 
 
 def _unit_of(name: str) -> str | None:
@@ -572,7 +585,16 @@ def misplaced_problem(path: str | Path, names) -> str:
 
 
 def read_force_data(path: str | Path, **kwargs) -> ForceData:
-    """A CSV (by suffix ``.csv``/``.txt``) or a recording; keyword arguments as the readers.
+    """Pull-test samples from a CSV table (by suffix ``.csv``/``.txt``) or a recording.
+
+    Args:
+        path: the table or recording.
+        **kwargs: the settings of :func:`read_force_table` (columns) or
+            :func:`read_force_recording` (topics), and those both take (``pressure_unit``,
+            ``absolute``, ``ambient_kpa``, ``force_unit``); None means unset.
+
+    Returns:
+        :class:`ForceData`: vacuum in MPa and force in N, one group per test.
 
     Raises:
         ForceError: as the reader, or a setting that only the other kind of input has
@@ -591,14 +613,25 @@ def read_force_data(path: str | Path, **kwargs) -> ForceData:
 
 @dataclass
 class LineFit:
-    """F = max(0, a p + b) fitted on the samples where a p + b > 0."""
+    """F = max(0, a p + b) fitted on the samples where a p + b > 0.
+
+    Attributes:
+        group: the test fitted.
+        slope: a, N/MPa.
+        intercept: b, N.
+        r2, residual_sd: of the linear part (residual SD in N).
+        n: samples in the linear part.
+        n_total: samples of the group.
+        slope_se, intercept_se, cov_ab: the fit's standard errors and covariance.
+        sse: sum of squared residuals of the linear part (N^2).
+    """
 
     group: str
-    slope: float  # N/MPa
-    intercept: float  # N
+    slope: float
+    intercept: float
     r2: float
     residual_sd: float
-    n: int  # samples in the linear part
+    n: int
     n_total: int
     slope_se: float
     intercept_se: float
@@ -822,6 +855,12 @@ def fit_notes(fits: list[LineFit], absolute: bool = False, pull_axis: str | None
 def fit_force(data: ForceData, mass_g: float | None = None, accel: float = 0.0,
               safety: float = 1.0) -> tuple[dict, list[LineFit]]:
     """Fit every group, compare them, and (with ``mass_g``) the vacuum that holds that apple.
+
+    Args:
+        data: the samples (:func:`read_force_data`), vacuum in MPa and force in N.
+        mass_g: the apple whose holding vacuum is wanted (g); None: no ``hold``.
+        accel: the arm's acceleration on top of gravity (m/s^2).
+        safety: the factor on the holding force.
 
     Returns:
         ``(doc, fits)``: the ``force_fit.json`` document and the :class:`LineFit` per group.

@@ -390,18 +390,31 @@ def read_regions_cloud(path: str | Path, error: type[Exception] = PipelineError)
 
 
 def cloud_centroid(points: np.ndarray) -> list[float] | None:
-    """The median of a cloud's usable points (camera frame, metres;
-    :func:`~apple_cli.camera.usable_points`), where ``apples.csv`` follows its apple from; None
-    without any."""
+    """Where ``apples.csv`` follows a cloud's apple from: the median of its usable points
+    (:func:`~apple_cli.camera.usable_points`).
+
+    Args:
+        points: (N, 3) metres, in any frame (the camera's, or the base's for a moving camera).
+
+    Returns:
+        ``[x, y, z]`` in that frame; None without a usable point.
+    """
     pts = np.asarray(points, float).reshape(-1, 3)
     pts = pts[usable_points(pts)]
     return None if not len(pts) else [float(v) for v in np.median(pts, axis=0)]
 
 
 def cloud_centre(points: np.ndarray) -> list[float] | None:
-    """The centre of the least-squares sphere through a cloud's points (camera frame, metres;
-    :func:`~apple_cli.clouds.fit_sphere`), what ``apples.csv`` measures its apple's velocity
-    by; None with too few points."""
+    """What ``apples.csv`` measures an apple's velocity by: the centre of the least-squares
+    sphere through its cloud (:func:`~apple_cli.clouds.fit_sphere`).
+
+    Args:
+        points: (N, 3) metres.
+
+    Returns:
+        ``[x, y, z]`` in the points' frame; None with too few usable points or points that fix
+        no sphere.
+    """
     from apple_cli.clouds import fit_sphere
 
     centre, _ = fit_sphere(points)

@@ -262,8 +262,15 @@ def _pick_columns(clouds: list[str], picks: dict[str, dict]) -> dict:
 
 def write_report(folders, out: str | Path, figures: bool = True, log=None) -> dict:
     """Write ``OUT/summary.csv``, ``OUT/summary.md`` and (with ``figures``) one PNG per recording
-    under ``OUT/figures/``; ``log`` is called with a line for each recording that gets no figure
-    because it can no longer be read (:func:`recording_figure`).
+    under ``OUT/figures/``.
+
+    Args:
+        folders: the stage output folders (detect, regions, design-cup, fit-force; a folder
+            may hold several; :func:`find_outputs`).
+        out: the report folder (created when missing).
+        figures: draw one figure per recording.
+        log: called with a line for each recording that gets no figure because it can no
+            longer be read (:func:`recording_figure`); None: said nowhere.
 
     Returns:
         ``{"rows", "figures"}``.

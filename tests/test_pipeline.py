@@ -2,9 +2,13 @@
 trip, report numbers against the stage outputs."""
 
 import csv
+import dataclasses
+import importlib
+import inspect
 import json
 import os
 import platform
+import re
 import shutil
 import socket
 import subprocess
@@ -810,18 +814,68 @@ def test_keep_heap_warm_stops_the_page_fault_churn():
     assert faults["warm"] * 20 < faults["default"], faults
 
 
+def _readme_python_section() -> str:
+    """The README's "From Python" section: what a ROS node is told to import."""
+    text = (ROOT / "README.md").read_text()
+    return text.split("\n## From Python", 1)[1].split("\n## ", 1)[0]
+
+
 def _readme_python_blocks() -> list[str]:
     """The indented code blocks of the README's "From Python" section, in order."""
-    text = (ROOT / "README.md").read_text()
-    section = text.split("\n## From Python", 1)[1].split("\n## ", 1)[0]
     blocks, current = [], []
-    for line in section.splitlines():
+    for line in _readme_python_section().splitlines():
         if line.startswith("    ") or (current and not line.strip()):
             current.append(line[4:])
         elif current:
             blocks.append("\n".join(current).strip() + "\n")
             current = []
     return blocks + (["\n".join(current).strip() + "\n"] if current else [])
+
+
+def _documented_names(doc: str, header: str) -> set[str]:
+    """The names an ``Args:`` or ``Attributes:`` section of a docstring describes."""
+    parts = doc.split(f"\n{header}:\n", 1)
+    names: set[str] = set()
+    for line in (parts[1].split("\n\n", 1)[0] if len(parts) == 2 else "").splitlines():
+        if m := re.match(r" {4}([\w*, ]+):", line):
+            names |= {n.strip().lstrip("*") for n in m.group(1).split(",")}
+    return names
+
+
+def test_every_function_the_readme_gives_a_ros_node_documents_each_argument():
+    # the README's "From Python" section is the API a node builds on: each function or class
+    # it names must say what every argument (or field) is and what comes back, in the docstring
+    section = _readme_python_section()
+    named = [(m, n.strip()) for m, what in re.findall(r"from (apple_cli[\w.]*) import ([\w, ]+)", section)
+             for n in what.split(",")]
+    named += [tuple(d.rsplit(".", 1)) for d in re.findall(r"`(apple_cli(?:\.\w+)+)", section)]
+    modules = [importlib.import_module(m) for m in dict.fromkeys(m for m, _ in named)]
+    modules += [getattr(m, n) for m, n in ((importlib.import_module(m), n) for m, n in named)
+                if inspect.ismodule(getattr(m, n))]
+    calls = set(re.findall(r"`(?:[\w.]+\.)?(\w+)\(", section))
+    objects = {}
+    for module in modules:
+        for name in {n for _, n in named} | calls:
+            obj = getattr(module, name, None)
+            if callable(obj) and getattr(obj, "__module__", "").startswith("apple_cli"):
+                objects.setdefault(name, obj)
+                if inspect.isclass(obj):
+                    objects.update({f"{name}.{m}": getattr(obj, m) for m in calls if m in vars(obj)})
+    assert {"label_cloud", "apples_in_frame", "frame_from_messages", "AppleTracker.update",
+            "cloud_centre", "pull_test_topics", "DetectOptions", "ToolCorridor"} <= set(objects)
+    gaps = {}
+    for name, obj in objects.items():
+        doc = inspect.getdoc(obj) or ""
+        if dataclasses.is_dataclass(obj):
+            missing = {f.name for f in dataclasses.fields(obj)} - _documented_names(doc, "Attributes")
+        else:
+            sig = inspect.signature(obj)
+            missing = {p for p in sig.parameters if p != "self"} - _documented_names(doc, "Args")
+            if not inspect.isclass(obj) and sig.return_annotation not in (None, "None") and "\nReturns:\n" not in doc:
+                missing.add("Returns")
+        if missing:
+            gaps[name] = sorted(missing)
+    assert not gaps, gaps
 
 
 def test_the_readmes_python_example_gives_the_clis_picks(tmp_path, monkeypatch):

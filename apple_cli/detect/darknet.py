@@ -307,6 +307,9 @@ class Darknet(nn.Module):
 def load_cfg(path: str | os.PathLike) -> Darknet:
     """Build the network of a cfg file (random weights).
 
+    Args:
+        path: the Darknet ``.cfg``.
+
     Returns:
         :class:`Darknet`, its layers as the cfg lists them.
 
@@ -327,6 +330,10 @@ def read_darknet_weights(model: Darknet, path: str | os.PathLike) -> dict:
     Header: major, minor, revision (int32), then ``seen`` (uint64 when major*10+minor >= 2,
     else uint32); then per convolution in cfg order: BN bias, scale, running mean, running var,
     conv weights; or conv bias, conv weights without BN.
+
+    Args:
+        model: the network of the file's cfg (:func:`load_cfg`); its parameters are replaced.
+        path: the ``.weights`` file.
 
     Returns:
         The header: ``{"major", "minor", "revision", "seen"}``.

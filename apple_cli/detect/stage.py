@@ -53,7 +53,25 @@ class DetectError(AppleSuctionError):
 
 @dataclass(frozen=True)
 class DetectOptions:
-    """Settings of a detect run (lengths in metres here; the CLI takes millimetres)."""
+    """Settings of a detect run (lengths in metres here; the CLI takes millimetres).
+
+    Attributes:
+        detector: ``"yolo"`` (Darknet YOLO) or ``"color"`` (colour and shape, no weights).
+        cfg: Darknet cfg; None for the shipped apple model.
+        weights: ``.weights`` or ``.safetensors`` matching ``cfg`` (None: the shipped model's,
+            or the installed COCO weights for the COCO yolov3-tiny cfg).
+        conf: score threshold, 0-1.
+        class_id: the class kept (None: ``apple`` from a names file, 47 for 80-class COCO,
+            else 0).
+        img_size: network input, a multiple of 32 (None: the cfg's; the shipped model then
+            scales to each view).
+        start: first frame read (from 0).
+        stop: frame the reading stops before (None: the last).
+        every: every N-th frame.
+        fuse: consecutive frames fused into one (per-pixel median depth).
+        min_depth: cloud points nearer than this (m, along z) are dropped.
+        max_depth: cloud points farther than this (m, along z) are dropped.
+    """
 
     detector: str = "yolo"
     cfg: str | None = None
@@ -118,7 +136,14 @@ class Detector:
 
 
 def make_detector(opts: DetectOptions) -> Detector:
-    """The detector of these options (a :class:`Detector`).
+    """The detector of these options.
+
+    Args:
+        opts: the run's settings (only ``detector``, ``cfg``, ``weights``, ``class_id``,
+            ``img_size`` and ``conf`` matter here).
+
+    Returns:
+        A :class:`Detector`: ``detector(rgb)`` gives the (K, 5) boxes of an RGB uint8 image.
 
     Raises:
         DetectError / DarknetError: unknown detector, bad model files.

@@ -470,7 +470,9 @@ def train_detector(data: str | Path, output: str | Path, cfg: str | Path | None 
         anchors: ``auto`` (k-means, 1 - IoU, on the training boxes at ``img``) or ``cfg``.
         seed: makes the run deterministic (shuffling, augmentation, initialisation).
         resume: continue from the checkpoint of an earlier run with the same arguments.
-        progress: a callable wrapping an iterable (a progress bar); ``log``: a callable for lines.
+        progress: a callable wrapping an iterable (a progress bar).
+        max_images: train on the first this many images only (None: all).
+        log: a callable for lines (warnings, each epoch's mean loss).
         freeze: blocks at the start of the cfg left as initialised (weights and BN statistics);
             default 9 (tiny's backbone up to stride 16) when starting from COCO, else 0.
         label_classes: the label classes trained as apples (:func:`load_dataset`; None: every

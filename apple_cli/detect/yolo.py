@@ -252,6 +252,11 @@ def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def nms(boxes: torch.Tensor, scores: torch.Tensor, iou_threshold: float = 0.45) -> torch.Tensor:
     """Greedy non-maximum suppression.
 
+    Args:
+        boxes: (N, 4) x1 y1 x2 y2.
+        scores: (N,).
+        iou_threshold: a box overlapping a kept one by more than this is dropped.
+
     Returns:
         Indices of the kept boxes, best score first (ties keep the lower index).
     """
