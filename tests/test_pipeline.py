@@ -852,7 +852,7 @@ def test_every_function_the_readme_gives_a_ros_node_documents_each_argument():
     modules = [importlib.import_module(m) for m in dict.fromkeys(m for m, _ in named)]
     modules += [getattr(m, n) for m, n in ((importlib.import_module(m), n) for m, n in named)
                 if inspect.ismodule(getattr(m, n))]
-    calls = set(re.findall(r"`(?:[\w.]+\.)?(\w+)\(", section))
+    calls = set(re.findall(r"`(?:[\w.]+\.)?(\w+)[(`]", section))
     objects = {}
     for module in modules:
         for name in {n for _, n in named} | calls:
