@@ -44,7 +44,17 @@ class Intrinsics:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Intrinsics":
-        """Inverse of :meth:`as_dict`."""
+        """Inverse of :meth:`as_dict`.
+
+        Args:
+            d: a ``camera.json`` intrinsics entry (distortion optional: none).
+
+        Returns:
+            The :class:`Intrinsics`.
+
+        Raises:
+            KeyError / ValueError: a missing or non-numeric size or focal length.
+        """
         return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
                    float(d["cx"]), float(d["cy"]), str(d.get("distortion_model", "none")),
                    tuple(float(c) for c in d.get("distortion", (0.0,) * 5)))
@@ -68,12 +78,22 @@ class Intrinsics:
         return None
 
     def project(self, points: np.ndarray) -> np.ndarray:
-        """Pixel coordinates (N, 2) of camera-frame points (N, 3); z must be > 0.
+        """Where camera-frame points land in the image.
 
         Distortion follows librealsense: Brown Conrady and plumb_bob coefficients distort the
         pinhole coordinates, Modified Brown Conrady applies the tangential part after the
         radial one, and Inverse Brown Conrady coefficients undistort, so projecting solves them
-        by iteration."""
+        by iteration.
+
+        Args:
+            points: (N, 3) metres, z > 0.
+
+        Returns:
+            (N, 2) pixel coordinates u, v.
+
+        Raises:
+            CameraError: coefficients :meth:`distortion_problem` refuses.
+        """
         x = points[:, 0] / points[:, 2]
         y = points[:, 1] / points[:, 2]
         if self._distorts():
@@ -83,9 +103,19 @@ class Intrinsics:
         return np.stack([self.fx * x + self.cx, self.fy * y + self.cy], axis=1)
 
     def rays(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """Camera-frame directions with z = 1 through pixels (u, v), the inverse of
-        :meth:`project` (the pinhole model when no coefficient is set, as on a D435, whose
-        depth streams are rectified and whose colour coefficients are zero)."""
+        """Camera-frame directions through pixels, the inverse of :meth:`project` (the pinhole
+        model when no coefficient is set, as on a D435, whose depth streams are rectified and
+        whose colour coefficients are zero).
+
+        Args:
+            u, v: pixel coordinates, arrays of one shape.
+
+        Returns:
+            (..., 3) directions with z = 1.
+
+        Raises:
+            CameraError: coefficients :meth:`distortion_problem` refuses.
+        """
         x, y = (u - self.cx) / self.fx, (v - self.cy) / self.fy
         if self._distorts():
             kind = self._checked_kind()
@@ -150,7 +180,14 @@ class Extrinsic:
     translation: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def apply(self, points: np.ndarray) -> np.ndarray:
-        """Transform (N, 3) points."""
+        """Carry points from the ``from`` frame to the ``to`` frame.
+
+        Args:
+            points: (N, 3) metres.
+
+        Returns:
+            (N, 3) metres.
+        """
         return points @ np.asarray(self.rotation).T + np.asarray(self.translation)
 
     def inverse(self) -> "Extrinsic":
@@ -159,7 +196,14 @@ class Extrinsic:
         return Extrinsic(r.T, -r.T @ np.asarray(self.translation))
 
     def is_identity(self, tol: float = 1e-9) -> bool:
-        """True for (numerically) no motion."""
+        """Whether this is (numerically) no motion.
+
+        Args:
+            tol: the largest entry difference from the identity still taken as none.
+
+        Returns:
+            True for no motion.
+        """
         return bool(np.allclose(self.rotation, np.eye(3), atol=tol) and np.allclose(self.translation, 0, atol=tol))
 
     def quaternion_xyzw(self) -> list[float]:
@@ -172,12 +216,26 @@ class Extrinsic:
 
     @classmethod
     def from_dict(cls, d: dict) -> "Extrinsic":
-        """Inverse of :meth:`as_dict`."""
+        """Inverse of :meth:`as_dict`.
+
+        Args:
+            d: ``{"translation": [x, y, z], "rotation_xyzw": [x, y, z, w]}``.
+
+        Returns:
+            The :class:`Extrinsic`.
+        """
         return cls(quaternion_to_rotation(d["rotation_xyzw"]), np.asarray(d["translation"], dtype=float))
 
 
 def quaternion_to_rotation(q) -> np.ndarray:
-    """3x3 rotation of a quaternion (x, y, z, w); normalised first."""
+    """The rotation of a quaternion.
+
+    Args:
+        q: (x, y, z, w), normalised first (all zeros gives the identity).
+
+    Returns:
+        (3, 3) rotation matrix.
+    """
     x, y, z, w = np.asarray(q, dtype=float) / (np.linalg.norm(q) or 1.0)
     return np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -187,7 +245,14 @@ def quaternion_to_rotation(q) -> np.ndarray:
 
 
 def rotation_to_quaternion(r: np.ndarray) -> list[float]:
-    """Unit quaternion (x, y, z, w) with w >= 0 of a 3x3 rotation."""
+    """The quaternion of a rotation.
+
+    Args:
+        r: (3, 3) rotation matrix.
+
+    Returns:
+        ``[x, y, z, w]``, unit length, w >= 0.
+    """
     m = np.asarray(r, dtype=float)
     tr = np.trace(m)
     if tr > 0:
@@ -215,6 +280,12 @@ def rigid_transform_problem(transform) -> str | None:
     A mirror (a rotation block with determinant -1, e.g. a y-up/y-down mix-up in a calibration)
     is orthonormal too; it is refused, as it turns a right-handed pose into a left-handed one
     whose quaternion means nothing.
+
+    Args:
+        transform: anything numpy reads as an array.
+
+    Returns:
+        One line saying what is wrong (a transposed matrix and a mirror named as such), or None.
     """
     try:
         m = np.asarray(transform, dtype=float)
@@ -239,8 +310,15 @@ def rigid_transform_problem(transform) -> str | None:
 
 
 def transform_difference(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
-    """How far apart two rigid 4x4 transforms are: their translations (metres) and the angle of
-    the rotation from one to the other (degrees)."""
+    """How far apart two rigid transforms are.
+
+    Args:
+        a, b: (4, 4) rigid transforms.
+
+    Returns:
+        ``(distance between their translations in metres, angle of the rotation from one to
+        the other in degrees)``.
+    """
     a, b = np.asarray(a, float), np.asarray(b, float)
     cos = (np.trace(a[:3, :3].T @ b[:3, :3]) - 1.0) / 2.0
     return float(np.linalg.norm(a[:3, 3] - b[:3, 3])), float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
@@ -428,7 +506,15 @@ _REGISTRATIONS: dict = {}
 
 
 def registration_for(depth_intr: Intrinsics, color_intr: Intrinsics, depth_to_color: Extrinsic) -> DepthRegistration:
-    """The :class:`DepthRegistration` of a camera pair, built once and reused (a few pairs)."""
+    """The :class:`DepthRegistration` of a camera pair, built once and reused (a few pairs).
+
+    Args:
+        depth_intr, color_intr: the two cameras' intrinsics.
+        depth_to_color: the extrinsic from depth to colour.
+
+    Returns:
+        The registration, callable as ``registration(depth, roi)``.
+    """
     key = (depth_intr, color_intr, np.asarray(depth_to_color.rotation, float).tobytes(),
            np.asarray(depth_to_color.translation, float).tobytes())
     reg = _REGISTRATIONS.get(key)

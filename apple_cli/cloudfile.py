@@ -46,6 +46,12 @@ def cloud_summary(path: str | os.PathLike) -> dict:
     properties and, for a cloud ``detect`` cut, its ``source`` (recording, frame, apple,
     stamp_ns; else None).
 
+    Args:
+        path: the cloud file.
+
+    Returns:
+        A dict (what ``info --json`` prints for a cloud).
+
     Raises:
         PlyError: an unreadable cloud.
     """

@@ -38,15 +38,36 @@ class Plane:
         """How far above the plane the table still reaches: ``floor_m``, or
         ``TABLE_NOISE_SIGMAS`` of its measured noise where that is more (the depth noise grows
         as z^2: 2.6 mm at 0.8 m on the synth scenes, 9 mm at 1.5 m, where a fixed band let the
-        table into the apples' masks and clouds), but no more than ``TABLE_BAND_MAX_M``."""
+        table into the apples' masks and clouds), but no more than ``TABLE_BAND_MAX_M``.
+
+        Args:
+            floor_m: the least band (m).
+
+        Returns:
+            The band's height above the plane (m).
+        """
         return max(float(floor_m), min(TABLE_NOISE_SIGMAS * self.noise_m, TABLE_BAND_MAX_M))
 
     def height(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance of points above the plane (towards the camera), metres."""
+        """Signed distance of points above the plane.
+
+        Args:
+            points: (N, 3) metres, in the plane's frame.
+
+        Returns:
+            (N,) metres, positive towards the camera.
+        """
         return points @ self.normal + self.d
 
     def transformed(self, extrinsic) -> "Plane":
-        """The same plane in another camera's frame (``p' = R p + t``)."""
+        """The same plane in another camera's frame.
+
+        Args:
+            extrinsic: the :class:`~apple_cli.camera.Extrinsic` to that frame (``p' = R p + t``).
+
+        Returns:
+            The :class:`Plane` there (its noise and inlier share as they were).
+        """
         n = np.asarray(extrinsic.rotation) @ self.normal
         return Plane(n, float(self.d - n @ np.asarray(extrinsic.translation)), self.inlier_fraction, self.noise_m)
 
@@ -137,8 +158,15 @@ def height_map(depth: np.ndarray, intr: Intrinsics, plane: Plane) -> np.ndarray:
 
 
 def depth_edges(depth: np.ndarray) -> np.ndarray:
-    """Pixels whose 3x3 neighbourhood spans more than ``FLYING_RANGE_M`` of depth, or touches a
-    hole: where flying pixels live."""
+    """Where flying pixels live: pixels whose 3x3 neighbourhood spans more than
+    ``FLYING_RANGE_M`` of depth, or touches a hole.
+
+    Args:
+        depth: (H, W) metres, 0 = invalid.
+
+    Returns:
+        (H, W) bool.
+    """
     import cv2
 
     d = depth.astype(np.float32)
@@ -198,7 +226,16 @@ def depth_outliers(depth: np.ndarray, mask: np.ndarray, radius: int = 2) -> np.n
     """Statistical outliers of an organised cloud: masked pixels whose depth is further than
     ``OUTLIER_SIGMAS`` robust standard deviations (and ``OUTLIER_MIN_M``) from the median of
     the masked pixels in their (2 radius + 1)^2 window. On the image grid this costs a few
-    array passes per apple, where a k-d tree outlier filter costs milliseconds."""
+    array passes per apple, where a k-d tree outlier filter costs milliseconds.
+
+    Args:
+        depth: (H, W) metres, 0 = invalid.
+        mask: (H, W) bool, the apple's pixels.
+        radius: the window's half width (pixels).
+
+    Returns:
+        (H, W) bool, True at the outliers (none where fewer than 10 masked pixels have depth).
+    """
     if not mask.any():
         return np.zeros_like(mask)
     d = np.where(mask, depth, np.nan).astype(np.float32)

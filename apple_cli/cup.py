@@ -85,6 +85,9 @@ def size_column(name: str) -> tuple[str, str, float] | None:
     """Which size a CSV column holds, by its name: ``weight``, ``weight_g``, ``Weight (kg)``,
     ``diameter [in]``, ``mass lb``...
 
+    Args:
+        name: the column's header.
+
     Returns:
         ``(key, unit, factor)``: the key of :data:`_PLAUSIBLE` (``weight_g``...), the unit the
         name gives (the key's own when it gives none) and the factor to the key's unit; None
@@ -300,6 +303,9 @@ def density_problem(density_g_cm3: float) -> str | None:
     in another unit (800 is an apple in kg/m^3), and would make every estimated weight a
     thousand times too large or too small.
 
+    Args:
+        density_g_cm3: the density given.
+
     Returns:
         A message for the user that names the unit the value looks like, or None.
     """
@@ -388,7 +394,15 @@ class Contact:
     cap_area_mm2: float
 
     def hold_force_n(self, vacuum_mpa: float) -> float:
-        """P x sectional area: the paper measured force following the sectional area."""
+        """The force this seal holds at a vacuum: P x sectional area (the paper measured force
+        following the sectional area).
+
+        Args:
+            vacuum_mpa: the vacuum (MPa).
+
+        Returns:
+            The force (N); 0 where the cup does not seal.
+        """
         return vacuum_mpa * self.sectional_area_mm2 if self.seal != "none" else 0.0
 
 
@@ -623,7 +637,14 @@ def _range(a: np.ndarray) -> dict:
 
 
 def design_report(design: CupDesign) -> str:
-    """``cup_design.md``: a readable report with a Table 2-like cup table."""
+    """A readable report with a Table 2-like cup table.
+
+    Args:
+        design: what :func:`design_cup` gives.
+
+    Returns:
+        The text of ``cup_design.md`` (Markdown).
+    """
     d = design
     rec = d.recommended
     lines = ["# Suction cup design", "",
@@ -662,7 +683,12 @@ def _fmt(x: float) -> str:
 
 
 def plot_contact_areas(design: CupDesign, path: str | Path) -> None:
-    """The paper's Fig. 4: sectional and cap areas against ball diameter (30-100 mm) per R_vs."""
+    """The paper's Fig. 4: sectional and cap areas against ball diameter (30-100 mm) per R_vs.
+
+    Args:
+        design: what :func:`design_cup` gives (its port, rim and curvatures).
+        path: the PNG to write (atomically).
+    """
     import matplotlib
 
     matplotlib.use("Agg")

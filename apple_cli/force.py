@@ -75,6 +75,12 @@ def force_unit_key(unit: str) -> str:
     """The key of ``FORCE_TO_N`` for a force unit (any case; ``kg``, ``g`` and ``lb`` are taken
     as kilograms-, grams- and pounds-force).
 
+    Args:
+        unit: the unit as written (``kN``, ``lbf``...).
+
+    Returns:
+        The key (``n``, ``kn``, ``kgf``...).
+
     Raises:
         ForceError: a unit this does not know.
     """
@@ -113,6 +119,9 @@ def ambient_problem(ambient_kpa: float) -> str | None:
     A rig's ambient pressure lies within :data:`AMBIENT_KPA_RANGE`; a value outside it is in
     another unit (1013.25 is the atmosphere in hPa, 14.7 in psi), and would shift every
     vacuum by the difference.
+
+    Args:
+        ambient_kpa: the value given.
 
     Returns:
         A message for the user that names the unit the value looks like, or None.
@@ -158,6 +167,9 @@ def to_vacuum_mpa(values, unit: str, absolute: bool = False, ambient_kpa: float 
         ambient_kpa: ambient pressure for ``absolute``.
         source: where the readings come from, for messages.
         notes: where to say how the readings were taken (None: not said).
+
+    Returns:
+        The vacuum (MPa), an array shaped as ``values``.
 
     Raises:
         ForceError: an unknown unit, an ambient pressure that is not a positive finite number
@@ -561,7 +573,14 @@ RECORDING_ONLY = ("pressure_topic", "force_topic", "force_axis")
 
 
 def is_force_table(path: str | Path) -> bool:
-    """Whether ``path`` is read as a pull-test table (suffix ``.csv``/``.txt``), not a recording."""
+    """Whether a file is read as a pull-test table, not a recording.
+
+    Args:
+        path: the input.
+
+    Returns:
+        True for the suffixes ``.csv`` and ``.txt`` (any case).
+    """
     return Path(path).suffix.lower() in (".csv", ".txt")
 
 
@@ -569,6 +588,10 @@ def misplaced_force_settings(path: str | Path, **kwargs) -> list[str]:
     """The settings given (not None or empty) that only the other kind of input has: a table's
     ``group_by`` for a recording, a recording's ``force_axis`` for a table. Read as they were,
     they were dropped without a word.
+
+    Args:
+        path: the input.
+        **kwargs: the settings, as :func:`read_force_data` takes them.
 
     Returns:
         Their names, in the order of :data:`TABLE_ONLY` or :data:`RECORDING_ONLY`.
@@ -578,8 +601,15 @@ def misplaced_force_settings(path: str | Path, **kwargs) -> list[str]:
 
 
 def misplaced_problem(path: str | Path, names) -> str:
-    """The message for :func:`misplaced_force_settings`' settings, ``names`` as the caller
-    calls them (keyword arguments, or the CLI's flags)."""
+    """The message for :func:`misplaced_force_settings`' settings.
+
+    Args:
+        path: the input.
+        names: the settings as the caller calls them (keyword arguments, or the CLI's flags).
+
+    Returns:
+        One line: which kind of input they are for, and which kind ``path`` is.
+    """
     kind, other = ("a table", "a recording") if is_force_table(path) else ("a recording", "a CSV table")
     return f"{', '.join(names)}: for {other}, and {path} is {kind}"
 
@@ -644,7 +674,12 @@ class LineFit:
         return -self.intercept / self.slope if self.slope else math.nan
 
     def ci95(self) -> dict:
-        """95 % intervals (t distribution) of slope and intercept; the threshold's by the delta method."""
+        """95 % intervals (t distribution) of slope and intercept; the threshold's by the delta method.
+
+        Returns:
+            ``{"slope_n_per_mpa", "intercept_n", "threshold_mpa"}``, each ``[low, high]`` (NaN
+            with fewer than three samples in the linear part).
+        """
         from scipy import stats
 
         dof = self.n - 2
@@ -659,11 +694,25 @@ class LineFit:
                 "threshold_mpa": [p0 - t * se_p0, p0 + t * se_p0]}
 
     def predict(self, p) -> np.ndarray:
-        """The fitted force (N) at vacuum ``p`` (MPa): ``max(0, a p + b)``."""
+        """The fitted force, ``max(0, a p + b)``.
+
+        Args:
+            p: vacuum (MPa), a number or an array.
+
+        Returns:
+            The force (N), shaped as ``p``.
+        """
         return np.maximum(0.0, self.slope * np.asarray(p, float) + self.intercept)
 
     def pressure_for(self, force_n: float) -> float:
-        """Vacuum (MPa) at which the fitted force reaches ``force_n``."""
+        """Where the fitted force reaches a force.
+
+        Args:
+            force_n: the force (N).
+
+        Returns:
+            The vacuum (MPa); NaN where the line never rises to it (a slope of 0 or less).
+        """
         return (force_n - self.intercept) / self.slope if self.slope > 0 else math.nan
 
     def as_dict(self) -> dict:
@@ -831,6 +880,9 @@ def seal_size_notes(fits: list[LineFit]) -> list[str]:
     :data:`SEAL_DIAMETER_MM` (a force in kN read as N gives a seal 32 times too narrow, a
     pressure in kPa read as Pa one 32 times too wide).
 
+    Args:
+        fits: the groups' fits.
+
     Returns:
         The notes, in the order of ``fits``.
     """
@@ -847,8 +899,14 @@ def seal_size_notes(fits: list[LineFit]) -> list[str]:
 
 
 def fit_notes(fits: list[LineFit], absolute: bool = False, pull_axis: str | None = None) -> list[str]:
-    """What the fits say of their readings: :func:`falling_force_notes` (the same arguments),
-    then :func:`seal_size_notes`."""
+    """What the fits say of their readings.
+
+    Args:
+        fits, absolute, pull_axis: as :func:`falling_force_notes`.
+
+    Returns:
+        The notes of :func:`falling_force_notes`, then those of :func:`seal_size_notes`.
+    """
     return falling_force_notes(fits, absolute, pull_axis) + seal_size_notes(fits)
 
 
@@ -926,6 +984,12 @@ def hold_summary(hold: dict) -> str:
     is extrapolated (``holding 319.9 g (3.137 N): object=apple 0.0817 MPa (extrapolated:
     measured 0.1 to 0.5 MPa), ...``; a ``hold`` written before ``measured_mpa`` has no marks).
 
+    Args:
+        hold: the ``hold`` entry of a ``force_fit.json`` document.
+
+    Returns:
+        The line.
+
     Raises:
         KeyError, TypeError, ValueError: a ``hold`` without the fields :func:`fit_force` writes.
     """
@@ -944,7 +1008,14 @@ def hold_summary(hold: dict) -> str:
 
 
 def force_report(doc: dict) -> str:
-    """``force_fit.md``."""
+    """A readable report of a fit.
+
+    Args:
+        doc: the ``force_fit.json`` document (:func:`fit_force`).
+
+    Returns:
+        The text of ``force_fit.md`` (Markdown).
+    """
     lines = ["# Suction force fit", "", f"Data: {doc['source']} ({doc['model']}, vacuum in MPa, force in N).", ""]
     lines += [f"- {n}" for n in doc["notes"]]
     lines += ["", "| group | slope (N/MPa) | 95% CI | intercept (N) | 95% CI | R^2 | threshold (MPa) | residual SD (N) | n |",

@@ -85,13 +85,23 @@ class MovingCamera:
     chain: tuple
 
     def span_ns(self) -> tuple[int, int]:
-        """From when to when every moving transform of the chain was recorded."""
+        """From when to when every moving transform of the chain was recorded.
+
+        Returns:
+            ``(first, last)`` stamps (ns) of the span they all cover.
+        """
         moving = [samples[0] for _, _, samples in self.chain if not isinstance(samples, np.ndarray)]
         return int(max(s[0] for s in moving)), int(min(s[-1] for s in moving))
 
     def matrix_at(self, stamp_ns: int) -> np.ndarray:
         """The 4x4 camera-to-base transform at ``stamp_ns``, each moving transform interpolated
         between the samples around it (linear translation, spherical rotation), as tf2 does.
+
+        Args:
+            stamp_ns: the time (ns), e.g. a frame's colour stamp.
+
+        Returns:
+            (4, 4) camera optical frame to base.
 
         Raises:
             HandEyeError: a moving transform recorded only before or only after ``stamp_ns``.
@@ -277,8 +287,15 @@ def _parse(data, base_frame: str | None = None) -> HandEye:
 
 
 def is_tf_echo(text: str) -> bool:
-    """Whether ``text`` is what ``tf2_echo`` or ``tf_echo`` prints (a translation and a quaternion
-    after ``At time``, or its ``Failure at`` ... ``Exception thrown`` where lookups failed)."""
+    """Whether a text is what ``tf2_echo`` or ``tf_echo`` prints.
+
+    Args:
+        text: the file's text.
+
+    Returns:
+        True for a translation and a quaternion after ``At time``, or its ``Failure at`` ...
+        ``Exception thrown`` where lookups failed.
+    """
     looked_up = "At time" in text and bool(TF_ECHO_TRANSLATION.search(text) and TF_ECHO_QUATERNION.search(text))
     return looked_up or ("Failure at" in text and "Exception thrown" in text)
 
@@ -331,6 +348,12 @@ def camera_frame_problem(name: str) -> str | None:
     The test goes by realsense-ros's names: a body frame (``camera_link``, ``camera_color_frame``:
     x forward, z up) is no optical frame, and the depth and infrared cameras' optical frames lie
     15 mm or more from the colour camera's.
+
+    Args:
+        name: the tf frame.
+
+    Returns:
+        What it is (``"a body frame"``, ``"the depth or infrared camera's"``), or None.
     """
     lower = name.lower()
     if "optical" not in lower:
@@ -493,7 +516,15 @@ def _checked(p: Path, calibration: HandEye) -> HandEye:
 
 
 def name_base_frame(calibration: HandEye, base_frame: str, path: str | Path) -> HandEye:
-    """``calibration`` with its base frame named ``base_frame``, for a file that names none.
+    """A calibration with its base frame named, for a file that names none.
+
+    Args:
+        calibration: what the file gave.
+        base_frame: the name (``--base-frame``).
+        path: the file, for messages.
+
+    Returns:
+        The :class:`HandEye`, its ``base_frame`` set.
 
     Raises:
         HandEyeError: the file (``path``) names another base frame.
@@ -508,6 +539,9 @@ def name_base_frame(calibration: HandEye, base_frame: str, path: str | Path) -> 
 def hand_eye_summary(path: str | Path) -> dict:
     """What ``info`` says of a calibration file, to check it before a robot uses it: the form
     and frame names, where the camera sits in the base frame and where it looks.
+
+    Args:
+        path: the calibration file (any form :func:`read_hand_eye` reads).
 
     Returns:
         ``path``, ``form``, ``base_frame``, ``camera_frame`` (None when unnamed),
@@ -536,6 +570,9 @@ def hand_eye_summary(path: str | Path) -> dict:
 def recorded_camera_pose(path: str | Path) -> dict | None:
     """What ``info`` says of where a recording's tf puts its camera, which ``--camera-to-base``
     takes from it.
+
+    Args:
+        path: the recording.
 
     Returns:
         None for a recording without ``/tf_static``; else ``base_frame``, ``camera_frame`` and

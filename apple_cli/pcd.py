@@ -28,6 +28,13 @@ class PcdError(PlyError):
 def lzf_decompress(data: bytes, size: int) -> bytes:
     """Decompress LZF (liblzf's format, which PCL's ``binary_compressed`` uses).
 
+    Args:
+        data: the compressed bytes.
+        size: the size the header gives the decompressed data.
+
+    Returns:
+        The ``size`` bytes.
+
     Raises:
         PcdError: a back reference before the start, or output of another size.
     """

@@ -27,15 +27,21 @@ class PipelineError(AppleSuctionError):
 
 
 def cloud_inputs(inputs) -> list[Path]:
-    """PLY and PCD files named directly or found in folders (a detect output's ``clouds/``),
-    sorted.
+    """PLY and PCD files named directly or found in folders (a detect output's ``clouds/``).
 
     A detect output that made no cloud (its ``detections.csv`` lists none: no apple was found,
     or none had the depth for one) adds nothing: an empty result, not an error, so a batch
     chain goes on.
 
+    Args:
+        inputs: paths given (files or folders).
+
+    Returns:
+        The cloud files in the order given, a folder's sorted by name, each file once.
+
     Raises:
-        PipelineError: a path is missing, or a folder that is not a detect output holds no PLY.
+        PipelineError: a path is missing, a folder that is not a detect output holds no PLY, or
+            two clouds would write outputs of one name.
     """
     files: list[Path] = []
     for item in inputs:
@@ -74,6 +80,12 @@ def frame_neighbours(files: list[Path]) -> dict[Path, list[Path]]:
 
     Clouds without a source (PCD files, other tools' PLYs) or whose header cannot be read get
     none; an unreadable file fails in its own job.
+
+    Args:
+        files: the clouds of a run.
+
+    Returns:
+        Each file's neighbours, in the order of ``files``.
     """
     frames: dict[tuple, list[Path]] = {}
     key_of: dict[Path, tuple] = {}
@@ -102,7 +114,14 @@ def _obstacles(paths: list[Path]) -> tuple[np.ndarray, list[str]]:
 
 
 def cloud_stem(path: Path) -> str:
-    """The name a cloud's outputs take: ``X`` for ``X.ply`` or ``X.pcd``."""
+    """The name a cloud's outputs take.
+
+    Args:
+        path: the cloud file.
+
+    Returns:
+        ``X`` for ``X.ply`` or ``X.pcd``.
+    """
     return path.name[:-4] if path.suffix.lower() in CLOUD_SUFFIXES else path.name
 
 
@@ -282,6 +301,10 @@ def camera_pose_of_cloud(path: str | Path, moving_camera) -> np.ndarray:
     """Where a moving camera (:class:`~apple_cli.handeye.MovingCamera`) was when it saw the
     cloud ``path``: its pose at the stamp of the colour image the cloud was cut from.
 
+    Args:
+        path: a cloud ``detect`` cut (its PLY header names the recording and stamp).
+        moving_camera: the camera's tf over the recording.
+
     Returns:
         The 4x4 camera-to-base transform.
 
@@ -377,6 +400,14 @@ def read_regions_cloud(path: str | Path, error: type[Exception] = PipelineError)
     """An ``X.regions.ply`` as ``regions`` writes it: points, colours, and the ``radius`` and
     ``label`` properties.
 
+    Args:
+        path: the ``X.regions.ply``.
+        error: the exception class for a PLY that is not one (``report`` and ``export-mcap``
+            raise their own).
+
+    Returns:
+        The :class:`~apple_cli.ply.PointCloud`, ``radius`` and ``label`` in its ``extra``.
+
     Raises:
         PlyError: not a readable PLY.
         error: a PLY without those colours or properties.
@@ -422,13 +453,27 @@ def cloud_centre(points: np.ndarray) -> list[float] | None:
 
 
 def is_finite_number(x) -> bool:
-    """Whether a JSON value is a finite number (not a boolean, which Python counts as one)."""
+    """Whether a JSON value is a finite number (not a boolean, which Python counts as one).
+
+    Args:
+        x: the value.
+
+    Returns:
+        True for an int or float that is finite.
+    """
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
 def regions_row(doc: dict) -> dict:
-    """The ``regions.csv`` row of a ``pick.json`` document, and under ``warnings`` (not a
-    column) what ``regions`` warned of for the cloud."""
+    """The ``regions.csv`` row of a ``pick.json`` document.
+
+    Args:
+        doc: the document.
+
+    Returns:
+        The row's values by column, and under ``warnings`` (not a column) what ``regions``
+        warned of for the cloud.
+    """
     def pose(side: dict | None, prefix: str) -> dict:
         side = side or {}
         values = [*(side.get("position") or [None] * 3), *(side.get("approach") or [None] * 3),
@@ -450,9 +495,14 @@ def regions_row(doc: dict) -> dict:
 
 
 def write_regions_table(path: Path, rows: list[dict], columns: list[str] = REGIONS_COLUMNS) -> None:
-    """``regions.csv``: one row per cloud, its ``REGIONS_COLUMNS`` (the row's ``warnings`` are not
-    one), floats to 6 decimals; or, with ``columns`` ``APPLES_COLUMNS``, ``apples.csv``
-    (:func:`~apple_cli.tracks.apple_picks`)."""
+    """Write ``regions.csv`` or ``apples.csv`` (atomically), floats to 6 decimals.
+
+    Args:
+        path: the table to write.
+        rows: one per cloud (:func:`regions_row`; its ``warnings`` are not a column) or, for
+            ``apples.csv``, per apple (:func:`~apple_cli.tracks.apple_picks`).
+        columns: ``REGIONS_COLUMNS`` or ``APPLES_COLUMNS``.
+    """
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
     w.writeheader()

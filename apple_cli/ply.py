@@ -59,16 +59,32 @@ class PointCloud:
 
 
 def cloud_source(recording: str, frame: int, apple: int, stamp_ns: int) -> dict:
-    """The ``source`` of the cloud of ``apple`` in ``frame`` of ``recording``, whose colour image
-    was stamped ``stamp_ns`` (see :class:`PointCloud`)."""
+    """Where a cloud comes from, as its PLY header records it (see :class:`PointCloud`).
+
+    Args:
+        recording: the recording's path.
+        frame: the frame's index in it (from 0).
+        apple: the apple's index in the frame (from 0).
+        stamp_ns: the stamp of the frame's colour image (ns).
+
+    Returns:
+        ``{"recording", "frame", "apple", "stamp_ns"}``.
+    """
     return {"recording": recording, "frame": int(frame), "apple": int(apple), "stamp_ns": int(stamp_ns)}
 
 
 def source_problem(source) -> str | None:
-    """What is wrong with a cloud's ``source`` (see :class:`PointCloud`), or None when it is
-    None or a dict of exactly a ``recording`` string, non-negative integer ``frame`` and
-    ``apple`` and an integer ``stamp_ns`` (as the recording stamped the frame), each integer
-    within 64 bits (a ROS stamp's range; a larger one cannot be timed)."""
+    """What is wrong with a cloud's ``source`` (see :class:`PointCloud`).
+
+    Args:
+        source: None, or what :func:`cloud_source` gives: a dict of exactly a ``recording``
+            string, non-negative integer ``frame`` and ``apple`` and an integer ``stamp_ns`` (as
+            the recording stamped the frame), each integer within 64 bits (a ROS stamp's range;
+            a larger one cannot be timed).
+
+    Returns:
+        One line, or None when nothing is wrong.
+    """
     if source is None:
         return None
     if not isinstance(source, dict) or set(source) != set(SOURCE_FIELDS):
@@ -147,7 +163,13 @@ HEADER_LIMIT = 65536  # bytes read for a header alone: detect's headers take a f
 
 def read_ply_source(path: str | os.PathLike) -> dict | None:
     """The ``source`` a PLY's header records (see :func:`cloud_source`), reading the header
-    alone; None for a cloud without one.
+    alone.
+
+    Args:
+        path: the PLY file.
+
+    Returns:
+        The ``source`` dict; None for a cloud without one.
 
     Raises:
         PlyError: not a PLY file, a header longer than ``HEADER_LIMIT`` bytes, or a malformed
@@ -167,6 +189,9 @@ def read_cloud_bytes(path: Path, kind: str, error: type[PlyError]) -> bytes:
         path: the file.
         kind: its format, for messages (``"PLY"``, ``"PCD"``).
         error: the reader's exception class.
+
+    Returns:
+        The whole file.
 
     Raises:
         error: ``path`` is a folder, a device or a pipe (reading one could block forever), or

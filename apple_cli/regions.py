@@ -97,6 +97,11 @@ def radius_pairs(points: np.ndarray, radius: float, query: np.ndarray | None = N
     """All (query, point) pairs closer than ``radius``, from Open3D's multi-threaded
     fixed-radius search.
 
+    Args:
+        points: (N, 3) the points searched.
+        radius: the search radius (same unit).
+        query: (Q, 3) the points searched around (None: ``points`` themselves).
+
     Returns:
         ``(indices, splits, squared_distances)``: the neighbours of query ``i`` are
         ``indices[splits[i]:splits[i + 1]]``; indices and splits are int32 (what scipy's
@@ -330,6 +335,12 @@ def checked_corridor(corridor: ToolCorridor | None) -> ToolCorridor | None:
     """``corridor`` with its obstacles as an (M, 3) float array, or None when there is none
     or its length is 0 (nothing to check).
 
+    Args:
+        corridor: what the caller gave (obstacles in any array-like form), or None.
+
+    Returns:
+        The checked :class:`ToolCorridor`, or None.
+
     Raises:
         RegionsError: obstacles that are not an (M, 3) array of real numbers, a tool diameter
             that is not a positive finite number, or a length that is negative or not finite.
@@ -369,9 +380,16 @@ class CorridorCheck:
         self._tree = cKDTree(obstacles) if len(obstacles) else None
 
     def blocked(self, seats: np.ndarray, outward: np.ndarray, spare_m: float = 0.0) -> np.ndarray:
-        """(C,) True where the path from ``seats`` (C, 3) along ``outward`` (C, 3, unit vectors
-        from the apple back towards the tool), ``spare_m`` wider than the tool all round,
-        holds an obstacle point."""
+        """Which seats' tool paths hold an obstacle point.
+
+        Args:
+            seats: (C, 3) metres.
+            outward: (C, 3) unit vectors from the apple back towards the tool.
+            spare_m: how much wider than the tool the path is taken, all round (m).
+
+        Returns:
+            (C,) bool, True where the path is blocked.
+        """
         if self._tree is None or not len(seats):
             return np.zeros(len(seats), dtype=bool)
         radius = self.radius_m + spare_m
@@ -432,7 +450,15 @@ class Regions:
 
 
 def anchor_subset(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Indices of one point per ``spacing``-sized voxel (the first in input order)."""
+    """One point per voxel: the anchors the surface fits are made at.
+
+    Args:
+        points: (N, 3), finite.
+        spacing: the voxel's edge (same unit).
+
+    Returns:
+        Sorted indices into ``points``, the first point of each voxel in input order.
+    """
     keys = np.floor((points - points.min(axis=0)) / spacing).astype(np.int64)
     span = keys.max(axis=0) + 1
     flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
@@ -623,8 +649,14 @@ def height_field_curvature(c: np.ndarray):
 
 
 def tangent_frame(n: np.ndarray):
-    """Unit tangents ``(t1, t2)`` of unit normals ``n`` (..., 3): ``t1 = n x (0, 1, 0)``
-    normalised, ``t2 = n x t1``; NaN for a normal along y (its fit then fails)."""
+    """Unit tangents of unit normals: ``t1 = n x (0, 1, 0)`` normalised, ``t2 = n x t1``.
+
+    Args:
+        n: (..., 3) unit normals.
+
+    Returns:
+        ``(t1, t2)``, each shaped as ``n``; NaN for a normal along y (its fit then fails).
+    """
     t1 = np.stack([-n[..., 2], np.zeros(n.shape[:-1]), n[..., 0]], axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
         t1 = t1 / np.linalg.norm(t1, axis=-1, keepdims=True)
@@ -794,6 +826,11 @@ def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float | N
     misfit to a sphere leaves about 0.05 mm over a 15 mm patch). None takes it from the
     cloud's noise gauge (:func:`margins_for_noise`).
 
+    Args:
+        points: (N, 3) metres.
+        radius: the neighbourhood's radius, D_s/2 (m).
+        noise_floor: the floor, in residual SDs over ``radius^2``; None: from the noise gauge.
+
     Returns:
         ``(curvature (N,) 1/m, standard error (N,) 1/m, normal (N, 3), noise m)``, NaN where no
         anchor fit lies close enough; ``noise`` is the median residual standard deviation of
@@ -829,8 +866,15 @@ def smoothed_curvature(points: np.ndarray, radius: float, noise_floor: float | N
 
 
 def margins_for_noise(noise_m: float | None) -> tuple[float, float]:
-    """The default ``(confidence, noise_floor)`` for a cloud whose noise gauge reads ``noise_m``:
-    interpolated in ``GAUGE_MARGINS``; ``(CONFIDENCE, NOISE_FLOOR)`` when nothing was fitted."""
+    """The default margins for a cloud, interpolated in ``GAUGE_MARGINS`` (constant beyond its
+    ends).
+
+    Args:
+        noise_m: the cloud's noise gauge (m); None or NaN when nothing was fitted.
+
+    Returns:
+        ``(confidence, noise_floor)``; ``(CONFIDENCE, NOISE_FLOOR)`` when nothing was fitted.
+    """
     if noise_m is None or not np.isfinite(noise_m):
         return CONFIDENCE, NOISE_FLOOR
     gauge, confidence, floor = (np.array(column) for column in zip(*GAUGE_MARGINS))
@@ -838,10 +882,18 @@ def margins_for_noise(noise_m: float | None) -> tuple[float, float]:
 
 
 def margin_request(method: str, confidence: float | None, noise_floor: float | None) -> dict:
-    """What outputs record of the margins asked for: ``{"margins", "confidence",
-    "noise_floor"}``, with ``margins`` ``"auto"`` (neither given: both follow the noise gauge, the
-    other two None), ``"fixed"`` (the one not given at ``CONFIDENCE`` or ``NOISE_FLOOR``), or
-    None with the other two for ``paper`` (its rule R_sf >= R_vs has no margin)."""
+    """What outputs record of the margins asked for.
+
+    Args:
+        method: ``robust`` or ``paper``.
+        confidence, noise_floor: as given (None: not given).
+
+    Returns:
+        ``{"margins", "confidence", "noise_floor"}``, with ``margins`` ``"auto"`` (neither
+        given: both follow the noise gauge, the other two None), ``"fixed"`` (the one not given
+        at ``CONFIDENCE`` or ``NOISE_FLOOR``), or None with the other two for ``paper`` (its
+        rule R_sf >= R_vs has no margin).
+    """
     if method != "robust":
         return {"margins": None, "confidence": None, "noise_floor": None}
     if confidence is None and noise_floor is None:
@@ -861,6 +913,9 @@ def label_from_curvature(curvature: np.ndarray, cup_curvature_mm: float, standar
         standard_error: (N,) standard error of ``curvature`` (optional).
         confidence: how many standard errors the curvature must clear both limits by (0: the
             plain rule, as for noise-free truth).
+
+    Returns:
+        (N,) bool, True where suitable.
     """
     k = np.asarray(curvature, dtype=float)
     margin = 0.0 if standard_error is None else confidence * np.asarray(standard_error, dtype=float)
@@ -881,8 +936,15 @@ MAX_APPLE_SPAN_M = 0.2  # the largest apples are about 110 mm across: a wider cl
 
 
 def cloud_span_m(points: np.ndarray) -> float:
-    """The cloud's largest extent along the camera's x, y or z axis (m), from the 2nd to the
-    98th percentile so that a few stray points do not count; NaN for an empty cloud."""
+    """The cloud's largest extent along the camera's x, y or z axis, from the 2nd to the 98th
+    percentile so that a few stray points do not count.
+
+    Args:
+        points: (N, 3) metres, finite.
+
+    Returns:
+        The extent (m); NaN for an empty cloud.
+    """
     if not len(points):
         return float("nan")
     lo, hi = np.percentile(points, [2, 98], axis=0)
@@ -890,9 +952,16 @@ def cloud_span_m(points: np.ndarray) -> float:
 
 
 def not_one_apple(points: np.ndarray) -> str | None:
-    """Why ``points`` (metres, finite) cannot be one apple's cloud, or None: a cloud wider
-    than ``MAX_APPLE_SPAN_M`` (a whole scene exported from the RealSense Viewer, say) is
-    labelled like any surface, and its pick goes wherever the best seat is, on a table too."""
+    """Why a cloud cannot be one apple's: a cloud wider than ``MAX_APPLE_SPAN_M`` (a whole
+    scene exported from the RealSense Viewer, say) is labelled like any surface, and its pick
+    goes wherever the best seat is, on a table too.
+
+    Args:
+        points: (N, 3) metres, finite.
+
+    Returns:
+        One line for a warning, or None.
+    """
     span = cloud_span_m(points)
     if not span > MAX_APPLE_SPAN_M:
         return None
@@ -914,7 +983,14 @@ def not_one_view(points: np.ndarray) -> str | None:
     """Why ``points`` (metres, finite, in front of the camera) cannot be one view from the
     origin, or None: a model fused from several views or a mesh (an apple all round) holds
     surfaces hidden from the camera, which the labels read as the camera sees them, facing it:
-    the far side of a convex apple reads concave, so unsuitable."""
+    the far side of a convex apple reads concave, so unsuitable.
+
+    Args:
+        points: (N, 3) metres, finite, in front of the camera.
+
+    Returns:
+        One line for a warning, or None.
+    """
     # column by column: numpy's reductions along a row of two are slow
     near = np.maximum(np.abs(points[:, 0]), np.abs(points[:, 1])) < 10.0 * points[:, 2]  # in front, < 84 deg off
     if near.sum() < 2:
@@ -1093,6 +1169,13 @@ def pick_margin(cup_diameter_mm: float, pick_margin_mm: float | None = None) -> 
     else a third of the rim diameter (10 mm for the 30 mm cup: a few mm of positioning error
     still leave the rim on suitable surface).
 
+    Args:
+        cup_diameter_mm: the rim diameter D_s.
+        pick_margin_mm: the margin asked for (None: the default).
+
+    Returns:
+        The margin (mm).
+
     Raises:
         RegionsError: a given margin that is negative or not finite.
     """
@@ -1116,6 +1199,11 @@ def choose_pick(points, label, normal, radius, margin_m: float, refit=None, pref
     down to the first half at or under 2 mm: 10, 5, 2.5, 1.25 mm for a margin of 10 mm).
 
     Args:
+        points: (N, 3) metres, camera frame.
+        label: (N,) bool, the suitable points.
+        normal: (N, 3) outward unit normals.
+        radius: (N,) the fitted radii (m), recorded with the pick.
+        margin_m: the clearance asked for (m).
         refit: optional ``f(point) -> (position, normal)`` of one point, for a precise position and
             normal at the chosen point (the labels may come from smoothed fits).
         preferred: optional (N,) mask of points to choose from first (e.g. surely convex
@@ -1138,6 +1226,12 @@ def choose_picks(points, label, normal, radius, margin_m: float, refit=None, pre
 
     With a ``corridor``, seats whose tool path is blocked (:class:`CorridorCheck`) come after
     every seat with a clear one, whatever their clearance or pool.
+
+    Args:
+        points, label, normal, radius, margin_m, refit, preferred: as :func:`choose_pick`.
+        count: how many picks at most.
+        spacing_m: how far apart the picks lie at least (m).
+        corridor: what the tool must not run into (None: nothing is checked).
 
     Returns:
         The picks, best first: one ``ok`` pick or more, or a single pick with the failing status.
