@@ -23,7 +23,15 @@ IMAGE_TYPES = frozenset({"sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedIma
 
 
 def recording_format(path: Path, topics) -> str:
-    """``realsense-bag``, ``ros1-bag``, ``rosbag2`` or ``mcap``."""
+    """Which kind of recording a file is.
+
+    Args:
+        path: the recording.
+        topics: its topic names (a ``.bag`` of librealsense's layout is told by them).
+
+    Returns:
+        ``realsense-bag``, ``ros1-bag``, ``rosbag2`` or ``mcap``.
+    """
     if path.is_dir() or path.suffix == ".db3":
         return "rosbag2"
     if path.suffix == ".mcap":
@@ -60,7 +68,14 @@ def list_topics(path: str | Path) -> TopicListing:
 
 
 def has_camera_images(listing: TopicListing) -> bool:
-    """Whether any topic of ``listing`` carries images (raw or compressed)."""
+    """Whether a recording holds camera images.
+
+    Args:
+        listing: its :func:`list_topics`.
+
+    Returns:
+        True where any topic carries images (raw or compressed).
+    """
     return any(t in IMAGE_TYPES for t in listing.types.values())
 
 

@@ -126,9 +126,15 @@ def open_any_reader(path: Path):
 
 
 def duration_s(reader) -> float:
-    """From a recording's first message to its last, in seconds: 0 for one without messages,
-    where a rosbags reader's start and end times are still its sentinels (its ``duration``
-    then reads -9.2e9 s)."""
+    """From a recording's first message to its last.
+
+    Args:
+        reader: an open rosbags reader.
+
+    Returns:
+        Seconds; 0 for a recording without messages, where a rosbags reader's start and end
+        times are still its sentinels (its ``duration`` then reads -9.2e9 s).
+    """
     return max(reader.end_time - reader.start_time, 0) / 1e9
 
 
@@ -155,6 +161,12 @@ def damage_message(exc: BaseException) -> str:
 
     A length field that a damaged file sets to garbage makes a reader allocate more than an
     index can hold (OverflowError) or than the machine has (MemoryError); neither says so.
+
+    Args:
+        exc: what the reader raised.
+
+    Returns:
+        The line (no file name: the caller puts it in front).
     """
     if isinstance(exc, OverflowError):
         return "damaged file (a record declares an impossible length)"
@@ -168,7 +180,13 @@ def damage_message(exc: BaseException) -> str:
 
 
 def intrinsics_from_camera_info(msg) -> Intrinsics:
-    """:class:`Intrinsics` of a sensor_msgs CameraInfo (ROS1 or ROS2 field names).
+    """The intrinsics of a camera_info message.
+
+    Args:
+        msg: a sensor_msgs CameraInfo (ROS1 or ROS2 field names).
+
+    Returns:
+        The :class:`Intrinsics`, its distortion model and coefficients as the message gives them.
 
     Raises:
         RecordingError: a K matrix that is not 3x3, not finite, or has no positive focal lengths.
@@ -182,7 +200,14 @@ def intrinsics_from_camera_info(msg) -> Intrinsics:
 
 
 def extrinsic_from_msg(msg) -> Extrinsic:
-    """Depth-to-colour :class:`Extrinsic` of a geometry_msgs Transform or a realsense Extrinsics.
+    """The depth-to-colour extrinsic of a message.
+
+    Args:
+        msg: a geometry_msgs Transform (librealsense's ``tf/0``) or a realsense2_camera
+            Extrinsics (rotation column-major).
+
+    Returns:
+        The :class:`Extrinsic`.
 
     Raises:
         RecordingError: an Extrinsics message without nine rotation entries or three
@@ -210,8 +235,14 @@ def extrinsic_from_msg(msg) -> Extrinsic:
 
 
 def header_stamp_ns(msg) -> int | None:
-    """A message's header stamp in ns (rclpy and rosbags ``sec``/``nanosec``, rospy
-    ``secs``/``nsecs``); None without a header or with a zero stamp."""
+    """A message's header stamp.
+
+    Args:
+        msg: any message (rclpy and rosbags ``sec``/``nanosec``, rospy ``secs``/``nsecs``).
+
+    Returns:
+        The stamp in ns; None without a header or with a zero stamp.
+    """
     stamp = getattr(getattr(msg, "header", None), "stamp", None)
     if stamp is None:
         return None
@@ -404,8 +435,12 @@ class RosRecording:
 
     # -- public ----------------------------------------------------------------------------
     def summary(self) -> RecordingSummary:
-        """Streams, intrinsics, extrinsic and depth units, reading only static topics and one
-        image per stream."""
+        """What ``info`` says of a recording, reading only static topics and one image per
+        stream.
+
+        Returns:
+            The :class:`RecordingSummary`: streams, intrinsics, extrinsic and depth units.
+        """
         state = self._read_static()
         streams = []
         units = state.get("depth_units")
@@ -536,7 +571,16 @@ class RosRecording:
 
 
 def find_topic(topics, patterns: list[str]) -> str | None:
-    """The first topic (in sorted order) matching the first pattern that matches any."""
+    """The topic a list of patterns finds.
+
+    Args:
+        topics: the recording's topic names.
+        patterns: regular expressions, best first.
+
+    Returns:
+        The first topic (in sorted order) matching the first pattern that matches any; None
+        when none does.
+    """
     for pat in patterns:
         rx = re.compile(pat)
         hits = sorted(t for t in topics if rx.search(t))

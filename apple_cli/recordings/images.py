@@ -19,9 +19,15 @@ _YUV = {"yuyv": "yuyv", "yuv422_yuy2": "yuyv", "yuy2": "yuyv", "yuv422": "uyvy",
 
 
 def message_bytes(data) -> np.ndarray:
-    """An Image message's ``data`` as a flat uint8 array, whoever made the message: rospy
-    gives ``bytes``, rclpy an ``array.array('B')``, rosbags a numpy array, a hand-made message
-    may hold a list of ints."""
+    """An Image message's ``data`` as numpy bytes, whoever made the message.
+
+    Args:
+        data: rospy's ``bytes``, rclpy's ``array.array('B')``, rosbags' numpy array, or a
+            hand-made message's list of ints.
+
+    Returns:
+        A flat uint8 array.
+    """
     if isinstance(data, (bytes, bytearray, memoryview)) or getattr(data, "typecode", None) == "B":
         return np.frombuffer(data, dtype=np.uint8)  # no copy; np.asarray would read bytes as text
     return np.asarray(data, dtype=np.uint8).ravel()
@@ -40,7 +46,14 @@ def _checked_buffer(msg, bytes_per_pixel: int) -> np.ndarray:
 
 
 def decode_color(msg) -> np.ndarray:
-    """RGB uint8 (H, W, 3) from a sensor_msgs Image or CompressedImage.
+    """The colour image of a message.
+
+    Args:
+        msg: a sensor_msgs Image (rgb8, bgr8, rgba8, bgra8, mono8, 8UC1, 8UC3, or YUYV/UYVY
+            4:2:2) or CompressedImage (any format OpenCV decodes).
+
+    Returns:
+        (H, W, 3) RGB uint8.
 
     Raises:
         ImageDecodeError: unsupported encoding or inconsistent size.
@@ -85,7 +98,14 @@ def encode_rvl(image: np.ndarray) -> bytes:
     writes it) of a uint16 image, row by row: alternating counts of zero and non-zero pixels,
     each non-zero pixel as the zig-zagged difference from the previous one; every number in
     3-bit groups, lowest first, a nibble each with 8 meaning more to come; eight nibbles to a
-    little-endian 32-bit word, the first in its top four bits."""
+    little-endian 32-bit word, the first in its top four bits.
+
+    Args:
+        image: (H, W) uint16.
+
+    Returns:
+        The stream.
+    """
     flat = np.ascontiguousarray(image, dtype=np.uint16).ravel().astype(np.int64)
     nonzero = flat != 0
     # runs: starts of each stretch of zeros and of non-zeros (a stretch may be empty)
@@ -138,7 +158,14 @@ def _rvl_image(data: bytes, fmt: str) -> np.ndarray:
 
 
 def decode_rvl(data: bytes, count: int) -> np.ndarray:
-    """The ``count`` uint16 pixels of an RVL stream (:func:`encode_rvl`).
+    """The pixels of an RVL stream (:func:`encode_rvl`).
+
+    Args:
+        data: the stream.
+        count: how many pixels it holds (columns x rows).
+
+    Returns:
+        (count,) uint16.
 
     Raises:
         ImageDecodeError: a stream that ends early, a run past ``count`` pixels, or a number
@@ -222,7 +249,13 @@ def _decode_compressed_depth(msg, units_m: float) -> np.ndarray:
 
 
 def png_bytes(image: np.ndarray) -> bytes:
-    """A lossless PNG of an image as OpenCV stores it (BGR channel order, or one 16-bit channel).
+    """A lossless PNG of an image.
+
+    Args:
+        image: as OpenCV stores it (BGR channel order, or one 16-bit channel).
+
+    Returns:
+        The PNG file's bytes.
 
     Raises:
         ImageDecodeError: an image OpenCV cannot encode as PNG.
@@ -239,6 +272,13 @@ def encode_compressed_depth(depth: np.ndarray, codec: str = "png") -> bytes:
     """The ``data`` of a ``16UC1; compressedDepth png`` (or ``rvl``) CompressedImage: the
     config header (format 0, unused quantisation), then a 16-bit PNG of ``depth`` (uint16 depth
     units) or its size (uint32 cols, rows) and :func:`encode_rvl` stream.
+
+    Args:
+        depth: (H, W) uint16 depth units.
+        codec: ``png`` or ``rvl``.
+
+    Returns:
+        The message's ``data``.
 
     Raises:
         ImageDecodeError: a codec other than ``png`` and ``rvl``.
@@ -260,6 +300,9 @@ def decode_depth(msg, units_m: float) -> np.ndarray:
             CompressedImage of compressed_depth_image_transport (``16UC1; compressedDepth png``,
             ``32FC1; compressedDepth``) or a 16-bit PNG (``16UC1; png compressed``).
         units_m: metres per unit of a 16-bit image.
+
+    Returns:
+        (H, W) float32 metres, 0 = invalid.
 
     Raises:
         ImageDecodeError: unsupported encoding or codec, or inconsistent size.

@@ -24,12 +24,26 @@ bool is_recommended
 
 
 def is_realsense_layout(topics) -> bool:
-    """True when the topics follow librealsense's ``/device_<d>/sensor_<s>/...`` layout."""
+    """Whether a ``.bag`` is librealsense's own recording.
+
+    Args:
+        topics: its topic names.
+
+    Returns:
+        True when they follow librealsense's ``/device_<d>/sensor_<s>/...`` layout.
+    """
     return any(t.startswith("/device_") for t in topics)
 
 
 def plan_realsense_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     """The topics of the first Color and Depth streams (or those the user named).
+
+    Args:
+        topics: the recording's topic names.
+        overrides: topics the user named.
+
+    Returns:
+        The :class:`~apple_cli.recordings.base.TopicPlan`.
 
     Raises:
         RecordingError: a stream is missing (the message lists the image topics present), or a
@@ -88,14 +102,34 @@ def _camera_info(ts, intr: Intrinsics, frame_id: str = "", ros2: bool = False):
 
 
 def header_msg(ts, stamp_ns: int, frame_id: str, ros2: bool, seq: int = 0):
-    """A std_msgs Header (ROS1 ones carry ``seq``)."""
+    """A std_msgs Header.
+
+    Args:
+        ts: the rosbags typestore that builds it.
+        stamp_ns: its stamp (ns).
+        frame_id: its frame.
+        ros2: ROS 2's Header (without ``seq``) instead of ROS 1's.
+        seq: ROS 1's sequence number.
+
+    Returns:
+        The message.
+    """
     Time = ts.types["builtin_interfaces/msg/Time"]
     return ts.types["std_msgs/msg/Header"](**({} if ros2 else {"seq": seq}), frame_id=frame_id,
                                            stamp=Time(sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000))
 
 
 def image_msg(ts, stamp_ns: int, array: np.ndarray, encoding: str, frame_id: str, ros2: bool, seq: int = 0):
-    """A sensor_msgs Image of ``array`` (uint8 HxWxC or uint16 HxW, little-endian)."""
+    """A sensor_msgs Image.
+
+    Args:
+        ts, stamp_ns, frame_id, ros2, seq: as :func:`header_msg`.
+        array: uint8 (H, W, C) or uint16 (H, W), written little-endian.
+        encoding: the image's encoding (``rgb8``, ``16UC1``, ``mono16``...).
+
+    Returns:
+        The message.
+    """
     h, w = array.shape[:2]
     data = np.ascontiguousarray(array).view(np.uint8).ravel()
     return ts.types["sensor_msgs/msg/Image"](header=header_msg(ts, stamp_ns, frame_id, ros2, seq), height=h, width=w,

@@ -123,7 +123,14 @@ def _stamp_ns(raw: bytes) -> int:
 
 
 def rosbags_reads(path: Path) -> bool:
-    """Whether rosbags opens the recording as it is (a recovery then only copies it)."""
+    """Whether rosbags opens a recording as it is (a recovery then only copies it).
+
+    Args:
+        path: the recording.
+
+    Returns:
+        True when it opens.
+    """
     from rosbags.highlevel import AnyReader
 
     try:
@@ -135,7 +142,15 @@ def rosbags_reads(path: Path) -> bool:
 
 def open_for_recovery(src: str | Path, dst: str | Path, what: str) -> tuple[Path, Path, BinaryIO]:
     """``src`` and ``dst`` as paths and ``src`` open for reading, for a recovery that writes
-    ``dst`` (``what``: the kind of recording, as the message names it).
+    ``dst``.
+
+    Args:
+        src: the recording to recover.
+        dst: where the recovered copy goes.
+        what: the kind of recording, as the message names it.
+
+    Returns:
+        ``(src, dst, the open file)``.
 
     Raises:
         RecordingError: ``dst`` is ``src``, or ``src`` cannot be read.

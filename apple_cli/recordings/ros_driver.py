@@ -43,8 +43,15 @@ _DEPTH_IMAGE = re.compile(r"^(.*)/(?:depth|aligned_depth_to_color)/image\w*(/com
 
 
 def camera_namespaces(topics) -> list[str]:
-    """The realsense-ros cameras in ``topics``: the namespace of each colour image topic
-    (``/cam_left/camera/color/image_raw`` -> ``/cam_left/camera``; ``""`` at the root), sorted."""
+    """The realsense-ros cameras of a recording.
+
+    Args:
+        topics: its topic names.
+
+    Returns:
+        The namespace of each colour image topic (``/cam_left/camera/color/image_raw`` ->
+        ``/cam_left/camera``; ``""`` at the root), sorted.
+    """
     return sorted({m.group(1) for m in map(_COLOR_IMAGE.match, topics) if m})
 
 
@@ -61,6 +68,13 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
     ``overrides.camera`` names, else the first colour image's (so the depth of one camera is
     never paired with the colour of another). With one, depth under its namespace comes before
     depth elsewhere (a second camera recording depth alone).
+
+    Args:
+        topics: the recording's topic names.
+        overrides: topics (and ``camera``) the user named.
+
+    Returns:
+        The :class:`~apple_cli.recordings.base.TopicPlan`.
 
     Raises:
         RecordingError: colour or depth missing (the message lists the image topics present), or
@@ -127,7 +141,18 @@ def plan_driver_topics(topics, overrides: TopicOverrides) -> TopicPlan:
 
 
 def compressed_image_msg(ts, stamp_ns: int, fmt: str, data: bytes, frame_id: str):
-    """A ROS 2 sensor_msgs CompressedImage."""
+    """A ROS 2 sensor_msgs CompressedImage.
+
+    Args:
+        ts: the rosbags typestore that builds it.
+        stamp_ns: its stamp (ns).
+        fmt: its ``format`` (``png``, ``16UC1; compressedDepth png``...).
+        data: the compressed bytes.
+        frame_id: its frame.
+
+    Returns:
+        The message.
+    """
     return ts.types["sensor_msgs/msg/CompressedImage"](header=header_msg(ts, stamp_ns, frame_id, ros2=True),
                                                        format=fmt, data=np.frombuffer(data, dtype=np.uint8))
 
