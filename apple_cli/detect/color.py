@@ -18,7 +18,14 @@ MAX_SIDE = 0.5  # of the image's smaller side: bigger blobs are background objec
 
 
 def foreground_mask(color: np.ndarray) -> np.ndarray:
-    """Saturated, not too dark pixels, opened and closed (uint8 0/1)."""
+    """The pixels that may be apples: saturated, not too dark, opened and closed.
+
+    Args:
+        color: (H, W, 3) RGB uint8.
+
+    Returns:
+        (H, W) uint8, 1 = foreground.
+    """
     import cv2
 
     hsv = cv2.cvtColor(color, cv2.COLOR_RGB2HSV)
@@ -36,6 +43,14 @@ def split_touching(fg: np.ndarray, color: np.ndarray, min_area: int = MIN_AREA_P
     A component that is not round (area under ``ROUND`` of its enclosing circle's) is cut at
     the lowest distance-transform level that gives it several cores; a watershed on the colour
     image (the edge between two apples, the shaded crevice) from the cores shares it out.
+
+    Args:
+        fg: (H, W) foreground (:func:`foreground_mask`).
+        color: (H, W, 3) RGB uint8.
+        min_area: components smaller than this (pixels) are dropped.
+
+    Returns:
+        (H, W) int32 labels, 0 background.
     """
     import cv2
 
@@ -97,6 +112,10 @@ def detect_color(color: np.ndarray, min_area: int = MIN_AREA_PX) -> tuple[np.nda
 
     Blobs less round than ``MIN_ROUNDNESS`` or wider than ``MAX_SIDE`` of the image are not
     apples.
+
+    Args:
+        color: (H, W, 3) RGB uint8.
+        min_area: the smallest apple (pixels).
 
     Returns:
         ``(boxes (K, 5) float32 x1 y1 x2 y2 score, labels (H, W) int32 with k + 1 = box k)``;

@@ -36,15 +36,49 @@ class Block:
     line: int = 0
 
     def int(self, key: str, default: int | None = None) -> int:
-        """``key`` as an integer (``default`` when the block lacks it)."""
+        """An option as an integer.
+
+        Args:
+            key: the option's name.
+            default: what a block without it gives (None: it is required).
+
+        Returns:
+            The value.
+
+        Raises:
+            DarknetError: a required option missing, or a value that is not a number.
+            ValueError: a number that is not a whole one (the builder names the block).
+        """
         return int(self._get(key, default))
 
     def float(self, key: str, default: float | None = None) -> float:
-        """``key`` as a float (``default`` when the block lacks it)."""
+        """An option as a float.
+
+        Args:
+            key, default: as :meth:`int`.
+
+        Returns:
+            The value.
+
+        Raises:
+            DarknetError: a required option missing, or a value that is not a number.
+        """
         return float(self._get(key, default))
 
     def ints(self, key: str, default: str | None = None) -> list[int]:
-        """``key`` as a comma-separated list of integers (``anchors``, ``mask``, ``layers``)."""
+        """An option as a comma-separated list of integers (``anchors``, ``mask``, ``layers``).
+
+        Args:
+            key: the option's name.
+            default: the list's text for a block without it (None: it is required).
+
+        Returns:
+            The integers (empty items skipped).
+
+        Raises:
+            DarknetError: a required option missing, or a first item that is not a number.
+            ValueError: an item that is not a whole number (the builder names the block).
+        """
         text = str(self._get(key, default))
         return [int(x) for x in text.split(",") if x.strip()]
 
@@ -65,6 +99,12 @@ class Block:
 def read_cfg_text(path: str | os.PathLike) -> str:
     """The text of a Darknet cfg (a UTF-8 byte-order mark, as Windows editors save, skipped).
 
+    Args:
+        path: the ``.cfg``.
+
+    Returns:
+        Its text.
+
     Raises:
         DarknetError: unreadable, not UTF-8, or too large for a cfg.
     """
@@ -79,6 +119,12 @@ def read_cfg_text(path: str | os.PathLike) -> str:
 
 def parse_cfg(path: str | os.PathLike) -> list[Block]:
     """Parse a Darknet cfg into blocks (comments and blank lines dropped).
+
+    Args:
+        path: the ``.cfg``.
+
+    Returns:
+        The :class:`Block` s in file order, ``[net]`` first.
 
     Raises:
         DarknetError: unreadable, too large, a line outside a section, an unknown section, or
@@ -131,12 +177,28 @@ class YoloLayer(nn.Module):
         self.num_classes = num_classes
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """Raw head output (B, A*(5+C), H, W) -> (B, A, H, W, 5+C) raw logits."""
+        """Reshape a head's output per anchor.
+
+        Args:
+            x: (B, A*(5+C), H, W) raw head output.
+
+        Returns:
+            (B, A, H, W, 5+C) raw logits.
+        """
         b, _, h, w = x.shape
         return x.view(b, len(self.anchors), self.num_classes + 5, h, w).permute(0, 1, 3, 4, 2).contiguous()
 
     def decode(self, raw: torch.Tensor, img_size: int) -> torch.Tensor:
-        """(B, A, H, W, 5+C) logits -> (B, A*H*W, 5+C): cx, cy, w, h (pixels), obj, classes."""
+        """Boxes and scores of a head's logits.
+
+        Args:
+            raw: (B, A, H, W, 5+C) logits (:meth:`forward`).
+            img_size: the network input (pixels), which sets the head's stride.
+
+        Returns:
+            (B, A*H*W, 5+C): cx, cy, w, h (network-input pixels), objectness and class
+            probabilities.
+        """
         b, a, h, w, _ = raw.shape
         stride = img_size / w
         gy, gx = torch.meshgrid(torch.arange(h, dtype=raw.dtype), torch.arange(w, dtype=raw.dtype), indexing="ij")
@@ -256,7 +318,13 @@ class Darknet(nn.Module):
         return [self.layers[i] for i in self.yolo_index]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
-        """Returns each head's raw logits (B, A, H, W, 5+C).
+        """Run the network, caching the outputs that route and shortcut layers take.
+
+        Args:
+            x: (B, 3, S, S) images in [0, 1], S a multiple of 32.
+
+        Returns:
+            Each head's raw logits (B, A, H, W, 5+C), in cfg order.
 
         Raises:
             DarknetError: a layer that cannot take what reaches it at this input size (a kernel
@@ -286,7 +354,14 @@ class Darknet(nn.Module):
         return heads
 
     def detections(self, x: torch.Tensor) -> torch.Tensor:
-        """Decoded predictions of all heads: (B, N, 5+C)."""
+        """Decoded predictions of all heads.
+
+        Args:
+            x: as :meth:`forward`.
+
+        Returns:
+            (B, N, 5+C), as :meth:`YoloLayer.decode` gives them, the heads one after another.
+        """
         size = x.shape[-1]
         return torch.cat([yl.decode(h, size) for yl, h in zip(self.yolo_layers, self.forward(x))], 1)
 

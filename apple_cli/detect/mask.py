@@ -17,15 +17,30 @@ BOX_PAD_PX = 2
 
 
 def box_padding(box) -> tuple[float, float]:
-    """How far (x, y pixels) a box's mask may reach past it: detector boxes are often a few
-    pixels tight, and a mask cut at the box edge cuts the apple's cloud."""
+    """How far a box's mask may reach past it: detector boxes are often a few pixels tight, and
+    a mask cut at the box edge cuts the apple's cloud.
+
+    Args:
+        box: x1 y1 x2 y2 (pixels).
+
+    Returns:
+        ``(x, y)`` pixels.
+    """
     return (max(BOX_PAD_PX, BOX_PAD_FRACTION * (box[2] - box[0])),
             max(BOX_PAD_PX, BOX_PAD_FRACTION * (box[3] - box[1])))
 
 
 def mask_window(box, width: int, height: int) -> tuple[int, int, int, int]:
-    """The pixels ``x1:x2, y1:y2`` a box's mask may take: the box grown by
-    :func:`box_padding`, clipped to the image."""
+    """The pixels a box's mask may take: the box grown by :func:`box_padding`, clipped to the
+    image.
+
+    Args:
+        box: x1 y1 x2 y2 (pixels).
+        width, height: the image's size.
+
+    Returns:
+        ``(x1, y1, x2, y2)`` integer pixels, read as ``x1:x2, y1:y2``.
+    """
     px, py = box_padding(box)
     return (max(0, int(np.floor(box[0] - px))), max(0, int(np.floor(box[1] - py))),
             min(width, int(np.ceil(box[2] + px))), min(height, int(np.ceil(box[3] + py))))
@@ -252,8 +267,12 @@ def verified_masks(color: np.ndarray, boxes: np.ndarray, height: np.ndarray | No
     mask fills less than ``MIN_FILL`` of them (spurious boxes between touching apples, shadows)
     dropped and the masks redone without them.
 
+    Args:
+        color, boxes, height, min_height: as :func:`masks_in_boxes`.
+
     Returns:
-        ``(boxes kept, labels)``.
+        ``(boxes kept, labels)``: labels as :func:`masks_in_boxes` gives them, numbered by the
+        boxes kept.
     """
     boxes = np.asarray(boxes, np.float32).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)
     boxes = boxes[~part_boxes(boxes)][:254] if len(boxes) else boxes

@@ -38,8 +38,15 @@ FUSE_MAX_SHIFT_PX = 1.0
 
 
 def net_size_problem(size: int) -> str | None:
-    """What is wrong with ``size`` as a YOLO input size (None when nothing): Darknet's
-    strides need a multiple of 32, from 32 to ``MAX_NET_SIZE``."""
+    """What is wrong with a YOLO input size: Darknet's strides need a multiple of 32, from 32
+    to ``MAX_NET_SIZE``.
+
+    Args:
+        size: the input size (pixels).
+
+    Returns:
+        One line, or None when nothing is wrong.
+    """
     if size % 32:
         return f"the network input size must be a multiple of 32, got {size}"
     if not 32 <= size <= MAX_NET_SIZE:
@@ -121,7 +128,14 @@ class Detector:
     base_size: int | None = None
 
     def input_size(self, view=None) -> int | None:
-        """The network input for ``view`` (``(intrinsics, table_distance_m)`` or None)."""
+        """The network input a view gets.
+
+        Args:
+            view: ``(colour intrinsics, table_distance_m)`` or None.
+
+        Returns:
+            The input size (pixels); None for a detector that is not a network.
+        """
         if not (self.scales_to_view and view is not None):
             return self.base_size
         from apple_cli.detect.yolo import APPLE_VIEW_TABLE_M, shipped_input_size
@@ -186,7 +200,16 @@ def fused_frames(frames, n: int, max_shift_px: float = FUSE_MAX_SHIFT_PX):
     and, as depth, the per-pixel median of the valid recorded depths (a pixel needs valid depth
     in half the frames fused). A frame whose depth moved more than ``max_shift_px`` against the
     group's first (:func:`depth_shift_px`: a bumped camera, a belt that carried the apples) is
-    left out, so the depth stays that of the colour image and its stamp."""
+    left out, so the depth stays that of the colour image and its stamp.
+
+    Args:
+        frames: an iterable of :class:`~apple_cli.recordings.Frame`.
+        n: frames per group (the last group of a recording may have fewer).
+        max_shift_px: the most a frame's depth may move against the group's first (pixels).
+
+    Yields:
+        One :class:`FusedGroup` per group, in order.
+    """
     group = []
     for f in frames:
         group.append(f)
@@ -216,6 +239,10 @@ def depth_shift_px(reference: np.ndarray, depth: np.ndarray) -> float:
     third of a pixel (the real D435 fixture's two frames: 0.29; still synth frames 0.03-0.32,
     at noise x1.5 and 1.2 m too), and a belt that carries the apples over a still table reads
     its travel. One apple that rolls among still ones hardly moves it.
+
+    Args:
+        reference: (H, W) metres, 0 = no depth.
+        depth: (H, W) metres, of the same camera.
 
     Returns:
         The shift's length in pixels; NaN when either image has depth at under 5 % of its
@@ -297,7 +324,14 @@ def fuse_warning(camera: dict) -> str | None:
 
 
 def fuse_depths(depths: list[np.ndarray]) -> np.ndarray:
-    """Per-pixel median of the valid (> 0) values; 0 where fewer than half are valid."""
+    """Fuse depth images of a still scene.
+
+    Args:
+        depths: (H, W) metres of one camera, 0 = invalid.
+
+    Returns:
+        (H, W) per-pixel median of the valid (> 0) values; 0 where fewer than half are valid.
+    """
     if len(depths) == 1:
         return depths[0]
     stack = np.stack(depths).astype(np.float32)
@@ -313,8 +347,15 @@ def fuse_depths(depths: list[np.ndarray]) -> np.ndarray:
 
 
 def grown_boxes(boxes: np.ndarray, margin: float = 8.0) -> np.ndarray:
-    """Boxes (x1 y1 x2 y2 ...) grown by their mask padding (:func:`box_padding`) and
-    ``margin`` pixels more on every side."""
+    """Boxes grown by their mask padding (:func:`box_padding`) and a margin more on every side.
+
+    Args:
+        boxes: (K, >= 4) x1 y1 x2 y2 ... (pixels).
+        margin: pixels on every side.
+
+    Returns:
+        (K, 4) x1 y1 x2 y2.
+    """
     b = np.asarray(boxes, float).reshape(-1, np.asarray(boxes).shape[-1] if len(boxes) else 5)[:, :4].copy()
     pad = np.array([box_padding(x) for x in b]).reshape(-1, 2) + margin
     b[:, :2] -= pad
@@ -327,8 +368,16 @@ _DETECTORS: dict = {}
 
 def colourless_note(color: np.ndarray, opts: DetectOptions) -> str | None:
     """What to tell a user who gave the colour detector an image without colour (its three
-    channels equal: a mono8 or infrared stream, a greyscale photo); None otherwise. That
-    detector finds apples by their hue, so it finds none there, and would say nothing."""
+    channels equal: a mono8 or infrared stream, a greyscale photo). That detector finds apples
+    by their hue, so it finds none there, and would say nothing.
+
+    Args:
+        color: (H, W, 3) RGB uint8.
+        opts: the run's settings (only the colour detector gets a note).
+
+    Returns:
+        One line, or None.
+    """
     if opts.detector != "color" or color.ndim != 3 or color.shape[2] != 3:
         return None
     if (color[..., 0] == color[..., 1]).all() and (color[..., 1] == color[..., 2]).all():
@@ -382,7 +431,15 @@ class DetectJob:
 
 
 def input_mtime(path: Path) -> float:
-    """Newest modification time of a file or of the files in a folder."""
+    """When an input last changed.
+
+    Args:
+        path: a file or a folder (a rosbag2 recording).
+
+    Returns:
+        The newest modification time (s since the epoch) of the file, or of the files in the
+        folder.
+    """
     if path.is_dir():
         return max((p.stat().st_mtime for p in path.rglob("*") if p.is_file()), default=path.stat().st_mtime)
     return path.stat().st_mtime
@@ -392,6 +449,9 @@ def detect_input(job: DetectJob) -> dict:
     """Detect in one recording or image; writes its masks and clouds and ``OUT/parts/<name>.json``
     (its rows and camera), which a later run reuses while it is newer than the input and the
     model files and was made with the same options and topics by the same version of the toolkit.
+
+    Args:
+        job: the input, its output name and folder, the options and topics.
 
     Returns:
         ``{"name", "rows", "camera", "skipped"}``.
@@ -622,7 +682,14 @@ def _detect_image(path: Path, name: str, out: Path, o: DetectOptions) -> tuple[l
 
 
 def unique_names(paths) -> list[str]:
-    """Output names of the inputs: the recording's name, made unique with its suffix or a number."""
+    """Output names of the inputs.
+
+    Args:
+        paths: the inputs.
+
+    Returns:
+        Each one's recording name, made unique with its suffix or a number, in input order.
+    """
     names: list[str] = []
     for p in map(Path, paths):
         name = recording_name(p)
@@ -640,7 +707,14 @@ def expand_photo_folders(inputs) -> list[str]:
     order. A folder with a ``metadata.yaml`` or an ``.mcap`` is a recording and stays whole; so
     do a folder with no images, the truth folder ``synth`` writes beside a recording (its
     masks.png is no photo), a stage's output folder (its figures are no photos) and a folder of
-    a stage's images (detect's masks/, report's figures/), for the recording reader to refuse."""
+    a stage's images (detect's masks/, report's figures/), for the recording reader to refuse.
+
+    Args:
+        inputs: the paths given.
+
+    Returns:
+        The paths, as strings.
+    """
     from apple_cli.inputkind import is_truth_folder, stage_folder_note
 
     expanded = []
@@ -699,7 +773,15 @@ class OutputFile:
 def mask_frames(out: str | Path, name: str) -> dict[int, Path]:
     """The masks ``detect`` wrote for the recording (or image) ``name`` in ``OUT/masks``, by
     frame index, in frame order. Every processed frame has one, with or without apples. Names
-    are matched whole: the masks of ``row_f2`` are not ``row``'s."""
+    are matched whole: the masks of ``row_f2`` are not ``row``'s.
+
+    Args:
+        out: the detect output folder.
+        name: the recording's output name.
+
+    Returns:
+        Frame index -> mask PNG, in frame order.
+    """
     found = {}
     folder = Path(out) / "masks"
     for path in folder.iterdir() if folder.is_dir() else ():
@@ -738,7 +820,13 @@ def remove_stale_outputs(out: str | Path, stale, folders: tuple[str, ...] = ("ma
 
 
 def write_detect_tables(out: str | Path, results: list[dict], opts: DetectOptions) -> None:
-    """``detections.csv`` (the contract's columns, then ``recording``) and ``camera.json``."""
+    """Write ``detections.csv`` (the contract's columns, then ``recording``) and ``camera.json``.
+
+    Args:
+        out: the detect output folder.
+        results: what :func:`detect_input` gave for each input, in input order.
+        opts: the run's settings (recorded in ``camera.json``).
+    """
     from apple_cli.fileio import write_json, write_text
 
     out = Path(out)
@@ -777,6 +865,9 @@ def read_detections(folder: str | Path, error: type[Exception] = DetectError) ->
     Args:
         folder: the detect output folder.
         error: the exception class to raise (the reading stage's).
+
+    Returns:
+        One dict per row, in file order.
 
     Raises:
         error: see :func:`~apple_cli.fileio.read_csv_rows`.
@@ -841,6 +932,9 @@ def read_camera_recordings(folder: str | Path, error: type[Exception] = DetectEr
     Args:
         folder: the detect output folder.
         error: the exception class to raise.
+
+    Returns:
+        Recording name -> its object.
 
     Raises:
         error: no detect output, unreadable, not JSON, no such object of recordings, or

@@ -52,7 +52,17 @@ class Sample:
 
 
 def label_box(line: str) -> tuple[float, float, float, float]:
-    """The box of one row of a YOLO label file (:func:`label_row`), without its class."""
+    """The box of one row of a YOLO label file, without its class.
+
+    Args:
+        line: the row.
+
+    Returns:
+        ``(cx, cy, w, h)`` normalised to the image size.
+
+    Raises:
+        ValueError: as :func:`label_row`.
+    """
     return label_row(line)[1]
 
 
@@ -66,6 +76,9 @@ def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
     segmentation polygon ``class x1 y1 x2 y2 x3 y3 ...`` (what segmentation datasets and
     exports hold), taken by its bounding box, as Ultralytics does when it trains a detector on
     one.
+
+    Args:
+        line: the row.
 
     Returns:
         ``(class, (cx, cy, w, h))``, the box normalised to the image size.
@@ -111,6 +124,10 @@ def load_dataset(folder: str | Path, label_classes=None, notes: list[str] | None
             them all apples.
         notes: where to say that the labels hold several classes, all taken as apples (None:
             not said).
+
+    Returns:
+        One :class:`Sample` per image with its apple boxes (xyxy pixels; an image without any
+        is kept, as a negative), in name order; for synth recordings, :func:`samples_from_synth`.
 
     Raises:
         TrainError: no images, a label file that is not text or has bad rows, no ``labels/``
@@ -198,6 +215,13 @@ def samples_from_synth(folder: Path, min_pixels: int = 30) -> list[Sample]:
     """The first colour frame of each ``synth`` recording in ``folder`` (``.bag`` preferred, else
     its rosbag2 folder) with the truth boxes of apples showing at least ``min_pixels``.
 
+    Args:
+        folder: the ``synth`` output.
+        min_pixels: the least visible pixels of an apple that is kept.
+
+    Returns:
+        One :class:`Sample` per recording, its colour image decoded.
+
     Raises:
         TrainError: a recording or truth that cannot be read, or no recording with its truth.
     """
@@ -228,6 +252,12 @@ def samples_from_synth(folder: Path, min_pixels: int = 30) -> list[Sample]:
 def kmeans_anchors(wh: np.ndarray, k: int, seed: int = 0, iters: int = 300) -> np.ndarray:
     """Anchors by k-means on box sizes with the distance 1 - IoU (boxes sharing a corner).
 
+    Args:
+        wh: (N, 2) box widths and heights (pixels at the network input).
+        k: how many anchors.
+        seed: the initial draw's seed.
+        iters: the most iterations.
+
     Returns:
         (k, 2) anchors sorted by area.
 
@@ -251,8 +281,16 @@ def kmeans_anchors(wh: np.ndarray, k: int, seed: int = 0, iters: int = 300) -> n
 
 
 def one_class_cfg(cfg_text: str, anchors: np.ndarray | None = None, size: int | None = None) -> str:
-    """Turn an 80-class cfg into a one-class one: classes=1, head filters 3*(5+1), optional
-    new anchors and input size."""
+    """Turn a cfg of any classes into a one-class one.
+
+    Args:
+        cfg_text: the cfg's text.
+        anchors: (k, 2) new anchors (None: the cfg's).
+        size: a new input width and height (None: the cfg's).
+
+    Returns:
+        The text, with ``classes=1`` and each head's filters ``masks * (5 + 1)``.
+    """
     lines = cfg_text.splitlines()
     out = []
     # The filters line of the convolution right before each [yolo] becomes num_mask * 6.
@@ -283,6 +321,13 @@ def one_class_cfg(cfg_text: str, anchors: np.ndarray | None = None, size: int | 
 def augment(image: np.ndarray, boxes: np.ndarray, size: int, rng: np.random.Generator,
             train: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """Letterbox into ``size`` with random scale/translate, horizontal flip and HSV jitter.
+
+    Args:
+        image: (H, W, 3) uint8 RGB.
+        boxes: (K, 4) xyxy image pixels.
+        size: the network input (pixels).
+        rng: the draws' generator.
+        train: False: the plain letterbox (evaluation), no jitter drawn.
 
     Returns:
         (size, size, 3) uint8 RGB and boxes (xyxy, net-input pixels) clipped, tiny ones dropped.
@@ -378,6 +423,9 @@ class YoloLoss:
 
 def init_from_coco(model: Darknet) -> int:
     """Copy every COCO yolov3-tiny tensor whose shape fits (all but the class heads).
+
+    Args:
+        model: the network to start from COCO; its fitting parameters are replaced.
 
     Returns:
         The number of tensors copied.
@@ -686,6 +734,9 @@ def supervisely_boxes(path: str | Path, image_size: tuple[int, int] | None = Non
         TrainError: unreadable, not a JSON object, no ``objects`` list, an object without a class
             title or with fewer than two finite exterior points, or a ``size`` other than
             ``image_size``.
+
+    Returns:
+        The objects, in the annotation's order.
     """
     from apple_cli.fileio import read_json
 
@@ -718,6 +769,12 @@ def supervisely_annotation(image: str | Path) -> Path:
     """The Supervisely annotation of a photo: ``IMAGE.png.json`` beside it (Supervisely's own
     name), ``IMAGE.json`` beside it, or ``../ann/IMAGE.png.json`` (a Supervisely dataset's
     ``img/`` and ``ann/`` folders), the first that exists.
+
+    Args:
+        image: the photo.
+
+    Returns:
+        The annotation's path.
 
     Raises:
         TrainError: none of them exists (the message names the three).
