@@ -29,7 +29,15 @@ class AppleShape:
     lobes: float
 
     def surface(self, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
-        """Points at polar angle ``theta`` from the stem axis and azimuth ``phi``."""
+        """Points of the surface.
+
+        Args:
+            theta: polar angles from the stem axis (rad).
+            phi: azimuths (rad), shaped as ``theta``.
+
+        Returns:
+            (..., 3) points in the apple's frame (m).
+        """
         st, ct = np.sin(theta), np.cos(theta)
         base = np.stack([self.a * st * np.cos(phi), self.a * st * np.sin(phi), self.c * ct], axis=-1)
         r = np.linalg.norm(base, axis=-1)
@@ -38,7 +46,14 @@ class AppleShape:
         return base * ((r - dip) / r)[..., None]
 
     def mesh(self, n_theta: int = 96, n_phi: int = 192):
-        """(vertices (V, 3), triangles (T, 3) int32) with outward winding."""
+        """A triangle mesh of the surface (what the renderer ray-casts).
+
+        Args:
+            n_theta, n_phi: rings and points per ring.
+
+        Returns:
+            ``(vertices (V, 3), triangles (T, 3) int32)`` with outward winding.
+        """
         theta = np.linspace(0, np.pi, n_theta + 1)[1:-1]
         phi = np.linspace(0, 2 * np.pi, n_phi, endpoint=False)
         tt, pp = np.meshgrid(theta, phi, indexing="ij")
@@ -61,7 +76,15 @@ class AppleShape:
         return verts, tris
 
     def samples(self, n: int = 30000) -> np.ndarray:
-        """About area-uniform points (Fibonacci directions mapped onto the surface)."""
+        """About area-uniform points (Fibonacci directions mapped onto the surface), where the
+        truth's local spheres are fitted.
+
+        Args:
+            n: how many.
+
+        Returns:
+            (n, 3) points in the apple's frame (m).
+        """
         k = np.arange(n) + 0.5
         theta = np.arccos(1 - 2 * k / n)
         phi = np.pi * (1 + 5 ** 0.5) * k
@@ -69,8 +92,19 @@ class AppleShape:
 
 
 def albedo(local: np.ndarray, shape: AppleShape, palette: np.ndarray, streak: float, blush: float, seed: int) -> np.ndarray:
-    """Skin colour (N, 3) in [0, 1] at points in the apple frame: a ground colour, a blush
-    with streaks, and a darker cavity."""
+    """Skin colour: a ground colour, a blush with streaks, and a darker cavity.
+
+    Args:
+        local: (N, 3) points in the apple's frame (m).
+        shape: the apple.
+        palette: the cultivar's ground and blush colours, (2, 3) RGB in [0, 1].
+        streak: how strong the streaks are where the blush fades (0..1).
+        blush: the blush's weight over the ground colour before its waves (0..1).
+        seed: the streak pattern's seed.
+
+    Returns:
+        (N, 3) RGB in [0, 1].
+    """
     rng = np.random.default_rng(seed)
     ph = rng.uniform(0, 2 * np.pi, 3)
     u = local / np.linalg.norm(local, axis=1, keepdims=True)

@@ -48,6 +48,13 @@ def d435_intrinsics(stream: str, mode: str) -> Intrinsics:
     the depth camera's 16:9 modes see 90 degrees across (focal length W / 2: 424.2 px at 848x480
     on a real unit), its 640x480 mode 79 degrees.
 
+    Args:
+        stream: ``"color"`` or ``"depth"``.
+        mode: ``"WxH"``.
+
+    Returns:
+        The :class:`~apple_cli.camera.Intrinsics`.
+
     Raises:
         SynthError: a stream other than those two, or a mode the camera does not have.
     """
@@ -81,7 +88,14 @@ class ApplePlacement:
     touching: list[int] = field(default_factory=list)
 
     def to_world(self, local: np.ndarray) -> np.ndarray:
-        """Points in the apple's own frame -> the world (the depth camera's optical frame)."""
+        """Carry points from the apple's own frame to the world (the depth camera's optical frame).
+
+        Args:
+            local: (N, 3) metres.
+
+        Returns:
+            (N, 3) metres.
+        """
         return local @ self.rotation.T + self.centre
 
 
@@ -111,6 +125,9 @@ def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0,
     """Draw a scene: apple shapes, colours, poses on the table (deterministic for a seed).
 
     Args:
+        seed: the draw's seed.
+        n_min, n_max: the apple count's range.
+        index: the scene's number (scenes of one seed differ by it).
         table_distance_m: from the depth camera to the table along its axis; the apples spread
             over a patch of the table that scales with it, so that they stay in view.
 
@@ -118,6 +135,9 @@ def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0,
         SynthError: a negative seed or index (numpy's generators take none), an apple count
             range that is empty or too large to place, or a table distance outside
             ``TABLE_DISTANCE_RANGE_M``.
+
+    Returns:
+        The :class:`SceneSpec`.
     """
     if seed < 0 or index < 0:
         raise SynthError(f"the seed and the scene index must be >= 0, got {seed} and {index}")
@@ -215,6 +235,9 @@ def render_scene(spec: SceneSpec, truth: bool = True, depth: bool = True, color_
         truth: also compute the per-pixel local sphere truth (the slow part).
         depth: also ray-cast the depth camera (else its arrays are empty).
         color_intr, depth_intr: the two cameras (see :func:`d435_intrinsics`).
+
+    Returns:
+        The :class:`RenderedScene`.
     """
     o3d = import_open3d()
 
@@ -316,9 +339,16 @@ def _truth(spec: SceneSpec, labels: np.ndarray, pts: np.ndarray, normals: np.nda
 
 
 def depth_noise_sigma(z_m: np.ndarray, fx: float = DEPTH_INTRINSICS.fx) -> np.ndarray:
-    """The model's depth noise (standard deviation, metres) at depth ``z_m`` metres: the stereo
-    error of a disparity matched to 0.08 px by a depth camera of focal length ``fx`` pixels (the
-    fixture's 640x480 by default) and a 50 mm baseline."""
+    """The model's depth noise: the stereo error of a disparity matched to 0.08 px by a depth
+    camera of focal length ``fx`` and a 50 mm baseline.
+
+    Args:
+        z_m: depths (m).
+        fx: the depth camera's focal length (pixels; the fixture's 640x480 by default).
+
+    Returns:
+        The standard deviation (m), shaped as ``z_m``.
+    """
     return np.asarray(z_m, dtype=np.float64) ** 2 * STEREO_SUBPIXEL / (fx * STEREO_BASELINE_M)
 
 
@@ -355,12 +385,27 @@ def noisy_depth(rendered: RenderedScene, frame: int, noise_scale: float = 1.0) -
 
 
 def scene_name(index: int) -> str:
-    """``scene_0000`` ..."""
+    """A scene's file name.
+
+    Args:
+        index: the scene's number.
+
+    Returns:
+        ``scene_0000``, ``scene_0001``, ...
+    """
     return f"scene_{index:04d}"
 
 
 def apple_boxes(labels: np.ndarray, count: int) -> list[list[int] | None]:
-    """Colour-image box (x1, y1, x2, y2, exclusive ends) of each apple label, None if hidden."""
+    """The colour-image box of each apple.
+
+    Args:
+        labels: (H, W) colour-frame labels, k + 1 = apple k.
+        count: how many apples.
+
+    Returns:
+        Per apple, ``[x1, y1, x2, y2]`` (exclusive ends), None when hidden.
+    """
     boxes = []
     for k in range(count):
         ys, xs = np.nonzero(labels == k + 1)
@@ -373,9 +418,13 @@ def write_yolo_sample(out: Path, index: int, seed: int, n_min: int, n_max: int, 
     """Render one scene's colour image as a YOLO training sample.
 
     Writes ``OUT/images/scene_NNNN.png`` and ``OUT/labels/scene_NNNN.txt`` (class 0, normalised
-    cx cy w h per apple with at least ``min_pixels`` visible pixels). ``color_mode``: the
-    D435 colour mode ``"WxH"`` (see :func:`d435_intrinsics`); ``table_distance_m``: as
-    :func:`make_scene`.
+    cx cy w h per apple with at least ``min_pixels`` visible pixels).
+
+    Args:
+        out: the dataset folder.
+        index, seed, n_min, n_max, table_distance_m: as :func:`make_scene`.
+        min_pixels: the least visible pixels of an apple that gets a box.
+        color_mode: the D435 colour mode ``"WxH"`` (see :func:`d435_intrinsics`).
 
     Returns:
         The number of boxes written.
@@ -413,11 +462,17 @@ def write_scene(out: Path, index: int, seed: int, n_min: int, n_max: int, frames
     pixel: pixel (v, u), point (colour frame, m), apple, radius (signed, m), normal; and the
     noise-free colour-camera depth ``color_depth``).
 
-    ``compressed_images``: the MCAP records image_transport's compressed topics (see
-    :func:`~apple_cli.recordings.write_ros2_recording`), the depth with ``depth_codec``
-    (``png`` or ``rvl``). ``color_mode``, ``depth_mode``: the
-    D435 stream modes ``"WxH"`` (see :func:`d435_intrinsics`); ``table_distance_m``: as
-    :func:`make_scene`.
+    Args:
+        out: the output folder.
+        index, seed, n_min, n_max, table_distance_m: as :func:`make_scene`.
+        frames: frames per recording (each its own noise draw).
+        fmt: ``bag``, ``mcap`` or ``both``.
+        new_realsense_format: write the librealsense >= 2.49 Image layout.
+        noise_scale: the depth noise against the D435 model's (0: noise-free, no holes).
+        compressed_images: the MCAP records image_transport's compressed topics (see
+            :func:`~apple_cli.recordings.write_ros2_recording`).
+        color_mode, depth_mode: the D435 stream modes ``"WxH"`` (see :func:`d435_intrinsics`).
+        depth_codec: the compressed depth's codec, ``png`` or ``rvl``.
 
     Returns:
         The truth summary (what ``truth.json`` holds).
@@ -495,6 +550,15 @@ def write_belt_recording(out: Path, seed: int, speed_m_s: float, frames: int = 8
     through them, and only the stamps show the gap. ``belt`` is ``"steady"``, or ``"stops"``
     (still from frame ``BELT_CHANGE_FRAME`` on) or ``"starts"`` (still until then), as an
     indexing conveyor moves (``BELT_TRAVEL``).
+
+    Args:
+        out: the rosbag2 folder to write.
+        seed: the scene's seed.
+        speed_m_s: the belt's speed.
+        frames: how many frames.
+        noise_scale: as :func:`write_scene`.
+        dropped: frame indices left out.
+        belt: ``"steady"``, ``"stops"`` or ``"starts"``.
 
     Returns:
         ``(velocity, apples)``: the belt's velocity in the colour camera's frame (m/s) while it
