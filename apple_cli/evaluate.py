@@ -43,6 +43,12 @@ class SceneTruth:
 def load_truth(truth_dir: str | Path) -> SceneTruth:
     """Read ``scene_NNNN.truth/``.
 
+    Args:
+        truth_dir: the folder ``synth`` wrote beside the recording.
+
+    Returns:
+        The :class:`SceneTruth`.
+
     Raises:
         EvaluationError: a file is missing, unreadable (cut short, corrupt) or inconsistent
             with the others.
@@ -99,14 +105,29 @@ def _numbers(value, count: int) -> bool:
 
 
 def oracle_clouds(frame, truth: SceneTruth) -> dict[int, tuple[np.ndarray, tuple]]:
-    """Per apple, the points of the frame's registered depth inside its truth mask, with their
-    ``(v, u)`` colour pixels."""
+    """The apples' clouds a perfect detector would cut: the frame's registered depth inside
+    each truth mask.
+
+    Args:
+        frame: a :class:`~apple_cli.recordings.Frame` of the scene's recording.
+        truth: the scene's truth.
+
+    Returns:
+        Apple index -> ``(points (N, 3) m, (v, u) colour pixel arrays)``.
+    """
     return {k: backproject(frame.depth_in_color, frame.color_intrinsics, truth.labels == k + 1)
             for k in range(len(truth.summary["apples"]))}
 
 
 def score_apple(points: np.ndarray, regions: Regions, truth: SceneTruth, apple: int, cup_curvature_mm: float) -> dict:
     """Label and pick scores of one apple cloud against truth.
+
+    Args:
+        points: (N, 3) the cloud (colour frame, m).
+        regions: its labels and pick (:func:`~apple_cli.regions.label_cloud`).
+        truth: the scene's truth.
+        apple: the apple's index in the truth.
+        cup_curvature_mm: R_vs, for the truth's own labels.
 
     Returns:
         ``tp, tn, fp, fn`` counts, ``radius_err`` (median |R_fit - R_true| / R_true on convex
@@ -142,7 +163,14 @@ def score_apple(points: np.ndarray, regions: Regions, truth: SceneTruth, apple: 
 
 
 def scene_truth_dir(rec_path: Path) -> Path:
-    """``OUT/scene_0000.bag``, ``OUT/scene_0000/`` or its ``.mcap`` -> ``OUT/scene_0000.truth``."""
+    """Where ``synth`` put a recording's truth.
+
+    Args:
+        rec_path: ``OUT/scene_0000.bag``, ``OUT/scene_0000/`` or its ``.mcap``.
+
+    Returns:
+        ``OUT/scene_0000.truth`` (whether or not it exists).
+    """
     rec_path = Path(rec_path)
     if rec_path.suffix == ".mcap" and rec_path.parent.name == rec_path.stem:
         rec_path = rec_path.parent
@@ -152,6 +180,12 @@ def scene_truth_dir(rec_path: Path) -> Path:
 
 def recording_truth(rec_path: str | Path) -> SceneTruth:
     """The truth ``synth`` wrote beside a recording (:func:`scene_truth_dir`).
+
+    Args:
+        rec_path: the recording.
+
+    Returns:
+        The :class:`SceneTruth`.
 
     Raises:
         EvaluationError: there is none (a recording ``synth`` did not write), or
@@ -341,8 +375,15 @@ def _by_clearance(valid: list[bool], full: list[bool]) -> dict:
 
 
 def rate(hits: int, trials: int) -> float | None:
-    """``hits / trials``, or None when there was nothing to count: a recall over no apples, or
-    a true-negative rate over no unsuitable points, is undefined, not 0."""
+    """A rate that is None where there was nothing to count: a recall over no apples, or a
+    true-negative rate over no unsuitable points, is undefined, not 0.
+
+    Args:
+        hits, trials: the counts.
+
+    Returns:
+        ``hits / trials``, or None for no trials.
+    """
     return hits / trials if trials else None
 
 
@@ -379,6 +420,10 @@ def evaluate_detections(out: str | Path, iou_threshold: float = 0.5) -> dict:
     Detections match truth boxes greedily by score at ``iou_threshold``. Truth apples with fewer
     than ``MIN_VISIBLE_PX`` visible pixels are not required, and a detection on one is not
     counted false.
+
+    Args:
+        out: the detect output folder.
+        iou_threshold: the box IoU of a match, in (0, 1].
 
     Returns:
         ``recall, precision, mask_iou`` (median over matches), ``centroid_xy_error_mm``

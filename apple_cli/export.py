@@ -39,9 +39,15 @@ class ExportError(AppleSuctionError):
 
 
 def written_by_export(topics) -> bool:
-    """Whether a recording with these topics is an ``export-mcap`` output (a topic of
-    :data:`TOPICS` besides tf's): its colour image has no depth beside it, so it is
-    described by its topics, not read as a camera recording."""
+    """Whether a recording is an ``export-mcap`` output: its colour image has no depth beside
+    it, so it is described by its topics, not read as a camera recording.
+
+    Args:
+        topics: the recording's topic names.
+
+    Returns:
+        True when one is a topic of :data:`TOPICS` besides tf's.
+    """
     ours = set(TOPICS.values()) - {TOPICS["tf_static"], TOPICS["tf"]}
     return any(t in ours for t in topics)
 
@@ -83,8 +89,14 @@ def _typestore():
 
 
 def pick_colour(doc: dict | None) -> tuple[float, float, float]:
-    """The colour a pick is drawn in (:data:`PICK_COLOURS`): ``doc`` is its ``pick.json`` (a
-    pose alone counts as a pick), None for an apple that has none."""
+    """The colour a pick is drawn in.
+
+    Args:
+        doc: its ``pick.json`` (a pose alone counts as a pick); None for an apple that has none.
+
+    Returns:
+        RGB in [0, 1], from :data:`PICK_COLOURS`.
+    """
     if doc is None or doc.get("status", "ok") != "ok":
         return PICK_COLOURS["none"]
     relaxed = doc.get("full_clearance") is False or doc.get("corridor_clear") is False
@@ -93,7 +105,17 @@ def pick_colour(doc: dict | None) -> tuple[float, float, float]:
 
 def pack_cloud(points: np.ndarray, colors: np.ndarray, radius: np.ndarray, label: np.ndarray) -> bytes:
     """PointCloud2 data: x y z float32, rgb packed into a float32 (RViz/Foxglove convention),
-    radius float32, label uint8, 24 bytes a point."""
+    radius float32, label uint8, 24 bytes a point.
+
+    Args:
+        points: (N, 3) metres.
+        colors: (N, 3) uint8 RGB.
+        radius: (N,) metres.
+        label: (N,) 1 suitable, 0 not.
+
+    Returns:
+        The message's ``data``.
+    """
     n = len(points)
     buf = np.zeros(n, dtype=np.dtype({"names": ["x", "y", "z", "rgb", "radius", "label"],
                                       "formats": ["<f4", "<f4", "<f4", "<u4", "<f4", "u1"],
@@ -117,6 +139,14 @@ def _header(ts, stamp_ns: int, frame_id: str):
 def require_frame_id(name, what: str, error: type[Exception]) -> str:
     """A tf frame name: not empty, no leading slash (tf2 refuses one), no spaces or control
     characters.
+
+    Args:
+        name: the frame name given.
+        what: whose frame it is, for the message (``base``, ``camera``).
+        error: the exception class to raise.
+
+    Returns:
+        The name.
 
     Raises:
         ``error``: the name and what is wrong with it.
