@@ -20,7 +20,12 @@ class BatchError(AppleSuctionError):
 
 @dataclass(frozen=True)
 class Failure:
-    """An input that could not be processed, and why."""
+    """An input that could not be processed, and why.
+
+    Attributes:
+        item: the input (its path, as given).
+        message: the one-line reason.
+    """
 
     item: str
     message: str

@@ -20,7 +20,15 @@ class CameraError(AppleSuctionError):
 
 @dataclass(frozen=True)
 class Intrinsics:
-    """A pinhole camera with optional Brown-Conrady distortion (k1 k2 p1 p2 k3)."""
+    """A pinhole camera with optional Brown-Conrady distortion (k1 k2 p1 p2 k3).
+
+    Attributes:
+        width, height: the image's size (pixels).
+        fx, fy: focal lengths (pixels).
+        cx, cy: the principal point (pixels).
+        model: the distortion model's name, as librealsense or ROS gives it.
+        coeffs: its coefficients (all 0: none).
+    """
 
     width: int
     height: int
@@ -174,7 +182,12 @@ def _invert(fn, x, y, iterations: int = 30, tol: float = 1e-12):
 
 @dataclass(frozen=True)
 class Extrinsic:
-    """A rigid transform ``p_to = rotation @ p_from + translation`` (metres)."""
+    """A rigid transform ``p_to = rotation @ p_from + translation``.
+
+    Attributes:
+        rotation: (3, 3).
+        translation: (3,) metres.
+    """
 
     rotation: np.ndarray = field(default_factory=lambda: np.eye(3))
     translation: np.ndarray = field(default_factory=lambda: np.zeros(3))

@@ -26,8 +26,15 @@ class CloudError(AppleSuctionError):
 
 @dataclass(frozen=True)
 class Plane:
-    """``n . p + d = 0`` with ``n`` pointing towards the camera (``d > 0``); ``noise_m`` is the
-    robust standard deviation of the table's heights about it (0 where not measured)."""
+    """The table: ``n . p + d = 0``.
+
+    Attributes:
+        normal: (3,) unit ``n``, pointing towards the camera (``d > 0``).
+        d: the offset (m).
+        inlier_fraction: the share of the sampled depth pixels that lie on it.
+        noise_m: the robust standard deviation of the table's heights about it (0 where not
+            measured).
+    """
 
     normal: np.ndarray
     d: float

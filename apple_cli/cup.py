@@ -384,11 +384,20 @@ def port_diameter_mm(weight_g: float, vacuum_mpa: float, accel: float = 0.0, saf
 
 @dataclass(frozen=True)
 class Contact:
-    """A sphere of radius R held by a cup: which ring seals and the areas inside it."""
+    """A sphere of radius R held by a cup: which ring seals and the areas inside it.
+
+    Attributes:
+        object_radius_mm: R.
+        cup_curvature_mm: the lip's R_vs.
+        seal: ``"port"``, ``"rim"`` or ``"none"`` (the ring is wider than the sphere).
+        ring_radius_mm: the sealing ring's radius.
+        sectional_area_mm2: S, the area inside the ring the vacuum pulls on (Eq. 2).
+        cap_area_mm2: S_cap, the spherical cap inside the ring (Eq. 5).
+    """
 
     object_radius_mm: float
     cup_curvature_mm: float
-    seal: str  # "port" | "rim" | "none" (the ring is wider than the sphere)
+    seal: str
     ring_radius_mm: float
     sectional_area_mm2: float
     cap_area_mm2: float
@@ -501,7 +510,16 @@ def recommend_curvature(min_radius_mm: float, candidates) -> float:
 
 @dataclass
 class CupDesign:
-    """Everything ``design-cup`` writes: :meth:`as_dict` is ``cup_design.json``."""
+    """Everything ``design-cup`` writes: :meth:`as_dict` is ``cup_design.json``.
+
+    Attributes:
+        ports: per vacuum, the port diameter that holds the heaviest apple.
+        recommended: the chosen port, rim and lip curvature, and why.
+        apples: the sizes designed for (count, weight and radius ranges, notes).
+        contact: the contact table (each R_vs, object radius and vacuum: seal, areas, force).
+        holds: per R_vs and vacuum, how many of the measured apples it holds.
+        settings: the safety factor, acceleration and candidates used.
+    """
 
     ports: list[dict]
     recommended: dict

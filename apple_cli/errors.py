@@ -19,8 +19,14 @@ class SetupError(AppleSuctionError):
 
 def one_line(exc: BaseException) -> str:
     """An exception's text on one line: the libraries' messages may span several (YAML quotes
-    the file, torch lists missing keys one a line), and ours are one ``Error:`` line. Empty
-    for an exception without words."""
+    the file, torch lists missing keys one a line), and ours are one ``Error:`` line.
+
+    Args:
+        exc: the exception.
+
+    Returns:
+        Its text, lines joined; empty for an exception without words.
+    """
     return " ".join(str(exc).split())
 
 
@@ -31,6 +37,16 @@ def require_number(value, what: str, error: type[AppleSuctionError], minimum: fl
 
     Settings arrive from Python callers as well as from the CLI, and NaN compares false with
     every limit: checked as ``value <= 0`` it passes, and spoils the results that follow.
+
+    Args:
+        value: the setting given.
+        what: its name, for the message.
+        error: the exception class to raise.
+        minimum, maximum: the limits (None: none).
+        above: strictly above ``minimum``.
+
+    Returns:
+        ``value`` as a float.
 
     Raises:
         error: ``value`` is not a number, is NaN or infinite, or is outside the limits.

@@ -28,7 +28,18 @@ class EvaluationError(AppleSuctionError):
 
 @dataclass
 class SceneTruth:
-    """What ``synth`` wrote for one scene."""
+    """What ``synth`` wrote for one scene.
+
+    Attributes:
+        summary: ``truth.json``: the apples (centre, size, box...), cameras and settings.
+        labels: (H, W) colour-frame labels, k + 1 = apple k.
+        pixel: (P, 2) the visible apple pixels' (v, u).
+        point: (P, 3) their noise-free points (colour frame, m).
+        apple: (P,) their apple.
+        radius: (P,) their local radius (m, signed: negative concave).
+        normal: (P, 3) their outward normals.
+        color_depth: (H, W) the noise-free colour-camera depth (m, 0 = no surface).
+    """
 
     summary: dict
     labels: np.ndarray

@@ -117,18 +117,35 @@ def _umask() -> int:
 
 
 def write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically."""
+    """Write bytes atomically (a temporary file, then a rename).
+
+    Args:
+        path: the file.
+        data: its bytes.
+    """
     with atomic_output(path, "wb") as fh:
         fh.write(data)
 
 
 def write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` (UTF-8, ``\\n`` line ends) to ``path`` atomically."""
+    """Write text atomically (UTF-8, ``\\n`` line ends).
+
+    Args:
+        path: the file.
+        text: its text.
+    """
     write_bytes(path, text.encode("utf-8"))
 
 
 def to_jsonable(value: Any) -> Any:
-    """Turn numpy scalars/arrays and paths into plain JSON values (NaN/inf become null)."""
+    """Turn numpy scalars/arrays and paths into plain JSON values (NaN/inf become null).
+
+    Args:
+        value: anything, nested in dicts, lists and tuples.
+
+    Returns:
+        The same structure of dicts, lists, str, int, float, bool and None.
+    """
     import math
 
     import numpy as np
@@ -152,7 +169,12 @@ def to_jsonable(value: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
-    """Write ``obj`` as indented, key-ordered JSON atomically (same input, same bytes)."""
+    """Write JSON atomically, indented and key-ordered (same input, same bytes).
+
+    Args:
+        path: the file.
+        obj: the document (:func:`to_jsonable` applied first).
+    """
     write_text(path, json.dumps(to_jsonable(obj), indent=2, sort_keys=False) + "\n")
 
 

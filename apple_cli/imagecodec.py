@@ -62,6 +62,10 @@ def _drain(fd: int) -> bytes:
 def quietly(decode, *args):
     """``decode(*args)`` with what native code writes to fd 2 meanwhile collected.
 
+    Args:
+        decode: the call.
+        *args: its arguments.
+
     Returns:
         ``(result, said)``: the call's result and the codecs' text on one line ("" when silent).
     """
@@ -84,15 +88,30 @@ def quietly(decode, *args):
 
 
 def read_image(path: str | Path, flags: int) -> tuple[np.ndarray | None, str]:
-    """``cv2.imread(path, flags)`` without the codecs' stderr: ``(image or None, what they said)``."""
+    """``cv2.imread`` without the codecs' stderr.
+
+    Args:
+        path: the image file.
+        flags: OpenCV's read flags.
+
+    Returns:
+        ``(image or None, what the codecs said)``.
+    """
     import cv2
 
     return quietly(cv2.imread, str(path), flags)
 
 
 def read_photo(path: str | Path) -> tuple[np.ndarray | None, str]:
-    """A photo as RGB uint8 (H, W, 3), without the codecs' stderr: ``(image or None, what they
-    said)`` (grey and palette images come as three equal channels, as OpenCV reads them)."""
+    """A photo as RGB, without the codecs' stderr (grey and palette images come as three equal
+    channels, as OpenCV reads them).
+
+    Args:
+        path: the image file.
+
+    Returns:
+        ``((H, W, 3) uint8 RGB or None, what the codecs said)``.
+    """
     import cv2
 
     img, said = read_image(path, cv2.IMREAD_COLOR)
@@ -100,8 +119,15 @@ def read_photo(path: str | Path) -> tuple[np.ndarray | None, str]:
 
 
 def decode_image(data: bytes, flags: int) -> tuple[np.ndarray | None, str]:
-    """``cv2.imdecode`` of encoded bytes without the codecs' stderr: ``(image or None, what
-    they said)``; None for no bytes."""
+    """``cv2.imdecode`` of encoded bytes without the codecs' stderr.
+
+    Args:
+        data: the encoded image.
+        flags: OpenCV's read flags.
+
+    Returns:
+        ``(image or None, what the codecs said)``; None for no bytes.
+    """
     import cv2
 
     if not data:
@@ -110,5 +136,13 @@ def decode_image(data: bytes, flags: int) -> tuple[np.ndarray | None, str]:
 
 
 def unreadable(what: str, said: str) -> str:
-    """An error text for an image that did not decode, with the codec's reason when it gave one."""
+    """An error text for an image that did not decode.
+
+    Args:
+        what: what did not decode (the file, the message).
+        said: what the codec said (:func:`quietly`), maybe empty.
+
+    Returns:
+        ``what``, with the codec's reason when it gave one.
+    """
     return f"{what} ({said})" if said else what

@@ -54,22 +54,42 @@ FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")
 
 
 def recording_name(path: Path) -> str:
-    """The name a recording's outputs and clouds go by: ``scene_0000.bag`` -> ``scene_0000``; a
-    folder keeps its name."""
+    """The name a recording's outputs and clouds go by.
+
+    Args:
+        path: the recording.
+
+    Returns:
+        ``scene_0000`` for ``scene_0000.bag``; a folder's own name.
+    """
     return path.name if path.is_dir() else path.stem
 
 
 def is_truth_folder(path: str | Path) -> bool:
     """Whether ``path`` is a folder of ground truth that ``synth`` wrote beside a recording
     (``OUT/scene_0000.truth`` with its ``truth.json``): what ``OUT/*`` passes along with the
-    recordings."""
+    recordings.
+
+    Args:
+        path: any path.
+
+    Returns:
+        True for such a folder.
+    """
     path = Path(path)
     return path.name.endswith(".truth") and (path / "truth.json").is_file()
 
 
 def recordings_in(folder: str | Path) -> list[Path]:
-    """The recordings a folder holds, sorted: ``.bag`` and ``.mcap`` files and rosbag2
-    folders (a ``.db3`` is part of a rosbag2 folder, not a recording alone)."""
+    """The recordings a folder holds: ``.bag`` and ``.mcap`` files and rosbag2 folders (a
+    ``.db3`` is part of a rosbag2 folder, not a recording alone).
+
+    Args:
+        folder: the folder.
+
+    Returns:
+        Their paths, sorted.
+    """
     return sorted(p for p in Path(folder).iterdir()
                   if (p.is_file() and p.suffix in (".bag", ".mcap")) or (p / "metadata.yaml").is_file())
 
@@ -264,19 +284,40 @@ def recording_suffix_problem(path: str | Path, instead: str = "not a recording",
 
 
 def stages_held(folder: str | Path) -> list[tuple[str, str, str]]:
-    """The ``STAGE_MARKERS`` entries (stage, command, marker) whose marker ``folder`` holds."""
+    """Which stages' outputs a folder holds.
+
+    Args:
+        folder: the folder.
+
+    Returns:
+        The ``STAGE_MARKERS`` entries (stage, command, marker) whose marker it holds.
+    """
     return [entry for entry in STAGE_MARKERS if (Path(folder) / entry[2]).is_file()]
 
 
 def holds_report(folder: str | Path) -> bool:
-    """Whether ``folder`` is a report output: it holds report's ``summary.csv`` (by its columns)."""
+    """Whether a folder is a report output.
+
+    Args:
+        folder: the folder.
+
+    Returns:
+        True when it holds report's ``summary.csv`` (told by its columns).
+    """
     return _holds_marker(Path(folder), REPORT_MARKER[2])
 
 
 def stage_folder_note(folder: str | Path, instead: str = "not a recording") -> str | None:
     """What a stage output folder is and which commands read it, for one given where something
-    else is wanted (``instead`` says what it is not); None for a folder that holds no stage's
-    output."""
+    else is wanted.
+
+    Args:
+        folder: the folder given.
+        instead: what it is not, as the message says it.
+
+    Returns:
+        One line; None for a folder that holds no stage's output.
+    """
     found = stages_held(folder)
     if not found:
         return None
@@ -296,7 +337,14 @@ def _stage_readers(kinds, it: str) -> str:
 def stage_folders_in(folder: str | Path) -> list[tuple[str, Path]]:
     """The stage output folders a folder holds, each with its stage (``STAGE_MARKERS``' first
     name), in the chain's order: what ``make demo`` and ``make run`` write under ``OUT``,
-    beside ``results.mcap``."""
+    beside ``results.mcap``.
+
+    Args:
+        folder: the folder.
+
+    Returns:
+        ``(stage, subfolder)`` pairs.
+    """
     folder = Path(folder)
     subfolders = sorted(p for p in folder.iterdir() if p.is_dir()) if folder.is_dir() else []
     return [(kind, p) for kind, _, marker in STAGE_MARKERS for p in subfolders if (p / marker).is_file()]
@@ -349,6 +397,14 @@ def folder_kind_note(folder: str | Path, instead: str) -> str | None:
 
 
 def kind_note(path: str | Path, instead: str, expected=()) -> str | None:
-    """:func:`folder_kind_note` for a folder, :func:`file_kind_note` (with ``expected``) for
-    anything else."""
+    """What a path given where something else is wanted is.
+
+    Args:
+        path: the path given.
+        instead: what it is not, as the message says it.
+        expected: the suffixes the caller reads (for a file, :func:`file_kind_note`).
+
+    Returns:
+        :func:`folder_kind_note` for a folder, :func:`file_kind_note` for anything else.
+    """
     return folder_kind_note(path, instead) if Path(path).is_dir() else file_kind_note(path, instead, expected)

@@ -198,6 +198,9 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
     """Label one PLY or PCD cloud X; write ``OUT/X.regions.ply`` and ``OUT/X.pick.json``.
 
     Args:
+        path: the cloud X.
+        out: the output folder.
+        cup_curvature_mm, cup_diameter_mm, method: as :func:`~apple_cli.regions.label_cloud`.
         camera_to_base: the 4x4 camera-to-base transform of the base poses (None: none).
         moving_camera: instead, a :class:`~apple_cli.handeye.MovingCamera`: the transform is
             its pose when the camera saw X (:func:`camera_pose_of_cloud`).
@@ -213,9 +216,10 @@ def regions_for_file(path: Path, out: Path, cup_curvature_mm: float, cup_diamete
             :func:`~apple_cli.handeye.read_hand_eye`), recorded with ``camera_to_base`` as
             ``pick.json``'s ``base_frame``.
         neighbours: the other clouds of X's frame (:func:`frame_neighbours`); with any, the
-            picks keep the tool's path clear of them (:class:`~apple_cli.regions.ToolCorridor`
-            of ``tool_diameter_mm``, the rim's by default, and ``tool_length_mm``; 0 checks
-            nothing) and ``pick.json`` records ``corridor`` (the tool and the clouds read).
+            picks keep the tool's path clear of them (:class:`~apple_cli.regions.ToolCorridor`)
+            and ``pick.json`` records ``corridor`` (the tool and the clouds read).
+        tool_diameter_mm: the tool's width for that path (None: the rim's).
+        tool_length_mm: how far back from the seat the path is checked (0 checks nothing).
         force: redo even when ``X.pick.json`` is newer than the PLY (and its neighbours) and
             made with the same settings (the camera-to-base transform and its base frame
             included) by the same toolkit version (else its row is reused).

@@ -675,6 +675,9 @@ def local_quadric_fits(points: np.ndarray, anchors: np.ndarray, radius: float, p
     selected by their depth.
 
     Args:
+        points: (N, 3) metres.
+        anchors: (A,) indices of the points fitted at (:func:`anchor_subset`).
+        radius: the neighbourhood's radius across the normal (m).
         pairs: the :func:`radius_pairs` of ``anchors`` within ``PRESELECT * radius``, if the
             caller has them.
 

@@ -31,14 +31,19 @@ class ReportError(AppleSuctionError):
 
 @dataclass
 class StageOutputs:
-    """The stage folders found among a report's inputs."""
+    """The stage folders found among a report's inputs.
+
+    Attributes:
+        detect, regions, cup, force: the folders of each stage (a folder may be in several).
+        recordings: each detect folder's ``camera.json`` recordings by name (read once, by
+            :func:`find_outputs`).
+        detections: each detect folder's ``detections.csv`` rows.
+    """
 
     detect: list[Path] = field(default_factory=list)
     regions: list[Path] = field(default_factory=list)
     cup: list[Path] = field(default_factory=list)
     force: list[Path] = field(default_factory=list)
-    # each detect folder's camera.json recordings by name and detections.csv rows (read once,
-    # by find_outputs)
     recordings: dict[Path, dict[str, dict]] = field(default_factory=dict)
     detections: dict[Path, list[dict]] = field(default_factory=dict)
 
@@ -50,6 +55,9 @@ def find_outputs(folders, error: type[Exception] = ReportError) -> StageOutputs:
     Args:
         folders: the stage output folders.
         error: the exception class to raise (``export-mcap`` raises its own).
+
+    Returns:
+        The :class:`StageOutputs`.
 
     Raises:
         error: a path that is not a folder, no stage output at all, a ``camera.json`` or
@@ -85,6 +93,10 @@ def require_distinct(outputs: StageOutputs, error: type[Exception] = ReportError
     output): reports and exports key their rows, figures and frames by those names, and would
     merge the two runs as one.
 
+    Args:
+        outputs: what :func:`find_outputs` found.
+        error: the exception class to raise.
+
     Raises:
         error: naming both folders and the name they share.
     """
@@ -107,7 +119,13 @@ def require_distinct(outputs: StageOutputs, error: type[Exception] = ReportError
 class BatchSummary:
     """What a report says of its stage folders, before anything is written: the folders, one
     row per recording (``SUMMARY_COLUMNS``) and the lines on warnings, cup designs and force fits
-    (:func:`summarise_batch`)."""
+    (:func:`summarise_batch`).
+
+    Attributes:
+        outputs: the stage folders.
+        rows: one per recording.
+        notes: the lines on warnings, cup designs and force fits.
+    """
 
     outputs: StageOutputs
     rows: list[dict]
@@ -184,6 +202,12 @@ def read_summary(folder: str | Path) -> list[dict]:
 
 def summarise(outputs: StageOutputs) -> list[dict]:
     """One row per recording (``SUMMARY_COLUMNS``).
+
+    Args:
+        outputs: what :func:`find_outputs` found.
+
+    Returns:
+        The rows, by recording.
 
     Raises:
         ReportError: a stage file that cannot be read (named).

@@ -53,6 +53,9 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
         error: a folder, a missing file, another kind of input (a recording, or a table a stage
             wrote: :func:`apple_cli.inputkind.stage_file_note`), text pandas cannot parse, or a
             row with a value past the header's last name.
+
+    Returns:
+        The pandas DataFrame, the header's names as its columns.
     """
     import warnings
 
@@ -103,7 +106,15 @@ def _values_past_header(path: Path, sep: str) -> tuple[int, int | None]:
 
 
 def numeric_columns(frame, path: str | Path, error: type[Exception]):
-    """The columns of ``frame`` as numbers (empty cells become NaN).
+    """The columns of a table as numbers (empty cells become NaN).
+
+    Args:
+        frame: the pandas DataFrame (:func:`read_csv_table`).
+        path: its file, for messages.
+        error: the exception class to raise.
+
+    Returns:
+        A DataFrame of floats, the same columns.
 
     Raises:
         error: a cell holding text, named by column and CSV row.

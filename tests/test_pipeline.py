@@ -878,6 +878,37 @@ def test_every_function_the_readme_gives_a_ros_node_documents_each_argument():
     assert not gaps, gaps
 
 
+def test_every_public_function_of_the_library_documents_each_argument():
+    # the stages' building blocks too (the CLI's modules aside): a user reading help() on any
+    # public function or dataclass of apple_cli finds every argument and field described
+    import pkgutil
+
+    import apple_cli
+
+    gaps = {}
+    for info in pkgutil.walk_packages(apple_cli.__path__, "apple_cli."):
+        if info.name.startswith("apple_cli.cli") or info.name == "apple_cli.__main__":
+            continue
+        module = importlib.import_module(info.name)
+        for name, obj in vars(module).items():
+            if name.startswith("_") or getattr(obj, "__module__", None) != module.__name__:
+                continue
+            functions = [(name, obj)] if inspect.isfunction(obj) else []
+            if inspect.isclass(obj):
+                if dataclasses.is_dataclass(obj) and not issubclass(obj, Exception):
+                    fields = {f.name for f in dataclasses.fields(obj) if not f.name.startswith("_")}
+                    if missing := fields - _documented_names(inspect.getdoc(obj) or "", "Attributes"):
+                        gaps[f"{info.name}.{name}"] = sorted(missing)
+                functions += [(f"{name}.{m}", f) for m, f in vars(obj).items()
+                              if not m.startswith("_") and inspect.isfunction(f)]
+            for qualified, function in functions:
+                doc = inspect.getdoc(function) or ""
+                params = {p for p in inspect.signature(function).parameters if p not in ("self", "cls")}
+                if missing := params - _documented_names(doc, "Args"):
+                    gaps[f"{info.name}.{qualified}"] = sorted(missing)
+    assert not gaps, gaps
+
+
 def test_the_readmes_python_example_gives_the_clis_picks(tmp_path, monkeypatch):
     # a ROS node follows the README's code: run as written (the sample bag and calibration for
     # its file names), it must pick where `detect` + `regions` pick, in both frames

@@ -29,8 +29,14 @@ class RecordingError(AppleSuctionError):
 
 @dataclass(frozen=True)
 class TopicOverrides:
-    """Topics named by the user; None means: find it. ``camera``: the realsense-ros namespace
-    (e.g. ``/cam_left/camera``) to find them under when a recording holds several cameras."""
+    """Topics named by the user; None means: find it.
+
+    Attributes:
+        color, depth: the image topics.
+        color_info, depth_info: their camera_info topics.
+        camera: the realsense-ros namespace (e.g. ``/cam_left/camera``) to find them under when
+            a recording holds several cameras.
+    """
 
     color: str | None = None
     depth: str | None = None
@@ -41,22 +47,39 @@ class TopicOverrides:
 
 @dataclass
 class TopicPlan:
-    """Which topic carries what, for one recording."""
+    """Which topic carries what, for one recording.
+
+    Attributes:
+        color, depth: the image topics.
+        color_info, depth_info: their camera_info topics (``depth_info`` None for aligned depth).
+        depth_aligned: the depth is already registered to the colour camera.
+        extrinsic: the depth-to-colour topic: a Transform (librealsense ``tf/0``) or an
+            Extrinsics message.
+        depth_units: a std_msgs Float32 topic of metres per unit.
+        stream_info: ``"color"``/``"depth"`` -> librealsense StreamInfo topic.
+        file_version: librealsense's ``/file_version`` topic (UInt32).
+        stamp_from_header: frames are timed by their header stamps (False: by bag time, as
+            librealsense's headers mix device clocks).
+        default_depth_units: metres per unit without a depth-units topic.
+        cameras: the realsense-ros namespaces with a colour image.
+        camera: the one the topics were found under, when there are several.
+        note: for the user: which of several cameras was read unasked.
+    """
 
     color: str
     depth: str
     color_info: str | None = None
     depth_info: str | None = None
     depth_aligned: bool = False
-    extrinsic: str | None = None        # Transform (librealsense tf/0) or Extrinsics message
-    depth_units: str | None = None      # std_msgs Float32, metres per unit
-    stream_info: dict[str, str] = field(default_factory=dict)  # "color"/"depth" -> StreamInfo topic
-    file_version: str | None = None     # librealsense /file_version (UInt32)
+    extrinsic: str | None = None
+    depth_units: str | None = None
+    stream_info: dict[str, str] = field(default_factory=dict)
+    file_version: str | None = None
     stamp_from_header: bool = True
     default_depth_units: float = 0.001
-    cameras: list[str] = field(default_factory=list)  # realsense-ros namespaces with a colour image
-    camera: str | None = None           # the one the topics were found under, when there are several
-    note: str | None = None             # for the user: which of several cameras was read unasked
+    cameras: list[str] = field(default_factory=list)
+    camera: str | None = None
+    note: str | None = None
 
 
 def _typestore_without_definitions():

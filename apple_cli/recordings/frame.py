@@ -51,9 +51,18 @@ class Frame:
 
 @dataclass
 class StreamSummary:
-    """One image stream of a recording, as ``info`` reports it."""
+    """One image stream of a recording, as ``info`` reports it.
 
-    name: str  # "color" or "depth"
+    Attributes:
+        name: ``"color"`` or ``"depth"``.
+        topic: the image topic.
+        encoding: the image encoding (or compressed format).
+        frames: its message count.
+        intrinsics: from its camera_info (None without one).
+        fps: the recorded frame rate (librealsense's StreamInfo; None where none is recorded).
+    """
+
+    name: str
     topic: str
     encoding: str
     frames: int
@@ -73,7 +82,23 @@ class StreamSummary:
 
 @dataclass
 class RecordingSummary:
-    """What ``info`` prints about a recording."""
+    """What ``info`` prints about a recording.
+
+    Attributes:
+        path: the recording.
+        format: ``realsense-bag``, ``ros1-bag``, ``rosbag2`` or ``mcap``.
+        duration_s: from its first message to its last.
+        depth_units_m: metres per depth unit (None: not recorded).
+        streams: the colour and depth streams read.
+        depth_to_color: the extrinsic (None for aligned depth or none recorded).
+        depth_aligned: the depth is already registered to the colour camera.
+        file_version: librealsense's file version (None for other recordings).
+        topics: every topic.
+        cameras: the realsense-ros namespaces with a colour image.
+        camera: the one read, when there are several.
+        other_sensors: sensor topics recorded beside the two read (infrared, IMU, other images,
+            point clouds), each ``{"topic", "type", "messages"}``.
+    """
 
     path: str
     format: str
@@ -84,10 +109,8 @@ class RecordingSummary:
     depth_aligned: bool = False
     file_version: int | None = None
     topics: list[str] = field(default_factory=list)
-    cameras: list[str] = field(default_factory=list)  # realsense-ros namespaces with a colour image
-    camera: str | None = None                          # the one read, when there are several
-    # sensor topics recorded beside the two read (infrared, IMU, other images, point clouds):
-    # {"topic", "type", "messages"}
+    cameras: list[str] = field(default_factory=list)
+    camera: str | None = None
     other_sensors: list[dict] = field(default_factory=list)
 
     def as_dict(self) -> dict:
@@ -108,13 +131,21 @@ class RecordingSummary:
 
 @dataclass
 class TopicListing:
-    """What ``info`` prints about a recording without camera images (a pull test, say)."""
+    """What ``info`` prints about a recording without camera images (a pull test, say).
+
+    Attributes:
+        path: the recording.
+        format: as :class:`RecordingSummary`'s.
+        duration_s: from its first message to its last.
+        types: topic -> message type.
+        messages: topic -> message count.
+    """
 
     path: str
     format: str
     duration_s: float
-    types: dict[str, str]        # topic -> message type
-    messages: dict[str, int]     # topic -> message count
+    types: dict[str, str]
+    messages: dict[str, int]
 
     def as_dict(self) -> dict:
         """The ``info --json`` shape: ``streams`` is empty, ``topics`` as in a camera summary."""

@@ -75,7 +75,17 @@ def d435_intrinsics(stream: str, mode: str) -> Intrinsics:
 
 @dataclass
 class ApplePlacement:
-    """One apple in the scene (world = depth optical frame)."""
+    """One apple in the scene (world = depth optical frame).
+
+    Attributes:
+        shape: its shape, in its own frame.
+        rotation: (3, 3) from its frame to the world.
+        centre: (3,) its centre in the world (m).
+        orientation: how it lies: one of ``ORIENTATIONS`` (stem ``up``, ``sideways``...).
+        palette: the name of its colours in ``PALETTES``.
+        streak, blush, seed: its skin (:func:`~apple_cli.synth.apples.albedo`).
+        touching: the indices of the apples it touches.
+    """
 
     shape: AppleShape
     rotation: np.ndarray
@@ -101,11 +111,18 @@ class ApplePlacement:
 
 @dataclass
 class SceneSpec:
-    """Everything that defines a scene."""
+    """Everything that defines a scene.
+
+    Attributes:
+        seed: the draw's seed.
+        apples: the apples.
+        table_normal: (3,) unit, pointing up towards the camera.
+        table_point: (3,) a point of the table (m).
+    """
 
     seed: int
     apples: list[ApplePlacement]
-    table_normal: np.ndarray  # unit, pointing up towards the camera
+    table_normal: np.ndarray
     table_point: np.ndarray
 
 
@@ -206,15 +223,27 @@ def make_scene(seed: int, n_min: int = 3, n_max: int = 6, index: int = 0,
 
 @dataclass
 class RenderedScene:
-    """Noise-free renders and truth, plus a per-frame noisy depth generator."""
+    """Noise-free renders and truth (:func:`noisy_depth` draws each frame's depth from them).
+
+    Attributes:
+        spec: the scene.
+        color: (H, W, 3) uint8 RGB.
+        labels: (H, W) colour-frame labels, 0 background, k + 1 apple k.
+        color_depth: (H, W) noise-free z in the colour camera (m), 0 = no hit.
+        depth_clean: noise-free z in the depth camera (m).
+        depth_normal_cos: |cos| between the depth rays and the surface normal.
+        truth_points: per visible colour pixel of an apple: ``pixel``, ``point``, ``apple``,
+            ``radius`` and ``normal`` (what ``truth.npz`` holds).
+        color_intrinsics, depth_intrinsics: the two cameras.
+    """
 
     spec: SceneSpec
-    color: np.ndarray               # (H, W, 3) uint8
-    labels: np.ndarray              # colour-frame labels, 0 background, k + 1 apple k
-    color_depth: np.ndarray         # noise-free z in the colour camera (m), 0 = no hit
-    depth_clean: np.ndarray         # noise-free z in the depth camera (m)
-    depth_normal_cos: np.ndarray    # |cos| between depth rays and the surface normal
-    truth_points: dict              # per visible colour pixel of an apple
+    color: np.ndarray
+    labels: np.ndarray
+    color_depth: np.ndarray
+    depth_clean: np.ndarray
+    depth_normal_cos: np.ndarray
+    truth_points: dict
     color_intrinsics: Intrinsics = COLOR_INTRINSICS
     depth_intrinsics: Intrinsics = DEPTH_INTRINSICS
 
