@@ -61,7 +61,8 @@ class Intrinsics:
             The :class:`Intrinsics`.
 
         Raises:
-            KeyError / ValueError: a missing or non-numeric size or focal length.
+            KeyError, TypeError, ValueError: a missing size or focal length, or one that is not
+                a number.
         """
         return cls(int(d["width"]), int(d["height"]), float(d["fx"]), float(d["fy"]),
                    float(d["cx"]), float(d["cy"]), str(d.get("distortion_model", "none")),

@@ -31,7 +31,8 @@ class SceneTruth:
     """What ``synth`` wrote for one scene.
 
     Attributes:
-        summary: ``truth.json``: the apples (centre, size, box...), cameras and settings.
+        summary: ``truth.json``: the apples (box, centre, size, pose...), the cameras, the
+            table and the synth settings.
         labels: (H, W) colour-frame labels, k + 1 = apple k.
         pixel: (P, 2) the visible apple pixels' (v, u).
         point: (P, 3) their noise-free points (colour frame, m).

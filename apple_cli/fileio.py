@@ -144,7 +144,8 @@ def to_jsonable(value: Any) -> Any:
         value: anything, nested in dicts, lists and tuples.
 
     Returns:
-        The same structure of dicts, lists, str, int, float, bool and None.
+        The same structure of dicts (keys as str), lists (tuples too) and plain values; any
+        other object as it is.
     """
     import math
 
@@ -169,7 +170,7 @@ def to_jsonable(value: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, obj: Any) -> None:
-    """Write JSON atomically, indented and key-ordered (same input, same bytes).
+    """Write JSON atomically, indented, keys in the order given (same input, same bytes).
 
     Args:
         path: the file.
