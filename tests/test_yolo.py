@@ -57,6 +57,17 @@ def test_one_float_short_is_refused_with_both_counts(tmp_path):
         read_darknet_weights(load_cfg(TINY), short)
     msg = str(err.value)
     assert str(short) in msg and "8,858,733" in msg and "8,858,734" in msg
+    # bytes that are no whole float: a count rounded from them read "holds 8,858,734 floats ...
+    # needs 8,858,734"
+    padded = tmp_path / "padded.weights"
+    padded.write_bytes(weights.read_bytes() + b"\0\0\0")
+    with pytest.raises(DarknetError, match=r"holds 8,858,734 floats and 3 byte\(s\) after its header but .* "
+                                           r"needs 8,858,734 floats: longer than its weights, or the weights of another cfg"):
+        read_darknet_weights(load_cfg(TINY), padded)
+    cut = tmp_path / "cut.weights"
+    cut.write_bytes(weights.read_bytes()[:-6])
+    with pytest.raises(DarknetError, match=r"holds 8,858,732 floats and 2 byte\(s\) .*: cut short, or the weights of another cfg"):
+        read_darknet_weights(load_cfg(TINY), cut)
     with pytest.raises(DarknetError, match="too short"):
         (tmp_path / "tiny.weights").write_bytes(b"\0" * 10)
         read_darknet_weights(load_cfg(TINY), tmp_path / "tiny.weights")

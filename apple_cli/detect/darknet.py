@@ -432,10 +432,13 @@ def read_darknet_weights(model: Darknet, path: str | os.PathLike) -> dict:
             header_bytes = 12 + len(seen_raw)
             size = os.fstat(fh.fileno()).st_size
             expected = model.weights_count()
-            have = (size - header_bytes) / 4
-            if have != expected:
-                raise DarknetError(f"{p}: holds {have:,.0f} floats after its header but {model.name} needs "
-                                   f"{expected:,}: the weights do not belong to this cfg")
+            have, spare = divmod(size - header_bytes, 4)
+            if (have, spare) != (expected, 0):
+                # a part of a float is counted too: rounded away, it read "holds N floats ... needs N"
+                held = f"{have:,} floats" + (f" and {spare} byte(s)" if spare else "")
+                why = "cut short" if have < expected else "longer than its weights"
+                raise DarknetError(f"{p}: holds {held} after its header but {model.name} needs {expected:,} "
+                                   f"floats: {why}, or the weights of another cfg")
             data = np.frombuffer(fh.read(), dtype="<f4")
     except OSError as exc:
         raise DarknetError(f"{p}: cannot read weights ({exc.strerror or exc})") from None
