@@ -1431,7 +1431,7 @@ def test_yolo_labels_that_are_not_text_are_one_line(tmp_path):
                              (b"0 0.5 0.5 0.1 0.1 0.9\n", "line 1: expected 'class cx cy w h' or a polygon 'class x1 y1 x2 "
                                                           "y2 x3 y3 ...', got 6 values"),
                              (b"-1 0.5 0.5 0.1 0.1\n", "line 1: the class -1 is not a whole number >= 0"),
-                             (b"0 apple 0.5 0.1 0.1\n", "line 1: expected 'class cx cy w h'")):
+                             (b"0 apple 0.5 0.1 0.1\n", "line 1: 'apple' is not a number (expected 'class cx cy w h', or a polygon)")):
         label.write_bytes(content)
         for argv in (["train-detector", str(tmp_path / "data"), "-o", str(tmp_path / "m.safetensors"),
                       "--epochs", "1", "--img", "64", "--init", "none"],

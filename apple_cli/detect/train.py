@@ -71,6 +71,14 @@ def label_box(line: str) -> tuple[float, float, float, float]:
 BOX_OVERHANG = 0.02
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
     """The class and box of one row of a YOLO label file: ``class cx cy w h``, or a
     segmentation polygon ``class x1 y1 x2 y2 x3 y3 ...`` (what segmentation datasets and
@@ -84,16 +92,17 @@ def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
         ``(class, (cx, cy, w, h))``, the box normalised to the image size.
 
     Raises:
-        ValueError: another number of values (a polygon's would have been read as a box), a
-            class that is not a whole number >= 0, a value outside 0..1, or a box reaching more
-            than :data:`BOX_OVERHANG` past the image's edge (corners ``x1 y1 x2 y2`` read as
-            centre and size).
+        ValueError: a value that is not a number (named), another number of values (a
+            polygon's would have been read as a box), a class that is not a whole number >= 0,
+            a value outside 0..1, or a box reaching more than :data:`BOX_OVERHANG` past the
+            image's edge (corners ``x1 y1 x2 y2`` read as centre and size).
     """
     parts = line.split()
     try:
         cls, *values = (float(x) for x in parts)
     except ValueError:
-        raise ValueError("expected 'class cx cy w h'") from None
+        word = next(x for x in parts if not _is_number(x))
+        raise ValueError(f"{word!r} is not a number (expected 'class cx cy w h', or a polygon)") from None
     if len(values) != 4 and (len(values) < 6 or len(values) % 2):
         raise ValueError(f"expected 'class cx cy w h' or a polygon 'class x1 y1 x2 y2 x3 y3 ...', "
                          f"got {len(parts)} values")
