@@ -832,6 +832,15 @@ def _readme_python_blocks() -> list[str]:
     return blocks + (["\n".join(current).strip() + "\n"] if current else [])
 
 
+def test_the_readmes_contents_links_lead_to_its_headings():
+    # GitHub's anchors: the heading lower-cased, punctuation but hyphens dropped, spaces hyphens
+    text = (ROOT / "README.md").read_text()
+    anchors = {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-")
+               for h in re.findall(r"^#{2,3} (.+)$", text, flags=re.M)}
+    links = re.findall(r"\]\(#([^)]+)\)", text)
+    assert len(links) >= 10 and not set(links) - anchors, set(links) - anchors
+
+
 def _documented_names(doc: str, header: str) -> set[str]:
     """The names an ``Args:`` or ``Attributes:`` section of a docstring describes."""
     parts = doc.split(f"\n{header}:\n", 1)
