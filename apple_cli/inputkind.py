@@ -50,7 +50,10 @@ TRUTH_READERS = "evaluate-detect and evaluate-regions read it beside its recordi
 FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")),
               (CLOUD_SUFFIXES, "a point cloud", "regions and info read it"),
               (IMAGE_SUFFIXES, "an image", "detect reads it"),
-              ((".csv",), "a table", "fit-force (pull tests) and design-cup (apple sizes) read it"))
+              ((".csv",), "a table", "fit-force (pull tests) and design-cup (apple sizes) read it"),
+              ((".safetensors", ".weights"), "a model's weights",
+               "detect and evaluate-detector read it as --weights, train-detector as --init"),
+              ((".cfg",), "a Darknet cfg", "detect, evaluate-detector and train-detector read it as --cfg"))
 
 
 def recording_name(path: Path) -> str:

@@ -1063,6 +1063,13 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
                                                 f"{recording.format('it')}"),
         (["evaluate-detect", sample / "scene_0001"], f"{sample / 'scene_0001'}: a rosbag2 recording, not a detect "
                                                      f"output: {recording.format('it')}"),
+        # the shipped model's files: "not a recording (expected .bag, .mcap or a rosbag2 folder)" before
+        (["info", ROOT / "weights" / "apple-yolov3-tiny.safetensors"],
+         f"{ROOT / 'weights' / 'apple-yolov3-tiny.safetensors'}: a model's weights (.safetensors), not a recording: "
+         "detect and evaluate-detector read it as --weights, train-detector as --init"),
+        (["regions", ROOT / "weights" / "apple-yolov3-tiny.cfg"],
+         f"{ROOT / 'weights' / 'apple-yolov3-tiny.cfg'}: a Darknet cfg (.cfg), not a cloud: detect, "
+         "evaluate-detector and train-detector read it as --cfg"),
     ]
     for argv, message in cases:
         out = [] if argv[0] in ("info", "evaluate-detect") else ["-o", str(tmp_path / "out")]
