@@ -71,14 +71,6 @@ def label_box(line: str) -> tuple[float, float, float, float]:
 BOX_OVERHANG = 0.02
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
-
-
 def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
     """The class and box of one row of a YOLO label file: ``class cx cy w h``, or a
     segmentation polygon ``class x1 y1 x2 y2 x3 y3 ...`` (what segmentation datasets and
@@ -98,11 +90,15 @@ def label_row(line: str) -> tuple[int, tuple[float, float, float, float]]:
             image's edge (corners ``x1 y1 x2 y2`` read as centre and size).
     """
     parts = line.split()
-    try:
-        cls, *values = (float(x) for x in parts)
-    except ValueError:
-        word = next(x for x in parts if not _is_number(x))
-        raise ValueError(f"{word!r} is not a number (expected 'class cx cy w h', or a polygon)") from None
+    numbers = []
+    for word in parts:
+        try:
+            numbers.append(float(word))
+        except ValueError:
+            raise ValueError(f"{word!r} is not a number (expected 'class cx cy w h', or a polygon)") from None
+    if not numbers:
+        raise ValueError("expected 'class cx cy w h', or a polygon")
+    cls, *values = numbers
     if len(values) != 4 and (len(values) < 6 or len(values) % 2):
         raise ValueError(f"expected 'class cx cy w h' or a polygon 'class x1 y1 x2 y2 x3 y3 ...', "
                          f"got {len(parts)} values")
