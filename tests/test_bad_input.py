@@ -1,6 +1,7 @@
 """Bad input: a seeded mutation suite over every reader, one-line errors from every
 subcommand, writes that survive being killed, and byte-identical reruns."""
 
+import json
 import os
 import random
 import signal
@@ -1640,6 +1641,14 @@ def test_a_photos_supervisely_annotation_is_found_where_supervisely_puts_it(tmp_
     assert sum(t == "apple_manual_annot" for t, _ in supervisely_boxes(src.with_suffix(".json"), (1920, 1080))) == 7
     with pytest.raises(TrainError, match="drawn on a 1920x1080 image, and the photo is 960x540"):
         supervisely_boxes(src.with_suffix(".json"), (960, 540))
+    # a box moved off the photo (a coordinate mistyped) was scored as an apple never found
+    doc = json.loads(src.with_suffix(".json").read_text())
+    doc["objects"][2]["points"]["exterior"] = [[1088, 7060], [1213, 8210]]
+    (tmp_path / "off.json").write_text(json.dumps(doc))
+    with pytest.raises(TrainError, match=r"off.json: object 2's box \(1088, 7060, 1213, 8210\) lies outside "
+                                         r"the 1920x1080 photo"):
+        supervisely_boxes(tmp_path / "off.json", (1920, 1080))
+    assert len(supervisely_boxes(tmp_path / "off.json")) == len(doc["objects"])  # no photo to check it on
     half = tmp_path / "half.png"
     cv2.imwrite(str(half), cv2.resize(cv2.imread(str(src.with_suffix(".png"))), (960, 540)))
     shutil.copy(src.with_suffix(".json"), tmp_path / "half.json")

@@ -737,8 +737,8 @@ def supervisely_boxes(path: str | Path, image_size: tuple[int, int] | None = Non
 
     Raises:
         TrainError: unreadable, not a JSON object, no ``objects`` list, an object without a class
-            title or with fewer than two finite exterior points, or a ``size`` other than
-            ``image_size``.
+            title or with fewer than two finite exterior points, a ``size`` other than
+            ``image_size``, or a box wholly outside an ``image_size`` photo.
 
     Returns:
         The objects, in the annotation's order.
@@ -766,7 +766,13 @@ def supervisely_boxes(path: str | Path, image_size: tuple[int, int] | None = Non
         if not isinstance(title, str) or xy.ndim != 2 or xy.shape[1] != 2 or len(xy) < 2 \
                 or not np.isfinite(xy).all():
             raise TrainError(f"{path}: object {i} has no classTitle or no exterior points")
-        labelled.append((title, [*xy.min(0).tolist(), *xy.max(0).tolist()]))
+        box = [*xy.min(0).tolist(), *xy.max(0).tolist()]
+        # a box off the photo can be neither found nor called false: it would only bias the scores
+        if image_size is not None and not (box[0] < image_size[0] and box[1] < image_size[1]
+                                           and box[2] > 0 and box[3] > 0):
+            raise TrainError(f"{path}: object {i}'s box ({', '.join(f'{v:g}' for v in box)}) lies outside the "
+                             f"{image_size[0]}x{image_size[1]} photo")
+        labelled.append((title, box))
     return labelled
 
 
