@@ -843,7 +843,7 @@ def test_the_readmes_contents_links_lead_to_its_headings():
 
 def _documented_names(doc: str, header: str) -> set[str]:
     """The names an ``Args:`` or ``Attributes:`` section of a docstring describes."""
-    parts = doc.split(f"\n{header}:\n", 1)
+    parts = re.split(rf"(?:^|\n){header}:\n", doc, maxsplit=1)
     names: set[str] = set()
     for line in (parts[1].split("\n\n", 1)[0] if len(parts) == 2 else "").splitlines():
         if m := re.match(r" {4}([\w*, ]+):", line):
@@ -851,9 +851,55 @@ def _documented_names(doc: str, header: str) -> set[str]:
     return names
 
 
-def test_every_function_the_readme_gives_a_ros_node_documents_each_argument():
-    # the README's "From Python" section is the API a node builds on: each function or class
-    # it names must say what every argument (or field) is and what comes back, in the docstring
+def _library_modules():
+    """Every module of apple_cli but the CLI's, by file (``apple_cli.detect`` is a namespace
+    package, which ``pkgutil.walk_packages`` does not enter)."""
+    for path in sorted((ROOT / "apple_cli").rglob("*.py")):
+        name = ".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")
+        if not name.startswith("apple_cli.cli") and name != "apple_cli.__main__":
+            yield importlib.import_module(name)
+
+
+def _undocumented(obj) -> list[str]:
+    """The arguments (or a dataclass's fields) that ``obj``'s docstrings do not describe."""
+    doc = inspect.getdoc(obj) or ""
+    if inspect.isclass(obj) and dataclasses.is_dataclass(obj):
+        wanted = {f.name for f in dataclasses.fields(obj) if not f.name.startswith("_")}
+        return sorted(wanted - _documented_names(doc, "Attributes"))
+    if inspect.isclass(obj):  # the constructor's, in the class's docstring or its own
+        init = vars(obj).get("__init__")
+        if init is None:
+            return []
+        wanted = set(inspect.signature(init).parameters) - {"self"}
+        return sorted(wanted - _documented_names(doc, "Args") - _documented_names(inspect.getdoc(init) or "", "Args"))
+    wanted = set(inspect.signature(obj).parameters) - {"self", "cls"}
+    return sorted(wanted - _documented_names(doc, "Args"))
+
+
+def test_every_public_function_of_the_library_documents_each_argument():
+    # a user reading help() on any public function, class or dataclass of apple_cli (the CLI's
+    # modules aside) finds every argument and field described
+    gaps = {}
+    modules = list(_library_modules())
+    assert "apple_cli.detect.yolo" in {m.__name__ for m in modules}
+    for module in modules:
+        for name, obj in vars(module).items():
+            if name.startswith("_") or getattr(obj, "__module__", None) != module.__name__:
+                continue
+            if inspect.isclass(obj) and issubclass(obj, Exception):
+                continue
+            members = [(name, obj)] if inspect.isfunction(obj) or inspect.isclass(obj) else []
+            if inspect.isclass(obj):
+                members += [(f"{name}.{m}", f) for m, f in vars(obj).items()
+                            if not m.startswith("_") and inspect.isfunction(f)]
+            gaps.update({f"{module.__name__}.{q}": missing for q, member in members
+                         if (missing := _undocumented(member))})
+    assert not gaps, gaps
+
+
+def test_every_function_the_readme_gives_a_ros_node_says_what_it_returns():
+    # the README's "From Python" section is the API a node builds on: each function it names
+    # says what comes back (its arguments: the test above)
     section = _readme_python_section()
     named = [(m, n.strip()) for m, what in re.findall(r"from (apple_cli[\w.]*) import ([\w, ]+)", section)
              for n in what.split(",")]
@@ -872,50 +918,10 @@ def test_every_function_the_readme_gives_a_ros_node_documents_each_argument():
                     objects.update({f"{name}.{m}": getattr(obj, m) for m in calls if m in vars(obj)})
     assert {"label_cloud", "apples_in_frame", "frame_from_messages", "AppleTracker.update",
             "cloud_centre", "pull_test_topics", "DetectOptions", "ToolCorridor"} <= set(objects)
-    gaps = {}
-    for name, obj in objects.items():
-        doc = inspect.getdoc(obj) or ""
-        if dataclasses.is_dataclass(obj):
-            missing = {f.name for f in dataclasses.fields(obj)} - _documented_names(doc, "Attributes")
-        else:
-            sig = inspect.signature(obj)
-            missing = {p for p in sig.parameters if p != "self"} - _documented_names(doc, "Args")
-            if not inspect.isclass(obj) and sig.return_annotation not in (None, "None") and "\nReturns:\n" not in doc:
-                missing.add("Returns")
-        if missing:
-            gaps[name] = sorted(missing)
-    assert not gaps, gaps
-
-
-def test_every_public_function_of_the_library_documents_each_argument():
-    # the stages' building blocks too (the CLI's modules aside): a user reading help() on any
-    # public function or dataclass of apple_cli finds every argument and field described
-    import pkgutil
-
-    import apple_cli
-
-    gaps = {}
-    for info in pkgutil.walk_packages(apple_cli.__path__, "apple_cli."):
-        if info.name.startswith("apple_cli.cli") or info.name == "apple_cli.__main__":
-            continue
-        module = importlib.import_module(info.name)
-        for name, obj in vars(module).items():
-            if name.startswith("_") or getattr(obj, "__module__", None) != module.__name__:
-                continue
-            functions = [(name, obj)] if inspect.isfunction(obj) else []
-            if inspect.isclass(obj):
-                if dataclasses.is_dataclass(obj) and not issubclass(obj, Exception):
-                    fields = {f.name for f in dataclasses.fields(obj) if not f.name.startswith("_")}
-                    if missing := fields - _documented_names(inspect.getdoc(obj) or "", "Attributes"):
-                        gaps[f"{info.name}.{name}"] = sorted(missing)
-                functions += [(f"{name}.{m}", f) for m, f in vars(obj).items()
-                              if not m.startswith("_") and inspect.isfunction(f)]
-            for qualified, function in functions:
-                doc = inspect.getdoc(function) or ""
-                params = {p for p in inspect.signature(function).parameters if p not in ("self", "cls")}
-                if missing := params - _documented_names(doc, "Args"):
-                    gaps[f"{info.name}.{qualified}"] = sorted(missing)
-    assert not gaps, gaps
+    silent = [name for name, obj in objects.items() if inspect.isfunction(obj)
+              and inspect.signature(obj).return_annotation not in (None, "None")
+              and "\nReturns:\n" not in "\n" + (inspect.getdoc(obj) or "")]
+    assert not silent, silent
 
 
 def test_the_readmes_python_example_gives_the_clis_picks(tmp_path, monkeypatch):

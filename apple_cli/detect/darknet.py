@@ -29,7 +29,13 @@ class DarknetError(AppleSuctionError):
 
 @dataclass
 class Block:
-    """One ``[section]`` of a cfg with its ``key=value`` options (strings)."""
+    """One ``[section]`` of a cfg with its ``key=value`` options (strings).
+
+    Attributes:
+        kind: the section's name (``net``, ``convolutional``, ``yolo``...).
+        options: its ``key=value`` lines, as text.
+        line: where it starts in the cfg (from 1), for messages.
+    """
 
     kind: str
     options: dict[str, str] = field(default_factory=dict)
@@ -169,7 +175,12 @@ def parse_cfg_text(text: str, name: str = "cfg") -> list[Block]:
 
 class YoloLayer(nn.Module):
     """Decodes one detection head: sigmoid xy + grid, exp wh x anchors (net-input pixels),
-    sigmoid objectness and classes."""
+    sigmoid objectness and classes.
+
+    Args:
+        anchors: the head's anchors, ``(w, h)`` in net-input pixels.
+        num_classes: classes the head predicts.
+    """
 
     def __init__(self, anchors: list[tuple[float, float]], num_classes: int):
         super().__init__()
@@ -224,6 +235,10 @@ class _Pad(nn.Module):
 
 class Darknet(nn.Module):
     """A network built from cfg blocks.
+
+    Args:
+        blocks: the cfg's blocks (:func:`parse_cfg`), ``[net]`` first.
+        name: the cfg's name, for messages.
 
     Attributes:
         net: the [net] options; ``width``/``height`` the input size.

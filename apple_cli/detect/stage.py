@@ -121,9 +121,14 @@ class Detector:
     (:func:`apple_cli.detect.yolo.shipped_input_size`; a distance of None, no table found, is
     taken as the trained view's); other detectors ignore the view.
     :meth:`input_size` says which input a view gets (None: not a network, or its fixed one).
+
+    Attributes:
+        find: ``(rgb, input size or None) -> boxes``.
+        scales_to_view: the network input follows the view (the shipped model, no size asked).
+        base_size: the network input without a view (None: not a network).
     """
 
-    find: object  # (rgb, input size or None) -> boxes
+    find: object
     scales_to_view: bool = False
     base_size: int | None = None
 
@@ -420,7 +425,16 @@ def _detector(opts: DetectOptions):
 
 @dataclass(frozen=True)
 class DetectJob:
-    """One input of a detect batch (picklable: it may run in another process)."""
+    """One input of a detect batch (picklable: it may run in another process).
+
+    Attributes:
+        path: the recording, image or folder.
+        name: its output name (:func:`unique_names`).
+        out: the detect output folder.
+        opts: the run's settings.
+        overrides: the topics named (a :class:`~apple_cli.recordings.TopicOverrides`, or None).
+        force: redo it even when its outputs are newer than it.
+    """
 
     path: str
     name: str
@@ -738,6 +752,11 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
         inputs: recordings (``.bag``, ``.mcap``, rosbag2 folders), images, or folders of
             images (see :func:`expand_photo_folders`); one named twice (by a glob and by name)
             is read once, as its first.
+        out: the detect output folder.
+        opts: the run's settings.
+        overrides: the topics named (None: found).
+        jobs, dask, progress: as :func:`apple_cli.batch.run_batch`.
+        force: redo inputs whose outputs are newer than them.
 
     Returns:
         ``(results, failures)`` as :func:`apple_cli.batch.run_batch`, one result per recording
@@ -764,7 +783,12 @@ def detect_batch(inputs, out: str | Path, opts: DetectOptions, overrides=None, j
 
 @dataclass(frozen=True)
 class OutputFile:
-    """A mask or cloud file of a detect output, and the recording (or image) it is of."""
+    """A mask or cloud file of a detect output, and the recording (or image) it is of.
+
+    Attributes:
+        path: the file.
+        name: the recording's output name.
+    """
 
     path: Path
     name: str

@@ -31,7 +31,13 @@ class TrainError(DarknetError):
 
 @dataclass
 class Sample:
-    """One image (a file, or an RGB array already decoded) and its boxes (xyxy pixels)."""
+    """One image and its boxes.
+
+    Attributes:
+        image: a file, or an RGB array already decoded.
+        boxes: (K, 4) xyxy pixels.
+        name: for messages and records.
+    """
 
     image: Path | np.ndarray
     boxes: np.ndarray  # (K, 4) float
@@ -371,7 +377,12 @@ class YoloLoss:
     """The YOLOv3 loss: each truth box goes to its best-fitting anchor (by width/height IoU)
     over all heads; BCE on the cell offsets, squared error on log width/height (weighted
     2 - w h / img^2), BCE objectness with predictions that overlap a truth box by more than
-    ``ignore_thresh`` left out of the no-object term, BCE on the class."""
+    ``ignore_thresh`` left out of the no-object term, BCE on the class.
+
+    Args:
+        model: the network trained (its heads' anchors).
+        ignore_thresh: the IoU above which a prediction is no negative.
+    """
 
     def __init__(self, model: Darknet, ignore_thresh: float = 0.7):
         self.model = model

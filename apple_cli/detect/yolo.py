@@ -222,7 +222,12 @@ def save_safetensors(model: Darknet, path: str | os.PathLike, metadata: dict | N
 
 @dataclass(frozen=True)
 class Letterbox:
-    """How an image was fitted into the square net input."""
+    """How an image was fitted into the square net input.
+
+    Attributes:
+        scale: net-input pixels per image pixel.
+        pad_x, pad_y: the grey border left and above (net-input pixels).
+    """
 
     scale: float
     pad_x: float
@@ -360,6 +365,8 @@ class YoloDetector:
         class_id: class to keep; default 47 ('apple') for an 80-class model, the class named
             'apple' when a names file says so, else 0.
         img_size: net input size (multiple of 32); default the cfg's width.
+        conf: the score threshold.
+        iou: the NMS overlap above which the lower-scored box is dropped.
         random_weights: with a cfg and no weights, keep the network's random start (for timing
             only) instead of looking for the weights (see :func:`weights_for_cfg`).
 

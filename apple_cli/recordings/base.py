@@ -365,6 +365,12 @@ class RosRecording:
 
     Use as a context manager or call :meth:`close`. Frames are streamed: only the latest depth
     image and the colour images still waiting for their next depth are held.
+
+    Args:
+        path: the recording.
+        fmt: its kind (:func:`~apple_cli.recordings.recording_format`).
+        reader: the open rosbags reader.
+        plan: which topics to read.
     """
 
     def __init__(self, path: Path, fmt: str, reader, plan: TopicPlan):
