@@ -2,9 +2,11 @@
 (where every cloud and pick lies) to the robot base.
 
 Read from what calibration tools write: a 4x4 or 3x4 matrix (JSON or ``.npy``), a ROS transform
-with a quaternion (JSON), the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2), what
-``ros2 topic echo /tf_static`` (``rostopic echo``) prints, whose chain of transforms is composed
-up to the colour optical frame, or what ``tf2_echo BASE CAMERA`` (ROS 1: ``tf_echo``) prints.
+with a quaternion (JSON), the YAML of easy_handeye (ROS 1) and easy_handeye2 (ROS 2), the launch
+file of MoveIt's hand-eye calibration ("Save camera pose": a ``static_transform_publisher``, ROS
+1's XML or MoveIt 2's Python, read and never run), what ``ros2 topic echo /tf_static``
+(``rostopic echo``) prints, whose chain of transforms is composed up to the colour optical
+frame, or what ``tf2_echo BASE CAMERA`` (ROS 1: ``tf_echo``) prints.
 A file that names its frames is checked against the clouds' frame: a calibration of
 ``camera_link`` or of the depth camera put the cup 15 mm or a quarter turn off, so it is
 refused.
@@ -12,6 +14,7 @@ refused.
 
 from __future__ import annotations
 
+import ast
 import json
 import re
 from dataclasses import dataclass
@@ -25,7 +28,17 @@ from apple_cli.inputkind import stage_file_note
 MAX_CAMERA_TO_BASE_M = 20.0  # no work cell's camera is farther from its robot's base
 MAX_FILE_BYTES = 1 << 20  # a calibration is a few hundred bytes; anything larger is not one
 YAML_SUFFIXES = (".yaml", ".yml", ".calib")  # .calib: easy_handeye2's saved calibrations
-CALIBRATION_SUFFIXES = (".json", ".npy", ".txt") + YAML_SUFFIXES  # .txt: tf2_echo's printout, saved
+# launch files: MoveIt's hand-eye calibration saves ROS 1's .launch and MoveIt 2's .launch.py;
+# ROS 2 also writes XML launch files, .launch.xml
+LAUNCH_SUFFIXES = (".launch", ".xml", ".py")
+CALIBRATION_SUFFIXES = (".json", ".npy", ".txt") + YAML_SUFFIXES + LAUNCH_SUFFIXES  # .txt: tf2_echo's printout
+STATIC_PUBLISHER = "static_transform_publisher"
+# static_transform_publisher's flags (ROS 2 from Humble on), each to its part of the transform
+PUBLISHER_FLAGS = {"--x": "x", "--y": "y", "--z": "z", "--qx": "qx", "--qy": "qy", "--qz": "qz", "--qw": "qw",
+                   "--roll": "roll", "--pitch": "pitch", "--yaw": "yaw",
+                   "--frame-id": "frame", "--child-frame-id": "child"}
+EYE_IN_HAND = ("an eye-in-hand calibration (the camera rides on the arm): its transform is to the gripper, not the "
+               "base; look up the camera's pose at each pick's stamp_ns instead")
 # what tf2_echo (ROS 2) and tf_echo (ROS 1) print each time they look the transform up; newer
 # tf2_echo versions add "(xyzw)" after "Quaternion", RPY lines and the matrix
 TF_ECHO_TRANSLATION = re.compile(r"Translation:\s*\[([^\]]*)\]")
@@ -57,7 +70,9 @@ class HandEye:
             frame of the colour camera: others are refused).
         form: which of the forms the file held: ``"matrix"``, ``"transform"`` (a translation
             and a quaternion), ``"easy_handeye"`` (a file of easy_handeye or easy_handeye2),
-            ``"tf"`` (tf messages, their chain composed) or ``"tf_echo"`` (what tf2_echo prints).
+            ``"tf"`` (tf messages, their chain composed), ``"tf_echo"`` (what tf2_echo prints)
+            or ``"launch"`` (a launch file's static_transform_publisher, as MoveIt's hand-eye
+            calibration saves it).
         moving: for a recording whose tf moves the camera (on the arm): its pose at each
             stamp, and ``matrix`` is None.
     """
@@ -270,8 +285,7 @@ def _parse(data, base_frame: str | None = None) -> HandEye:
         params = data  # the same keys side by side, as `rosparam dump` writes easy_handeye's namespace
     if isinstance(params, dict):  # easy_handeye: parameters + transformation (ROS 1) or transform (ROS 2)
         if params.get("eye_on_hand") is True or params.get("calibration_type") == "eye_in_hand":
-            raise HandEyeError("an eye-in-hand calibration (the camera rides on the arm): its transform is to "
-                               "the gripper, not the base; look up the camera's pose at each pick's stamp_ns instead")
+            raise HandEyeError(EYE_IN_HAND)
         return HandEye(_translation_and_quaternion(data.get("transformation", data.get("transform"))),
                        _frame_name(params.get("robot_base_frame"), "base"),
                        _frame_name(params.get("tracking_base_frame"), "camera"), "easy_handeye")
@@ -284,6 +298,164 @@ def _parse(data, base_frame: str | None = None) -> HandEye:
     base = _frame_name(header.get("frame_id"), "base") if isinstance(header, dict) else None
     return HandEye(_translation_and_quaternion(body), base, _frame_name(data.get("child_frame_id"), "camera"),
                    "transform")
+
+
+def _number(value: str, what: str) -> float:
+    """A static_transform_publisher argument as a number.
+
+    Raises:
+        ValueError: a word that is not one, such as a launch substitution (``$(arg x)``).
+    """
+    try:
+        number = float(value)
+    except ValueError:
+        hint = (": a launch substitution, which only launching the file resolves; write the number in"
+                if "$(" in value or "LaunchConfiguration" in value else "")
+        raise ValueError(f"static_transform_publisher's {what} {value!r} is not a number{hint}") from None
+    if not np.isfinite(number):
+        raise ValueError(f"static_transform_publisher's {what} is {value}")
+    return number
+
+
+def publisher_transform(args: list[str]) -> tuple[str, str, np.ndarray, np.ndarray]:
+    """The transform that ``static_transform_publisher`` with these arguments publishes.
+
+    Its forms: ROS 2's flags (``--x 0.4 --y 0 --z 0.9 --qx ... --qw 1 --frame-id base
+    --child-frame-id camera_color_optical_frame``, or ``--roll --pitch --yaw``; a part left out
+    is 0, the rotation none), and the positional forms of ROS 1 and ROS 2, ``x y z qx qy qz qw
+    frame child`` and ``x y z yaw pitch roll frame child`` (ROS 1 tf's own publisher adds a
+    period in ms, ignored). Roll, pitch and yaw turn about the fixed x, y and z axes in that
+    order, as tf2's ``setRPY``.
+
+    Args:
+        args: the arguments, one word each (what follows ``--ros-args`` is left out).
+
+    Returns:
+        ``(parent, child, translation (3,), quaternion xyzw (4,))``: the child frame's pose in
+        the parent frame, ``p_parent = R p_child + t``.
+
+    Raises:
+        ValueError: none of the forms; a value that is not a number; a quaternion and roll,
+            pitch or yaw both; a quaternion that is not a unit one.
+    """
+    from scipy.spatial.transform import Rotation
+
+    args = list(args[:args.index("--ros-args")] if "--ros-args" in args else args)
+    if any(a.startswith("--") for a in args):
+        given = {}
+        words = iter(args)
+        for flag in words:
+            if flag not in PUBLISHER_FLAGS:
+                raise ValueError(f"static_transform_publisher has no argument {flag!r} "
+                                 f"(it takes {', '.join(PUBLISHER_FLAGS)})")
+            value = next(words, None)
+            if value is None:
+                raise ValueError(f"static_transform_publisher's {flag} without its value")
+            given[PUBLISHER_FLAGS[flag]] = value
+        if "frame" not in given or "child" not in given:
+            raise ValueError("static_transform_publisher without --frame-id and --child-frame-id")
+        parts = {k: _number(v, k) for k, v in given.items() if k not in ("frame", "child")}
+        if {"qx", "qy", "qz", "qw"} & set(parts) and {"roll", "pitch", "yaw"} & set(parts):
+            raise ValueError("static_transform_publisher given both a quaternion and roll, pitch or yaw")
+        parent, child = given["frame"], given["child"]
+        t = [parts.get(k, 0.0) for k in "xyz"]
+        if {"roll", "pitch", "yaw"} & set(parts):
+            q = Rotation.from_euler("xyz", [parts.get(k, 0.0) for k in ("roll", "pitch", "yaw")]).as_quat()
+        else:
+            q = [parts.get(k, 0.0) for k in ("qx", "qy", "qz")] + [parts.get("qw", 1.0)]
+    else:
+        numbers = 0
+        while numbers < len(args) and re.fullmatch(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?", args[numbers]):
+            numbers += 1
+        frames = args[numbers:]
+        if len(frames) == 3 and re.fullmatch(r"\d+(\.\d*)?", frames[2]):
+            frames = frames[:2]  # ROS 1 tf's period in ms
+        if numbers not in (6, 7) or len(frames) != 2:
+            raise ValueError(f"static_transform_publisher's arguments {' '.join(args)!r} are none of its forms "
+                             f"(x y z qx qy qz qw frame child, x y z yaw pitch roll frame child, or --x ... "
+                             f"--frame-id ... --child-frame-id ...)")
+        values = [_number(v, "value") for v in args[:numbers]]
+        parent, child = frames
+        t = values[:3]
+        q = values[3:7] if numbers == 7 else Rotation.from_euler("xyz", values[3:6][::-1]).as_quat()
+    t, q = _vector_and_quaternion({"translation": t, "rotation_xyzw": list(q)})
+    return _frame_name(parent, "parent"), _frame_name(child, "child"), t, q
+
+
+def _launch_publishers(text: str, python: bool) -> list[list[str]]:
+    """The arguments of each ``static_transform_publisher`` node of a launch file: a ROS 1 or
+    ROS 2 XML file (``<node ... type|exec="static_transform_publisher" args="..."/>``) or a ROS 2
+    Python one (``Node(executable="static_transform_publisher", arguments=[...])``), whose
+    syntax tree is read; nothing in it is run.
+
+    Raises:
+        ValueError: not XML, or not Python; arguments that only launching the file gives.
+    """
+    if python:
+        try:
+            tree = ast.parse(text)
+        except SyntaxError as exc:
+            raise ValueError(f"not a Python launch file (a syntax error on line {exc.lineno})") from None
+        found = []
+        for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call)):
+            keywords = {k.arg: k.value for k in call.keywords if k.arg}
+            executable = keywords.get("executable", keywords.get("node_executable"))  # Dashing's name
+            if not (isinstance(executable, ast.Constant) and executable.value == STATIC_PUBLISHER):
+                continue
+            try:
+                args = ast.literal_eval(keywords["arguments"]) if "arguments" in keywords else []
+            except ValueError:
+                raise ValueError(f"the {STATIC_PUBLISHER} node's arguments (line {call.lineno}) are not plain "
+                                 f"words but launch substitutions, which only launching the file resolves; "
+                                 f"write the numbers in") from None
+            if not isinstance(args, (list, tuple)) or not all(isinstance(a, str) for a in args):
+                raise ValueError(f"the {STATIC_PUBLISHER} node's arguments (line {call.lineno}) are not a list of "
+                                 f"strings")
+            found.append(list(args))
+        return found
+    import xml.etree.ElementTree as ElementTree
+
+    try:
+        root = ElementTree.fromstring(text)
+    except ElementTree.ParseError as exc:
+        raise ValueError(f"not a launch file's XML ({exc})") from None
+    found = []
+    for node in root.iter("node"):
+        if (node.get("type") or node.get("exec")) != STATIC_PUBLISHER:
+            continue
+        args = node.get("args", "")
+        if "$(" in args:
+            raise ValueError(f"the {STATIC_PUBLISHER} node's args {args!r} hold launch substitutions, which only "
+                             f"launching the file resolves; write the numbers in")
+        found.append(args.split())
+    return found
+
+
+def _parse_launch(text: str, python: bool, base_frame: str | None = None) -> HandEye:
+    """A :class:`HandEye` from a launch file's ``static_transform_publisher`` nodes
+    (:func:`_launch_publishers`): one gives the transform, several are composed as tf would
+    (:func:`_tf_chain`).
+
+    Raises:
+        HandEyeError: no such node; an eye-in-hand calibration (MoveIt 2 heads its file
+            ``EYE-IN-HAND``); several nodes whose chain does not reach a colour optical frame.
+        ValueError: see :func:`_launch_publishers` and :func:`publisher_transform`.
+    """
+    if re.search(r"\bEYE-IN-HAND\b", text):
+        raise HandEyeError(EYE_IN_HAND)
+    publishers = [publisher_transform(args) for args in _launch_publishers(text, python)]
+    if not publishers:
+        raise HandEyeError(f"a launch file without a {STATIC_PUBLISHER} node (what MoveIt's hand-eye calibration "
+                           f"saves), so without a transform")
+    if len(publishers) == 1:
+        parent, child, t, q = publishers[0]
+        return HandEye(_matrix(t, q), parent, child, "launch")
+    messages = [{"transforms": [{"header": {"frame_id": parent}, "child_frame_id": child,
+                                 "transform": {"translation": list(t), "rotation_xyzw": list(q)}}]}
+                for parent, child, t, q in publishers]
+    import dataclasses
+
+    return dataclasses.replace(_tf_chain(messages, base_frame=base_frame), form="launch")
 
 
 def is_tf_echo(text: str) -> bool:
@@ -418,13 +590,14 @@ def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
     """An eye-to-hand calibration from a file: what ``tf2_echo`` prints (:func:`_parse_tf_echo`,
     whatever the suffix), ``.npy`` (a 4x4 or 3x4 ``[R|t]`` array),
     ``.yaml``/``.yml``/``.calib`` (easy_handeye, easy_handeye2, any of the JSON forms written
-    as YAML, or echoed tf messages), a recording (its ``/tf_static``, the chain composed as for
+    as YAML, or echoed tf messages), ``.launch``/``.xml``/``.py`` (a launch file's
+    ``static_transform_publisher``, :func:`publisher_transform`), a recording (its ``/tf_static``, the chain composed as for
     echoed tf), else JSON (a nested list, 4x4 or 3x4, ``{"matrix": ...}``, a transform, a
     TransformStamped, easy_handeye's dict).
 
     Args:
         path: the file or recording.
-        base_frame: for tf (echoed or recorded), the frame to compose the chain up to, instead
+        base_frame: for tf (echoed, recorded or launched), the frame to compose the chain up to, instead
             of the tree's root (``base_link`` where the tree goes on to ``odom`` and ``map``);
             other forms are read as they are.
 
@@ -467,6 +640,8 @@ def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
             calibration = _parse_tf_echo(text)
         elif p.suffix.lower() in YAML_SUFFIXES:
             calibration = _parse(_read_yaml(text), base_frame)
+        elif p.suffix.lower() in LAUNCH_SUFFIXES:
+            calibration = _parse_launch(text, p.suffix.lower() == ".py", base_frame)
         else:
             try:
                 data = json.loads(text)

@@ -53,7 +53,10 @@ FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")
               ((".csv",), "a table", "fit-force (pull tests) and design-cup (apple sizes) read it"),
               ((".safetensors", ".weights"), "a model's weights",
                "detect and evaluate-detector read it as --weights, train-detector as --init"),
-              ((".cfg",), "a Darknet cfg", "detect, evaluate-detector and train-detector read it as --cfg"))
+              ((".cfg",), "a Darknet cfg", "detect, evaluate-detector and train-detector read it as --cfg"),
+              # the calibrations' suffixes that mean nothing else here (a .json or .yaml may be anything)
+              ((".launch", ".calib"), "a calibration",
+               "regions and export-mcap read it as --camera-to-base, info describes it"))
 
 
 def recording_name(path: Path) -> str:

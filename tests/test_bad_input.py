@@ -179,6 +179,8 @@ def test_seeded_mutation_suite(sources, tmp_path):
         ("png", s / "apple.png", detect_image, 12),
         ("easy_handeye yaml", DATA / "easy_handeye_eye_on_base.yaml", read_hand_eye, 16),
         ("easy_handeye2 calib", DATA / "easy_handeye2_eye_on_base.calib", read_hand_eye, 16),
+        ("moveit launch", DATA / "moveit_calibration_eye_on_base.launch", read_hand_eye, 16),
+        ("moveit2 launch.py", DATA / "moveit2_calibration_eye_on_base.launch.py", read_hand_eye, 16),
         ("recovered mcap", SAMPLE_MCAP, recover_and_read, 24),
     ]
     rng = random.Random(20261213)
@@ -1071,6 +1073,13 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
         (["regions", ROOT / "weights" / "apple-yolov3-tiny.cfg"],
          f"{ROOT / 'weights' / 'apple-yolov3-tiny.cfg'}: a Darknet cfg (.cfg), not a cloud: detect, "
          "evaluate-detector and train-detector read it as --cfg"),
+        # a calibration given as the input (before: not a PLY file, not a recording)
+        (["regions", DATA / "moveit_calibration_eye_on_base.launch"],
+         f"{DATA / 'moveit_calibration_eye_on_base.launch'}: a calibration (.launch), not a cloud: regions and "
+         "export-mcap read it as --camera-to-base, info describes it"),
+        (["detect", DATA / "easy_handeye2_eye_on_base.calib"],
+         f"{DATA / 'easy_handeye2_eye_on_base.calib'}: a calibration (.calib), not a recording: regions and "
+         "export-mcap read it as --camera-to-base, info describes it"),
     ]
     for argv, message in cases:
         out = [] if argv[0] in ("info", "evaluate-detect") else ["-o", str(tmp_path / "out")]

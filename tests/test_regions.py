@@ -1153,6 +1153,96 @@ def test_camera_to_base_from_what_tf2_echo_prints(tmp_path):
         assert res.exit_code == 1 and said in res.output and "Traceback" not in res.output, res.output
 
 
+def _rotation_rpy(roll, pitch, yaw):
+    """tf2's setRPY by hand: about the fixed x, then y, then z axes."""
+    c, s = np.cos, np.sin
+    rx = np.array([[1, 0, 0], [0, c(roll), -s(roll)], [0, s(roll), c(roll)]])
+    ry = np.array([[c(pitch), 0, s(pitch)], [0, 1, 0], [-s(pitch), 0, c(pitch)]])
+    rz = np.array([[c(yaw), -s(yaw), 0], [s(yaw), c(yaw), 0], [0, 0, 1]])
+    return rz @ ry @ rx
+
+
+def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
+    # MoveIt's hand-eye calibration ("Save camera pose") writes a launch file with one
+    # static_transform_publisher: ROS 1's XML (x y z qx qy qz qw parent child) and MoveIt 2's
+    # Python (--x ... --qw, --frame-id, --child-frame-id), each number to 6 significant digits;
+    # before, both were "neither JSON nor what tf2_echo prints"
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    from conftest import DATA
+
+    q, t, matrix = _calibration_pose()
+    ros1_file, ros2_file = (DATA / "moveit_calibration_eye_on_base.launch",
+                            DATA / "moveit2_calibration_eye_on_base.launch.py")
+    ros1, ros2 = read_hand_eye(ros1_file), read_hand_eye(ros2_file)
+    for calibration in (ros1, ros2):
+        assert np.abs(calibration.matrix - matrix).max() < 2e-6 and calibration.form == "launch"
+    assert (ros1.base_frame, ros1.camera_frame) == ("base_link", "camera_color_optical_frame")
+    assert (ros2.base_frame, ros2.camera_frame) == ("panda_link0", "cam_left_color_optical_frame")
+    res = CliRunner().invoke(cli, ["info", str(ros2_file)])
+    assert res.exit_code == 0 and "(launch calibration, panda_link0 <- cam_left_color_optical_frame)" in res.output
+    write_ply(tmp_path / "in" / "apple.ply", PointCloud(sphere_view(0.04, n=1500)))
+    res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "o"),
+                                   "--camera-to-base", str(ros1_file)])
+    assert res.exit_code == 0, res.output
+    doc = json.loads((tmp_path / "o" / "apple.pick.json").read_text())
+    assert doc["base_frame"] == "base_link"
+    assert doc["base"]["position"] == pytest.approx((matrix @ [*doc["position"], 1.0])[:3], abs=1e-5)
+
+    # the other forms a launch file may give the publisher: ROS 2's XML, roll/pitch/yaw (as flags,
+    # or positionally yaw pitch roll), ROS 1 tf's publisher with its period in ms, and a chain of
+    # two publishers, the robot's mount and the camera's optical frame, composed as tf does
+    rpy = (0.3, -1.1, 2.5)
+    turned = np.eye(4)
+    turned[:3, :3], turned[:3, 3] = _rotation_rpy(*rpy), [0.5, -0.2, 0.9]
+    optical = np.eye(4)
+    optical[:3, :3] = _rotation_rpy(-np.pi / 2, 0.0, -np.pi / 2)
+    node = '<node pkg="{}" {}="static_transform_publisher" name="cam" args="{}"/>'
+    yaw_pitch_roll = " ".join(map(str, rpy[::-1]))
+    forms = {"ros2.launch.xml": (node.format("tf2_ros", "exec", f"0.5 -0.2 0.9 {yaw_pitch_roll} base cam_optical"),
+                                 turned),
+             "flags.launch.xml": (node.format("tf2_ros", "exec", "--x 0.5 --y -0.2 --z 0.9 --roll 0.3 --pitch -1.1 "
+                                                                 "--yaw 2.5 --frame-id base --child-frame-id "
+                                                                 "cam_optical --ros-args --log-level warn"), turned),
+             "tf.launch": (node.format("tf", "type", f"0.5 -0.2 0.9 {yaw_pitch_roll} /base /cam_optical 100"), turned),
+             "chain.launch": (node.format("tf2_ros", "type", f"0.5 -0.2 0.9 {yaw_pitch_roll} base camera_link")
+                              + node.format("tf2_ros", "type", f"0 0 0 {-np.pi / 2} 0 {-np.pi / 2} camera_link "
+                                                               f"cam_optical"), turned @ optical)}
+    for name, (nodes, want) in forms.items():
+        (tmp_path / name).write_text(f"<launch>\n  {nodes}\n</launch>\n")
+        calibration = read_hand_eye(tmp_path / name)
+        assert np.allclose(calibration.matrix, want, atol=1e-12), name
+        assert (calibration.base_frame, calibration.camera_frame) == ("base", "cam_optical"), name
+
+    # a launch file is read, never run: one that would write a file when run writes none
+    ran = tmp_path / "ran"
+    text = ros2_file.read_text()
+    (tmp_path / "runs.launch.py").write_text(f"open({str(ran)!r}, 'w').write('ran')\n" + text)
+    assert np.allclose(read_hand_eye(tmp_path / "runs.launch.py").matrix, ros2.matrix) and not ran.exists()
+
+    # what it cannot take is refused in one line: the camera on the arm, a body frame, numbers
+    # that only launching the file gives, no publisher, a rotation given twice, a flag it lacks
+    bad = {"hand.launch.py": (text.replace("EYE-TO-HAND", "EYE-IN-HAND"), "an eye-in-hand calibration"),
+           "body.launch": (ros1_file.read_text().replace("camera_color_optical_frame", "camera_link"),
+                           "the calibration is of the tf frame 'camera_link', a body frame"),
+           "arg.launch": (ros1_file.read_text().replace("0.42 ", "$(arg x) "), "hold launch substitutions"),
+           "config.launch.py": (text.replace('"0.42"', 'LaunchConfiguration("x")'),
+                                "are not plain words but launch substitutions"),
+           "empty.launch.py": ("from launch import LaunchDescription\n", "without a static_transform_publisher"),
+           "twice.launch.py": (text.replace('"--qw",', '"--yaw", "1.0", "--qw",'),
+                               "both a quaternion and roll, pitch or yaw"),
+           "typo.launch.py": (text.replace('"--qw"', '"--qW"'), "no argument '--qW'"),
+           "broken.launch": ("<launch><node", "not a launch file's XML")}
+    for name, (body, said) in bad.items():
+        (tmp_path / name).write_text(body)
+        with pytest.raises(HandEyeError, match=re.escape(said)):
+            read_hand_eye(tmp_path / name)
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "bad"),
+                                       "--camera-to-base", str(tmp_path / name)])
+        assert res.exit_code == 1 and said in res.output and "Traceback" not in res.output, res.output
+    assert not (tmp_path / "bad").exists()
+
+
 SAMPLE_MCAP = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0001"
 H = float(np.sqrt(0.5))
 ROBOT_MOUNT = ("base_link", "camera_link", [0.45, 0.0, 0.8], [0.0, H, 0.0, H])  # x forward turned down

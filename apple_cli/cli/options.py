@@ -126,6 +126,7 @@ def camera_to_base_option(f):
     return click.option("--camera-to-base", type=click.Path(), default=None, metavar="FILE",
                         help="Eye-to-hand calibration, camera optical frame to robot base: a 4x4 or 3x4 [R|t] "
                              "(JSON or .npy), a ROS transform (JSON), an easy_handeye/easy_handeye2 file (YAML), "
+                             "MoveIt's hand-eye launch file (.launch, .launch.py), "
                              "what `ros2 topic echo /tf_static` or `tf2_echo BASE CAMERA` prints, or a recording of "
                              "/tf_static (the chain composed); adds the poses in the base frame.")(f)
 
