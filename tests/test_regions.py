@@ -1093,13 +1093,28 @@ def _tf_echo_text(t, q, ros1=False, lookups=2) -> str:
     return block * lookups
 
 
+def _assert_calibrations_refused(tmp_path, bad: dict) -> None:
+    """Each ``{name: (text, said)}`` written to ``tmp_path / name`` is refused by read_hand_eye,
+    and by ``regions --camera-to-base`` (on the clouds in ``tmp_path / "in"``) in one line with
+    exit 1, saying ``said``."""
+    from apple_cli.handeye import HandEyeError, read_hand_eye
+
+    for name, (text, said) in bad.items():
+        (tmp_path / name).write_text(text)
+        with pytest.raises(HandEyeError, match=re.escape(said)):
+            read_hand_eye(tmp_path / name)
+        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "bad"),
+                                       "--camera-to-base", str(tmp_path / name)])
+        assert res.exit_code == 1 and said in res.output and "Traceback" not in res.output, res.output
+
+
 def test_camera_to_base_from_what_tf2_echo_prints(tmp_path):
     # `tf2_echo base_link camera_color_optical_frame > cam.txt` is what the README tells a user to
     # run where the calibration is of another frame: its printout is read as it is (before: "not
     # JSON"), the last lookup taken, the frames named where the command line or tf2_echo's
     # "Waiting for transform" line was kept with it
     from apple_cli.camera import quaternion_to_rotation
-    from apple_cli.handeye import HandEyeError, read_hand_eye
+    from apple_cli.handeye import read_hand_eye
 
     t = [0.45021, 0.0148, 0.80025]
     q = list(np.array([0.6912, -0.7203, 0.0481, 0.0297]) / np.linalg.norm([0.6912, -0.7203, 0.0481, 0.0297]))
@@ -1144,13 +1159,7 @@ def test_camera_to_base_from_what_tf2_echo_prints(tmp_path):
                            "'base_link' and 'camera_color_optical_frame'\nThe current list of frames is:\n\n",
                            "a tf echo printout without one complete lookup (a translation and a quaternion); tf "
                            "said: Could not find a connection between 'base_link' and 'camera_color_optical_frame'")}
-    for name, (text, said) in bad.items():
-        (tmp_path / name).write_text(text)
-        with pytest.raises(HandEyeError, match=re.escape(said)):
-            read_hand_eye(tmp_path / name)
-        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "bad"),
-                                       "--camera-to-base", str(tmp_path / name)])
-        assert res.exit_code == 1 and said in res.output and "Traceback" not in res.output, res.output
+    _assert_calibrations_refused(tmp_path, bad)
 
 
 def _rotation_rpy(roll, pitch, yaw):
@@ -1167,7 +1176,7 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
     # static_transform_publisher: ROS 1's XML (x y z qx qy qz qw parent child) and MoveIt 2's
     # Python (--x ... --qw, --frame-id, --child-frame-id), each number to 6 significant digits;
     # before, both were "neither JSON nor what tf2_echo prints"
-    from apple_cli.handeye import HandEyeError, read_hand_eye
+    from apple_cli.handeye import read_hand_eye
 
     from conftest import DATA
 
@@ -1233,13 +1242,7 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
                                "both a quaternion and roll, pitch or yaw"),
            "typo.launch.py": (text.replace('"--qw"', '"--qW"'), "no argument '--qW'"),
            "broken.launch": ("<launch><node", "not a launch file's XML")}
-    for name, (body, said) in bad.items():
-        (tmp_path / name).write_text(body)
-        with pytest.raises(HandEyeError, match=re.escape(said)):
-            read_hand_eye(tmp_path / name)
-        res = CliRunner().invoke(cli, ["regions", str(tmp_path / "in"), "-o", str(tmp_path / "bad"),
-                                       "--camera-to-base", str(tmp_path / name)])
-        assert res.exit_code == 1 and said in res.output and "Traceback" not in res.output, res.output
+    _assert_calibrations_refused(tmp_path, bad)
     assert not (tmp_path / "bad").exists()
 
 
