@@ -273,6 +273,8 @@ def _parse(data, base_frame: str | None = None) -> HandEye:
         return _tf_chain(data, base_frame=base_frame)  # several YAML documents, one per tf publisher
     if isinstance(data, dict) and isinstance(data.get("transforms"), list):
         return _tf_chain([data], base_frame=base_frame)
+    if isinstance(data, dict) and isinstance(data.get("launch"), list):  # a ROS 2 YAML launch file
+        return _launch_calibration(_yaml_launch_publishers(data["launch"]), base_frame)
     if isinstance(data, list) and any(isinstance(d, dict) for d in data):
         raise HandEyeError(f"{len(data)} YAML documents, not one calibration (only tf messages, as "
                            f"`ros2 topic echo /tf_static` prints them, may come several to a file)")
@@ -419,31 +421,70 @@ def _launch_publishers(text: str, python: bool) -> list[list[str]]:
         root = ElementTree.fromstring(text)
     except ElementTree.ParseError as exc:
         raise ValueError(f"not a launch file's XML ({exc})") from None
+    return [_publisher_words(node.get("args", "")) for node in root.iter("node")
+            if (node.get("type") or node.get("exec")) == STATIC_PUBLISHER]
+
+
+def _yaml_launch_publishers(entries) -> list[list[str]]:
+    """The arguments of each ``static_transform_publisher`` node of a ROS 2 YAML launch file's
+    ``launch:`` list, in groups too (``{"node": {"pkg", "exec", "args"}}``).
+
+    Raises:
+        ValueError: arguments that only launching the file gives.
+    """
     found = []
-    for node in root.iter("node"):
-        if (node.get("type") or node.get("exec")) != STATIC_PUBLISHER:
-            continue
-        args = node.get("args", "")
-        if "$(" in args:
-            raise ValueError(f"the {STATIC_PUBLISHER} node's args {args!r} hold launch substitutions, which only "
-                             f"launching the file resolves; write the numbers in")
-        found.append(args.split())
+    pending = [entries]
+    while pending:  # depth first, in the file's order
+        item = pending.pop()
+        if isinstance(item, list):
+            pending.extend(reversed(item))
+        elif isinstance(item, dict):
+            node = item.get("node")
+            if isinstance(node, dict) and node.get("exec", node.get("type")) == STATIC_PUBLISHER:
+                found.append(_publisher_words(node.get("args", "")))
+            else:
+                pending.extend(reversed(list(item.values())))
     return found
 
 
-def _parse_launch(text: str, python: bool, base_frame: str | None = None) -> HandEye:
-    """A :class:`HandEye` from a launch file's ``static_transform_publisher`` nodes
-    (:func:`_launch_publishers`): one gives the transform, several are composed as tf would
-    (:func:`_tf_chain`).
+def _publisher_words(args) -> list[str]:
+    """A launch file's ``args`` (one string, or a list of words) as words.
 
     Raises:
-        HandEyeError: no such node; an eye-in-hand calibration (MoveIt 2 heads its file
-            ``EYE-IN-HAND``); several nodes whose chain does not reach a colour optical frame.
+        ValueError: launch substitutions among them (``$(arg x)``, ``$(var x)``).
+    """
+    words = args.split() if isinstance(args, str) else [str(a) for a in args] if isinstance(args, list) else None
+    if words is None:
+        raise ValueError(f"the {STATIC_PUBLISHER} node's args are a {type(args).__name__}, not words")
+    if any("$(" in w for w in words):
+        raise ValueError(f"the {STATIC_PUBLISHER} node's args {' '.join(words)!r} hold launch substitutions, which "
+                         f"only launching the file resolves; write the numbers in")
+    return words
+
+
+def _parse_launch(text: str, python: bool, base_frame: str | None = None) -> HandEye:
+    """A :class:`HandEye` from an XML or Python launch file's ``static_transform_publisher``
+    nodes (:func:`_launch_publishers`, :func:`_launch_calibration`).
+
+    Raises:
+        HandEyeError: as :func:`_launch_calibration`; an eye-in-hand calibration (MoveIt 2
+            heads its file ``EYE-IN-HAND``).
         ValueError: see :func:`_launch_publishers` and :func:`publisher_transform`.
     """
     if re.search(r"\bEYE-IN-HAND\b", text):
         raise HandEyeError(EYE_IN_HAND)
-    publishers = [publisher_transform(args) for args in _launch_publishers(text, python)]
+    return _launch_calibration(_launch_publishers(text, python), base_frame)
+
+
+def _launch_calibration(arguments: list[list[str]], base_frame: str | None = None) -> HandEye:
+    """A :class:`HandEye` from the arguments of a launch file's ``static_transform_publisher``
+    nodes: one gives the transform, several are composed as tf would (:func:`_tf_chain`).
+
+    Raises:
+        HandEyeError: no node; several whose chain does not reach a colour optical frame.
+        ValueError: see :func:`publisher_transform`.
+    """
+    publishers = [publisher_transform(args) for args in arguments]
     if not publishers:
         raise HandEyeError(f"a launch file without a {STATIC_PUBLISHER} node (what MoveIt's hand-eye calibration "
                            f"saves), so without a transform")
@@ -590,8 +631,9 @@ def read_hand_eye(path: str | Path, base_frame: str | None = None) -> HandEye:
     """An eye-to-hand calibration from a file: what ``tf2_echo`` prints (:func:`_parse_tf_echo`,
     whatever the suffix), ``.npy`` (a 4x4 or 3x4 ``[R|t]`` array),
     ``.yaml``/``.yml``/``.calib`` (easy_handeye, easy_handeye2, any of the JSON forms written
-    as YAML, or echoed tf messages), ``.launch``/``.xml``/``.py`` (a launch file's
-    ``static_transform_publisher``, :func:`publisher_transform`), a recording (its ``/tf_static``, the chain composed as for
+    as YAML, echoed tf messages, or a ROS 2 YAML launch file), ``.launch``/``.xml``/``.py`` (an
+    XML or Python launch file; a launch file's ``static_transform_publisher`` nodes give the
+    transform, :func:`publisher_transform`), a recording (its ``/tf_static``, the chain composed as for
     echoed tf), else JSON (a nested list, 4x4 or 3x4, ``{"matrix": ...}``, a transform, a
     TransformStamped, easy_handeye's dict).
 

@@ -1222,6 +1222,12 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
         calibration = read_hand_eye(tmp_path / name)
         assert np.allclose(calibration.matrix, want, atol=1e-12), name
         assert (calibration.base_frame, calibration.camera_frame) == ("base", "cam_optical"), name
+    # ROS 2's YAML launch files, the node in a group too
+    (tmp_path / "cell.launch.yaml").write_text(
+        "launch:\n- arg: {name: use_sim_time, default: 'false'}\n- group:\n    scoped: true\n    children:\n"
+        "    - node:\n        pkg: tf2_ros\n        exec: static_transform_publisher\n"
+        f"        args: 0.5 -0.2 0.9 {yaw_pitch_roll} base cam_optical\n")
+    assert np.allclose(read_hand_eye(tmp_path / "cell.launch.yaml").matrix, turned, atol=1e-12)
 
     # a launch file is read, never run: one that would write a file when run writes none
     ran = tmp_path / "ran"
@@ -1241,7 +1247,9 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
            "twice.launch.py": (text.replace('"--qw",', '"--yaw", "1.0", "--qw",'),
                                "both a quaternion and roll, pitch or yaw"),
            "typo.launch.py": (text.replace('"--qw"', '"--qW"'), "no argument '--qW'"),
-           "broken.launch": ("<launch><node", "not a launch file's XML")}
+           "broken.launch": ("<launch><node", "not a launch file's XML"),
+           "var.launch.yaml": ("launch:\n- node: {pkg: tf2_ros, exec: static_transform_publisher, args: '$(var x) 0 0 "
+                               "0 0 0 base cam_optical'}\n", "hold launch substitutions")}
     _assert_calibrations_refused(tmp_path, bad)
     assert not (tmp_path / "bad").exists()
 
