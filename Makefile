@@ -14,6 +14,9 @@ $(VENV)/.installed: pyproject.toml
 	@if ! /sbin/ldconfig -p 2>/dev/null | grep -q libusb-1.0.so.0; then \
 	  if [ "$$(id -u)" = 0 ]; then (apt-get update -qq && apt-get install -y -qq libusb-1.0-0) >/dev/null; \
 	  else echo "open3d needs the system library libusb-1.0-0; run: sudo apt-get install -y libusb-1.0-0"; fi; fi
+	@command -v $(PYTHON) >/dev/null || { echo "no $(PYTHON) here: install Python 3.11 or later, or make PYTHON=..."; exit 1; }
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || { \
+	  echo "$(PYTHON) is $$($(PYTHON) -V 2>&1); the toolkit needs Python 3.11 or later: make PYTHON=python3.11 ..."; exit 1; }
 	@# a venv without pip is one that failed half-way (Debian's python without python3.X-venv): redo it
 	test -x $(BIN)/pip || $(PYTHON) -m venv --clear $(VENV) || { \
 	  v=$$($(PYTHON) -c 'import sys; print("%d.%d" % sys.version_info[:2])'); \
