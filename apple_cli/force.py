@@ -366,7 +366,7 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     path = Path(path)
     funit = force_unit_key(force_unit) if force_unit is not None else "n"
     # rosbags would say: Unrecognized storage format
-    if (problem := recording_suffix_problem(path, "not a pull test", "neither a pull-test table (.csv, .txt) nor a "
+    if (problem := recording_suffix_problem(path, "not a pull test", "neither a pull-test table (.csv, .tsv, .txt) nor a "
                                             "recording (.bag, .mcap or a rosbag2 folder)")) is not None:
         raise ForceError(f"{path}: {problem}")
     try:
@@ -579,9 +579,9 @@ def is_force_table(path: str | Path) -> bool:
         path: the input.
 
     Returns:
-        True for the suffixes ``.csv`` and ``.txt`` (any case).
+        True for the suffixes ``.csv``, ``.tsv`` and ``.txt`` (any case).
     """
-    return Path(path).suffix.lower() in (".csv", ".txt")
+    return Path(path).suffix.lower() in (".csv", ".tsv", ".txt")
 
 
 def misplaced_force_settings(path: str | Path, **kwargs) -> list[str]:
@@ -594,8 +594,13 @@ def misplaced_force_settings(path: str | Path, **kwargs) -> list[str]:
         **kwargs: the settings, as :func:`read_force_data` takes them.
 
     Returns:
-        Their names, in the order of :data:`TABLE_ONLY` or :data:`RECORDING_ONLY`.
+        Their names, in the order of :data:`TABLE_ONLY` or :data:`RECORDING_ONLY`; none for a
+        spreadsheet, which is neither kind (:func:`read_force_data` says what it is).
     """
+    from apple_cli.inputkind import SPREADSHEET_SUFFIXES
+
+    if Path(path).suffix.lower() in SPREADSHEET_SUFFIXES:
+        return []
     other = RECORDING_ONLY if is_force_table(path) else TABLE_ONLY
     return [k for k in other if kwargs.get(k) not in (None, (), [])]
 
@@ -615,7 +620,7 @@ def misplaced_problem(path: str | Path, names) -> str:
 
 
 def read_force_data(path: str | Path, **kwargs) -> ForceData:
-    """Pull-test samples from a CSV table (by suffix ``.csv``/``.txt``) or a recording.
+    """Pull-test samples from a CSV table (by suffix ``.csv``/``.tsv``/``.txt``) or a recording.
 
     Args:
         path: the table or recording.
@@ -627,10 +632,14 @@ def read_force_data(path: str | Path, **kwargs) -> ForceData:
         :class:`ForceData`: vacuum in MPa and force in N, one group per test.
 
     Raises:
-        ForceError: as the reader, or a setting that only the other kind of input has
-            (:func:`misplaced_force_settings`).
+        ForceError: as the reader; a spreadsheet (its sheet saved as CSV is read); a setting
+            that only the other kind of input has (:func:`misplaced_force_settings`).
     """
+    from apple_cli.inputkind import spreadsheet_note
+
     p = Path(path)
+    if (note := spreadsheet_note(p)) is not None:  # neither a table by its suffix nor a recording
+        raise ForceError(f"{p}: {note}")
     table = is_force_table(p)
     wrong = misplaced_force_settings(p, **kwargs)
     if wrong:

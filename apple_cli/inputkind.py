@@ -45,6 +45,10 @@ _MARKERS = {kind: (command, marker) for kind, command, marker in STAGE_MARKERS +
 # "{}": it, or them for several
 RECORDING_READERS = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
 TRUTH_READERS = "evaluate-detect and evaluate-regions read it beside its recording"
+# a workbook is no table that pandas reads without a further package; its sheet saved as CSV is
+SPREADSHEET_SUFFIXES = (".xlsx", ".xlsm", ".xls", ".ods", ".numbers")
+SPREADSHEET_READERS = ("fit-force and design-cup read its sheet saved as CSV (Save As: CSV), a spreadsheet's "
+                       "semicolons and decimal commas too")
 # files by suffix: (suffixes, what such a file is, the commands that read it); a .txt may be a
 # table or anything else, so only .csv is named a table
 FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")),
@@ -54,9 +58,27 @@ FILE_KINDS = ((RECORDING_SUFFIXES, "a recording", RECORDING_READERS.format("it")
               ((".safetensors", ".weights"), "a model's weights",
                "detect and evaluate-detector read it as --weights, train-detector as --init"),
               ((".cfg",), "a Darknet cfg", "detect, evaluate-detector and train-detector read it as --cfg"),
+              (SPREADSHEET_SUFFIXES, "a spreadsheet", SPREADSHEET_READERS),
               # the calibrations' suffixes that mean nothing else here (a .json or .yaml may be anything)
               ((".launch", ".calib"), "a calibration",
                "regions and export-mcap read it as --camera-to-base, info describes it"))
+
+
+def spreadsheet_note(path: str | Path) -> str | None:
+    """What a spreadsheet given as a table is, for the commands that read tables.
+
+    Args:
+        path: the file.
+
+    Returns:
+        e.g. ``"a spreadsheet (.xlsx), not CSV text: fit-force and design-cup read its sheet
+        saved as CSV ..."``; None for a file that is not a spreadsheet by its suffix, or is
+        not there.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in SPREADSHEET_SUFFIXES or not Path(path).is_file():
+        return None
+    return f"a spreadsheet ({suffix}), not CSV text: {SPREADSHEET_READERS}"
 
 
 def recording_name(path: Path) -> str:

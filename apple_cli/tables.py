@@ -61,11 +61,11 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
 
     import pandas as pd
 
-    from apple_cli.inputkind import kind_note
+    from apple_cli.inputkind import kind_note, spreadsheet_note
 
     path = Path(path)
-    # pandas would read a bag as text, and a stage's table as the user's
-    if (note := kind_note(path, instead or f"not {folder_hint}", (".csv",))) is not None:
+    # pandas would read a bag or a workbook as text, and a stage's table as the user's
+    if (note := spreadsheet_note(path) or kind_note(path, instead or f"not {folder_hint}", (".csv",))) is not None:
         raise error(f"{path}: {note}")
     if path.is_dir():
         raise error(f"{path}: is a folder, expected {folder_hint}")

@@ -1045,6 +1045,10 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
         f.write_bytes(b"")  # named by its suffix alone, before any reader opens it
     recording = "info, detect and fit-force read {} (regions and design-cup read detect's output)"
     cup = "not apple sizes (design-cup measures them in a detect output folder)"
+    workbook = tmp_path / "sizes.xlsx"
+    workbook.write_bytes(b"PK\x03\x04" + bytes(60))  # a zip, as every .xlsx is
+    sheet = ("a spreadsheet (.xlsx), not CSV text: fit-force and design-cup read its sheet saved as CSV (Save As: "
+             "CSV), a spreadsheet's semicolons and decimal commas too")
     cases = [
         (["regions", SAMPLE_BAG], f"{SAMPLE_BAG}: a recording (.bag), not a cloud: {recording.format('it')}"),
         (["regions", table], f"{table}: a table (.csv), not a cloud: fit-force (pull tests) and design-cup "
@@ -1073,6 +1077,11 @@ def test_an_input_of_another_kind_names_the_commands_that_read_it(stage_outputs,
         (["regions", ROOT / "weights" / "apple-yolov3-tiny.cfg"],
          f"{ROOT / 'weights' / 'apple-yolov3-tiny.cfg'}: a Darknet cfg (.cfg), not a cloud: detect, "
          "evaluate-detector and train-detector read it as --cfg"),
+        # a workbook, which pandas would read as text (before, design-cup: no rows; fit-force:
+        # neither a pull-test table nor a recording)
+        (["design-cup", workbook], f"{workbook}: {sheet}"),
+        (["fit-force", workbook], f"{workbook}: {sheet}"),
+        (["regions", workbook], f"{workbook}: a spreadsheet (.xlsx), not a cloud: {sheet.split(': ', 1)[1]}"),
         # a calibration given as the input (before: not a PLY file, not a recording)
         (["regions", DATA / "moveit_calibration_eye_on_base.launch"],
          f"{DATA / 'moveit_calibration_eye_on_base.launch'}: a calibration (.launch), not a cloud: regions and "

@@ -186,6 +186,27 @@ def test_tables_from_other_locales_read_the_same(tmp_path, dialect):
     np.testing.assert_array_equal(local.radius_mm, plain.radius_mm)
 
 
+def test_a_tab_separated_pull_test_named_tsv_is_a_table(tmp_path):
+    # spreadsheets and loggers save tab-separated text as .tsv: fit-force took it for a recording
+    # ("neither a pull-test table (.csv, .txt) nor a recording")
+    from apple_cli.force import read_force_data
+
+    text = "object,pressure_mpa,force_n\n" + "".join(f"{o},{p},{f:.4f}\n" for o, _, _, p, f in paper_lines())
+    (tmp_path / "pull.csv").write_text(text)
+    (tmp_path / "pull.tsv").write_text(text.replace(",", "\t"))
+    plain, tabbed = (read_force_data(tmp_path / name, group_by=("object",)) for name in ("pull.csv", "pull.tsv"))
+    np.testing.assert_array_equal(tabbed.force_n, plain.force_n)
+    np.testing.assert_array_equal(tabbed.pressure_mpa, plain.pressure_mpa)
+    assert list(tabbed.group) == list(plain.group) and len(plain.force_n) == 150
+    fits = []
+    for name in ("pull.csv", "pull.tsv"):
+        res = CliRunner().invoke(cli, ["fit-force", str(tmp_path / name), "-o", str(tmp_path / name[-3:]),
+                                       "--group-by", "object"])
+        assert res.exit_code == 0, res.output
+        fits.append(json.loads((tmp_path / name[-3:] / "force_fit.json").read_text())["groups"])
+    assert fits[0] == fits[1]
+
+
 @pytest.mark.parametrize("ending", [",", ",,", ", "])
 def test_a_separator_ending_each_row_reads_as_nothing(tmp_path, ending):
     """Loggers that end every data row, but not the header, with a separator: without care
