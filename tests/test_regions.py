@@ -629,6 +629,30 @@ def test_ply_ascii_and_bad_files(tmp_path):
         read_ply(tmp_path / "junk.ply")
 
 
+_PLY_XYZ = "property float x\nproperty float y\nproperty float z\n"
+
+
+@pytest.mark.parametrize("header,body,said", [
+    ("format ascii 1.0\nelement vertex 1\n" + _PLY_XYZ + "end_header", "", "header ends without a newline"),
+    ("format ascii 1.0\nelement vertex many\n" + _PLY_XYZ, "0 0 1\n", "bad element count 'many'"),
+    ("format ascii 1.0\nelement vertex -3\n" + _PLY_XYZ, "", "negative element count -3"),
+    ("format ascii 1.0\nelement face 1\nproperty list uchar quux vertex_indices\nelement vertex 1\n" + _PLY_XYZ,
+     "3 0 0 0\n0 0 1\n", "unknown list property type in 'property list uchar quux vertex_indices'"),
+    ("format ascii 1.0\nelement vertex 1\n" + _PLY_XYZ + "weird line\n", "0 0 1\n", "unexpected header line 'weird line'"),
+    ("format binary_middle_endian 1.0\nelement vertex 1\n" + _PLY_XYZ, "", "unknown PLY format 'binary_middle_endian'"),
+    ("format ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n", "0 0\n", "vertex element lacks x, y, z"),
+    ("format binary_little_endian 1.0\nelement vertex 1\n" + _PLY_XYZ + "property list uchar int idx\n", "\0" * 13,
+     "list properties in vertices are not supported"),
+    ("format ascii 1.0\nelement vertex 2\n" + _PLY_XYZ, "0 0 1\n1 2\n", "vertex lines are not 3 numbers each"),
+    ("format ascii 1.0\nelement face 1\nproperty list uchar int vertex_indices\n", "3 0 1 2\n", "no vertex element"),
+])
+def test_a_malformed_ply_header_is_named(tmp_path, header, body, said):
+    path = tmp_path / "bad.ply"
+    path.write_text("ply\n" + header + ("" if "end_header" in header else "end_header\n") + body)
+    with pytest.raises(PlyError, match=f"^{re.escape(str(path))}: {re.escape(said)}$"):
+        read_ply(path)
+
+
 def open3d_apple():
     """An Open3D cloud of a noisy 35 mm cap with colours and normals, as other tools write them."""
     import open3d as o3d
@@ -1249,7 +1273,18 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
            "typo.launch.py": (text.replace('"--qw"', '"--qW"'), "no argument '--qW'"),
            "broken.launch": ("<launch><node", "not a launch file's XML"),
            "var.launch.yaml": ("launch:\n- node: {pkg: tf2_ros, exec: static_transform_publisher, args: '$(var x) 0 0 "
-                               "0 0 0 base cam_optical'}\n", "hold launch substitutions")}
+                               "0 0 0 base cam_optical'}\n", "hold launch substitutions"),
+           "mapping.launch.yaml": ("launch:\n- node: {pkg: tf2_ros, exec: static_transform_publisher, args: {x: 1}}\n",
+                                   "args are a dict, not words"),
+           "word.launch.py": (text.replace('"0.42"', '"0.42m"'), "static_transform_publisher's x '0.42m' is not a "
+                                                                 "number"),
+           "inf.launch.py": (text.replace('"0.42"', '"inf"'), "static_transform_publisher's x is inf"),
+           "unquoted.launch.py": (text.replace('"0.42"', "0.42"), "are not a list of strings"),
+           "dangling.launch.py": (text.replace('"0.67375",', ""), "static_transform_publisher's --qw without its value"),
+           "frameless.launch.py": (text.replace('"--frame-id",', "").replace('"panda_link0",', ""),
+                                   "without --frame-id and --child-frame-id"),
+           "short.launch": (ros1_file.read_text().replace("0.10056 -0.703918 0.201119 0.67375 ", ""),
+                            "are none of its forms")}
     _assert_calibrations_refused(tmp_path, bad)
     assert not (tmp_path / "bad").exists()
 
