@@ -169,6 +169,49 @@ def test_compressed_depth_codecs():
             decode_depth(SimpleNamespace(format=fmt, data=data), 0.001)
 
 
+def _image_message(encoding, width, height, rows, bigendian=0):
+    """A sensor_msgs Image of ``rows`` (one bytes object a row, any padding included)."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(encoding=encoding, width=width, height=height, step=len(rows[0]),
+                           is_bigendian=bigendian, data=b"".join(rows))
+
+
+def test_raw_colour_and_depth_encodings_decode_by_hand():
+    # the encodings a librealsense bag (YUYV as "YUYV", UYVY as "yuv422", Y8 as "8UC1") or a ROS
+    # driver (bgr8, rgba8, mono8; 32FC1 depth in metres) may carry, each against pixels worked out
+    # by hand; none had a test
+    from apple_cli.recordings.images import decode_color, decode_depth
+
+    # BT.601 in video range (Y 16-235, as a UVC camera sends it): R = 1.164 (Y - 16) + 1.596 (V -
+    # 128), G = 1.164 (Y - 16) - 0.813 (V - 128) - 0.391 (U - 128), B = 1.164 (Y - 16) + 2.018 (U -
+    # 128), clipped: Y 76, U 85, V 255 is red, and Y 200 with the same chroma (4:2:2 shares it) pink
+    want = np.array([[[255, 0, 0], [255, 128, 127]]])
+    for encoding, row in (("YUYV", bytes([76, 85, 200, 255])), ("yuv422_yuy2", bytes([76, 85, 200, 255])),
+                          ("yuv422", bytes([85, 76, 255, 200])), ("UYVY", bytes([85, 76, 255, 200]))):
+        got = decode_color(_image_message(encoding, 2, 1, [row]))
+        assert got.shape == (1, 2, 3) and np.abs(got.astype(int) - want).max() <= 2, (encoding, got.tolist())
+    # channel orders, alpha dropped, grey spread to three channels, rows padded past the pixels
+    rgb = [[10, 20, 30], [40, 50, 60]]
+    cases = {"rgb8": [10, 20, 30, 40, 50, 60], "bgr8": [30, 20, 10, 60, 50, 40],
+             "rgba8": [10, 20, 30, 255, 40, 50, 60, 255], "bgra8": [30, 20, 10, 255, 60, 50, 40, 255]}
+    for encoding, row in cases.items():
+        got = decode_color(_image_message(encoding, 2, 2, [bytes(row) + b"\xee\xee"] * 2))
+        assert got.tolist() == [rgb, rgb], encoding
+    for encoding in ("mono8", "8UC1"):
+        assert decode_color(_image_message(encoding, 2, 1, [bytes([7, 9])])).tolist() == [[[7] * 3, [9] * 3]]
+    # 32FC1 is metres already, whatever the depth units; NaN, infinite and negative are no depth
+    values = np.array([0.5, np.nan, -1.0, np.inf], np.float32)
+    for order, flag in (("<", 0), (">", 1)):
+        got = decode_depth(_image_message("32FC1", 4, 1, [values.astype(order + "f4").tobytes()], flag), 0.001)
+        assert got.dtype == np.float32 and got.tolist() == [[0.5, 0.0, 0.0, 0.0]], order
+    # 16-bit depth in either byte order, in the recording's units
+    mm = np.array([[750, 0, 1200]], np.uint16)
+    for order, flag in (("<", 0), (">", 1)):
+        got = decode_depth(_image_message("16UC1", 3, 1, [mm.astype(order + "u2").tobytes()], flag), 0.001)
+        assert np.allclose(got, [[0.75, 0.0, 1.2]]), order
+
+
 def test_frame_from_live_messages_equals_the_recordings_frame():
     from types import SimpleNamespace
 
