@@ -1708,3 +1708,27 @@ def test_fit_hinge_refuses_readings_it_cannot_fit():
         with pytest.raises(ForceError, match=f"group g: {message}"):
             fit_hinge(pressure, force, "g")
     assert fit_hinge(p, f).slope == pytest.approx(100.0)
+
+
+PULL_TEST = ROOT / "sample_data" / "pull_test.csv"
+PULL_COLUMNS = "(columns: object, cup_mm, ball_diameter_mm, pressure_mpa, force_n)"
+
+
+@pytest.mark.parametrize("table,flags,said", [
+    (PULL_TEST, ["--pressure-col", "nope"], f"{PULL_TEST}: no column 'nope' {PULL_COLUMNS}"),
+    (PULL_TEST, ["--group-by", "nope"], f"{PULL_TEST}: no grouping column 'nope' {PULL_COLUMNS}"),
+    (PULL_TEST, ["--pressure-col", "force_n", "--force-col", "force_n"],
+     f"{PULL_TEST}: 'force_n' cannot be both the pressure and the force column"),
+    ("pressure_mpa,force_n\n0.01,\n,2\n", [], "{table}: no row with both 'pressure_mpa' and 'force_n'"),
+    ("pressure_mpa,force_n\n0.01,1\n0.02,2\n", [], "group all: 2 sample(s), at least 3 needed"),
+    ("pressure_mpa,force_n\n0.01,1\n0.01,2\n0.01,3\n0.01,3\n", [],
+     "group all: no pressure spread in the linear part (4 samples)"),
+])
+def test_a_pull_test_that_cannot_be_fitted_is_named(tmp_path, table, flags, said):
+    # columns that are not there, one column for both, no complete row, too few samples, one vacuum
+    if isinstance(table, str):
+        (tmp_path / "pull.csv").write_text(table)
+        table = tmp_path / "pull.csv"
+    r = CliRunner().invoke(cli, ["fit-force", str(table), "-o", str(tmp_path / "out"), *flags])
+    assert r.exit_code == 1 and r.output.strip() == f"Error: {said.format(table=table)}", r.output
+    assert not (tmp_path / "out").exists()
