@@ -389,3 +389,24 @@ def test_training_reads_synth_recordings(tmp_path):
     (sample,) = load_dataset(tmp_path)
     want = [a["box"] for a in summary["apples"] if a["box"] and a["visible_pixels"] >= 30]
     assert sample.boxes.tolist() == want and sample.rgb().shape == (480, 640, 3)
+
+
+def test_weights_of_another_model_are_refused_by_what_differs(tmp_path):
+    # the shipped apple weights with the COCO cfgs: yolov3's layers are others, yolov3-tiny's
+    # last convolutions have 255 outputs (80 classes) where the file's have 18 (one)
+    from apple_cli.cli import cli
+    from apple_cli.detect.yolo import APPLE_WEIGHTS, load_model
+
+    with pytest.raises(DarknetError, match=r"apple-yolov3-tiny\.safetensors: tensors do not match .*yolov3\.cfg "
+                                           r"\(first difference: layers\.1\.bn\.bias, missing from the file"):
+        load_model(FULL, APPLE_WEIGHTS)
+    with pytest.raises(DarknetError, match=r"layers\.15\.conv\.weight is \(18, 512, 1, 1\) in the file, "
+                                           r"\(255, 512, 1, 1\) for the cfg: the weights of another cfg or class count"):
+        load_model(TINY, APPLE_WEIGHTS)
+    # weights alone do not say the network: a usage error, before anything is read
+    res = CliRunner().invoke(cli, ["detect", str(tmp_path), "-o", str(tmp_path / "o"), "--weights", str(APPLE_WEIGHTS)])
+    assert res.exit_code == 2 and "--weights needs --cfg" in res.output
+    res = CliRunner().invoke(cli, ["evaluate-detector", str(tmp_path), "--weights", str(APPLE_WEIGHTS)])
+    assert res.exit_code == 2 and "--weights needs --cfg" in res.output
+    with pytest.raises(DarknetError, match=r"^--class-id 5: the model has 1 class$"):
+        YoloDetector(class_id=5)

@@ -161,7 +161,16 @@ def net_size(ctx, param, value):
 
 
 def model_options(f):
-    """``--cfg --weights --conf --class-id --img``: the Darknet model that finds the apples."""
+    """``--cfg --weights --conf --class-id --img``: the Darknet model that finds the apples;
+    ``--weights`` without ``--cfg`` is a usage error (the weights alone do not say the network)."""
+    command = f
+
+    @functools.wraps(command)
+    def f(*args, **kwargs):
+        if kwargs.get("weights") is not None and kwargs.get("cfg") is None:
+            raise click.UsageError("--weights needs --cfg, the Darknet cfg the weights were made for")
+        return command(*args, **kwargs)
+
     for args, kwargs in reversed([
         (("--cfg",), dict(type=click.Path(dir_okay=False), default=None,
                           help="Darknet cfg (default: the shipped apple model). Needs --weights, except the COCO "

@@ -193,9 +193,16 @@ def load_safetensors(model: Darknet, path: Path) -> dict:
     except (SafetensorError, OSError, ValueError) as exc:
         raise DarknetError(f"{path}: not a readable safetensors file ({exc})") from None
     own = model.state_dict()
-    if set(state) != set(own) or any(state[k].shape != own[k].shape for k in own):
-        bad = sorted(set(state) ^ set(own)) or [k for k in own if state[k].shape != own[k].shape]
-        raise DarknetError(f"{path}: tensors do not match {model.name} (first difference: {bad[0]})")
+    if set(state) != set(own):
+        bad = sorted(set(state) ^ set(own))[0]
+        raise DarknetError(f"{path}: tensors do not match {model.name} (first difference: {bad}, "
+                           f"{'only in the file' if bad in state else 'missing from the file'}: the weights of "
+                           f"another cfg)")
+    if shaped := [k for k in own if state[k].shape != own[k].shape]:
+        k = shaped[0]
+        raise DarknetError(f"{path}: tensors do not match {model.name} (first difference: {k} is "
+                           f"{tuple(state[k].shape)} in the file, {tuple(own[k].shape)} for the cfg: the weights of "
+                           f"another cfg or class count)")
     model.load_state_dict({k: v.to(own[k].dtype) for k, v in state.items()})
     return meta
 
@@ -392,7 +399,8 @@ class YoloDetector:
             else:
                 class_id = COCO_APPLE if self.model.num_classes == 80 else 0
         if not 0 <= class_id < self.model.num_classes:
-            raise DarknetError(f"--class-id {class_id}: the model has {self.model.num_classes} classes")
+            count = self.model.num_classes
+            raise DarknetError(f"--class-id {class_id}: the model has {count} class{'es' if count != 1 else ''}")
         self.class_id = class_id
         self.img_size = img_size or self.model.width
         if problem := net_size_problem(self.img_size):  # the cfg's width too
