@@ -311,8 +311,8 @@ def _number(value: str, what: str) -> float:
     try:
         number = float(value)
     except ValueError:
-        hint = (": a launch substitution, which only launching the file resolves; write the number in"
-                if "$(" in value or "LaunchConfiguration" in value else "")
+        hint = ": a launch substitution, which only launching the file resolves; write the number in" \
+            if "$(" in value else ""
         raise ValueError(f"static_transform_publisher's {what} {value!r} is not a number{hint}") from None
     if not np.isfinite(number):
         raise ValueError(f"static_transform_publisher's {what} is {value}")
@@ -340,81 +340,101 @@ def publisher_transform(args: list[str]) -> tuple[str, str, np.ndarray, np.ndarr
         ValueError: none of the forms; a value that is not a number; a quaternion and roll,
             pitch or yaw both; a quaternion that is not a unit one.
     """
-    from scipy.spatial.transform import Rotation
-
     args = list(args[:args.index("--ros-args")] if "--ros-args" in args else args)
-    if any(a.startswith("--") for a in args):
-        given = {}
-        words = iter(args)
-        for flag in words:
-            if flag not in PUBLISHER_FLAGS:
-                raise ValueError(f"static_transform_publisher has no argument {flag!r} "
-                                 f"(it takes {', '.join(PUBLISHER_FLAGS)})")
-            value = next(words, None)
-            if value is None:
-                raise ValueError(f"static_transform_publisher's {flag} without its value")
-            given[PUBLISHER_FLAGS[flag]] = value
-        if "frame" not in given or "child" not in given:
-            raise ValueError("static_transform_publisher without --frame-id and --child-frame-id")
-        parts = {k: _number(v, k) for k, v in given.items() if k not in ("frame", "child")}
-        if {"qx", "qy", "qz", "qw"} & set(parts) and {"roll", "pitch", "yaw"} & set(parts):
-            raise ValueError("static_transform_publisher given both a quaternion and roll, pitch or yaw")
-        parent, child = given["frame"], given["child"]
-        t = [parts.get(k, 0.0) for k in "xyz"]
-        if {"roll", "pitch", "yaw"} & set(parts):
-            q = Rotation.from_euler("xyz", [parts.get(k, 0.0) for k in ("roll", "pitch", "yaw")]).as_quat()
-        else:
-            q = [parts.get(k, 0.0) for k in ("qx", "qy", "qz")] + [parts.get("qw", 1.0)]
-    else:
-        numbers = 0
-        while numbers < len(args) and re.fullmatch(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?", args[numbers]):
-            numbers += 1
-        frames = args[numbers:]
-        if len(frames) == 3 and re.fullmatch(r"\d+(\.\d*)?", frames[2]):
-            frames = frames[:2]  # ROS 1 tf's period in ms
-        if numbers not in (6, 7) or len(frames) != 2:
-            raise ValueError(f"static_transform_publisher's arguments {' '.join(args)!r} are none of its forms "
-                             f"(x y z qx qy qz qw frame child, x y z yaw pitch roll frame child, or --x ... "
-                             f"--frame-id ... --child-frame-id ...)")
-        values = [_number(v, "value") for v in args[:numbers]]
-        parent, child = frames
-        t = values[:3]
-        q = values[3:7] if numbers == 7 else Rotation.from_euler("xyz", values[3:6][::-1]).as_quat()
-    t, q = _vector_and_quaternion({"translation": t, "rotation_xyzw": list(q)})
+    flagged = any(a.startswith("--") for a in args)
+    parent, child, t, rotation = _flagged_transform(args) if flagged else _positional_transform(args)
+    t, q = _vector_and_quaternion({"translation": t, "rotation_xyzw": list(rotation)})
     return _frame_name(parent, "parent"), _frame_name(child, "child"), t, q
 
 
-def _launch_publishers(text: str, python: bool) -> list[list[str]]:
-    """The arguments of each ``static_transform_publisher`` node of a launch file: a ROS 1 or
-    ROS 2 XML file (``<node ... type|exec="static_transform_publisher" args="..."/>``) or a ROS 2
-    Python one (``Node(executable="static_transform_publisher", arguments=[...])``), whose
-    syntax tree is read; nothing in it is run.
+def _rpy_quaternion(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """tf2's ``setRPY``: about the fixed x, y and z axes in turn, as a quaternion x, y, z, w."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_euler("xyz", [roll, pitch, yaw]).as_quat()
+
+
+def _flagged_transform(args: list[str]) -> tuple[str, str, list, list]:
+    """``(parent, child, translation, quaternion xyzw)`` of ROS 2's flags
+    (:func:`publisher_transform`)."""
+    given = {}
+    words = iter(args)
+    for flag in words:
+        if flag not in PUBLISHER_FLAGS:
+            raise ValueError(f"static_transform_publisher has no argument {flag!r} "
+                             f"(it takes {', '.join(PUBLISHER_FLAGS)})")
+        value = next(words, None)
+        if value is None:
+            raise ValueError(f"static_transform_publisher's {flag} without its value")
+        given[PUBLISHER_FLAGS[flag]] = value
+    if "frame" not in given or "child" not in given:
+        raise ValueError("static_transform_publisher without --frame-id and --child-frame-id")
+    parts = {k: _number(v, k) for k, v in given.items() if k not in ("frame", "child")}
+    quaternion, rpy = {"qx", "qy", "qz", "qw"} & set(parts), {"roll", "pitch", "yaw"} & set(parts)
+    if quaternion and rpy:
+        raise ValueError("static_transform_publisher given both a quaternion and roll, pitch or yaw")
+    t = [parts.get(k, 0.0) for k in "xyz"]
+    q = (_rpy_quaternion(*(parts.get(k, 0.0) for k in ("roll", "pitch", "yaw"))) if rpy else
+         [parts.get(k, 0.0) for k in ("qx", "qy", "qz")] + [parts.get("qw", 1.0)])
+    return given["frame"], given["child"], t, q
+
+
+def _positional_transform(args: list[str]) -> tuple[str, str, list, list]:
+    """``(parent, child, translation, quaternion xyzw)`` of the positional forms, ``x y z qx qy
+    qz qw frame child`` or ``x y z yaw pitch roll frame child`` (:func:`publisher_transform`)."""
+    numbers = 0
+    while numbers < len(args) and re.fullmatch(r"[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?", args[numbers]):
+        numbers += 1
+    frames = args[numbers:]
+    if len(frames) == 3 and re.fullmatch(r"\d+(\.\d*)?", frames[2]):
+        frames = frames[:2]  # ROS 1 tf's period in ms
+    if numbers not in (6, 7) or len(frames) != 2:
+        raise ValueError(f"static_transform_publisher's arguments {' '.join(args)!r} are none of its forms "
+                         f"(x y z qx qy qz qw frame child, x y z yaw pitch roll frame child, or --x ... "
+                         f"--frame-id ... --child-frame-id ...)")
+    values = [_number(v, "value") for v in args[:numbers]]
+    yaw, pitch, roll = values[3:6]
+    return frames[0], frames[1], values[:3], values[3:7] if numbers == 7 else _rpy_quaternion(roll, pitch, yaw)
+
+
+def _python_launch_publishers(text: str) -> list[list[str]]:
+    """The arguments of each ``static_transform_publisher`` node of a ROS 2 Python launch file
+    (``Node(executable="static_transform_publisher", arguments=[...])``), from its syntax tree:
+    nothing in it is run.
 
     Raises:
-        ValueError: not XML, or not Python; arguments that only launching the file gives.
+        ValueError: not Python; arguments that only launching the file gives.
     """
-    if python:
+    try:
+        tree = ast.parse(text)
+    except SyntaxError as exc:
+        raise ValueError(f"not a Python launch file (a syntax error on line {exc.lineno})") from None
+    found = []
+    for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call)):
+        keywords = {k.arg: k.value for k in call.keywords if k.arg}
+        executable = keywords.get("executable", keywords.get("node_executable"))  # Dashing's name
+        if not (isinstance(executable, ast.Constant) and executable.value == STATIC_PUBLISHER):
+            continue
         try:
-            tree = ast.parse(text)
-        except SyntaxError as exc:
-            raise ValueError(f"not a Python launch file (a syntax error on line {exc.lineno})") from None
-        found = []
-        for call in (n for n in ast.walk(tree) if isinstance(n, ast.Call)):
-            keywords = {k.arg: k.value for k in call.keywords if k.arg}
-            executable = keywords.get("executable", keywords.get("node_executable"))  # Dashing's name
-            if not (isinstance(executable, ast.Constant) and executable.value == STATIC_PUBLISHER):
-                continue
-            try:
-                args = ast.literal_eval(keywords["arguments"]) if "arguments" in keywords else []
-            except ValueError:
-                raise ValueError(f"the {STATIC_PUBLISHER} node's arguments (line {call.lineno}) are not plain "
-                                 f"words but launch substitutions, which only launching the file resolves; "
-                                 f"write the numbers in") from None
-            if not isinstance(args, (list, tuple)) or not all(isinstance(a, str) for a in args):
-                raise ValueError(f"the {STATIC_PUBLISHER} node's arguments (line {call.lineno}) are not a list of "
-                                 f"strings")
-            found.append(list(args))
-        return found
+            args = ast.literal_eval(keywords["arguments"]) if "arguments" in keywords else []
+        except ValueError:
+            raise ValueError(f"the {STATIC_PUBLISHER} node's arguments (line {call.lineno}) are not plain "
+                             f"words but launch substitutions, which only launching the file resolves; "
+                             f"write the numbers in") from None
+        if not isinstance(args, (list, tuple)) or not all(isinstance(a, str) for a in args):
+            raise ValueError(f"the {STATIC_PUBLISHER} node's arguments (line {call.lineno}) are not a list of "
+                             f"strings")
+        found.append(list(args))
+    return found
+
+
+def _xml_launch_publishers(text: str) -> list[list[str]]:
+    """The arguments of each ``static_transform_publisher`` node of a ROS 1 or ROS 2 XML launch
+    file (``<node ... type|exec="static_transform_publisher" args="..."/>``).
+
+    Raises:
+        ValueError: not XML; arguments that only launching the file gives.
+    """
     import xml.etree.ElementTree as ElementTree
 
     try:
@@ -464,16 +484,18 @@ def _publisher_words(args) -> list[str]:
 
 def _parse_launch(text: str, python: bool, base_frame: str | None = None) -> HandEye:
     """A :class:`HandEye` from an XML or Python launch file's ``static_transform_publisher``
-    nodes (:func:`_launch_publishers`, :func:`_launch_calibration`).
+    nodes (:func:`_launch_calibration`).
 
     Raises:
         HandEyeError: as :func:`_launch_calibration`; an eye-in-hand calibration (MoveIt 2
             heads its file ``EYE-IN-HAND``).
-        ValueError: see :func:`_launch_publishers` and :func:`publisher_transform`.
+        ValueError: see :func:`_python_launch_publishers`, :func:`_xml_launch_publishers` and
+            :func:`publisher_transform`.
     """
     if re.search(r"\bEYE-IN-HAND\b", text):
         raise HandEyeError(EYE_IN_HAND)
-    return _launch_calibration(_launch_publishers(text, python), base_frame)
+    publishers = _python_launch_publishers(text) if python else _xml_launch_publishers(text)
+    return _launch_calibration(publishers, base_frame)
 
 
 def _launch_calibration(arguments: list[list[str]], base_frame: str | None = None) -> HandEye:

@@ -51,8 +51,9 @@ def read_csv_table(path: str | Path, error: type[Exception], folder_hint: str = 
 
     Raises:
         error: a folder, a missing file, another kind of input (a recording, or a table a stage
-            wrote: :func:`apple_cli.inputkind.stage_file_note`), text pandas cannot parse, or a
-            row with a value past the header's last name.
+            wrote: :func:`apple_cli.inputkind.stage_file_note`), a spreadsheet
+            (:func:`apple_cli.inputkind.spreadsheet_note`), text pandas cannot parse, or a row
+            with a value past the header's last name.
 
     Returns:
         The pandas DataFrame, the header's names as its columns.

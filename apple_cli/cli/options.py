@@ -163,13 +163,11 @@ def net_size(ctx, param, value):
 def model_options(f):
     """``--cfg --weights --conf --class-id --img``: the Darknet model that finds the apples;
     ``--weights`` without ``--cfg`` is a usage error (the weights alone do not say the network)."""
-    command = f
-
-    @functools.wraps(command)
-    def f(*args, **kwargs):
+    @functools.wraps(f)
+    def checked(*args, **kwargs):
         if kwargs.get("weights") is not None and kwargs.get("cfg") is None:
             raise click.UsageError("--weights needs --cfg, the Darknet cfg the weights were made for")
-        return command(*args, **kwargs)
+        return f(*args, **kwargs)
 
     for args, kwargs in reversed([
         (("--cfg",), dict(type=click.Path(dir_okay=False), default=None,
@@ -185,8 +183,8 @@ def model_options(f):
                                      help="YOLO input size, a multiple of 32 (default: the cfg's; detect scales the "
                                           "shipped model's to each recording's view).")),
     ]):
-        f = click.option(*args, **kwargs)(f)
-    return f
+        checked = click.option(*args, **kwargs)(checked)
+    return checked
 
 
 label_class_option = click.option(
