@@ -366,8 +366,8 @@ def read_force_recording(path: str | Path, pressure_topic: str | None = None, fo
     path = Path(path)
     funit = force_unit_key(force_unit) if force_unit is not None else "n"
     # rosbags would say: Unrecognized storage format
-    if (problem := recording_suffix_problem(path, "not a pull test", "neither a pull-test table (.csv, .tsv, .txt) nor a "
-                                            "recording (.bag, .mcap or a rosbag2 folder)")) is not None:
+    if (problem := recording_suffix_problem(path, "not a pull test", "neither a pull-test table (.csv, .tsv, .txt) "
+                                            "nor a recording (.bag, .mcap or a rosbag2 folder)")) is not None:
         raise ForceError(f"{path}: {problem}")
     try:
         reader = open_any_reader(path)

@@ -401,7 +401,8 @@ def test_weights_of_another_model_are_refused_by_what_differs(tmp_path):
                                            r"\(first difference: layers\.1\.bn\.bias, missing from the file"):
         load_model(FULL, APPLE_WEIGHTS)
     with pytest.raises(DarknetError, match=r"layers\.15\.conv\.weight is \(18, 512, 1, 1\) in the file, "
-                                           r"\(255, 512, 1, 1\) for the cfg: the weights of another cfg or class count"):
+                                           r"\(255, 512, 1, 1\) for the cfg: the weights of another cfg or "
+                                           r"class count"):
         load_model(TINY, APPLE_WEIGHTS)
     # weights alone do not say the network: a usage error, before anything is read
     res = CliRunner().invoke(cli, ["detect", str(tmp_path), "-o", str(tmp_path / "o"), "--weights", str(APPLE_WEIGHTS)])

@@ -27,9 +27,9 @@ def command(recording, as_json, **kwargs):
     without images, such as a pull test: its topics, and those fit-force reads); a PLY/PCD
     cloud: points, usable points, extent, median range, properties; a --camera-to-base
     calibration (JSON, .npy, easy_handeye YAML, MoveIt's launch file, echoed tf, tf2_echo's .txt):
-    frames, where the camera sits and looks; or what the stages wrote (a stage's output folder or one of its files, a chain's
-    OUT, a report): per recording, apples, sizes and picks, with the stages' warnings, as
-    report summarises them; a pick.json: its pick."""
+    frames, where the camera sits and looks; or what the stages wrote (a stage's output folder
+    or one of its files, a chain's OUT, a report): per recording, apples, sizes and picks, with
+    the stages' warnings, as report summarises them; a pick.json: its pick."""
     if _echo_stage_output(Path(recording), as_json):
         return
     if Path(recording).suffix.lower() in CALIBRATION_SUFFIXES:
