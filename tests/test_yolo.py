@@ -411,3 +411,40 @@ def test_weights_of_another_model_are_refused_by_what_differs(tmp_path):
     assert res.exit_code == 2 and "--weights needs --cfg" in res.output
     with pytest.raises(DarknetError, match=r"^--class-id 5: the model has 1 class$"):
         YoloDetector(class_id=5)
+
+
+def test_training_from_coco_copies_all_but_the_heads_and_keeps_the_frozen_backbone(tmp_path):
+    # the default start (--init coco-tiny) had no test: every COCO yolov3-tiny tensor but the two
+    # class heads' convolutions is copied, the first 9 blocks (weights and BN statistics) stay
+    # COCO's through training while the heads learn; --init FILE starts from a trained model,
+    # and a .weights output is Darknet's file of the same tensors
+    from apple_cli.detect.darknet import read_darknet_weights
+    from apple_cli.detect.train import train_detector
+    from apple_cli.detect.yolo import coco_tiny_files, load_model
+    from apple_cli.synth.scene import write_yolo_sample
+
+    coco = load_cfg(coco_tiny_files()[0])
+    read_darknet_weights(coco, coco_tiny_files()[1])
+    coco_state = coco.state_dict()
+    heads = {k for k in coco_state if k.startswith(tuple(f"layers.{i - 1}.conv." for i in coco.yolo_index))}
+    assert len(heads) == 4  # two heads, a weight and a bias each
+    for i in range(2):
+        write_yolo_sample(tmp_path / "data", i, 3, 2, 4)
+    rec = train_detector(tmp_path / "data", tmp_path / "m.safetensors", epochs=1, img=64, batch=1)
+    assert rec["init"] == "coco-tiny" and rec["tensors_initialised"] == len(coco_state) - len(heads)
+    trained = load_model(tmp_path / "m.cfg", tmp_path / "m.safetensors").state_dict()
+
+    def as_saved(v):  # the .safetensors holds half floats, as the shipped model does
+        return v.half().to(v.dtype) if v.is_floating_point() else v
+
+    frozen = [k for k in coco_state if int(k.split(".")[1]) < 9]
+    assert frozen and all(torch.equal(trained[k], as_saved(coco_state[k])) for k in frozen)
+    assert any(not torch.equal(trained[k], as_saved(coco_state[k])) for k in coco_state
+               if int(k.split(".")[1]) >= 9 and k not in heads)
+    assert all(trained[k].shape[0] == 18 for k in heads)  # 3 anchors x (5 + 1 class)
+    # from a model file: every tensor taken from it, nothing frozen by default; to Darknet's format
+    again = train_detector(tmp_path / "data", tmp_path / "n.weights", init=str(tmp_path / "m.safetensors"),
+                           epochs=1, img=64, batch=1)
+    assert again["tensors_initialised"] == len(trained)
+    darknet = load_model(tmp_path / "n.cfg", tmp_path / "n.weights").state_dict()
+    assert set(darknet) == set(trained) and any(not torch.equal(darknet[k], trained[k]) for k in frozen)
