@@ -1100,6 +1100,8 @@ def label_cloud(points, cup_curvature_mm: float = 25.0, cup_diameter_mm: float =
     if alternatives < 0:
         raise RegionsError(f"alternatives must be >= 0, got {alternatives}")
     pts = _real_array(points, "points", "(N, 3)")
+    if pts.size == 0:  # no points, however shaped (np.array([]) from an empty detection): too few
+        pts = pts.reshape(0, 3)
     corridor = checked_corridor(corridor)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise RegionsError(f"points must be an (N, 3) array, got shape {pts.shape}")

@@ -386,6 +386,20 @@ def test_tiny_clouds_have_a_status(n):
     assert reg.pick.status == "too-few-points" and len(reg.label) == n and not reg.label.any()
 
 
+
+def test_an_empty_array_of_any_shape_is_no_points_and_a_wrong_shape_is_named():
+    # np.array([]) is what a node's empty detection often gives: no points, not a shape error
+    for empty in (np.array([]), [], np.zeros((0, 3))):
+        reg = label_cloud(empty)
+        assert reg.pick.status == "too-few-points" and reg.radius.shape == (0,) and reg.label.shape == (0,)
+    for bad in (np.zeros((5, 2)), np.array([0.0, 0.0, 1.0])):
+        said = f"points must be an (N, 3) array, got shape {bad.shape}"
+        with pytest.raises(RegionsError, match=f"^{re.escape(said)}$"):
+            label_cloud(bad)
+    with pytest.raises(RegionsError, match=r"^unknown method 'fancy' \(choose from robust, paper\)$"):
+        label_cloud(sphere_view(0.04), method="fancy")
+
+
 def test_nan_and_duplicate_points():
     pts = sphere_view(0.04, n=3000)
     pts = np.vstack([pts, pts[:200], np.full((5, 3), np.nan)])
