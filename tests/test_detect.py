@@ -722,3 +722,35 @@ def test_one_recording_in_two_containers_is_said(tmp_path):
     assert r.exit_code == 0 and f"Warning: {said}\n" in r.output and r.output.count("Warning") == 1, r.output
     r = CliRunner().invoke(cli, ["report", str(tmp_path / "det"), "-o", str(tmp_path / "rep"), "--no-figures"])
     assert r.exit_code == 0 and f"- {said}\n" in (tmp_path / "rep" / "summary.md").read_text(), r.output
+
+
+def test_depth_aligned_to_colour_gives_the_clouds_the_depth_camera_gives(tmp_path):
+    # realsense-ros with align_depth.enable:=true records the depth already in the colour camera
+    # (aligned_depth_to_color/image_raw); detect had no test on such a recording. Its clouds are
+    # those of the depth camera's own image registered by detect, up to the aligned image's
+    # rounding to whole millimetres
+    from apple_cli.recordings import open_recording, write_ros2_recording
+
+    sample = Path(__file__).resolve().parents[1] / "sample_data" / "scene_0000.bag"
+    with open_recording(sample) as rec:
+        frames = list(rec.frames())[:2]
+    f0 = frames[0]
+
+    def mm(depth):
+        return np.round(depth / 0.001).astype(np.uint16)
+
+    for name, depths, aligned in (("plain", [f.depth for f in frames], False),
+                                  ("aligned", [f.depth_in_color for f in frames], True)):
+        write_ros2_recording(tmp_path / name, [(f.stamp_ns, f.color, mm(d)) for f, d in zip(frames, depths)],
+                             f0.color_intrinsics, f0.depth_intrinsics, f0.depth_to_color, aligned=aligned)
+        res = CliRunner().invoke(cli, ["detect", str(tmp_path / name), "-o", str(tmp_path / f"out_{name}")])
+        assert res.exit_code == 0, res.output
+    info = CliRunner().invoke(cli, ["info", "--json", str(tmp_path / "aligned")])
+    assert json.loads(info.output)["depth_aligned"] is True
+    clouds = {name: sorted((tmp_path / f"out_{name}" / "clouds").glob("*.ply")) for name in ("plain", "aligned")}
+    assert len(clouds["plain"]) == len(clouds["aligned"]) == 8  # 4 apples in each of the 2 frames
+    for a, b in zip(clouds["plain"], clouds["aligned"]):
+        pa, pb = read_ply(a).points, read_ply(b).points
+        assert a.name.split("_", 1)[1] == b.name.split("_", 1)[1]  # the same frame and apple
+        assert abs(len(pa) - len(pb)) <= 0.02 * len(pa), (a.name, len(pa), len(pb))
+        assert np.abs(np.median(pa, axis=0) - np.median(pb, axis=0)).max() < 0.001, a.name

@@ -160,7 +160,7 @@ def compressed_image_msg(ts, stamp_ns: int, fmt: str, data: bytes, frame_id: str
 def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarray, np.ndarray]],
                          color_intrinsics: Intrinsics, depth_intrinsics: Intrinsics,
                          depth_to_color: Extrinsic, namespace: str = "/camera/camera",
-                         compressed: bool = False, depth_codec: str = "png") -> Path:
+                         compressed: bool = False, depth_codec: str = "png", aligned: bool = False) -> Path:
     """Record frames as realsense2_camera topics into a rosbag2 folder with MCAP storage.
 
     Args:
@@ -174,6 +174,9 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
             ``depth/image_rect_raw/compressedDepth`` (``16UC1; compressedDepth png``).
         depth_codec: with ``compressed``, the compressedDepth codec: ``png`` (the transport's
             default) or ``rvl`` (its faster one, ROS 2 Humble on).
+        aligned: the depths are in the colour camera already, recorded as the driver's
+            ``aligned_depth_to_color/image_raw`` with the colour camera's info (as
+            ``align_depth.enable:=true`` publishes them; ``depth_intrinsics`` is then unused).
 
     Returns:
         The path of the ``.mcap`` file inside the folder.
@@ -197,9 +200,13 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
 
             kind = ("sensor_msgs/msg/CompressedImage", "/compressed", "/compressedDepth") if compressed else \
                 ("sensor_msgs/msg/Image", "", "")
-            c_img, d_img = conn(f"color/image_raw{kind[1]}", kind[0]), conn(f"depth/image_rect_raw{kind[2]}", kind[0])
+            depth_ns, depth_frame = (("aligned_depth_to_color", "camera_color_optical_frame") if aligned else
+                                     ("depth", "camera_depth_optical_frame"))
+            depth_camera = color_intrinsics if aligned else depth_intrinsics
+            c_img = conn(f"color/image_raw{kind[1]}", kind[0])
+            d_img = conn(f"{depth_ns}/image_{'raw' if aligned else 'rect_raw'}{kind[2]}", kind[0])
             c_info = conn("color/camera_info", "sensor_msgs/msg/CameraInfo")
-            d_info = conn("depth/camera_info", "sensor_msgs/msg/CameraInfo")
+            d_info = conn(f"{depth_ns}/camera_info", "sensor_msgs/msg/CameraInfo")
             c_ext = conn("extrinsics/depth_to_color", "realsense2_camera_msgs/msg/Extrinsics")
             first = True
             for stamp, color, depth in frames:
@@ -210,17 +217,15 @@ def write_ros2_recording(path: str | Path, frames: Iterable[tuple[int, np.ndarra
                         translation=np.asarray(depth_to_color.translation, dtype=np.float64)))
                     first = False
                 put(c_info, t, _camera_info(ts, color_intrinsics, "camera_color_optical_frame", ros2=True))
-                put(d_info, t, _camera_info(ts, depth_intrinsics, "camera_depth_optical_frame", ros2=True))
+                put(d_info, t, _camera_info(ts, depth_camera, depth_frame, ros2=True))
                 if compressed:
                     put(c_img, t, compressed_image_msg(ts, t, "rgb8; png compressed bgr8", png_bytes(color[:, :, ::-1]),
                                                        "camera_color_optical_frame"))
                     put(d_img, t, compressed_image_msg(ts, t, f"16UC1; compressedDepth {depth_codec}",
-                                                       encode_compressed_depth(depth, depth_codec),
-                                                       "camera_depth_optical_frame"))
+                                                       encode_compressed_depth(depth, depth_codec), depth_frame))
                 else:
                     put(c_img, t, image_msg(ts, t, color, "rgb8", "camera_color_optical_frame", ros2=True))
-                    put(d_img, t, image_msg(ts, t, depth.astype("<u2"), "16UC1", "camera_depth_optical_frame",
-                                            ros2=True))
+                    put(d_img, t, image_msg(ts, t, depth.astype("<u2"), "16UC1", depth_frame, ros2=True))
         if path.exists():
             shutil.rmtree(path)
         os.replace(staging, path)
