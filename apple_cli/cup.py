@@ -586,10 +586,11 @@ def design_cup(measurements: AppleMeasurements | None = None, vacuum_mpa=(0.04, 
     w_ok, r_ok = weights[np.isfinite(weights)], radii[np.isfinite(radii)]
     heaviest = max_weight_g if max_weight_g is not None else (float(w_ok.max()) if w_ok.size else None)
     smallest = min_radius_mm if min_radius_mm is not None else (float(r_ok.min()) if r_ok.size else None)
+    where = f"{measurements.source}: " if measurements is not None and measurements.source else ""
     if heaviest is None:
-        raise CupError("no apple weight or diameter to size the port from (give --max-weight-g)")
+        raise CupError(f"{where}no apple weight or diameter to size the port from (give --max-weight-g)")
     if smallest is None:
-        raise CupError("no apple radius or diameter to choose the curvature from (give --min-radius-mm)")
+        raise CupError(f"{where}no apple radius or diameter to choose the curvature from (give --min-radius-mm)")
     if not (heaviest > 0 and smallest > 0):
         raise CupError(f"apple weights and radii must be positive, got {heaviest:g} g and {smallest:g} mm")
     ports = []

@@ -872,3 +872,25 @@ def test_apples_cut_off_by_the_image_edge_are_measured_and_counted(tmp_path):
     at_edge = [row for row in rows if row.split(",")[3] == "0.0"]  # x1 at the border
     assert len(at_edge) == 1
     assert apple_size(read_ply(tmp_path / "cut" / at_edge[0].split(",")[9]).points)[1] < small.shape.a * 1000 - 1.0
+
+
+@pytest.mark.parametrize("table,flags,said", [
+    ("weight_g\n200\n", [], "{table}: no apple radius or diameter to choose the curvature from (give --min-radius-mm)"),
+    ("diameter_mm\n80\n", ["--density-g-cm3", "0.8"], None),  # weights estimated from the size: sized
+    ("weight_g,diameter_mm\n,\n,\n", [], "{table}: no apple with a usable weight, diameter or radius"),
+    ("weight_g,diameter_mm\n200,80\n", ["--vacuum-mpa", "0.001"],
+     "the port needs 50 mm, not less than the 30 mm rim: raise the vacuum or the rim diameter"),
+])
+def test_apple_sizes_that_cannot_size_a_cup_are_named(tmp_path, table, flags, said):
+    # the refusals name the table they come from (the two "no apple ..." ones did not), and the
+    # port that would not fit inside its rim says what to change; nothing is written
+    path = tmp_path / "sizes.csv"
+    path.write_text(table)
+    res = CliRunner().invoke(cli, ["design-cup", str(path), "-o", str(tmp_path / "out"), *flags])
+    if said is None:  # a sphere of 40 mm radius at 0.8 g/cm^3: 0.8 x 4/3 pi 4^3 = 214.47 g
+        apples = json.loads((tmp_path / "out" / "cup_design.json").read_text())["apples"]
+        assert res.exit_code == 0 and apples["weights_estimated"] == 1
+        assert apples["sizing_weight_g"] == pytest.approx(0.8 * 4 / 3 * math.pi * 4.0 ** 3, rel=1e-12)
+        return
+    assert res.exit_code == 1 and res.output.strip() == f"Error: {said.format(table=path)}", res.output
+    assert not (tmp_path / "out").exists()
