@@ -37,6 +37,8 @@ STATIC_PUBLISHER = "static_transform_publisher"
 PUBLISHER_FLAGS = {"--x": "x", "--y": "y", "--z": "z", "--qx": "qx", "--qy": "qy", "--qz": "qz", "--qw": "qw",
                    "--roll": "roll", "--pitch": "pitch", "--yaw": "yaw",
                    "--frame-id": "frame", "--child-frame-id": "child"}
+# a launch argument's value in ROS 1 ($(arg NAME)) and ROS 2 ($(var NAME)) launch files
+LAUNCH_ARG = re.compile(r"\$\((?:arg|var)\s+([^\s()]+)\s*\)")
 EYE_IN_HAND = ("an eye-in-hand calibration (the camera rides on the arm): its transform is to the gripper, not the "
                "base; look up the camera's pose at each pick's stamp_ns instead")
 # what tf2_echo (ROS 2) and tf_echo (ROS 1) print each time they look the transform up; newer
@@ -441,7 +443,8 @@ def _xml_launch_publishers(text: str) -> list[list[str]]:
         root = ElementTree.fromstring(text)
     except ElementTree.ParseError as exc:
         raise ValueError(f"not a launch file's XML ({exc})") from None
-    return [_publisher_words(node.get("args", "")) for node in root.iter("node")
+    defaults = {arg.get("name"): arg.get("value", arg.get("default")) for arg in root.iter("arg")}
+    return [_publisher_words(node.get("args", ""), defaults) for node in root.iter("node")
             if (node.get("type") or node.get("exec")) == STATIC_PUBLISHER]
 
 
@@ -452,33 +455,47 @@ def _yaml_launch_publishers(entries) -> list[list[str]]:
     Raises:
         ValueError: arguments that only launching the file gives.
     """
-    found = []
+    items = []
     pending = [entries]
     while pending:  # depth first, in the file's order
         item = pending.pop()
         if isinstance(item, list):
             pending.extend(reversed(item))
         elif isinstance(item, dict):
-            node = item.get("node")
-            if isinstance(node, dict) and node.get("exec", node.get("type")) == STATIC_PUBLISHER:
-                found.append(_publisher_words(node.get("args", "")))
-            else:
-                pending.extend(reversed(list(item.values())))
-    return found
+            items.append(item)
+            pending.extend(reversed(list(item.values())))
+    defaults = {arg.get("name"): arg.get("default") for item in items if isinstance(arg := item.get("arg"), dict)}
+    return [_publisher_words(node.get("args", ""), defaults) for item in items
+            if isinstance(node := item.get("node"), dict) and node.get("exec", node.get("type")) == STATIC_PUBLISHER]
 
 
-def _publisher_words(args) -> list[str]:
-    """A launch file's ``args`` (one string, or a list of words) as words.
+def _publisher_words(args, defaults: dict) -> list[str]:
+    """A launch file's ``args`` (one string, or a list of words) as words, its ``$(arg NAME)``
+    (ROS 1) and ``$(var NAME)`` (ROS 2) the defaults the file declares for them, as launching it
+    without arguments gives.
+
+    Args:
+        args: the node's ``args``.
+        defaults: each declared argument's value or default (None: none declared).
 
     Raises:
-        ValueError: launch substitutions among them (``$(arg x)``, ``$(var x)``).
+        ValueError: launch substitutions left among them (an argument without a default, or
+            any other ``$(...)``).
     """
+    def declared(match):
+        value = defaults.get(match.group(1))
+        return match.group(0) if value is None or value == "" else str(value)
+
+    if isinstance(args, str):
+        args = LAUNCH_ARG.sub(declared, args)
     words = args.split() if isinstance(args, str) else [str(a) for a in args] if isinstance(args, list) else None
     if words is None:
         raise ValueError(f"the {STATIC_PUBLISHER} node's args are a {type(args).__name__}, not words")
     if any("$(" in w for w in words):
-        raise ValueError(f"the {STATIC_PUBLISHER} node's args {' '.join(words)!r} hold launch substitutions, which "
-                         f"only launching the file resolves; write the numbers in")
+        unset = LAUNCH_ARG.search(" ".join(words))
+        why = f" ({unset.group(0)} has no default in the file)" if unset else ""
+        raise ValueError(f"the {STATIC_PUBLISHER} node's args {' '.join(words)!r} hold launch substitutions{why}, "
+                         f"which only launching the file resolves; write the numbers in")
     return words
 
 

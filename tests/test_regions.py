@@ -1254,6 +1254,13 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
                                                                  "--yaw 2.5 --frame-id base --child-frame-id "
                                                                  "cam_optical --ros-args --log-level warn"), turned),
              "tf.launch": (node.format("tf", "type", f"0.5 -0.2 0.9 {yaw_pitch_roll} /base /cam_optical 100"), turned),
+             # an argument's value, or else its default, as launching the file without arguments gives
+             "args.launch": ('<arg name="x" default="0.5"/><arg name="y" value="-0.2"/><arg name="cam" default="cam"/>'
+                             + node.format("tf2_ros", "type", f"$(arg x) $(arg y) 0.9 {yaw_pitch_roll} base "
+                                                              f"$(arg cam)_optical"), turned),
+             "vars.launch.xml": ('<arg name="z" default="0.9"/>'
+                                 + node.format("tf2_ros", "exec", f"0.5 -0.2 $(var z) {yaw_pitch_roll} base "
+                                                                  f"cam_optical"), turned),
              "chain.launch": (node.format("tf2_ros", "type", f"0.5 -0.2 0.9 {yaw_pitch_roll} base camera_link")
                               + node.format("tf2_ros", "type", f"0 0 0 {-np.pi / 2} 0 {-np.pi / 2} camera_link "
                                                                f"cam_optical"), turned @ optical)}
@@ -1266,7 +1273,8 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
     (tmp_path / "cell.launch.yaml").write_text(
         "launch:\n- arg: {name: use_sim_time, default: 'false'}\n- group:\n    scoped: true\n    children:\n"
         "    - node:\n        pkg: tf2_ros\n        exec: static_transform_publisher\n"
-        f"        args: 0.5 -0.2 0.9 {yaw_pitch_roll} base cam_optical\n")
+        f"        args: $(var cam_x) -0.2 0.9 {yaw_pitch_roll} base cam_optical\n"
+        "- arg: {name: cam_x, default: 0.5}\n")
     assert np.allclose(read_hand_eye(tmp_path / "cell.launch.yaml").matrix, turned, atol=1e-12)
 
     # a launch file is read, never run: one that would write a file when run writes none
@@ -1280,7 +1288,8 @@ def test_camera_to_base_from_moveits_hand_eye_launch_files(tmp_path):
     bad = {"hand.launch.py": (text.replace("EYE-TO-HAND", "EYE-IN-HAND"), "an eye-in-hand calibration"),
            "body.launch": (ros1_file.read_text().replace("camera_color_optical_frame", "camera_link"),
                            "the calibration is of the tf frame 'camera_link', a body frame"),
-           "arg.launch": (ros1_file.read_text().replace("0.42 ", "$(arg x) "), "hold launch substitutions"),
+           "arg.launch": (ros1_file.read_text().replace("0.42 ", "$(arg x) "),
+                          "hold launch substitutions ($(arg x) has no default in the file)"),
            "config.launch.py": (text.replace('"0.42"', 'LaunchConfiguration("x")'),
                                 "are not plain words but launch substitutions"),
            "empty.launch.py": ("from launch import LaunchDescription\n", "without a static_transform_publisher"),
