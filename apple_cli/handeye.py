@@ -17,7 +17,7 @@ from __future__ import annotations
 import ast
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -533,9 +533,7 @@ def _launch_calibration(arguments: list[list[str]], base_frame: str | None = Non
     messages = [{"transforms": [{"header": {"frame_id": parent}, "child_frame_id": child,
                                  "transform": {"translation": list(t), "rotation_xyzw": list(q)}}]}
                 for parent, child, t, q in publishers]
-    import dataclasses
-
-    return dataclasses.replace(_tf_chain(messages, base_frame=base_frame), form="launch")
+    return replace(_tf_chain(messages, base_frame=base_frame), form="launch")
 
 
 def is_tf_echo(text: str) -> bool:
@@ -785,11 +783,9 @@ def name_base_frame(calibration: HandEye, base_frame: str, path: str | Path) -> 
     Raises:
         HandEyeError: the file (``path``) names another base frame.
     """
-    import dataclasses
-
     if calibration.base_frame not in (None, base_frame):
         raise HandEyeError(f"{path}: the calibration is to {calibration.base_frame!r}, not {base_frame!r}")
-    return dataclasses.replace(calibration, base_frame=base_frame)
+    return replace(calibration, base_frame=base_frame)
 
 
 def hand_eye_summary(path: str | Path) -> dict:
