@@ -5,4 +5,4 @@ The data flows one way: recording -> frames -> detections and masks -> apple clo
 is a thin command-line layer over them.
 """
 
-__version__ = "0.2.21"
+__version__ = "0.2.22"

@@ -110,7 +110,12 @@ def _call(fn: Callable, item: Any):
     except SetupError:
         raise
     except AppleSuctionError as exc:
-        return Failure(str(getattr(item, "path", item)), str(exc))
+        return Failure(_item_name(item), str(exc))
+
+
+def _item_name(item: Any) -> str:
+    """How a failure names an input: its path where it has one."""
+    return str(getattr(item, "path", item))
 
 
 def _call_chunk(fn: Callable, chunk: list) -> list:
@@ -159,7 +164,7 @@ def _completions(fn: Callable, items: Sequence[Any], jobs: int, dask: str | None
     """``(index, result or Failure)`` of every item, as they finish."""
     n = len(items)
     if dask:
-        from dask.distributed import as_completed
+        from dask.distributed import KilledWorker, as_completed
 
         client = _dask_client(dask, jobs)
         # a Dask task costs milliseconds of scheduling: short items travel in chunks, about
@@ -169,12 +174,23 @@ def _completions(fn: Callable, items: Sequence[Any], jobs: int, dask: str | None
         chunks = [list(range(i, min(n, i + size))) for i in range(0, n, size)]
         futures = client.map(_call_chunk, [fn] * len(chunks), [[items[j] for j in c] for c in chunks], pure=False)
         index = {f.key: c for f, c in zip(futures, chunks)}
+        lost = []
         for fut in as_completed(futures):
-            yield from zip(index[fut.key], fut.result())
+            try:
+                values = fut.result()
+            except KilledWorker:  # its workers died on it as often as the scheduler allows
+                lost.extend(index[fut.key])
+                continue
+            yield from zip(index[fut.key], values)
         client.cancel(futures)  # results are in: free them on the workers the client stays with
+        for j in lost:  # one at a time: a worker that dies now dies on this item alone
+            fut = client.submit(_call, fn, items[j], pure=False)
+            try:
+                yield j, fut.result()
+            except KilledWorker:
+                yield j, Failure(_item_name(items[j]), WORKER_KILLED)
+            client.cancel(fut)
     elif jobs > 1 and n > 1:
-        from concurrent.futures import as_completed
-
         pool, started = _process_pool(jobs)
         # while the workers start (about 1.5 s the first time), this process works through the
         # queue from its far end itself; results go to the same slots, so the bytes are the same
@@ -183,12 +199,60 @@ def _completions(fn: Callable, items: Sequence[Any], jobs: int, dask: str | None
             k -= 1
             yield k, _call(fn, items[k])
         started.result()  # raises if the pool could not start
-        futures = {pool.submit(_call, fn, items[i]): i for i in range(k)}
-        for fut in as_completed(futures):
-            yield futures[fut], fut.result()
+        yield from _pool_completions(fn, items, range(k), jobs)
     else:
         for i in range(n):
             yield i, _call(fn, items[i])
+
+
+WORKER_KILLED = ("its worker process was killed while on it, also when it ran alone (the system's out-of-memory "
+                 "killer does that): give each worker more memory (fewer --jobs, or fewer Dask workers per machine)")
+
+
+def _pool_completions(fn: Callable, items: Sequence[Any], indices, jobs: int):
+    """``(index, result or Failure)`` of ``items[indices]`` on the process pool.
+
+    A worker killed from outside (the out-of-memory killer, a ``kill -9``) breaks the pool and
+    fails every future in it. Then a fresh pool takes over: the items that were in flight run
+    again one at a time, and one that kills its worker alone too is a :class:`Failure`
+    (``WORKER_KILLED``); the others go on as before. At most ``2 * jobs`` items are in flight,
+    so few are run again. (On Dask, the scheduler retries a task whose worker died, up to
+    ``distributed.scheduler.allowed-failures``; :func:`_completions` then runs the items of a
+    task it gave up on one at a time in the same way.)
+    """
+    from collections import deque
+    from concurrent.futures import FIRST_COMPLETED, wait
+    from concurrent.futures.process import BrokenProcessPool
+
+    queue, suspects = deque(indices), deque()
+    while queue or suspects:
+        alone = bool(suspects)
+        source, window = (suspects, 1) if alone else (queue, 2 * jobs)
+        pool, started = _process_pool(jobs)
+        started.result()
+        running: dict = {}
+        broken = False
+        while (source or running) and not broken:
+            try:
+                while source and len(running) < window:
+                    fut = pool.submit(_call, fn, items[source[0]])
+                    running[fut] = source.popleft()
+            except BrokenProcessPool:  # broke since the last wait: what is running is lost
+                broken = True
+                break
+            done, _ = wait(running, return_when=FIRST_COMPLETED)
+            for fut in done:
+                if isinstance(fut.exception(), BrokenProcessPool):
+                    broken = True
+                else:
+                    yield running.pop(fut), fut.result()
+        if broken:
+            _discard_pool(jobs)
+            if alone:
+                for i in running.values():
+                    yield i, Failure(_item_name(items[i]), WORKER_KILLED)
+            else:
+                suspects.extend(running.values())
 
 
 # Worker pools and Dask clients outlive one batch: the stages of a chain run in the same warm
@@ -262,6 +326,13 @@ def _dask_client(dask: str, jobs: int):
         client.run(_worker_init, 1)
         _CLIENTS[key] = (client, cluster)
     return _CLIENTS[key][0]
+
+
+def _discard_pool(jobs: int) -> None:
+    """Shut down and forget the process pool of ``jobs`` workers (a broken one)."""
+    pool, _ = _POOLS.pop(jobs, (None, None))
+    if pool is not None:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def close_workers() -> None:

@@ -120,6 +120,54 @@ def _worker_pid(_item):
     return os.getpid()
 
 
+def test_a_killed_worker_costs_only_the_input_that_kills_it(tmp_path):
+    # the out-of-memory killer ends a worker with SIGKILL: the whole pool broke, every other
+    # input of the batch was lost and the CLI ended in a BrokenProcessPool traceback. Now the
+    # inputs in flight run again alone on a fresh pool: one that kills its worker once (two big
+    # inputs at once) comes back, one that kills it alone too is the batch's one failure
+    from apple_cli.batch import WORKER_KILLED, Failure, close_workers, run_batch
+
+    run_batch(_worker_pid, list(range(8)), jobs=2)  # a warm pool: every item goes to a worker
+    items = [(i, str(tmp_path / f"once_{i}")) for i in range(12)]
+    results, failures = run_batch(_killed_on, items, jobs=2)
+    assert failures == [Failure(str(items[3]), WORKER_KILLED)]
+    assert results == [None if i == 3 else i * 10 for i in range(12)]
+    assert (tmp_path / "once_7").exists()  # item 7 did kill its worker once
+    assert run_batch(_worker_pid, list(range(4)), jobs=2)[1] == []  # the fresh pool stays usable
+    close_workers()
+
+
+def test_a_killed_dask_worker_costs_only_the_input_that_kills_it(tmp_path):
+    # Dask retries a task whose worker died up to distributed.scheduler.allowed-failures (0
+    # here, to be quick), then its KilledWorker ended the CLI in a traceback: now that task's
+    # items run again one at a time, and only the one that kills its worker alone fails
+    import dask
+    from dask.distributed import LocalCluster
+
+    from apple_cli.batch import WORKER_KILLED, Failure, _environment_restored, close_workers, run_batch
+
+    items = [(i, str(tmp_path / f"once_{i}")) for i in range(10)]
+    with _environment_restored(), dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0") as cluster:
+        results, failures = run_batch(_killed_on, items, dask=cluster.scheduler_address)
+        close_workers()
+    assert failures == [Failure(str(items[3]), WORKER_KILLED)]
+    assert results == [None if i == 3 else i * 10 for i in range(10)]
+
+
+def _killed_on(item):
+    import multiprocessing
+    import signal
+
+    i, marker = item
+    if multiprocessing.current_process().name != "MainProcess":  # never kill the test itself
+        if i == 3 or (i == 7 and not os.path.exists(marker)):
+            open(marker, "w").close()
+            os.kill(os.getpid(), signal.SIGKILL)
+    time.sleep(0.05)
+    return i * 10
+
+
 def test_make_rebuilds_only_the_touched_chain(two_scenes, tmp_path):
     if not (ROOT / ".venv" / ".installed").exists():
         pytest.skip("needs make setup")
