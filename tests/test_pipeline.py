@@ -125,9 +125,9 @@ def test_a_killed_worker_costs_only_the_input_that_kills_it(tmp_path):
     # input of the batch was lost and the CLI ended in a BrokenProcessPool traceback. Now the
     # inputs in flight run again alone on a fresh pool: one that kills its worker once (two big
     # inputs at once) comes back, one that kills it alone too is the batch's one failure
-    from apple_cli.batch import WORKER_KILLED, Failure, close_workers, run_batch
+    from apple_cli.batch import WORKER_KILLED, Failure, _process_pool, close_workers, run_batch
 
-    run_batch(_worker_pid, list(range(8)), jobs=2)  # a warm pool: every item goes to a worker
+    _process_pool(2)[1].result()  # the pool is up, so every item goes to a worker
     items = [(i, str(tmp_path / f"once_{i}")) for i in range(12)]
     results, failures = run_batch(_killed_on, items, jobs=2)
     assert failures == [Failure(str(items[3]), WORKER_KILLED)]
