@@ -1632,7 +1632,8 @@ def test_supervisely_objects_without_a_class_or_points(tmp_path):
 def test_a_photos_supervisely_annotation_is_found_where_supervisely_puts_it(tmp_path):
     """evaluate-detector finds a photo's annotation under Supervisely's own name (IMAGE.png.json,
     beside the photo or in the dataset's ann/ folder) as well as IMAGE.json, and names the three
-    when none is there (before: only IMAGE.json, `not a readable JSON file ([Errno 2] ...)`). An
+    when none is there (before: only IMAGE.json, `not a readable JSON file ([Errno 2] ...)`); the
+    annotation given instead scores its photo (before: `not a readable image`). An
     annotation drawn on an image of another size (a photo resized since) is refused: its boxes
     were scored where the apples are not, without a word. A recording or a Supervisely dataset
     folder given is named."""
@@ -1640,7 +1641,7 @@ def test_a_photos_supervisely_annotation_is_found_where_supervisely_puts_it(tmp_
 
     import cv2
 
-    from apple_cli.detect.train import TrainError, supervisely_annotation, supervisely_boxes
+    from apple_cli.detect.train import TrainError, supervisely_annotation, supervisely_boxes, supervisely_photo
 
     src = FIXTURE.parent / "ecopom_fuji_orchard_1_0m_P1"
     dataset = tmp_path / "orchard"
@@ -1654,6 +1655,13 @@ def test_a_photos_supervisely_annotation_is_found_where_supervisely_puts_it(tmp_
     assert supervisely_annotation(photo) == dataset / "img" / "P1.json"  # beside the photo comes first
     shutil.copy(src.with_suffix(".json"), dataset / "img" / "P1.png.json")
     assert supervisely_annotation(photo) == dataset / "img" / "P1.png.json"
+    # the annotation given instead reads its photo (it was `not a readable image`)
+    for ann in (dataset / "ann" / "P1.png.json", dataset / "img" / "P1.json", dataset / "img" / "P1.png.json"):
+        assert supervisely_photo(ann) == photo, ann
+    by_photo, by_annotation = (CliRunner().invoke(cli, ["evaluate-detector", str(p)])
+                               for p in (photo, dataset / "img" / "P1.png.json"))
+    assert json.loads(by_photo.output)["apples"] == 7
+    assert json.loads(by_annotation.output) == {**json.loads(by_photo.output), "data": str(dataset / "img" / "P1.png.json")}
     lone = tmp_path / "lone.png"
     shutil.copy(src.with_suffix(".png"), lone)
     r = CliRunner().invoke(cli, ["evaluate-detector", str(lone)])
@@ -1672,6 +1680,10 @@ def test_a_photos_supervisely_annotation_is_found_where_supervisely_puts_it(tmp_
                                          r"the 1920x1080 photo"):
         supervisely_boxes(tmp_path / "off.json", (1920, 1080))
     assert len(supervisely_boxes(tmp_path / "off.json")) == len(doc["objects"])  # no photo to check it on
+    r = CliRunner().invoke(cli, ["evaluate-detector", str(tmp_path / "off.json")])
+    tried = ", ".join(str(tmp_path / f"off{suffix}") for suffix in (".png", ".jpg", ".jpeg", ".bmp"))
+    assert r.exit_code == 1 and r.output.strip() == (
+        f"Error: {tmp_path / 'off.json'}: no photo of this annotation found (none of {tried} exists): give the photo")
     half = tmp_path / "half.png"
     cv2.imwrite(str(half), cv2.resize(cv2.imread(str(src.with_suffix(".png"))), (960, 540)))
     shutil.copy(src.with_suffix(".json"), tmp_path / "half.json")

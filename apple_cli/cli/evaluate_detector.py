@@ -19,8 +19,9 @@ from apple_cli.fileio import to_jsonable
 @label_class_option
 def command(data, cfg, weights, img_size, conf, class_id, label_class):
     """Score a detector: on a YOLO-format folder (images/ + labels/) AP50, recall and precision;
-    on a photo with a Supervisely IMAGE.json beside it the recall of its hand-boxed apples and
-    the distractors (tennis balls) called apples. One JSON line per input."""
+    on a photo with a Supervisely IMAGE.json beside it (given as the photo or its annotation)
+    the recall of its hand-boxed apples and the distractors (tennis balls) called apples. One
+    JSON line per input."""
     det = YoloDetector(cfg, weights, class_id, img_size, conf)
     photos = [d for d in data if not Path(d).is_dir()]
     if label_class and photos:

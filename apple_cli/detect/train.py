@@ -810,6 +810,34 @@ def supervisely_annotation(image: str | Path) -> Path:
     return found
 
 
+def supervisely_photo(annotation: str | Path) -> Path:
+    """The photo a Supervisely annotation is drawn on, where :func:`supervisely_annotation`
+    would find that annotation from it: ``IMAGE.png`` beside ``IMAGE.png.json`` or in its
+    dataset's ``img/`` (for ``ann/IMAGE.png.json``); ``IMAGE`` with a photo's suffix beside
+    ``IMAGE.json``. The first that exists.
+
+    Args:
+        annotation: the annotation (``.json``).
+
+    Returns:
+        The photo's path.
+
+    Raises:
+        TrainError: none of them exists (the message names where it looked).
+    """
+    annotation = Path(annotation)
+    stem = annotation.name[:-len(annotation.suffix)]
+    if Path(stem).suffix.lower() in IMAGE_SUFFIXES:
+        tried = [annotation.parent / stem, annotation.parent.parent / "img" / stem]
+    else:
+        tried = [annotation.parent / f"{stem}{suffix}" for suffix in IMAGE_SUFFIXES]
+    found = next((p for p in tried if p.is_file()), None)
+    if found is None:
+        raise TrainError(f"{annotation}: no photo of this annotation found (none of {', '.join(map(str, tried))} "
+                         "exists): give the photo")
+    return found
+
+
 def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_manual_annot",
                       distractor_prefix: str = "TB_manual") -> dict:
     """Recall of hand-boxed apples in a photo with a Supervisely annotation
@@ -819,7 +847,8 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
 
     Args:
         detector: a :class:`~apple_cli.detect.yolo.YoloDetector`.
-        image: the photo; its annotation lies beside it or in its dataset's ``ann/``.
+        image: the photo; its annotation lies beside it or in its dataset's ``ann/``. Or that
+            annotation (``.json``), for the photo :func:`supervisely_photo` finds.
         truth_class: the class title of the hand-drawn apple boxes.
         distractor_prefix: the start of the distractors' class titles.
 
@@ -829,13 +858,16 @@ def evaluate_on_photo(detector, image: str | Path, truth_class: str = "apple_man
         "conf"}``.
 
     Raises:
-        TrainError: not a photo, unreadable image or annotation, or an annotation drawn on an
-            image of another size.
+        TrainError: not a photo, unreadable image or annotation, an annotation drawn on an
+            image of another size, or an annotation without its photo.
     """
     image = Path(image)
     if (note := file_kind_note(image, "not a photo", IMAGE_SUFFIXES)) is not None:
         raise TrainError(f"{image}: {note}")
-    ann = supervisely_annotation(image)
+    if image.suffix.lower() == ".json":
+        ann, image = image, supervisely_photo(image)
+    else:
+        ann = supervisely_annotation(image)
     im, said = read_photo(image)
     if im is None:
         raise TrainError(unreadable(f"{image}: not a readable image", said))
