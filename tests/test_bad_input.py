@@ -1658,10 +1658,10 @@ def test_a_photos_supervisely_annotation_is_found_where_supervisely_puts_it(tmp_
     # the annotation given instead reads its photo (it was `not a readable image`)
     for ann in (dataset / "ann" / "P1.png.json", dataset / "img" / "P1.json", dataset / "img" / "P1.png.json"):
         assert supervisely_photo(ann) == photo, ann
-    by_photo, by_annotation = (CliRunner().invoke(cli, ["evaluate-detector", str(p)])
-                               for p in (photo, dataset / "img" / "P1.png.json"))
+    ann = dataset / "img" / "P1.png.json"
+    by_photo, by_annotation = (CliRunner().invoke(cli, ["evaluate-detector", str(p)]) for p in (photo, ann))
     assert json.loads(by_photo.output)["apples"] == 7
-    assert json.loads(by_annotation.output) == {**json.loads(by_photo.output), "data": str(dataset / "img" / "P1.png.json")}
+    assert json.loads(by_annotation.output) == {**json.loads(by_photo.output), "data": str(ann)}
     lone = tmp_path / "lone.png"
     shutil.copy(src.with_suffix(".png"), lone)
     r = CliRunner().invoke(cli, ["evaluate-detector", str(lone)])
