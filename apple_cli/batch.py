@@ -161,7 +161,10 @@ def run_batch(fn: Callable[[Any], Any], items: Sequence[Any], jobs: int = 1, das
 
 
 def _completions(fn: Callable, items: Sequence[Any], jobs: int, dask: str | None):
-    """``(index, result or Failure)`` of every item, as they finish."""
+    """``(index, result or Failure)`` of every item, as they finish. An item whose worker the
+    system kills even when it runs alone is a ``WORKER_KILLED`` Failure: on a process pool see
+    :func:`_pool_completions`; on Dask, after the scheduler's own retries of its task
+    (``distributed.scheduler.allowed-failures``), the task's items run again one at a time."""
     n = len(items)
     if dask:
         from dask.distributed import KilledWorker, as_completed
@@ -216,9 +219,7 @@ def _pool_completions(fn: Callable, items: Sequence[Any], indices, jobs: int):
     fails every future in it. Then a fresh pool takes over: the items that were in flight run
     again one at a time, and one that kills its worker alone too is a :class:`Failure`
     (``WORKER_KILLED``); the others go on as before. At most ``2 * jobs`` items are in flight,
-    so few are run again. (On Dask, the scheduler retries a task whose worker died, up to
-    ``distributed.scheduler.allowed-failures``; :func:`_completions` then runs the items of a
-    task it gave up on one at a time in the same way.)
+    so few are run again.
     """
     from collections import deque
     from concurrent.futures import FIRST_COMPLETED, wait
